@@ -1,0 +1,1 @@
+"""Warp device code of warpfib, packaged as `warpfib.kernels`."""

@@ -1,0 +1,202 @@
+"""The lattice-Boltzmann fluid on one device: validated configuration, buffers, step.
+
+All arrays are allocated once in the constructor; `step()` launches one fused kernel and swaps
+two population buffers, so a pair of steps returns to the same buffers and can be replayed as
+one CUDA graph (`advance()`).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels
+
+COLLISIONS = ("bgk", "trt")
+FACE_KINDS = ("wall", "periodic")
+MAGIC_TRT = 3.0 / 16.0  # wall at mid-link independent of tau for halfway bounce-back
+
+
+@dataclass(frozen=True)
+class LatticeConfig:
+    """What defines a lattice run; invalid values raise ValueError naming the parameter.
+
+    shape: (nx, ny, nz) cells. faces: face name ("x-", "x+", ...) -> "wall" | "periodic";
+    faces not given are periodic. wall_velocity: face name -> tangential velocity of that wall.
+    body_force: uniform force density added in every cell (lattice units).
+    force_field: whether a per-cell force field is added (the immersed boundary needs it).
+    """
+
+    shape: tuple
+    tau: float
+    collision: str = "trt"
+    storage: str = "fp32"
+    faces: dict = field(default_factory=dict)
+    wall_velocity: dict = field(default_factory=dict)
+    body_force: tuple = (0.0, 0.0, 0.0)
+    force_field: bool = False
+
+    def __post_init__(self):
+        shape = tuple(self.shape)
+        if len(shape) != 3 or any(not isinstance(n, (int, np.integer)) or isinstance(n, bool) for n in shape):
+            raise ValueError(f"shape = {self.shape!r} is not allowed: give three integers (nx, ny, nz), each >= 3")
+        for axis, n in zip("xyz", shape):
+            if n < 3:
+                raise ValueError(f"shape: n{axis} = {n} is not allowed; every grid dimension must be >= 3")
+        object.__setattr__(self, "shape", tuple(int(n) for n in shape))
+        if not isinstance(self.tau, (int, float)) or not np.isfinite(self.tau) or self.tau <= 0.5:
+            raise ValueError(f"tau = {self.tau!r} is not allowed: tau must be a number > 0.5 (viscosity (tau - 1/2)/3 > 0)")
+        if self.collision not in COLLISIONS:
+            raise ValueError(f"collision = {self.collision!r} is not allowed; choose one of {', '.join(COLLISIONS)}")
+        if self.storage not in STORAGE_DTYPES:
+            raise ValueError(f"storage = {self.storage!r} is not allowed; choose one of {', '.join(STORAGE_DTYPES)}")
+        for name, kind in self.faces.items():
+            if name not in FACES:
+                raise ValueError(f"faces: unknown face {name!r}; faces are {', '.join(FACES)}")
+            if kind not in FACE_KINDS:
+                raise ValueError(f"faces: {name} = {kind!r} is not allowed; choose one of {', '.join(FACE_KINDS)}")
+        for axis in "xyz":
+            lo, hi = self.face(f"{axis}-"), self.face(f"{axis}+")
+            if lo != hi:
+                raise ValueError(
+                    f"faces: {axis}- = {lo!r} but {axis}+ = {hi!r}; an axis is periodic on both faces or walled on both"
+                )
+        for name, vel in self.wall_velocity.items():
+            if name not in FACES or self.face(name) != "wall":
+                raise ValueError(f"wall_velocity: {name!r} is not a wall face; walls here: {', '.join(self.walls) or 'none'}")
+            normal = FACES.index(name) // 2
+            if len(vel) != 3 or vel[normal] != 0.0:
+                raise ValueError(f"wall_velocity: {name} = {vel!r}; give three numbers with zero normal component")
+        if len(self.body_force) != 3:
+            raise ValueError(f"body_force = {self.body_force!r}; give three numbers")
+
+    def face(self, name: str) -> str:
+        return self.faces.get(name, "periodic")
+
+    @property
+    def walls(self) -> tuple:
+        return tuple(f for f in FACES if self.face(f) == "wall")
+
+    @property
+    def periodic(self) -> tuple:
+        return tuple(self.face(f"{a}-") == "periodic" for a in "xyz")
+
+    @property
+    def viscosity(self) -> float:
+        return (self.tau - 0.5) / 3.0
+
+    @property
+    def omegas(self) -> tuple:
+        """(omega_plus, omega_minus); BGK relaxes both parts at 1/tau."""
+        omega_plus = 1.0 / self.tau
+        if self.collision == "bgk":
+            return omega_plus, omega_plus
+        return omega_plus, 1.0 / (MAGIC_TRT / (self.tau - 0.5) + 0.5)
+
+
+class Fluid:
+    """D3Q19 populations on one device with on-demand density and velocity fields."""
+
+    def __init__(self, config: LatticeConfig, device=None):
+        self.config = config
+        self.device = wp.get_device(device)
+        nx, ny, nz = config.shape
+        self.grid = (nz, ny, nx)  # launch and storage order: x fastest
+        moving = any(np.any(np.asarray(v) != 0.0) for v in config.wall_velocity.values())
+        self.kernels = make_lattice_kernels(config.storage, config.periodic, config.force_field, moving)
+        dt = self.kernels.dtype
+        d = self.device
+        self._buffers = [wp.zeros((Q, nz, ny, nx), dtype=dt, device=d) for _ in range(2)]
+        self._parity = 0
+        # A force field of one cell stands in when the scene has none; the kernel never reads it.
+        self.force = wp.zeros(self.grid if config.force_field else (1, 1, 1), dtype=wp.vec3, device=d)
+        self.body_force = wp.array([config.body_force], dtype=wp.vec3, device=d)
+        walls = [config.wall_velocity.get(f, (0.0, 0.0, 0.0)) for f in FACES]
+        self.wall_velocity = wp.array(walls, dtype=wp.vec3, device=d)
+        self._rho = wp.zeros(self.grid, dtype=wp.float32, device=d)
+        self._u = wp.zeros(self.grid, dtype=wp.vec3, device=d)
+        self._graph = None
+        self.steps = 0
+
+    @property
+    def populations(self) -> wp.array:
+        """Current shifted populations g = f - w, shape (19, nz, ny, nx)."""
+        return self._buffers[self._parity]
+
+    @property
+    def cells(self) -> int:
+        return int(np.prod(self.config.shape))
+
+    def set_equilibrium(self, rho=1.0, u=(0.0, 0.0, 0.0)):
+        """Initialise to equilibrium; rho (nx, ny, nz) and u (nx, ny, nz, 3) indexed [x, y, z]."""
+        rho = np.broadcast_to(np.asarray(rho, dtype=np.float32), self.config.shape)
+        u = np.broadcast_to(np.asarray(u, dtype=np.float32), (*self.config.shape, 3))
+        self._rho.assign(np.ascontiguousarray(rho.transpose(2, 1, 0)))
+        self._u.assign(np.ascontiguousarray(u.transpose(2, 1, 0, 3)))
+        wp.launch(self.kernels.equilibrium, self.grid, [self._rho, self._u, self.populations], device=self.device)
+
+    def _launch_step(self, parity: int):
+        omega_plus, omega_minus = self.config.omegas
+        wp.launch(
+            self.kernels.stream_collide,
+            self.grid,
+            [
+                self._buffers[parity],
+                self._buffers[1 - parity],
+                self.force,
+                self.body_force,
+                self.wall_velocity,
+                omega_plus,
+                omega_minus,
+            ],
+            device=self.device,
+        )
+
+    def step(self):
+        """One stream–collide step."""
+        self._launch_step(self._parity)
+        self._parity = 1 - self._parity
+        self.steps += 1
+
+    def advance(self, n: int):
+        """n steps; on CUDA pairs of steps replay one captured graph."""
+        if not self.device.is_cuda:
+            for _ in range(n):
+                self.step()
+            return
+        if self._graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                self._launch_step(self._parity)
+                self._launch_step(1 - self._parity)
+            self._graph = (capture.graph, self._parity)
+        graph, parity = self._graph
+        if self._parity != parity:
+            self.step()
+            n -= 1
+        for _ in range(n // 2):
+            wp.capture_launch(graph)
+        self.steps += 2 * (n // 2)
+        if n % 2:
+            self.step()
+
+    def _macroscopic(self):
+        wp.launch(
+            self.kernels.macroscopic,
+            self.grid,
+            [self.populations, self.force, self.body_force, self.wall_velocity, self._rho, self._u],
+            device=self.device,
+        )
+
+    def density(self) -> np.ndarray:
+        """Density, shape (nx, ny, nz), indexed [x, y, z]."""
+        self._macroscopic()
+        return self._rho.numpy().transpose(2, 1, 0).copy()  # numpy() aliases CPU device memory
+
+    def velocity(self) -> np.ndarray:
+        """Velocity, shape (nx, ny, nz, 3), indexed [x, y, z]."""
+        self._macroscopic()
+        return self._u.numpy().transpose(2, 1, 0, 3).copy()
+
+    def mass(self) -> float:
+        """Total mass, summed in float64 on the host."""
+        return float(self.populations.numpy().astype(np.float64).sum()) + self.cells
