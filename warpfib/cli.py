@@ -1,4 +1,4 @@
-"""Command line: `warpfib demo` (lattice check on a channel)."""
+"""Command line: `warpfib demo` (lattice check on a channel), `warpfib check SCENE`."""
 
 import argparse
 import sys
@@ -12,6 +12,39 @@ def _demo(args) -> int:
     return 0
 
 
+def _format(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, tuple):
+        return ", ".join(map(_format, value))
+    return str(value)
+
+
+def _check(args) -> int:
+    from warpfib.scene import Scene
+
+    try:
+        scene = Scene.load(args.scene)
+        scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
+    except OSError as err:
+        print(f"warpfib: {args.scene}: cannot read the scene file ({err.strerror})", file=sys.stderr)
+        return 2
+    except ValueError as err:
+        print(f"warpfib: {args.scene}: {err}", file=sys.stderr)
+        return 2
+    print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
+    for key, value in scene.derived().items():
+        print(f"  {key:<18} {_format(value)}")
+    basis = "Stokes settling bound" if scene.settling_velocity() is not None else "nothing is driven"
+    print(f"Mach estimate {scene.mach():.3g} ({basis})")
+    warnings = scene.warnings()
+    for warning in warnings:
+        print(f"warning: {warning}")
+    if not warnings:
+        print("no warnings")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="warpfib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -22,6 +55,9 @@ def main(argv=None) -> int:
     demo.add_argument("--storage", choices=("fp32", "fp16"), default="fp32")
     demo.add_argument("--height", type=int, default=16, help="cells between the walls, >= 3")
     demo.set_defaults(func=_demo)
+    check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
+    check.add_argument("scene", help="scene file (TOML)")
+    check.set_defaults(func=_check)
     args = parser.parse_args(argv)
     import warp as wp
 
