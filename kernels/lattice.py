@@ -204,5 +204,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         equilibrium=equilibrium,
         pull=pull,
         moments=moments,
+        cell_force=cell_force,
         dtype=sdt,
     )

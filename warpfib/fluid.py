@@ -102,8 +102,8 @@ class Fluid:
         self.device = wp.get_device(device)
         nx, ny, nz = config.shape
         self.grid = (nz, ny, nx)  # launch and storage order: x fastest
-        moving = any(np.any(np.asarray(v) != 0.0) for v in config.wall_velocity.values())
-        self.kernels = make_lattice_kernels(config.storage, config.periodic, config.force_field, moving)
+        self.moving_walls = any(np.any(np.asarray(v) != 0.0) for v in config.wall_velocity.values())
+        self.kernels = make_lattice_kernels(config.storage, config.periodic, config.force_field, self.moving_walls)
         dt = self.kernels.dtype
         d = self.device
         self._buffers = [wp.zeros((Q, nz, ny, nx), dtype=dt, device=d) for _ in range(2)]

@@ -1,0 +1,262 @@
+"""Immersed-boundary device code: interpolation, direct forcing, spreading, per-segment sums.
+
+Markers carry a world position X_m, a target (surface) velocity U_m and a weight
+dV_m = A_m * 1 (marker area times one lattice spacing). One forcing iteration is
+
+    u_m   = I[u*](X_m) + I[f](X_m) / 2         (trilinear interpolation I, fluid density ~ 1)
+    dF_m  = 2 (U_m - u_m)                      (force density that makes u_m = U_m under Guo)
+    f(x) += sum_m dF_m dV_m w(x - X_m)         (spreading with the same trilinear weights w)
+
+where u* is the velocity of the streamed populations without the immersed-boundary force
+and f the force field the next stream–collide adds. The force on a body is
+-sum_m F_m dV_m over its markers (F_m the sum of its dF_m over iterations).
+
+Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap;
+beyond a wall they are dropped (a body that close to a wall is the contact model's business).
+"""
+
+import functools
+
+import warp as wp
+
+from warpfib.kernels.lattice import make_lattice_kernels
+
+
+@wp.func
+def stencil_base(x: wp.vec3):
+    """Lower stencil node and trilinear fractions of a point."""
+    s = x - wp.vec3(0.5)
+    b = wp.vec3i(int(wp.floor(s[0])), int(wp.floor(s[1])), int(wp.floor(s[2])))
+    return b, s - wp.vec3(float(b[0]), float(b[1]), float(b[2]))
+
+
+@wp.func
+def wrap(n: int, size: int, periodic: int):
+    """Index inside the grid, or -1 for a node beyond a wall."""
+    if n >= 0 and n < size:
+        return n
+    if periodic != 0:
+        return (n + size) % size
+    return -1
+
+
+@wp.func
+def corner_weight(frac: wp.vec3, c: int):
+    """Trilinear weight of stencil corner c = 0..7 (bit 0: x, bit 1: y, bit 2: z)."""
+    wx = wp.where((c & 1) != 0, frac[0], 1.0 - frac[0])
+    wy = wp.where((c & 2) != 0, frac[1], 1.0 - frac[1])
+    wz = wp.where((c & 4) != 0, frac[2], 1.0 - frac[2])
+    return wx * wy * wz
+
+
+@wp.func
+def corner_node(base: wp.vec3i, c: int, dims: wp.vec3i, periodic: wp.vec3i):
+    """Grid node (i, j, k) of stencil corner c, with i = -1 if it lies beyond a wall."""
+    i = wrap(base[0] + (c & 1), dims[0], periodic[0])
+    j = wrap(base[1] + ((c >> 1) & 1), dims[1], periodic[1])
+    k = wrap(base[2] + ((c >> 2) & 1), dims[2], periodic[2])
+    if i < 0 or j < 0 or k < 0:
+        i = -1
+    return wp.vec3i(i, j, k)
+
+
+@wp.func
+def interpolate_field(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, dims: wp.vec3i, periodic: wp.vec3i):
+    base, frac = stencil_base(x)
+    acc = wp.vec3()
+    for c in range(8):
+        n = corner_node(base, c, dims, periodic)
+        if n[0] >= 0:
+            acc += corner_weight(frac, c) * field[n[2], n[1], n[0]]
+    return acc
+
+
+@wp.kernel(enable_backward=False)
+def clear_stencils(pos: wp.array(dtype=wp.vec3), dims: wp.vec3i, periodic: wp.vec3i, field: wp.array3d(dtype=wp.vec3)):
+    """Zero the force field where these markers spread last step (cheaper than clearing the grid)."""
+    m = wp.tid()
+    base, frac = stencil_base(pos[m])
+    for c in range(8):
+        n = corner_node(base, c, dims, periodic)
+        if n[0] >= 0:
+            field[n[2], n[1], n[0]] = wp.vec3()
+
+
+@wp.kernel(enable_backward=False)
+def forcing_correction(
+    pos: wp.array(dtype=wp.vec3),
+    target: wp.array(dtype=wp.vec3),
+    u_star: wp.array(dtype=wp.vec3),
+    field: wp.array3d(dtype=wp.vec3),
+    dims: wp.vec3i,
+    periodic: wp.vec3i,
+    first: int,
+    d_force: wp.array(dtype=wp.vec3),
+    marker_force: wp.array(dtype=wp.vec3),
+):
+    """dF_m = 2 (U_m - u_m) for one iteration; accumulates F_m."""
+    m = wp.tid()
+    u = u_star[m]
+    if first == 0:
+        u += 0.5 * interpolate_field(field, pos[m], dims, periodic)
+    df = 2.0 * (target[m] - u)
+    d_force[m] = df
+    if first != 0:
+        marker_force[m] = df
+    else:
+        marker_force[m] = marker_force[m] + df
+
+
+@wp.kernel(enable_backward=False)
+def spread(
+    pos: wp.array(dtype=wp.vec3),
+    d_force: wp.array(dtype=wp.vec3),
+    weight: wp.array(dtype=float),
+    dims: wp.vec3i,
+    periodic: wp.vec3i,
+    field: wp.array3d(dtype=wp.vec3),
+):
+    m = wp.tid()
+    base, frac = stencil_base(pos[m])
+    f = d_force[m] * weight[m]
+    for c in range(8):
+        n = corner_node(base, c, dims, periodic)
+        if n[0] >= 0:
+            wp.atomic_add(field, n[2], n[1], n[0], corner_weight(frac, c) * f)
+
+
+@wp.kernel(enable_backward=False)
+def segment_loads(
+    segment_start: wp.array(dtype=int),
+    segment_body: wp.array(dtype=int),
+    pos: wp.array(dtype=wp.vec3),
+    marker_force: wp.array(dtype=wp.vec3),
+    weight: wp.array(dtype=float),
+    body_pos: wp.array(dtype=wp.vec3),
+    seg_force: wp.array(dtype=wp.vec3),
+    seg_torque: wp.array(dtype=wp.vec3),
+):
+    """Force and torque (about the body centre) of the fluid on each segment: one block a segment.
+
+    Markers are sorted by body and by segment, so a block reduces a contiguous range: no atomics.
+    """
+    s, t = wp.tid()
+    c = body_pos[segment_body[s]]
+    f = wp.vec3()
+    tq = wp.vec3()
+    m = segment_start[s] + t
+    while m < segment_start[s + 1]:
+        fm = -weight[m] * marker_force[m]
+        f += fm
+        tq += wp.cross(pos[m] - c, fm)
+        m += wp.block_dim()
+    fs = wp.tile_sum(wp.tile(f, preserve_type=True))
+    ts = wp.tile_sum(wp.tile(tq, preserve_type=True))
+    if t == 0:
+        seg_force[s] = fs[0]
+        seg_torque[s] = ts[0]
+
+
+@wp.func
+def solid_fraction(p: wp.vec3, radius: float, half_length: float, sphere: int):
+    """Volume fraction of a cell whose centre is at body-frame p: clamp(1/2 - signed distance, 0, 1)."""
+    if sphere != 0:
+        sdf = wp.length(p) - radius
+    else:
+        sdf = wp.max(wp.sqrt(p[1] * p[1] + p[2] * p[2]) - radius, wp.abs(p[0]) - half_length)
+    return wp.clamp(0.5 - sdf, 0.0, 1.0)
+
+
+@functools.cache
+def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
+    """Kernel of the fluid momentum inside each body (Kempe & Froehlich 2012).
+
+    I_b = sum_cells alpha_c rho_c u_c and J_b = sum_cells alpha_c rho_c (x_c - X_b) x u_c, alpha_c the
+    cell's solid fraction and u_c the velocity the collision sees (body and IB forces
+    included). The hydrodynamic force on a body is then -sum_m F_m dV_m + d I_b / dt and its
+    torque -sum_m (X_m - X_b) x F_m dV_m + d J_b / dt: the fluid inside is not assumed to move
+    rigidly, which keeps near-neutrally-buoyant bodies stable.
+    One block reduces a chunk of a body's bounding box; one atomic per block and body.
+    """
+    lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
+    sdt = lat.dtype
+
+    @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
+    def internal_momentum(
+        g: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        box_lower: wp.array(dtype=wp.vec3i),
+        box_extent: wp.vec3i,
+        chunk_size: int,
+        periodic_axes: wp.vec3i,
+        body_pos: wp.array(dtype=wp.vec3),
+        body_quat: wp.array(dtype=wp.quat),
+        radius: wp.array(dtype=float),
+        half_length: wp.array(dtype=float),
+        sphere: wp.array(dtype=int),
+        linear: wp.array(dtype=wp.vec3),
+        angular: wp.array(dtype=wp.vec3),
+    ):
+        b, chunk, t = wp.tid()
+        ex = box_extent[0]
+        ey = box_extent[1]
+        dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
+        lo = box_lower[b]
+        li = wp.vec3()
+        la = wp.vec3()
+        cell = chunk * chunk_size + t
+        end = wp.min((chunk + 1) * chunk_size, ex * ey * box_extent[2])
+        while cell < end:
+            gi = lo[0] + cell % ex
+            gj = lo[1] + (cell // ex) % ey
+            gk = lo[2] + cell // (ex * ey)
+            r = wp.vec3(float(gi) + 0.5, float(gj) + 0.5, float(gk) + 0.5) - body_pos[b]
+            alpha = solid_fraction(wp.quat_rotate_inv(body_quat[b], r), radius[b], half_length[b], sphere[b])
+            i = wrap(gi, dims[0], periodic_axes[0])
+            j = wrap(gj, dims[1], periodic_axes[1])
+            k = wrap(gk, dims[2], periodic_axes[2])
+            if alpha > 0.0 and i >= 0 and j >= 0 and k >= 0:
+                pops = lat.pull(g, wall_velocity, k, j, i)
+                rho, u = lat.moments(pops, lat.cell_force(force, body_force, k, j, i))
+                li += alpha * rho * u
+                la += alpha * rho * wp.cross(r, u)
+            cell += wp.block_dim()
+        si = wp.tile_sum(wp.tile(li, preserve_type=True))
+        sa = wp.tile_sum(wp.tile(la, preserve_type=True))
+        if t == 0:
+            wp.atomic_add(linear, b, si[0])
+            wp.atomic_add(angular, b, sa[0])
+
+    return internal_momentum
+
+
+@functools.cache
+def make_marker_velocity(storage: str, periodic: tuple, moving_walls: bool):
+    """Kernel interpolating u* (streamed populations, body force only) at the markers."""
+    lat = make_lattice_kernels(storage, periodic, True, moving_walls)
+    sdt = lat.dtype
+
+    @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
+    def marker_velocity(
+        g: wp.array4d(dtype=sdt),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        pos: wp.array(dtype=wp.vec3),
+        periodic_axes: wp.vec3i,
+        u_star: wp.array(dtype=wp.vec3),
+    ):
+        m = wp.tid()
+        dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
+        base, frac = stencil_base(pos[m])
+        acc = wp.vec3()
+        for c in range(8):
+            n = corner_node(base, c, dims, periodic_axes)
+            if n[0] >= 0:
+                pops = lat.pull(g, wall_velocity, n[2], n[1], n[0])
+                rho, u = lat.moments(pops, body_force[0])
+                acc += corner_weight(frac, c) * u
+        u_star[m] = acc
+
+    return marker_velocity

@@ -1,0 +1,121 @@
+"""Host side of the immersed boundary: launches the forcing of one step and returns loads.
+
+Markers are given as device arrays, sorted by body and by bending segment so that each
+segment's markers form one contiguous range (`segment_start`). Everything is allocated once.
+"""
+
+import numpy as np
+import warp as wp
+
+from warpfib.kernels import ibm
+
+SEGMENT_BLOCK = 64  # threads reducing one segment's markers
+
+
+class ImmersedBoundary:
+    """Direct forcing of marker velocities onto a Fluid (which must have a force field)."""
+
+    def __init__(self, fluid, weight: np.ndarray, segment_start: np.ndarray, segment_body: np.ndarray, iterations=1):
+        if not fluid.config.force_field:
+            raise ValueError("the fluid needs force_field=True for an immersed boundary")
+        if iterations < 1:
+            raise ValueError(f"forcing iterations = {iterations} is not allowed; give an integer >= 1")
+        self.fluid = fluid
+        self.iterations = int(iterations)
+        d = fluid.device
+        n = len(weight)
+        self.n_markers = n
+        self.weight = wp.array(np.asarray(weight, np.float32), dtype=float, device=d)
+        self.segment_start = wp.array(np.asarray(segment_start, np.int32), dtype=int, device=d)
+        self.segment_body = wp.array(np.asarray(segment_body, np.int32), dtype=int, device=d)
+        self.n_segments = len(segment_body)
+        self.u_star = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.d_force = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.marker_force = wp.zeros(n, dtype=wp.vec3, device=d)
+        self._spread_at = wp.zeros(n, dtype=wp.vec3, device=d)  # where the field holds forces now
+        self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
+        self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
+        cfg = fluid.config
+        nx, ny, nz = cfg.shape
+        self.dims = wp.vec3i(nx, ny, nz)
+        self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
+        self._marker_velocity = ibm.make_marker_velocity(cfg.storage, cfg.periodic, fluid.moving_walls)
+
+    def apply(self, pos: wp.array, target: wp.array, body_pos: wp.array):
+        """Force the fluid toward the target velocities at marker positions; fill segment loads.
+
+        After this call `fluid.force` holds the immersed-boundary force for the next
+        stream–collide, and segment_force / segment_torque the fluid's load on each segment
+        (torque about its body's centre).
+        """
+        fl, d, n = self.fluid, self.fluid.device, self.n_markers
+        wp.launch(ibm.clear_stencils, n, [self._spread_at, self.dims, self.periodic, fl.force], device=d)
+        wp.launch(
+            self._marker_velocity,
+            n,
+            [fl.populations, fl.body_force, fl.wall_velocity, pos, self.periodic, self.u_star],
+            device=d,
+        )
+        for it in range(self.iterations):
+            wp.launch(
+                ibm.forcing_correction,
+                n,
+                [pos, target, self.u_star, fl.force, self.dims, self.periodic, int(it == 0), self.d_force, self.marker_force],
+                device=d,
+            )
+            wp.launch(ibm.spread, n, [pos, self.d_force, self.weight, self.dims, self.periodic, fl.force], device=d)
+        wp.copy(self._spread_at, pos)
+        wp.launch_tiled(
+            ibm.segment_loads,
+            dim=[self.n_segments],
+            inputs=[self.segment_start, self.segment_body, pos, self.marker_force, self.weight, body_pos,
+             self.segment_force, self.segment_torque],  # fmt: skip
+            block_dim=SEGMENT_BLOCK,
+            device=d,
+        )
+
+
+class InternalMomentum:
+    """Fluid momentum inside each body (Kempe & Froehlich 2012), summed on the device.
+
+    Bodies are cylinders (axis = body x) or spheres; each step `measure()` fills `linear` and
+    `angular` (about the body centre) from the velocity the next collision sees.
+    """
+
+    BLOCK = 256
+    CHUNK = 4096  # cells per block
+
+    def __init__(self, fluid, radius, half_length, sphere):
+        self.fluid = fluid
+        d = fluid.device
+        cfg = fluid.config
+        self.n = len(radius)
+        self.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
+        self.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
+        self.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
+        # A box around the bounding sphere of each body (plus one cell for the fraction ramp).
+        self._reach = np.sqrt(np.asarray(radius) ** 2 + np.asarray(half_length) ** 2) + 1.0
+        side = int(np.ceil(2.0 * self._reach.max())) + 2
+        self.box_extent = wp.vec3i(side, side, side)
+        self._chunks = -(-side**3 // self.CHUNK)
+        self.box_lower = wp.zeros(self.n, dtype=wp.vec3i, device=d)
+        self.linear = wp.zeros(self.n, dtype=wp.vec3, device=d)
+        self.angular = wp.zeros(self.n, dtype=wp.vec3, device=d)
+        self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
+        self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
+
+    def measure(self, body_pos_host: np.ndarray, body_pos: wp.array, body_quat: wp.array):
+        fl = self.fluid
+        lower = np.floor(body_pos_host - 0.5 - self._reach[:, None]).astype(np.int32)
+        self.box_lower.assign(lower)
+        self.linear.zero_()
+        self.angular.zero_()
+        wp.launch_tiled(
+            self._kernel,
+            dim=[self.n, self._chunks],
+            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.box_lower, self.box_extent, self.CHUNK,
+                    self.periodic, body_pos, body_quat, self.radius, self.half_length, self.sphere,
+                    self.linear, self.angular],  # fmt: skip
+            block_dim=self.BLOCK,
+            device=fl.device,
+        )

@@ -1,0 +1,1 @@
+"""Run outputs: HDF5 series (and, later, USD playback)."""
