@@ -1,0 +1,209 @@
+"""Immersed-boundary marker points: body-frame templates (numpy) and their set on a device.
+
+A template lists, per marker, its body-frame position, outward unit normal, the surface area it
+stands for (the areas tile the surface exactly) and its bending segment. A cylinder's axis is
+body x1 and its segments are numbered 0 … n_segments − 1 from x1 = −ℓ/2; its markers are
+ordered by segment. `MarkerSet` concatenates the templates of many bodies body-major on a
+device once and places them in the world frame with `warpfib.kernels.markers.place_markers`.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from warpfib.kernels.markers import place_markers
+
+GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
+
+
+@dataclass(frozen=True, eq=False)  # eq=False: identity comparison, arrays have no truth value
+class MarkerTemplate:
+    """Markers of one body in its body frame; the arrays are made read-only.
+
+    positions, normals (M, 3) float32; areas (M,) float32; segment (M,) int32. volume is that
+    of the solid body; length is its extent along x1 (the diameter for a sphere).
+    """
+
+    positions: np.ndarray
+    normals: np.ndarray
+    areas: np.ndarray
+    segment: np.ndarray
+    n_segments: int
+    volume: float
+    shape: str
+    diameter: float
+    length: float
+
+    def __post_init__(self):
+        m = len(self.positions)
+        columns = (
+            ("positions", np.float32, (m, 3)),
+            ("normals", np.float32, (m, 3)),
+            ("areas", np.float32, (m,)),
+            ("segment", np.int32, (m,)),
+        )
+        for name, dtype, shape in columns:
+            array = np.array(getattr(self, name), dtype=dtype)
+            if array.shape != shape:
+                raise ValueError(f"{name} has shape {array.shape}; {m} markers need {shape}")
+            array.setflags(write=False)  # one template serves many bodies
+            object.__setattr__(self, name, array)
+        if m and (self.segment.min() < 0 or self.segment.max() >= self.n_segments):
+            raise ValueError(f"segment: indices must lie in 0..{self.n_segments - 1} (n_segments = {self.n_segments})")
+
+    @property
+    def count(self) -> int:
+        return len(self.positions)
+
+
+def cylinder_template(diameter, length, spacing=0.5, n_segments=1) -> MarkerTemplate:
+    """Markers on the side and the two flat end caps of a cylinder, about `spacing` apart.
+
+    Side: n_x = n_segments · max(1, round(ℓ / (n_segments · spacing))) rings (a whole number per
+    segment) at x1 = −ℓ/2 + (i + ½) h, h = ℓ / n_x, each of n_φ = max(3, round(π d / spacing))
+    markers, every other ring turned by half a step; each stands for h π d / n_φ.
+    Caps: n_a = max(1, round(d / (2 spacing))) annuli of width δ = d / (2 n_a); annulus a has a
+    ring at its mid radius (a + ½) δ of n = max(3, round(2π (a + ½) δ / spacing)) markers, each
+    standing for π (2a + 1) δ² / n. The cap at −ℓ/2 belongs to segment 0, that at +ℓ/2 to the last.
+    """
+    _require_positive(diameter=diameter, length=length, spacing=spacing)
+    if isinstance(n_segments, bool) or not isinstance(n_segments, (int, np.integer)) or n_segments < 1:
+        raise ValueError(f"n_segments = {n_segments!r} is not allowed; it must be an integer >= 1")
+    radius = 0.5 * diameter
+
+    rings_per_segment = max(1, round(length / (n_segments * spacing)))
+    n_rings = n_segments * rings_per_segment
+    ring_pitch = length / n_rings
+    per_ring = max(3, round(np.pi * diameter / spacing))
+    x = -0.5 * length + (np.arange(n_rings) + 0.5) * ring_pitch
+    stagger = 0.5 * (np.arange(n_rings) % 2)
+    phi = 2.0 * np.pi * (np.arange(per_ring)[None, :] + stagger[:, None]) / per_ring
+    radial = np.stack([np.zeros_like(phi), np.cos(phi), np.sin(phi)], axis=-1).reshape(-1, 3)
+    side_positions = radius * radial
+    side_positions[:, 0] = np.repeat(x, per_ring)
+    side_areas = np.full(n_rings * per_ring, ring_pitch * np.pi * diameter / per_ring)
+    side_segment = np.repeat(np.arange(n_rings) // rings_per_segment, per_ring)
+
+    cap_yz, cap_areas = _disk(radius, spacing)
+    n_cap = len(cap_yz)
+
+    def cap(side):
+        return np.column_stack([np.full(n_cap, side * 0.5 * length), cap_yz]), np.tile([side, 0.0, 0.0], (n_cap, 1))
+
+    (lo_pos, lo_nrm), (hi_pos, hi_nrm) = cap(-1.0), cap(1.0)
+    return MarkerTemplate(
+        positions=np.concatenate([lo_pos, side_positions, hi_pos]),
+        normals=np.concatenate([lo_nrm, radial, hi_nrm]),
+        areas=np.concatenate([cap_areas, side_areas, cap_areas]),
+        segment=np.concatenate([np.zeros(n_cap), side_segment, np.full(n_cap, n_segments - 1)]),
+        n_segments=n_segments,
+        volume=float(np.pi * radius**2 * length),
+        shape="cylinder",
+        diameter=float(diameter),
+        length=float(length),
+    )
+
+
+def sphere_template(diameter, spacing=0.5) -> MarkerTemplate:
+    """Golden-spiral (Fibonacci) markers of equal area on a sphere, about `spacing` apart.
+
+    M = max(4, round(π d² / spacing²)) markers (one per spacing², as on a cylinder; the spiral's
+    nearest neighbours then lie about 0.95 spacing apart); marker i sits at
+    x1 = R (1 − (2i + 1)/M), azimuth i · π(3 − √5), and stands for π d² / M. One segment.
+    """
+    _require_positive(diameter=diameter, spacing=spacing)
+    count = max(4, round(np.pi * diameter**2 / spacing**2))
+    axial = 1.0 - (2.0 * np.arange(count) + 1.0) / count
+    ring = np.sqrt(1.0 - axial**2)
+    azimuth = GOLDEN_ANGLE * np.arange(count)
+    normals = np.column_stack([axial, ring * np.cos(azimuth), ring * np.sin(azimuth)])
+    return MarkerTemplate(
+        positions=0.5 * diameter * normals,
+        normals=normals,
+        areas=np.full(count, np.pi * diameter**2 / count),
+        segment=np.zeros(count),
+        n_segments=1,
+        volume=float(np.pi * diameter**3 / 6.0),
+        shape="sphere",
+        diameter=float(diameter),
+        length=float(diameter),
+    )
+
+
+class MarkerSet:
+    """The markers of many bodies on one device, concatenated body-major, allocated once.
+
+    bodies: (template, body index) pairs, one per body that has markers. Per marker on the
+    device: template_position, template_normal (body frame), area, segment, body; per body
+    (0 … max index): offsets (first marker) and count (0 for a body without markers).
+    `place` writes the world-frame position, normal and velocity of every marker.
+    """
+
+    def __init__(self, bodies, device=None):
+        if not bodies:
+            raise ValueError("bodies: give at least one (template, body index) pair")
+        indices = [int(index) for _, index in bodies]
+        if min(indices) < 0 or len(set(indices)) != len(indices):
+            raise ValueError(f"bodies: body indices must be distinct and >= 0; got {indices}")
+        self.templates = {index: template for template, index in sorted(bodies, key=lambda pair: int(pair[1]))}
+        self.device = wp.get_device(device)
+        self.n_bodies = max(indices) + 1
+        counts = np.zeros(self.n_bodies, dtype=np.int32)
+        counts[list(self.templates)] = [t.count for t in self.templates.values()]
+        self.n_markers = int(counts.sum())
+        templates = list(self.templates.values())
+
+        def upload(values, dtype):
+            return wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device)
+
+        self.count = upload(counts, wp.int32)
+        self.offsets = upload(np.cumsum(counts) - counts, wp.int32)
+        self.body = upload(np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts), wp.int32)
+        self.template_position = upload(np.concatenate([t.positions for t in templates]), wp.vec3)
+        self.template_normal = upload(np.concatenate([t.normals for t in templates]), wp.vec3)
+        self.area = upload(np.concatenate([t.areas for t in templates]), wp.float32)
+        self.segment = upload(np.concatenate([t.segment for t in templates]), wp.int32)
+        self.position = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
+        self.normal = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
+        self.velocity = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
+
+    def place(self, body_position: wp.array, body_quat: wp.array, body_velocity: wp.array, body_omega: wp.array):
+        """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world)."""
+        given = {
+            "body_position": body_position,
+            "body_quat": body_quat,
+            "body_velocity": body_velocity,
+            "body_omega": body_omega,
+        }
+        for name, array in given.items():
+            if array.shape[0] < self.n_bodies:
+                raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {self.n_bodies}")
+        wp.launch(
+            place_markers,
+            dim=self.n_markers,
+            inputs=[self.template_position, self.template_normal, self.body, *given.values()],
+            outputs=[self.position, self.normal, self.velocity],
+            device=self.device,
+        )
+
+
+def _disk(radius: float, spacing: float):
+    """Ring points (y, z) and their areas on a disk: see `cylinder_template` (caps)."""
+    n_annuli = max(1, round(radius / spacing))
+    width = radius / n_annuli
+    points, areas = [], []
+    for a in range(n_annuli):
+        ring_radius = (a + 0.5) * width
+        count = max(3, round(2.0 * np.pi * ring_radius / spacing))
+        angle = 2.0 * np.pi * np.arange(count) / count
+        points.append(ring_radius * np.column_stack([np.cos(angle), np.sin(angle)]))
+        areas.append(np.full(count, np.pi * (2 * a + 1) * width**2 / count))
+    return np.concatenate(points), np.concatenate(areas)
+
+
+def _require_positive(**values):
+    for name, value in values.items():
+        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        if not number or not np.isfinite(value) or value <= 0:
+            raise ValueError(f"{name} = {value!r} is not allowed; it must be a finite number > 0")
