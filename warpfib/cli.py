@@ -1,4 +1,4 @@
-"""Command line: `warpfib demo` (lattice check on a channel), `warpfib check SCENE`."""
+"""Command line: `warpfib demo` (lattice check on a channel), `warpfib check SCENE`, `warpfib run SCENE`."""
 
 import argparse
 import sys
@@ -20,18 +20,27 @@ def _format(value) -> str:
     return str(value)
 
 
-def _check(args) -> int:
+class _BadScene(Exception):
+    """A scene that cannot be run; the message is already printed."""
+
+
+def _load_scene(path):
     from warpfib.scene import Scene
 
     try:
-        scene = Scene.load(args.scene)
+        scene = Scene.load(path)
         scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
     except OSError as err:
-        print(f"warpfib: {args.scene}: cannot read the scene file ({err.strerror})", file=sys.stderr)
-        return 2
+        print(f"warpfib: {path}: cannot read the scene file ({err.strerror})", file=sys.stderr)
+        raise _BadScene from err
     except ValueError as err:
-        print(f"warpfib: {args.scene}: {err}", file=sys.stderr)
-        return 2
+        print(f"warpfib: {path}: {err}", file=sys.stderr)
+        raise _BadScene from err
+    return scene
+
+
+def _check(args) -> int:
+    scene = _load_scene(args.scene)
     print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
     for key, value in scene.derived().items():
         print(f"  {key:<18} {_format(value)}")
@@ -42,6 +51,22 @@ def _check(args) -> int:
         print(f"warning: {warning}")
     if not warnings:
         print("no warnings")
+    return 0
+
+
+def _run(args) -> int:
+    from warpfib.run import run
+
+    scene = _load_scene(args.scene)
+    for warning in scene.warnings():
+        print(f"warning: {warning}")
+    try:
+        run(scene, args.device, args.out, args.steps, progress=not args.quiet)
+    except KeyboardInterrupt:
+        return 130
+    except FloatingPointError as err:
+        print(f"warpfib: {args.scene}: the run diverged: {err}", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -58,12 +83,21 @@ def main(argv=None) -> int:
     check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
     check.add_argument("scene", help="scene file (TOML)")
     check.set_defaults(func=_check)
+    run = sub.add_parser("run", help="run a scene; writes an HDF5 series to the output folder")
+    run.add_argument("scene", help="scene file (TOML)")
+    run.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
+    run.add_argument("--out", default=None, help="output folder [the scene's output.dir]")
+    run.add_argument("--steps", type=int, default=None, help="steps to run [the scene's run.steps]")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_run)
     args = parser.parse_args(argv)
     import warp as wp
 
     wp.config.quiet = True
     try:
         return args.func(args)
+    except _BadScene:
+        return 2
     except ValueError as err:
         print(f"warpfib: {err}", file=sys.stderr)
         return 2

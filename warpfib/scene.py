@@ -8,6 +8,8 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   size_d      = [8, 8, 12]     in particle diameters (needs [particles]); must give whole cells
   faces       = {x = "wall", y = "periodic", z = "wall"}  per axis "wall" | "periodic"
                                [an axis not named is "wall": the paper's closed boxes]
+  wall_velocity = {"z+" = [u, v, 0], ...}  tangential velocity of wall faces (x-, x+, y-, ... z+)
+                               [walls at rest]; e.g. opposite velocities on z- and z+ for shear
 [fluid]       (required)
   tau         relaxation time > 0.5; viscosity nu = (tau - 1/2)/3
   collision   "trt" | "bgk" ["trt"]
@@ -101,7 +103,7 @@ TAU_HIGH = 2.0
 MACH_LIMIT = 0.1
 
 SECTIONS = {
-    "domain": ("size", "size_d", "faces"),
+    "domain": ("size", "size_d", "faces", "wall_velocity"),
     "fluid": ("tau", "collision", "storage"),
     "units": ("viscosity", "density", "diameter"),
     "groups": ("Ar", "sigma"),
@@ -232,10 +234,12 @@ def _readonly(array) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Domain:
-    """shape: (nx, ny, nz) cells; faces: "wall" | "periodic" for the x, y and z axes."""
+    """shape: (nx, ny, nz) cells; faces: "wall" | "periodic" for the x, y and z axes;
+    wall_velocity: {face: (u, v, w)} of moving walls."""
 
     shape: tuple
     faces: tuple
+    wall_velocity: dict = dataclasses.field(default_factory=dict)
 
     @property
     def periodic(self) -> np.ndarray:
@@ -345,7 +349,7 @@ class Scene:
         faces = {f"{axis}{side}": kind for axis, kind in zip(AXES, self.domain.faces) for side in "-+"}
         return LatticeConfig(
             self.domain.shape, self.fluid.tau, self.fluid.collision, self.fluid.storage, faces=faces,
-            force_field=self.particles is not None,
+            wall_velocity=self.domain.wall_velocity, force_field=self.particles is not None,
         )  # fmt: skip
 
     def settling_velocity(self) -> float | None:
@@ -637,7 +641,16 @@ def _read_domain(t: _Table, body: Particles | None) -> Domain:
     if min(cells) < 3:
         raise t.bad(key, "at least 3 cells along every axis (the lattice needs 3)", note)
     faces = t.table("faces", tuple(AXES))
-    return Domain(cells, tuple(faces.choice(axis, FACE_KINDS, default="wall") for axis in AXES))
+    kinds = tuple(faces.choice(axis, FACE_KINDS, default="wall") for axis in AXES)
+    moving = t.table("wall_velocity", FACES)
+    walls = [f for f in FACES if kinds[AXES.index(f[0])] == "wall"]
+    wall_velocity = {}
+    for face in FACES:
+        if face in moving:
+            normal = AXES.index(face[0])
+            allowed = f"three numbers with a zero {face[0]} component, on a wall face ({', '.join(walls) or 'none here'})"
+            wall_velocity[face] = moving.vector(face, allowed, lambda v, n=normal, f=face: f in walls and v[n] == 0.0)
+    return Domain(cells, kinds, wall_velocity)
 
 
 def _read_units(t: _Table, body: Particles | None, tau: float) -> LatticeUnits:

@@ -1,0 +1,89 @@
+"""Whole steps: a settling cylinder, a neutrally buoyant cylinder in shear, `warpfib run`."""
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from warpfib.cli import main
+from warpfib.scene import Scene
+from warpfib.simulation import Simulation
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def test_rigid_cylinder_settles_to_a_plateau_without_drift(device):
+    """d = 6 cells, Ar = 4.15, gamma = 1.25: the settling speed levels off; no sideways drift or turn."""
+    scene = Scene.load(SCENES / "ci_settling.toml")
+    sim = Simulation(scene, device)
+    start = sim.bodies.position.copy()
+    speeds = []
+    for _ in range(3):
+        sim.advance(200)
+        speeds.append(-sim.bodies.velocity[0, 2])
+    d = scene.particles.diameter
+    assert speeds[0] > 0.0
+    assert abs(speeds[2] - speeds[1]) < 0.02 * speeds[2]  # plateau
+    drift = np.abs(sim.bodies.position - start)[0, :2]
+    assert drift.max() < 1e-3 * d
+    axis = scene.particles.axes[0]
+    from warpfib.bodies import quat_rotate
+
+    turned = quat_rotate(sim.bodies.quat, np.array([[1.0, 0.0, 0.0]]))[0]
+    tip_shift = 0.5 * scene.particles.length * np.linalg.norm(turned - axis)
+    assert tip_shift < 1e-3 * d
+
+
+SHEAR = """
+[domain]
+size = [24, 16, 20]
+faces = {x = "periodic", y = "periodic", z = "wall"}
+wall_velocity = {"z-" = [-0.01, 0.0, 0.0], "z+" = [0.01, 0.0, 0.0]}
+[fluid]
+tau = 0.8
+[particles]
+shape = "cylinder"
+diameter = 6
+aspect = 2
+gamma = 1.0
+[[particles.list]]
+position = [12.0, 8.0, 10.0]
+axis = [1.0, 0.0, 0.0]
+[run]
+steps = 2000
+"""
+
+
+def test_neutrally_buoyant_cylinder_in_shear_stays_bounded(device):
+    """gamma = 1 is where explicit fluid–body coupling goes unstable; it must not here.
+
+    Shear rate G = 2 U / H; the cylinder turns with the flow's vorticity (0 < omega_y < G) and,
+    at the centre line, does not run away.
+    """
+    scene = Scene.from_text(SHEAR)
+    sim = Simulation(scene, device)
+    sim.advance(scene.steps)
+    rate = 2 * 0.01 / 20
+    b = sim.bodies
+    assert np.isfinite(b.velocity).all() and np.isfinite(b.omega).all()
+    assert np.abs(b.velocity).max() < 0.1 * 0.01
+    assert 0.0 < b.omega[0, 1] < rate
+    assert np.abs(b.position[0] - [12.0, 8.0, 10.0])[2] < 0.5
+
+
+def test_run_writes_a_flushed_series(device, tmp_path):
+    assert main(["run", str(SCENES / "ci_settling.toml"), "--device", device, "--out", str(tmp_path),
+                 "--steps", "200", "--quiet"]) == 0  # fmt: skip
+    with h5py.File(tmp_path / "series.h5") as f:
+        assert f.attrs["scene"] == (SCENES / "ci_settling.toml").read_text()
+        assert list(f["series/step"][:]) == [0, 100, 200]
+        re = f["series/settling_reynolds"][:, 0]
+        assert re[0] == 0.0 and re[2] > re[1] > 0.0
+
+
+def test_scene_without_particles_runs_the_lattice_alone(device):
+    scene = Scene.from_text('[domain]\nsize = [8, 8, 8]\n[fluid]\ntau = 0.8\n[run]\nsteps = 3\n')
+    sim = Simulation(scene, device)
+    assert not sim.fluid.config.force_field and not hasattr(sim, "ib")
+    sim.advance(3)
+    assert sim.steps == 3

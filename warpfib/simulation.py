@@ -1,0 +1,173 @@
+"""The orchestrator: one `step()` in a fixed order, with only the stages the scene needs.
+
+Order of a step with particles:
+  1. markers to the world frame from the body state (positions, surface velocities);
+  2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
+  3. fluid momentum inside each free body (Kempe & Froehlich), from the forced velocity;
+  4. fused stream–collide of the lattice;
+  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity.
+A scene without particles runs stage 4 alone.
+"""
+
+import dataclasses
+
+import numpy as np
+import warp as wp
+
+from warpfib import units
+from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_inertia
+from warpfib.fluid import Fluid
+from warpfib.immersed import ImmersedBoundary, InternalMomentum
+from warpfib.markers import MarkerSet, cylinder_template, sphere_template
+
+# Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
+# surface lies about 0.3 cells outside the markers (Breugem 2012); measured here, a sphere's
+# periodic-array drag is within 5 % with it and 13-16 % high without (tests/test_immersed.py).
+RETRACTION = 0.3
+
+# Virtual-mass coefficient C of the body update (Schwarz, Kempe & Froehlich 2015):
+# (m + C m_f) dv/dt = F + C m_f (dv/dt)_lagged on both sides, which is exact at steady state
+# and damps the explicit fluid–body coupling. With m_f = m / gamma it is a low-pass filter,
+# F_eff = (F + beta F_eff_prev) / (1 + beta), beta = C / gamma; the same for torque. Without it
+# a d = 6 cylinder at gamma = 1.25 spins up unboundedly within 50 steps (the forcing shell
+# outweighs the body); with C = 0.5 or 1 it settles to the same plateau.
+VIRTUAL_MASS = 1.0
+
+
+def forcing_template(particles, marker_spacing: float):
+    """The particle's marker template, retracted and sorted by segment (one contiguous range each)."""
+    if particles.shape == "sphere":
+        t = sphere_template(particles.diameter, marker_spacing)
+    else:
+        t = cylinder_template(particles.diameter, particles.length, marker_spacing, particles.segments or 1)
+    order = np.argsort(t.segment, kind="stable")
+    return dataclasses.replace(
+        t,
+        positions=(t.positions - RETRACTION * t.normals)[order],
+        normals=t.normals[order],
+        areas=t.areas[order],
+        segment=t.segment[order],
+    )
+
+
+class Simulation:
+    """Fluid, bodies and their coupling for one scene on one device."""
+
+    def __init__(self, scene, device=None):
+        self.scene = scene
+        self.fluid = Fluid(scene.lattice_config(), device)
+        self.fluid.set_equilibrium()
+        self.device = self.fluid.device
+        self.particles = scene.particles
+        if self.particles is not None:
+            self._build_bodies(scene)
+
+    @property
+    def steps(self) -> int:
+        return self.fluid.steps
+
+    def _build_bodies(self, scene):
+        p, d = self.particles, self.device
+        n = p.count
+        mass = np.full(n, p.mass)
+        if p.shape == "sphere":
+            inertia = sphere_inertia(mass, p.diameter)
+        else:
+            inertia = cylinder_inertia(mass, p.diameter, p.length)
+        self.bodies = RigidBodies(p.positions, p.quaternions, mass, inertia, motion=p.motion)
+        self.gravity_force = net_gravity(mass, np.full(n, p.volume), np.asarray(scene.gravity))
+        template = forcing_template(p, scene.forcing.marker_spacing)
+        self.markers = MarkerSet([(template, b) for b in range(n)], d)
+        per_body = np.bincount(template.segment, minlength=template.n_segments)
+        self.n_segments = template.n_segments
+        counts = np.tile(per_body, n)
+        segment_start = np.concatenate([[0], np.cumsum(counts)])
+        segment_body = np.repeat(np.arange(n), template.n_segments)
+        self.ib = ImmersedBoundary(
+            self.fluid, np.tile(template.areas, n), segment_start, segment_body, scene.forcing.iterations
+        )
+        self._pos = wp.zeros(n, dtype=wp.vec3, device=d)
+        self._quat = wp.zeros(n, dtype=wp.quat, device=d)
+        self._vel = wp.zeros(n, dtype=wp.vec3, device=d)
+        self._omega = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.internal = None
+        if p.motion == "free":
+            sphere = p.shape == "sphere"
+            half = 0.0 if sphere else 0.5 * p.length
+            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n)
+            self._inside = None  # (linear, angular) momentum inside the bodies last step
+        self._beta = VIRTUAL_MASS / p.gamma
+        self._load = (np.zeros((n, 3)), np.zeros((n, 3)))  # filtered force and torque, last step
+
+    def step(self):
+        if self.particles is None:
+            self.fluid.step()
+            return
+        self._force_fluid()
+        self.fluid.step()
+        self._move_bodies()
+
+    def advance(self, n: int):
+        if self.particles is None:
+            self.fluid.advance(n)
+            return
+        for _ in range(n):
+            self.step()
+
+    def _force_fluid(self):
+        b = self.bodies
+        self._pos.assign(b.position.astype(np.float32))
+        self._quat.assign(b.quat.astype(np.float32))
+        self._vel.assign(b.velocity.astype(np.float32))
+        self._omega.assign(b.omega.astype(np.float32))
+        self.markers.place(self._pos, self._quat, self._vel, self._omega)
+        self.ib.apply(self.markers.position, self.markers.velocity, self._pos)
+        if self.internal is not None:
+            self.internal.measure(b.position, self._pos, self._quat)
+
+    def hydrodynamic_loads(self):
+        """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
+        n, s = self.particles.count, self.n_segments
+        force = self.ib.segment_force.numpy().astype(np.float64).reshape(n, s, 3).sum(axis=1)
+        torque = self.ib.segment_torque.numpy().astype(np.float64).reshape(n, s, 3).sum(axis=1)
+        return force, torque
+
+    def _move_bodies(self):
+        force, torque = self.hydrodynamic_loads()
+        if self.internal is not None:
+            inside = (self.internal.linear.numpy().astype(np.float64), self.internal.angular.numpy().astype(np.float64))
+            if self._inside is not None:
+                force += inside[0] - self._inside[0]
+                torque += inside[1] - self._inside[1]
+            self._inside = inside
+        beta, (last_force, last_torque) = self._beta, self._load
+        self._load = (
+            (force + self.gravity_force + beta * last_force) / (1.0 + beta),
+            (torque + beta * last_torque) / (1.0 + beta),
+        )
+        self.bodies.advance(*self._load)
+
+    def observables(self) -> dict:
+        """One output row: time and particle state, settling Reynolds number -v.g^ d / nu."""
+        row = {"step": np.int64(self.steps), "time": np.float64(self.steps)}
+        if self.particles is None:
+            return row
+        b = self.bodies
+        g = np.asarray(self.scene.gravity, dtype=np.float64)
+        down = g / np.linalg.norm(g) if np.any(g) else np.array([0.0, 0.0, -1.0])
+        row |= {
+            "position": b.position.copy(),
+            "quaternion": b.quat.copy(),
+            "velocity": b.velocity.copy(),
+            "omega": b.omega.copy(),
+            "settling_reynolds": units.settling_reynolds(b.velocity @ down, self.particles.diameter, self.fluid.config.viscosity),
+        }
+        return row
+
+    def check_finite(self):
+        """Raise FloatingPointError naming what diverged (the run stops with a clear message)."""
+        if self.particles is not None:
+            b = self.bodies
+            for name in ("position", "velocity", "omega", "quat"):
+                if not np.isfinite(getattr(b, name)).all():
+                    raise FloatingPointError(f"particle {name} became non-finite at step {self.steps}")
