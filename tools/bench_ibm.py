@@ -1,0 +1,104 @@
+"""Benchmark the immersed-boundary stage and the host body update against the lattice step.
+
+    python tools/bench_ibm.py [--device cuda:0] [--steps 50] [--json bench_ibm.json] [--small]
+
+The paper's tank load: 411 rigid cylinders, l/d = 4, d = 12 cells, placed at random in the
+251 x 251 x 240 walled box (solids fraction 0.148). Per step it times, each with a device
+synchronisation around it: the lattice step of the same fluid (with its force field), the IB
+stage (marker placement, u* interpolation, forcing iterations, spreading, segment sums and the
+internal-momentum integral) and the host update (loads to the host, Newton–Euler).
+Targets (issue 3): IB stage <= 50 % of the lattice step; host update <= 15 % of the whole step.
+--small runs a 63 x 63 x 60 box with 6 cylinders (a CPU smoke test).
+"""
+
+import argparse
+import json
+import platform
+import time
+
+import warp as wp
+
+from warpfib.scene import Scene
+from warpfib.simulation import Simulation
+
+TANK = """
+[domain]
+size = [{nx}, {nx}, {nz}]
+[fluid]
+tau = 0.75
+[groups]
+Ar = 4.15
+[particles]
+shape = "cylinder"
+diameter = 12
+aspect = 4
+gamma = 1.25
+count = {count}
+seed = 1
+[run]
+steps = 1
+"""
+
+
+def per_call(device, fn, repeats):
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    wp.synchronize_device(device)
+    return (time.perf_counter() - t0) / repeats
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default=None)
+    parser.add_argument("--steps", type=int, default=50)
+    parser.add_argument("--json", default="bench_ibm.json")
+    parser.add_argument("--small", action="store_true")
+    args = parser.parse_args()
+    wp.config.quiet = True
+    nx, nz, count = (63, 60, 6) if args.small else (251, 240, 411)
+    t0 = time.perf_counter()
+    scene = Scene.from_text(TANK.format(nx=nx, nz=nz, count=count), name="tank_bench")
+    sim = Simulation(scene, args.device)
+    setup = time.perf_counter() - t0
+    device = sim.device
+    sim.advance(3)  # compile and warm up every stage
+
+    def whole_step():
+        sim.step()
+
+    times = {
+        "lattice_step": per_call(device, sim.fluid.step, args.steps),
+        "ib_stage": per_call(device, sim._force_fluid, args.steps),
+        "host_update": per_call(device, sim._move_bodies, args.steps),
+        "whole_step": per_call(device, whole_step, args.steps),
+    }
+    record = {
+        "tool": "bench_ibm",
+        "device": device.name if device.is_cuda else platform.processor() or "cpu",
+        "device_alias": str(device),
+        "warp": wp.__version__,
+        "grid": list(scene.domain.shape),
+        "cylinders": count,
+        "markers": sim.markers.n_markers,
+        "markers_per_cylinder": sim.markers.n_markers // count,
+        "forcing_iterations": scene.forcing.iterations,
+        "setup_s": setup,
+        "ms": {k: 1e3 * v for k, v in times.items()},
+        "ib_over_lattice": times["ib_stage"] / times["lattice_step"],
+        "host_over_whole": times["host_update"] / times["whole_step"],
+    }
+    print(f"device: {record['device']} ({device}), warp {wp.__version__}")
+    print(f"grid {nx}x{nx}x{nz}, {count} cylinders d=12 l/d=4, {sim.markers.n_markers} markers, setup {setup:.1f} s")
+    for k, v in record["ms"].items():
+        print(f"  {k:13s} {v:8.3f} ms")
+    print(f"IB stage / lattice step: {100 * record['ib_over_lattice']:.1f} %  (target <= 50 %)")
+    print(f"host update / whole step: {100 * record['host_over_whole']:.1f} %  (target <= 15 %)")
+    with open(args.json, "w") as fh:
+        json.dump(record, fh, indent=2)
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
