@@ -176,7 +176,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     included). The hydrodynamic force on a body is then -sum_m F_m dV_m + d I_b / dt and its
     torque -sum_m (X_m - X_b) x F_m dV_m + d J_b / dt: the fluid inside is not assumed to move
     rigidly, which keeps near-neutrally-buoyant bodies stable.
-    One block reduces a chunk of a body's bounding box; one atomic per block and body.
+    One block reduces a chunk of a body's axis-aligned bounding box; one atomic per block and body.
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
     sdt = lat.dtype
@@ -188,7 +188,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         body_force: wp.array(dtype=wp.vec3),
         wall_velocity: wp.array(dtype=wp.vec3),
         box_lower: wp.array(dtype=wp.vec3i),
-        box_extent: wp.vec3i,
+        box_extent: wp.array(dtype=wp.vec3i),
         chunk_size: int,
         periodic_axes: wp.vec3i,
         body_pos: wp.array(dtype=wp.vec3),
@@ -200,14 +200,15 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         angular: wp.array(dtype=wp.vec3),
     ):
         b, chunk, t = wp.tid()
-        ex = box_extent[0]
-        ey = box_extent[1]
+        ext = box_extent[b]
+        ex = ext[0]
+        ey = ext[1]
         dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
         lo = box_lower[b]
         li = wp.vec3()
         la = wp.vec3()
         cell = chunk * chunk_size + t
-        end = wp.min((chunk + 1) * chunk_size, ex * ey * box_extent[2])
+        end = wp.min((chunk + 1) * chunk_size, ex * ey * ext[2])
         while cell < end:
             gi = lo[0] + cell % ex
             gj = lo[1] + (cell // ex) % ey

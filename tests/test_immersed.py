@@ -125,3 +125,29 @@ def test_fluid_momentum_change_equals_ib_force(device):
     expected = ib_force + np.array([1e-5, 0.0, 0.0]) * fluid.cells
     np.testing.assert_allclose(fluid.force.numpy().astype(np.float64).sum(axis=(0, 1, 2)), ib_force, rtol=1e-4, atol=1e-7)
     np.testing.assert_allclose(change, expected, rtol=1e-4, atol=1e-6)
+
+
+def test_internal_momentum_of_uniform_and_rotating_fluid(device):
+    """Fluid in rigid motion u = U + w x (x - c): the integral gives V U and I_f w (5 %)."""
+    from warpfib.bodies import cylinder_inertia, quat_rotate
+    from warpfib.immersed import InternalMomentum
+
+    n = 32
+    fluid = Fluid(LatticeConfig((n, n, n), 0.8, force_field=True), device)
+    c = np.array([16.3, 15.8, 16.1])
+    U, w = np.array([0.01, -0.005, 0.002]), np.array([1e-4, 3e-4, -2e-4])
+    x = np.stack(np.meshgrid(*(np.arange(n) + 0.5,) * 3, indexing="ij"), axis=-1)
+    fluid.set_equilibrium(1.0, U + np.cross(w, x - c))
+    quat = np.array([0.2, -0.3, 0.1, 0.9])
+    quat /= np.linalg.norm(quat)
+    d, length = 8.0, 20.0
+    inside = InternalMomentum(fluid, [d / 2], [length / 2], [0])
+    axis = quat_rotate(quat[None], np.array([1.0, 0.0, 0.0]))
+    dev = fluid.device
+    inside.measure(c[None], axis, wp.array([c], dtype=wp.vec3, device=dev), wp.array([quat], dtype=wp.quat, device=dev))
+    volume = np.pi * d**2 * length / 4
+    np.testing.assert_allclose(inside.linear.numpy()[0], volume * U, rtol=0.05)
+    # inertia of the fluid cylinder in the world frame: R diag(I) R^T
+    R = np.stack([quat_rotate(quat[None], e)[0] for e in np.eye(3)], axis=1)
+    inertia = R @ np.diag(cylinder_inertia(np.array([volume]), d, length)[0]) @ R.T
+    np.testing.assert_allclose(inside.angular.numpy()[0], inertia @ w, rtol=0.05, atol=0.02 * np.abs(inertia @ w).max())

@@ -93,26 +93,31 @@ class InternalMomentum:
         self.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
         self.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
         self.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
-        # A box around the bounding sphere of each body (plus one cell for the fraction ramp).
-        self._reach = np.sqrt(np.asarray(radius) ** 2 + np.asarray(half_length) ** 2) + 1.0
-        side = int(np.ceil(2.0 * self._reach.max())) + 2
-        self.box_extent = wp.vec3i(side, side, side)
-        self._chunks = -(-side**3 // self.CHUNK)
+        self._radius = np.asarray(radius, np.float64)
+        self._half_length = np.asarray(half_length, np.float64)
+        self.box_extent = wp.zeros(self.n, dtype=wp.vec3i, device=d)
         self.box_lower = wp.zeros(self.n, dtype=wp.vec3i, device=d)
         self.linear = wp.zeros(self.n, dtype=wp.vec3, device=d)
         self.angular = wp.zeros(self.n, dtype=wp.vec3, device=d)
         self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
         self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
 
-    def measure(self, body_pos_host: np.ndarray, body_pos: wp.array, body_quat: wp.array):
+    def measure(self, body_pos_host: np.ndarray, axes: np.ndarray, body_pos: wp.array, body_quat: wp.array):
+        """Fill linear/angular; axes (n, 3) are the bodies' x axes in the world frame (host copies)."""
         fl = self.fluid
-        lower = np.floor(body_pos_host - 0.5 - self._reach[:, None]).astype(np.int32)
+        # Half extents of each body's bounding box, plus one cell for the solid-fraction ramp.
+        half = np.abs(axes) * self._half_length[:, None] + self._radius[:, None] * np.sqrt(np.clip(1.0 - axes**2, 0.0, 1.0))
+        half = half + 1.0
+        lower = np.floor(body_pos_host - 0.5 - half).astype(np.int32)
+        extent = (np.ceil(body_pos_host - 0.5 + half).astype(np.int32) - lower + 1).astype(np.int32)
         self.box_lower.assign(lower)
+        self.box_extent.assign(extent)
+        chunks = -(-int(extent.prod(axis=1).max()) // self.CHUNK)
         self.linear.zero_()
         self.angular.zero_()
         wp.launch_tiled(
             self._kernel,
-            dim=[self.n, self._chunks],
+            dim=[self.n, chunks],
             inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.box_lower, self.box_extent, self.CHUNK,
                     self.periodic, body_pos, body_quat, self.radius, self.half_length, self.sphere,
                     self.linear, self.angular],  # fmt: skip

@@ -15,7 +15,7 @@ import numpy as np
 import warp as wp
 
 from warpfib import units
-from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_inertia
+from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, sphere_inertia
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
@@ -32,6 +32,7 @@ RETRACTION = 0.3
 # a d = 6 cylinder at gamma = 1.25 spins up unboundedly within 50 steps (the forcing shell
 # outweighs the body); with C = 0.5 or 1 it settles to the same plateau.
 VIRTUAL_MASS = 1.0
+_BODY_X = np.array([1.0, 0.0, 0.0])
 
 
 def forcing_template(particles, marker_spacing: float):
@@ -123,7 +124,7 @@ class Simulation:
         self.markers.place(self._pos, self._quat, self._vel, self._omega)
         self.ib.apply(self.markers.position, self.markers.velocity, self._pos)
         if self.internal is not None:
-            self.internal.measure(b.position, self._pos, self._quat)
+            self.internal.measure(b.position, quat_rotate(b.quat, _BODY_X), self._pos, self._quat)
 
     def hydrodynamic_loads(self):
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
