@@ -1,4 +1,4 @@
-"""Command line: `warpfib demo` (lattice check on a channel), `warpfib check SCENE`, `warpfib run SCENE`."""
+"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `plot RUN_DIR`, `demo`."""
 
 import argparse
 import sys
@@ -60,13 +60,39 @@ def _run(args) -> int:
     scene = _load_scene(args.scene)
     for warning in scene.warnings():
         print(f"warning: {warning}")
+    return _guarded(args.scene, lambda: run(scene, args.device, args.out, args.steps, progress=not args.quiet))
+
+
+def _resume(args) -> int:
+    from warpfib.io.checkpoint import CheckpointError
+    from warpfib.run import resume
+
     try:
-        run(scene, args.device, args.out, args.steps, progress=not args.quiet)
-    except KeyboardInterrupt:
+        return _guarded(args.run_dir, lambda: resume(args.run_dir, args.device, args.steps, progress=not args.quiet))
+    except CheckpointError as err:
+        print(f"warpfib: cannot resume: {err}", file=sys.stderr)
+        return 2
+
+
+def _guarded(what, job) -> int:
+    """Exit status of a run: 130 after Ctrl-C / SIGTERM (checkpoint written), 3 if it diverged."""
+    from warpfib.run import Interrupted
+
+    try:
+        job()
+    except Interrupted:
         return 130
     except FloatingPointError as err:
-        print(f"warpfib: {args.scene}: the run diverged: {err}", file=sys.stderr)
+        print(f"warpfib: {what}: the run diverged: {err}", file=sys.stderr)
         return 3
+    return 0
+
+
+def _plot(args) -> int:
+    from warpfib.plot import plot_run
+
+    for path in plot_run(args.run_dir):
+        print(f"wrote {path}")
     return 0
 
 
@@ -90,6 +116,15 @@ def main(argv=None) -> int:
     run.add_argument("--steps", type=int, default=None, help="steps to run [the scene's run.steps]")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_run)
+    resume = sub.add_parser("resume", help="continue a run directory from its checkpoint")
+    resume.add_argument("run_dir", help="run directory (holds checkpoint.h5)")
+    resume.add_argument("--device", default=None, help="Warp device (bit-identical continuation needs the same one)")
+    resume.add_argument("--steps", type=int, default=None, help="total steps to reach [the scene's run.steps]")
+    resume.add_argument("--quiet", action="store_true", help="no progress bar")
+    resume.set_defaults(func=_resume)
+    plot = sub.add_parser("plot", help="PNG plots of a run's series")
+    plot.add_argument("run_dir", help="run directory (holds series.h5)")
+    plot.set_defaults(func=_plot)
     args = parser.parse_args(argv)
     import warp as wp
 

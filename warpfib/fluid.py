@@ -135,6 +135,17 @@ class Fluid:
         self._u.assign(np.ascontiguousarray(u.transpose(2, 1, 0, 3)))
         wp.launch(self.kernels.equilibrium, self.grid, [self._rho, self._u, self.populations], device=self.device)
 
+    def load_populations(self, populations: np.ndarray, steps: int):
+        """Restore shifted populations (as `populations.numpy()` gave them) and the step count."""
+        if populations.shape != self.populations.shape or populations.dtype != wp.dtype_to_numpy(self.populations.dtype):
+            raise ValueError(
+                f"populations of shape {populations.shape} ({populations.dtype}) do not fit this lattice "
+                f"{self.populations.shape} ({self.config.storage})"
+            )
+        self.populations.assign(populations)
+        self.force.zero_()
+        self.steps = int(steps)
+
     def _launch_step(self, parity: int):
         omega_plus, omega_minus = self.config.omegas
         wp.launch(

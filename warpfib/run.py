@@ -1,52 +1,151 @@
-"""`warpfib run`: a scene stepped to its end with progress, series written as it goes.
+"""`warpfib run` and `warpfib resume`: a scene stepped to its end, outputs written as it goes.
 
-The HDF5 series is flushed at every output interval, so a crash or Ctrl-C loses at most one
-interval; Ctrl-C stops cleanly after the step in flight and says what was kept.
+A run directory holds:
+  scene.toml      the scene text the run was started from
+  series.h5       one row per output interval (flushed each time)
+  playback.usd    one time sample per output frame (saved each time); a resumed leg writes
+                  playback_from_<step>.usd beside it
+  checkpoint.h5   the full state every output.checkpoint steps, at the end, and on Ctrl-C or
+                  SIGTERM (atomically replaced), from which `warpfib resume DIR` continues
+So a crash loses at most one output interval of series and frames.
 """
 
+import signal
 import time
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import numpy as np
 import warp as wp
 from tqdm import tqdm
 
+from warpfib.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from warpfib.io.hdf5 import SeriesFile
+from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 
+SCENE_FILE, SERIES_FILE, CHECKPOINT_FILE, PLAYBACK_FILE = "scene.toml", "series.h5", "checkpoint.h5", "playback.usd"
 
-def run(scene, device=None, out_dir=None, steps=None, progress=True) -> Path:
-    """Run `scene`; returns the path of the HDF5 series file."""
-    sim = Simulation(scene, device)
-    total = scene.steps if steps is None else int(steps)
-    interval = scene.output.interval
+
+class Interrupted(Exception):
+    """Ctrl-C or SIGTERM stopped the run after a checkpoint was written."""
+
+
+@contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt, so a killed batch job checkpoints like Ctrl-C."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _playback(stack: ExitStack, path, scene):
+    """The USD writer of a run (closed with the stack), or None for a scene without cylinders."""
+    p = scene.particles
+    if p is None or p.shape != "cylinder":
+        return None
+    from warpfib.io.usd import UsdWriter
+
+    return stack.enter_context(UsdWriter.for_scene(path, scene))
+
+
+def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFile, playback, progress: bool):
+    interval, every = scene.output.interval, scene.output.checkpoint
+    checkpoint = out / CHECKPOINT_FILE
+
+    def save():
+        write_checkpoint(checkpoint, scene.text, sim.steps, sim.state())
+
+    def output():
+        row = sim.observables()
+        series.append(row)
+        if playback is not None:
+            playback.write_frame(sim.steps, row["position"], row["quaternion"])
+
+    bar = tqdm(total=total, initial=sim.steps, unit="step", disable=not progress, dynamic_ncols=True)
+    start, first = time.perf_counter(), sim.steps
+    try:
+        while sim.steps < total:
+            chunk = min(interval - sim.steps % interval, total - sim.steps)
+            sim.advance(chunk)
+            sim.check_finite()
+            if sim.steps % interval == 0 or sim.steps == total:
+                output()
+            if every and sim.steps % every == 0:
+                save()
+            wp.synchronize_device(sim.device)
+            rate = (sim.steps - first) / (time.perf_counter() - start)
+            bar.update(chunk)
+            bar.set_postfix(MLUPS=f"{sim.fluid.cells * rate / 1e6:.1f}", t=f"{sim.steps} steps", refresh=False)
+    except KeyboardInterrupt:
+        bar.close()
+        save()
+        print(f"interrupted at step {sim.steps}: checkpoint {checkpoint}; continue with: warpfib resume {out}")
+        raise Interrupted from None
+    bar.close()
+    save()
+
+
+def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True) -> Path:
+    """Run `scene` from the start into a run directory; returns the series path."""
     out = Path(out_dir or scene.output.dir)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "series.h5"
-    derived = scene.derived() | {"device": str(sim.device), "steps": total}
-    cells = sim.fluid.cells
-    with SeriesFile(path, scene.text, derived) as series:
+    (out / SCENE_FILE).write_text(scene.text, encoding="utf-8")
+    sim = Simulation(scene, device)
+    total = scene.steps if steps is None else int(steps)
+    derived = scene.derived() | {"device": str(sim.device)}
+    with ExitStack() as stack:
+        series = stack.enter_context(SeriesFile(out / SERIES_FILE, scene.text, derived))
+        playback = _playback(stack, out / PLAYBACK_FILE, scene)
+        stack.enter_context(_terminate_as_interrupt())
         series.append(sim.observables())
-        bar = tqdm(total=total, unit="step", disable=not progress, dynamic_ncols=True)
-        start = time.perf_counter()
-        try:
-            while sim.steps < total:
-                chunk = min(interval - sim.steps % interval, total - sim.steps)
-                sim.advance(chunk)
-                sim.check_finite()
-                if sim.steps % interval == 0 or sim.steps == total:
-                    series.append(sim.observables())
-                wp.synchronize_device(sim.device)
-                elapsed = time.perf_counter() - start
-                bar.update(chunk)
-                bar.set_postfix(MLUPS=f"{cells * sim.steps / elapsed / 1e6:.1f}", t=f"{sim.steps}", refresh=False)
-        except KeyboardInterrupt:
-            bar.close()
-            print(f"interrupted at step {sim.steps}: series up to the last output kept in {path}")
-            raise
-        bar.close()
-        last = sim.observables()
-        if "settling_reynolds" in last:
-            print(f"step {sim.steps}: settling Reynolds number {np.array2string(last['settling_reynolds'], precision=4)}")
-    print(f"wrote {path}")
-    return path
+        if playback is not None:
+            playback.write_frame(0, sim.bodies.position, sim.bodies.quat)
+        _loop(sim, scene, out, total, series, playback, progress)
+    _report(sim, out)
+    return out / SERIES_FILE
+
+
+def resume(run_dir, device=None, steps=None, progress=True) -> Path:
+    """Continue a run directory from its checkpoint; refuses (CheckpointError) and changes
+    nothing if the checkpoint is unusable or the scene file differs from the checkpoint's."""
+    out = Path(run_dir)
+    text, step, state = read_checkpoint(out / CHECKPOINT_FILE)
+    scene_file = out / SCENE_FILE
+    if scene_file.is_file() and scene_file.read_text(encoding="utf-8") != text:
+        difference = _first_difference(text, scene_file.read_text(encoding="utf-8"))
+        raise CheckpointError(f"{scene_file} differs from the scene in the checkpoint: {difference}")
+    scene = Scene.from_text(text, name=out.name)
+    sim = Simulation(scene, device)
+    try:
+        sim.load_state(step, state)
+    except (KeyError, ValueError) as err:
+        raise CheckpointError(f"{out / CHECKPOINT_FILE} does not fit its scene: {err}") from None
+    total = scene.steps if steps is None else int(steps)
+    with ExitStack() as stack:
+        series = stack.enter_context(SeriesFile.reopen(out / SERIES_FILE, after_step=step))
+        playback = _playback(stack, out / f"playback_from_{step}.usd", scene)
+        stack.enter_context(_terminate_as_interrupt())
+        _loop(sim, scene, out, total, series, playback, progress)
+    _report(sim, out)
+    return out / SERIES_FILE
+
+
+def _first_difference(a: str, b: str) -> str:
+    for number, (x, y) in enumerate(zip(a.splitlines(), b.splitlines()), start=1):
+        if x != y:
+            return f"line {number}: checkpoint has {x.strip()!r}, file has {y.strip()!r}"
+    return "one is longer than the other"
+
+
+def _report(sim: Simulation, out: Path):
+    last = sim.observables()
+    if "settling_reynolds" in last:
+        print(f"step {sim.steps}: settling Reynolds number {np.array2string(last['settling_reynolds'], precision=4)}")
+    print(f"wrote {out}")

@@ -165,6 +165,28 @@ class Simulation:
         }
         return row
 
+    def state(self) -> dict:
+        """Everything that evolves, as numpy arrays: a checkpoint from which `load_state` resumes
+        bit-identically on the same device. The force field is not kept: each step clears it
+        where the last step spread and spreads anew, so after a resume it starts from zero, as
+        it would be at that point of an uninterrupted run."""
+        state = {"fluid/populations": self.fluid.populations.numpy()}
+        if self.particles is not None:
+            state |= {f"bodies/{k}": np.asarray(v) for k, v in self.bodies.state().items()}
+            state |= {"coupling/load_force": self._load[0], "coupling/load_torque": self._load[1]}
+            if self.internal is not None and self._inside is not None:
+                state |= {"coupling/inside_linear": self._inside[0], "coupling/inside_angular": self._inside[1]}
+        return state
+
+    def load_state(self, step: int, state: dict):
+        self.fluid.load_populations(state["fluid/populations"], step)
+        if self.particles is not None:
+            self.bodies.from_state({k.removeprefix("bodies/"): v for k, v in state.items() if k.startswith("bodies/")})
+            self._load = (state["coupling/load_force"], state["coupling/load_torque"])
+            if self.internal is not None:
+                inside = ("coupling/inside_linear", "coupling/inside_angular")
+                self._inside = tuple(state[k] for k in inside) if inside[0] in state else None
+
     def check_finite(self):
         """Raise FloatingPointError naming what diverged (the run stops with a clear message)."""
         if self.particles is not None:

@@ -1,1 +1,1 @@
-"""Run outputs: HDF5 series (and, later, USD playback)."""
+"""Run outputs: HDF5 series, checkpoints, USD playback."""

@@ -23,6 +23,20 @@ class SeriesFile:
                 self.file.attrs[key] = value
         self.series = self.file.create_group("series")
 
+    @classmethod
+    def reopen(cls, path, after_step: int) -> "SeriesFile":
+        """Open an existing run's series to append to, dropping rows later than `after_step`
+        (written after the checkpoint a run resumes from)."""
+        self = cls.__new__(cls)
+        self.path = path
+        self.file = h5py.File(path, "r+")
+        self.series = self.file["series"]
+        keep = int(np.count_nonzero(self.series["step"][:] <= after_step))
+        for data in self.series.values():
+            data.resize(keep, axis=0)
+        self.file.flush()
+        return self
+
     def append(self, row: dict):
         """Append one output row: name -> scalar or array (same shape every row)."""
         for name, value in row.items():

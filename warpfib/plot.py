@@ -1,0 +1,52 @@
+"""`warpfib plot RUN_DIR`: PNG plots of a run's series, written to RUN_DIR/plots."""
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+LABELS = {"settling_reynolds": "settling Reynolds number $Re_s$", "height": "centre height $z_p$ (cells)"}
+MAX_CURVES = 5  # more particles than this are plotted as their mean
+
+
+def _curves(series) -> dict:
+    curves = {}
+    if "settling_reynolds" in series:
+        curves["settling_reynolds"] = series["settling_reynolds"][:]
+    if "position" in series:
+        curves["height"] = series["position"][:, :, 2]
+    return curves
+
+
+def plot_run(run_dir) -> list:
+    """One PNG per available series against simulated time; returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    out = run_dir / "plots"
+    out.mkdir(exist_ok=True)
+    paths = []
+    with h5py.File(run_dir / "series.h5", "r") as f:
+        series, nu = f["series"], float(f.attrs["viscosity"])
+        t = series["time"][:]
+        d = float(f.attrs["diameter"]) if "diameter" in f.attrs else None
+        scale, xlabel = (nu / d**2, r"$t\nu/d^2$") if d else (1.0, "time (steps)")
+        for name, values in _curves(series).items():
+            fig, ax = plt.subplots(figsize=(5, 3.2))
+            if values.shape[1] <= MAX_CURVES:
+                for i in range(values.shape[1]):
+                    ax.plot(t * scale, values[:, i], label=f"particle {i}")
+                ax.legend(fontsize="small")
+            else:
+                ax.plot(t * scale, np.mean(values, axis=1), label="mean over particles")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(LABELS[name])
+            fig.tight_layout()
+            path = out / f"{name}.png"
+            fig.savefig(path, dpi=120)
+            plt.close(fig)
+            paths.append(path)
+    return paths
