@@ -52,7 +52,11 @@ def _playback(stack: ExitStack, path, scene):
         return None
     from warpfib.io.usd import UsdWriter
 
-    return stack.enter_context(UsdWriter.for_scene(path, scene))
+    try:
+        return stack.enter_context(UsdWriter.for_scene(path, scene))
+    except ImportError as err:  # usd-core missing: run on, say what is not written
+        print(f"warning: no {path.name}: {err}")
+        return None
 
 
 def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFile, playback, progress: bool):
