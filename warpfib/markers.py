@@ -4,7 +4,8 @@ A template lists, per marker, its body-frame position, outward unit normal, the 
 stands for (the areas tile the surface exactly) and its bending segment. A cylinder's axis is
 body x1 and its segments are numbered 0 … n_segments − 1 from x1 = −ℓ/2; its markers are
 ordered by segment. `MarkerSet` concatenates the templates of many bodies body-major on a
-device once and places them in the world frame with `warpfib.kernels.markers.place_markers`.
+device once and places them in the world frame with `warpfib.kernels.markers.place_markers`,
+or, given per-segment bending motions, with `place_deformed_markers`.
 """
 
 from dataclasses import dataclass
@@ -12,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpfib.kernels.markers import place_markers
+from warpfib.kernels.markers import place_deformed_markers, place_markers
 
 GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 
@@ -135,7 +136,9 @@ class MarkerSet:
     """The markers of many bodies on one device, concatenated body-major, allocated once.
 
     bodies: (template, body index) pairs, one per body that has markers. Per marker on the
-    device: template_position, template_normal (body frame), area, segment, body; per body
+    device: template_position, template_normal (body frame), area, segment, body and
+    global_segment = body · n_segments + segment, with n_segments the largest of the templates
+    (the row of the marker's segment in per-segment arrays of n_bodies · n_segments); per body
     (0 … max index): offsets (first marker) and count (0 for a body without markers).
     `place` writes the world-frame position, normal and velocity of every marker.
     """
@@ -153,23 +156,40 @@ class MarkerSet:
         counts[list(self.templates)] = [t.count for t in self.templates.values()]
         self.n_markers = int(counts.sum())
         templates = list(self.templates.values())
+        self.n_segments = max(t.n_segments for t in templates)
 
         def upload(values, dtype):
             return wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device)
 
         self.count = upload(counts, wp.int32)
         self.offsets = upload(np.cumsum(counts) - counts, wp.int32)
-        self.body = upload(np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts), wp.int32)
         self.template_position = upload(np.concatenate([t.positions for t in templates]), wp.vec3)
         self.template_normal = upload(np.concatenate([t.normals for t in templates]), wp.vec3)
         self.area = upload(np.concatenate([t.areas for t in templates]), wp.float32)
-        self.segment = upload(np.concatenate([t.segment for t in templates]), wp.int32)
+        segment = np.concatenate([t.segment for t in templates])
+        self.segment = upload(segment, wp.int32)
+        body = np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts)
+        self.body = upload(body, wp.int32)
+        self.global_segment = upload(body * self.n_segments + segment, wp.int32)
         self.position = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
         self.normal = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
         self.velocity = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
 
-    def place(self, body_position: wp.array, body_quat: wp.array, body_velocity: wp.array, body_omega: wp.array):
-        """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world)."""
+    def place(
+        self,
+        body_position: wp.array,
+        body_quat: wp.array,
+        body_velocity: wp.array,
+        body_omega: wp.array,
+        segment_offset: wp.array | None = None,
+        segment_quat: wp.array | None = None,
+    ):
+        """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world).
+
+        With segment_offset (vec3) and segment_quat (quat), n_bodies · n_segments entries indexed
+        by global_segment (`warpfib.beam.segment_transforms`, reshaped), each marker first moves in
+        the body frame to R_s p + t_s; without them the bodies are rigid.
+        """
         given = {
             "body_position": body_position,
             "body_quat": body_quat,
@@ -179,10 +199,22 @@ class MarkerSet:
         for name, array in given.items():
             if array.shape[0] < self.n_bodies:
                 raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {self.n_bodies}")
+        if (segment_offset is None) != (segment_quat is None):
+            raise ValueError("segment_offset and segment_quat: give both (bending) or neither (rigid)")
+        if segment_offset is None:
+            kernel = place_markers
+            inputs = [self.template_position, self.template_normal, self.body]
+        else:
+            needed = self.n_bodies * self.n_segments
+            for name, array in (("segment_offset", segment_offset), ("segment_quat", segment_quat)):
+                if array.shape[0] < needed:
+                    raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {needed} (n_bodies · n_segments)")
+            kernel = place_deformed_markers
+            inputs = [self.template_position, self.template_normal, self.body, self.global_segment, segment_offset, segment_quat]
         wp.launch(
-            place_markers,
+            kernel,
             dim=self.n_markers,
-            inputs=[self.template_position, self.template_normal, self.body, *given.values()],
+            inputs=[*inputs, *given.values()],
             outputs=[self.position, self.normal, self.velocity],
             device=self.device,
         )
