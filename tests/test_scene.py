@@ -118,8 +118,15 @@ def test_sigma_sets_the_bending_stiffness():
     scene = Scene.from_text(edit(text, "gamma = 1.25", "gamma = 1.25\nrigid = false"))
     g = -scene.gravity[2]
     assert scene.particles.bending_stiffness == pytest.approx(5.0 * 0.25 * g * 4**5)
-    assert scene.particles.segments == 20
+    assert scene.particles.segments == 6  # default 20, capped so that each l/n_s = 12/6 is 2 cells
     assert scene.derived()["sigma"] == pytest.approx(5.0)
+
+
+def test_segments_shorter_than_two_cells_are_refused():
+    text = edit(BASE, "Ar = 4.15", "Ar = 4.15\nsigma = 5.0")
+    text = edit(text, "gamma = 1.25", "gamma = 1.25\nrigid = false\nsegments = 8")
+    with pytest.raises(SceneError, match=r"particles.segments = 8 makes segments 1.5 cells long .* at most 6"):
+        Scene.from_text(text)
 
 
 def test_si_units_convert_gravity():

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 
 from warpfib.cli import main
 from warpfib.scene import Scene
@@ -87,3 +88,32 @@ def test_scene_without_particles_runs_the_lattice_alone(device):
     assert not sim.fluid.config.force_field and not hasattr(sim, "ib")
     sim.advance(3)
     assert sim.steps == 3
+
+
+def flexible_ci_scene(sigma):
+    text = (SCENES / "ci_settling.toml").read_text()
+    text = text.replace("\nAr = 4.15 ", f"\nAr = 4.15\nsigma = {sigma} ").replace("\ngamma = 1.25", "\ngamma = 1.25\nrigid = false\nsegments = 10")
+    return Scene.from_text(text, name=f"flexible_sigma{sigma}")
+
+
+def test_flexible_cylinder_bends_ends_up_and_linearly_in_one_over_sigma(device):
+    """Settling at d = 6: the ends trail the middle (dw_z = w(0) - w(l/2) < 0, body z = world z),
+    and doubling sigma halves dw within 10 % (linear range); bending keeps the beam constraints."""
+    deflections = []
+    for sigma in (5.0, 10.0):
+        sim = Simulation(flexible_ci_scene(sigma), device)
+        sim.advance(300)
+        row = sim.observables()
+        deflections.append(row["delta_w"][0])
+        w = sim.deflection[0]
+        assert abs(w.sum(axis=0)).max() < 1e-9 * abs(w).max()  # zero mean deflection
+    (dw5, dw10) = deflections
+    assert dw5[1] < 0.0  # ends above the middle
+    assert abs(dw5[0]) < 0.05 * abs(dw5[1])  # no sideways bow
+    assert dw5[1] / dw10[1] == pytest.approx(2.0, rel=0.1)
+
+
+def test_rigid_scene_pays_nothing_for_bending(device):
+    sim = Simulation(Scene.load(SCENES / "ci_settling.toml"), device)
+    assert sim.beam is None and sim.n_segments == 1
+    assert "deflection" not in sim.observables()

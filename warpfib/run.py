@@ -70,8 +70,14 @@ def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFi
         row = sim.observables()
         series.append(row)
         if playback is not None:
-            playback.write_frame(sim.steps, row["position"], row["quaternion"])
+            bent = "deflection" in row
+            playback.write_frame(
+                sim.steps, row["position"], row["quaternion"],
+                sim.centerlines() if bent else None, row["delta_w_magnitude"] if bent else None,
+            )  # fmt: skip
 
+    if series.rows == 0:
+        output()
     bar = tqdm(total=total, initial=sim.steps, unit="step", disable=not progress, dynamic_ncols=True)
     start, first = time.perf_counter(), sim.steps
     try:
@@ -108,9 +114,6 @@ def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True) -> P
         series = stack.enter_context(SeriesFile(out / SERIES_FILE, scene.text, derived))
         playback = _playback(stack, out / PLAYBACK_FILE, scene)
         stack.enter_context(_terminate_as_interrupt())
-        series.append(sim.observables())
-        if playback is not None:
-            playback.write_frame(0, sim.bodies.position, sim.bodies.quat)
         _loop(sim, scene, out, total, series, playback, progress)
     _report(sim, out)
     return out / SERIES_FILE
@@ -152,4 +155,11 @@ def _report(sim: Simulation, out: Path):
     last = sim.observables()
     if "settling_reynolds" in last:
         print(f"step {sim.steps}: settling Reynolds number {np.array2string(last['settling_reynolds'], precision=4)}")
+    if "delta_w_magnitude" in last:
+        print(f"step {sim.steps}: deflection |dw|/d {np.array2string(last['delta_w_magnitude'], precision=4)}")
+        if last["large_deflection_steps"]:
+            print(
+                f"warning: in {last['large_deflection_steps']} steps a cylinder bent beyond the small-deflection "
+                "range (|dw| > 0.1 d) where the linear beam model holds (series: large_deflection_steps)"
+            )
     print(f"wrote {out}")

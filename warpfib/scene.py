@@ -33,7 +33,8 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   gamma       density ratio rho_p / rho > 0 [1.0]
   rigid       true | false [true]; false (cylinders only) needs groups.sigma | bending_stiffness
   bending_stiffness   EI in lattice units > 0 (flexible only)
-  segments    n_s bending segments, whole number >= 3 [20, the paper's for l/d = 4] (flexible only)
+  segments    n_s bending segments, whole number >= 3, each >= 2 cells long [20, the paper's for
+              l/d = 4, or as many as are 2 cells long if fewer] (flexible only)
   motion      "free" | "fixed" ["free"]
   placement, one of:
     count     number of particles >= 1, placed at random without overlap, at least
@@ -48,8 +49,17 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   iterations      direct-forcing iterations per step >= 1 [1]
   marker_spacing  cells between surface markers, 0.2..2 [0.5, paper §3.1]; > 1 gets a warning
   kernel          "trilinear" ["trilinear", paper §3.1]
+[contacts]    optional marker contact forces, Derksen 2020 Table 2, lattice units
+  enabled     true | false [true]
+  k           elastic stiffness > 0 [5.0];      delta0   elastic range, 0 < delta0 <= delta_d [0.5]
+  lam         lateral range lambda > 0 [0.5]
+  kn          normal lubrication >= 0 [5.0];    delta_d  lubrication range > 0 [1.0]
+  delta_sat   lubrication saturation gap, 0 < delta_sat < delta_d [0.2]
+  kt          tangential lubrication >= 0 [0.5]  (kn = 0 or kt = 0 leaves that force out)
 [output]      optional
   interval    steps between frames >= 1 [100]
+  checkpoint  steps between checkpoints, a multiple of interval, or 0 for none but the ones
+              written at the end and on Ctrl-C / SIGTERM [10 x interval]
   dir         output folder, relative to the working directory ["output"]
 [run]         (required)
   steps       number of time steps >= 1
@@ -95,6 +105,7 @@ PLACEMENTS = ("random",)
 KERNELS = ("trilinear",)
 MARKER_SPACING_RANGE = (0.2, 2.0)  # beyond 2 cells markers leave holes wider than the trilinear stencil
 DEFAULT_SEGMENTS = 20
+MIN_SEGMENT_LENGTH = 2.0  # cells: shorter segments hold too few markers for a smooth load (paper §5.1)
 NEAR = 1.0  # cells: closer surfaces get contact/lubrication forces at once, so `check` warns
 PLACEMENT_TRIES = 32768  # random poses per particle before random placement gives up
 PLACEMENT_BATCH = 32  # poses tested per numpy call
@@ -113,7 +124,8 @@ SECTIONS = {
         "count", "placement", "seed", "list",
     ),
     "forcing": ("iterations", "marker_spacing", "kernel"),
-    "output": ("interval", "dir"),
+    "contacts": ("enabled", "k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"),
+    "output": ("interval", "dir", "checkpoint"),
     "run": ("steps",),
 }  # fmt: skip
 LIST_ENTRY_KEYS = ("position", "orientation", "axis")
@@ -312,9 +324,25 @@ class Forcing:
 
 
 @dataclass(frozen=True)
+class ContactSettings:
+    """Marker contact forces (Derksen 2020, Table 2; lattice units): elastic spring k, delta0, lam;
+    lubrication kn, kt over gaps below delta_d, saturated at delta_sat. See warpfib.contacts."""
+
+    enabled: bool = True
+    k: float = 5.0
+    delta0: float = 0.5
+    lam: float = 0.5
+    kn: float = 5.0
+    delta_d: float = 1.0
+    delta_sat: float = 0.2
+    kt: float = 0.5
+
+
+@dataclass(frozen=True)
 class Output:
     interval: int = 100
     dir: str = "output"
+    checkpoint: int = 1000
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -332,6 +360,7 @@ class Scene:
     output: Output
     steps: int
     units: LatticeUnits | None = None
+    contacts: ContactSettings = dataclasses.field(default_factory=ContactSettings)
 
     @classmethod
     def load(cls, path) -> "Scene":
@@ -426,12 +455,6 @@ class Scene:
             )
         if self.particles is not None:
             notes += _proximity_warnings(self.particles, self.domain)
-            p = self.particles
-            if not p.rigid and p.length / p.segments < 2.0:
-                notes.append(
-                    f"particles.segments = {p.segments} makes segments {p.length / p.segments:.3g} cells long; "
-                    "the paper asks for at least 2 cells so each segment holds enough markers"
-                )
         return notes
 
 
@@ -571,7 +594,7 @@ def _parse(text: str, name: str) -> Scene:
     steps = tables["run"].integer("steps", "a whole number >= 1", lambda v: v >= 1)
     return Scene(
         name=name, text=text, domain=domain, fluid=fluid, gravity=gravity, particles=particles, forcing=forcing,
-        output=_read_output(tables["output"]), steps=steps, units=scale,
+        output=_read_output(tables["output"]), steps=steps, units=scale, contacts=_read_contacts(tables["contacts"]),
     )  # fmt: skip
 
 
@@ -595,11 +618,35 @@ def _read_forcing(t: _Table) -> Forcing:
     )
 
 
-def _read_output(t: _Table) -> Output:
-    return Output(
-        interval=t.integer("interval", "a whole number of steps >= 1", lambda v: v >= 1, default=Output.interval),
-        dir=t.text("dir", default=Output.dir),
+def _read_contacts(t: _Table) -> ContactSettings:
+    d, cells = ContactSettings(), "a number of cells > 0"
+    c = ContactSettings(
+        enabled=t.flag("enabled", default=d.enabled),
+        k=t.number("k", "a number > 0", _positive, default=d.k),
+        delta0=t.number("delta0", cells, _positive, default=d.delta0),
+        lam=t.number("lam", cells, _positive, default=d.lam),
+        kn=t.number("kn", "a number >= 0", lambda v: v >= 0, default=d.kn),
+        delta_d=t.number("delta_d", cells, _positive, default=d.delta_d),
+        delta_sat=t.number("delta_sat", cells, _positive, default=d.delta_sat),
+        kt=t.number("kt", "a number >= 0", lambda v: v >= 0, default=d.kt),
     )
+    # Both ranges lie inside the lubrication range; name the key given, else delta_d.
+    for name, below, ok in (("delta0", "<=", c.delta0 <= c.delta_d), ("delta_sat", "<", c.delta_sat < c.delta_d)):
+        if not ok:
+            if name in t:
+                raise t.bad(name, f"{cells} and {below} contacts.delta_d = {c.delta_d:g}")
+            above = ">=" if below == "<=" else ">"
+            raise t.bad("delta_d", f"{above} contacts.{name} = {getattr(c, name):g} (its default)")
+    return c
+
+
+def _read_output(t: _Table) -> Output:
+    interval = t.integer("interval", "a whole number of steps >= 1", lambda v: v >= 1, default=Output.interval)
+    checkpoint = t.integer(
+        "checkpoint", f"0 or a whole multiple of output.interval = {interval}",
+        lambda v: v >= 0 and v % interval == 0, default=10 * interval,
+    )  # fmt: skip
+    return Output(interval=interval, dir=t.text("dir", default=Output.dir), checkpoint=checkpoint)
 
 
 def _read_body(t: _Table) -> Particles:
@@ -702,7 +749,14 @@ def _read_stiffness(t: _Table, groups: _Table, body: Particles, gravity) -> tupl
         return None, None
     if ("sigma" in groups) == ("bending_stiffness" in t):
         raise SceneError("particles.rigid = false needs exactly one of groups.sigma or particles.bending_stiffness")
-    segments = t.integer("segments", "a whole number >= 3", lambda v: v >= 3, default=DEFAULT_SEGMENTS)
+    most = int(body.length // MIN_SEGMENT_LENGTH)
+    segments = t.integer("segments", "a whole number >= 3", lambda v: v >= 3, default=min(DEFAULT_SEGMENTS, most))
+    if body.length / segments < MIN_SEGMENT_LENGTH:
+        raise SceneError(
+            f"particles.segments = {segments} makes segments {body.length / segments:.3g} cells long "
+            f"(l = {body.length:g}); each needs at least {MIN_SEGMENT_LENGTH:g} cells to hold enough markers "
+            f"(Derksen 2020 §5.1): use at most {most} segments or a larger particles.diameter"
+        )
     if "bending_stiffness" in t:
         return segments, t.number("bending_stiffness", "a number > 0 (EI, lattice units)", _positive)
     flexibility = groups.number("sigma", "a number > 0", _positive)

@@ -5,8 +5,10 @@ Order of a step with particles:
   2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
   3. fluid momentum inside each free body (Kempe & Froehlich), from the forced velocity;
   4. fused stream–collide of the lattice;
-  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity.
-A scene without particles runs stage 4 alone.
+  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity;
+  6. flexible cylinders only: the quasistatic beam solve, whose deflection shapes the markers
+     of the next step (the paper's quasistatic assumption makes a one-step lag harmless).
+A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely.
 """
 
 import dataclasses
@@ -15,7 +17,8 @@ import numpy as np
 import warp as wp
 
 from warpfib import units
-from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, sphere_inertia
+from warpfib.beam import BeamOperator, segment_transforms
+from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, quat_rotate_inverse, sphere_inertia
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
@@ -97,6 +100,13 @@ class Simulation:
             half = 0.0 if sphere else 0.5 * p.length
             self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n)
             self._inside = None  # (linear, angular) momentum inside the bodies last step
+        self.beam = None
+        if not p.rigid:
+            self.beam = BeamOperator(self.n_segments, p.length, "free")
+            self.deflection = np.zeros((n, self.n_segments, 2))
+            self._segment_offset = wp.zeros(n * self.n_segments, dtype=wp.vec3, device=d)
+            self._segment_quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n * self.n_segments, 1)), dtype=wp.quat, device=d)
+            self.large_deflection_steps = 0  # steps in which some body left the small-deflection range
         self._beta = VIRTUAL_MASS / p.gamma
         self._load = (np.zeros((n, 3)), np.zeros((n, 3)))  # filtered force and torque, last step
 
@@ -121,7 +131,10 @@ class Simulation:
         self._quat.assign(b.quat.astype(np.float32))
         self._vel.assign(b.velocity.astype(np.float32))
         self._omega.assign(b.omega.astype(np.float32))
-        self.markers.place(self._pos, self._quat, self._vel, self._omega)
+        if self.beam is None:
+            self.markers.place(self._pos, self._quat, self._vel, self._omega)
+        else:
+            self.markers.place(self._pos, self._quat, self._vel, self._omega, self._segment_offset, self._segment_quat)
         self.ib.apply(self.markers.position, self.markers.velocity, self._pos)
         if self.internal is not None:
             self.internal.measure(b.position, quat_rotate(b.quat, _BODY_X), self._pos, self._quat)
@@ -146,7 +159,48 @@ class Simulation:
             (force + self.gravity_force + beta * last_force) / (1.0 + beta),
             (torque + beta * last_torque) / (1.0 + beta),
         )
+        pose = self.bodies.quat.copy()
         self.bodies.advance(*self._load)
+        if self.beam is not None:
+            self._bend(pose)
+
+    def _bend(self, quat):
+        """Deflect each cylinder under this step's segment loads, in the frame they were measured in.
+
+        The loads are the segment forces minus their rigid-body part: with the accelerations
+        consistent with the instantaneous forces, du/dt = (sum F + G)/m and lateral
+        d(omega)/dt = tau / I_line, the loads of Eqs. 1-2 have zero sum and zero first moment, so
+        the lag of the damped body update does not bend the beam.
+        """
+        p, beam = self.particles, self.beam
+        n, s = p.count, self.n_segments
+        world = self.ib.segment_force.numpy().astype(np.float64).reshape(n, s, 3)
+        force = quat_rotate_inverse(quat[:, None, :], world)
+        gravity = quat_rotate_inverse(quat, self.gravity_force)
+        mass = self.bodies.mass
+        x = beam.nodes[None, :]
+        torque = np.stack([np.zeros(n), -(x * force[..., 2]).sum(1), (x * force[..., 1]).sum(1)], axis=-1)
+        line_inertia = mass * p.length**2 / 12.0 * (1.0 - 1.0 / s**2)
+        loads = beam.bending_loads(
+            force, (force.sum(1) + gravity) / mass[:, None], torque / line_inertia[:, None], mass, gravity
+        )
+        self.deflection = beam.deflect(loads, p.bending_stiffness)
+        if beam.exceeds_small_deflection(self.deflection, p.diameter).any():
+            self.large_deflection_steps += 1
+        self._shape_markers()
+
+    def _shape_markers(self):
+        """Segment transforms of the current deflection, for the next marker placement."""
+        offset, turn = segment_transforms(self.beam.edge_deflections(self.deflection), self.particles.length)
+        self._segment_offset.assign(offset.reshape(-1, 3).astype(np.float32))
+        self._segment_quat.assign(turn.reshape(-1, 4).astype(np.float32))
+
+    def centerlines(self) -> np.ndarray:
+        """Body-frame centreline points at the segment edges (n, n_s + 1, 3), for playback."""
+        p = self.particles
+        edges = self.beam.edge_deflections(self.deflection)
+        x = np.broadcast_to(np.linspace(-0.5 * p.length, 0.5 * p.length, self.n_segments + 1), edges.shape[:2])
+        return np.concatenate([x[..., None], edges], axis=-1)
 
     def observables(self) -> dict:
         """One output row: time and particle state, settling Reynolds number -v.g^ d / nu."""
@@ -163,6 +217,14 @@ class Simulation:
             "omega": b.omega.copy(),
             "settling_reynolds": units.settling_reynolds(b.velocity @ down, self.particles.diameter, self.fluid.config.viscosity),
         }
+        if self.beam is not None:
+            delta, magnitude = self.beam.delta_w(self.deflection)
+            row |= {
+                "deflection": self.deflection.copy(),
+                "delta_w": delta / self.particles.diameter,
+                "delta_w_magnitude": magnitude / self.particles.diameter,
+                "large_deflection_steps": np.int64(self.large_deflection_steps),
+            }
         return row
 
     def state(self) -> dict:
@@ -174,6 +236,8 @@ class Simulation:
         if self.particles is not None:
             state |= {f"bodies/{k}": np.asarray(v) for k, v in self.bodies.state().items()}
             state |= {"coupling/load_force": self._load[0], "coupling/load_torque": self._load[1]}
+            if self.beam is not None:
+                state |= {"bending/deflection": self.deflection, "bending/large_steps": np.int64(self.large_deflection_steps)}
             if self.internal is not None and self._inside is not None:
                 state |= {"coupling/inside_linear": self._inside[0], "coupling/inside_angular": self._inside[1]}
         return state
@@ -183,6 +247,10 @@ class Simulation:
         if self.particles is not None:
             self.bodies.from_state({k.removeprefix("bodies/"): v for k, v in state.items() if k.startswith("bodies/")})
             self._load = (state["coupling/load_force"], state["coupling/load_torque"])
+            if self.beam is not None:
+                self.deflection = state["bending/deflection"]
+                self.large_deflection_steps = int(state["bending/large_steps"])
+                self._shape_markers()
             if self.internal is not None:
                 inside = ("coupling/inside_linear", "coupling/inside_angular")
                 self._inside = tuple(state[k] for k in inside) if inside[0] in state else None

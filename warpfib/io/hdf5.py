@@ -37,6 +37,10 @@ class SeriesFile:
         self.file.flush()
         return self
 
+    @property
+    def rows(self) -> int:
+        return self.series["step"].shape[0] if "step" in self.series else 0
+
     def append(self, row: dict):
         """Append one output row: name -> scalar or array (same shape every row)."""
         for name, value in row.items():
