@@ -1,0 +1,412 @@
+"""Marker contacts (Derksen 2020 Table 2): approach paths of patches, cylinders and walls,
+momentum balance over dense random markers, hash-grid pairs against brute force, pair-list
+overflow, the pre-check that skips far bodies, and the [contacts] scene keys."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+from warpfib.contacts import ContactOverflowError, Contacts, Obstacle, template_capsule
+from warpfib.markers import MarkerSet, MarkerTemplate, cylinder_template, sphere_template
+from warpfib.scene import ContactSettings, Scene, SceneError
+
+RETRACTION = 0.3
+LAW = ContactSettings()
+REACH = math.hypot(LAW.delta_d, LAW.lam)
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
+
+
+def template_from(points, normals, retraction=RETRACTION) -> MarkerTemplate:
+    """A template whose true surface points are `points`: markers sit `retraction` inside."""
+    points, normals = np.asarray(points, np.float64), np.asarray(normals, np.float64)
+    m = len(points)
+    return MarkerTemplate(points - retraction * normals, normals, np.ones(m), np.zeros(m), 1, 1.0, "test", 1.0, 1.0)
+
+
+def patch(sign, n=7, spacing=0.5) -> MarkerTemplate:
+    """A flat square of n x n markers in the body plane x = 0 with normal (sign, 0, 0)."""
+    g = (np.arange(n) - 0.5 * (n - 1)) * spacing
+    y, z = np.meshgrid(g, g, indexing="ij")
+    points = np.column_stack([np.zeros(n * n), y.ravel(), z.ravel()])
+    return template_from(points, np.tile([sign, 0.0, 0.0], (n * n, 1)))
+
+
+def retracted(template) -> MarkerTemplate:
+    """The template's markers moved RETRACTION inside, as the immersed boundary uses them."""
+    return dataclasses.replace(template, positions=template.positions - RETRACTION * template.normals)
+
+
+class Bodies:
+    """Bodies of a MarkerSet with poses and velocities, placed and handed to Contacts."""
+
+    def __init__(self, templates, size, periodic=(False, False, False), device="cpu", **options):
+        self.markers = MarkerSet([(t, b) for b, t in enumerate(templates)], device)
+        self.n = len(templates)
+        self.device = device
+        self.contacts = Contacts(self.markers, size, periodic, RETRACTION, **options)
+
+    def step(self, positions, quats=None, velocities=None, omegas=None, wall_velocity=None):
+        n, d = self.n, self.device
+
+        def upload(values, default, dtype):
+            values = np.tile(default, (n, 1)) if values is None else np.asarray(values)
+            return wp.array(values.astype(np.float32), dtype=dtype, device=d)
+
+        self.pos = upload(positions, (0.0, 0.0, 0.0), wp.vec3)
+        self.quat = upload(quats, IDENTITY, wp.quat)
+        still = (0.0, 0.0, 0.0)
+        self.markers.place(self.pos, self.quat, upload(velocities, still, wp.vec3), upload(omegas, still, wp.vec3))
+        if wall_velocity is not None:
+            wall_velocity = wp.array(np.asarray(wall_velocity, np.float32), dtype=wp.vec3, device=d)
+        return self.contacts.compute(self.pos, self.quat, wall_velocity)
+
+    def body_forces(self) -> np.ndarray:
+        return self.contacts.segment_force.numpy().astype(np.float64)
+
+    def torque_about_origin(self) -> np.ndarray:
+        """Total torque about the world origin of all contact loads (particles and obstacle)."""
+        c = self.contacts
+        centres = self.pos.numpy().astype(np.float64)[self.markers.body.numpy()]
+        f, t = c.force.numpy().astype(np.float64), c.torque.numpy().astype(np.float64)
+        total = t.sum(axis=0) + np.cross(centres, f).sum(axis=0)
+        if c.obstacle is not None:
+            fo = c.obstacle_force.numpy().astype(np.float64)
+            total += c.obstacle_torque.numpy().sum(axis=0) + np.cross(np.asarray(c.obstacle.centre), fo).sum(axis=0)
+        return total
+
+
+def table2_normal_force(gap, lateral, approach_speed):
+    """Force pushing two flat parallel patches apart, summed over their marker pairs (Table 2)."""
+    lateral = lateral[lateral < LAW.lam]
+    if gap >= LAW.delta_d:
+        return 0.0
+    w = (LAW.lam - lateral) / LAW.lam
+    elastic = LAW.k * max(LAW.delta0 - gap, 0.0)
+    lubrication = LAW.kn * (1.0 / max(gap, LAW.delta_sat) - 1.0 / LAW.delta_d) * approach_speed
+    return float(np.sum(w * (elastic + lubrication)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Approach paths
+
+
+def test_flat_patches_follow_table2_along_an_approach(device):
+    """Patch B (normal -x) approaches patch A (normal +x) at speed 0.01 while sliding along y at
+    0.02, offset by (0.2, 0.1) laterally so the weights vary. Forces equal the Table 2 sum
+    (rel. 1e-4: float32 positions), are equal and opposite, exactly zero beyond delta_d, and grow as
+    the gap closes."""
+    scene = Bodies([patch(+1.0), patch(-1.0)], (30, 30, 30), device=device)
+    offset = np.array([0.0, 0.2, 0.1])
+    a, b = scene.markers.templates[0], scene.markers.templates[1]
+    ya, yb = (t.positions[:, 1:] + RETRACTION * t.normals[:, 1:] for t in (a, b))
+    lateral = np.linalg.norm(yb[None, :, :] + offset[1:] - ya[:, None, :], axis=-1).ravel()
+    slide, approach = 0.02, 0.01
+    gaps = np.round(np.arange(1.3, -0.21, -0.05), 2)
+    pushes = []
+    for gap in gaps:
+        scene.step([(15.0, 15.0, 15.0), (15.0 + gap, 15.2, 15.1)], velocities=[(0, 0, 0), (-approach, slide, 0)])
+        f = scene.body_forces()
+        np.testing.assert_allclose(f[0], -f[1], atol=1e-6 * (1.0 + np.abs(f).max()))
+        expected = table2_normal_force(gap, lateral, approach)
+        assert -f[0, 0] == pytest.approx(expected, rel=1e-4, abs=1e-5), gap
+        if gap > LAW.delta_d:
+            assert np.all(f == 0.0), gap
+        else:
+            factor = 1.0 / max(gap, LAW.delta_sat) - 1.0 / LAW.delta_d
+            w = (LAW.lam - lateral[lateral < LAW.lam]) / LAW.lam
+            assert f[0, 1] == pytest.approx(LAW.kt * factor * slide * w.sum(), rel=1e-4, abs=1e-6)  # A dragged along +y
+        pushes.append(-f[0, 0])
+    inside = np.array(pushes)[gaps < LAW.delta_d]
+    assert np.all(inside > 0.0) and np.all(np.diff(inside) > 0.0)
+
+
+def test_crossed_cylinders_push_apart_equal_and_opposite(device):
+    """A cylinder (axis y) comes down at 0.01 onto one below it (axis x): the upper one is pushed
+    up, harder as the gap closes; forces balance and the torques about the origin cancel."""
+    cyl = retracted(cylinder_template(4.0, 6.0, spacing=0.5))
+    scene = Bodies([cyl, cyl], (24, 24, 24), device=device)
+    turn = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))  # body x onto world y
+    pushes = []
+    for gap in (1.5, 1.2, 0.9, 0.7, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0, -0.1):
+        scene.step([(12.0, 12.0, 8.0), (12.0, 12.0, 12.0 + gap)], quats=[IDENTITY, turn],
+                   velocities=[(0, 0, 0), (0, 0, -0.01)])  # fmt: skip
+        f = scene.body_forces()
+        scale = 1e-6 * (1.0 + np.abs(f).max())
+        np.testing.assert_allclose(f[0] + f[1], 0.0, atol=scale)
+        np.testing.assert_allclose(scene.torque_about_origin(), 0.0, atol=20.0 * scale)
+        if gap >= LAW.delta_d + 0.2:  # curved surfaces: off-axis pairs see delta slightly below the gap
+            assert np.all(f == 0.0)
+        else:
+            pushes.append(f[1, 2])
+            assert abs(f[1, 0]) < 1e-3 * f[1, 2] and abs(f[1, 1]) < 1e-3 * f[1, 2]  # symmetric contact
+    assert np.all(np.array(pushes) > 0.0) and np.all(np.diff(pushes) > 0.0)
+    assert scene.contacts.diagnostics().smallest_gap < 0.0  # the last step overlaps
+
+
+def test_cylinder_and_wall(device):
+    """A cylinder (axis x) descends at 0.01 onto the z- wall: pushed up, zero from delta_d on,
+    growing as the gap closes; the mirror image at the z+ wall is pushed down as hard (rel. 1e-4);
+    a wall sliding along x drags it along +x."""
+    cyl = retracted(cylinder_template(4.0, 6.0, spacing=0.5))
+    scene = Bodies([cyl], (16, 12, 16), periodic=(False, True, False), device=device)
+    pushes = []
+    for gap in (1.5, 1.0, 0.9, 0.7, 0.5, 0.3, 0.2, 0.1, -0.1):
+        touching = scene.step([(8.0, 6.0, 2.0 + gap)], velocities=[(0, 0, -0.01)])
+        assert touching == (gap < REACH)  # the pre-check skips a body beyond reach of every wall
+        f = scene.body_forces()[0]
+        if gap >= LAW.delta_d:
+            assert np.all(f == 0.0)
+        else:
+            pushes.append(f[2])
+            assert abs(f[0]) < 1e-4 * f[2] and abs(f[1]) < 1e-4 * f[2]
+    assert np.all(np.array(pushes) > 0.0) and np.all(np.diff(pushes) > 0.0)
+    assert scene.contacts.diagnostics().wall_contacts > 0
+    scene.step([(8.0, 6.0, 2.3)], velocities=[(0, 0, -0.01)])
+    low = scene.body_forces()[0]
+    scene.step([(8.0, 6.0, 16.0 - 2.3)], velocities=[(0, 0, 0.01)])  # the mirror image at the z+ wall
+    np.testing.assert_allclose(scene.body_forces()[0], low * (1.0, 1.0, -1.0), rtol=1e-4, atol=1e-6 * low[2])
+    sliding = np.zeros((6, 3))
+    sliding[4] = (0.02, 0.0, 0.0)  # the z- face, FACES order x-, x+, y-, y+, z-, z+
+    scene.step([(8.0, 6.0, 2.7)], wall_velocity=sliding)  # at rest, beyond delta0: lubrication only
+    f = scene.body_forces()[0]
+    assert f[0] > 0.0 and abs(f[2]) < 1e-6 * f[0]
+    assert scene.contacts.n_pairs == 0  # one body, walls only: no marker pairs
+
+
+def test_contact_across_a_periodic_face_matches_the_interior(device):
+    """The same approach straddling the periodic x face gives the same forces (rel. 1e-5)."""
+    scene = Bodies([patch(+1.0), patch(-1.0)], (20, 20, 20), periodic=(True, True, True), device=device)
+    forces = []
+    for x in (10.0, 19.8, 0.3):
+        scene.step([(x, 10.0, 10.0), (x + 0.35, 10.2, 10.0)], velocities=[(0, 0, 0), (-0.01, 0.0, 0.0)])
+        forces.append(scene.body_forces())
+    np.testing.assert_allclose(forces[1], forces[0], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(forces[2], forces[0], rtol=1e-5, atol=1e-7)
+    assert forces[0][0, 0] < 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Dense random markers: momentum balance and pair search
+
+
+def random_markers(rng, count, radius):
+    """`count` random points in a ball of `radius` with random unit normals."""
+    points = rng.normal(size=(count, 3))
+    points *= radius * rng.random((count, 1)) ** (1 / 3) / np.linalg.norm(points, axis=1, keepdims=True)
+    normals = rng.normal(size=(count, 3))
+    return points, normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def random_obstacle(rng, device, count, centre, radius):
+    points, normals = random_markers(rng, count, radius)
+    points += centre
+    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+              for a in (points - RETRACTION * normals, normals, 0.02 * rng.normal(size=(count, 3)))]  # fmt: skip
+    capsule = (tuple(centre), tuple(centre), radius + 1e-3)
+    return Obstacle(*arrays, centre=tuple(centre), capsule=capsule, retraction=RETRACTION)
+
+
+def test_dense_random_contacts_conserve_momentum(device):
+    """Six bodies of random markers (random normals, poses, velocities) and an obstacle crowded
+    together: all contact forces sum to zero and all torques about the origin cancel, to
+    round-off (1e-6 of the largest load); range sums match marker sums."""
+    rng = np.random.default_rng(7)
+    templates = [template_from(*random_markers(rng, 150, 2.0)) for _ in range(6)]
+    obstacle = random_obstacle(rng, device, 200, np.array([15.0, 15.0, 15.0]), 2.0)
+    scene = Bodies(templates, (30, 30, 30), device=device, obstacle=obstacle)
+    positions = 15.0 + rng.uniform(-2.5, 2.5, size=(6, 3))
+    quats = rng.normal(size=(6, 4))
+    scene.step(positions, quats / np.linalg.norm(quats, axis=1, keepdims=True),
+               0.02 * rng.normal(size=(6, 3)), 0.01 * rng.normal(size=(6, 3)))  # fmt: skip
+    c = scene.contacts
+    f, fo = c.force.numpy().astype(np.float64), c.obstacle_force.numpy().astype(np.float64)
+    scale = np.abs(f).max()
+    assert c.diagnostics().active_pairs > 200 and np.abs(fo).max() > 0.0
+    np.testing.assert_allclose(f.sum(axis=0) + fo.sum(axis=0), 0.0, atol=1e-6 * scale * len(f))
+    np.testing.assert_allclose(scene.torque_about_origin(), 0.0, atol=1e-6 * 20.0 * scale * len(f))
+    per_body = np.add.reduceat(f, c.segment_start.numpy()[:-1])
+    np.testing.assert_allclose(c.segment_force.numpy(), per_body, rtol=1e-5, atol=1e-6 * scale)
+    np.testing.assert_allclose(c.obstacle_total_force.numpy()[0], fo.sum(axis=0), rtol=1e-5, atol=1e-6 * scale)
+
+
+def brute_force_pairs(points, body, obstacle_points, size, periodic):
+    """Pairs within REACH (nearest image): {(i, j) i < j} between bodies and {(i, -1 - k)} with
+    the obstacle, and the pairs within 1e-4 of REACH (float32 may round them either way)."""
+    size, wrap = np.asarray(size, np.float64), np.asarray(periodic)
+
+    def within(a, b):
+        d = b[None, :, :] - a[:, None, :]
+        d -= wrap * size * np.round(d / size)
+        r = np.linalg.norm(d, axis=-1)
+        return r < REACH, np.abs(r - REACH) < 1e-4
+
+    near, edge = within(points, points)
+    other = body[:, None] != body[None, :]
+    upper = np.triu(np.ones_like(near), 1)
+    pairs = {(i, j) for i, j in zip(*np.nonzero(near & other & upper))}
+    unsure = {(i, j) for i, j in zip(*np.nonzero(edge & other & upper))}
+    near, edge = within(points, obstacle_points)
+    pairs |= {(i, -1 - k) for i, k in zip(*np.nonzero(near))}
+    unsure |= {(i, -1 - k) for i, k in zip(*np.nonzero(edge))}
+    return pairs, unsure
+
+
+def test_hash_grid_pairs_equal_brute_force(device):
+    """Random markers spread over and slightly beyond a box periodic in x and y (walls in z),
+    plus markers on and just across its faces: the hash grid finds exactly the pairs that an
+    O(N^2) nearest-image search finds (pairs within 1e-4 of the reach excepted)."""
+    rng = np.random.default_rng(11)
+    size, periodic = (11.0, 9.0, 10.0), (True, True, False)
+    lo, hi = -1.5, np.array(size) + 1.5
+    bodies = [rng.uniform(lo, hi, size=(400, 3)) for _ in range(5)]
+    edges = np.array([[0.0, 4.0, 5.0], [11.0, 4.3, 5.0], [0.2, 0.0, 3.0], [10.9, 9.0, 3.1],
+                      [-0.4, 8.8, 0.0], [11.3, -0.3, 10.0], [5.0, 0.05, -0.5], [5.2, 8.9, 10.4],
+                      [0.0, 0.0, 0.0], [11.0, 9.0, 0.6]])  # fmt: skip
+    bodies[0] = np.concatenate([bodies[0], edges[::2]])
+    bodies[1] = np.concatenate([bodies[1], edges[1::2]])
+    normals = [rng.normal(size=p.shape) for p in bodies]
+    templates = [template_from(p, n / np.linalg.norm(n, axis=1, keepdims=True), 0.0) for p, n in zip(bodies, normals)]
+    obstacle_points = rng.uniform(lo, hi, size=(300, 3)).astype(np.float32)
+    arrays = [wp.array(a, dtype=wp.vec3, device=device) for a in (obstacle_points, np.zeros_like(obstacle_points))]
+    obstacle = Obstacle(arrays[0], arrays[1], arrays[1], centre=(0.0, 0.0, 0.0),
+                        capsule=((5.0, 4.0, 5.0), (5.0, 4.0, 5.0), 20.0), retraction=0.0)  # fmt: skip
+    markers = MarkerSet([(t, b) for b, t in enumerate(templates)], device)
+    contacts = Contacts(markers, size, periodic, 0.0, obstacle=obstacle)
+    zeros = wp.zeros(5, dtype=wp.vec3, device=device)
+    quats = wp.array(np.tile(IDENTITY, (5, 1)).astype(np.float32), dtype=wp.quat, device=device)
+    markers.place(zeros, quats, zeros, zeros)  # world positions = template positions, exactly
+    contacts.compute(zeros, quats)
+    found = contacts.pair_list()
+    found = {(int(i), int(j)) if j < 0 else (int(min(i, j)), int(max(i, j))) for i, j in found}
+    expected, unsure = brute_force_pairs(markers.position.numpy().astype(np.float64), markers.body.numpy(),
+                                         obstacle_points.astype(np.float64), size, periodic)  # fmt: skip
+    assert contacts.n_pairs == len(found)  # no pair recorded twice
+    assert len(expected) > 1000 and any(j < 0 for _, j in expected)
+    assert found - unsure == expected - unsure
+    assert (400, 805) in found and (400, 805) in expected  # x = 0 and x = 11, 0.3 apart in y across the face
+
+
+def test_pair_list_grows_to_fit_or_reports_overflow(device):
+    """A capacity too small grows (same pairs and forces as an ample one); past max_capacity the
+    step raises ContactOverflowError; pairs are never dropped silently."""
+    positions = [(10.0, 10.0, 10.0), (10.3, 10.1, 10.0)]
+    ample = Bodies([patch(+1.0), patch(-1.0)], (20, 20, 20), device=device)
+    ample.step(positions)
+    small = Bodies([patch(+1.0), patch(-1.0)], (20, 20, 20), device=device, capacity=8)
+    small.step(positions)
+    assert small.contacts.capacity >= small.contacts.n_pairs == ample.contacts.n_pairs > 8
+    np.testing.assert_allclose(small.body_forces(), ample.body_forces(), rtol=1e-5)
+    capped = Bodies([patch(+1.0), patch(-1.0)], (20, 20, 20), device=device, capacity=8, max_capacity=16)
+    with pytest.raises(ContactOverflowError, match="max_capacity = 16"):
+        capped.step(positions)
+
+
+# ---------------------------------------------------------------------------------------------
+# Pre-check and capsules
+
+
+def test_far_bodies_launch_nothing_and_loads_clear(device, monkeypatch):
+    """Bodies far from each other and from walls: no grid build, no pairs, zero loads; after a
+    contact the loads go back to zero once the bodies part; a body near a wall alone runs the
+    wall stage without a grid."""
+    cyl = retracted(cylinder_template(4.0, 6.0, spacing=0.5))
+    scene = Bodies([cyl, cyl], (30, 20, 20), device=device)
+    builds = []
+    build = scene.contacts.grid.build
+    monkeypatch.setattr(scene.contacts.grid, "build", lambda *args: builds.append(1) or build(*args))
+    apart = [(8.0, 10.0, 10.0), (22.0, 10.0, 10.0)]
+    assert not scene.step(apart)
+    assert builds == [] and scene.contacts.n_pairs == 0 and np.all(scene.contacts.force.numpy() == 0.0)
+    assert scene.step([(12.0, 10.0, 10.0), (12.0, 10.0, 14.2)])
+    assert builds == [1] and np.abs(scene.body_forces()).max() > 0.0
+    assert not scene.step(apart)
+    for array in (scene.contacts.force, scene.contacts.torque, scene.contacts.segment_force):
+        assert np.all(array.numpy() == 0.0)
+    assert scene.step([(8.0, 10.0, 2.2), (22.0, 10.0, 10.0)])  # body 0 touches the z- wall
+    assert builds == [1] and scene.body_forces()[0, 2] > 0.0 and np.all(scene.body_forces()[1] == 0.0)
+
+
+def test_precheck_looks_past_the_nearest_image_of_centres(device):
+    """In a 16-cell periodic box a 14-cell rod (centre x = 7) and a sphere at x = 15.2 touch
+    directly, though the nearest image of the sphere's centre lies at x = -0.8, far from the rod."""
+    direction = np.array([14.0, 2.0, 0.0]) / math.hypot(14.0, 2.0)
+    rod = retracted(cylinder_template(1.0, math.hypot(14.0, 2.0), spacing=0.25))
+    ball = retracted(sphere_template(1.0, spacing=0.25))
+    scene = Bodies([rod, ball], (16, 12, 12), periodic=(True, True, True), device=device)
+    to_rod = np.append(np.cross([1.0, 0.0, 0.0], direction), 1.0 + direction[0])  # body x onto the rod axis
+    assert scene.step([(7.0, 1.0, 6.0), (15.2, 2.5, 6.0)], quats=[to_rod / np.linalg.norm(to_rod), IDENTITY])
+    assert scene.contacts.n_pairs > 0 and scene.contacts.diagnostics().active_pairs > 0
+
+
+@pytest.mark.parametrize("template", [cylinder_template(4.0, 10.0, spacing=0.5), sphere_template(6.0, spacing=0.5)],
+                         ids=["cylinder", "sphere"])  # fmt: skip
+def test_template_capsules_are_tight_around_the_true_surface_points(template):
+    """Every true-surface point lies within the capsule (1e-9) and some touch its boundary (1e-6);
+    the radius is d/2 (rel. 1e-5), a sphere's axis segment nearly a point."""
+    inside = retracted(template)
+    half, radius = template_capsule(inside, RETRACTION)
+    p = inside.positions.astype(np.float64) + RETRACTION * inside.normals
+    along = np.clip(p[:, 0], -half, half)
+    distance = np.linalg.norm(p - np.column_stack([along, np.zeros((len(p), 2))]), axis=1)
+    assert distance.max() <= radius + 1e-9 and distance.max() == pytest.approx(radius, abs=1e-6)
+    assert radius == pytest.approx(0.5 * template.diameter, rel=1e-5)
+    if template.shape == "sphere":
+        assert half < 1e-2  # float32 points scatter ~1e-6 about the sphere: a tiny segment
+    else:
+        assert 0.4 * template.length < half < 0.5 * template.length  # up to the last ring of side markers
+
+
+def test_capsule_margin_flags_deformed_bodies(device):
+    """A margin widens the pre-check: cylinders 1.5 cells beyond reach are flagged with a margin of 1."""
+    cyl = retracted(cylinder_template(4.0, 6.0, spacing=0.5))
+    scene = Bodies([cyl, cyl], (20, 20, 20), device=device)
+    far = [(10.0, 10.0, 6.0), (10.0, 10.0, 10.0 + REACH + 1.5)]
+    assert not scene.step(far)
+    scene.contacts.set_capsule_margin(1.0)
+    assert scene.step(far) and scene.contacts.n_pairs == 0
+    with pytest.raises(ValueError, match="capsule_margin"):
+        scene.contacts.set_capsule_margin(-1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# [contacts] scene keys
+
+SCENE = """
+[domain]
+size = [12, 12, 12]
+[fluid]
+tau = 0.8
+[run]
+steps = 1
+"""
+
+
+def test_contacts_section_defaults_to_table2():
+    assert Scene.from_text(SCENE).contacts == ContactSettings(True, 5.0, 0.5, 0.5, 5.0, 1.0, 0.2, 0.5)
+    given = Scene.from_text(SCENE + "[contacts]\nenabled = false\nk = 2.0\ndelta_d = 1.5\nkt = 0.0\n").contacts
+    assert (given.enabled, given.k, given.delta_d, given.kt, given.delta0) == (False, 2.0, 1.5, 0.0, 0.5)
+
+
+@pytest.mark.parametrize(
+    "text, fragments",
+    [
+        ("k = -1.0", ["contacts.k = -1", "> 0"]),
+        ("lam = 0", ["contacts.lam = 0"]),
+        ("kn = -0.5", ["contacts.kn = -0.5", ">= 0"]),
+        ("delta_sat = 1.0", ["contacts.delta_sat = 1", "< contacts.delta_d = 1"]),
+        ("delta_d = 0.4", ["contacts.delta_d = 0.4", ">= contacts.delta0 = 0.5"]),
+        ("delta0 = 1.5", ["contacts.delta0 = 1.5", "<= contacts.delta_d = 1"]),
+        ("delta_d = 0.15\ndelta0 = 0.1", ["contacts.delta_d = 0.15", "> contacts.delta_sat = 0.2"]),
+        ("enabled = 1", ["contacts.enabled = 1", "true or false"]),
+        ('kt = "big"', ['contacts.kt = "big"']),
+        ("stiffness = 3.0", ["unknown key contacts.stiffness"]),
+    ],
+)
+def test_bad_contacts_key_is_named(text, fragments):
+    with pytest.raises(SceneError) as err:
+        Scene.from_text(SCENE + "[contacts]\n" + text + "\n")
+    for fragment in fragments:
+        assert fragment in str(err.value)
