@@ -182,26 +182,35 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         rho_out[k, j, i] = rho
         u_out[k, j, i] = u
 
-    @wp.kernel(module=name)
-    def equilibrium(
-        rho: wp.array3d(dtype=wp.float32),
-        u: wp.array3d(dtype=wp.vec3),
-        g_dst: wp.array4d(dtype=sdt),
-    ):
-        """Fill shifted populations with the equilibrium of given density and velocity."""
-        k, j, i = wp.tid()
-        r = rho[k, j, i]
-        v = u[k, j, i]
+    @wp.func
+    def store_equilibrium(g_dst: wp.array4d(dtype=sdt), k: int, j: int, i: int, r: float, v: wp.vec3):
         usq = wp.dot(v, v)
         for q in range(19):
             c = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
             cu = wp.dot(c, v)
             g_dst[q, k, j, i] = sdt(wp.static(WQ[q]) * (r - 1.0 + r * (3.0 * cu + 4.5 * cu * cu - 1.5 * usq)))
 
+    @wp.kernel(module=name)
+    def equilibrium(
+        rho: wp.array3d(dtype=wp.float32),
+        u: wp.array3d(dtype=wp.vec3),
+        g_dst: wp.array4d(dtype=sdt),
+    ):
+        """Fill shifted populations with the equilibrium of given density and velocity fields."""
+        k, j, i = wp.tid()
+        store_equilibrium(g_dst, k, j, i, rho[k, j, i], u[k, j, i])
+
+    @wp.kernel(module=name)
+    def uniform_equilibrium(rho: float, u: wp.vec3, g_dst: wp.array4d(dtype=sdt)):
+        """The equilibrium of one density and velocity everywhere."""
+        k, j, i = wp.tid()
+        store_equilibrium(g_dst, k, j, i, rho, u)
+
     return SimpleNamespace(
         stream_collide=stream_collide,
         macroscopic=macroscopic,
         equilibrium=equilibrium,
+        uniform_equilibrium=uniform_equilibrium,
         pull=pull,
         moments=moments,
         cell_force=cell_force,

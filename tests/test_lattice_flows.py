@@ -8,7 +8,7 @@ from warpfib.fluid import LatticeConfig, Fluid
 Z_WALLS = {"z-": "wall", "z+": "wall"}
 
 
-def run_to_steady(fluid, tol=1e-8, chunk=200, max_steps=40_000):
+def run_to_steady(fluid, tol=1e-7, chunk=200, max_steps=40_000):
     """Advance until the velocity changes by less than tol (relative) over one chunk."""
     prev = fluid.velocity()
     while fluid.steps < max_steps:

@@ -113,8 +113,7 @@ class Fluid:
         self.body_force = wp.array([config.body_force], dtype=wp.vec3, device=d)
         walls = [config.wall_velocity.get(f, (0.0, 0.0, 0.0)) for f in FACES]
         self.wall_velocity = wp.array(walls, dtype=wp.vec3, device=d)
-        self._rho = wp.zeros(self.grid, dtype=wp.float32, device=d)
-        self._u = wp.zeros(self.grid, dtype=wp.vec3, device=d)
+        self._rho = self._u = None  # on-demand fields, allocated on first use: 16 B a cell
         self._graph = None
         self.steps = 0
 
@@ -127,8 +126,19 @@ class Fluid:
     def cells(self) -> int:
         return int(np.prod(self.config.shape))
 
+    def _fields(self):
+        if self._rho is None:
+            self._rho = wp.zeros(self.grid, dtype=wp.float32, device=self.device)
+            self._u = wp.zeros(self.grid, dtype=wp.vec3, device=self.device)
+        return self._rho, self._u
+
     def set_equilibrium(self, rho=1.0, u=(0.0, 0.0, 0.0)):
-        """Initialise to equilibrium; rho (nx, ny, nz) and u (nx, ny, nz, 3) indexed [x, y, z]."""
+        """Initialise to equilibrium; rho (nx, ny, nz) and u (nx, ny, nz, 3) indexed [x, y, z].
+        A uniform state needs no field arrays; a field is staged through the on-demand arrays."""
+        if np.ndim(rho) == 0 and np.ndim(u) == 1:
+            wp.launch(self.kernels.uniform_equilibrium, self.grid, [float(rho), wp.vec3(*u), self.populations], device=self.device)
+            return
+        self._fields()
         rho = np.broadcast_to(np.asarray(rho, dtype=np.float32), self.config.shape)
         u = np.broadcast_to(np.asarray(u, dtype=np.float32), (*self.config.shape, 3))
         self._rho.assign(np.ascontiguousarray(rho.transpose(2, 1, 0)))
@@ -191,6 +201,7 @@ class Fluid:
             self.step()
 
     def _macroscopic(self):
+        self._fields()
         wp.launch(
             self.kernels.macroscopic,
             self.grid,

@@ -35,6 +35,13 @@ RETRACTION = 0.3
 # a d = 6 cylinder at gamma = 1.25 spins up unboundedly within 50 steps (the forcing shell
 # outweighs the body); with C = 0.5 or 1 it settles to the same plateau.
 VIRTUAL_MASS = 1.0
+
+# Deflections relax toward the quasistatic solution of each step, w += r (w_qs - w): a lag of
+# 1/r steps, short against the flow time scales (d^2/nu = 432 steps at d = 6) that the
+# quasistatic beam assumes the loads vary on. Without it the start-up spike of the forcing
+# (fluid at rest, body accelerating) bends soft cylinders (sigma <= 2 at d = 12) past any slope
+# at once, and the explicit marker–fluid feedback grows from there.
+BENDING_RELAXATION = 0.05
 _BODY_X = np.array([1.0, 0.0, 0.0])
 
 
@@ -184,14 +191,17 @@ class Simulation:
         loads = beam.bending_loads(
             force, (force.sum(1) + gravity) / mass[:, None], torque / line_inertia[:, None], mass, gravity
         )
-        self.deflection = beam.deflect(loads, p.bending_stiffness)
+        self.deflection += BENDING_RELAXATION * (beam.deflect(loads, p.bending_stiffness) - self.deflection)
         if beam.exceeds_small_deflection(self.deflection, p.diameter).any():
             self.large_deflection_steps += 1
         self._shape_markers()
 
     def _shape_markers(self):
         """Segment transforms of the current deflection, for the next marker placement."""
-        offset, turn = segment_transforms(self.beam.edge_deflections(self.deflection), self.particles.length)
+        try:
+            offset, turn = segment_transforms(self.beam.edge_deflections(self.deflection), self.particles.length)
+        except ValueError as err:  # a slope past 1: the run has left any meaning; stop it clearly
+            raise FloatingPointError(f"bending at step {self.steps}: {err}; stiffen the cylinders (larger sigma)") from None
         self._segment_offset.assign(offset.reshape(-1, 3).astype(np.float32))
         self._segment_quat.assign(turn.reshape(-1, 4).astype(np.float32))
 
