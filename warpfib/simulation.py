@@ -4,8 +4,8 @@ Order of a step with particles:
   1. markers to the world frame from the body state (positions, surface velocities);
   2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
   3. fluid momentum inside each free body (Kempe & Froehlich), from the forced velocity;
-  4. fused stream–collide of the lattice;
-  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity;
+  4. fused stream–collide of the lattice; marker contacts (paper Table 2) while it runs;
+  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity + contacts;
   6. flexible cylinders only: the quasistatic beam solve, whose deflection shapes the markers
      of the next step (the paper's quasistatic assumption makes a one-step lag harmless).
 A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely.
@@ -19,6 +19,7 @@ import warp as wp
 from warpfib import units
 from warpfib.beam import BeamOperator, segment_transforms
 from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, quat_rotate_inverse, sphere_inertia
+from warpfib.contacts import Contacts
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
@@ -30,7 +31,7 @@ RETRACTION = 0.3
 
 # Virtual-mass coefficient C of the body update (Schwarz, Kempe & Froehlich 2015):
 # (m + C m_f) dv/dt = F + C m_f (dv/dt)_lagged on both sides, which is exact at steady state
-# and damps the explicit fluid–body coupling. With m_f = m / gamma it is a low-pass filter,
+# and damps the explicit coupling to the fluid and, as it is applied to the total load, to contacts. With m_f = m / gamma it is a low-pass filter,
 # F_eff = (F + beta F_eff_prev) / (1 + beta), beta = C / gamma; the same for torque. Without it
 # a d = 6 cylinder at gamma = 1.25 spins up unboundedly within 50 steps (the forcing shell
 # outweighs the body); with C = 0.5 or 1 it settles to the same plateau.
@@ -97,6 +98,12 @@ class Simulation:
         self.ib = ImmersedBoundary(
             self.fluid, np.tile(template.areas, n), segment_start, segment_body, scene.forcing.iterations
         )
+        self.contacts = None
+        if scene.contacts.enabled:
+            self.contacts = Contacts(
+                self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
+                segment_start=segment_start,
+            )  # fmt: skip
         self._pos = wp.zeros(n, dtype=wp.vec3, device=d)
         self._quat = wp.zeros(n, dtype=wp.quat, device=d)
         self._vel = wp.zeros(n, dtype=wp.vec3, device=d)
@@ -123,6 +130,8 @@ class Simulation:
             return
         self._force_fluid()
         self.fluid.step()
+        if self.contacts is not None:
+            self.contacts.compute(self._pos, self._quat, self.fluid.wall_velocity)
         self._move_bodies()
 
     def advance(self, n: int):
@@ -146,12 +155,15 @@ class Simulation:
         if self.internal is not None:
             self.internal.measure(b.position, quat_rotate(b.quat, _BODY_X), self._pos, self._quat)
 
+    def _per_segment(self, array) -> np.ndarray:
+        return array.numpy().astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
+
     def hydrodynamic_loads(self):
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
-        n, s = self.particles.count, self.n_segments
-        force = self.ib.segment_force.numpy().astype(np.float64).reshape(n, s, 3).sum(axis=1)
-        torque = self.ib.segment_torque.numpy().astype(np.float64).reshape(n, s, 3).sum(axis=1)
-        return force, torque
+        return self._per_segment(self.ib.segment_force).sum(axis=1), self._per_segment(self.ib.segment_torque).sum(axis=1)
+
+    def _touching(self) -> bool:
+        return self.contacts is not None and self.contacts.touching
 
     def _move_bodies(self):
         force, torque = self.hydrodynamic_loads()
@@ -161,6 +173,11 @@ class Simulation:
                 force += inside[0] - self._inside[0]
                 torque += inside[1] - self._inside[1]
             self._inside = inside
+        if self._touching():
+            force += self._per_segment(self.contacts.segment_force).sum(axis=1)
+            torque += self._per_segment(self.contacts.segment_torque).sum(axis=1)
+        if not (np.isfinite(force).all() and np.isfinite(torque).all()):
+            raise FloatingPointError(f"non-finite load on a particle at step {self.steps}")
         beta, (last_force, last_torque) = self._beta, self._load
         self._load = (
             (force + self.gravity_force + beta * last_force) / (1.0 + beta),
@@ -181,7 +198,9 @@ class Simulation:
         """
         p, beam = self.particles, self.beam
         n, s = p.count, self.n_segments
-        world = self.ib.segment_force.numpy().astype(np.float64).reshape(n, s, 3)
+        world = self._per_segment(self.ib.segment_force)
+        if self._touching():
+            world += self._per_segment(self.contacts.segment_force)
         force = quat_rotate_inverse(quat[:, None, :], world)
         gravity = quat_rotate_inverse(quat, self.gravity_force)
         mass = self.bodies.mass
@@ -195,6 +214,8 @@ class Simulation:
         if beam.exceeds_small_deflection(self.deflection, p.diameter).any():
             self.large_deflection_steps += 1
         self._shape_markers()
+        if self.contacts is not None:  # bounding capsules must hold the bent markers
+            self.contacts.set_capsule_margin(np.abs(self.deflection).max(axis=(1, 2)) + 0.5)
 
     def _shape_markers(self):
         """Segment transforms of the current deflection, for the next marker placement."""
@@ -227,6 +248,14 @@ class Simulation:
             "omega": b.omega.copy(),
             "settling_reynolds": units.settling_reynolds(b.velocity @ down, self.particles.diameter, self.fluid.config.viscosity),
         }
+        if self.contacts is not None:
+            diagnostics = self.contacts.diagnostics()
+            row |= {
+                "contact_pairs": np.int64(diagnostics.active_pairs),
+                "wall_contacts": np.int64(diagnostics.wall_contacts),
+                "smallest_gap": np.float64(diagnostics.smallest_gap),
+                "largest_contact_force": np.float64(diagnostics.largest_force),
+            }
         if self.beam is not None:
             delta, magnitude = self.beam.delta_w(self.deflection)
             row |= {
