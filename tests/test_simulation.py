@@ -117,3 +117,20 @@ def test_rigid_scene_pays_nothing_for_bending(device):
     sim = Simulation(Scene.load(SCENES / "ci_settling.toml"), device)
     assert sim.beam is None and sim.n_segments == 1
     assert "deflection" not in sim.observables()
+
+
+def test_cylinder_lands_on_the_bottom_wall_and_rests_on_contacts(device):
+    """Started 3 cells above the floor with Ar = 40: lubrication slows it, the elastic spring
+    holds it near delta0 = 0.5 (never touching: gap > 0.1) and it comes to rest."""
+    text = (SCENES / "ci_settling.toml").read_text()
+    text = text.replace("position = [18.0, 9.0, 27.0]", "position = [18.0, 9.0, 6.0]").replace("Ar = 4.15 ", "Ar = 40.0 ")
+    sim = Simulation(Scene.from_text(text), device)
+    gaps = []
+    for _ in range(16):
+        sim.advance(50)
+        gaps.append(sim.observables()["smallest_gap"])
+    row = sim.observables()
+    assert row["wall_contacts"] > 0 and row["contact_pairs"] == 0
+    assert 0.1 < min(gaps) < 0.5
+    assert np.abs(sim.bodies.velocity).max() < 1e-5
+    assert np.isfinite(sim.bodies.omega).all()
