@@ -72,6 +72,18 @@ def interpolate_field(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, dims: wp.vec
 
 
 @wp.kernel(enable_backward=False)
+def interpolate_markers(
+    pos: wp.array(dtype=wp.vec3),
+    field: wp.array3d(dtype=wp.vec3),
+    dims: wp.vec3i,
+    periodic: wp.vec3i,
+    out: wp.array(dtype=wp.vec3),
+):
+    m = wp.tid()
+    out[m] = interpolate_field(field, pos[m], dims, periodic)
+
+
+@wp.kernel(enable_backward=False)
 def clear_stencils(pos: wp.array(dtype=wp.vec3), dims: wp.vec3i, periodic: wp.vec3i, field: wp.array3d(dtype=wp.vec3)):
     """Zero the force field where these markers spread last step (cheaper than clearing the grid)."""
     m = wp.tid()
@@ -234,30 +246,34 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
 
 
 @functools.cache
-def make_marker_velocity(storage: str, periodic: tuple, moving_walls: bool):
-    """Kernel interpolating u* (streamed populations, body force only) at the markers."""
+def make_node_velocity(storage: str, periodic: tuple, moving_walls: bool):
+    """Kernel computing u* (streamed populations, body force only) once per stencil node.
+
+    Markers share stencil nodes (a node serves ~10 markers at 0.5-cell spacing): the first
+    marker corner to stamp a node with this step's number computes its u*; the others skip it.
+    """
     lat = make_lattice_kernels(storage, periodic, True, moving_walls)
     sdt = lat.dtype
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
-    def marker_velocity(
+    def node_velocity(
         g: wp.array4d(dtype=sdt),
         body_force: wp.array(dtype=wp.vec3),
         wall_velocity: wp.array(dtype=wp.vec3),
         pos: wp.array(dtype=wp.vec3),
         periodic_axes: wp.vec3i,
-        u_star: wp.array(dtype=wp.vec3),
+        stamp: int,
+        node_stamp: wp.array3d(dtype=int),
+        node_u: wp.array3d(dtype=wp.vec3),
     ):
-        m = wp.tid()
+        m, c = wp.tid()
         dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
         base, frac = stencil_base(pos[m])
-        acc = wp.vec3()
-        for c in range(8):
-            n = corner_node(base, c, dims, periodic_axes)
-            if n[0] >= 0:
+        n = corner_node(base, c, dims, periodic_axes)
+        if n[0] >= 0:
+            if wp.atomic_exch(node_stamp, n[2], n[1], n[0], stamp) != stamp:
                 pops = lat.pull(g, wall_velocity, n[2], n[1], n[0])
                 rho, u = lat.moments(pops, body_force[0])
-                acc += corner_weight(frac, c) * u
-        u_star[m] = acc
+                node_u[n[2], n[1], n[0]] = u
 
-    return marker_velocity
+    return node_velocity

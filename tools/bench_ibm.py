@@ -6,7 +6,9 @@ The paper's tank load: 411 rigid cylinders, l/d = 4, d = 12 cells, placed at ran
 251 x 251 x 240 walled box (solids fraction 0.148). Per step it times, each with a device
 synchronisation around it: the lattice step of the same fluid (with its force field), the IB
 stage (marker placement, u* interpolation, forcing iterations, spreading, segment sums and the
-internal-momentum integral) and the host update (loads to the host, Newton–Euler).
+internal-momentum integral, each also alone), the contact stage (random placement keeps
+the bodies apart, so this is its pre-check cost) and the host update (loads to the host,
+Newton–Euler).
 Targets (issue 3): IB stage <= 50 % of the lattice step; host update <= 15 % of the whole step.
 --small runs a 63 x 63 x 60 box with 6 cylinders (a CPU smoke test).
 """
@@ -16,8 +18,10 @@ import json
 import platform
 import time
 
+import numpy as np
 import warp as wp
 
+from warpfib.bodies import quat_rotate
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 
@@ -68,9 +72,15 @@ def main():
     def whole_step():
         sim.step()
 
+    b = sim.bodies
+    axes = quat_rotate(b.quat, np.array([1.0, 0.0, 0.0]))
     times = {
         "lattice_step": per_call(device, sim.fluid.step, args.steps),
         "ib_stage": per_call(device, sim._force_fluid, args.steps),
+        "  marker_placement": per_call(device, lambda: sim.markers.place(sim._pos, sim._quat, sim._vel, sim._omega), args.steps),
+        "  forcing": per_call(device, lambda: sim.ib.apply(sim.markers.position, sim.markers.velocity, sim._pos), args.steps),
+        "  internal_momentum": per_call(device, lambda: sim.internal.measure(b.position, axes, sim._pos, sim._quat), args.steps),
+        "contacts": per_call(device, lambda: sim.contacts.compute(sim._pos, sim._quat, sim.fluid.wall_velocity), args.steps),
         "host_update": per_call(device, sim._move_bodies, args.steps),
         "whole_step": per_call(device, whole_step, args.steps),
     }
@@ -92,7 +102,7 @@ def main():
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
     print(f"grid {nx}x{nx}x{nz}, {count} cylinders d=12 l/d=4, {sim.markers.n_markers} markers, setup {setup:.1f} s")
     for k, v in record["ms"].items():
-        print(f"  {k:13s} {v:8.3f} ms")
+        print(f"  {k:20s} {v:8.3f} ms")
     print(f"IB stage / lattice step: {100 * record['ib_over_lattice']:.1f} %  (target <= 50 %)")
     print(f"host update / whole step: {100 * record['host_over_whole']:.1f} %  (target <= 15 %)")
     with open(args.json, "w") as fh:

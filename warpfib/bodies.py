@@ -233,9 +233,12 @@ def _midpoint_omega(quat, inertia, angular_momentum, dt) -> np.ndarray:
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b over the last axis, from shifted views of (a, a); np.cross costs several times more here."""
-    a2, b2 = np.concatenate([a, a], axis=-1), np.concatenate([b, b], axis=-1)
-    return a2[..., 1:4] * b2[..., 2:5] - a2[..., 2:5] * b2[..., 1:4]
+    """a × b over the last axis, component by component (twice as fast as np.cross at n ~ 400)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def _vectors(value, name: str, n: int | None = None) -> np.ndarray:

@@ -39,7 +39,11 @@ class ImmersedBoundary:
         nx, ny, nz = cfg.shape
         self.dims = wp.vec3i(nx, ny, nz)
         self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
-        self._marker_velocity = ibm.make_marker_velocity(cfg.storage, cfg.periodic, fluid.moving_walls)
+        self._node_velocity = ibm.make_node_velocity(cfg.storage, cfg.periodic, fluid.moving_walls)
+        # u* at stencil nodes only, each computed once a step (16 B a cell, IB scenes only)
+        self._node_u = wp.zeros(fluid.grid, dtype=wp.vec3, device=d)
+        self._node_stamp = wp.full(fluid.grid, -1, dtype=int, device=d)
+        self._stamp = 0
 
     def apply(self, pos: wp.array, target: wp.array, body_pos: wp.array):
         """Force the fluid toward the target velocities at marker positions; fill segment loads.
@@ -50,12 +54,14 @@ class ImmersedBoundary:
         """
         fl, d, n = self.fluid, self.fluid.device, self.n_markers
         wp.launch(ibm.clear_stencils, n, [self._spread_at, self.dims, self.periodic, fl.force], device=d)
+        self._stamp = (self._stamp + 1) % (1 << 30)
         wp.launch(
-            self._marker_velocity,
-            n,
-            [fl.populations, fl.body_force, fl.wall_velocity, pos, self.periodic, self.u_star],
+            self._node_velocity,
+            (n, 8),
+            [fl.populations, fl.body_force, fl.wall_velocity, pos, self.periodic, self._stamp, self._node_stamp, self._node_u],
             device=d,
         )
+        wp.launch(ibm.interpolate_markers, n, [pos, self._node_u, self.dims, self.periodic, self.u_star], device=d)
         for it in range(self.iterations):
             wp.launch(
                 ibm.forcing_correction,
