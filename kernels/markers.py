@@ -10,6 +10,28 @@ domain; that is up to whoever reads them.
 import warp as wp
 
 
+@wp.func
+def to_world(
+    m: int,
+    b: int,
+    p: wp.vec3,
+    n: wp.vec3,
+    body_pos: wp.array(dtype=wp.vec3),
+    body_quat: wp.array(dtype=wp.quat),
+    body_vel: wp.array(dtype=wp.vec3),
+    body_omega: wp.array(dtype=wp.vec3),
+    out_pos: wp.array(dtype=wp.vec3),
+    out_normal: wp.array(dtype=wp.vec3),
+    out_vel: wp.array(dtype=wp.vec3),
+):
+    """Body-frame point p and normal n of marker m on body b to the world frame, with u = V + ω × r."""
+    q = body_quat[b]
+    r = wp.quat_rotate(q, p)
+    out_pos[m] = body_pos[b] + r
+    out_normal[m] = wp.quat_rotate(q, n)
+    out_vel[m] = body_vel[b] + wp.cross(body_omega[b], r)
+
+
 @wp.kernel(enable_backward=False)
 def place_markers(
     template_pos: wp.array(dtype=wp.vec3),
@@ -25,12 +47,8 @@ def place_markers(
 ):
     """One marker per thread: r = q p q̄, x = X + r, n = q n_b q̄, u = V + ω × r (ω world frame)."""
     m = wp.tid()
-    b = marker_body[m]
-    q = body_quat[b]
-    r = wp.quat_rotate(q, template_pos[m])
-    out_pos[m] = body_pos[b] + r
-    out_normal[m] = wp.quat_rotate(q, template_normal[m])
-    out_vel[m] = body_vel[b] + wp.cross(body_omega[b], r)
+    to_world(m, marker_body[m], template_pos[m], template_normal[m],
+             body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip
 
 
 @wp.kernel(enable_backward=False)
@@ -53,11 +71,8 @@ def place_deformed_markers(
     body frame: p' = R_s p + t_s, n' = R_s n (warpfib.beam.segment_transforms). The velocity is
     the rigid-body one of the deformed position; dw/dt is neglected (paper §3.2, 3b)."""
     m = wp.tid()
-    b = marker_body[m]
     s = marker_segment[m]
     qs = segment_quat[s]
-    q = body_quat[b]
-    r = wp.quat_rotate(q, segment_offset[s] + wp.quat_rotate(qs, template_pos[m]))
-    out_pos[m] = body_pos[b] + r
-    out_normal[m] = wp.quat_rotate(q, wp.quat_rotate(qs, template_normal[m]))
-    out_vel[m] = body_vel[b] + wp.cross(body_omega[b], r)
+    p = segment_offset[s] + wp.quat_rotate(qs, template_pos[m])
+    to_world(m, marker_body[m], p, wp.quat_rotate(qs, template_normal[m]),
+             body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip

@@ -21,6 +21,8 @@ import time
 import numpy as np
 import warp as wp
 
+from bench_lattice import timed as per_call  # same directory: run as python tools/bench_ibm.py
+
 from warpfib.bodies import quat_rotate
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
@@ -42,15 +44,6 @@ seed = 1
 [run]
 steps = 1
 """
-
-
-def per_call(device, fn, repeats):
-    wp.synchronize_device(device)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    wp.synchronize_device(device)
-    return (time.perf_counter() - t0) / repeats
 
 
 def main():

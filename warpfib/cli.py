@@ -96,6 +96,13 @@ def _plot(args) -> int:
     return 0
 
 
+def _stepping_options(parser, func, device_help):
+    parser.add_argument("--device", default=None, help=device_help)
+    parser.add_argument("--steps", type=int, default=None, help="total steps to reach [the scene's run.steps]")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=func)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="warpfib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -109,19 +116,13 @@ def main(argv=None) -> int:
     check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
     check.add_argument("scene", help="scene file (TOML)")
     check.set_defaults(func=_check)
-    run = sub.add_parser("run", help="run a scene; writes an HDF5 series to the output folder")
+    run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
     run.add_argument("scene", help="scene file (TOML)")
-    run.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
-    run.add_argument("--out", default=None, help="output folder [the scene's output.dir]")
-    run.add_argument("--steps", type=int, default=None, help="steps to run [the scene's run.steps]")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
-    run.set_defaults(func=_run)
+    run.add_argument("--out", default=None, help="run directory [the scene's output.dir]")
+    _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0")
     resume = sub.add_parser("resume", help="continue a run directory from its checkpoint")
     resume.add_argument("run_dir", help="run directory (holds checkpoint.h5)")
-    resume.add_argument("--device", default=None, help="Warp device (bit-identical continuation needs the same one)")
-    resume.add_argument("--steps", type=int, default=None, help="total steps to reach [the scene's run.steps]")
-    resume.add_argument("--quiet", action="store_true", help="no progress bar")
-    resume.set_defaults(func=_resume)
+    _stepping_options(resume, _resume, "Warp device (bit-identical continuation needs the same one)")
     plot = sub.add_parser("plot", help="PNG plots of a run's series")
     plot.add_argument("run_dir", help="run directory (holds series.h5)")
     plot.set_defaults(func=_plot)
