@@ -134,3 +134,10 @@ def test_cylinder_lands_on_the_bottom_wall_and_rests_on_contacts(device):
     assert 0.1 < min(gaps) < 0.5
     assert np.abs(sim.bodies.velocity).max() < 1e-5
     assert np.isfinite(sim.bodies.omega).all()
+
+
+def test_a_particle_leaving_the_domain_stops_the_run(device):
+    sim = Simulation(Scene.load(SCENES / "ci_settling.toml"), device)
+    sim.bodies.position[0, 2] = -5.0  # as after a blow-up
+    with pytest.raises(FloatingPointError, match="particle 0 left the domain"):
+        sim.check_finite()

@@ -301,3 +301,10 @@ class Simulation:
             for name in ("position", "velocity", "omega", "quat"):
                 if not np.isfinite(getattr(b, name)).all():
                     raise FloatingPointError(f"particle {name} became non-finite at step {self.steps}")
+            # A centre beyond a wall means the coupling blew up before anything went non-finite.
+            walled = ~np.asarray(self.scene.domain.periodic)
+            size = np.asarray(self.scene.domain.shape, dtype=np.float64)
+            outside = ((b.position < 0.0) | (b.position > size)) & walled
+            if outside.any():
+                i = int(np.flatnonzero(outside.any(axis=1))[0])
+                raise FloatingPointError(f"particle {i} left the domain at step {self.steps} (centre {b.position[i].round(2).tolist()})")
