@@ -140,4 +140,4 @@ def test_a_particle_leaving_the_domain_stops_the_run(device):
     sim = Simulation(Scene.load(SCENES / "ci_settling.toml"), device)
     sim.bodies.position[0, 2] = -5.0  # as after a blow-up
     with pytest.raises(FloatingPointError, match="particle 0 left the domain"):
-        sim.check_finite()
+        sim.check_diverged()

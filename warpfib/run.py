@@ -84,7 +84,7 @@ def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFi
         while sim.steps < total:
             chunk = min(interval - sim.steps % interval, total - sim.steps)
             sim.advance(chunk)
-            sim.check_finite()
+            sim.check_diverged()
             if sim.steps % interval == 0 or sim.steps == total:
                 output()
             if every and sim.steps % every == 0:

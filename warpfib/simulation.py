@@ -294,7 +294,7 @@ class Simulation:
                 inside = ("coupling/inside_linear", "coupling/inside_angular")
                 self._inside = tuple(state[k] for k in inside) if inside[0] in state else None
 
-    def check_finite(self):
+    def check_diverged(self):
         """Raise FloatingPointError naming what diverged (the run stops with a clear message)."""
         if self.particles is not None:
             b = self.bodies
