@@ -19,25 +19,11 @@ import time
 
 import warp as wp
 
-from bench_lattice import timed  # same directory: run as python tools/bench_contacts.py
+from bench_ibm import TANK_HEAD  # same directory: run as python tools/bench_contacts.py
+from bench_lattice import timed
 
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
-
-HEAD = """
-[domain]
-size = [{nx}, {nx}, {nz}]
-[fluid]
-tau = 0.75
-[groups]
-Ar = 4.15
-[particles]
-shape = "cylinder"
-diameter = {d}
-aspect = 4
-gamma = 1.25
-"""
-
 
 def bed(nx: int, d: float, count: int, gap: float) -> list:
     """Centres and axes of `count` cylinders stacked in layers from the floor up."""
@@ -68,7 +54,7 @@ def main():
     args = parser.parse_args()
     wp.config.quiet = True
     nx, nz, d, count = (63, 60, 6, 12) if args.small else (251, 240, 12, 411)
-    text = HEAD.format(nx=nx, nz=nz, d=d)
+    text = TANK_HEAD.format(nx=nx, nz=nz, d=d)
     for (x, y, z), axis in bed(nx, d, count, args.gap):
         text += f"[[particles.list]]\nposition = [{x}, {y}, {z}]\naxis = {list(map(float, axis))}\n"
     text += "[forcing]\nmarker_spacing = 0.5\n[run]\nsteps = 1\n"

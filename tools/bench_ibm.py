@@ -27,7 +27,8 @@ from warpfib.bodies import quat_rotate
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 
-TANK = """
+# The tank of the paper with l/d = 4 cylinders of d cells (placement appended by the caller).
+TANK_HEAD = """
 [domain]
 size = [{nx}, {nx}, {nz}]
 [fluid]
@@ -36,14 +37,11 @@ tau = 0.75
 Ar = 4.15
 [particles]
 shape = "cylinder"
-diameter = 12
+diameter = {d}
 aspect = 4
 gamma = 1.25
-count = {count}
-seed = 1
-[run]
-steps = 1
 """
+RANDOM_PLACEMENT = "count = {count}\nseed = 1\n[run]\nsteps = 1\n"
 
 
 def main():
@@ -56,7 +54,7 @@ def main():
     wp.config.quiet = True
     nx, nz, count = (63, 60, 6) if args.small else (251, 240, 411)
     t0 = time.perf_counter()
-    scene = Scene.from_text(TANK.format(nx=nx, nz=nz, count=count), name="tank_bench")
+    scene = Scene.from_text(TANK_HEAD.format(nx=nx, nz=nz, d=12) + RANDOM_PLACEMENT.format(count=count), name="tank_bench")
     sim = Simulation(scene, args.device)
     setup = time.perf_counter() - t0
     device = sim.device
