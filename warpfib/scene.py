@@ -22,6 +22,8 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   Ar          Archimedes number (gamma - 1) g d^3 / nu^2 > 0: sets gravity, along -z (paper §2)
   sigma       flexibility EI / (rho (gamma - 1) g d^5) > 0: sets the bending stiffness
               (flexible particles only; d^5, not the d^2 misprinted in Table 1: see units.sigma)
+  chi         flexibility rho nu U l^2 d / EI > 0, U = flow.superficial_velocity: sets the
+              bending stiffness (flexible cylinders in a [flow] only; the micro channel, §5.2)
 [gravity]     optional; gravity is given at most once: gravity.g, gravity.g_si or groups.Ar [none]
   g           = [gx, gy, gz]   lattice units
   g_si        = [gx, gy, gz]   m/s^2, needs [units]
@@ -31,11 +33,17 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   diameter    d in cells > 0: the resolution of the scene
   aspect      l/d > 0 (cylinders only)
   gamma       density ratio rho_p / rho > 0 [1.0]
-  rigid       true | false [true]; false (cylinders only) needs groups.sigma | bending_stiffness
+  rigid       true | false [true]; false (cylinders only) needs groups.sigma | groups.chi |
+              bending_stiffness
   bending_stiffness   EI in lattice units > 0 (flexible only)
   segments    n_s bending segments, whole number >= 3, each >= 2 cells long [20, the paper's for
               l/d = 4, or as many as are 2 cells long if fewer] (flexible only)
   motion      "free" | "fixed" ["free"]
+  clamp       true | false [false]: each cylinder's end at body x1 = -l/2 is clamped to the wall
+              it touches (within 1 cell, the cylinder pointing away from it), as the fiber of the
+              micro channel (§5.2, Fig. 1b): the body is fixed (motion "fixed", the default
+              then) and bends as a cantilever (w = w' = 0 at the clamp). Flexible cylinders in
+              [[particles.list]] only.
   placement, one of:
     count     number of particles >= 1, placed at random without overlap, at least
               max(1 cell, forcing.marker_spacing) from each other and from walls
@@ -56,6 +64,10 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   kn          normal lubrication >= 0 [5.0];    delta_d  lubrication range > 0 [1.0]
   delta_sat   lubrication saturation gap, 0 < delta_sat < delta_d [0.2]
   kt          tangential lubrication >= 0 [0.5]  (kn = 0 or kt = 0 leaves that force out)
+[flow]        optional: a flow held at a flow rate through a periodic channel (§5.2)
+  superficial_velocity  U = Q / A > 0 along flow.axis, lattice units: a uniform body force along
+              the axis is adjusted as the run goes so that the mean momentum holds U (warpfib.flow)
+  axis        "x" | "y" | "z", a periodic axis of domain.faces [the only periodic axis]
 [output]      optional
   interval    steps between frames >= 1 [100]
   checkpoint  steps between checkpoints, a multiple of interval, or 0 for none but the ones
@@ -107,6 +119,12 @@ MARKER_SPACING_RANGE = (0.2, 2.0)  # beyond 2 cells markers leave holes wider th
 DEFAULT_SEGMENTS = 20
 MIN_SEGMENT_LENGTH = 2.0  # cells: shorter segments hold too few markers for a smooth load (paper §5.1)
 NEAR = 1.0  # cells: closer surfaces get contact/lubrication forces at once, so `check` warns
+# cells: a listed particle may reach this far past a wall, as the bounding box's sqrt(1 - a^2)
+# turns round-off of 1e-16 in an axis along a wall normal into 1e-8 (a clamped end is flush)
+ROUND_OFF = 1e-6
+# cells: a clamped end may sit at most this far from its wall; flush is 0, the halfway
+# bounce-back wall lying on the grid face. Farther, a resolved gap opens under the "clamp".
+CLAMP_REACH = 1.0
 PLACEMENT_TRIES = 32768  # random poses per particle before random placement gives up
 PLACEMENT_BATCH = 32  # poses tested per numpy call
 TAU_NEAR_HALF = 0.02
@@ -117,14 +135,15 @@ SECTIONS = {
     "domain": ("size", "size_d", "faces", "wall_velocity"),
     "fluid": ("tau", "collision", "storage"),
     "units": ("viscosity", "density", "diameter"),
-    "groups": ("Ar", "sigma"),
+    "groups": ("Ar", "sigma", "chi"),
     "gravity": ("g", "g_si"),
     "particles": (
-        "shape", "diameter", "aspect", "gamma", "rigid", "bending_stiffness", "segments", "motion",
+        "shape", "diameter", "aspect", "gamma", "rigid", "bending_stiffness", "segments", "motion", "clamp",
         "count", "placement", "seed", "list",
     ),
     "forcing": ("iterations", "marker_spacing", "kernel"),
     "contacts": ("enabled", "k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"),
+    "flow": ("superficial_velocity", "axis"),
     "output": ("interval", "dir", "checkpoint"),
     "run": ("steps",),
 }  # fmt: skip
@@ -277,7 +296,8 @@ class FluidSettings:
 class Particles:
     """Particles of one shape and material. positions: (n, 3) centres in cells; quaternions:
     (n, 4) (x, y, z, w), body -> world, the body x axis being the cylinder axis. length is
-    None for spheres; segments and bending_stiffness (EI, lattice units) None for rigid ones."""
+    None for spheres; segments and bending_stiffness (EI, lattice units) None for rigid ones.
+    clamp: each cylinder is a cantilever clamped to a wall at its body x1 = -l/2 end (fixed)."""
 
     shape: str
     diameter: float
@@ -285,6 +305,7 @@ class Particles:
     gamma: float
     rigid: bool
     motion: str
+    clamp: bool = False
     segments: int | None = None
     bending_stiffness: float | None = None
     positions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
@@ -339,6 +360,14 @@ class ContactSettings:
 
 
 @dataclass(frozen=True)
+class Flow:
+    """A flow held at superficial velocity U (lattice units) along the periodic axis (0, 1, 2)."""
+
+    superficial_velocity: float
+    axis: int
+
+
+@dataclass(frozen=True)
 class Output:
     interval: int = 100
     dir: str = "output"
@@ -361,6 +390,7 @@ class Scene:
     steps: int
     units: LatticeUnits | None = None
     contacts: ContactSettings = dataclasses.field(default_factory=ContactSettings)
+    flow: Flow | None = None
 
     @classmethod
     def load(cls, path) -> "Scene":
@@ -389,8 +419,18 @@ class Scene:
         return units.stokes_settling_velocity(g, p.gamma, p.volume, self.fluid.viscosity)
 
     def mach(self) -> float:
-        """Mach estimate of the fastest motion the scene drives (0 for a fluid left at rest)."""
-        return units.mach(self.settling_velocity() or 0.0)
+        """Mach estimate of the fastest motion the scene drives (0 for a fluid left at rest): the
+        Stokes settling bound, or twice a held superficial velocity (a duct's peak is 1.5-2.1 U)."""
+        flow = 0.0 if self.flow is None else 2.0 * self.flow.superficial_velocity
+        return units.mach(max(self.settling_velocity() or 0.0, flow))
+
+    def channel_depth(self) -> int | None:
+        """W of Re_W: the narrowest wall-to-wall extent across the flow axis, None without walls."""
+        if self.flow is None:
+            return None
+        domain = self.domain
+        across = [n for k, (n, kind) in enumerate(zip(domain.shape, domain.faces)) if kind == "wall" and k != self.flow.axis]
+        return min(across, default=None)
 
     def derived(self) -> dict:
         """Lattice parameters of the scene, plain numbers and tuples; entries that do not apply
@@ -429,6 +469,13 @@ class Scene:
         u = self.settling_velocity()
         if u is not None:
             out |= {"settling_velocity": u, "settling_reynolds": units.settling_reynolds(u, p.diameter, nu)}
+        if self.flow is not None:
+            speed = self.flow.superficial_velocity
+            out |= {"flow_axis": AXES[self.flow.axis], "superficial_velocity": speed}
+            if self.channel_depth() is not None:
+                out["channel_reynolds"] = speed * self.channel_depth() / nu  # Re_W = U W / nu (Table 1)
+            if p is not None and not p.rigid:
+                out["chi"] = units.chi(p.bending_stiffness, nu, speed, p.length, p.diameter)
         out["mach"] = self.mach()
         if self.units is not None:
             out |= {"dx_m": self.units.dx, "dt_s": self.units.dt}
@@ -453,7 +500,7 @@ class Scene:
             notes.append(
                 f"forcing.marker_spacing = {self.forcing.marker_spacing:g} is above 1 cell: fluid leaks between markers"
             )
-        if self.particles is not None:
+        if self.particles is not None and self.contacts.enabled:
             notes += _proximity_warnings(self.particles, self.domain)
         return notes
 
@@ -535,6 +582,16 @@ class _Geometry:
             pairs += [(i, j, float(gap)) for j, gap in enumerate(gaps, start=i + 1)]
         return pairs
 
+    def clamp_gaps(self, centres, axes) -> np.ndarray:
+        """(n, 6) distance from each cylinder's end centre at body x1 = -l/2 to each face in FACES
+        order; inf on periodic axes and for faces the cylinder does not point away from."""
+        end = centres - self.half_axis * axes
+        gaps = np.stack([end, self.box - end], axis=-1).reshape(len(centres), 6)
+        away = np.stack([axes, -axes], axis=-1).reshape(len(centres), 6)  # axis along each inward normal
+        gaps[:, np.repeat(self.periodic, 2)] = np.inf
+        gaps[away <= 0.0] = np.inf
+        return gaps
+
     def wall_gaps(self, centres, axes) -> np.ndarray:
         """(n, 6) gap to each face in FACES order; inf on periodic axes."""
         half = self.half_extents(axes)
@@ -553,6 +610,9 @@ def _proximity_warnings(particles: Particles, domain: Domain) -> list:
             f"{gap:.3g} cells apart): contact forces act from the first step"
         )
     walls = geometry.wall_gaps(particles.positions, particles.axes)
+    if particles.clamp:  # a clamped end touches its wall by design
+        clamped = np.argmin(geometry.clamp_gaps(particles.positions, particles.axes), axis=1)
+        walls[np.arange(particles.count), clamped] = np.inf
     near_wall = np.flatnonzero(walls.min(axis=1) < NEAR)
     if near_wall.size:
         i, face = np.unravel_index(np.argmin(walls), walls.shape)
@@ -583,18 +643,22 @@ def _parse(text: str, name: str) -> Scene:
     domain = _read_domain(tables["domain"], body)
     scale = _read_units(tables["units"], body, fluid.tau) if "units" in data else None
     gravity = _read_gravity(tables["gravity"], tables["groups"], body, fluid.viscosity, scale)
+    flow = _read_flow(tables["flow"], domain) if "flow" in data else None
     particles = None
     if body is not None:
-        segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity)
+        segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity)
         body = dataclasses.replace(body, segments=segments, bending_stiffness=stiffness)
         positions, quaternions = _read_poses(tables["particles"], body, domain, max(NEAR, forcing.marker_spacing))
         particles = dataclasses.replace(body, positions=positions, quaternions=quaternions)
-    elif "sigma" in tables["groups"]:
-        raise SceneError("groups.sigma is given but there is no [particles] section to bend")
+    else:
+        for group in ("sigma", "chi"):
+            if group in tables["groups"]:
+                raise SceneError(f"groups.{group} is given but there is no [particles] section to bend")
     steps = tables["run"].integer("steps", "a whole number >= 1", lambda v: v >= 1)
     return Scene(
         name=name, text=text, domain=domain, fluid=fluid, gravity=gravity, particles=particles, forcing=forcing,
         output=_read_output(tables["output"]), steps=steps, units=scale, contacts=_read_contacts(tables["contacts"]),
+        flow=flow,
     )  # fmt: skip
 
 
@@ -640,6 +704,25 @@ def _read_contacts(t: _Table) -> ContactSettings:
     return c
 
 
+def _read_flow(t: _Table, domain: Domain) -> Flow:
+    speed = t.number("superficial_velocity", "a number > 0 (lattice units)", _positive)
+    periodic = [axis for axis, kind in zip(AXES, domain.faces) if kind == "periodic"]
+    if not periodic:
+        raise SceneError(
+            f"flow.superficial_velocity = {speed:g} needs a periodic axis to drive the flow along, but every axis "
+            'of domain.faces is a wall; make the flow axis periodic, e.g. domain.faces = {x = "periodic", ...}'
+        )
+    if "axis" in t:
+        axis = t.data["axis"]
+        if axis not in periodic:
+            raise t.bad("axis", f"a periodic axis of domain.faces ({', '.join(map(_show, periodic))} here)")
+    elif len(periodic) == 1:
+        axis = periodic[0]
+    else:
+        raise SceneError(f"flow.axis is missing: the domain is periodic along {', '.join(periodic)}; name the flow's axis")
+    return Flow(superficial_velocity=speed, axis=AXES.index(axis))
+
+
 def _read_output(t: _Table) -> Output:
     interval = t.integer("interval", "a whole number of steps >= 1", lambda v: v >= 1, default=Output.interval)
     checkpoint = t.integer(
@@ -661,10 +744,24 @@ def _read_body(t: _Table) -> Particles:
     rigid = t.flag("rigid", default=True)
     if shape == "sphere" and not rigid:
         raise SceneError('particles.rigid = false is not allowed for particles.shape = "sphere": only cylinders bend')
+    clamp = t.flag("clamp", default=False)
+    motion = t.choice("motion", MOTIONS, default="fixed" if clamp else "free")
+    if clamp and shape != "cylinder":
+        raise SceneError(f'particles.clamp = true is for cylinders, but particles.shape = "{shape}"')
+    if clamp and rigid:
+        raise SceneError(
+            "particles.clamp = true needs particles.rigid = false: a clamped cylinder is a cantilever that bends; "
+            'a rigid one held in place is particles.motion = "fixed"'
+        )
+    if clamp and motion != "fixed":
+        raise SceneError(
+            f'particles.motion = "{motion}" is not allowed with particles.clamp = true: a clamped cylinder is fixed '
+            'at its wall; leave particles.motion out or set it to "fixed"'
+        )
     return Particles(
         shape=shape, diameter=diameter, length=length,
         gamma=t.number("gamma", "a number > 0 (particle over fluid density)", _positive, default=1.0),
-        rigid=rigid, motion=t.choice("motion", MOTIONS, default="free"),
+        rigid=rigid, motion=motion, clamp=clamp,
     )  # fmt: skip
 
 
@@ -737,9 +834,10 @@ def _read_gravity(t: _Table, groups: _Table, body: Particles | None, nu: float, 
     return (0.0, 0.0, 0.0)
 
 
-def _read_stiffness(t: _Table, groups: _Table, body: Particles, gravity) -> tuple:
+def _read_stiffness(t: _Table, groups: _Table, body: Particles, gravity, flow: Flow | None, nu: float) -> tuple:
     """(segments, EI) of flexible particles; (None, None) for rigid ones."""
-    given = [table.key(k) for table, k in ((groups, "sigma"), (t, "bending_stiffness"), (t, "segments")) if k in table]
+    sources = ((groups, "sigma"), (groups, "chi"), (t, "bending_stiffness"))
+    given = [table.key(k) for table, k in (*sources, (t, "segments")) if k in table]
     if body.rigid:
         if given:
             raise SceneError(
@@ -747,8 +845,11 @@ def _read_stiffness(t: _Table, groups: _Table, body: Particles, gravity) -> tupl
                 f"set particles.rigid = false or remove {given[0]}"
             )
         return None, None
-    if ("sigma" in groups) == ("bending_stiffness" in t):
-        raise SceneError("particles.rigid = false needs exactly one of groups.sigma or particles.bending_stiffness")
+    if sum(k in table for table, k in sources) != 1:
+        raise SceneError(
+            "particles.rigid = false needs exactly one of groups.sigma or particles.bending_stiffness "
+            "(or groups.chi in a [flow])"
+        )
     most = int(body.length // MIN_SEGMENT_LENGTH)
     segments = t.integer("segments", "a whole number >= 3", lambda v: v >= 3, default=min(DEFAULT_SEGMENTS, most))
     if body.length / segments < MIN_SEGMENT_LENGTH:
@@ -759,6 +860,12 @@ def _read_stiffness(t: _Table, groups: _Table, body: Particles, gravity) -> tupl
         )
     if "bending_stiffness" in t:
         return segments, t.number("bending_stiffness", "a number > 0 (EI, lattice units)", _positive)
+    if "chi" in groups:
+        flexibility = groups.number("chi", "a number > 0", _positive)
+        if flow is None:
+            raise SceneError("groups.chi = rho nu U l^2 d / EI needs the superficial velocity U of a [flow] section")
+        # chi = rho nu U l^2 d / EI is its own inverse in (chi, EI)
+        return segments, units.chi(flexibility, nu, flow.superficial_velocity, body.length, body.diameter)
     flexibility = groups.number("sigma", "a number > 0", _positive)
     g = float(np.linalg.norm(gravity))
     if g == 0.0 or body.gamma <= 1.0:
@@ -773,6 +880,11 @@ def _read_poses(t: _Table, body: Particles, domain: Domain, clearance: float) ->
     if ("list" in t) == ("count" in t):
         raise SceneError("place the particles with exactly one of particles.count (random) or [[particles.list]]")
     if "count" in t:
+        if body.clamp:
+            raise SceneError(
+                "particles.clamp = true needs [[particles.list]] poses (each clamped end at a wall), "
+                "not random placement with particles.count"
+            )
         t.choice("placement", PLACEMENTS, default="random")
         return _random_poses(
             t.integer("count", "a whole number >= 1", lambda v: v >= 1),
@@ -786,6 +898,8 @@ def _read_poses(t: _Table, body: Particles, domain: Domain, clearance: float) ->
     positions = np.array([e.vector("position", "three numbers [x, y, z] in cells") for e in entries])
     quaternions = np.array([_read_orientation(e) for e in entries])
     _check_listed_poses(entries, body, domain, positions, _body_x(quaternions))
+    if body.clamp:
+        _check_clamps(entries, body, domain, positions, _body_x(quaternions))
     return positions, quaternions
 
 
@@ -818,7 +932,7 @@ def _check_listed_poses(entries, body, domain, positions, axes):
                     "and touches its own periodic image; lengthen the domain or turn the particle"
                 )
             low, high = centre[k] - half_size[k], centre[k] + half_size[k]
-            if not domain.periodic[k] and (low < 0.0 or high > n):
+            if not domain.periodic[k] and (low < -ROUND_OFF or high > n + ROUND_OFF):
                 span = f" (the {body.shape} spans {axis} = {low:.4g}..{high:.4g})"
                 raise entry.bad("position", f"inside the domain, 0..{n} along {axis}", span)
     for i, j, gap in geometry.pair_gaps(positions, axes):
@@ -827,6 +941,23 @@ def _check_listed_poses(entries, body, domain, positions, axes):
             raise SceneError(
                 f"{entries[i].path} and {entries[j].path} overlap: {apart} {gap + body.diameter:.4g} cells apart, "
                 f"less than particles.diameter = {body.diameter:g}"
+            )
+
+
+def _check_clamps(entries, body, domain, positions, axes):
+    gaps = _Geometry(body, domain).clamp_gaps(positions, axes)
+    for entry, centre, axis, gap in zip(entries, positions, axes, gaps):
+        face = int(np.argmin(gap))
+        if gap[face] > CLAMP_REACH:
+            end = _show([round(v, 4) for v in centre - 0.5 * body.length * axis])
+            where = (
+                f"{gap[face]:.4g} cells from the {FACES[face]} wall" if np.isfinite(gap[face])
+                else "not facing any wall"
+            )  # fmt: skip
+            raise SceneError(
+                f"particles.clamp = true is not allowed for {entry.path}: its clamped end (body x1 = -l/2, "
+                f"centre {end}) is {where}; a clamped end must lie within {CLAMP_REACH:g} cell of a wall, "
+                "the cylinder pointing away from it"
             )
 
 

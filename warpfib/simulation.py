@@ -8,7 +8,9 @@ Order of a step with particles:
   5. Newton–Euler update of the bodies from hydrodynamic force + net gravity + contacts;
   6. flexible cylinders only: the quasistatic beam solve, whose deflection shapes the markers
      of the next step (the paper's quasistatic assumption makes a one-step lag harmless).
-A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely.
+A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely. A scene
+with a [flow] sets the body force from the measured flow rate before stage 4, every
+flow.INTERVAL steps (after stage 2, whose force field is part of the momentum it measures).
 """
 
 import dataclasses
@@ -20,6 +22,8 @@ from warpfib import units
 from warpfib.beam import BeamOperator, segment_transforms
 from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, quat_rotate_inverse, sphere_inertia
 from warpfib.contacts import Contacts
+from warpfib.flow import INTERVAL as FLOW_INTERVAL
+from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
@@ -70,6 +74,9 @@ class Simulation:
         self.fluid = Fluid(scene.lattice_config(), device)
         self.fluid.set_equilibrium()
         self.device = self.fluid.device
+        self.flow = None
+        if scene.flow is not None:
+            self.flow = FlowRateControl(self.fluid, scene.flow.superficial_velocity, scene.flow.axis)
         self.particles = scene.particles
         if self.particles is not None:
             self._build_bodies(scene)
@@ -116,8 +123,9 @@ class Simulation:
             self._inside = None  # (linear, angular) momentum inside the bodies last step
         self.beam = None
         if not p.rigid:
-            self.beam = BeamOperator(self.n_segments, p.length, "free")
+            self.beam = BeamOperator(self.n_segments, p.length, "clamped" if p.clamp else "free")
             self.deflection = np.zeros((n, self.n_segments, 2))
+            self.bending_load = np.zeros((n, self.n_segments, 2))  # last step's loads per length
             self._segment_offset = wp.zeros(n * self.n_segments, dtype=wp.vec3, device=d)
             self._segment_quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n * self.n_segments, 1)), dtype=wp.quat, device=d)
             self.large_deflection_steps = 0  # steps in which some body left the small-deflection range
@@ -126,20 +134,31 @@ class Simulation:
 
     def step(self):
         if self.particles is None:
+            self._control_flow()
             self.fluid.step()
             return
         self._force_fluid()
+        self._control_flow()  # after the forcing: it measures the momentum this collision sees
         self.fluid.step()
         if self.contacts is not None:
             self.contacts.compute(self._pos, self._quat, self.fluid.wall_velocity)
         self._move_bodies()
 
     def advance(self, n: int):
-        if self.particles is None:
-            self.fluid.advance(n)
-            return
-        for _ in range(n):
-            self.step()
+        end = self.steps + n
+        while self.steps < end:
+            if self.particles is not None:
+                self.step()
+                continue
+            # the lattice alone runs in chunks between flow updates (CUDA graphs on a GPU)
+            self._control_flow()
+            left = end - self.steps
+            chunk = left if self.flow is None else min(left, FLOW_INTERVAL - self.steps % FLOW_INTERVAL)
+            self.fluid.advance(chunk)
+
+    def _control_flow(self):
+        if self.flow is not None and self.steps % FLOW_INTERVAL == 0:
+            self.flow.update()
 
     def _force_fluid(self):
         b = self.bodies
@@ -191,10 +210,12 @@ class Simulation:
     def _bend(self, quat):
         """Deflect each cylinder under this step's segment loads, in the frame they were measured in.
 
-        The loads are the segment forces minus their rigid-body part: with the accelerations
-        consistent with the instantaneous forces, du/dt = (sum F + G)/m and lateral
-        d(omega)/dt = tau / I_line, the loads of Eqs. 1-2 have zero sum and zero first moment, so
-        the lag of the damped body update does not bend the beam.
+        Free cylinders: the loads are the segment forces minus their rigid-body part: with the
+        accelerations consistent with the instantaneous forces, du/dt = (sum F + G)/m and
+        lateral d(omega)/dt = tau / I_line, the loads of Eqs. 1-2 have zero sum and zero first
+        moment, so the lag of the damped body update does not bend the beam. Clamped cylinders
+        do not move: their loads are the segment forces (and net gravity) per length as they
+        are, and the clamp takes the net force and moment.
         """
         p, beam = self.particles, self.beam
         n, s = p.count, self.n_segments
@@ -204,13 +225,15 @@ class Simulation:
         force = quat_rotate_inverse(quat[:, None, :], world)
         gravity = quat_rotate_inverse(quat, self.gravity_force)
         mass = self.bodies.mass
-        x = beam.nodes[None, :]
-        torque = np.stack([np.zeros(n), -(x * force[..., 2]).sum(1), (x * force[..., 1]).sum(1)], axis=-1)
-        line_inertia = mass * p.length**2 / 12.0 * (1.0 - 1.0 / s**2)
-        loads = beam.bending_loads(
-            force, (force.sum(1) + gravity) / mass[:, None], torque / line_inertia[:, None], mass, gravity
-        )
-        self.deflection += BENDING_RELAXATION * (beam.deflect(loads, p.bending_stiffness) - self.deflection)
+        if p.clamp:
+            linear = angular = np.zeros((n, 3))
+        else:
+            x = beam.nodes[None, :]
+            torque = np.stack([np.zeros(n), -(x * force[..., 2]).sum(1), (x * force[..., 1]).sum(1)], axis=-1)
+            line_inertia = mass * p.length**2 / 12.0 * (1.0 - 1.0 / s**2)
+            linear, angular = (force.sum(1) + gravity) / mass[:, None], torque / line_inertia[:, None]
+        self.bending_load = beam.bending_loads(force, linear, angular, mass, gravity)
+        self.deflection += BENDING_RELAXATION * (beam.deflect(self.bending_load, p.bending_stiffness) - self.deflection)
         if beam.exceeds_small_deflection(self.deflection, p.diameter).any():
             self.large_deflection_steps += 1
         self._shape_markers()
@@ -219,10 +242,16 @@ class Simulation:
 
     def _shape_markers(self):
         """Segment transforms of the current deflection, for the next marker placement."""
+        length = self.particles.length
         try:
-            offset, turn = segment_transforms(self.beam.edge_deflections(self.deflection), self.particles.length)
+            offset, turn = segment_transforms(self.beam.edge_deflections(self.deflection), length)
         except ValueError as err:  # a slope past 1: the run has left any meaning; stop it clearly
             raise FloatingPointError(f"bending at step {self.steps}: {err}; stiffen the cylinders (larger sigma)") from None
+        if self.particles.clamp:
+            # The transforms keep the centreline point at x1 = 0 in place; a cantilever keeps its
+            # clamped end there instead, so undo the axial shift (the shortening) of that end.
+            clamped_end = quat_rotate(turn[:, 0], np.array([-0.5 * length, 0.0, 0.0])) + offset[:, 0]
+            offset[..., 0] -= clamped_end[:, None, 0] + 0.5 * length
         self._segment_offset.assign(offset.reshape(-1, 3).astype(np.float32))
         self._segment_quat.assign(turn.reshape(-1, 4).astype(np.float32))
 
@@ -234,8 +263,15 @@ class Simulation:
         return np.concatenate([x[..., None], edges], axis=-1)
 
     def observables(self) -> dict:
-        """One output row: time and particle state, settling Reynolds number -v.g^ d / nu."""
+        """One output row: time, held flow (body force, measured superficial velocity), particle
+        state, settling Reynolds number -v.g^ d / nu, bending (tip deflection w(l/2)/l of clamped
+        cylinders, body-frame (x2, x3))."""
         row = {"step": np.int64(self.steps), "time": np.float64(self.steps)}
+        if self.flow is not None:
+            row |= {
+                "body_force": np.float64(self.flow.force),
+                "superficial_velocity": np.float64(self.flow.superficial_velocity()),
+            }
         if self.particles is None:
             return row
         b = self.bodies
@@ -260,10 +296,13 @@ class Simulation:
             delta, magnitude = self.beam.delta_w(self.deflection)
             row |= {
                 "deflection": self.deflection.copy(),
+                "bending_load": self.bending_load.copy(),
                 "delta_w": delta / self.particles.diameter,
                 "delta_w_magnitude": magnitude / self.particles.diameter,
                 "large_deflection_steps": np.int64(self.large_deflection_steps),
             }
+            if self.particles.clamp:
+                row["tip_deflection"] = self.beam.edge_deflections(self.deflection)[:, -1] / self.particles.length
         return row
 
     def state(self) -> dict:
@@ -272,6 +311,8 @@ class Simulation:
         where the last step spread and spreads anew, so after a resume it starts from zero, as
         it would be at that point of an uninterrupted run."""
         state = {"fluid/populations": self.fluid.populations.numpy()}
+        if self.flow is not None:
+            state |= self.flow.state()
         if self.particles is not None:
             state |= {f"bodies/{k}": np.asarray(v) for k, v in self.bodies.state().items()}
             state |= {"coupling/load_force": self._load[0], "coupling/load_torque": self._load[1]}
@@ -283,6 +324,8 @@ class Simulation:
 
     def load_state(self, step: int, state: dict):
         self.fluid.load_populations(state["fluid/populations"], step)
+        if self.flow is not None:
+            self.flow.load_state(state)
         if self.particles is not None:
             self.bodies.from_state({k.removeprefix("bodies/"): v for k, v in state.items() if k.startswith("bodies/")})
             self._load = (state["coupling/load_force"], state["coupling/load_torque"])
