@@ -44,7 +44,9 @@ def _check(args) -> int:
     print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
     for key, value in scene.derived().items():
         print(f"  {key:<18} {_format(value)}")
-    basis = "Stokes settling bound" if scene.settling_velocity() is not None else "nothing is driven"
+    basis = [name for name, given in (("Stokes settling bound", scene.settling_velocity() is not None),
+                                       ("twice the flow's superficial velocity", scene.flow is not None)) if given]  # fmt: skip
+    basis = ", ".join(basis) or "nothing is driven"
     print(f"Mach estimate {scene.mach():.3g} ({basis})")
     warnings = scene.warnings()
     for warning in warnings:

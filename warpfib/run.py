@@ -153,10 +153,12 @@ def _first_difference(a: str, b: str) -> str:
 
 def _report(sim: Simulation, out: Path):
     last = sim.observables()
-    if "settling_reynolds" in last:
+    if "settling_reynolds" in last and sim.scene.flow is None:
         print(f"step {sim.steps}: settling Reynolds number {np.array2string(last['settling_reynolds'], precision=4)}")
     if "delta_w_magnitude" in last:
         print(f"step {sim.steps}: deflection |dw|/d {np.array2string(last['delta_w_magnitude'], precision=4)}")
+        if "tip_deflection" in last:
+            print(f"step {sim.steps}: tip deflection w/l {np.array2string(last['tip_deflection'], precision=4)}")
         if last["large_deflection_steps"]:
             print(
                 f"warning: in {last['large_deflection_steps']} steps a cylinder bent beyond the small-deflection "
