@@ -47,6 +47,9 @@ VIRTUAL_MASS = 1.0
 # (fluid at rest, body accelerating) bends soft cylinders (sigma <= 2 at d = 12) past any slope
 # at once, and the explicit marker–fluid feedback grows from there.
 BENDING_RELAXATION = 0.05
+
+# Body sub-steps per lattice step while contacts act (see Simulation._advance_in_contact).
+CONTACT_SUBSTEPS = 4
 _BODY_X = np.array([1.0, 0.0, 0.0])
 
 
@@ -160,7 +163,7 @@ class Simulation:
         if self.flow is not None and self.steps % FLOW_INTERVAL == 0:
             self.flow.update()
 
-    def _force_fluid(self):
+    def _place_markers(self):
         b = self.bodies
         self._pos.assign(b.position.astype(np.float32))
         self._quat.assign(b.quat.astype(np.float32))
@@ -170,6 +173,10 @@ class Simulation:
             self.markers.place(self._pos, self._quat, self._vel, self._omega)
         else:
             self.markers.place(self._pos, self._quat, self._vel, self._omega, self._segment_offset, self._segment_quat)
+
+    def _force_fluid(self):
+        b = self.bodies
+        self._place_markers()
         self.ib.apply(self.markers.position, self.markers.velocity, self._pos)
         if self.internal is not None:
             self.internal.measure(b.position, quat_rotate(b.quat, _BODY_X), self._pos, self._quat)
@@ -192,9 +199,6 @@ class Simulation:
                 force += inside[0] - self._inside[0]
                 torque += inside[1] - self._inside[1]
             self._inside = inside
-        if self._touching():
-            force += self._per_segment(self.contacts.segment_force).sum(axis=1)
-            torque += self._per_segment(self.contacts.segment_torque).sum(axis=1)
         if not (np.isfinite(force).all() and np.isfinite(torque).all()):
             raise FloatingPointError(f"non-finite load on a particle at step {self.steps}")
         beta, (last_force, last_torque) = self._beta, self._load
@@ -203,9 +207,29 @@ class Simulation:
             (torque + beta * last_torque) / (1.0 + beta),
         )
         pose = self.bodies.quat.copy()
-        self.bodies.advance(*self._load)
+        if self._touching():
+            self._advance_in_contact()
+        else:
+            self.bodies.advance(*self._load)
         if self.beam is not None:
             self._bend(pose)
+
+    def _advance_in_contact(self):
+        """The body update in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
+
+        Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
+        fluid load: a light body (d = 6) integrated once a lattice step overshoots them. The
+        fluid load stays as filtered for the whole step; the contacts follow the bodies."""
+        dt = 1.0 / CONTACT_SUBSTEPS
+        for k in range(CONTACT_SUBSTEPS):
+            if k:
+                self._place_markers()
+                self.contacts.compute(self._pos, self._quat, self.fluid.wall_velocity)
+            self.bodies.advance(
+                self._load[0] + self._per_segment(self.contacts.segment_force).sum(axis=1),
+                self._load[1] + self._per_segment(self.contacts.segment_torque).sum(axis=1),
+                dt,
+            )
 
     def _bend(self, quat):
         """Deflect each cylinder under this step's segment loads, in the frame they were measured in.
