@@ -5,7 +5,8 @@ Order of a step with particles:
   2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
   3. fluid momentum inside each free body (Kempe & Froehlich), from the forced velocity;
   4. fused stream–collide of the lattice; marker contacts (paper Table 2) while it runs;
-  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity + contacts;
+  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity, and, where
+     contacts act, their forces, in sub-steps that recompute them;
   6. flexible cylinders only: the quasistatic beam solve, whose deflection shapes the markers
      of the next step (the paper's quasistatic assumption makes a one-step lag harmless).
 A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely. A scene
@@ -35,7 +36,8 @@ RETRACTION = 0.3
 
 # Virtual-mass coefficient C of the body update (Schwarz, Kempe & Froehlich 2015):
 # (m + C m_f) dv/dt = F + C m_f (dv/dt)_lagged on both sides, which is exact at steady state
-# and damps the explicit coupling to the fluid and, as it is applied to the total load, to contacts. With m_f = m / gamma it is a low-pass filter,
+# and damps the explicit fluid–body coupling (contacts are sub-stepped instead, see
+# CONTACT_SUBSTEPS). With m_f = m / gamma it is a low-pass filter on the fluid load plus gravity,
 # F_eff = (F + beta F_eff_prev) / (1 + beta), beta = C / gamma; the same for torque. Without it
 # a d = 6 cylinder at gamma = 1.25 spins up unboundedly within 50 steps (the forcing shell
 # outweighs the body); with C = 0.5 or 1 it settles to the same plateau.
