@@ -50,6 +50,7 @@ COUNTERS = 5
 # Slots of the extremes array (reset by the host when it reads them).
 SMALLEST_GAP = wp.constant(0)
 LARGEST_FORCE = wp.constant(1)
+CLOSEST = wp.constant(2)  # smallest distance between the two true-surface points of a contact
 
 
 @wp.struct
@@ -329,15 +330,17 @@ def add_load(m: SurfaceMarkers, i: int, lever: wp.vec3, f: wp.vec3):
 
 
 @wp.func
-def reduce_stats(active: int, gap: float, largest: float, slot: int, counts: wp.array(dtype=wp.int32),
-                 extremes: wp.array(dtype=float), t: int):  # fmt: skip
+def reduce_stats(active: int, gap: float, closest: float, largest: float, slot: int,
+                 counts: wp.array(dtype=wp.int32), extremes: wp.array(dtype=float), t: int):  # fmt: skip
     """Block sums/extremes of the contact diagnostics; one atomic each per block."""
     n = wp.tile_sum(wp.tile(active))
     g = wp.tile_min(wp.tile(gap))
+    c = wp.tile_min(wp.tile(closest))
     f = wp.tile_max(wp.tile(largest))
     if t == 0 and n[0] > 0:
         wp.atomic_add(counts, slot, n[0])
         wp.atomic_min(extremes, SMALLEST_GAP, g[0])
+        wp.atomic_min(extremes, CLOSEST, c[0])
         wp.atomic_max(extremes, LARGEST_FORCE, f[0])
 
 
@@ -359,6 +362,7 @@ def pair_forces(
     block, t = wp.tid()
     active = int(0)
     gap = float(BIG)
+    closest = float(BIG)
     largest = float(0.0)
     p = block * chunk + t
     end = wp.min((block + 1) * chunk, n_pairs)
@@ -390,9 +394,10 @@ def pair_forces(
                 add_load(obstacle, -1 - j, xj - 0.5 * d - cj, -f)
             active += 1
             gap = wp.min(gap, delta)
+            closest = wp.min(closest, wp.length(d))
             largest = wp.max(largest, wp.length(f))
         p += wp.block_dim()
-    reduce_stats(active, gap, largest, ACTIVE_PAIRS, counts, extremes, t)
+    reduce_stats(active, gap, closest, largest, ACTIVE_PAIRS, counts, extremes, t)
 
 
 @wp.kernel(enable_backward=False)
@@ -437,7 +442,7 @@ def wall_forces(
                             gap = wp.min(gap, delta)
                             largest = wp.max(largest, wp.length(f))
         i += wp.block_dim()
-    reduce_stats(active, gap, largest, WALL_CONTACTS, counts, extremes, t)
+    reduce_stats(active, gap, gap, largest, WALL_CONTACTS, counts, extremes, t)  # to a wall, delta is the distance
 
 
 @wp.kernel(enable_backward=False)

@@ -132,6 +132,7 @@ def test_cylinder_lands_on_the_bottom_wall_and_rests_on_contacts(device):
     row = sim.observables()
     assert row["wall_contacts"] > 0 and row["contact_pairs"] == 0
     assert 0.1 < min(gaps) < 0.5
+    assert 0.1 < row["closest_distance"] < 0.5  # to a wall the point distance is delta itself
     assert np.abs(sim.bodies.velocity).max() < 1e-5
     assert np.isfinite(sim.bodies.omega).all()
 

@@ -68,13 +68,17 @@ class ContactDiagnostics:
     """pairs: marker pairs within reach, last step; active_pairs, wall_contacts: those with a
     non-zero force, last step; smallest_gap: the smallest normal distance delta of a contact
     with a force (< 0: overlap; inf if none) and largest_force: the largest |F| of one contact,
-    both since the previous read."""
+    both since the previous read; closest_distance: the smallest distance between the two
+    true-surface points of a contact with a force (to a wall: its distance), since the previous
+    read (delta can be negative for points that are not close, e.g. rim markers).
+    """
 
     pairs: int
     active_pairs: int
     wall_contacts: int
     smallest_gap: float
     largest_force: float
+    closest_distance: float
 
 
 def template_capsule(template, retraction: float) -> tuple:
@@ -139,7 +143,7 @@ class Contacts:
         self.near_body = wp.zeros(self.n_bodies + 1, dtype=wp.int32, device=d)
         self.near_wall = wp.zeros(self.n_bodies, dtype=wp.int32, device=d)
         self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
-        self.extremes = wp.array([contact.BIG, 0.0], dtype=float, device=d)
+        self.extremes = wp.array([contact.BIG, 0.0, contact.BIG], dtype=float, device=d)
 
         self.force = wp.zeros(self.n_markers, dtype=wp.vec3, device=d)
         self.torque = wp.zeros(self.n_markers, dtype=wp.vec3, device=d)
@@ -306,14 +310,15 @@ class Contacts:
 
     def diagnostics(self) -> ContactDiagnostics:
         """Read the diagnostics (one small copy each of counts and extremes) and restart the extremes."""
-        counts, (gap, largest) = self.counts.numpy(), self.extremes.numpy()
-        self.extremes.assign(np.array([contact.BIG, 0.0], dtype=np.float32))
+        counts, (gap, largest, closest) = self.counts.numpy(), self.extremes.numpy()
+        self.extremes.assign(np.array([contact.BIG, 0.0, contact.BIG], dtype=np.float32))
         return ContactDiagnostics(
             pairs=self.n_pairs,
             active_pairs=int(counts[contact.ACTIVE_PAIRS]),
             wall_contacts=int(counts[contact.WALL_CONTACTS]),
             smallest_gap=math.inf if gap >= 0.5 * contact.BIG else float(gap),
             largest_force=float(largest),
+            closest_distance=math.inf if closest >= 0.5 * contact.BIG else float(closest),
         )
 
 

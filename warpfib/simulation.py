@@ -316,6 +316,7 @@ class Simulation:
                 "contact_pairs": np.int64(diagnostics.active_pairs),
                 "wall_contacts": np.int64(diagnostics.wall_contacts),
                 "smallest_gap": np.float64(diagnostics.smallest_gap),
+                "closest_distance": np.float64(diagnostics.closest_distance),
                 "largest_contact_force": np.float64(diagnostics.largest_force),
             }
         if self.beam is not None:
