@@ -125,14 +125,14 @@ def test_cylinder_lands_on_the_bottom_wall_and_rests_on_contacts(device):
     text = (SCENES / "ci_settling.toml").read_text()
     text = text.replace("position = [18.0, 9.0, 27.0]", "position = [18.0, 9.0, 6.0]").replace("Ar = 4.15 ", "Ar = 40.0 ")
     sim = Simulation(Scene.from_text(text), device)
-    gaps = []
+    rows = []
     for _ in range(16):
         sim.advance(50)
-        gaps.append(sim.observables()["smallest_gap"])
-    row = sim.observables()
+        rows.append(sim.observables())  # extremes since the previous read
+    row = rows[-1]
     assert row["wall_contacts"] > 0 and row["contact_pairs"] == 0
-    assert 0.1 < min(gaps) < 0.5
-    assert 0.1 < row["closest_distance"] < 0.5  # to a wall the point distance is delta itself
+    assert 0.1 < min(r["smallest_gap"] for r in rows) < 0.5
+    assert 0.1 < min(r["closest_distance"] for r in rows) < 0.5  # to a wall the point distance is delta
     assert np.abs(sim.bodies.velocity).max() < 1e-5
     assert np.isfinite(sim.bodies.omega).all()
 
