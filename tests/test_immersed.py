@@ -73,6 +73,7 @@ def test_sphere_drag_matches_periodic_array(device):
     K = 1.0 / (1 - 1.7601 * c ** (1 / 3) + c - 1.5593 * c**2 + 3.9799 * c ** (8 / 3) - 3.0734 * c ** (10 / 3))
     nu = (tau - 0.5) / 3.0
     drag = g * n**3
+    print(f"drag / (6 pi mu a U K) = {drag / (6 * np.pi * nu * (d / 2) * U * K):.4f}")
     assert ib.segment_force.numpy()[:, 0].sum() == pytest.approx(drag, rel=1e-3)  # steady: the drag balances g L^3
     assert drag == pytest.approx(6 * np.pi * nu * (d / 2) * U * K, rel=0.05)
 
@@ -81,8 +82,8 @@ def test_no_slip_on_fixed_cylinder(device):
     """Mean marker slip |u(X_m)| past a fixed cylinder, relative to the superficial velocity U.
 
     The box is tight (blockage 3/4 across y), so U is well below the speeds near the body: the
-    slip measured here is 4.9 % of U with one forcing iteration and 3.3 % with three (2.0 % and
-    1.3 % in a 24^3 box). More iterations must lower it.
+    slip measured here is 4.9 % of U with one forcing iteration and 3.3 % with three. More
+    iterations must lower it.
     """
     shape = (20, 16, 12)
     cyl = cylinder_template(6.0, 12.0, n_segments=4)

@@ -57,6 +57,7 @@ def test_poiseuille_bgk_error_is_the_known_wall_slip(device, tau):
 def test_fp16_storage_poiseuille_within_two_percent_of_fp32(device):
     ux32, exact, _, _ = poiseuille(device, 0.8)
     ux16, _, _, _ = poiseuille(device, 0.8, storage="fp16")
+    print(f"fp16 profile vs fp32: max difference {np.abs(ux16 - ux32).max() / ux32.max():.4f} of u_max")
     assert np.abs(ux16 - ux32).max() < 0.02 * ux32.max()
 
 

@@ -30,8 +30,8 @@ from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 # Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
-# surface lies about 0.3 cells outside the markers (Breugem 2012); measured here, a sphere's
-# periodic-array drag is within 5 % with it and 13-16 % high without (tests/test_immersed.py).
+# surface lies about 0.3 cells outside the markers (Breugem 2012); with it a sphere's
+# periodic-array drag is within 5 % (tests/test_immersed.py), without it clearly too high.
 RETRACTION = 0.3
 
 # Virtual-mass coefficient C of the body update (Schwarz, Kempe & Froehlich 2015):
@@ -39,8 +39,8 @@ RETRACTION = 0.3
 # and damps the explicit fluid–body coupling (contacts are sub-stepped instead, see
 # CONTACT_SUBSTEPS). With m_f = m / gamma it is a low-pass filter on the fluid load plus gravity,
 # F_eff = (F + beta F_eff_prev) / (1 + beta), beta = C / gamma; the same for torque. Without it
-# a d = 6 cylinder at gamma = 1.25 spins up unboundedly within 50 steps (the forcing shell
-# outweighs the body); with C = 0.5 or 1 it settles to the same plateau.
+# a d = 6 cylinder at gamma = 1.25 spins up unboundedly (the forcing shell outweighs the
+# body); with C = 0.5 or 1 it settles to the same plateau.
 VIRTUAL_MASS = 1.0
 
 # Deflections relax toward the quasistatic solution of each step, w += r (w_qs - w): a lag of
