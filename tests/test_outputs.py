@@ -24,6 +24,23 @@ def short_scene(steps, interval=50):
     return Scene.from_text(text, name="short")
 
 
+def test_resume_drops_the_frames_after_its_checkpoint(tmp_path):
+    """A leg that ran past its last checkpoint (killed) is replaced from the checkpoint on."""
+    from pxr import Usd, UsdGeom
+
+    out = tmp_path / "run"
+    run(short_scene(200), "cpu", out, steps=100, progress=False)
+    at_100 = (out / "checkpoint.h5").read_bytes()
+    resume(out, "cpu", progress=False)  # frames and series to step 200
+    (out / "checkpoint.h5").write_bytes(at_100)  # as if killed after step 200 with the checkpoint at 100
+    resume(out, "cpu", steps=150, progress=False)
+    stage = Usd.Stage.Open(str(out / "playback.usd"))
+    points = UsdGeom.Mesh.Get(stage, "/World/Particles/Cylinders").GetPointsAttr()
+    assert points.GetTimeSamples() == [0.0, 50.0, 100.0, 150.0]
+    with h5py.File(out / "series.h5") as f:
+        assert list(f["series/step"][:]) == [0, 50, 100, 150]
+
+
 def test_checkpoint_resume_is_bit_identical(device, tmp_path):
     if device != "cpu":
         pytest.xfail("GPU float atomics (IB spreading, internal momentum) make runs differ in the last bits")
@@ -41,6 +58,11 @@ def test_checkpoint_resume_is_bit_identical(device, tmp_path):
     with h5py.File(straight / "series.h5") as fa, h5py.File(split / "series.h5") as fb:
         np.testing.assert_array_equal(fa["series/step"][:], fb["series/step"][:])
         np.testing.assert_array_equal(fa["series/position"][:], fb["series/position"][:])
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(split / "playback.usd"))  # held: prims expire with their stage
+    points = UsdGeom.Mesh.Get(stage, "/World/Particles/Cylinders").GetPointsAttr()
+    assert points.GetTimeSamples() == [0.0, 50.0, 100.0, 150.0, 200.0]  # one stage, every frame once
 
 
 def _digests(folder: Path) -> dict:

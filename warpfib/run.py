@@ -3,8 +3,8 @@
 A run directory holds:
   scene.toml      the scene text the run was started from
   series.h5       one row per output interval (flushed each time)
-  playback.usd    one time sample per output frame (saved each time); a resumed leg writes
-                  playback_from_<step>.usd beside it
+  playback.usd    one time sample per output frame (saved each time); a resumed leg clears
+                  the frames after its checkpoint and appends its own
   checkpoint.h5   the full state every output.checkpoint steps, at the end, and on Ctrl-C or
                   SIGTERM (atomically replaced), from which `warpfib resume DIR` continues
 So a crash loses at most one output interval of series and frames.
@@ -45,14 +45,17 @@ def _terminate_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
-def _playback(stack: ExitStack, path, scene):
-    """The USD writer of a run (closed with the stack), or None for a scene without cylinders."""
+def _playback(stack: ExitStack, path, scene, resume_after=None):
+    """The USD writer of a run (closed with the stack), or None for a scene without cylinders;
+    a resumed run reopens its stage and clears the frames later than its checkpoint."""
     p = scene.particles
     if p is None or p.shape != "cylinder":
         return None
     from warpfib.io.usd import UsdWriter
 
     try:
+        if resume_after is not None and path.is_file():
+            return stack.enter_context(UsdWriter.reopen_for_scene(path, scene, resume_after))
         return stack.enter_context(UsdWriter.for_scene(path, scene))
     except ImportError as err:  # usd-core missing: run on, say what is not written
         print(f"warning: no {path.name}: {err}")
@@ -137,7 +140,7 @@ def resume(run_dir, device=None, steps=None, progress=True) -> Path:
     total = scene.steps if steps is None else int(steps)
     with ExitStack() as stack:
         series = stack.enter_context(SeriesFile.reopen(out / SERIES_FILE, after_step=step))
-        playback = _playback(stack, out / f"playback_from_{step}.usd", scene)
+        playback = _playback(stack, out / PLAYBACK_FILE, scene, resume_after=step)
         stack.enter_context(_terminate_as_interrupt())
         _loop(sim, scene, out, total, series, playback, progress)
     _report(sim, out)

@@ -195,6 +195,39 @@ class UsdWriter:
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)
         return writer
 
+    @classmethod
+    def reopen_for_scene(cls, path, scene, after_step: int) -> "UsdWriter":
+        """The stage of a run resumed at `after_step`: frames later than that (written after the
+        checkpoint by the interrupted leg) are cleared, and new frames append to the stage."""
+        pxr = _pxr()
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        self.stage = pxr.Usd.Stage.Open(str(path))
+        if self.stage is None:
+            raise ValueError(f"{path} does not open as a USD stage")
+        self._impeller_turn = None
+        self._slices = {}
+        self._cylinders = None
+        p = scene.particles
+        mesh = pxr.UsdGeom.Mesh.Get(self.stage, "/World/Particles/Cylinders")
+        if mesh:
+            n_segments = p.segments or 1
+            ring_points = (len(mesh.GetFaceVertexCountsAttr().Get()) // p.count - 2) // n_segments  # n_s m quads + 2 caps
+            color = pxr.UsdGeom.PrimvarsAPI(mesh).GetPrimvar("displayColor")
+            self._cylinders = types.SimpleNamespace(
+                diameter=float(p.diameter), n_segments=n_segments, ring_points=ring_points, count=p.count,
+                straight=tube_points(straight_centerlines(p.length, n_segments), p.diameter, ring_points),
+                points=mesh.GetPointsAttr(), extent=mesh.GetExtentAttr(), colors=color.GetAttr(),
+            )  # fmt: skip
+            for attr in (self._cylinders.points, self._cylinders.extent, self._cylinders.colors):
+                for t in attr.GetTimeSamples():
+                    if t > after_step:
+                        attr.ClearAtTime(t)
+        self._steps = (int(self.stage.GetStartTimeCode()), int(after_step))
+        self.stage.SetEndTimeCode(after_step)
+        self.stage.Save()
+        return self
+
     def _define_box(self, shape):
         corners = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)]) * shape
         edges = [(c, c | bit) for bit in (1, 2, 4) for c in range(8) if not c & bit]
