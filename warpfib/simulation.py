@@ -194,7 +194,8 @@ class Simulation:
         return self.contacts is not None and self.contacts.touching
 
     def _move_bodies(self):
-        force, torque = self.hydrodynamic_loads()
+        segment_force = self._per_segment(self.ib.segment_force)  # read once: the beam needs it too
+        force, torque = segment_force.sum(axis=1), self._per_segment(self.ib.segment_torque).sum(axis=1)
         if self.internal is not None:
             inside = (self.internal.linear.numpy().astype(np.float64), self.internal.angular.numpy().astype(np.float64))
             if self._inside is not None:
@@ -214,7 +215,7 @@ class Simulation:
         else:
             self.bodies.advance(*self._load)
         if self.beam is not None:
-            self._bend(pose)
+            self._bend(pose, segment_force)
 
     def _advance_in_contact(self):
         """The body update in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
@@ -233,8 +234,9 @@ class Simulation:
                 dt,
             )
 
-    def _bend(self, quat):
-        """Deflect each cylinder under this step's segment loads, in the frame they were measured in.
+    def _bend(self, quat, fluid_force):
+        """Deflect each cylinder under this step's segment loads (fluid_force: the fluid's, world
+        frame, (n, n_s, 3); contacts are added here), in the frame they were measured in.
 
         Free cylinders: the loads are the segment forces minus their rigid-body part: with the
         accelerations consistent with the instantaneous forces, du/dt = (sum F + G)/m and
@@ -245,9 +247,9 @@ class Simulation:
         """
         p, beam = self.particles, self.beam
         n, s = p.count, self.n_segments
-        world = self._per_segment(self.ib.segment_force)
+        world = fluid_force
         if self._touching():
-            world += self._per_segment(self.contacts.segment_force)
+            world = world + self._per_segment(self.contacts.segment_force)
         force = quat_rotate_inverse(quat[:, None, :], world)
         gravity = quat_rotate_inverse(quat, self.gravity_force)
         mass = self.bodies.mass
