@@ -90,7 +90,7 @@ def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFi
             sim.check_diverged()
             if sim.steps % interval == 0 or sim.steps == total:
                 output()
-            if every and sim.steps % every == 0:
+            if every and sim.steps % every == 0 and sim.steps < total:  # the end saves anyway
                 save()
             wp.synchronize_device(sim.device)
             rate = (sim.steps - first) / (time.perf_counter() - start)
@@ -128,8 +128,9 @@ def resume(run_dir, device=None, steps=None, progress=True) -> Path:
     out = Path(run_dir)
     text, step, state = read_checkpoint(out / CHECKPOINT_FILE)
     scene_file = out / SCENE_FILE
-    if scene_file.is_file() and scene_file.read_text(encoding="utf-8") != text:
-        difference = _first_difference(text, scene_file.read_text(encoding="utf-8"))
+    on_disk = scene_file.read_text(encoding="utf-8") if scene_file.is_file() else text
+    if on_disk != text:
+        difference = _first_difference(text, on_disk)
         raise CheckpointError(f"{scene_file} differs from the scene in the checkpoint: {difference}")
     scene = Scene.from_text(text, name=out.name)
     sim = Simulation(scene, device)
