@@ -179,6 +179,21 @@ def solid_fraction(p: wp.vec3, radius: float, half_length: float, sphere: int):
     return wp.clamp(0.5 - sdf, 0.0, 1.0)
 
 
+@wp.func
+def body_box(centre: wp.vec3, q: wp.quat, radius: float, half_length: float, sphere: int):
+    """Lower corner and extent (cells) of a body's axis-aligned bounding box, one cell added
+    all round for the solid-fraction ramp."""
+    a = wp.quat_rotate(q, wp.vec3(1.0, 0.0, 0.0))
+    half = wp.vec3(radius + 1.0)
+    if sphere == 0:
+        for k in range(3):
+            half[k] = wp.abs(a[k]) * half_length + radius * wp.sqrt(wp.max(1.0 - a[k] * a[k], 0.0)) + 1.0
+    c = centre - wp.vec3(0.5)
+    lo = wp.vec3i(int(wp.floor(c[0] - half[0])), int(wp.floor(c[1] - half[1])), int(wp.floor(c[2] - half[2])))
+    hi = wp.vec3i(int(wp.ceil(c[0] + half[0])), int(wp.ceil(c[1] + half[1])), int(wp.ceil(c[2] + half[2])))
+    return lo, hi - lo + wp.vec3i(1, 1, 1)
+
+
 @functools.cache
 def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
     """Kernel of the fluid momentum inside each body (Kempe & Froehlich 2012).
@@ -188,7 +203,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     included). The hydrodynamic force on a body is then -sum_m F_m dV_m + d I_b / dt and its
     torque -sum_m (X_m - X_b) x F_m dV_m + d J_b / dt: the fluid inside is not assumed to move
     rigidly, which keeps near-neutrally-buoyant bodies stable.
-    One block reduces a chunk of a body's axis-aligned bounding box; one atomic per block and body.
+    One block reduces chunk c of body b's bounding box into partial[b, c] (zero past the box):
+    the sum over c, in order, is the body's, with no atomics (the same on every run).
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
     sdt = lat.dtype
@@ -199,8 +215,6 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         force: wp.array3d(dtype=wp.vec3),
         body_force: wp.array(dtype=wp.vec3),
         wall_velocity: wp.array(dtype=wp.vec3),
-        box_lower: wp.array(dtype=wp.vec3i),
-        box_extent: wp.array(dtype=wp.vec3i),
         chunk_size: int,
         periodic_axes: wp.vec3i,
         body_pos: wp.array(dtype=wp.vec3),
@@ -208,15 +222,16 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         radius: wp.array(dtype=float),
         half_length: wp.array(dtype=float),
         sphere: wp.array(dtype=int),
-        linear: wp.array(dtype=wp.vec3),
-        angular: wp.array(dtype=wp.vec3),
+        linear: wp.array2d(dtype=wp.vec3),
+        angular: wp.array2d(dtype=wp.vec3),
     ):
         b, chunk, t = wp.tid()
-        ext = box_extent[b]
+        centre = body_pos[b]
+        q = body_quat[b]
+        lo, ext = body_box(centre, q, radius[b], half_length[b], sphere[b])
         ex = ext[0]
         ey = ext[1]
         dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
-        lo = box_lower[b]
         li = wp.vec3()
         la = wp.vec3()
         cell = chunk * chunk_size + t
@@ -225,8 +240,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             gi = lo[0] + cell % ex
             gj = lo[1] + (cell // ex) % ey
             gk = lo[2] + cell // (ex * ey)
-            r = wp.vec3(float(gi) + 0.5, float(gj) + 0.5, float(gk) + 0.5) - body_pos[b]
-            alpha = solid_fraction(wp.quat_rotate_inv(body_quat[b], r), radius[b], half_length[b], sphere[b])
+            r = wp.vec3(float(gi) + 0.5, float(gj) + 0.5, float(gk) + 0.5) - centre
+            alpha = solid_fraction(wp.quat_rotate_inv(q, r), radius[b], half_length[b], sphere[b])
             i = wrap(gi, dims[0], periodic_axes[0])
             j = wrap(gj, dims[1], periodic_axes[1])
             k = wrap(gk, dims[2], periodic_axes[2])
@@ -239,8 +254,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         si = wp.tile_sum(wp.tile(li, preserve_type=True))
         sa = wp.tile_sum(wp.tile(la, preserve_type=True))
         if t == 0:
-            wp.atomic_add(linear, b, si[0])
-            wp.atomic_add(angular, b, sa[0])
+            linear[b, chunk] = si[0]
+            angular[b, chunk] = sa[0]
 
     return internal_momentum
 

@@ -50,7 +50,7 @@ def momentum_and_energy(bodies):
     return momentum, 0.5 * np.sum(bodies.omega * momentum, axis=1)
 
 
-def test_constant_omega_turns_exactly():
+def test_constant_omega_turns_exactly(device):
     # 1e4 steps at |ω|Δt = 1e-2 (100 rad in all) must match q(t) = e(ω t) ∘ q0 to 1e-5
     rng = np.random.default_rng(0)
     q0 = random_quats(rng, 3)
@@ -59,7 +59,7 @@ def test_constant_omega_turns_exactly():
     # body 1 spins about its stable principal axis x3 (unequal inertia): ω stays constant too
     omega[1] = 1e-2 * rotation_matrix(q0)[1][:, 2]
     inertia = [[2.0, 2.0, 2.0], [1.0, 2.0, 3.0], [1.0, 2.0, 3.0]]
-    bodies = RigidBodies(np.zeros((3, 3)), q0, 1.0, inertia, omega=omega, motion=["free", "free", "prescribed"])
+    bodies = RigidBodies(np.zeros((3, 3)), q0, 1.0, inertia, omega=omega, motion=["free", "free", "prescribed"], device=device)
     steps = 10_000
     zero = np.zeros((3, 3))
     for _ in range(steps):
@@ -71,7 +71,7 @@ def test_constant_omega_turns_exactly():
     assert np.allclose(bodies.omega, omega, rtol=0, atol=1e-12)
 
 
-def test_torque_free_asymmetric_body_keeps_momentum_and_energy():
+def test_torque_free_asymmetric_body_keeps_momentum_and_energy(device):
     # I = (1, 2, 3), ω off the principal axes (one near the unstable middle axis), |ω|Δt = 1e-2,
     # 1e4 steps: |L| and E within 1e-4 relative; the world-frame L vector itself within 1e-9
     rng = np.random.default_rng(1)
@@ -80,7 +80,7 @@ def test_torque_free_asymmetric_body_keeps_momentum_and_energy():
     inertia = np.array([[1.0, 2.0, 3.0]] * 4)
     q0 = random_quats(rng, 4)
     omega = np.einsum("nij,nj->ni", rotation_matrix(q0), body_omega)
-    bodies = RigidBodies(np.zeros((4, 3)), q0, 1.0, inertia, omega=omega)
+    bodies = RigidBodies(np.zeros((4, 3)), q0, 1.0, inertia, omega=omega, device=device)
     momentum0, energy0 = momentum_and_energy(bodies)
     zero = np.zeros((4, 3))
     worst_norm = worst_energy = worst_vector = most_turned = 0.0
@@ -100,14 +100,14 @@ def test_torque_free_asymmetric_body_keeps_momentum_and_energy():
     assert worst_vector < 1e-9
 
 
-def test_constant_force_gives_exact_uniform_acceleration():
+def test_constant_force_gives_exact_uniform_acceleration(device):
     rng = np.random.default_rng(2)
     n, steps, dt = 4, 1000, 0.5
     x0, v0 = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 1e-2
     mass = rng.uniform(1.0, 5.0, n)
     force = rng.normal(size=(n, 3)) * 1e-3
     q0 = random_quats(rng, n)
-    bodies = RigidBodies(x0, q0, mass, np.ones((n, 3)), velocity=v0)
+    bodies = RigidBodies(x0, q0, mass, np.ones((n, 3)), velocity=v0, device=device)
     for _ in range(steps):
         bodies.advance(force, np.zeros((n, 3)), dt=dt)
     t = steps * dt
@@ -118,11 +118,11 @@ def test_constant_force_gives_exact_uniform_acceleration():
     assert np.all(quat_distance(bodies.quat, q0) < 1e-13) and np.all(bodies.omega == 0.0)
 
 
-def test_fixed_bodies_never_move():
+def test_fixed_bodies_never_move(device):
     rng = np.random.default_rng(3)
     x0, q0 = rng.normal(size=(3, 3)), random_quats(rng, 3)
     moving = np.full((3, 3), 1e-2)
-    bodies = RigidBodies(x0, q0, 1.0, [1.0, 2.0, 3.0], velocity=moving, omega=moving, motion=["fixed", "free", "fixed"])
+    bodies = RigidBodies(x0, q0, 1.0, [1.0, 2.0, 3.0], velocity=moving, omega=moving, motion=["fixed", "free", "fixed"], device=device)
     for _ in range(100):
         bodies.advance(1e-3 * rng.normal(size=(3, 3)), 1e-3 * rng.normal(size=(3, 3)))
     fixed = [0, 2]
@@ -131,7 +131,7 @@ def test_fixed_bodies_never_move():
     assert not np.allclose(bodies.position[1], x0[1]) and not np.allclose(bodies.quat[1], q0[1])
 
 
-def test_prescribed_ramp_is_integrated_exactly():
+def test_prescribed_ramp_is_integrated_exactly(device):
     # v = (a t, 0, 0) and ω = (0, 0, α t): x = a T²/2 and a turn by α T²/2 about z, to round-off
     a, alpha, steps = 1e-4, 1e-6, 1000
 
@@ -139,7 +139,7 @@ def test_prescribed_ramp_is_integrated_exactly():
         return np.array([[a * t, 0.0, 0.0]]), np.array([[0.0, 0.0, alpha * t]])
 
     identity = [[0.0, 0.0, 0.0, 1.0]]
-    bodies = RigidBodies(np.zeros((1, 3)), identity, 1.0, [1.0, 1.0, 1.0], motion="prescribed", prescribed=ramp)
+    bodies = RigidBodies(np.zeros((1, 3)), identity, 1.0, [1.0, 1.0, 1.0], motion="prescribed", prescribed=ramp, device=device)
     for _ in range(steps):
         bodies.advance(np.ones((1, 3)), np.ones((1, 3)))  # loads do not move prescribed bodies
     t = float(steps)
@@ -149,7 +149,7 @@ def test_prescribed_ramp_is_integrated_exactly():
     assert np.allclose(bodies.omega, [[0.0, 0.0, alpha * t]]) and np.allclose(bodies.velocity, [[a * t, 0.0, 0.0]])
 
 
-def test_state_round_trip_is_bit_identical():
+def test_state_round_trip_is_bit_identical(device):
     rng = np.random.default_rng(4)
     n = 5
     loads = rng.normal(size=(100, 2, n, 3)) * 1e-3
@@ -162,6 +162,7 @@ def test_state_round_trip_is_bit_identical():
             cylinder_inertia(np.linspace(1.0, 2.0, n), 2.0, 8.0),
             omega=np.full((n, 3), 1e-2),
             motion=["free", "free", "fixed", "prescribed", "free"],
+            device=device,
         )
 
     first = make()

@@ -143,12 +143,12 @@ def test_internal_momentum_of_uniform_and_rotating_fluid(device):
     quat /= np.linalg.norm(quat)
     d, length = 8.0, 20.0
     inside = InternalMomentum(fluid, [d / 2], [length / 2], [0])
-    axis = quat_rotate(quat[None], np.array([1.0, 0.0, 0.0]))
     dev = fluid.device
-    inside.measure(c[None], axis, wp.array([c], dtype=wp.vec3, device=dev), wp.array([quat], dtype=wp.quat, device=dev))
+    inside.measure(wp.array([c], dtype=wp.vec3, device=dev), wp.array([quat], dtype=wp.quat, device=dev))
+    linear, angular = inside.totals()
     volume = np.pi * d**2 * length / 4
-    np.testing.assert_allclose(inside.linear.numpy()[0], volume * U, rtol=0.05)
+    np.testing.assert_allclose(linear[0], volume * U, rtol=0.05)
     # inertia of the fluid cylinder in the world frame: R diag(I) R^T
     R = np.stack([quat_rotate(quat[None], e)[0] for e in np.eye(3)], axis=1)
     inertia = R @ np.diag(cylinder_inertia(np.array([volume]), d, length)[0]) @ R.T
-    np.testing.assert_allclose(inside.angular.numpy()[0], inertia @ w, rtol=0.05, atol=0.02 * np.abs(inertia @ w).max())
+    np.testing.assert_allclose(angular[0], inertia @ w, rtol=0.05, atol=0.02 * np.abs(inertia @ w).max())

@@ -139,6 +139,8 @@ def test_cylinder_lands_on_the_bottom_wall_and_rests_on_contacts(device):
 
 def test_a_particle_leaving_the_domain_stops_the_run(device):
     sim = Simulation(Scene.load(SCENES / "ci_settling.toml"), device)
-    sim.bodies.position[0, 2] = -5.0  # as after a blow-up
+    state = sim.bodies.state()
+    state["position"][0, 2] = -5.0  # as after a blow-up
+    sim.bodies.from_state(state)
     with pytest.raises(FloatingPointError, match="particle 0 left the domain"):
         sim.check_diverged()

@@ -65,7 +65,7 @@ def main():
     sim.advance(2)
 
     def contacts():
-        sim.contacts.compute(sim._pos, sim._quat, sim.fluid.wall_velocity)
+        sim.contacts.compute(sim.bodies.position32, sim.bodies.quat32, sim.fluid.wall_velocity)
 
     times = {
         "lattice_step": timed(device, sim.fluid.step, args.steps),

@@ -1,4 +1,4 @@
-"""Benchmark the immersed-boundary stage and the host body update against the lattice step.
+"""Benchmark the immersed-boundary stage and the body update against the lattice step.
 
     python tools/bench_ibm.py [--device cuda:0] [--steps 50] [--json bench_ibm.json] [--small]
 
@@ -7,9 +7,10 @@ The paper's tank load: 411 rigid cylinders, l/d = 4, d = 12 cells, placed at ran
 synchronisation around it: the lattice step of the same fluid (with its force field), the IB
 stage (marker placement, u* interpolation, forcing iterations, spreading, segment sums and the
 internal-momentum integral, each also alone), the contact stage (random placement keeps
-the bodies apart, so this is its pre-check cost) and the host update (loads to the host,
-Newton–Euler).
-Targets (issue 3): IB stage <= 50 % of the lattice step; host update <= 15 % of the whole step.
+most bodies apart, so this is mostly its pre-check cost) and the body update (filtered loads
+and Newton–Euler, on the device since the host version missed its target; with contacts near,
+its sub-steps). On a GPU it also lists the device time of every kernel of a whole step.
+Targets (issue 3): IB stage <= 50 % of the lattice step; body update <= 15 % of the whole step.
 --small runs a 63 x 63 x 60 box with 6 cylinders (a CPU smoke test).
 """
 
@@ -18,12 +19,10 @@ import json
 import platform
 import time
 
-import numpy as np
 import warp as wp
 
 from bench_lattice import timed as per_call  # same directory: run as python tools/bench_ibm.py
 
-from warpfib.bodies import quat_rotate
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 
@@ -42,6 +41,20 @@ aspect = 4
 gamma = 1.25
 """
 RANDOM_PLACEMENT = "count = {count}\nseed = 1\n[run]\nsteps = 1\n"
+
+
+def kernel_breakdown(device, fn, repeats) -> dict:
+    """Device time per call of each kernel fn launches (CUDA events; empty on the CPU), in ms."""
+    if not device.is_cuda:
+        return {}
+    fn()
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
+    for _ in range(repeats):
+        fn()
+    totals = {}
+    for r in wp.timing_end():
+        totals[r.name] = totals.get(r.name, 0.0) + r.elapsed / repeats
+    return dict(sorted(totals.items(), key=lambda kv: -kv[1]))
 
 
 def main():
@@ -64,17 +77,18 @@ def main():
         sim.step()
 
     b = sim.bodies
-    axes = quat_rotate(b.quat, np.array([1.0, 0.0, 0.0]))
+    pose = (b.position32, b.quat32)
     times = {
         "lattice_step": per_call(device, sim.fluid.step, args.steps),
         "ib_stage": per_call(device, sim._force_fluid, args.steps),
-        "  marker_placement": per_call(device, lambda: sim.markers.place(sim._pos, sim._quat, sim._vel, sim._omega), args.steps),
-        "  forcing": per_call(device, lambda: sim.ib.apply(sim.markers.position, sim.markers.velocity, sim._pos), args.steps),
-        "  internal_momentum": per_call(device, lambda: sim.internal.measure(b.position, axes, sim._pos, sim._quat), args.steps),
-        "contacts": per_call(device, lambda: sim.contacts.compute(sim._pos, sim._quat, sim.fluid.wall_velocity), args.steps),
-        "host_update": per_call(device, sim._move_bodies, args.steps),
+        "  marker_placement": per_call(device, sim._place_markers, args.steps),
+        "  forcing": per_call(device, lambda: sim.ib.apply(sim.markers.position, sim.markers.velocity, b.position32), args.steps),
+        "  internal_momentum": per_call(device, lambda: sim.internal.measure(*pose), args.steps),
+        "contacts": per_call(device, lambda: sim.contacts.compute(*pose, sim.fluid.wall_velocity), args.steps),
+        "body_update": per_call(device, sim._move_bodies, args.steps),
         "whole_step": per_call(device, whole_step, args.steps),
     }
+    kernels = kernel_breakdown(device, whole_step, 10)
     record = {
         "tool": "bench_ibm",
         "device": device.name if device.is_cuda else platform.processor() or "cpu",
@@ -87,15 +101,20 @@ def main():
         "forcing_iterations": scene.forcing.iterations,
         "setup_s": setup,
         "ms": {k: 1e3 * v for k, v in times.items()},
+        "kernel_ms_per_step": kernels,
         "ib_over_lattice": times["ib_stage"] / times["lattice_step"],
-        "host_over_whole": times["host_update"] / times["whole_step"],
+        "body_update_over_whole": times["body_update"] / times["whole_step"],
     }
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
     print(f"grid {nx}x{nx}x{nz}, {count} cylinders d=12 l/d=4, {sim.markers.n_markers} markers, setup {setup:.1f} s")
     for k, v in record["ms"].items():
         print(f"  {k:20s} {v:8.3f} ms")
+    if kernels:
+        print("device time per step by kernel (whole step, CUDA events):")
+        for k, v in kernels.items():
+            print(f"  {v:8.3f} ms  {k}")
     print(f"IB stage / lattice step: {100 * record['ib_over_lattice']:.1f} %  (target <= 50 %)")
-    print(f"host update / whole step: {100 * record['host_over_whole']:.1f} %  (target <= 15 %)")
+    print(f"body update / whole step: {100 * record['body_update_over_whole']:.1f} %  (target <= 15 %)")
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)
     print(f"wrote {args.json}")

@@ -1,29 +1,38 @@
-"""Rigid-body dynamics of all particles on the host, vectorized over bodies (numpy, float64).
+"""Rigid-body dynamics of all particles, advanced on the device (kernels/bodies.py, float64).
 
-Quaternions are (x, y, z, w) arrays, unit, rotating the body frame into the world frame. Per
-body: position, quaternion, velocity and angular velocity (both world frame), mass and the
-principal moments of inertia (body axes are principal axes). Forces and torques come in from
-the caller in the world frame; gravity and buoyancy are the caller's too (`net_gravity`).
+Quaternions are (x, y, z, w), unit, rotating the body frame into the world frame. Per body:
+position, quaternion, velocity and angular velocity (both world frame), mass and the principal
+moments of inertia (body axes are principal axes). Forces and torques come in from the caller
+in the world frame; gravity and buoyancy are the caller's too (`net_gravity`).
 
 One step of `RigidBodies.advance` (momenta p = m v, L = R diag(I) Rᵀ ω, kicks at mid-step):
 
     p_{k+1} = p_k + F Δt                  x_{k+1} = x_k + ½ (v_k + v_{k+1}) Δt
-    L_{k+1} = L_k + τ Δt                  q_{k+1} = (cos(|ω*|Δt/2), ω̂* sin(|ω*|Δt/2)) ∘ q_k
+    L_{k+1} = L_k + τ Δt                  q_{k+1} = (ω̂* sin(|ω*|Δt/2), cos(|ω*|Δt/2)) ∘ q_k
 
 with ω* the world angular velocity of L_k + τ Δt/2 at the half-way orientation
-(cos(|ω*|Δt/4), ω̂* sin(|ω*|Δt/4)) ∘ q_k, and finally ω_{k+1} = R_{k+1} diag(I)⁻¹ R_{k+1}ᵀ L_{k+1}.
+(ω̂* sin(|ω*|Δt/4), cos(|ω*|Δt/4)) ∘ q_k, and finally ω_{k+1} = R_{k+1} diag(I)⁻¹ R_{k+1}ᵀ L_{k+1}.
+
+Why this rotation update: Euler's equations in the body frame, dL_b/dt = τ_b − Ω × L_b, say
+that the gyroscopic term only turns L_b against the body's own turn, so between torque kicks L
+is constant in the world frame. L therefore gets the kick τΔt and the body the exact
+quaternion turn: |L| (torque-free: L itself) is kept to round-off, and the mid-step ω* makes the
+step time-symmetric, so the kinetic energy error stays bounded, O((|ω|Δt)²), instead of
+drifting. The translation update is exact for a constant force.
+
+The state lives on the device so that a step needs no copy to or from the host; the
+properties (position, quat, velocity, omega) copy it out when asked.
 """
 
-import warnings
 from collections.abc import Callable
 
 import numpy as np
+import warp as wp
 
-MOTIONS = ("free", "fixed", "prescribed")
+from warpfib.kernels import bodies as kernels
+
+MOTIONS = ("free", "fixed", "prescribed")  # the kernel's FREE, FIXED, PRESCRIBED
 UNIT_QUAT_TOLERANCE = 1e-6
-MIDPOINT_TOLERANCE = 1e-8  # a pass changing ω* less than this (relative) ends the iteration; the
-# error left is smaller by the contraction factor, ~|ω|Δt
-MIDPOINT_MAX_ITERATIONS = 50
 
 
 def cylinder_inertia(mass, diameter, length) -> np.ndarray:
@@ -49,15 +58,6 @@ def net_gravity(mass, volume, g_vec, fluid_density=1.0) -> np.ndarray:
     return np.atleast_1d(excess)[:, None] * np.asarray(g_vec, dtype=np.float64)[None, :]
 
 
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a ∘ b of (…, 4) xyzw quaternions: (w_a u_b + w_b u_a + u_a × u_b, w_a w_b − u_a·u_b)."""
-    ua, wa = a[..., :3], a[..., 3:]
-    ub, wb = b[..., :3], b[..., 3:]
-    u = wa * ub + wb * ua + _cross(ua, ub)
-    w = wa * wb - np.sum(ua * ub, axis=-1, keepdims=True)
-    return np.concatenate([u, w], axis=-1)
-
-
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate (…, 3) vectors by unit quaternions: v + 2w (u × v) + 2 u × (u × v)."""
     u, w = q[..., :3], q[..., 3:]
@@ -70,16 +70,6 @@ def quat_rotate_inverse(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return quat_rotate(q * np.array([-1.0, -1.0, -1.0, 1.0]), v)
 
 
-def quat_from_rotation_vector(rotation: np.ndarray) -> np.ndarray:
-    """Quaternion of a turn by |θ| about θ̂ for (…, 3) rotation vectors θ: (θ̂ sin(|θ|/2), cos(|θ|/2)).
-
-    θ̂ sin(|θ|/2) is written θ · ½ sinc(|θ|/2π), which is exact and smooth at θ = 0.
-    """
-    angle = np.linalg.norm(rotation, axis=-1, keepdims=True)
-    u = rotation * 0.5 * np.sinc(angle / (2.0 * np.pi))
-    return np.concatenate([u, np.cos(0.5 * angle)], axis=-1)
-
-
 class RigidBodies:
     """Positions, orientations and velocities of n rigid bodies, and their update in time.
 
@@ -88,6 +78,8 @@ class RigidBodies:
     velocity and angular velocity of `prescribed(t) -> (velocity (n, 3), omega (n, 3))`
     (world frame; only prescribed bodies' rows are read) or, when `prescribed` is None, with
     the constant velocity and omega given here. Invalid input raises ValueError naming it.
+    position32, quat32, velocity32, omega32: float32 copies on the device, kept current by
+    every step, for the marker placement.
     """
 
     def __init__(
@@ -100,9 +92,11 @@ class RigidBodies:
         omega=None,
         motion="free",
         prescribed: Callable[[float], tuple] | None = None,
+        device=None,
     ):
-        self.position = _vectors(position, "position")
-        n = len(self.position)
+        position = _vectors(position, "position")
+        n = len(position)
+        self.n = n
         self.mass = _positive(mass, "mass", (n,))
         self.inertia = _positive(inertia, "inertia", (n, 3))
         self.motion = np.broadcast_to(np.asarray(motion, dtype=object), (n,)).copy()
@@ -112,124 +106,94 @@ class RigidBodies:
         if prescribed is not None and not callable(prescribed):
             raise ValueError("prescribed must be a callable t -> (velocity, omega) or None (constant velocities)")
         self.prescribed = prescribed
-        self._fixed = self.motion == "fixed"
-        self._prescribed = self.motion == "prescribed"
-        self._free = self.motion == "free"
-        self.from_state(
-            {
-                "time": 0.0,
-                "position": self.position,
-                "quat": quat,
-                "velocity": np.zeros((n, 3)) if velocity is None else velocity,
-                "omega": np.zeros((n, 3)) if omega is None else omega,
-            }
-        )
-        self.velocity[self._fixed] = 0.0
-        self.omega[self._fixed] = 0.0
+        self.device = d = wp.get_device(device)
+        self._motion = wp.array([MOTIONS.index(m) for m in self.motion], dtype=int, device=d)
+        self._mass = wp.array(self.mass, dtype=wp.float64, device=d)
+        self._inertia = wp.array(self.inertia, dtype=wp.vec3d, device=d)
+        self._state = {
+            "position": wp.zeros(n, dtype=wp.vec3d, device=d),
+            "quat": wp.zeros(n, dtype=wp.quatd, device=d),
+            "velocity": wp.zeros(n, dtype=wp.vec3d, device=d),
+            "omega": wp.zeros(n, dtype=wp.vec3d, device=d),
+        }
+        self.position32 = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.quat32 = wp.zeros(n, dtype=wp.quat, device=d)
+        self.velocity32 = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.omega32 = wp.zeros(n, dtype=wp.vec3, device=d)
+        self._force = wp.zeros(n, dtype=wp.vec3d, device=d)  # loads given as host arrays
+        self._torque = wp.zeros(n, dtype=wp.vec3d, device=d)
+        self._given_velocity = wp.zeros((2, n), dtype=wp.vec3d, device=d)  # prescription at t + ½Δt, t + Δt
+        self._given_omega = wp.zeros((2, n), dtype=wp.vec3d, device=d)
+        self._unconverged = wp.zeros(1, dtype=int, device=d)
+        still = self.motion == "fixed"
+        velocity = np.zeros((n, 3)) if velocity is None else _vectors(velocity, "velocity", n)
+        omega = np.zeros((n, 3)) if omega is None else _vectors(omega, "omega", n)
+        velocity[still] = 0.0
+        omega[still] = 0.0
+        self.from_state({"time": 0.0, "position": position, "quat": quat, "velocity": velocity, "omega": omega})
 
     def __len__(self) -> int:
-        return len(self.position)
+        return self.n
+
+    # Copies, never views (on the CPU .numpy() shares the device array's memory).
+    position = property(lambda self: self._state["position"].numpy().copy(), doc="(n, 3) float64, world frame")
+    quat = property(lambda self: self._state["quat"].numpy().copy(), doc="(n, 4) xyzw float64")
+    velocity = property(lambda self: self._state["velocity"].numpy().copy(), doc="(n, 3) float64, world frame")
+    omega = property(lambda self: self._state["omega"].numpy().copy(), doc="(n, 3) float64, world frame")
 
     def state(self) -> dict:
-        """Everything that evolves, as copies (a checkpoint stores these arrays)."""
-        return {
-            "time": np.float64(self.time),
-            "position": self.position.copy(),
-            "quat": self.quat.copy(),
-            "velocity": self.velocity.copy(),
-            "omega": self.omega.copy(),
-        }
+        """Everything that evolves, as host copies (a checkpoint stores these arrays)."""
+        return {"time": np.float64(self.time)} | {k: v.numpy().copy() for k, v in self._state.items()}
 
     def from_state(self, state: dict):
         """Restore what `state()` returned (bit-identical); mass, inertia and motion stay."""
-        n = len(self.position)
+        n = self.n
+        values = {
+            "position": _vectors(state["position"], "position", n),
+            "quat": _unit_quats(state["quat"], n),
+            "velocity": _vectors(state["velocity"], "velocity", n),
+            "omega": _vectors(state["omega"], "omega", n),
+        }
         self.time = float(state["time"])
-        self.position = _vectors(state["position"], "position", n)
-        self.quat = _unit_quats(state["quat"], n)
-        self.velocity = _vectors(state["velocity"], "velocity", n)
-        self.omega = _vectors(state["omega"], "omega", n)
+        for key, value in values.items():
+            self._state[key].assign(value)
+            getattr(self, f"{key}32").assign(value.astype(np.float32))
 
     def angular_momentum(self) -> np.ndarray:
         """World-frame L = R diag(I) Rᵀ ω, shape (n, 3)."""
-        return quat_rotate(self.quat, self.inertia * quat_rotate_inverse(self.quat, self.omega))
+        q = self.quat
+        return quat_rotate(q, self.inertia * quat_rotate_inverse(q, self.omega))
 
     def advance(self, force, torque, dt=1.0):
-        """One step under world-frame force and torque (n, 3); formulas in the module docstring.
-
-        Why this rotation update: Euler's equations in the body frame, dL_b/dt = τ_b − Ω × L_b,
-        say that the gyroscopic term only turns L_b against the body's own turn, so between
-        torque kicks L is constant in the world frame. L therefore gets the kick τΔt and the
-        body the exact quaternion turn: |L| (torque-free: L itself) is kept to round-off, and
-        the mid-step ω* makes the step time-symmetric, so the kinetic energy error stays
-        bounded, O((|ω|Δt)²), instead of drifting. The translation update is exact for a
-        constant force.
-        """
-        n = len(self)
-        force = _vectors(force, "force", n)
-        torque = _vectors(torque, "torque", n)
-        velocity_new = self.velocity + force / self.mass[:, None] * dt
-        velocity_mid = 0.5 * (self.velocity + velocity_new)
-        angular_momentum_new = self.angular_momentum() + dt * torque
-        omega_mid = np.zeros((n, 3))
-        free = self._free
-        omega_mid[free] = _midpoint_omega(
-            self.quat[free], self.inertia[free], (angular_momentum_new - 0.5 * dt * torque)[free], dt
-        )
-        if self._prescribed.any():
-            # Sampling at mid-step turns a linearly ramped spin about a fixed axis exactly.
-            velocity_mid, omega_mid = self._prescribe(self.time + 0.5 * dt, velocity_mid, omega_mid)
-        quat_new = quat_multiply(quat_from_rotation_vector(dt * omega_mid), self.quat)
-        quat_new /= np.linalg.norm(quat_new, axis=-1, keepdims=True)
-        omega_new = _omega_of(quat_new, self.inertia, angular_momentum_new)
-        if self._prescribed.any():
-            velocity_new, omega_new = self._prescribe(self.time + dt, velocity_new, omega_new)
-
-        moving = ~self._fixed[:, None]
-        self.position = np.where(moving, self.position + velocity_mid * dt, self.position)
-        self.quat = np.where(moving, quat_new, self.quat)
-        self.velocity = np.where(moving, velocity_new, 0.0)
-        self.omega = np.where(moving, omega_new, 0.0)
+        """One step under world-frame force and torque: (n, 3) host arrays or float64 device
+        arrays (vec3d, n) already in place; formulas in the module docstring."""
+        n = self.n
+        if not isinstance(force, wp.array):
+            self._force.assign(_vectors(force, "force", n))
+            force = self._force
+        if not isinstance(torque, wp.array):
+            self._torque.assign(_vectors(torque, "torque", n))
+            torque = self._torque
+        given = self.prescribed is not None
+        if given:
+            (v_mid, w_mid), (v_end, w_end) = self.prescribed(self.time + 0.5 * dt), self.prescribed(self.time + dt)
+            self._given_velocity.assign(np.stack([_vectors(v, "prescribed velocity", n) for v in (v_mid, v_end)]))
+            self._given_omega.assign(np.stack([_vectors(w, "prescribed omega", n) for w in (w_mid, w_end)]))
+        s = self._state
+        wp.launch(
+            kernels.advance, n,
+            [self._motion, self._mass, self._inertia, force, torque, float(dt), int(given), self._given_velocity,
+             self._given_omega, s["position"], s["quat"], s["velocity"], s["omega"], self._unconverged,
+             self.position32, self.quat32, self.velocity32, self.omega32],
+            device=self.device,
+        )  # fmt: skip
         self.time += dt
 
-    def _prescribe(self, t, velocity, omega):
-        """velocity and omega with the prescribed bodies' rows set to the prescription at time t."""
-        if self.prescribed is None:
-            given_velocity, given_omega = self.velocity, self.omega
-        else:
-            given_velocity, given_omega = self.prescribed(t)
-            given_velocity = _vectors(given_velocity, "prescribed velocity", len(self))
-            given_omega = _vectors(given_omega, "prescribed omega", len(self))
-        rows = self._prescribed[:, None]
-        return np.where(rows, given_velocity, velocity), np.where(rows, given_omega, omega)
-
-
-def _omega_of(quat, inertia, angular_momentum) -> np.ndarray:
-    """World angular velocity ω = R diag(I)⁻¹ Rᵀ L of orientations q and momenta L."""
-    return quat_rotate(quat, quat_rotate_inverse(quat, angular_momentum) / inertia)
-
-
-def _midpoint_omega(quat, inertia, angular_momentum, dt) -> np.ndarray:
-    """ω* = ω(q*, L) at the half-way orientation q* = e(½Δt ω*) ∘ q_k, by fixed-point iteration.
-
-    In q_k's body frame q* = q_k ∘ E with E = e(½Δt Ω*), Ω* = R_kᵀ ω*. E turns about Ω* itself,
-    so Ω* is also the angular velocity in q*'s frame: diag(I) Ω* = Eᵀ L_b, L_b = R_kᵀ L. The
-    iteration starts from Euler's equations half a step ahead, Ω_k + ½Δt diag(I)⁻¹ (L_b × Ω_k),
-    and contracts by a factor of order |ω|Δt per pass (lattice bodies turn ≪ 0.1 rad a step).
-    """
-    momentum_body = quat_rotate_inverse(quat, angular_momentum)
-    omega_body = momentum_body / inertia
-    omega_body += 0.5 * dt * _cross(momentum_body, omega_body) / inertia
-    for _ in range(MIDPOINT_MAX_ITERATIONS):
-        half_turn = quat_from_rotation_vector(0.5 * dt * omega_body)
-        updated = quat_rotate_inverse(half_turn, momentum_body) / inertia
-        scale = np.max(np.abs(updated), axis=-1, keepdims=True)
-        converged = np.all(np.abs(updated - omega_body) <= MIDPOINT_TOLERANCE * scale)
-        omega_body = updated
-        if converged:
-            break
-    else:
-        warnings.warn(f"mid-step angular velocity not converged in {MIDPOINT_MAX_ITERATIONS} passes; |ω|Δt too large?")
-    return quat_rotate(quat, omega_body)
+    def unconverged_steps(self) -> int:
+        """Body updates since the last call whose mid-step ω* iteration did not converge (|ω|Δt too large)."""
+        count = int(self._unconverged.numpy()[0])
+        self._unconverged.zero_()
+        return count
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

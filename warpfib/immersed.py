@@ -84,8 +84,10 @@ class ImmersedBoundary:
 class InternalMomentum:
     """Fluid momentum inside each body (Kempe & Froehlich 2012), summed on the device.
 
-    Bodies are cylinders (axis = body x) or spheres; each step `measure()` fills `linear` and
-    `angular` (about the body centre) from the velocity the next collision sees.
+    Bodies are cylinders (axis = body x) or spheres; each step `measure()` fills the per-chunk
+    partial sums `linear` and `angular` (n, chunks), about the body centre, from the velocity
+    the next collision sees; `totals()` adds them up on the host (the body update adds them up
+    on the device, kernels/coupling.py).
     """
 
     BLOCK = 256
@@ -94,39 +96,33 @@ class InternalMomentum:
     def __init__(self, fluid, radius, half_length, sphere):
         self.fluid = fluid
         d = fluid.device
-        cfg = fluid.config
         self.n = len(radius)
         self.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
         self.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
         self.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
-        self._radius = np.asarray(radius, np.float64)
-        self._half_length = np.asarray(half_length, np.float64)
-        self.box_extent = wp.zeros(self.n, dtype=wp.vec3i, device=d)
-        self.box_lower = wp.zeros(self.n, dtype=wp.vec3i, device=d)
-        self.linear = wp.zeros(self.n, dtype=wp.vec3, device=d)
-        self.angular = wp.zeros(self.n, dtype=wp.vec3, device=d)
-        self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
+        # Every orientation's box has half sides h <= |(half length, radius)| + 1, so at most
+        # floor(2 h) + 3 cells a side (one more against float32 rounding).
+        reach = np.hypot(np.where(np.asarray(sphere) != 0, 0.0, half_length), radius)
+        side = np.floor(2.0 * (reach + 1.0)) + 4
+        self.chunks = int(-(-int(side.max()) ** 3 // self.CHUNK))
+        self.linear = wp.zeros((self.n, self.chunks), dtype=wp.vec3, device=d)
+        self.angular = wp.zeros((self.n, self.chunks), dtype=wp.vec3, device=d)
+        self.periodic = wp.vec3i(*(int(p) for p in fluid.config.periodic))
+        cfg = fluid.config
         self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
 
-    def measure(self, body_pos_host: np.ndarray, axes: np.ndarray, body_pos: wp.array, body_quat: wp.array):
-        """Fill linear/angular; axes (n, 3) are the bodies' x axes in the world frame (host copies)."""
+    def measure(self, body_pos: wp.array, body_quat: wp.array):
+        """Fill linear/angular from the bodies' float32 positions and orientations (device arrays)."""
         fl = self.fluid
-        # Half extents of each body's bounding box, plus one cell for the solid-fraction ramp.
-        half = np.abs(axes) * self._half_length[:, None] + self._radius[:, None] * np.sqrt(np.clip(1.0 - axes**2, 0.0, 1.0))
-        half = half + 1.0
-        lower = np.floor(body_pos_host - 0.5 - half).astype(np.int32)
-        extent = (np.ceil(body_pos_host - 0.5 + half).astype(np.int32) - lower + 1).astype(np.int32)
-        self.box_lower.assign(lower)
-        self.box_extent.assign(extent)
-        chunks = -(-int(extent.prod(axis=1).max()) // self.CHUNK)
-        self.linear.zero_()
-        self.angular.zero_()
         wp.launch_tiled(
             self._kernel,
-            dim=[self.n, chunks],
-            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.box_lower, self.box_extent, self.CHUNK,
-                    self.periodic, body_pos, body_quat, self.radius, self.half_length, self.sphere,
-                    self.linear, self.angular],  # fmt: skip
+            dim=[self.n, self.chunks],
+            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.CHUNK, self.periodic, body_pos,
+                    body_quat, self.radius, self.half_length, self.sphere, self.linear, self.angular],  # fmt: skip
             block_dim=self.BLOCK,
             device=fl.device,
         )
+
+    def totals(self) -> tuple:
+        """(linear, angular) momentum inside each body, (n, 3) float64 on the host."""
+        return tuple(a.numpy().astype(np.float64).sum(axis=1) for a in (self.linear, self.angular))

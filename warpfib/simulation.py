@@ -15,6 +15,7 @@ flow.INTERVAL steps (after stage 2, whose force field is part of the momentum it
 """
 
 import dataclasses
+import warnings
 
 import numpy as np
 import warp as wp
@@ -27,6 +28,7 @@ from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
+from warpfib.kernels import coupling
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 # Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
@@ -52,7 +54,6 @@ BENDING_RELAXATION = 0.05
 
 # Body sub-steps per lattice step while contacts act (see Simulation._advance_in_contact).
 CONTACT_SUBSTEPS = 4
-_BODY_X = np.array([1.0, 0.0, 0.0])
 
 
 def forcing_template(particles, marker_spacing: float):
@@ -98,8 +99,9 @@ class Simulation:
             inertia = sphere_inertia(mass, p.diameter)
         else:
             inertia = cylinder_inertia(mass, p.diameter, p.length)
-        self.bodies = RigidBodies(p.positions, p.quaternions, mass, inertia, motion=p.motion)
+        self.bodies = RigidBodies(p.positions, p.quaternions, mass, inertia, motion=p.motion, device=d)
         self.gravity_force = net_gravity(mass, np.full(n, p.volume), np.asarray(scene.gravity))
+        self._gravity = wp.array(self.gravity_force, dtype=wp.vec3d, device=d)
         template = forcing_template(p, scene.forcing.marker_spacing)
         self.markers = MarkerSet([(template, b) for b in range(n)], d)
         per_body = np.bincount(template.segment, minlength=template.n_segments)
@@ -116,16 +118,21 @@ class Simulation:
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
                 segment_start=segment_start,
             )  # fmt: skip
-        self._pos = wp.zeros(n, dtype=wp.vec3, device=d)
-        self._quat = wp.zeros(n, dtype=wp.quat, device=d)
-        self._vel = wp.zeros(n, dtype=wp.vec3, device=d)
-        self._omega = wp.zeros(n, dtype=wp.vec3, device=d)
         self.internal = None
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
             self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n)
-            self._inside = None  # (linear, angular) momentum inside the bodies last step
+            self._partials = (self.internal.linear, self.internal.angular)
+        else:  # nothing to sum
+            self._partials = (wp.zeros((n, 0), dtype=wp.vec3, device=d),) * 2
+        # momentum inside the bodies last step (valid once _inside_known), filtered load, and the
+        # first step with a non-finite load: all on the device, read only by state() and checks
+        self._inside = (wp.zeros(n, dtype=wp.vec3d, device=d), wp.zeros(n, dtype=wp.vec3d, device=d))
+        self._inside_known = False
+        self._load = (wp.zeros(n, dtype=wp.vec3d, device=d), wp.zeros(n, dtype=wp.vec3d, device=d))
+        self._total = (wp.zeros(n, dtype=wp.vec3d, device=d), wp.zeros(n, dtype=wp.vec3d, device=d))
+        self._bad_step = wp.full(1, coupling.NO_STEP, dtype=int, device=d)
         self.beam = None
         if not p.rigid:
             self.beam = BeamOperator(self.n_segments, p.length, "clamped" if p.clamp else "free")
@@ -135,7 +142,6 @@ class Simulation:
             self._segment_quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n * self.n_segments, 1)), dtype=wp.quat, device=d)
             self.large_deflection_steps = 0  # steps in which some body left the small-deflection range
         self._beta = VIRTUAL_MASS / p.gamma
-        self._load = (np.zeros((n, 3)), np.zeros((n, 3)))  # filtered force and torque, last step
 
     def step(self):
         if self.particles is None:
@@ -146,7 +152,7 @@ class Simulation:
         self._control_flow()  # after the forcing: it measures the momentum this collision sees
         self.fluid.step()
         if self.contacts is not None:
-            self.contacts.compute(self._pos, self._quat, self.fluid.wall_velocity)
+            self.contacts.compute(self.bodies.position32, self.bodies.quat32, self.fluid.wall_velocity)
         self._move_bodies()
 
     def advance(self, n: int):
@@ -167,21 +173,18 @@ class Simulation:
 
     def _place_markers(self):
         b = self.bodies
-        self._pos.assign(b.position.astype(np.float32))
-        self._quat.assign(b.quat.astype(np.float32))
-        self._vel.assign(b.velocity.astype(np.float32))
-        self._omega.assign(b.omega.astype(np.float32))
+        pose = (b.position32, b.quat32, b.velocity32, b.omega32)
         if self.beam is None:
-            self.markers.place(self._pos, self._quat, self._vel, self._omega)
+            self.markers.place(*pose)
         else:
-            self.markers.place(self._pos, self._quat, self._vel, self._omega, self._segment_offset, self._segment_quat)
+            self.markers.place(*pose, self._segment_offset, self._segment_quat)
 
     def _force_fluid(self):
         b = self.bodies
         self._place_markers()
-        self.ib.apply(self.markers.position, self.markers.velocity, self._pos)
+        self.ib.apply(self.markers.position, self.markers.velocity, b.position32)
         if self.internal is not None:
-            self.internal.measure(b.position, quat_rotate(b.quat, _BODY_X), self._pos, self._quat)
+            self.internal.measure(b.position32, b.quat32)
 
     def _per_segment(self, array) -> np.ndarray:
         return array.numpy().astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
@@ -194,27 +197,26 @@ class Simulation:
         return self.contacts is not None and self.contacts.touching
 
     def _move_bodies(self):
-        segment_force = self._per_segment(self.ib.segment_force)  # read once: the beam needs it too
-        force, torque = segment_force.sum(axis=1), self._per_segment(self.ib.segment_torque).sum(axis=1)
-        if self.internal is not None:
-            inside = (self.internal.linear.numpy().astype(np.float64), self.internal.angular.numpy().astype(np.float64))
-            if self._inside is not None:
-                force += inside[0] - self._inside[0]
-                torque += inside[1] - self._inside[1]
-            self._inside = inside
-        if not (np.isfinite(force).all() and np.isfinite(torque).all()):
-            raise FloatingPointError(f"non-finite load on a particle at step {self.steps}")
-        beta, (last_force, last_torque) = self._beta, self._load
-        self._load = (
-            (force + self.gravity_force + beta * last_force) / (1.0 + beta),
-            (torque + beta * last_torque) / (1.0 + beta),
-        )
-        pose = self.bodies.quat.copy()
+        """The filtered load (kernels/coupling.py) and the body update, all on the device; the
+        beam solve of flexible cylinders reads this step's segment forces and poses back."""
+        b, n, d = self.bodies, self.particles.count, self.device
+        if self.beam is not None:
+            segment_force, pose = self._per_segment(self.ib.segment_force), b.quat
+        measured = self.internal is not None
+        wp.launch(
+            coupling.filtered_loads, n,
+            [self.ib.segment_force, self.ib.segment_torque, self.n_segments, int(measured), *self._partials,
+             int(self._inside_known), *self._inside, self._gravity, self._beta, self.steps, *self._load, self._bad_step],
+            device=d,
+        )  # fmt: skip
+        self._inside_known = measured
         if self._touching():
             self._advance_in_contact()
         else:
-            self.bodies.advance(*self._load)
+            b.advance(*self._load)
         if self.beam is not None:
+            if not np.isfinite(segment_force).all():
+                raise FloatingPointError(f"non-finite load on a particle at step {self.steps}")
             self._bend(pose, segment_force)
 
     def _advance_in_contact(self):
@@ -223,16 +225,17 @@ class Simulation:
         Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
         fluid load: a light body (d = 6) integrated once a lattice step overshoots them. The
         fluid load stays as filtered for the whole step; the contacts follow the bodies."""
-        dt = 1.0 / CONTACT_SUBSTEPS
+        b, c = self.bodies, self.contacts
         for k in range(CONTACT_SUBSTEPS):
             if k:
                 self._place_markers()
-                self.contacts.compute(self._pos, self._quat, self.fluid.wall_velocity)
-            self.bodies.advance(
-                self._load[0] + self._per_segment(self.contacts.segment_force).sum(axis=1),
-                self._load[1] + self._per_segment(self.contacts.segment_torque).sum(axis=1),
-                dt,
-            )
+                c.compute(b.position32, b.quat32, self.fluid.wall_velocity)
+            wp.launch(
+                coupling.add_segment_loads, self.particles.count,
+                [*self._load, c.segment_force, c.segment_torque, self.n_segments, *self._total],
+                device=self.device,
+            )  # fmt: skip
+            b.advance(*self._total, 1.0 / CONTACT_SUBSTEPS)
 
     def _bend(self, quat, fluid_force):
         """Deflect each cylinder under this step's segment loads (fluid_force: the fluid's, world
@@ -302,15 +305,15 @@ class Simulation:
             }
         if self.particles is None:
             return row
-        b = self.bodies
+        b = self.bodies.state()
         g = np.asarray(self.scene.gravity, dtype=np.float64)
         down = g / np.linalg.norm(g) if np.any(g) else np.array([0.0, 0.0, -1.0])
         row |= {
-            "position": b.position.copy(),
-            "quaternion": b.quat.copy(),
-            "velocity": b.velocity.copy(),
-            "omega": b.omega.copy(),
-            "settling_reynolds": units.settling_reynolds(b.velocity @ down, self.particles.diameter, self.fluid.config.viscosity),
+            "position": b["position"],
+            "quaternion": b["quat"],
+            "velocity": b["velocity"],
+            "omega": b["omega"],
+            "settling_reynolds": units.settling_reynolds(b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity),
         }
         if self.contacts is not None:
             diagnostics = self.contacts.diagnostics()
@@ -344,11 +347,11 @@ class Simulation:
             state |= self.flow.state()
         if self.particles is not None:
             state |= {f"bodies/{k}": np.asarray(v) for k, v in self.bodies.state().items()}
-            state |= {"coupling/load_force": self._load[0], "coupling/load_torque": self._load[1]}
+            state |= {"coupling/load_force": _host(self._load[0]), "coupling/load_torque": _host(self._load[1])}
             if self.beam is not None:
                 state |= {"bending/deflection": self.deflection, "bending/large_steps": np.int64(self.large_deflection_steps)}
-            if self.internal is not None and self._inside is not None:
-                state |= {"coupling/inside_linear": self._inside[0], "coupling/inside_angular": self._inside[1]}
+            if self._inside_known:
+                state |= {"coupling/inside_linear": _host(self._inside[0]), "coupling/inside_angular": _host(self._inside[1])}
         return state
 
     def load_state(self, step: int, state: dict):
@@ -357,26 +360,44 @@ class Simulation:
             self.flow.load_state(state)
         if self.particles is not None:
             self.bodies.from_state({k.removeprefix("bodies/"): v for k, v in state.items() if k.startswith("bodies/")})
-            self._load = (state["coupling/load_force"], state["coupling/load_torque"])
+            for array, key in zip(self._load, ("coupling/load_force", "coupling/load_torque")):
+                array.assign(state[key])
             if self.beam is not None:
                 self.deflection = state["bending/deflection"]
                 self.large_deflection_steps = int(state["bending/large_steps"])
                 self._shape_markers()
-            if self.internal is not None:
-                inside = ("coupling/inside_linear", "coupling/inside_angular")
-                self._inside = tuple(state[k] for k in inside) if inside[0] in state else None
+            inside = ("coupling/inside_linear", "coupling/inside_angular")
+            self._inside_known = inside[0] in state
+            if self._inside_known:
+                for array, key in zip(self._inside, inside):
+                    array.assign(state[key])
 
     def check_diverged(self):
         """Raise FloatingPointError naming what diverged (the run stops with a clear message)."""
-        if self.particles is not None:
-            b = self.bodies
-            for name in ("position", "velocity", "omega", "quat"):
-                if not np.isfinite(getattr(b, name)).all():
-                    raise FloatingPointError(f"particle {name} became non-finite at step {self.steps}")
-            # A centre beyond a wall means the coupling blew up before anything went non-finite.
-            walled = ~np.asarray(self.scene.domain.periodic)
-            size = np.asarray(self.scene.domain.shape, dtype=np.float64)
-            outside = ((b.position < 0.0) | (b.position > size)) & walled
-            if outside.any():
-                i = int(np.flatnonzero(outside.any(axis=1))[0])
-                raise FloatingPointError(f"particle {i} left the domain at step {self.steps} (centre {b.position[i].round(2).tolist()})")
+        if self.particles is None:
+            return
+        b = self.bodies
+        bad = int(self._bad_step.numpy()[0])
+        if bad != coupling.NO_STEP:
+            raise FloatingPointError(f"non-finite load on a particle at step {bad}")
+        unconverged = b.unconverged_steps()
+        if unconverged:
+            warnings.warn(f"{unconverged} body updates by step {self.steps} did not converge the mid-step angular "
+                          "velocity: |omega| dt is too large")  # fmt: skip
+        state = b.state()
+        for name in ("position", "velocity", "omega", "quat"):
+            if not np.isfinite(state[name]).all():
+                raise FloatingPointError(f"particle {name} became non-finite at step {self.steps}")
+        position = state["position"]
+        # A centre beyond a wall means the coupling blew up before anything went non-finite.
+        walled = ~np.asarray(self.scene.domain.periodic)
+        size = np.asarray(self.scene.domain.shape, dtype=np.float64)
+        outside = ((position < 0.0) | (position > size)) & walled
+        if outside.any():
+            i = int(np.flatnonzero(outside.any(axis=1))[0])
+            raise FloatingPointError(f"particle {i} left the domain at step {self.steps} (centre {position[i].round(2).tolist()})")
+
+
+def _host(array: wp.array) -> np.ndarray:
+    """A host copy (on the CPU .numpy() is a view of the device memory)."""
+    return array.numpy().copy()

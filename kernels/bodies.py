@@ -1,0 +1,130 @@
+"""Rigid-body update on the device: one thread a body, in float64 (formulas: warpfib/bodies.py).
+
+float64 because a lattice body moves ~1e-4 cells a step at positions ~100 cells, where float32
+would round each increment by several per cent.
+"""
+
+import warp as wp
+
+FREE = wp.constant(0)
+FIXED = wp.constant(1)
+PRESCRIBED = wp.constant(2)
+
+MIDPOINT_TOLERANCE = wp.constant(wp.float64(1e-8))  # relative change of ω* that ends the iteration
+MIDPOINT_MAX_ITERATIONS = wp.constant(50)
+
+
+@wp.func
+def turn(theta: wp.vec3d):
+    """Quaternion of a turn by |θ| about θ̂: (θ̂ sin(|θ|/2), cos(|θ|/2)), smooth at θ = 0."""
+    a = wp.length(theta)
+    s = wp.float64(0.5) - a * a / wp.float64(48.0)  # sin(a/2)/a; next term a^4/3840
+    if a > wp.float64(1e-4):
+        s = wp.sin(wp.float64(0.5) * a) / a
+    return wp.quatd(theta[0] * s, theta[1] * s, theta[2] * s, wp.cos(wp.float64(0.5) * a))
+
+
+@wp.func
+def angular_momentum(q: wp.quatd, inertia: wp.vec3d, omega: wp.vec3d):
+    """World L = R diag(I) Rᵀ ω."""
+    return wp.quat_rotate(q, wp.cw_mul(inertia, wp.quat_rotate_inv(q, omega)))
+
+
+@wp.func
+def angular_velocity(q: wp.quatd, inertia: wp.vec3d, momentum: wp.vec3d):
+    """World ω = R diag(I)⁻¹ Rᵀ L."""
+    return wp.quat_rotate(q, wp.cw_div(wp.quat_rotate_inv(q, momentum), inertia))
+
+
+@wp.func
+def midpoint_omega(q: wp.quatd, inertia: wp.vec3d, momentum: wp.vec3d, dt: wp.float64, unconverged: wp.array(dtype=int)):
+    """ω* = ω(q*, L) at the half-way orientation q* = e(½Δt ω*) ∘ q, by fixed-point iteration.
+
+    In q's body frame Ω* = Rᵀ ω* satisfies diag(I) Ω* = e(½Δt Ω*)ᵀ L_b. The iteration starts
+    from Euler's equations half a step ahead and contracts by ~|ω|Δt a pass.
+    """
+    half = wp.float64(0.5) * dt
+    lb = wp.quat_rotate_inv(q, momentum)
+    w = wp.cw_div(lb, inertia)
+    w = w + half * wp.cw_div(wp.cross(lb, w), inertia)
+    done = int(0)
+    for _ in range(MIDPOINT_MAX_ITERATIONS):
+        if done == 0:
+            updated = wp.cw_div(wp.quat_rotate_inv(turn(half * w), lb), inertia)
+            change = updated - w
+            scale = wp.max(wp.max(wp.abs(updated[0]), wp.abs(updated[1])), wp.abs(updated[2]))
+            limit = MIDPOINT_TOLERANCE * scale
+            if wp.abs(change[0]) <= limit and wp.abs(change[1]) <= limit and wp.abs(change[2]) <= limit:
+                done = 1
+            w = updated
+    if done == 0:
+        wp.atomic_add(unconverged, 0, 1)
+    return wp.quat_rotate(q, w)
+
+
+@wp.kernel(enable_backward=False)
+def advance(
+    motion: wp.array(dtype=int),
+    mass: wp.array(dtype=wp.float64),
+    inertia: wp.array(dtype=wp.vec3d),
+    force: wp.array(dtype=wp.vec3d),
+    torque: wp.array(dtype=wp.vec3d),
+    dt: wp.float64,
+    given: int,
+    given_velocity: wp.array2d(dtype=wp.vec3d),
+    given_omega: wp.array2d(dtype=wp.vec3d),
+    position: wp.array(dtype=wp.vec3d),
+    quat: wp.array(dtype=wp.quatd),
+    velocity: wp.array(dtype=wp.vec3d),
+    omega: wp.array(dtype=wp.vec3d),
+    unconverged: wp.array(dtype=int),
+    position32: wp.array(dtype=wp.vec3),
+    quat32: wp.array(dtype=wp.quat),
+    velocity32: wp.array(dtype=wp.vec3),
+    omega32: wp.array(dtype=wp.vec3),
+):
+    """One step of every body; given != 0: prescribed bodies take given_*[0] at mid-step and
+    given_*[1] at the end, else they keep their velocities. Writes float32 copies for the markers."""
+    b = wp.tid()
+    kind = motion[b]
+    x = position[b]
+    q = quat[b]
+    v = velocity[b]
+    w = omega[b]
+    if kind == FIXED:
+        v = wp.vec3d()
+        w = wp.vec3d()
+    else:
+        half = wp.float64(0.5)
+        inertia_b = inertia[b]
+        v_new = v + force[b] * (dt / mass[b])
+        v_mid = half * (v + v_new)
+        momentum = angular_momentum(q, inertia_b, w) + dt * torque[b]
+        w_mid = wp.vec3d()
+        if kind == FREE:
+            w_mid = midpoint_omega(q, inertia_b, momentum - half * dt * torque[b], dt, unconverged)
+        else:  # prescribed: sampled at mid-step, which turns a linearly ramped spin exactly
+            v_mid = v
+            w_mid = w
+            if given != 0:
+                v_mid = given_velocity[0, b]
+                w_mid = given_omega[0, b]
+        q = wp.normalize(turn(dt * w_mid) * q)
+        w_new = angular_velocity(q, inertia_b, momentum)
+        if kind == PRESCRIBED:
+            v_new = v
+            w_new = w
+            if given != 0:
+                v_new = given_velocity[1, b]
+                w_new = given_omega[1, b]
+        x = x + v_mid * dt
+        v = v_new
+        w = w_new
+    position[b] = x
+    quat[b] = q
+    velocity[b] = v
+    omega[b] = w
+    position32[b] = wp.vec3(x)
+    quat32[b] = wp.quat(q)
+    velocity32[b] = wp.vec3(v)
+    omega32[b] = wp.vec3(w)
