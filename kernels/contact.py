@@ -36,6 +36,8 @@ marker, or j = -1 - k for obstacle marker k.
 
 import warp as wp
 
+from warpfib.kernels import fixed_point
+
 BIG = wp.constant(1.0e30)
 PARALLEL = wp.constant(1.0e-4)
 
@@ -86,15 +88,16 @@ class Capsule:
 
 @wp.struct
 class SurfaceMarkers:
-    """World-frame markers of one set (particles or obstacle) and the contact loads on them."""
+    """World-frame markers of one set (particles or obstacle) and the contact loads on them
+    (fixed point, kernels/fixed_point.py: a marker's pairs add up the same on every run)."""
 
     position: wp.array(dtype=wp.vec3)
     normal: wp.array(dtype=wp.vec3)
     velocity: wp.array(dtype=wp.vec3)
     body: wp.array(dtype=wp.int32)
     retraction: float
-    force: wp.array(dtype=wp.vec3)
-    torque: wp.array(dtype=wp.vec3)
+    force: wp.array2d(dtype=wp.int64)
+    torque: wp.array2d(dtype=wp.int64)
 
 
 @wp.func
@@ -325,8 +328,8 @@ def find_pairs(
 
 @wp.func
 def add_load(m: SurfaceMarkers, i: int, lever: wp.vec3, f: wp.vec3):
-    wp.atomic_add(m.force, i, f)
-    wp.atomic_add(m.torque, i, wp.cross(lever, f))
+    fixed_point.add_vec3(m.force, i, f)
+    fixed_point.add_vec3(m.torque, i, wp.cross(lever, f))
 
 
 @wp.func
@@ -448,8 +451,8 @@ def wall_forces(
 @wp.kernel(enable_backward=False)
 def range_loads(
     start: wp.array(dtype=wp.int32),
-    force: wp.array(dtype=wp.vec3),
-    torque: wp.array(dtype=wp.vec3),
+    force: wp.array2d(dtype=wp.int64),
+    torque: wp.array2d(dtype=wp.int64),
     range_force: wp.array(dtype=wp.vec3),
     range_torque: wp.array(dtype=wp.vec3),
 ):
@@ -459,8 +462,8 @@ def range_loads(
     tq = wp.vec3()
     m = start[r] + t
     while m < start[r + 1]:
-        f += force[m]
-        tq += torque[m]
+        f += fixed_point.read_vec3(force, m)
+        tq += fixed_point.read_vec3(torque, m)
         m += wp.block_dim()
     fs = wp.tile_sum(wp.tile(f, preserve_type=True))
     ts = wp.tile_sum(wp.tile(tq, preserve_type=True))

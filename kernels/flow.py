@@ -15,10 +15,11 @@ from warpfib.kernels.lattice import make_lattice_kernels
 
 @functools.cache
 def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
-    """Kernel adding each block's share of sum_cells rho u into total[0] (zero it first).
+    """Kernel writing each block's share of sum_cells rho u into partial[chunk].
 
-    Launched tiled over [chunks]: one block reduces `chunk_size` consecutive cells (x fastest)
-    and makes one atomic add, so a grid of N cells costs N / chunk_size atomics.
+    Launched tiled over [chunks]: one block reduces `chunk_size` consecutive cells (x fastest);
+    the caller adds the partial sums in order, so the total is the same on every run (float
+    atomics would add them in whatever order the blocks finish).
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
     sdt = lat.dtype
@@ -30,7 +31,7 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
         body_force: wp.array(dtype=wp.vec3),
         wall_velocity: wp.array(dtype=wp.vec3),
         chunk_size: int,
-        total: wp.array(dtype=wp.vec3),
+        partial: wp.array(dtype=wp.vec3),
     ):
         chunk, t = wp.tid()
         nx = g.shape[3]
@@ -48,6 +49,6 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
             cell += wp.block_dim()
         s = wp.tile_sum(wp.tile(acc, preserve_type=True))
         if t == 0:
-            wp.atomic_add(total, 0, s[0])
+            partial[chunk] = s[0]
 
     return total_momentum

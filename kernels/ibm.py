@@ -9,7 +9,9 @@ dV_m = A_m * 1 (marker area times one lattice spacing). One forcing iteration is
 
 where u* is the velocity of the streamed populations without the immersed-boundary force
 and f the force field the next stream–collide adds. The force on a body is
--sum_m F_m dV_m over its markers (F_m the sum of its dF_m over iterations).
+-sum_m F_m dV_m over its markers (F_m the sum of its dF_m over iterations). The spreading adds
+into a fixed-point copy of f (kernels/fixed_point.py), so a node's sum over its ~10 markers does
+not depend on their order; `settle_stencils` then writes it into f.
 
 Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap;
 beyond a wall they are dropped (a body that close to a wall is the contact model's business).
@@ -19,6 +21,7 @@ import functools
 
 import warp as wp
 
+from warpfib.kernels import fixed_point
 from warpfib.kernels.lattice import make_lattice_kernels
 
 
@@ -61,6 +64,12 @@ def corner_node(base: wp.vec3i, c: int, dims: wp.vec3i, periodic: wp.vec3i):
 
 
 @wp.func
+def node_index(n: wp.vec3i, dims: wp.vec3i):
+    """Row of node (i, j, k) in a (cells, 3) fixed-point field, x fastest as in the lattice."""
+    return (n[2] * dims[1] + n[1]) * dims[0] + n[0]
+
+
+@wp.func
 def interpolate_field(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, dims: wp.vec3i, periodic: wp.vec3i):
     base, frac = stencil_base(x)
     acc = wp.vec3()
@@ -84,14 +93,40 @@ def interpolate_markers(
 
 
 @wp.kernel(enable_backward=False)
-def clear_stencils(pos: wp.array(dtype=wp.vec3), dims: wp.vec3i, periodic: wp.vec3i, field: wp.array3d(dtype=wp.vec3)):
-    """Zero the force field where these markers spread last step (cheaper than clearing the grid)."""
+def clear_stencils(
+    pos: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    periodic: wp.vec3i,
+    field: wp.array3d(dtype=wp.vec3),
+    acc: wp.array2d(dtype=wp.int64),
+):
+    """Zero the force field and its fixed-point sums where these markers spread last step
+    (cheaper than clearing the grid)."""
     m = wp.tid()
     base, frac = stencil_base(pos[m])
     for c in range(8):
         n = corner_node(base, c, dims, periodic)
         if n[0] >= 0:
             field[n[2], n[1], n[0]] = wp.vec3()
+            row = node_index(n, dims)
+            for a in range(3):
+                acc[row, a] = wp.int64(0)
+
+
+@wp.kernel(enable_backward=False)
+def settle_stencils(
+    pos: wp.array(dtype=wp.vec3),
+    acc: wp.array2d(dtype=wp.int64),
+    dims: wp.vec3i,
+    periodic: wp.vec3i,
+    field: wp.array3d(dtype=wp.vec3),
+):
+    """Write the fixed-point sums into the force field at these markers' stencil nodes."""
+    m, c = wp.tid()
+    base, frac = stencil_base(pos[m])
+    n = corner_node(base, c, dims, periodic)
+    if n[0] >= 0:
+        field[n[2], n[1], n[0]] = fixed_point.read_vec3(acc, node_index(n, dims))
 
 
 @wp.kernel(enable_backward=False)
@@ -126,7 +161,7 @@ def spread(
     weight: wp.array(dtype=float),
     dims: wp.vec3i,
     periodic: wp.vec3i,
-    field: wp.array3d(dtype=wp.vec3),
+    acc: wp.array2d(dtype=wp.int64),
 ):
     m = wp.tid()
     base, frac = stencil_base(pos[m])
@@ -134,7 +169,7 @@ def spread(
     for c in range(8):
         n = corner_node(base, c, dims, periodic)
         if n[0] >= 0:
-            wp.atomic_add(field, n[2], n[1], n[0], corner_weight(frac, c) * f)
+            fixed_point.add_vec3(acc, node_index(n, dims), corner_weight(frac, c) * f)
 
 
 @wp.kernel(enable_backward=False)

@@ -70,11 +70,11 @@ class Bodies:
         """Total torque about the world origin of all contact loads (particles and obstacle)."""
         c = self.contacts
         centres = self.pos.numpy().astype(np.float64)[self.markers.body.numpy()]
-        f, t = c.force.numpy().astype(np.float64), c.torque.numpy().astype(np.float64)
+        f, t = c.marker_loads()
         total = t.sum(axis=0) + np.cross(centres, f).sum(axis=0)
         if c.obstacle is not None:
-            fo = c.obstacle_force.numpy().astype(np.float64)
-            total += c.obstacle_torque.numpy().sum(axis=0) + np.cross(np.asarray(c.obstacle.centre), fo).sum(axis=0)
+            fo, to = c.marker_loads(obstacle=True)
+            total += to.sum(axis=0) + np.cross(np.asarray(c.obstacle.centre), fo).sum(axis=0)
         return total
 
 
@@ -212,17 +212,22 @@ def random_obstacle(rng, device, count, centre, radius):
 def test_dense_random_contacts_conserve_momentum(device):
     """Six bodies of random markers (random normals, poses, velocities) and an obstacle crowded
     together: all contact forces sum to zero and all torques about the origin cancel, to
-    round-off (1e-6 of the largest load); range sums match marker sums."""
+    round-off (1e-6 of the largest load); range sums match marker sums; a second evaluation
+    gives the same loads bit for bit."""
     rng = np.random.default_rng(7)
     templates = [template_from(*random_markers(rng, 150, 2.0)) for _ in range(6)]
     obstacle = random_obstacle(rng, device, 200, np.array([15.0, 15.0, 15.0]), 2.0)
     scene = Bodies(templates, (30, 30, 30), device=device, obstacle=obstacle)
     positions = 15.0 + rng.uniform(-2.5, 2.5, size=(6, 3))
     quats = rng.normal(size=(6, 4))
-    scene.step(positions, quats / np.linalg.norm(quats, axis=1, keepdims=True),
-               0.02 * rng.normal(size=(6, 3)), 0.01 * rng.normal(size=(6, 3)))  # fmt: skip
+    pose = (positions, quats / np.linalg.norm(quats, axis=1, keepdims=True),
+            0.02 * rng.normal(size=(6, 3)), 0.01 * rng.normal(size=(6, 3)))  # fmt: skip
+    scene.step(*pose)
     c = scene.contacts
-    f, fo = c.force.numpy().astype(np.float64), c.obstacle_force.numpy().astype(np.float64)
+    f, fo = c.marker_loads()[0], c.marker_loads(obstacle=True)[0]
+    scene.step(*pose)  # fixed-point sums: the same loads whatever order the pairs come in
+    np.testing.assert_array_equal(c.marker_loads()[0], f)
+    np.testing.assert_array_equal(c.marker_loads(obstacle=True)[0], fo)
     scale = np.abs(f).max()
     assert c.diagnostics().active_pairs > 200 and np.abs(fo).max() > 0.0
     np.testing.assert_allclose(f.sum(axis=0) + fo.sum(axis=0), 0.0, atol=1e-6 * scale * len(f))
@@ -319,12 +324,12 @@ def test_far_bodies_launch_nothing_and_loads_clear(device, monkeypatch):
     monkeypatch.setattr(scene.contacts.grid, "build", lambda *args: builds.append(1) or build(*args))
     apart = [(8.0, 10.0, 10.0), (22.0, 10.0, 10.0)]
     assert not scene.step(apart)
-    assert builds == [] and scene.contacts.n_pairs == 0 and np.all(scene.contacts.force.numpy() == 0.0)
+    assert builds == [] and scene.contacts.n_pairs == 0 and np.all(scene.contacts.marker_loads()[0] == 0.0)
     assert scene.step([(12.0, 10.0, 10.0), (12.0, 10.0, 14.2)])
     assert builds == [1] and np.abs(scene.body_forces()).max() > 0.0
     assert not scene.step(apart)
-    for array in (scene.contacts.force, scene.contacts.torque, scene.contacts.segment_force):
-        assert np.all(array.numpy() == 0.0)
+    for array in (*scene.contacts.marker_loads(), scene.contacts.segment_force.numpy()):
+        assert np.all(array == 0.0)
     assert scene.step([(8.0, 10.0, 2.2), (22.0, 10.0, 10.0)])  # body 0 touches the z- wall
     assert builds == [1] and scene.body_forces()[0, 2] > 0.0 and np.all(scene.body_forces()[1] == 0.0)
 

@@ -152,3 +152,21 @@ def test_internal_momentum_of_uniform_and_rotating_fluid(device):
     R = np.stack([quat_rotate(quat[None], e)[0] for e in np.eye(3)], axis=1)
     inertia = R @ np.diag(cylinder_inertia(np.array([volume]), d, length)[0]) @ R.T
     np.testing.assert_allclose(angular[0], inertia @ w, rtol=0.05, atol=0.02 * np.abs(inertia @ w).max())
+
+
+def test_spreading_gives_the_same_field_on_every_run(device):
+    """Fixed-point spreading: the force field does not depend on the order markers arrive in
+    (on a GPU, float atomics would make repeated applications differ in the last bits)."""
+    shape = (12, 12, 12)
+    fluid = Fluid(LatticeConfig(shape, 0.8, force_field=True), device)
+    rng = np.random.default_rng(5)
+    fluid.set_equilibrium(1.0, 0.01 * rng.standard_normal((*shape, 3)))
+    ib, (pos, target, centre) = fixed_body(fluid, sphere_template(5.0), (6.2, 5.9, 6.1), iterations=2)
+    target.assign(rng.normal(scale=0.01, size=(ib.n_markers, 3)).astype(np.float32))
+    fields = []
+    for _ in range(3):
+        ib.apply(pos, target, centre)
+        fields.append(fluid.force.numpy().copy())
+    assert np.abs(fields[0]).max() > 1e-4
+    for field in fields[1:]:
+        np.testing.assert_array_equal(field, fields[0])

@@ -95,8 +95,6 @@ def test_clamped_end_stays_at_the_wall_and_the_fiber_does_not_move(device):
 
 def test_flow_state_resumes_bit_identically(device):
     """A checkpoint holds the controller: 40 + 20 steps give the 60-step run exactly."""
-    if device != "cpu":
-        pytest.xfail("GPU float atomics (IB spreading, momentum sums) make runs differ in the last bits")
     scene = ci_scene(1e-3)
     whole = Simulation(scene, device)
     whole.advance(60)

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import pytest
 
 from warpfib.cli import main
 from warpfib.io.checkpoint import read_checkpoint
@@ -42,8 +41,6 @@ def test_resume_drops_the_frames_after_its_checkpoint(tmp_path):
 
 
 def test_checkpoint_resume_is_bit_identical(device, tmp_path):
-    if device != "cpu":
-        pytest.xfail("GPU float atomics (IB spreading, internal momentum) make runs differ in the last bits")
     straight = tmp_path / "straight"
     run(short_scene(200), device, straight, progress=False)
     split = tmp_path / "split"

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpfib.kernels import contact
+from warpfib.kernels import contact, fixed_point
 from warpfib.kernels.lattice import FACES
 from warpfib.markers import MarkerSet
 from warpfib.scene import ContactSettings
@@ -145,8 +145,8 @@ class Contacts:
         self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
         self.extremes = wp.array([contact.BIG, 0.0, contact.BIG], dtype=float, device=d)
 
-        self.force = wp.zeros(self.n_markers, dtype=wp.vec3, device=d)
-        self.torque = wp.zeros(self.n_markers, dtype=wp.vec3, device=d)
+        self.force = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)  # fixed point: marker_loads()
+        self.torque = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)
         self.particles = _surface_markers(markers.position, markers.normal, markers.velocity, markers.body, retraction,
                                           self.force, self.torque)  # fmt: skip
         self.surface = wp.zeros(self.n_markers, dtype=wp.vec3, device=d)
@@ -186,8 +186,8 @@ class Contacts:
         """Obstacle markers, loads and capsule; with no obstacle, empty arrays the kernels never index."""
         o, d = self.obstacle, self.device
         m = 0 if o is None else o.count
-        self.obstacle_force = wp.zeros(m, dtype=wp.vec3, device=d)
-        self.obstacle_torque = wp.zeros(m, dtype=wp.vec3, device=d)
+        self.obstacle_force = wp.zeros((m, 3), dtype=wp.int64, device=d)  # fixed point: marker_loads()
+        self.obstacle_torque = wp.zeros((m, 3), dtype=wp.int64, device=d)
         self.obstacle_total_force = wp.zeros(1, dtype=wp.vec3, device=d)
         self.obstacle_total_torque = wp.zeros(1, dtype=wp.vec3, device=d)
         self.obstacle_surface = wp.zeros(m, dtype=wp.vec3, device=d)
@@ -303,6 +303,11 @@ class Contacts:
                 contact.range_loads, dim=[start.shape[0] - 1], inputs=[start, force, torque, out_force, out_torque],
                 block_dim=BLOCK, device=self.device,
             )  # fmt: skip
+
+    def marker_loads(self, obstacle: bool = False) -> tuple:
+        """(force, torque) on each particle (or obstacle) marker, (m, 3) float64 on the host."""
+        arrays = (self.obstacle_force, self.obstacle_torque) if obstacle else (self.force, self.torque)
+        return tuple(a.numpy() * fixed_point.RESOLUTION for a in arrays)
 
     def pair_list(self) -> np.ndarray:
         """(n_pairs, 2) pairs of the last step: (particle marker, particle marker or -1 - obstacle marker)."""

@@ -24,7 +24,7 @@ from warpfib.kernels.flow import make_total_momentum
 INTERVAL = 10  # steps between measurements: the reduction reads every population once (~half a step)
 RESPONSE_STEPS = 50.0  # T: several intervals, so that one interval's lag in the friction stays small
 BLOCK = 256
-CHUNK = 8192  # cells a block: one atomic per block
+CHUNK = 8192  # cells a block: one partial sum per block
 
 
 class FlowRateControl:
@@ -34,23 +34,22 @@ class FlowRateControl:
         self.fluid, self.target, self.axis = fluid, float(target), int(axis)
         cfg = fluid.config
         self._kernel = make_total_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
-        self._total = wp.zeros(1, dtype=wp.vec3, device=fluid.device)
         self._chunks = -(-fluid.cells // CHUNK)
+        self._partial = wp.zeros(self._chunks, dtype=wp.vec3, device=fluid.device)
         self.force = 0.0  # body force along the axis, applied since the last update
         self.velocity = None  # superficial velocity measured at the last update
 
     def superficial_velocity(self) -> float:
         """Mean momentum density along the axis, Q / A (fluid density 1), of the current populations."""
         fl = self.fluid
-        self._total.zero_()
         wp.launch_tiled(
             self._kernel,
             dim=[self._chunks],
-            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, CHUNK, self._total],
+            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, CHUNK, self._partial],
             block_dim=BLOCK,
             device=fl.device,
         )
-        return float(self._total.numpy()[0, self.axis]) / fl.cells
+        return float(self._partial.numpy()[:, self.axis].astype(np.float64).sum()) / fl.cells
 
     def update(self):
         """Measure, then set the body force for the next INTERVAL steps."""

@@ -33,6 +33,8 @@ class ImmersedBoundary:
         self.d_force = wp.zeros(n, dtype=wp.vec3, device=d)
         self.marker_force = wp.zeros(n, dtype=wp.vec3, device=d)
         self._spread_at = wp.zeros(n, dtype=wp.vec3, device=d)  # where the field holds forces now
+        # the field's fixed-point sums (kernels/fixed_point.py): 24 B a cell, IB scenes only
+        self._acc = wp.zeros((fluid.cells, 3), dtype=wp.int64, device=d)
         self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         cfg = fluid.config
@@ -53,7 +55,7 @@ class ImmersedBoundary:
         (torque about its body's centre).
         """
         fl, d, n = self.fluid, self.fluid.device, self.n_markers
-        wp.launch(ibm.clear_stencils, n, [self._spread_at, self.dims, self.periodic, fl.force], device=d)
+        wp.launch(ibm.clear_stencils, n, [self._spread_at, self.dims, self.periodic, fl.force, self._acc], device=d)
         self._stamp = (self._stamp + 1) % (1 << 30)
         wp.launch(
             self._node_velocity,
@@ -69,7 +71,8 @@ class ImmersedBoundary:
                 [pos, target, self.u_star, fl.force, self.dims, self.periodic, int(it == 0), self.d_force, self.marker_force],
                 device=d,
             )
-            wp.launch(ibm.spread, n, [pos, self.d_force, self.weight, self.dims, self.periodic, fl.force], device=d)
+            wp.launch(ibm.spread, n, [pos, self.d_force, self.weight, self.dims, self.periodic, self._acc], device=d)
+            wp.launch(ibm.settle_stencils, (n, 8), [pos, self._acc, self.dims, self.periodic, fl.force], device=d)
         wp.copy(self._spread_at, pos)
         wp.launch_tiled(
             ibm.segment_loads,
