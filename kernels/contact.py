@@ -40,6 +40,7 @@ from warpfib.kernels import fixed_point
 
 BIG = wp.constant(1.0e30)
 PARALLEL = wp.constant(1.0e-4)
+MAX_NEIGHBOURS = wp.constant(32)  # capsules listed per body (a body with more keeps all its markers)
 
 # Slots of the per-step counter array (cleared by the host each step).
 NEAR_BODY = wp.constant(0)  # bodies whose capsule lies within reach of another capsule
@@ -206,18 +207,23 @@ def capsule_gap(c1: Capsule, c2: Capsule, dom: ContactDomain):
     m1 = 0.5 * (c1.a + c1.b)
     m2 = 0.5 * (c2.a + c2.b)
     nearest = nearest_image(m2 - m1, dom) - (m2 - m1)
+    p = dom.periodic
     best = float(BIG)
-    for image in range(27):
-        s = wp.vec3i(image % 3 - 1, (image // 3) % 3 - 1, image // 9 - 1)
-        allowed = int(1)
-        shift = wp.vec3(nearest)
-        for k in range(3):
-            if s[k] != 0 and dom.periodic[k] == 0:
-                allowed = 0
-            shift[k] = shift[k] + float(s[k]) * dom.size[k]
-        if allowed != 0:
-            best = wp.min(best, segment_distance(c1.a, c1.b, c2.a + shift, c2.b + shift))
+    for sz in range(-p[2], p[2] + 1):
+        for sy in range(-p[1], p[1] + 1):
+            for sx in range(-p[0], p[0] + 1):
+                shift = nearest + wp.cw_mul(wp.vec3(float(sx), float(sy), float(sz)), dom.size)
+                best = wp.min(best, segment_distance(c1.a, c1.b, c2.a + shift, c2.b + shift))
     return best - c1.radius - c2.radius
+
+
+@wp.func
+def point_capsule(x: wp.vec3):
+    c = Capsule()
+    c.a = x
+    c.b = x
+    c.radius = 0.0
+    return c
 
 
 @wp.func
@@ -240,36 +246,72 @@ def flag_touching(
     obstacle: Capsule,
     n_capsules: int,
     dom: ContactDomain,
-    near_body: wp.array(dtype=wp.int32),
+    neighbours: wp.array2d(dtype=wp.int32),
+    neighbour_count: wp.array(dtype=wp.int32),
     near_wall: wp.array(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
 ):
-    """One capsule a thread (bodies, then the obstacle if n_capsules = n + 1): may it touch another
-    capsule or a wall this step?"""
-    i = wp.tid()
+    """One capsule pair (i, j) a thread (bodies, then the obstacle if n_capsules = n + 1): within
+    reach, each goes on the other's neighbour list (zero the counts first); the list keeps
+    MAX_NEIGHBOURS, the count goes on. Thread (i, i) flags whether body i is near a wall."""
+    i, j = wp.tid()
     n = half_length.shape[0]
     ci = body_capsule(i, body_pos, body_quat, half_length, radius, obstacle)
-    near = int(0)
-    for j in range(n_capsules):
-        if j != i and near == 0:
-            cj = body_capsule(j, body_pos, body_quat, half_length, radius, obstacle)
-            if capsule_gap(ci, cj, dom) < dom.reach:
-                near = 1
-    near_body[i] = near
-    if near != 0:
-        wp.atomic_add(counts, wp.where(i < n, NEAR_BODY, NEAR_OBSTACLE), 1)
-    if i < n:
-        wall = wp.where(capsule_wall_gap(ci, dom) < dom.reach, 1, 0)
-        near_wall[i] = wall
-        if wall != 0:
-            wp.atomic_add(counts, NEAR_WALL, 1)
+    if j == i:
+        if i < n:
+            wall = wp.where(capsule_wall_gap(ci, dom) < dom.reach, 1, 0)
+            near_wall[i] = wall
+            if wall != 0:
+                wp.atomic_add(counts, NEAR_WALL, 1)
+        return
+    if j < i:
+        return
+    if capsule_gap(ci, body_capsule(j, body_pos, body_quat, half_length, radius, obstacle), dom) < dom.reach:
+        for k in range(2):
+            a = wp.where(k == 0, i, j)
+            slot = wp.atomic_add(neighbour_count, a, 1)
+            if slot < MAX_NEIGHBOURS:
+                neighbours[a, slot] = wp.where(k == 0, j, i)
+            if slot == 0:
+                wp.atomic_add(counts, wp.where(a < n, NEAR_BODY, NEAR_OBSTACLE), 1)
 
 
 @wp.kernel(enable_backward=False)
-def surface_points(m: SurfaceMarkers, dom: ContactDomain, out: wp.array(dtype=wp.vec3)):
-    """True-surface points, wrapped into the domain along periodic axes (the hash grid's points)."""
+def select_markers(
+    m: SurfaceMarkers,
+    neighbours: wp.array2d(dtype=wp.int32),
+    neighbour_count: wp.array(dtype=wp.int32),
+    body_pos: wp.array(dtype=wp.vec3),
+    body_quat: wp.array(dtype=wp.quat),
+    half_length: wp.array(dtype=float),
+    radius: wp.array(dtype=float),
+    obstacle: Capsule,
+    dom: ContactDomain,
+    n_selected: wp.array(dtype=wp.int32),
+    selected: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+):
+    """Markers whose true-surface point lies within reach of a neighbour's capsule: only these
+    can be in a pair (a partner's point lies inside its own capsule). Appends their indices and
+    points (wrapped into the domain) in arbitrary order; a body with more than MAX_NEIGHBOURS
+    neighbours keeps all its markers."""
     i = wp.tid()
-    out[i] = wrap_into_domain(surface_point(m, i), dom)
+    b = m.body[i]
+    count = neighbour_count[b]
+    if count == 0:
+        return
+    x = surface_point(m, i)
+    near = count > MAX_NEIGHBOURS
+    k = int(0)
+    while k < count and not near:
+        cj = body_capsule(neighbours[b, k], body_pos, body_quat, half_length, radius, obstacle)
+        if capsule_gap(point_capsule(x), cj, dom) < dom.reach:
+            near = True
+        k += 1
+    if near:
+        slot = wp.atomic_add(n_selected, 0, 1)
+        selected[slot] = i
+        points[slot] = wrap_into_domain(x, dom)
 
 
 @wp.func
@@ -284,23 +326,23 @@ def record_pair(pair: wp.vec2i, pairs: wp.array(dtype=wp.vec2i), pair_count: wp.
 def find_pairs(
     grid: wp.uint64,
     grid_points: wp.array(dtype=wp.vec3),
+    grid_markers: wp.array(dtype=wp.int32),
     grid_body: wp.array(dtype=wp.int32),
     query_points: wp.array(dtype=wp.vec3),
+    query_markers: wp.array(dtype=wp.int32),
     query_body: wp.array(dtype=wp.int32),
     from_obstacle: int,
-    near_body: wp.array(dtype=wp.int32),
     dom: ContactDomain,
     pairs: wp.array(dtype=wp.vec2i),
     pair_count: wp.array(dtype=wp.int32),
 ):
-    """One query point a thread: grid points of other bodies within reach (nearest image).
+    """One selected query point a thread: selected grid points of other bodies within reach
+    (nearest image). grid_/query_markers map the selected points to marker indices.
 
-    Particle pairs are recorded once, by the lower index when both bodies query.
+    Particle queries are the grid's own points, so each pair is recorded once, by the lower point.
     """
     q = wp.tid()
-    bq = query_body[q]
-    if near_body[bq] == 0:
-        return
+    bq = query_body[query_markers[q]]
     x = query_points[q]
     lo = wp.vec3i(0, 0, 0)
     hi = wp.vec3i(0, 0, 0)
@@ -318,12 +360,12 @@ def find_pairs(
                 query = wp.hash_grid_query(grid, xq, dom.reach)
                 j = int(0)
                 while wp.hash_grid_query_next(query, j):
-                    bj = grid_body[j]
-                    if bj != bq and wp.length_sq(grid_points[j] - xq) < reach2:
+                    mj = grid_markers[j]
+                    if grid_body[mj] != bq and wp.length_sq(grid_points[j] - xq) < reach2:
                         if from_obstacle != 0:
-                            record_pair(wp.vec2i(j, -1 - q), pairs, pair_count)
-                        elif q < j or near_body[bj] == 0:
-                            record_pair(wp.vec2i(q, j), pairs, pair_count)
+                            record_pair(wp.vec2i(mj, -1 - query_markers[q]), pairs, pair_count)
+                        elif q < j:
+                            record_pair(wp.vec2i(query_markers[q], mj), pairs, pair_count)
 
 
 @wp.func

@@ -146,6 +146,26 @@ def test_crossed_cylinders_push_apart_equal_and_opposite(device):
     assert scene.contacts.diagnostics().smallest_gap < 0.0  # the last step overlaps
 
 
+def test_skin_pairs_serve_moved_markers(device):
+    """Pairs searched with a skin, reused after the bodies move (search=False), give the loads
+    of a fresh search there, as long as no two markers closed in by more than the skin."""
+    cyl = retracted(cylinder_template(4.0, 6.0, spacing=0.5))
+    turn = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
+    before = [(12.0, 12.0, 8.0), (12.0, 12.0, 12.4)]
+    after = [(12.0, 12.03, 8.04), (12.02, 12.0, 12.32)]  # the gap closes by 0.12 < skin 0.2
+    reused = Bodies([cyl, cyl], (24, 24, 24), device=device, skin=0.2)
+    fresh = Bodies([cyl, cyl], (24, 24, 24), device=device)
+    reused.step(before, quats=[IDENTITY, turn])
+    unmoved = reused.body_forces()
+    reused.pos.assign(np.float32(after))
+    reused.markers.place(reused.pos, reused.quat, *(wp.zeros(2, dtype=wp.vec3, device=device),) * 2)
+    assert reused.contacts.compute(reused.pos, reused.quat, search=False)
+    fresh.step(after, quats=[IDENTITY, turn])
+    np.testing.assert_array_equal(reused.contacts.marker_loads()[0], fresh.contacts.marker_loads()[0])
+    assert np.abs(fresh.body_forces()[1, 2]) > 1.5 * np.abs(unmoved[1, 2]) > 0.0
+    assert reused.contacts.n_pairs > fresh.contacts.n_pairs
+
+
 def test_cylinder_and_wall(device):
     """A cylinder (axis x) descends at 0.01 onto the z- wall: pushed up, zero from delta_d on,
     growing as the gap closes; the mirror image at the z+ wall is pushed down as hard (rel. 1e-4);

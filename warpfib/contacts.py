@@ -3,22 +3,24 @@
 Forces follow Derksen (2020) Table 2; the kernel module's docstring defines delta, delta_x and
 the relative velocities. One `compute()` per step, after the markers are placed:
 
-  1. pre-check (one small kernel): each body's bounding capsule against every other capsule and
-     the walls; the host reads three counts back and launches nothing more if nothing is near;
-  2. if a body is near another body or the obstacle: a hash grid (cell = reach) of the particles'
-     true-surface points, rebuilt from this step's markers; flagged bodies' markers (and the
-     obstacle's markers when flagged) query it and append pairs within reach to a preallocated
-     list; then one thread a pair adds equal and opposite forces;
+  1. pre-check (one small kernel, a thread per capsule pair): each body's bounding capsule
+     against every other capsule and the walls, giving each body its list of neighbour capsules;
+     the host reads three counts back and launches nothing more if nothing is near;
+  2. if a body is near another body or the obstacle: the markers whose true-surface point lies
+     within reach of a neighbour's capsule are selected (only they can be in a pair: a partner's
+     point lies inside its own capsule); a hash grid (cell = reach) of their points, rebuilt
+     each step; they (and the selected obstacle markers) query it and append pairs within reach
+     to a preallocated list; then one thread a pair adds equal and opposite forces;
   3. if a body is near a wall: one thread a marker of those bodies, against each wall face.
 
 Pair list overflow: the kernel keeps counting past the capacity, the host reads the count, grows
 the list to fit and repeats the search in the same step, so no pair is ever dropped. Growth
 stops at `max_capacity`; beyond it `ContactOverflowError` says so.
 
-Outputs (world frame, zero in a step where nothing touches): per particle marker `force` and
-`torque` (about its body's centre; the force acts at the pair's contact point), per obstacle
-marker `obstacle_force` and `obstacle_torque` (about `Obstacle.centre`), and their sums over
-contiguous marker ranges (segments) and over the obstacle.
+Outputs (world frame, zero in a step where nothing touches): per particle marker force and
+torque (about its body's centre; the force acts at the pair's contact point), per obstacle
+marker force and torque (about `Obstacle.centre`), both in fixed point (`marker_loads()` reads
+them), and their sums over contiguous marker ranges (segments) and over the obstacle.
 """
 
 import math
@@ -102,7 +104,9 @@ class Contacts:
     markers that bending moves off the rigid template; `set_capsule_margin` updates it.
     segment_start: (n_ranges + 1,) marker ranges for `segment_force`/`segment_torque`
     [one range per body]. capacity: initial pair list length [max(1024, n_markers)];
-    max_capacity: the most it may grow to [PAIRS_PER_MARKER * n_markers].
+    max_capacity: the most it may grow to [PAIRS_PER_MARKER * n_markers]. skin: cells added to
+    the search reach so that `compute(search=False)` may reuse the pairs while no two markers
+    have closed in by more than the skin since the search (a Verlet list) [0].
     """
 
     def __init__(
@@ -117,8 +121,11 @@ class Contacts:
         segment_start=None,
         capacity: int | None = None,
         max_capacity: int | None = None,
+        skin: float = 0.0,
     ):
-        self.reach = math.hypot(settings.delta_d, settings.lam)
+        if not (math.isfinite(skin) and skin >= 0.0):
+            raise ValueError(f"skin = {skin} is not allowed; give cells >= 0")
+        self.reach = math.hypot(settings.delta_d, settings.lam) + skin  # of the search; forces stop sooner
         size = np.asarray(size, dtype=np.float64)
         periodic = tuple(bool(p) for p in periodic)
         for axis, n, wrap in zip("xyz", size, periodic):
@@ -129,7 +136,7 @@ class Contacts:
         self.markers, self.obstacle = markers, obstacle
         self.device = d = markers.device
         self.n_bodies, self.n_markers = markers.n_bodies, markers.n_markers
-        self.obstacle_body = self.n_bodies  # the obstacle's index in the pre-check flags
+        self.obstacle_body = self.n_bodies  # the obstacle's index in the pre-check's capsules
 
         self.law = contact.ContactLaw()
         for name in ("k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"):
@@ -140,7 +147,9 @@ class Contacts:
         self.domain.reach = self.reach
         self._build_capsules(retraction, capsule_margin)
 
-        self.near_body = wp.zeros(self.n_bodies + 1, dtype=wp.int32, device=d)
+        # capsules within reach of each capsule (bodies, then the obstacle), and the walls'
+        self.neighbours = wp.zeros((self.n_bodies + 1, contact.MAX_NEIGHBOURS), dtype=wp.int32, device=d)
+        self.neighbour_count = wp.zeros(self.n_bodies + 1, dtype=wp.int32, device=d)
         self.near_wall = wp.zeros(self.n_bodies, dtype=wp.int32, device=d)
         self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
         self.extremes = wp.array([contact.BIG, 0.0, contact.BIG], dtype=float, device=d)
@@ -149,7 +158,10 @@ class Contacts:
         self.torque = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)
         self.particles = _surface_markers(markers.position, markers.normal, markers.velocity, markers.body, retraction,
                                           self.force, self.torque)  # fmt: skip
+        # markers that may be in a pair this step, with their true-surface points
+        self.selected = wp.zeros(self.n_markers, dtype=wp.int32, device=d)
         self.surface = wp.zeros(self.n_markers, dtype=wp.vec3, device=d)
+        self.n_selected = wp.zeros(1, dtype=wp.int32, device=d)
         self._build_obstacle()
 
         self.grid = wp.HashGrid(*(max(3, math.ceil(extent / self.reach)) for extent in size), device=d)
@@ -169,7 +181,8 @@ class Contacts:
         self._still_walls = wp.zeros(len(FACES), dtype=wp.vec3, device=d)
         self._outputs = (self.force, self.torque, self.obstacle_force, self.obstacle_torque, self.segment_force,
                          self.segment_torque, self.obstacle_total_force, self.obstacle_total_torque)  # fmt: skip
-        self.touching = False  # whether the last compute() found anything near
+        self.touching = False  # whether the last search found anything near
+        self._near_body = self._near_wall = False  # near what, at the last search
         self._loaded = False  # whether the output arrays may hold non-zero loads
 
     def _build_capsules(self, retraction, capsule_margin):
@@ -191,6 +204,7 @@ class Contacts:
         self.obstacle_total_force = wp.zeros(1, dtype=wp.vec3, device=d)
         self.obstacle_total_torque = wp.zeros(1, dtype=wp.vec3, device=d)
         self.obstacle_surface = wp.zeros(m, dtype=wp.vec3, device=d)
+        self.obstacle_selected = wp.zeros(m, dtype=wp.int32, device=d)
         self._obstacle_range = wp.array([0, m], dtype=wp.int32, device=d)
         self._obstacle_capsule = contact.Capsule()
         self._obstacle_centre = wp.vec3()
@@ -213,21 +227,30 @@ class Contacts:
             raise ValueError("capsule_margin: give finite numbers of cells >= 0")
         self.radius.assign((self._template_radius + margin).astype(np.float32))
 
-    def compute(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None) -> bool:
+    def compute(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None,
+                search: bool = True) -> bool:  # fmt: skip
         """Contact loads of this step from the placed markers; True if anything came near.
 
         body_pos (vec3), body_quat (quat xyzw): per-body device arrays, as given to
         `MarkerSet.place`. wall_velocity: (6,) vec3 per face in FACES order (Fluid.wall_velocity)
-        [walls at rest].
+        [walls at rest]. search=False: the forces of the last search's pairs and wall flags at
+        the markers' new places (see skin).
         """
         d = self.device
         wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
+        if not search:
+            if self.touching:
+                for array in self._outputs:
+                    array.zero_()
+                self._forces(body_pos, wall_velocity)
+            return self.touching
         self.counts.zero_()
+        self.neighbour_count.zero_()
         n_capsules = self.n_bodies + (self.obstacle is not None)
         wp.launch(
-            contact.flag_touching, n_capsules,
+            contact.flag_touching, (n_capsules, n_capsules),
             [body_pos, body_quat, self.half_length, self.radius, self._obstacle_capsule, n_capsules, self.domain,
-             self.near_body, self.near_wall, self.counts],
+             self.neighbours, self.neighbour_count, self.near_wall, self.counts],
             device=d,
         )  # fmt: skip
         counts = self.counts.numpy()  # the one read-back of a step where nothing is near
@@ -241,16 +264,24 @@ class Contacts:
         self._loaded = self.touching
         if not self.touching:
             return False
+        self._near_body, self._near_wall = bool(near_body), bool(near_wall)
         if near_body:
-            self._find_pairs(bool(near_obstacle))
-            if self.n_pairs:
-                wp.launch_tiled(
-                    contact.pair_forces, dim=[-(-self.n_pairs // CHUNK)],
-                    inputs=[self.pairs, self.n_pairs, CHUNK, self.particles, self._obstacle, body_pos,
-                            self._obstacle_centre, self.law, self.domain, self.counts, self.extremes],
-                    block_dim=BLOCK, device=d,
-                )  # fmt: skip
-        if near_wall:
+            self._find_pairs(body_pos, body_quat, bool(near_obstacle))
+        self._forces(body_pos, wall_velocity)
+        return True
+
+    def _forces(self, body_pos, wall_velocity):
+        """Table 2 forces of the listed pairs and flagged walls, and their range sums."""
+        d = self.device
+        self.counts.zero_()  # the active-contact counters count this evaluation only
+        if self._near_body and self.n_pairs:
+            wp.launch_tiled(
+                contact.pair_forces, dim=[-(-self.n_pairs // CHUNK)],
+                inputs=[self.pairs, self.n_pairs, CHUNK, self.particles, self._obstacle, body_pos,
+                        self._obstacle_centre, self.law, self.domain, self.counts, self.extremes],
+                block_dim=BLOCK, device=d,
+            )  # fmt: skip
+        if self._near_wall:
             wp.launch_tiled(
                 contact.wall_forces, dim=[-(-self.n_markers // CHUNK)],
                 inputs=[CHUNK, self.particles, self.near_wall, body_pos, wall_velocity, self.law, self.domain,
@@ -260,24 +291,38 @@ class Contacts:
         self._sum_ranges()
         return True
 
-    def _find_pairs(self, near_obstacle: bool):
-        """Fill the pair list, growing it until every pair within reach fits."""
+    def _select(self, markers, body_pos, body_quat, selected, points) -> int:
+        """Select the markers within reach of a neighbour capsule (kernel select_markers); their count."""
+        self.n_selected.zero_()
+        wp.launch(
+            contact.select_markers, markers.body.shape[0],
+            [markers, self.neighbours, self.neighbour_count, body_pos, body_quat, self.half_length, self.radius,
+             self._obstacle_capsule, self.domain, self.n_selected, selected, points],
+            device=self.device,
+        )  # fmt: skip
+        return int(self.n_selected.numpy()[0])
+
+    def _find_pairs(self, body_pos, body_quat, near_obstacle: bool):
+        """Fill the pair list, growing it until every pair within reach fits. Only selected
+        markers go into the hash grid and query it: the pairs are the same, the grid smaller."""
         d = self.device
-        wp.launch(contact.surface_points, self.n_markers, [self.particles, self.domain, self.surface], device=d)
-        self.grid.build(self.surface, self.reach)
+        n = self._select(self.particles, body_pos, body_quat, self.selected, self.surface)
+        if n == 0:
+            return
+        points = self.surface[:n]
+        self.grid.build(points, self.reach)
+        queries = [(points, self.selected, self.markers.body, 0)]
         if near_obstacle:
-            wp.launch(contact.surface_points, self.obstacle.count, [self._obstacle, self.domain, self.obstacle_surface],
-                      device=d)  # fmt: skip
+            m = self._select(self._obstacle, body_pos, body_quat, self.obstacle_selected, self.obstacle_surface)
+            if m:
+                queries.append((self.obstacle_surface[:m], self.obstacle_selected, self._obstacle.body, 1))
         while True:
             self.pair_count.zero_()
-            queries = [(self.surface, self.markers.body, 0)]
-            if near_obstacle:
-                queries.append((self.obstacle_surface, self._obstacle.body, 1))
-            for points, body, from_obstacle in queries:
+            for query_points, query_markers, query_body, from_obstacle in queries:
                 wp.launch(
-                    contact.find_pairs, points.shape[0],
-                    [self.grid.id, self.surface, self.markers.body, points, body, from_obstacle, self.near_body,
-                     self.domain, self.pairs, self.pair_count],
+                    contact.find_pairs, query_points.shape[0],
+                    [self.grid.id, points, self.selected, self.markers.body, query_points, query_markers, query_body,
+                     from_obstacle, self.domain, self.pairs, self.pair_count],
                     device=d,
                 )  # fmt: skip
             found = int(self.pair_count.numpy()[0])

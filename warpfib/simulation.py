@@ -54,6 +54,10 @@ BENDING_RELAXATION = 0.05
 
 # Body sub-steps per lattice step while contacts act (see Simulation._advance_in_contact).
 CONTACT_SUBSTEPS = 4
+# Cells added to the contact search reach, so that the sub-steps reuse the step's marker pairs:
+# enough while markers move less than 0.1 cells a step (two markers close in by at most 0.2),
+# which the lattice's own Mach limit on body speeds implies.
+CONTACT_SKIN = 0.2
 
 
 def forcing_template(particles, marker_spacing: float):
@@ -116,7 +120,7 @@ class Simulation:
         if scene.contacts.enabled:
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
-                segment_start=segment_start,
+                segment_start=segment_start, skin=CONTACT_SKIN,
             )  # fmt: skip
         self.internal = None
         if p.motion == "free":
@@ -224,12 +228,13 @@ class Simulation:
 
         Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
         fluid load: a light body (d = 6) integrated once a lattice step overshoots them. The
-        fluid load stays as filtered for the whole step; the contacts follow the bodies."""
+        fluid load stays as filtered for the whole step; the contacts follow the bodies, over the
+        pairs the step's search found (CONTACT_SKIN)."""
         b, c = self.bodies, self.contacts
         for k in range(CONTACT_SUBSTEPS):
             if k:
                 self._place_markers()
-                c.compute(b.position32, b.quat32, self.fluid.wall_velocity)
+                c.compute(b.position32, b.quat32, self.fluid.wall_velocity, search=False)
             wp.launch(
                 coupling.add_segment_loads, self.particles.count,
                 [*self._load, c.segment_force, c.segment_torque, self.n_segments, *self._total],
