@@ -24,8 +24,10 @@ forces drag i along with j, opposing the relative motion. Points whose normals a
 (|n_i - n_j| < PARALLEL) do not face each other and get no force. A wall is the point j at the
 foot of x*_i on the wall plane, with n_j the wall's normal into the domain and u_j its velocity.
 
-A pair can get a force only if |delta| < delta_d and delta_x < lam, so pairs are searched within
-the reach sqrt(delta_d^2 + lam^2) (overlaps deeper than delta_d go unseen). Both forces of a pair
+A pair gets a force only within the reach |d| < sqrt(delta_d^2 + lam^2) (which holds
+|delta| < delta_d and delta_x < lam; overlaps deeper go unseen), so pairs are searched within it
+(plus any skin): without that cut a wider search would let rim markers of one body, whose
+normals tilt apart, read a large negative delta and push hard. Both forces of a pair
 act at the midpoint of x*_i and x*_j; torques are about each body's centre, so a pair adds no
 net torque.
 
@@ -58,7 +60,7 @@ CLOSEST = wp.constant(2)  # smallest distance between the two true-surface point
 
 @wp.struct
 class ContactLaw:
-    """The coefficients of Table 2."""
+    """The coefficients of Table 2, and the reach sqrt(delta_d^2 + lam^2) beyond which a pair has no force."""
 
     k: float
     delta0: float
@@ -67,6 +69,7 @@ class ContactLaw:
     delta_d: float
     delta_sat: float
     kt: float
+    reach: float
 
 
 @wp.struct
@@ -130,7 +133,7 @@ def table2_force(d: wp.vec3, n_i: wp.vec3, n_j: wp.vec3, du: wp.vec3, law: Conta
     """Force on i from j (module docstring), its normal distance delta and 1 if it is non-zero."""
     facing = n_i - n_j
     size = wp.length(facing)
-    if size < PARALLEL:
+    if size < PARALLEL or wp.length(d) >= law.reach:
         return wp.vec3(), BIG, 0
     nh = facing / size
     delta = wp.dot(d, nh)

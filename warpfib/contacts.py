@@ -141,6 +141,7 @@ class Contacts:
         self.law = contact.ContactLaw()
         for name in ("k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"):
             setattr(self.law, name, float(getattr(settings, name)))
+        self.law.reach = math.hypot(settings.delta_d, settings.lam)
         self.domain = contact.ContactDomain()
         self.domain.size = wp.vec3(*size)
         self.domain.periodic = wp.vec3i(*(int(p) for p in periodic))
