@@ -11,7 +11,13 @@ where u* is the velocity of the streamed populations without the immersed-bounda
 and f the force field the next stream–collide adds. The force on a body is
 -sum_m F_m dV_m over its markers (F_m the sum of its dF_m over iterations). The spreading adds
 into a fixed-point copy of f (kernels/fixed_point.py), so a node's sum over its ~10 markers does
-not depend on their order; `settle_stencils` then writes it into f.
+not depend on their order.
+
+Work per node, not per marker corner: the markers stamp their stencil nodes with the step's
+number (plain writes: all write the same value), then passes over the grid do each node's
+share once — clear last step's and this step's nodes, compute u* at this step's (19
+populations pulled once, where ~10 markers share a node), and write the fixed-point sums into
+f after each spreading pass. A grid pass reads 4 B a cell where it has nothing to do.
 
 Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap;
 beyond a wall they are dropped (a body that close to a wall is the contact model's business).
@@ -81,59 +87,35 @@ def interpolate_field(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, dims: wp.vec
 
 
 @wp.kernel(enable_backward=False)
-def interpolate_markers(
-    pos: wp.array(dtype=wp.vec3),
-    field: wp.array3d(dtype=wp.vec3),
-    dims: wp.vec3i,
-    periodic: wp.vec3i,
-    out: wp.array(dtype=wp.vec3),
-):
-    m = wp.tid()
-    out[m] = interpolate_field(field, pos[m], dims, periodic)
-
-
-@wp.kernel(enable_backward=False)
-def clear_stencils(
-    pos: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    periodic: wp.vec3i,
-    field: wp.array3d(dtype=wp.vec3),
-    acc: wp.array2d(dtype=wp.int64),
-):
-    """Zero the force field and its fixed-point sums where these markers spread last step
-    (cheaper than clearing the grid)."""
+def mark_stencils(pos: wp.array(dtype=wp.vec3), dims: wp.vec3i, periodic: wp.vec3i, stamp: int,
+                  node_stamp: wp.array3d(dtype=int)):  # fmt: skip
+    """Stamp each marker's stencil nodes with this step's number."""
     m = wp.tid()
     base, frac = stencil_base(pos[m])
     for c in range(8):
         n = corner_node(base, c, dims, periodic)
         if n[0] >= 0:
-            field[n[2], n[1], n[0]] = wp.vec3()
-            row = node_index(n, dims)
-            for a in range(3):
-                acc[row, a] = wp.int64(0)
+            node_stamp[n[2], n[1], n[0]] = stamp
 
 
 @wp.kernel(enable_backward=False)
-def settle_stencils(
-    pos: wp.array(dtype=wp.vec3),
+def settle_nodes(
+    node_stamp: wp.array3d(dtype=int),
+    stamp: int,
     acc: wp.array2d(dtype=wp.int64),
-    dims: wp.vec3i,
-    periodic: wp.vec3i,
     field: wp.array3d(dtype=wp.vec3),
 ):
-    """Write the fixed-point sums into the force field at these markers' stencil nodes."""
-    m, c = wp.tid()
-    base, frac = stencil_base(pos[m])
-    n = corner_node(base, c, dims, periodic)
-    if n[0] >= 0:
-        field[n[2], n[1], n[0]] = fixed_point.read_vec3(acc, node_index(n, dims))
+    """Write the fixed-point sums into the force field at this step's stencil nodes."""
+    k, j, i = wp.tid()
+    if node_stamp[k, j, i] == stamp:
+        field[k, j, i] = fixed_point.read_vec3(acc, node_index(wp.vec3i(i, j, k), wp.vec3i(field.shape[2], field.shape[1], field.shape[0])))
 
 
 @wp.kernel(enable_backward=False)
 def forcing_correction(
     pos: wp.array(dtype=wp.vec3),
     target: wp.array(dtype=wp.vec3),
-    u_star: wp.array(dtype=wp.vec3),
+    node_u: wp.array3d(dtype=wp.vec3),
     field: wp.array3d(dtype=wp.vec3),
     dims: wp.vec3i,
     periodic: wp.vec3i,
@@ -143,9 +125,10 @@ def forcing_correction(
 ):
     """dF_m = 2 (U_m - u_m) for one iteration; accumulates F_m."""
     m = wp.tid()
-    u = u_star[m]
+    x = pos[m]
+    u = interpolate_field(node_u, x, dims, periodic)
     if first == 0:
-        u += 0.5 * interpolate_field(field, pos[m], dims, periodic)
+        u += 0.5 * interpolate_field(field, x, dims, periodic)
     df = 2.0 * (target[m] - u)
     d_force[m] = df
     if first != 0:
@@ -296,34 +279,34 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
 
 
 @functools.cache
-def make_node_velocity(storage: str, periodic: tuple, moving_walls: bool):
-    """Kernel computing u* (streamed populations, body force only) once per stencil node.
-
-    Markers share stencil nodes (a node serves ~10 markers at 0.5-cell spacing): the first
-    marker corner to stamp a node with this step's number computes its u*; the others skip it.
-    """
+def make_prepare_nodes(storage: str, periodic: tuple, moving_walls: bool):
+    """Grid pass at the start of a step's forcing: clear the force field and its fixed-point
+    sums at last step's and this step's stencil nodes, and compute u* (streamed populations,
+    body force only) at this step's."""
     lat = make_lattice_kernels(storage, periodic, True, moving_walls)
     sdt = lat.dtype
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
-    def node_velocity(
+    def prepare_nodes(
         g: wp.array4d(dtype=sdt),
         body_force: wp.array(dtype=wp.vec3),
         wall_velocity: wp.array(dtype=wp.vec3),
-        pos: wp.array(dtype=wp.vec3),
-        periodic_axes: wp.vec3i,
-        stamp: int,
         node_stamp: wp.array3d(dtype=int),
+        stamp: int,
+        last_stamp: int,
         node_u: wp.array3d(dtype=wp.vec3),
+        field: wp.array3d(dtype=wp.vec3),
+        acc: wp.array2d(dtype=wp.int64),
     ):
-        m, c = wp.tid()
-        dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
-        base, frac = stencil_base(pos[m])
-        n = corner_node(base, c, dims, periodic_axes)
-        if n[0] >= 0:
-            if wp.atomic_exch(node_stamp, n[2], n[1], n[0], stamp) != stamp:
-                pops = lat.pull(g, wall_velocity, n[2], n[1], n[0])
-                rho, u = lat.moments(pops, body_force[0])
-                node_u[n[2], n[1], n[0]] = u
+        k, j, i = wp.tid()
+        s = node_stamp[k, j, i]
+        if s == stamp or s == last_stamp:
+            field[k, j, i] = wp.vec3()
+            row = node_index(wp.vec3i(i, j, k), wp.vec3i(field.shape[2], field.shape[1], field.shape[0]))
+            for a in range(3):
+                acc[row, a] = wp.int64(0)
+        if s == stamp:
+            rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), body_force[0])
+            node_u[k, j, i] = u
 
-    return node_velocity
+    return prepare_nodes

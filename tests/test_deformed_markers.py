@@ -83,7 +83,7 @@ def test_doubling_the_load_doubles_w_and_the_marker_displacement_to_first_order(
         offset, quat = segment_transforms(beam.edge_deflections(w), LENGTH)
         return w, deform(template.positions, template.segment, offset[0], quat[0]) - template.positions
 
-    (wa, da), (wb, db), (wc, dc) = displacement(1.0), displacement(2.0), displacement(4.0)
+    (wa, da), (wb, db), (_, dc) = displacement(1.0), displacement(2.0), displacement(4.0)
     assert np.abs(wb - 2.0 * wa).max() < 1e-13 * np.abs(wb).max()
     departure = [np.abs(db - 2.0 * da).max(), np.abs(dc - 2.0 * db).max()]
     assert departure[0] < 0.05 * np.abs(2.0 * da).max()

@@ -10,6 +10,7 @@ import warp as wp
 from warpfib.kernels import ibm
 
 SEGMENT_BLOCK = 64  # threads reducing one segment's markers
+STAMPS = 1 << 30  # stencil stamps cycle through 1 .. STAMPS (the grid starts at -1: no step)
 
 
 class ImmersedBoundary:
@@ -29,23 +30,21 @@ class ImmersedBoundary:
         self.segment_start = wp.array(np.asarray(segment_start, np.int32), dtype=int, device=d)
         self.segment_body = wp.array(np.asarray(segment_body, np.int32), dtype=int, device=d)
         self.n_segments = len(segment_body)
-        self.u_star = wp.zeros(n, dtype=wp.vec3, device=d)
         self.d_force = wp.zeros(n, dtype=wp.vec3, device=d)
         self.marker_force = wp.zeros(n, dtype=wp.vec3, device=d)
-        self._spread_at = wp.zeros(n, dtype=wp.vec3, device=d)  # where the field holds forces now
-        # the field's fixed-point sums (kernels/fixed_point.py): 24 B a cell, IB scenes only
-        self._acc = wp.zeros((fluid.cells, 3), dtype=wp.int64, device=d)
         self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         cfg = fluid.config
         nx, ny, nz = cfg.shape
         self.dims = wp.vec3i(nx, ny, nz)
         self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
-        self._node_velocity = ibm.make_node_velocity(cfg.storage, cfg.periodic, fluid.moving_walls)
-        # u* at stencil nodes only, each computed once a step (16 B a cell, IB scenes only)
-        self._node_u = wp.zeros(fluid.grid, dtype=wp.vec3, device=d)
+        self._prepare_nodes = ibm.make_prepare_nodes(cfg.storage, cfg.periodic, fluid.moving_walls)
+        # Per cell, IB scenes only (40 B): the step number of the last stamp, u* where stamped,
+        # and the force field's fixed-point sums (kernels/fixed_point.py).
         self._node_stamp = wp.full(fluid.grid, -1, dtype=int, device=d)
-        self._stamp = 0
+        self._node_u = wp.zeros(fluid.grid, dtype=wp.vec3, device=d)
+        self._acc = wp.zeros((fluid.cells, 3), dtype=wp.int64, device=d)
+        self._stamp = 0  # 1 .. STAMPS, cycling
 
     def apply(self, pos: wp.array, target: wp.array, body_pos: wp.array):
         """Force the fluid toward the target velocities at marker positions; fill segment loads.
@@ -55,25 +54,23 @@ class ImmersedBoundary:
         (torque about its body's centre).
         """
         fl, d, n = self.fluid, self.fluid.device, self.n_markers
-        wp.launch(ibm.clear_stencils, n, [self._spread_at, self.dims, self.periodic, fl.force, self._acc], device=d)
-        self._stamp = (self._stamp + 1) % (1 << 30)
+        last, self._stamp = self._stamp, self._stamp % STAMPS + 1
+        stamps, grid = self._node_stamp, fl.grid
+        wp.launch(ibm.mark_stencils, n, [pos, self.dims, self.periodic, self._stamp, stamps], device=d)
         wp.launch(
-            self._node_velocity,
-            (n, 8),
-            [fl.populations, fl.body_force, fl.wall_velocity, pos, self.periodic, self._stamp, self._node_stamp, self._node_u],
+            self._prepare_nodes, grid,
+            [fl.populations, fl.body_force, fl.wall_velocity, stamps, self._stamp, last, self._node_u, fl.force, self._acc],
             device=d,
-        )
-        wp.launch(ibm.interpolate_markers, n, [pos, self._node_u, self.dims, self.periodic, self.u_star], device=d)
+        )  # fmt: skip
         for it in range(self.iterations):
             wp.launch(
                 ibm.forcing_correction,
                 n,
-                [pos, target, self.u_star, fl.force, self.dims, self.periodic, int(it == 0), self.d_force, self.marker_force],
+                [pos, target, self._node_u, fl.force, self.dims, self.periodic, int(it == 0), self.d_force, self.marker_force],
                 device=d,
             )
             wp.launch(ibm.spread, n, [pos, self.d_force, self.weight, self.dims, self.periodic, self._acc], device=d)
-            wp.launch(ibm.settle_stencils, (n, 8), [pos, self._acc, self.dims, self.periodic, fl.force], device=d)
-        wp.copy(self._spread_at, pos)
+            wp.launch(ibm.settle_nodes, grid, [stamps, self._stamp, self._acc, fl.force], device=d)
         wp.launch_tiled(
             ibm.segment_loads,
             dim=[self.n_segments],
