@@ -280,6 +280,14 @@ def flag_touching(
 
 
 @wp.kernel(enable_backward=False)
+def flag_bodies(neighbour_count: wp.array(dtype=wp.int32), near_wall: wp.array(dtype=wp.int32),
+                near: wp.array(dtype=wp.int32)):  # fmt: skip
+    """near[b] = 1 for a body with a neighbour capsule or a wall within reach."""
+    b = wp.tid()
+    near[b] = wp.where(neighbour_count[b] > 0 or near_wall[b] != 0, 1, 0)
+
+
+@wp.kernel(enable_backward=False)
 def select_markers(
     m: SurfaceMarkers,
     neighbours: wp.array2d(dtype=wp.int32),

@@ -37,6 +37,8 @@ def place_markers(
     template_pos: wp.array(dtype=wp.vec3),
     template_normal: wp.array(dtype=wp.vec3),
     marker_body: wp.array(dtype=wp.int32),
+    selected: int,
+    body_selected: wp.array(dtype=wp.int32),
     body_pos: wp.array(dtype=wp.vec3),
     body_quat: wp.array(dtype=wp.quat),
     body_vel: wp.array(dtype=wp.vec3),
@@ -45,9 +47,13 @@ def place_markers(
     out_normal: wp.array(dtype=wp.vec3),
     out_vel: wp.array(dtype=wp.vec3),
 ):
-    """One marker per thread: r = q p q̄, x = X + r, n = q n_b q̄, u = V + ω × r (ω world frame)."""
+    """One marker per thread: r = q p q̄, x = X + r, n = q n_b q̄, u = V + ω × r (ω world frame).
+    selected != 0: only the markers of bodies with body_selected[b] != 0."""
     m = wp.tid()
-    to_world(m, marker_body[m], template_pos[m], template_normal[m],
+    b = marker_body[m]
+    if selected != 0 and body_selected[b] == 0:
+        return
+    to_world(m, b, template_pos[m], template_normal[m],
              body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip
 
 
@@ -56,6 +62,8 @@ def place_deformed_markers(
     template_pos: wp.array(dtype=wp.vec3),
     template_normal: wp.array(dtype=wp.vec3),
     marker_body: wp.array(dtype=wp.int32),
+    selected: int,
+    body_selected: wp.array(dtype=wp.int32),
     marker_segment: wp.array(dtype=wp.int32),
     segment_offset: wp.array(dtype=wp.vec3),
     segment_quat: wp.array(dtype=wp.quat),
@@ -71,8 +79,11 @@ def place_deformed_markers(
     body frame: p' = R_s p + t_s, n' = R_s n (warpfib.beam.segment_transforms). The velocity is
     the rigid-body one of the deformed position; dw/dt is neglected (paper §3.2, 3b)."""
     m = wp.tid()
+    b = marker_body[m]
+    if selected != 0 and body_selected[b] == 0:
+        return
     s = marker_segment[m]
     qs = segment_quat[s]
     p = segment_offset[s] + wp.quat_rotate(qs, template_pos[m])
-    to_world(m, marker_body[m], p, wp.quat_rotate(qs, template_normal[m]),
+    to_world(m, b, p, wp.quat_rotate(qs, template_normal[m]),
              body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip

@@ -152,6 +152,7 @@ class Contacts:
         self.neighbours = wp.zeros((self.n_bodies + 1, contact.MAX_NEIGHBOURS), dtype=wp.int32, device=d)
         self.neighbour_count = wp.zeros(self.n_bodies + 1, dtype=wp.int32, device=d)
         self.near_wall = wp.zeros(self.n_bodies, dtype=wp.int32, device=d)
+        self.near = wp.zeros(self.n_bodies, dtype=wp.int32, device=d)  # per body: anything within reach
         self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
         self.extremes = wp.array([contact.BIG, 0.0, contact.BIG], dtype=float, device=d)
 
@@ -266,6 +267,7 @@ class Contacts:
         if not self.touching:
             return False
         self._near_body, self._near_wall = bool(near_body), bool(near_wall)
+        wp.launch(contact.flag_bodies, self.n_bodies, [self.neighbour_count, self.near_wall, self.near], device=d)
         if near_body:
             self._find_pairs(body_pos, body_quat, bool(near_obstacle))
         self._forces(body_pos, wall_velocity)

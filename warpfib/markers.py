@@ -183,12 +183,14 @@ class MarkerSet:
         body_omega: wp.array,
         segment_offset: wp.array | None = None,
         segment_quat: wp.array | None = None,
+        bodies: wp.array | None = None,
     ):
         """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world).
 
         With segment_offset (vec3) and segment_quat (quat), n_bodies · n_segments entries indexed
         by global_segment (`warpfib.beam.segment_transforms`, reshaped), each marker first moves in
-        the body frame to R_s p + t_s; without them the bodies are rigid.
+        the body frame to R_s p + t_s; without them the bodies are rigid. bodies: per-body int32
+        flags; only the markers of flagged bodies move (the others keep their places) [all].
         """
         given = {
             "body_position": body_position,
@@ -201,16 +203,18 @@ class MarkerSet:
                 raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {self.n_bodies}")
         if (segment_offset is None) != (segment_quat is None):
             raise ValueError("segment_offset and segment_quat: give both (bending) or neither (rigid)")
+        selection = [int(bodies is not None), self.body if bodies is None else bodies]
         if segment_offset is None:
             kernel = place_markers
-            inputs = [self.template_position, self.template_normal, self.body]
+            inputs = [self.template_position, self.template_normal, self.body, *selection]
         else:
             needed = self.n_bodies * self.n_segments
             for name, array in (("segment_offset", segment_offset), ("segment_quat", segment_quat)):
                 if array.shape[0] < needed:
                     raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {needed} (n_bodies · n_segments)")
             kernel = place_deformed_markers
-            inputs = [self.template_position, self.template_normal, self.body, self.global_segment, segment_offset, segment_quat]
+            inputs = [self.template_position, self.template_normal, self.body, *selection, self.global_segment,
+                      segment_offset, segment_quat]  # fmt: skip
         wp.launch(
             kernel,
             dim=self.n_markers,

@@ -175,13 +175,14 @@ class Simulation:
         if self.flow is not None and self.steps % FLOW_INTERVAL == 0:
             self.flow.update()
 
-    def _place_markers(self):
+    def _place_markers(self, bodies=None):
+        """All markers, or those of the bodies flagged in `bodies` (per-body int32, device)."""
         b = self.bodies
         pose = (b.position32, b.quat32, b.velocity32, b.omega32)
         if self.beam is None:
-            self.markers.place(*pose)
+            self.markers.place(*pose, bodies=bodies)
         else:
-            self.markers.place(*pose, self._segment_offset, self._segment_quat)
+            self.markers.place(*pose, self._segment_offset, self._segment_quat, bodies=bodies)
 
     def _force_fluid(self):
         b = self.bodies
@@ -233,7 +234,7 @@ class Simulation:
         b, c = self.bodies, self.contacts
         for k in range(CONTACT_SUBSTEPS):
             if k:
-                self._place_markers()
+                self._place_markers(c.near)  # the contact forces read only these bodies' markers
                 c.compute(b.position32, b.quat32, self.fluid.wall_velocity, search=False)
             wp.launch(
                 coupling.add_segment_loads, self.particles.count,
