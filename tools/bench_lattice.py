@@ -9,6 +9,7 @@ and the device memory the fluid holds. --small runs tiny grids (for a CPU smoke 
 """
 
 import argparse
+import functools
 import json
 import platform
 import time
@@ -51,13 +52,12 @@ def bench_case(device, name, shape, faces, storage, steps):
     before = used_memory(device)
     fluid = Fluid(LatticeConfig(shape, 0.6, "trt", storage, faces=faces, body_force=(1e-6, 0.0, 0.0)), device)
     fluid.set_equilibrium()
-    advance = fluid.advance
-    seconds = timed(device, lambda: advance(steps), 3) / steps
+    seconds = timed(device, functools.partial(fluid.advance, steps), 3) / steps
     wp.synchronize_device(device)
     held = used_memory(device) - before
     mlups = fluid.cells / seconds / 1e6
     finite = bool(np.isfinite(fluid.populations.numpy()[:, ::7, ::7, ::7]).all())
-    del fluid, advance  # free the device memory before the next case
+    del fluid  # free the device memory before the next case
     return {
         "case": name,
         "shape": list(shape),
