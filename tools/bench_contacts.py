@@ -6,9 +6,12 @@
 bottom in layers of parallel cylinders (alternate layers turned by 90 degrees) with a surface
 gap of --gap cells between neighbours and to the floor: a stand-in for a settled bed in which
 every cylinder has lubrication (and, below delta0 = 0.5, elastic) contacts. Times, with a
-device synchronisation around each: the lattice step of the same fluid, the contact stage
-(capsule pre-check, hash-grid build, pair search, Table 2 forces, wall contacts, per-segment
-sums) and the whole step. Target (issue 6): contacts <= 25 % of the lattice step.
+device synchronisation around each: the lattice step of the same fluid, one contact search
+(capsule pre-check, marker selection, hash-grid build, pair search, Table 2 forces, wall
+contacts, per-segment sums), the contact stage of a step (that search, then for each further
+body sub-step the contacting bodies' markers moved and the forces of the listed pairs) and the
+whole step; on a GPU the device time of each kernel of the contact stage.
+Target (issue 6): the contact stage <= 25 % of the lattice step.
 --small: a 63 x 63 x 60 box with a few cylinders (a CPU smoke test).
 """
 
@@ -19,11 +22,11 @@ import time
 
 import warp as wp
 
-from bench_ibm import TANK_HEAD  # same directory: run as python tools/bench_contacts.py
+from bench_ibm import TANK_HEAD, kernel_breakdown  # same directory: run as python tools/bench_contacts.py
 from bench_lattice import timed
 
 from warpfib.scene import Scene
-from warpfib.simulation import Simulation
+from warpfib.simulation import CONTACT_SUBSTEPS, Simulation
 
 def bed(nx: int, d: float, count: int, gap: float) -> list:
     """Centres and axes of `count` cylinders stacked in layers from the floor up."""
@@ -64,14 +67,22 @@ def main():
     device = sim.device
     sim.advance(2)
 
-    def contacts():
-        sim.contacts.compute(sim.bodies.position32, sim.bodies.quat32, sim.fluid.wall_velocity)
+    c, pose = sim.contacts, (sim.bodies.position32, sim.bodies.quat32, sim.fluid.wall_velocity)
+
+    def contact_stage():
+        """A step's contact work: the search and forces, then the sub-steps' marker moves and forces."""
+        c.compute(*pose)
+        for _ in range(CONTACT_SUBSTEPS - 1):
+            sim._place_markers(c.near)
+            c.compute(*pose, search=False)
 
     times = {
         "lattice_step": timed(device, sim.fluid.step, args.steps),
-        "contacts": timed(device, contacts, args.steps),
+        "search": timed(device, lambda: c.compute(*pose), args.steps),
+        "contacts": timed(device, contact_stage, args.steps),
         "whole_step": timed(device, sim.step, args.steps),
     }
+    kernels = kernel_breakdown(device, contact_stage, 10)
     diagnostics = sim.contacts.diagnostics()
     record = {
         "tool": "bench_contacts",
@@ -87,13 +98,18 @@ def main():
         "wall_contacts": diagnostics.wall_contacts,
         "setup_s": setup,
         "ms": {k: 1e3 * v for k, v in times.items()},
+        "kernel_ms_per_step": kernels,
         "contacts_over_lattice": times["contacts"] / times["lattice_step"],
     }
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
     print(f"grid {nx}x{nx}x{nz}, {count} cylinders d={d} l/d=4 in a bed (gap {args.gap}), {sim.markers.n_markers} markers")
-    print(f"pairs within reach {diagnostics.pairs}, with force {diagnostics.active_pairs}, wall contacts {diagnostics.wall_contacts}")
+    print(f"pairs listed (search reach incl. skin) {diagnostics.pairs}, with force {diagnostics.active_pairs}, wall contacts {diagnostics.wall_contacts}")
     for k, v in record["ms"].items():
         print(f"  {k:13s} {v:8.3f} ms")
+    if kernels:
+        print("device time of the contact stage by kernel (CUDA events):")
+        for k, v in kernels.items():
+            print(f"  {v:8.3f} ms  {k}")
     print(f"contacts / lattice step: {100 * record['contacts_over_lattice']:.1f} %  (target <= 25 %)")
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)
