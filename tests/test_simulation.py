@@ -144,3 +144,16 @@ def test_a_particle_leaving_the_domain_stops_the_run(device):
     sim.bodies.from_state(state)
     with pytest.raises(FloatingPointError, match="particle 0 left the domain"):
         sim.check_diverged()
+
+
+def test_a_non_finite_load_is_reported_with_its_step(device):
+    """The device flags the first step whose load went non-finite; the check names it."""
+    sim = Simulation(Scene.load(SCENES / "ci_settling.toml"), device)
+    sim.advance(3)
+    sim.check_diverged()
+    g = sim.fluid.populations.numpy()
+    g[:, 25:30, 7:12, 10:26] = np.nan  # (q, z, y, x): the fluid around the cylinder blows up
+    sim.fluid.load_populations(g, sim.steps)
+    sim.advance(2)
+    with pytest.raises(FloatingPointError, match="non-finite load on a particle at step 4"):  # the step from 3
+        sim.check_diverged()
