@@ -159,11 +159,6 @@ class RigidBodies:
             self._state[key].assign(value)
             getattr(self, f"{key}32").assign(value.astype(np.float32))
 
-    def angular_momentum(self) -> np.ndarray:
-        """World-frame L = R diag(I) Rᵀ ω, shape (n, 3)."""
-        q = self.quat
-        return quat_rotate(q, self.inertia * quat_rotate_inverse(q, self.omega))
-
     def advance(self, force, torque, dt=1.0):
         """One step under world-frame force and torque: (n, 3) host arrays or float64 device
         arrays (vec3d, n) already in place; formulas in the module docstring."""
