@@ -125,7 +125,8 @@ class Contacts:
     ):
         if not (math.isfinite(skin) and skin >= 0.0):
             raise ValueError(f"skin = {skin} is not allowed; give cells >= 0")
-        self.reach = math.hypot(settings.delta_d, settings.lam) + skin  # of the search; forces stop sooner
+        force_reach = math.hypot(settings.delta_d, settings.lam)  # no pair has a force beyond it
+        self.reach = force_reach + skin  # of the search
         size = np.asarray(size, dtype=np.float64)
         periodic = tuple(bool(p) for p in periodic)
         for axis, n, wrap in zip("xyz", size, periodic):
@@ -141,7 +142,7 @@ class Contacts:
         self.law = contact.ContactLaw()
         for name in ("k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"):
             setattr(self.law, name, float(getattr(settings, name)))
-        self.law.reach = math.hypot(settings.delta_d, settings.lam)
+        self.law.reach = force_reach
         self.domain = contact.ContactDomain()
         self.domain.size = wp.vec3(*size)
         self.domain.periodic = wp.vec3i(*(int(p) for p in periodic))
@@ -242,8 +243,6 @@ class Contacts:
         wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
         if not search:
             if self.touching:
-                for array in self._outputs:
-                    array.zero_()
                 self._forces(body_pos, wall_velocity)
             return self.touching
         self.counts.zero_()
@@ -260,11 +259,8 @@ class Contacts:
                                                                           contact.NEAR_OBSTACLE))  # fmt: skip
         self.touching = bool(near_body or near_wall)
         self.n_pairs = 0
-        if self._loaded:
-            for array in self._outputs:
-                array.zero_()
-        self._loaded = self.touching
         if not self.touching:
+            self._clear_outputs()
             return False
         self._near_body, self._near_wall = bool(near_body), bool(near_wall)
         wp.launch(contact.flag_bodies, self.n_bodies, [self.neighbour_count, self.near_wall, self.near], device=d)
@@ -273,9 +269,17 @@ class Contacts:
         self._forces(body_pos, wall_velocity)
         return True
 
+    def _clear_outputs(self):
+        if self._loaded:
+            for array in self._outputs:
+                array.zero_()
+        self._loaded = False
+
     def _forces(self, body_pos, wall_velocity):
         """Table 2 forces of the listed pairs and flagged walls, and their range sums."""
         d = self.device
+        self._clear_outputs()
+        self._loaded = True
         self.counts.zero_()  # the active-contact counters count this evaluation only
         if self._near_body and self.n_pairs:
             wp.launch_tiled(

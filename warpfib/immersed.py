@@ -107,8 +107,8 @@ class InternalMomentum:
         self.chunks = int(-(-int(side.max()) ** 3 // self.CHUNK))
         self.linear = wp.zeros((self.n, self.chunks), dtype=wp.vec3, device=d)
         self.angular = wp.zeros((self.n, self.chunks), dtype=wp.vec3, device=d)
-        self.periodic = wp.vec3i(*(int(p) for p in fluid.config.periodic))
         cfg = fluid.config
+        self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
         self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
 
     def measure(self, body_pos: wp.array, body_quat: wp.array):
