@@ -17,13 +17,12 @@ Target (issue 6): the contact stage <= 25 % of the lattice step.
 
 import argparse
 import json
-import platform
 import time
 
 import warp as wp
 
-from bench_ibm import TANK_HEAD, kernel_breakdown  # same directory: run as python tools/bench_contacts.py
-from bench_lattice import timed
+from bench_ibm import TANK_HEAD, kernel_breakdown, print_kernels  # same directory: run as python tools/bench_contacts.py
+from bench_lattice import device_record, timed
 
 from warpfib.scene import Scene
 from warpfib.simulation import CONTACT_SUBSTEPS, Simulation
@@ -86,9 +85,7 @@ def main():
     diagnostics = sim.contacts.diagnostics()
     record = {
         "tool": "bench_contacts",
-        "device": device.name if device.is_cuda else platform.processor() or "cpu",
-        "device_alias": str(device),
-        "warp": wp.__version__,
+        **device_record(device),
         "grid": [nx, nx, nz],
         "cylinders": count,
         "markers": sim.markers.n_markers,
@@ -106,10 +103,7 @@ def main():
     print(f"pairs listed (search reach incl. skin) {diagnostics.pairs}, with force {diagnostics.active_pairs}, wall contacts {diagnostics.wall_contacts}")
     for k, v in record["ms"].items():
         print(f"  {k:13s} {v:8.3f} ms")
-    if kernels:
-        print("device time of the contact stage by kernel (CUDA events):")
-        for k, v in kernels.items():
-            print(f"  {v:8.3f} ms  {k}")
+    print_kernels(kernels, "the contact stage")
     print(f"contacts / lattice step: {100 * record['contacts_over_lattice']:.1f} %  (target <= 25 %)")
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)

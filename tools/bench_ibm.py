@@ -16,12 +16,11 @@ Targets (issue 3): IB stage <= 50 % of the lattice step; body update <= 15 % of 
 
 import argparse
 import json
-import platform
 import time
 
 import warp as wp
 
-from bench_lattice import timed as per_call  # same directory: run as python tools/bench_ibm.py
+from bench_lattice import device_record, timed as per_call  # same directory: run as python tools/bench_ibm.py
 
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
@@ -55,6 +54,14 @@ def kernel_breakdown(device, fn, repeats) -> dict:
     for r in wp.timing_end():
         totals[r.name] = totals.get(r.name, 0.0) + r.elapsed / repeats
     return dict(sorted(totals.items(), key=lambda kv: -kv[1]))
+
+
+def print_kernels(kernels: dict, what: str):
+    """The kernel_breakdown of `what`, largest first (nothing on the CPU)."""
+    if kernels:
+        print(f"device time of {what} by kernel (CUDA events):")
+        for name, ms in kernels.items():
+            print(f"  {ms:8.3f} ms  {name}")
 
 
 def main():
@@ -91,9 +98,7 @@ def main():
     kernels = kernel_breakdown(device, whole_step, 10)
     record = {
         "tool": "bench_ibm",
-        "device": device.name if device.is_cuda else platform.processor() or "cpu",
-        "device_alias": str(device),
-        "warp": wp.__version__,
+        **device_record(device),
         "grid": list(scene.domain.shape),
         "cylinders": count,
         "markers": sim.markers.n_markers,
@@ -109,10 +114,7 @@ def main():
     print(f"grid {nx}x{nx}x{nz}, {count} cylinders d=12 l/d=4, {sim.markers.n_markers} markers, setup {setup:.1f} s")
     for k, v in record["ms"].items():
         print(f"  {k:20s} {v:8.3f} ms")
-    if kernels:
-        print("device time per step by kernel (whole step, CUDA events):")
-        for k, v in kernels.items():
-            print(f"  {v:8.3f} ms  {k}")
+    print_kernels(kernels, "a whole step")
     print(f"IB stage / lattice step: {100 * record['ib_over_lattice']:.1f} %  (target <= 50 %)")
     print(f"body update / whole step: {100 * record['body_update_over_whole']:.1f} %  (target <= 15 %)")
     with open(args.json, "w") as fh:

@@ -43,6 +43,15 @@ def copy_bandwidth(device, nbytes):
     return 2 * n * 4 / seconds
 
 
+def device_record(device) -> dict:
+    """What every benchmark record says of where it ran."""
+    return {
+        "device": device.name if device.is_cuda else platform.processor() or "cpu",
+        "device_alias": str(device),
+        "warp": wp.__version__,
+    }
+
+
 def used_memory(device):
     return wp.get_mempool_used_mem_current(device) if device.is_cuda else 0
 
@@ -95,9 +104,7 @@ def main():
         r["speedup_vs_fp32"] = r["mlups"] / by[(r["case"], "fp32")]["mlups"]
     record = {
         "tool": "bench_lattice",
-        "device": device.name if device.is_cuda else platform.processor() or "cpu",
-        "device_alias": str(device),
-        "warp": wp.__version__,
+        **device_record(device),
         "steps_per_case": args.steps,
         "copy_bandwidth_GBs": copy_bw / 1e9,
         "cases": rows,
