@@ -258,6 +258,8 @@ def flag_touching(
     reach, each goes on the other's neighbour list (zero the counts first); the list keeps
     MAX_NEIGHBOURS, the count goes on. Thread (i, i) flags whether body i is near a wall."""
     i, j = wp.tid()
+    if j < i:  # the pair is thread (j, i)'s
+        return
     n = half_length.shape[0]
     ci = body_capsule(i, body_pos, body_quat, half_length, radius, obstacle)
     if j == i:
@@ -266,8 +268,6 @@ def flag_touching(
             near_wall[i] = wall
             if wall != 0:
                 wp.atomic_add(counts, NEAR_WALL, 1)
-        return
-    if j < i:
         return
     if capsule_gap(ci, body_capsule(j, body_pos, body_quat, half_length, radius, obstacle), dom) < dom.reach:
         for k in range(2):
