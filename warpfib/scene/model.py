@@ -1,0 +1,267 @@
+"""The validated scene: frozen dataclasses of its sections and the quantities derived from them."""
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from warpfib import units
+from warpfib.fluid import LatticeConfig
+from warpfib.scene.placement import AXES, body_x, proximity_warnings
+from warpfib.units import LatticeUnits
+
+TAU_NEAR_HALF = 0.02
+TAU_HIGH = 2.0
+MACH_LIMIT = 0.1
+
+
+def _readonly(array) -> np.ndarray:
+    array = np.array(array, dtype=np.float64)
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True)
+class Domain:
+    """shape: (nx, ny, nz) cells; faces: "wall" | "periodic" for the x, y and z axes;
+    wall_velocity: {face: (u, v, w)} of moving walls."""
+
+    shape: tuple
+    faces: tuple
+    wall_velocity: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def periodic(self) -> np.ndarray:
+        return np.array([kind == "periodic" for kind in self.faces])
+
+    @property
+    def volume(self) -> int:
+        return math.prod(self.shape)
+
+
+@dataclass(frozen=True)
+class FluidSettings:
+    tau: float
+    collision: str
+    storage: str
+
+    @property
+    def viscosity(self) -> float:
+        return units.viscosity(self.tau)
+
+
+@dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
+class Particles:
+    """Particles of one shape and material. positions: (n, 3) centres in cells; quaternions:
+    (n, 4) (x, y, z, w), body -> world, the body x axis being the cylinder axis. length is
+    None for spheres; segments and bending_stiffness (EI, lattice units) None for rigid ones.
+    clamp: each cylinder is a cantilever clamped to a wall at its body x1 = -l/2 end (fixed)."""
+
+    shape: str
+    diameter: float
+    length: float | None
+    gamma: float
+    rigid: bool
+    motion: str
+    clamp: bool = False
+    segments: int | None = None
+    bending_stiffness: float | None = None
+    positions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    quaternions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))
+
+    def __post_init__(self):
+        object.__setattr__(self, "positions", _readonly(self.positions))
+        object.__setattr__(self, "quaternions", _readonly(self.quaternions))
+
+    @property
+    def count(self) -> int:
+        return len(self.positions)
+
+    @property
+    def volume(self) -> float:
+        """Volume of one particle, cells."""
+        if self.shape == "sphere":
+            return math.pi * self.diameter**3 / 6.0
+        return math.pi * self.diameter**2 * self.length / 4.0
+
+    @property
+    def mass(self) -> float:
+        """Mass of one particle, gamma times the displaced fluid (fluid density 1)."""
+        return self.gamma * self.volume
+
+    @property
+    def axes(self) -> np.ndarray:
+        """(n, 3) world direction of each body x axis."""
+        return body_x(self.quaternions)
+
+
+@dataclass(frozen=True)
+class Forcing:
+    iterations: int = 1
+    marker_spacing: float = 0.5
+    kernel: str = "trilinear"
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """Marker contact forces (Derksen 2020, Table 2; lattice units): elastic spring k, delta0, lam;
+    lubrication kn, kt over gaps below delta_d, saturated at delta_sat. See warpfib.contacts."""
+
+    enabled: bool = True
+    k: float = 5.0
+    delta0: float = 0.5
+    lam: float = 0.5
+    kn: float = 5.0
+    delta_d: float = 1.0
+    delta_sat: float = 0.2
+    kt: float = 0.5
+
+
+@dataclass(frozen=True)
+class Flow:
+    """A flow held at superficial velocity U (lattice units) along the periodic axis (0, 1, 2)."""
+
+    superficial_velocity: float
+    axis: int
+
+
+@dataclass(frozen=True)
+class Output:
+    interval: int = 100
+    dir: str = "output"
+    checkpoint: int = 1000
+
+
+@dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
+class Scene:
+    """A validated scene. text: the TOML it came from; gravity: lattice units; units: the SI
+    scale, or None for a scene in lattice units only."""
+
+    name: str
+    text: str
+    domain: Domain
+    fluid: FluidSettings
+    gravity: tuple
+    particles: Particles | None
+    forcing: Forcing
+    output: Output
+    steps: int
+    units: LatticeUnits | None = None
+    contacts: ContactSettings = dataclasses.field(default_factory=ContactSettings)
+    flow: Flow | None = None
+
+    @classmethod
+    def load(cls, path) -> "Scene":
+        """Read a scene file; OSError if it cannot be read, SceneError if it is not a valid scene."""
+        path = Path(path)
+        return cls.from_text(path.read_text(encoding="utf-8"), name=path.stem)
+
+    @classmethod
+    def from_text(cls, text: str, name: str = "scene") -> "Scene":
+        """Parse and validate scene TOML; SceneError names the first bad key."""
+        from warpfib.scene.sections import parse  # the readers build this class
+
+        return parse(text, name)
+
+    def lattice_config(self) -> LatticeConfig:
+        """The lattice of this scene; particles need the per-cell force field of the immersed boundary."""
+        faces = {f"{axis}{side}": kind for axis, kind in zip(AXES, self.domain.faces) for side in "-+"}
+        return LatticeConfig(
+            self.domain.shape, self.fluid.tau, self.fluid.collision, self.fluid.storage, faces=faces,
+            wall_velocity=self.domain.wall_velocity, force_field=self.particles is not None,
+        )  # fmt: skip
+
+    def settling_velocity(self) -> float | None:
+        """Stokes estimate of the particles' settling speed (an upper bound), None if none settle."""
+        p, g = self.particles, float(np.linalg.norm(self.gravity))
+        if p is None or p.motion != "free" or g == 0.0 or p.gamma == 1.0:
+            return None
+        return units.stokes_settling_velocity(g, p.gamma, p.volume, self.fluid.viscosity)
+
+    def mach(self) -> float:
+        """Mach estimate of the fastest motion the scene drives (0 for a fluid left at rest): the
+        Stokes settling bound, or twice a held superficial velocity (a duct's peak is 1.5-2.1 U)."""
+        flow = 0.0 if self.flow is None else 2.0 * self.flow.superficial_velocity
+        return units.mach(max(self.settling_velocity() or 0.0, flow))
+
+    def channel_depth(self) -> int | None:
+        """W of Re_W: the narrowest wall-to-wall extent across the flow axis, None without walls."""
+        if self.flow is None:
+            return None
+        domain = self.domain
+        across = [n for k, (n, kind) in enumerate(zip(domain.shape, domain.faces)) if kind == "wall" and k != self.flow.axis]
+        return min(across, default=None)
+
+    def derived(self) -> dict:
+        """Lattice parameters of the scene, plain numbers and tuples; entries that do not apply
+        (no particles, no gravity, rigid particles, no SI scale) are left out. All in lattice
+        units but the SI cell size dx_m [m] and time step dt_s [s]."""
+        nu, g = self.fluid.viscosity, float(np.linalg.norm(self.gravity))
+        out = {
+            "cells": self.domain.shape,
+            "cell_count": self.domain.volume,
+            "faces": self.domain.faces,
+            "tau": self.fluid.tau,
+            "viscosity": nu,
+            "collision": self.fluid.collision,
+            "storage": self.fluid.storage,
+            "gravity": self.gravity,
+        }
+        p = self.particles
+        if p is not None:
+            heavy = g > 0.0 and p.gamma != 1.0
+            out |= {"particle_count": p.count, "diameter": p.diameter}
+            if p.length is not None:
+                out["length"] = p.length
+            out |= {
+                "gamma": p.gamma,
+                "particle_volume": p.volume,
+                "particle_mass": p.mass,
+                "solids_fraction": units.solids_fraction(p.count, p.volume, self.domain.volume),
+                "viscous_time": units.viscous_time(p.diameter, nu),
+            }
+            if heavy:
+                out["archimedes"] = units.archimedes(g, p.gamma, p.diameter, nu)
+            if not p.rigid:
+                out |= {"segments": p.segments, "bending_stiffness": p.bending_stiffness}
+                if heavy:
+                    out["sigma"] = units.sigma(p.bending_stiffness, p.gamma, g, p.diameter)
+        u = self.settling_velocity()
+        if u is not None:
+            out |= {"settling_velocity": u, "settling_reynolds": units.settling_reynolds(u, p.diameter, nu)}
+        if self.flow is not None:
+            speed = self.flow.superficial_velocity
+            out |= {"flow_axis": AXES[self.flow.axis], "superficial_velocity": speed}
+            if self.channel_depth() is not None:
+                out["channel_reynolds"] = speed * self.channel_depth() / nu  # Re_W = U W / nu (Table 1)
+            if p is not None and not p.rigid:
+                out["chi"] = units.chi(p.bending_stiffness, nu, speed, p.length, p.diameter)
+        out["mach"] = self.mach()
+        if self.units is not None:
+            out |= {"dx_m": self.units.dx, "dt_s": self.units.dt}
+        return out
+
+    def warnings(self) -> list:
+        """Risky but allowed choices, one sentence each."""
+        tau, notes = self.fluid.tau, []
+        if tau - 0.5 < TAU_NEAR_HALF:
+            notes.append(f"fluid.tau = {tau:g} is within {TAU_NEAR_HALF} of 1/2: the lattice nears its stability limit")
+        if tau > TAU_HIGH:
+            notes.append(
+                f"fluid.tau = {tau:g} is above {TAU_HIGH:g}: BGK wall slip grows as (tau - 1/2)^2 and "
+                "immersed-boundary surfaces blur; accuracy drops"
+            )
+        if self.mach() > MACH_LIMIT:
+            notes.append(
+                f"Mach estimate {self.mach():.3g} is above {MACH_LIMIT}: compressibility errors (~ Ma^2) show; "
+                "slow the lattice down (smaller g, or for a fixed Ar a smaller tau or a larger d)"
+            )
+        if self.forcing.marker_spacing > 1.0:
+            notes.append(
+                f"forcing.marker_spacing = {self.forcing.marker_spacing:g} is above 1 cell: fluid leaks between markers"
+            )
+        if self.particles is not None and self.contacts.enabled:
+            notes += proximity_warnings(self.particles, self.domain)
+        return notes

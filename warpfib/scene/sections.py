@@ -1,0 +1,332 @@
+"""The section readers: TOML text -> `Scene`, each bad input one `SceneError` naming its key."""
+
+import dataclasses
+import math
+import tomllib
+
+import numpy as np
+
+from warpfib import units
+from warpfib.fluid import COLLISIONS, FACE_KINDS
+from warpfib.kernels.lattice import FACES, STORAGE_DTYPES
+from warpfib.scene.model import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene
+from warpfib.scene.placement import AXES, NEAR, body_x, check_clamps, check_listed_poses, quaternion_along, random_poses
+from warpfib.scene.tables import SceneError, Table, positive, show
+from warpfib.units import LatticeUnits
+
+SHAPES = ("cylinder", "sphere")
+MOTIONS = ("free", "fixed")
+PLACEMENTS = ("random",)
+KERNELS = ("trilinear",)
+MARKER_SPACING_RANGE = (0.2, 2.0)  # beyond 2 cells markers leave holes wider than the trilinear stencil
+DEFAULT_SEGMENTS = 20
+MIN_SEGMENT_LENGTH = 2.0  # cells: shorter segments hold too few markers for a smooth load (paper §5.1)
+
+SECTIONS = {
+    "domain": ("size", "size_d", "faces", "wall_velocity"),
+    "fluid": ("tau", "collision", "storage"),
+    "units": ("viscosity", "density", "diameter"),
+    "groups": ("Ar", "sigma", "chi"),
+    "gravity": ("g", "g_si"),
+    "particles": (
+        "shape", "diameter", "aspect", "gamma", "rigid", "bending_stiffness", "segments", "motion", "clamp",
+        "count", "placement", "seed", "list",
+    ),
+    "forcing": ("iterations", "marker_spacing", "kernel"),
+    "contacts": ("enabled", "k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"),
+    "flow": ("superficial_velocity", "axis"),
+    "output": ("interval", "dir", "checkpoint"),
+    "run": ("steps",),
+}  # fmt: skip
+LIST_ENTRY_KEYS = ("position", "orientation", "axis")
+
+
+def parse(text: str, name: str) -> Scene:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"not valid TOML: {err}") from None
+    for section in data:
+        if section not in SECTIONS:
+            allowed = ", ".join(f"[{s}]" for s in SECTIONS)
+            raise SceneError(f"unknown section [{section}]; allowed sections: {allowed}")
+    tables = {section: Table(data.get(section, {}), section, keys) for section, keys in SECTIONS.items()}
+    fluid = _read_fluid(tables["fluid"])
+    forcing = _read_forcing(tables["forcing"])
+    body = _read_body(tables["particles"]) if "particles" in data else None
+    domain = _read_domain(tables["domain"], body)
+    scale = _read_units(tables["units"], body, fluid.tau) if "units" in data else None
+    gravity = _read_gravity(tables["gravity"], tables["groups"], body, fluid.viscosity, scale)
+    flow = _read_flow(tables["flow"], domain) if "flow" in data else None
+    particles = None
+    if body is not None:
+        segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity)
+        body = dataclasses.replace(body, segments=segments, bending_stiffness=stiffness)
+        positions, quaternions = _read_poses(tables["particles"], body, domain, max(NEAR, forcing.marker_spacing))
+        particles = dataclasses.replace(body, positions=positions, quaternions=quaternions)
+    else:
+        for group in ("sigma", "chi"):
+            if group in tables["groups"]:
+                raise SceneError(f"groups.{group} is given but there is no [particles] section to bend")
+    steps = tables["run"].integer("steps", "a whole number >= 1", lambda v: v >= 1)
+    return Scene(
+        name=name, text=text, domain=domain, fluid=fluid, gravity=gravity, particles=particles, forcing=forcing,
+        output=_read_output(tables["output"]), steps=steps, units=scale, contacts=_read_contacts(tables["contacts"]),
+        flow=flow,
+    )  # fmt: skip
+
+
+def _read_fluid(t: Table) -> FluidSettings:
+    return FluidSettings(
+        tau=t.number("tau", "a number > 0.5 (the viscosity (tau - 1/2)/3 must be positive)", lambda v: v > 0.5),
+        collision=t.choice("collision", COLLISIONS, default="trt"),
+        storage=t.choice("storage", tuple(STORAGE_DTYPES), default="fp32"),
+    )
+
+
+def _read_forcing(t: Table) -> Forcing:
+    low, high = MARKER_SPACING_RANGE
+    return Forcing(
+        iterations=t.integer("iterations", "a whole number >= 1", lambda v: v >= 1, default=Forcing.iterations),
+        marker_spacing=t.number(
+            "marker_spacing", f"a number of cells from {low:g} to {high:g}", lambda v: low <= v <= high,
+            default=Forcing.marker_spacing,
+        ),  # fmt: skip
+        kernel=t.choice("kernel", KERNELS, default=Forcing.kernel),
+    )
+
+
+def _read_contacts(t: Table) -> ContactSettings:
+    d, cells = ContactSettings(), "a number of cells > 0"
+    c = ContactSettings(
+        enabled=t.flag("enabled", default=d.enabled),
+        k=t.number("k", "a number > 0", positive, default=d.k),
+        delta0=t.number("delta0", cells, positive, default=d.delta0),
+        lam=t.number("lam", cells, positive, default=d.lam),
+        kn=t.number("kn", "a number >= 0", lambda v: v >= 0, default=d.kn),
+        delta_d=t.number("delta_d", cells, positive, default=d.delta_d),
+        delta_sat=t.number("delta_sat", cells, positive, default=d.delta_sat),
+        kt=t.number("kt", "a number >= 0", lambda v: v >= 0, default=d.kt),
+    )
+    # Both ranges lie inside the lubrication range; name the key given, else delta_d.
+    for name, below, ok in (("delta0", "<=", c.delta0 <= c.delta_d), ("delta_sat", "<", c.delta_sat < c.delta_d)):
+        if not ok:
+            if name in t:
+                raise t.bad(name, f"{cells} and {below} contacts.delta_d = {c.delta_d:g}")
+            above = ">=" if below == "<=" else ">"
+            raise t.bad("delta_d", f"{above} contacts.{name} = {getattr(c, name):g} (its default)")
+    return c
+
+
+def _read_flow(t: Table, domain: Domain) -> Flow:
+    speed = t.number("superficial_velocity", "a number > 0 (lattice units)", positive)
+    periodic = [axis for axis, kind in zip(AXES, domain.faces) if kind == "periodic"]
+    if not periodic:
+        raise SceneError(
+            f"flow.superficial_velocity = {speed:g} needs a periodic axis to drive the flow along, but every axis "
+            'of domain.faces is a wall; make the flow axis periodic, e.g. domain.faces = {x = "periodic", ...}'
+        )
+    if "axis" in t:
+        axis = t.data["axis"]
+        if axis not in periodic:
+            raise t.bad("axis", f"a periodic axis of domain.faces ({', '.join(map(show, periodic))} here)")
+    elif len(periodic) == 1:
+        axis = periodic[0]
+    else:
+        raise SceneError(f"flow.axis is missing: the domain is periodic along {', '.join(periodic)}; name the flow's axis")
+    return Flow(superficial_velocity=speed, axis=AXES.index(axis))
+
+
+def _read_output(t: Table) -> Output:
+    interval = t.integer("interval", "a whole number of steps >= 1", lambda v: v >= 1, default=Output.interval)
+    checkpoint = t.integer(
+        "checkpoint", f"0 or a whole multiple of output.interval = {interval}",
+        lambda v: v >= 0 and v % interval == 0, default=10 * interval,
+    )  # fmt: skip
+    return Output(interval=interval, dir=t.text("dir", default=Output.dir), checkpoint=checkpoint)
+
+
+def _read_body(t: Table) -> Particles:
+    """Shape and material; stiffness and poses come once gravity and the domain are known."""
+    shape = t.choice("shape", SHAPES)
+    diameter = t.number("diameter", "a number of cells > 0", positive)
+    length = None
+    if shape == "cylinder":
+        length = diameter * t.number("aspect", "a number > 0 (length over diameter)", positive)
+    elif "aspect" in t:
+        raise SceneError(f'particles.aspect is for cylinders, but particles.shape = "{shape}"')
+    rigid = t.flag("rigid", default=True)
+    if shape == "sphere" and not rigid:
+        raise SceneError('particles.rigid = false is not allowed for particles.shape = "sphere": only cylinders bend')
+    clamp = t.flag("clamp", default=False)
+    motion = t.choice("motion", MOTIONS, default="fixed" if clamp else "free")
+    if clamp and shape != "cylinder":
+        raise SceneError(f'particles.clamp = true is for cylinders, but particles.shape = "{shape}"')
+    if clamp and rigid:
+        raise SceneError(
+            "particles.clamp = true needs particles.rigid = false: a clamped cylinder is a cantilever that bends; "
+            'a rigid one held in place is particles.motion = "fixed"'
+        )
+    if clamp and motion != "fixed":
+        raise SceneError(
+            f'particles.motion = "{motion}" is not allowed with particles.clamp = true: a clamped cylinder is fixed '
+            'at its wall; leave particles.motion out or set it to "fixed"'
+        )
+    return Particles(
+        shape=shape, diameter=diameter, length=length,
+        gamma=t.number("gamma", "a number > 0 (particle over fluid density)", positive, default=1.0),
+        rigid=rigid, motion=motion, clamp=clamp,
+    )  # fmt: skip
+
+
+def _read_domain(t: Table, body: Particles | None) -> Domain:
+    if ("size" in t) == ("size_d" in t):
+        raise SceneError("give exactly one of domain.size (cells) or domain.size_d (particle diameters)")
+    if "size" in t:
+        key, cells = "size", t.vector("size", "three whole numbers of cells [nx, ny, nz]", integers=True)
+    else:
+        if body is None:
+            raise SceneError("domain.size_d counts particle diameters, but there is no [particles]; give domain.size")
+        key = "size_d"
+        exact = [n * body.diameter for n in t.vector("size_d", "three numbers of particle diameters [nx, ny, nz]")]
+        if any(abs(n - round(n)) > 1e-9 for n in exact):
+            allowed = f"whole cells once multiplied by particles.diameter = {body.diameter:g}"
+            raise t.bad(key, allowed, f" (it gives {show(exact)})")
+        cells = tuple(round(n) for n in exact)
+    note = "" if key == "size" else f" (it gives {show(list(cells))} cells)"
+    if min(cells) <= 0:
+        raise t.bad(key, "positive along every axis", note)
+    if min(cells) < 3:
+        raise t.bad(key, "at least 3 cells along every axis (the lattice needs 3)", note)
+    faces = t.table("faces", tuple(AXES))
+    kinds = tuple(faces.choice(axis, FACE_KINDS, default="wall") for axis in AXES)
+    moving = t.table("wall_velocity", FACES)
+    walls = [f for f in FACES if kinds[AXES.index(f[0])] == "wall"]
+    wall_velocity = {}
+    for face in FACES:
+        if face in moving:
+            normal = AXES.index(face[0])
+            allowed = f"three numbers with a zero {face[0]} component, on a wall face ({', '.join(walls) or 'none here'})"
+            wall_velocity[face] = moving.vector(face, allowed, lambda v, n=normal, f=face: f in walls and v[n] == 0.0)
+    return Domain(cells, kinds, wall_velocity)
+
+
+def _read_units(t: Table, body: Particles | None, tau: float) -> LatticeUnits:
+    if body is None:
+        raise SceneError("[units] maps units.diameter onto particles.diameter cells, but there is no [particles]")
+    return LatticeUnits.from_si(
+        nu=t.number("viscosity", "a kinematic viscosity > 0 in m^2/s", positive),
+        rho=t.number("density", "a density > 0 in kg/m^3", positive),
+        length=t.number("diameter", "a particle diameter > 0 in m", positive),
+        cells=body.diameter,
+        tau=tau,
+    )
+
+
+def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, scale) -> tuple:
+    given = [table.key(k) for table, k in ((t, "g"), (t, "g_si"), (groups, "Ar")) if k in table]
+    if len(given) > 1:
+        twice = " and ".join(given)
+        raise SceneError(f"gravity is given twice ({twice}); give one of gravity.g, gravity.g_si, groups.Ar")
+    if "g" in t:
+        return t.vector("g", "three numbers [gx, gy, gz] in lattice units")
+    if "g_si" in t:
+        if scale is None:
+            raise SceneError("gravity.g_si is in m/s^2 and needs the SI scale of a [units] section")
+        g_si = np.array(t.vector("g_si", "three numbers [gx, gy, gz] in m/s^2"))
+        return tuple(float(v) for v in scale.to_lattice(g_si, "acceleration"))
+    if "Ar" in groups:
+        ar = groups.number("Ar", "a number > 0", positive)
+        if body is None:
+            raise SceneError("groups.Ar needs a [particles] section: Ar = (gamma - 1) g d^3 / nu^2")
+        if body.gamma <= 1.0:
+            raise SceneError(
+                f"groups.Ar needs particles.gamma > 1 (Ar = (gamma - 1) g d^3 / nu^2 with g > 0), "
+                f"but particles.gamma = {body.gamma:g}; give gravity.g instead"
+            )
+        return (0.0, 0.0, -units.gravity_for_archimedes(ar, body.gamma, body.diameter, nu))
+    return (0.0, 0.0, 0.0)
+
+
+def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flow | None, nu: float) -> tuple:
+    """(segments, EI) of flexible particles; (None, None) for rigid ones."""
+    sources = ((groups, "sigma"), (groups, "chi"), (t, "bending_stiffness"))
+    given = [table.key(k) for table, k in (*sources, (t, "segments")) if k in table]
+    if body.rigid:
+        if given:
+            raise SceneError(
+                f"{given[0]} given but particles.rigid = true: a rigid particle does not bend; "
+                f"set particles.rigid = false or remove {given[0]}"
+            )
+        return None, None
+    if sum(k in table for table, k in sources) != 1:
+        raise SceneError(
+            "particles.rigid = false needs exactly one of groups.sigma or particles.bending_stiffness "
+            "(or groups.chi in a [flow])"
+        )
+    most = int(body.length // MIN_SEGMENT_LENGTH)
+    segments = t.integer("segments", "a whole number >= 3", lambda v: v >= 3, default=min(DEFAULT_SEGMENTS, most))
+    if body.length / segments < MIN_SEGMENT_LENGTH:
+        raise SceneError(
+            f"particles.segments = {segments} makes segments {body.length / segments:.3g} cells long "
+            f"(l = {body.length:g}); each needs at least {MIN_SEGMENT_LENGTH:g} cells to hold enough markers "
+            f"(Derksen 2020 §5.1): use at most {most} segments or a larger particles.diameter"
+        )
+    if "bending_stiffness" in t:
+        return segments, t.number("bending_stiffness", "a number > 0 (EI, lattice units)", positive)
+    if "chi" in groups:
+        flexibility = groups.number("chi", "a number > 0", positive)
+        if flow is None:
+            raise SceneError("groups.chi = rho nu U l^2 d / EI needs the superficial velocity U of a [flow] section")
+        # chi = rho nu U l^2 d / EI is its own inverse in (chi, EI)
+        return segments, units.chi(flexibility, nu, flow.superficial_velocity, body.length, body.diameter)
+    flexibility = groups.number("sigma", "a number > 0", positive)
+    g = float(np.linalg.norm(gravity))
+    if g == 0.0 or body.gamma <= 1.0:
+        raise SceneError(
+            "groups.sigma = EI / (rho (gamma - 1) g d^5) needs gravity and particles.gamma > 1; "
+            "give particles.bending_stiffness instead"
+        )
+    return segments, units.bending_stiffness_for_sigma(flexibility, body.gamma, g, body.diameter)
+
+
+def _read_poses(t: Table, body: Particles, domain: Domain, clearance: float) -> tuple:
+    if ("list" in t) == ("count" in t):
+        raise SceneError("place the particles with exactly one of particles.count (random) or [[particles.list]]")
+    if "count" in t:
+        if body.clamp:
+            raise SceneError(
+                "particles.clamp = true needs [[particles.list]] poses (each clamped end at a wall), "
+                "not random placement with particles.count"
+            )
+        t.choice("placement", PLACEMENTS, default="random")
+        return random_poses(
+            t.integer("count", "a whole number >= 1", lambda v: v >= 1),
+            t.integer("seed", "a whole number >= 0", lambda v: v >= 0, default=0),
+            body, domain, clearance,
+        )  # fmt: skip
+    for key in ("placement", "seed"):
+        if key in t:
+            raise SceneError(f"{t.key(key)} is for random placement with particles.count, not for [[particles.list]]")
+    entries = t.tables("list", LIST_ENTRY_KEYS)
+    positions = np.array([e.vector("position", "three numbers [x, y, z] in cells") for e in entries])
+    quaternions = np.array([_read_orientation(e) for e in entries])
+    check_listed_poses(entries, body, domain, positions, body_x(quaternions))
+    if body.clamp:
+        check_clamps(entries, body, domain, positions, body_x(quaternions))
+    return positions, quaternions
+
+
+def _read_orientation(e: Table) -> np.ndarray:
+    if "orientation" in e and "axis" in e:
+        raise SceneError(f"give {e.key('orientation')} or {e.key('axis')}, not both")
+    if "axis" in e:
+        axis = np.array(e.vector("axis", "three numbers, not all zero", any))
+        return quaternion_along(axis / np.linalg.norm(axis))
+    q = np.array(
+        e.vector(
+            "orientation", "a unit quaternion [x, y, z, w]", lambda v: abs(math.hypot(*v) - 1.0) < 1e-3,
+            default=(0.0, 0.0, 0.0, 1.0), length=4,
+        )  # fmt: skip
+    )
+    return q / np.linalg.norm(q)
