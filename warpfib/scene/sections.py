@@ -2,16 +2,18 @@
 
 import dataclasses
 import math
+import sys
 import tomllib
 
 import numpy as np
+import warp as wp
 
 from warpfib import units
 from warpfib.fluid import COLLISIONS, FACE_KINDS
 from warpfib.kernels.lattice import FACES, STORAGE_DTYPES
 from warpfib.scene.model import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene
 from warpfib.scene.placement import AXES, NEAR, body_x, check_clamps, check_listed_poses, quaternion_along, random_poses
-from warpfib.scene.tables import SceneError, Table, positive, show
+from warpfib.scene.tables import MAX_INTEGER, SceneError, Table, derived, positive, show, show_key
 from warpfib.units import LatticeUnits
 
 SHAPES = ("cylinder", "sphere")
@@ -21,6 +23,15 @@ KERNELS = ("trilinear",)
 MARKER_SPACING_RANGE = (0.2, 2.0)  # beyond 2 cells markers leave holes wider than the trilinear stencil
 DEFAULT_SEGMENTS = 20
 MIN_SEGMENT_LENGTH = 2.0  # cells: shorter segments hold too few markers for a smooth load (paper §5.1)
+MIN_SEGMENTS = 3  # the beam's central differences need three nodes
+MIN_DIAMETER = 1.0  # cells: a particle smaller than a cell is not resolved by the lattice
+MAX_FORCING_ITERATIONS = 20  # each pass sweeps the grid; the slip settles within a few
+MAX_COUNT = 50_000  # particles placed at random (20 000 small spheres take about a second)
+MAX_STEPS = MAX_INTEGER - 1  # the device counts steps in int32, MAX_INTEGER marking "no step yet"
+# Warp addresses arrays with 32-bit byte strides: one population plane (cells x bytes) must fit.
+MAX_PLANE_BYTES = MAX_INTEGER
+
+BELOW_SOUND = f"below the lattice sound speed {units.SOUND_SPEED:.4g} (Mach 1)"
 
 SECTIONS = {
     "domain": ("size", "size_d", "faces", "wall_velocity"),
@@ -46,15 +57,19 @@ def parse(text: str, name: str) -> Scene:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"not valid TOML: {err}") from None
+    except ValueError:  # int() refuses to read past sys.get_int_max_str_digits()
+        raise SceneError(f"not valid TOML: a whole number has more than {sys.get_int_max_str_digits()} digits") from None
+    except RecursionError:
+        raise SceneError("not valid TOML: arrays or tables nested too deeply") from None
     for section in data:
         if section not in SECTIONS:
             allowed = ", ".join(f"[{s}]" for s in SECTIONS)
-            raise SceneError(f"unknown section [{section}]; allowed sections: {allowed}")
+            raise SceneError(f"unknown section [{show_key(section)}]; allowed sections: {allowed}")
     tables = {section: Table(data.get(section, {}), section, keys) for section, keys in SECTIONS.items()}
     fluid = _read_fluid(tables["fluid"])
     forcing = _read_forcing(tables["forcing"])
     body = _read_body(tables["particles"]) if "particles" in data else None
-    domain = _read_domain(tables["domain"], body)
+    domain = _read_domain(tables["domain"], body, fluid.storage)
     scale = _read_units(tables["units"], body, fluid.tau) if "units" in data else None
     gravity = _read_gravity(tables["gravity"], tables["groups"], body, fluid.viscosity, scale)
     flow = _read_flow(tables["flow"], domain) if "flow" in data else None
@@ -68,7 +83,7 @@ def parse(text: str, name: str) -> Scene:
         for group in ("sigma", "chi"):
             if group in tables["groups"]:
                 raise SceneError(f"groups.{group} is given but there is no [particles] section to bend")
-    steps = tables["run"].integer("steps", "a whole number >= 1", lambda v: v >= 1)
+    steps = tables["run"].integer("steps", f"a whole number from 1 to {MAX_STEPS}", lambda v: 1 <= v <= MAX_STEPS)
     return Scene(
         name=name, text=text, domain=domain, fluid=fluid, gravity=gravity, particles=particles, forcing=forcing,
         output=_read_output(tables["output"]), steps=steps, units=scale, contacts=_read_contacts(tables["contacts"]),
@@ -87,7 +102,10 @@ def _read_fluid(t: Table) -> FluidSettings:
 def _read_forcing(t: Table) -> Forcing:
     low, high = MARKER_SPACING_RANGE
     return Forcing(
-        iterations=t.integer("iterations", "a whole number >= 1", lambda v: v >= 1, default=Forcing.iterations),
+        iterations=t.integer(
+            "iterations", f"a whole number from 1 to {MAX_FORCING_ITERATIONS}", lambda v: 1 <= v <= MAX_FORCING_ITERATIONS,
+            default=Forcing.iterations,
+        ),  # fmt: skip
         marker_spacing=t.number(
             "marker_spacing", f"a number of cells from {low:g} to {high:g}", lambda v: low <= v <= high,
             default=Forcing.marker_spacing,
@@ -119,7 +137,7 @@ def _read_contacts(t: Table) -> ContactSettings:
 
 
 def _read_flow(t: Table, domain: Domain) -> Flow:
-    speed = t.number("superficial_velocity", "a number > 0 (lattice units)", positive)
+    speed = t.number("superficial_velocity", f"a number > 0 and {BELOW_SOUND}", lambda v: 0 < v < units.SOUND_SPEED)
     periodic = [axis for axis, kind in zip(AXES, domain.faces) if kind == "periodic"]
     if not periodic:
         raise SceneError(
@@ -138,7 +156,9 @@ def _read_flow(t: Table, domain: Domain) -> Flow:
 
 
 def _read_output(t: Table) -> Output:
-    interval = t.integer("interval", "a whole number of steps >= 1", lambda v: v >= 1, default=Output.interval)
+    interval = t.integer(
+        "interval", f"a whole number of steps from 1 to {MAX_STEPS}", lambda v: 1 <= v <= MAX_STEPS, default=Output.interval
+    )
     checkpoint = t.integer(
         "checkpoint", f"0 or a whole multiple of output.interval = {interval}",
         lambda v: v >= 0 and v % interval == 0, default=10 * interval,
@@ -149,7 +169,7 @@ def _read_output(t: Table) -> Output:
 def _read_body(t: Table) -> Particles:
     """Shape and material; stiffness and poses come once gravity and the domain are known."""
     shape = t.choice("shape", SHAPES)
-    diameter = t.number("diameter", "a number of cells > 0", positive)
+    diameter = t.number("diameter", f"a number of cells >= {MIN_DIAMETER:g}", lambda v: v >= MIN_DIAMETER)
     length = None
     if shape == "cylinder":
         length = diameter * t.number("aspect", "a number > 0 (length over diameter)", positive)
@@ -179,7 +199,7 @@ def _read_body(t: Table) -> Particles:
     )  # fmt: skip
 
 
-def _read_domain(t: Table, body: Particles | None) -> Domain:
+def _read_domain(t: Table, body: Particles | None, storage: str) -> Domain:
     if ("size" in t) == ("size_d" in t):
         raise SceneError("give exactly one of domain.size (cells) or domain.size_d (particle diameters)")
     if "size" in t:
@@ -198,6 +218,13 @@ def _read_domain(t: Table, body: Particles | None) -> Domain:
         raise t.bad(key, "positive along every axis", note)
     if min(cells) < 3:
         raise t.bad(key, "at least 3 cells along every axis (the lattice needs 3)", note)
+    most = MAX_PLANE_BYTES // wp.types.type_size_in_bytes(STORAGE_DTYPES[storage])
+    if math.prod(cells) > most:
+        allowed = (
+            f'at most {most} cells with fluid.storage = "{storage}" (Warp addresses a population plane of '
+            "cells x bytes with 32-bit strides)"
+        )  # fmt: skip
+        raise t.bad(key, allowed, f" (it gives {math.prod(cells)} cells)")
     faces = t.table("faces", tuple(AXES))
     kinds = tuple(faces.choice(axis, FACE_KINDS, default="wall") for axis in AXES)
     moving = t.table("wall_velocity", FACES)
@@ -206,21 +233,33 @@ def _read_domain(t: Table, body: Particles | None) -> Domain:
     for face in FACES:
         if face in moving:
             normal = AXES.index(face[0])
-            allowed = f"three numbers with a zero {face[0]} component, on a wall face ({', '.join(walls) or 'none here'})"
-            wall_velocity[face] = moving.vector(face, allowed, lambda v, n=normal, f=face: f in walls and v[n] == 0.0)
+            allowed = (
+                f"three numbers with a zero {face[0]} component, on a wall face ({', '.join(walls) or 'none here'}), "
+                f"with a speed {BELOW_SOUND}"
+            )  # fmt: skip
+            wall_velocity[face] = moving.vector(
+                face, allowed, lambda v, n=normal, f=face: f in walls and v[n] == 0.0 and math.hypot(*v) < units.SOUND_SPEED
+            )  # fmt: skip
     return Domain(cells, kinds, wall_velocity)
 
 
 def _read_units(t: Table, body: Particles | None, tau: float) -> LatticeUnits:
     if body is None:
         raise SceneError("[units] maps units.diameter onto particles.diameter cells, but there is no [particles]")
-    return LatticeUnits.from_si(
+    scale = LatticeUnits.from_si(
         nu=t.number("viscosity", "a kinematic viscosity > 0 in m^2/s", positive),
         rho=t.number("density", "a density > 0 in kg/m^3", positive),
         length=t.number("diameter", "a particle diameter > 0 in m", positive),
         cells=body.diameter,
         tau=tau,
     )
+    source = (
+        f"units.diameter = {t.data['diameter']:g} and units.viscosity = {t.data['viscosity']:g} (with "
+        f"particles.diameter = {body.diameter:g}, fluid.tau = {tau:g})"
+    )  # fmt: skip
+    for what in ("dx", "dt"):
+        derived(f"the SI {what}", getattr(scale, what), source, positive_only=True)
+    return scale
 
 
 def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, scale) -> tuple:
@@ -234,7 +273,9 @@ def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, sc
         if scale is None:
             raise SceneError("gravity.g_si is in m/s^2 and needs the SI scale of a [units] section")
         g_si = np.array(t.vector("g_si", "three numbers [gx, gy, gz] in m/s^2"))
-        return tuple(float(v) for v in scale.to_lattice(g_si, "acceleration"))
+        g = [float(v) for v in scale.to_lattice(g_si, "acceleration")]
+        source = f"gravity.g_si = {show(list(g_si))} (dx = {scale.dx:g} m, dt = {scale.dt:g} s)"
+        return tuple(derived("gravity in lattice units", v, source) for v in g)
     if "Ar" in groups:
         ar = groups.number("Ar", "a number > 0", positive)
         if body is None:
@@ -244,7 +285,9 @@ def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, sc
                 f"groups.Ar needs particles.gamma > 1 (Ar = (gamma - 1) g d^3 / nu^2 with g > 0), "
                 f"but particles.gamma = {body.gamma:g}; give gravity.g instead"
             )
-        return (0.0, 0.0, -units.gravity_for_archimedes(ar, body.gamma, body.diameter, nu))
+        g = units.gravity_for_archimedes(ar, body.gamma, body.diameter, nu)
+        source = f"groups.Ar = {ar:g} (fluid.tau = {units.tau_for_viscosity(nu):g}, particles.gamma = {body.gamma:g}, d = {body.diameter:g})"
+        return (0.0, 0.0, -derived("gravity in lattice units", g, source, positive_only=True))
     return (0.0, 0.0, 0.0)
 
 
@@ -265,7 +308,15 @@ def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flo
             "(or groups.chi in a [flow])"
         )
     most = int(body.length // MIN_SEGMENT_LENGTH)
-    segments = t.integer("segments", "a whole number >= 3", lambda v: v >= 3, default=min(DEFAULT_SEGMENTS, most))
+    if most < MIN_SEGMENTS:
+        raise SceneError(
+            f"particles.rigid = false is not allowed for a cylinder of l = {body.length:g} cells (particles.aspect x "
+            f"particles.diameter): a flexible one needs at least {MIN_SEGMENTS} segments of {MIN_SEGMENT_LENGTH:g} cells, "
+            f"l >= {MIN_SEGMENTS * MIN_SEGMENT_LENGTH:g}"
+        )
+    segments = t.integer(
+        "segments", f"a whole number >= {MIN_SEGMENTS}", lambda v: v >= MIN_SEGMENTS, default=min(DEFAULT_SEGMENTS, most)
+    )
     if body.length / segments < MIN_SEGMENT_LENGTH:
         raise SceneError(
             f"particles.segments = {segments} makes segments {body.length / segments:.3g} cells long "
@@ -279,7 +330,8 @@ def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flo
         if flow is None:
             raise SceneError("groups.chi = rho nu U l^2 d / EI needs the superficial velocity U of a [flow] section")
         # chi = rho nu U l^2 d / EI is its own inverse in (chi, EI)
-        return segments, units.chi(flexibility, nu, flow.superficial_velocity, body.length, body.diameter)
+        ei = units.chi(flexibility, nu, flow.superficial_velocity, body.length, body.diameter)
+        return segments, derived("the bending stiffness EI", ei, f"groups.chi = {flexibility:g}", positive_only=True)
     flexibility = groups.number("sigma", "a number > 0", positive)
     g = float(np.linalg.norm(gravity))
     if g == 0.0 or body.gamma <= 1.0:
@@ -287,7 +339,8 @@ def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flo
             "groups.sigma = EI / (rho (gamma - 1) g d^5) needs gravity and particles.gamma > 1; "
             "give particles.bending_stiffness instead"
         )
-    return segments, units.bending_stiffness_for_sigma(flexibility, body.gamma, g, body.diameter)
+    ei = units.bending_stiffness_for_sigma(flexibility, body.gamma, g, body.diameter)
+    return segments, derived("the bending stiffness EI", ei, f"groups.sigma = {flexibility:g}", positive_only=True)
 
 
 def _read_poses(t: Table, body: Particles, domain: Domain, clearance: float) -> tuple:
@@ -301,7 +354,7 @@ def _read_poses(t: Table, body: Particles, domain: Domain, clearance: float) -> 
             )
         t.choice("placement", PLACEMENTS, default="random")
         return random_poses(
-            t.integer("count", "a whole number >= 1", lambda v: v >= 1),
+            t.integer("count", f"a whole number from 1 to {MAX_COUNT}", lambda v: 1 <= v <= MAX_COUNT),
             t.integer("seed", "a whole number >= 0", lambda v: v >= 0, default=0),
             body, domain, clearance,
         )  # fmt: skip
@@ -322,6 +375,7 @@ def _read_orientation(e: Table) -> np.ndarray:
         raise SceneError(f"give {e.key('orientation')} or {e.key('axis')}, not both")
     if "axis" in e:
         axis = np.array(e.vector("axis", "three numbers, not all zero", any))
+        axis /= np.abs(axis).max()  # first, so that neither 1e30 nor 1e-300 over- or underflows the norm
         return quaternion_along(axis / np.linalg.norm(axis))
     q = np.array(
         e.vector(

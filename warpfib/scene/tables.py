@@ -1,6 +1,21 @@
-"""Reading TOML tables with messages that name the key path: every bad input is one `SceneError`."""
+"""Reading TOML tables with messages that name the key path: every bad input is one `SceneError`.
 
+Every number a scene gives is finite and bounded (MAX_MAGNITUDE, MAX_INTEGER), and so is every
+quantity computed from them (`derived`), so no arithmetic on inputs overflows or reaches a
+kernel as garbage; messages are one line, whatever control characters a string or key holds.
+"""
+
+import json
 import math
+import re
+
+# Lattice quantities go to float32 kernels (largest 3.4e38); inputs and their products stay finite.
+MAX_MAGNITUDE = 1e30
+# Whole numbers reach the device as 32-bit integers (steps, cells, counts).
+MAX_INTEGER = 2**31 - 1
+BOUNDS = f"scene numbers are finite and at most {MAX_MAGNITUDE:g} in magnitude, whole numbers at most {MAX_INTEGER}"
+LONGEST_SHOWN = 60  # characters of a string a message repeats
+BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
 class SceneError(ValueError):
@@ -11,30 +26,60 @@ _REQUIRED = object()
 
 
 def show(value) -> str:
-    """A value written as in TOML, for messages."""
+    """A value written as in TOML, on one line, for messages."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return f'"{value}"'
+        shown = value if len(value) <= LONGEST_SHOWN else value[: LONGEST_SHOWN - 3] + "..."
+        return json.dumps(shown, ensure_ascii=False)  # escapes newlines, NUL and the rest
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(show(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {show(v)}" for k, v in value.items()) + "}"
+        return "{" + ", ".join(f"{show_key(k)} = {show(v)}" for k, v in value.items()) + "}"
     if isinstance(value, float):
         return f"{value:g}"
+    if isinstance(value, int) and abs(value) > 10**15:
+        digits = str(abs(value))
+        return f"{'-' if value < 0 else ''}{digits[0]}.{digits[1:4]}e+{len(digits) - 1}"
     return str(value)
 
 
+def show_key(name: str) -> str:
+    """A key as TOML writes it: bare if it can be, else quoted."""
+    return name if BARE_KEY.fullmatch(name) else show(name)
+
+
 def is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    """A finite int or float within MAX_MAGNITUDE (compared exactly: a 400-digit int does not overflow)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and abs(value) <= MAX_MAGNITUDE
 
 
 def is_integer(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, int) and not isinstance(value, bool) and abs(value) <= MAX_INTEGER
+
+
+def _out_of_bounds(value) -> bool:
+    """Whether a number, or a number in a list, is beyond what any key allows (nan and inf included)."""
+    if isinstance(value, list):
+        return any(map(_out_of_bounds, value))
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    return not is_number(value) or (isinstance(value, int) and not is_integer(value))
 
 
 def positive(value) -> bool:
     return value > 0
+
+
+def derived(what: str, value: float, source: str, positive_only: bool = False) -> float:
+    """A quantity computed from inputs (gravity from Ar, the SI scale, EI from sigma): finite, at
+    most MAX_MAGNITUDE and, if positive_only, at least 1 / MAX_MAGNITUDE (not rounded to zero).
+    source names the keys it came from."""
+    low = 1.0 / MAX_MAGNITUDE if positive_only else 0.0
+    if not (math.isfinite(value) and low <= abs(value) <= MAX_MAGNITUDE):
+        allowed = f"from {low:g} to {MAX_MAGNITUDE:g}" if positive_only else f"finite and at most {MAX_MAGNITUDE:g}"
+        raise SceneError(f"{source} gives {what} = {show(float(value))}, which is not allowed: it must be {allowed}")
+    return value
 
 
 class Table:
@@ -45,7 +90,7 @@ class Table:
             raise SceneError(f"{path} = {show(data)} is not allowed: must be a table")
         for name in data:
             if name not in keys:
-                raise SceneError(f"unknown key {path}.{name}; allowed keys in [{path}]: {', '.join(keys)}")
+                raise SceneError(f"unknown key {path}.{show_key(name)}; allowed keys in [{path}]: {', '.join(keys)}")
         self.data, self.path = data, path
 
     def __contains__(self, name) -> bool:
@@ -55,7 +100,10 @@ class Table:
         return f"{self.path}.{name}"
 
     def bad(self, name: str, allowed: str, note: str = "") -> SceneError:
-        return SceneError(f"{self.key(name)} = {show(self.data[name])} is not allowed: must be {allowed}{note}")
+        value = self.data[name]
+        if _out_of_bounds(value):
+            note += f" ({BOUNDS})"
+        return SceneError(f"{self.key(name)} = {show(value)} is not allowed: must be {allowed}{note}")
 
     def _read(self, name, allowed, default, valid):
         if name not in self.data:
@@ -88,7 +136,10 @@ class Table:
         return self._read(name, "true or false", default, lambda v: isinstance(v, bool))
 
     def text(self, name, default) -> str:
-        return self._read(name, "a non-empty string", default, lambda v: isinstance(v, str) and v != "")
+        return self._read(
+            name, "a non-empty string without NUL characters", default,
+            lambda v: isinstance(v, str) and v != "" and "\0" not in v,
+        )  # fmt: skip
 
     def table(self, name, keys) -> "Table":
         return Table(self.data.get(name, {}), self.key(name), keys)
