@@ -147,7 +147,7 @@ BAD_SCENES = {
     ),
     "unknown section": (("[run]", "[runs]"), ["unknown section [runs]", "[run]"]),
     "negative size": (("size = [24, 12, 24]", "size = [24, -12, 24]"), ["domain.size = [24, -12, 24]", "positive"]),
-    "zero diameter": (("diameter = 4", "diameter = 0"), ["particles.diameter = 0 is not allowed", "> 0"]),
+    "zero diameter": (("diameter = 4", "diameter = 0"), ["particles.diameter = 0 is not allowed", ">= 1"]),
     "negative aspect": (("aspect = 3", "aspect = -3"), ["particles.aspect = -3 is not allowed", "> 0"]),
     "grid dimension below 3": (
         ("size = [24, 12, 24]", "size = [24, 2, 24]"),
@@ -227,9 +227,9 @@ def sampled_gaps(particles, domain):
 
 
 def test_random_placement_is_inside_and_non_overlapping():
-    scene = Scene.from_text(with_random(40, seed=3))
+    scene = Scene.from_text(with_random(30, seed=3))
     p, box = scene.particles, np.array(scene.domain.shape, dtype=float)
-    assert p.count == 40
+    assert p.count == 30
     np.testing.assert_allclose(np.linalg.norm(p.quaternions, axis=1), 1.0)
     # The end-cap rims are the extreme points of a cylinder: all one cell clear of the walls.
     axes = p.axes
@@ -269,8 +269,8 @@ def test_listed_particle_longer_than_a_periodic_axis_is_an_error():
 
 
 def test_random_placement_gives_up_with_a_clear_message():
-    with pytest.raises(SceneError, match=r"particles.count = 60 is not allowed.*found no room"):
-        Scene.from_text(with_random(60, size="[24, 12, 24]"))
+    with pytest.raises(SceneError, match=r"particles.count = 8 is not allowed here: after 4 particles.*found no room"):
+        Scene.from_text(with_random(8, size="[24, 12, 24]"))
 
 
 @pytest.mark.parametrize(
@@ -305,7 +305,7 @@ def test_check_of_a_bad_scene_exits_2_with_one_message(tmp_path, capsys):
     path.write_text(edit(BASE, "diameter = 4", "diameter = -4"))
     assert main(["check", str(path)]) == 2
     err = capsys.readouterr().err
-    assert err == f"warpfib: {path}: particles.diameter = -4 is not allowed: must be a number of cells > 0\n"
+    assert err == f"warpfib: {path}: particles.diameter = -4 is not allowed: must be a number of cells >= 1\n"
 
 
 def test_check_of_a_missing_file_exits_2(tmp_path, capsys):

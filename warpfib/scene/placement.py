@@ -1,5 +1,6 @@
 """Particle poses: quaternion helpers, gaps between capsules and to walls, listed-pose checks and
-random non-overlapping placement."""
+random non-overlapping placement. Pairs are found through a cell list, so checking or placing n
+particles costs about n, not n^2, gap evaluations."""
 
 import itertools
 
@@ -17,8 +18,13 @@ ROUND_OFF = 1e-6
 # cells: a clamped end may sit at most this far from its wall; flush is 0, the halfway
 # bounce-back wall lying on the grid face. Farther, a resolved gap opens under the "clamp".
 CLAMP_REACH = 1.0
-PLACEMENT_TRIES = 32768  # random poses per particle before random placement gives up
-PLACEMENT_BATCH = 32  # poses tested per numpy call
+PLACEMENT_TRIES = 32768  # random poses in a row that find no room before random placement gives up
+PLACEMENT_BUDGET = 2**21  # random poses in all before random placement gives up (1-10 us each)
+# Random sequential placement jams below this fraction of the domain filled by the particles
+# grown by half their clearance (spheres jam at 0.38); beyond it, refused before trying.
+PACKING_LIMIT = 0.4
+PLACEMENT_ROUND = 1024  # poses drawn and tested together
+PAIR_CHUNK = 4096  # particles whose neighbours one numpy call measures
 
 
 def dot(u, v) -> np.ndarray:
@@ -61,6 +67,16 @@ class Geometry:
         steps = [(-1, 0, 1) if wrap else (0,) for wrap in self.periodic]
         self.image_shifts = np.array(list(itertools.product(*steps))) * self.box
 
+    def reach(self, gap: float) -> float:
+        """Centre distance beyond which two particles are at least `gap` apart (capsule bound)."""
+        return 2.0 * (self.half_axis + self.radius) + gap
+
+    def nearest(self, delta) -> np.ndarray:
+        """Centre differences (..., 3) taken to their nearest periodic image."""
+        if not self.periodic.any():
+            return delta
+        return delta - self.periodic * self.box * np.round(delta / self.box)
+
     def half_extents(self, axes) -> np.ndarray:
         """(n, 3) half sizes of the bounding boxes of particles with unit axes (n, 3)."""
         a = np.abs(axes)
@@ -69,8 +85,7 @@ class Geometry:
     def gaps(self, centres, axes, other_centres, other_axes) -> np.ndarray:
         """Surface gaps (axis distance minus d) between particles (..., 3) and others (..., 3),
         broadcast against each other."""
-        nearest = other_centres - centres
-        nearest = nearest - self.periodic * self.box * np.round(nearest / self.box)
+        nearest = self.nearest(other_centres - centres)
         distances = [self._axis_distance(nearest + shift, axes, other_axes) for shift in self.image_shifts]
         return np.min(distances, axis=0) - 2.0 * self.radius
 
@@ -86,13 +101,31 @@ class Geometry:
         s = np.clip(b * t - d1, -h, h)
         return np.linalg.norm(-delta + s[..., None] * axes - t[..., None] * other_axes, axis=-1)
 
-    def pair_gaps(self, centres, axes) -> list:
-        """(i, j, gap) for every pair i < j."""
+    def neighbour_gaps(self, centres, axes, others, positions, other_axes, gap: float) -> np.ndarray:
+        """Gaps (m, k) between particles (m, 3) and the candidates others (m, k) (indices into
+        positions / other_axes, -1 for none); inf where there is no candidate or the centres are
+        too far apart for a gap below `gap`."""
+        delta = self.nearest(positions[others] - centres[:, None])  # -1 reads the last row: masked next
+        near = (others >= 0) & (dot(delta, delta) < self.reach(gap) ** 2)
+        row, col = np.nonzero(near)
+        partner = others[row, col]
+        out = np.full(others.shape, np.inf)
+        out[row, col] = self.gaps(centres[row], axes[row], positions[partner], other_axes[partner])
+        return out
+
+    def close_pairs(self, centres, axes, gap: float) -> list:
+        """(i, j, g) for every pair i < j closer than `gap` (g < gap), in order of i, then j."""
+        cells = CellList(self, self.reach(gap), len(centres))
+        cells.add(np.arange(len(centres)), centres)
         pairs = []
-        for i in range(len(centres) - 1):
-            gaps = self.gaps(centres[i], axes[i], centres[i + 1 :], axes[i + 1 :])
-            pairs += [(i, j, float(gap)) for j, gap in enumerate(gaps, start=i + 1)]
-        return pairs
+        for start in range(0, len(centres), PAIR_CHUNK):
+            mine = np.arange(start, min(start + PAIR_CHUNK, len(centres)))
+            others = cells.near(centres[mine])
+            others[others <= mine[:, None]] = -1  # each pair once
+            gaps = self.neighbour_gaps(centres[mine], axes[mine], others, centres, axes, gap)
+            row, col = np.nonzero(gaps < gap)
+            pairs += [(int(mine[r]), int(others[r, c]), float(gaps[r, c])) for r, c in zip(row, col)]
+        return sorted(pairs)
 
     def clamp_gaps(self, centres, axes) -> np.ndarray:
         """(n, 6) distance from each cylinder's end centre at body x1 = -l/2 to each face in FACES
@@ -112,9 +145,55 @@ class Geometry:
         return gaps
 
 
+class CellList:
+    """Particle centres binned into cells at least `reach` wide (and no more cells than about
+    `expected` particles), so the particles within reach of a point lie in its own cell and the
+    26 around it, wrapped on periodic axes. Cells hold up to `capacity` indices, doubled as needed."""
+
+    def __init__(self, geometry: Geometry, reach: float, expected: int):
+        box, self.periodic = geometry.box, geometry.periodic
+        width = max(reach, (float(np.prod(box)) / max(expected, 1)) ** (1.0 / 3.0))
+        self.n = np.maximum(1, np.floor(box / width)).astype(np.int64)
+        self.width = box / self.n
+        self.empty = int(np.prod(self.n))  # the row of a cell beyond a wall: never filled
+        # Neighbour offsets per axis, each cell once: two cells along a periodic axis are both
+        # neighbours of each other, one is its own.
+        steps = [(-1, 0, 1) if n > 2 or not wrap else (0, 1)[:n] for n, wrap in zip(self.n, self.periodic)]
+        offsets = np.array(list(itertools.product(*steps)), dtype=np.int64)
+        x, y, z = np.meshgrid(*(np.arange(n) for n in self.n), indexing="ij")
+        cells = np.stack([x.T, y.T, z.T], axis=-1).reshape(-1, 3)  # in row order: x fastest
+        self.around = self._rows(cells[:, None, :] + offsets)  # (cells, k) rows of each cell's neighbourhood
+        self.slots = np.full((self.empty + 1, 4), -1, dtype=np.int64)
+        self.fill = np.zeros(self.empty + 1, dtype=np.int64)
+
+    def _rows(self, cells) -> np.ndarray:
+        """Row of each cell (..., 3), wrapped on periodic axes; cells beyond a wall: the empty row."""
+        wrapped = np.where(self.periodic, cells % self.n, cells)
+        inside = np.all((wrapped >= 0) & (wrapped < self.n), axis=-1)
+        row = (wrapped[..., 2] * self.n[1] + wrapped[..., 1]) * self.n[0] + wrapped[..., 0]
+        return np.where(inside, row, self.empty)
+
+    def _home(self, centres) -> np.ndarray:
+        """(m,) row of the cell holding each of centres (m, 3), which lie in the box."""
+        cell = np.clip((centres / self.width).astype(np.int64), 0, self.n - 1)
+        return (cell[:, 2] * self.n[1] + cell[:, 1]) * self.n[0] + cell[:, 0]
+
+    def add(self, indices, centres):
+        """File particles `indices` (m,) at `centres` (m, 3)."""
+        for index, row in zip(indices, self._home(centres)):
+            if self.fill[row] == self.slots.shape[1]:
+                self.slots = np.pad(self.slots, ((0, 0), (0, self.slots.shape[1])), constant_values=-1)
+            self.slots[row, self.fill[row]] = index
+            self.fill[row] += 1
+
+    def near(self, centres) -> np.ndarray:
+        """(m, k) indices of the particles filed in the cells around each of centres (m, 3), -1 padded."""
+        return self.slots[self.around[self._home(centres)]].reshape(len(centres), -1)
+
+
 def proximity_warnings(particles, domain) -> list:
     geometry, notes = Geometry(particles, domain), []
-    close = [(gap, i, j) for i, j, gap in geometry.pair_gaps(particles.positions, particles.axes) if gap < NEAR]
+    close = [(gap, i, j) for i, j, gap in geometry.close_pairs(particles.positions, particles.axes, NEAR)]
     if close:
         gap, i, j = min(close)
         notes.append(
@@ -152,13 +231,12 @@ def check_listed_poses(entries, body, domain, positions, axes):
             if not domain.periodic[k] and (low < -ROUND_OFF or high > n + ROUND_OFF):
                 span = f" (the {body.shape} spans {axis} = {low:.4g}..{high:.4g})"
                 raise entry.bad("position", f"inside the domain, 0..{n} along {axis}", span)
-    for i, j, gap in geometry.pair_gaps(positions, axes):
-        if gap < 0.0:
-            apart = "their axes come" if body.length is not None else "their centres are"
-            raise SceneError(
-                f"{entries[i].path} and {entries[j].path} overlap: {apart} {gap + body.diameter:.4g} cells apart, "
-                f"less than particles.diameter = {body.diameter:g}"
-            )
+    for i, j, gap in geometry.close_pairs(positions, axes, 0.0)[:1]:
+        apart = "their axes come" if body.length is not None else "their centres are"
+        raise SceneError(
+            f"{entries[i].path} and {entries[j].path} overlap: {apart} {gap + body.diameter:.4g} cells apart, "
+            f"less than particles.diameter = {body.diameter:g}"
+        )
 
 
 def check_clamps(entries, body, domain, positions, axes):
@@ -179,31 +257,55 @@ def check_clamps(entries, body, domain, positions, axes):
 
 
 def random_poses(count, seed, body, domain, clearance) -> tuple:
-    """Random sequential placement: each particle gets PLACEMENT_TRIES random poses, drawn in
-    batches so one numpy call tests a batch against every particle placed so far."""
+    """Random sequential placement, PLACEMENT_ROUND tries at a time: a round draws that many
+    random poses, keeps those clear of walls and of the particles placed so far (through a
+    cell list), then takes them in order, each unless it comes too close to one taken before
+    it: the same outcome as trying them one after another. Gives up once PLACEMENT_TRIES tries
+    in a row found no room, or PLACEMENT_BUDGET tries in all."""
     geometry, rng = Geometry(body, domain), np.random.default_rng(seed)
+    grown = geometry.radius + 0.5 * clearance  # grown capsules of clear particles do not overlap
+    packing = count * np.pi * grown**2 * (2.0 * geometry.half_axis + 4.0 / 3.0 * grown) / domain.volume
+    if packing > PACKING_LIMIT:
+        raise SceneError(
+            f"particles.count = {count} is not allowed here: grown by half their clearance of {clearance:g} cell(s), "
+            f"the particles would fill {packing:.3g} of the domain, and random placement jams below {PACKING_LIMIT:g} "
+            "(spheres at 0.38); enlarge the domain or lower particles.count"
+        )
     box, walled = geometry.box, ~domain.periodic
-    positions, quaternions, axes = np.empty((count, 3)), np.empty((count, 4)), np.empty((count, 3))
-    for i in range(count):
-        for _ in range(PLACEMENT_TRIES // PLACEMENT_BATCH):
-            q = random_quaternions(rng, PLACEMENT_BATCH)
-            a = body_x(q)
-            half = geometry.half_extents(a) + clearance
-            low, high = np.where(walled, half, 0.0), np.where(walled, box - half, box)
-            free = np.all(low <= high, axis=1) & np.all(walled | (2.0 * half <= box), axis=1)  # clear of own image
-            centres = low + rng.random((PLACEMENT_BATCH, 3)) * (high - low)
-            if i > 0:
-                gaps = geometry.gaps(centres[:, None], a[:, None], positions[None, :i], axes[None, :i])
-                free &= gaps.min(axis=1) >= clearance
-            if free.any():
-                k = np.argmax(free)
-                positions[i], quaternions[i], axes[i] = centres[k], q[k], a[k]
-                break
-        else:
-            fraction = units.solids_fraction(i, body.volume, domain.volume)
+    cells = CellList(geometry, geometry.reach(clearance), count)
+    positions, quaternions, axes = np.zeros((count, 3)), np.zeros((count, 4)), np.zeros((count, 3))
+    placed = failed = tried = 0
+    while placed < count:
+        q = random_quaternions(rng, PLACEMENT_ROUND)
+        a = body_x(q)
+        half = geometry.half_extents(a) + clearance
+        low, high = np.where(walled, half, 0.0), np.where(walled, box - half, box)
+        free = np.all(low <= high, axis=1) & np.all(walled | (2.0 * half <= box), axis=1)  # clear of own image
+        centres = low + rng.random((PLACEMENT_ROUND, 3)) * (high - low)
+        if placed:
+            gaps = geometry.neighbour_gaps(centres, a, cells.near(centres), positions, axes, clearance)
+            free &= gaps.min(axis=1) >= clearance
+        # Only the first few free poses are looked at: the ones the round still needs, and as many
+        # again for those a pose before them takes the room of; the rest are dropped untried.
+        need = count - placed
+        tries = np.flatnonzero(free)[: 2 * need]
+        used = tries[-1] + 1 if len(tries) == 2 * need else PLACEMENT_ROUND
+        taken = np.ones(len(tries), dtype=bool)
+        for i, j, _ in sorted(geometry.close_pairs(centres[tries], a[tries], clearance), key=lambda pair: pair[1]):
+            taken[j] &= not taken[i]  # i < j is settled by then: pairs come in order of j
+        new = tries[taken][:need]
+        failed = used - 1 - new[-1] if len(new) else failed + used
+        tried += used
+        if failed >= PLACEMENT_TRIES or tried >= PLACEMENT_BUDGET:
+            fraction = units.solids_fraction(placed, body.volume, domain.volume)
+            why = f"{failed} random tries in a row" if failed >= PLACEMENT_TRIES else f"all {tried} random tries"
             raise SceneError(
-                f"particles.count = {count} is not allowed here: after {i} particles (solids fraction {fraction:.3g}) "
-                f"{PLACEMENT_TRIES} random tries found no room for the next one, {clearance:g} cell(s) clear of "
-                "walls and particles; enlarge the domain or lower particles.count"
+                f"particles.count = {count} is not allowed here: after {placed} particles (solids fraction {fraction:.3g}) "
+                f"{why} found no room for the next one, {clearance:g} cell(s) clear of walls and particles; enlarge "
+                "the domain or lower particles.count"
             )
+        end = placed + len(new)
+        positions[placed:end], quaternions[placed:end], axes[placed:end] = centres[new], q[new], a[new]
+        cells.add(np.arange(placed, end), centres[new])
+        placed = end
     return positions, quaternions
