@@ -9,12 +9,9 @@ import numpy as np
 
 from warpfib import units
 from warpfib.fluid import LatticeConfig
-from warpfib.scene.placement import AXES, body_x, proximity_warnings
+from warpfib.scene.checks import WARNINGS
+from warpfib.scene.placement import AXES, body_x
 from warpfib.units import LatticeUnits
-
-TAU_NEAR_HALF = 0.02
-TAU_HIGH = 2.0
-MACH_LIMIT = 0.1
 
 
 def _readonly(array) -> np.ndarray:
@@ -180,11 +177,22 @@ class Scene:
             return None
         return units.stokes_settling_velocity(g, p.gamma, p.volume, self.fluid.viscosity)
 
+    def speeds(self) -> dict:
+        """Estimates of the fastest lattice speeds the scene drives, by source; a source that does
+        not apply is left out: the Stokes settling bound of the particles, twice a held
+        superficial velocity (a duct's peak is 1.5-2.1 U) and the fastest moving wall."""
+        speeds = {}
+        if self.settling_velocity() is not None:
+            speeds["Stokes settling bound"] = self.settling_velocity()
+        if self.flow is not None:
+            speeds["twice the superficial velocity"] = 2.0 * self.flow.superficial_velocity
+        if self.domain.wall_velocity:
+            speeds["fastest wall"] = max(math.hypot(*v) for v in self.domain.wall_velocity.values())
+        return speeds
+
     def mach(self) -> float:
-        """Mach estimate of the fastest motion the scene drives (0 for a fluid left at rest): the
-        Stokes settling bound, or twice a held superficial velocity (a duct's peak is 1.5-2.1 U)."""
-        flow = 0.0 if self.flow is None else 2.0 * self.flow.superficial_velocity
-        return units.mach(max(self.settling_velocity() or 0.0, flow))
+        """Mach estimate of the fastest of `speeds()` (0 for a fluid left at rest)."""
+        return units.mach(max(self.speeds().values(), default=0.0))
 
     def channel_depth(self) -> int | None:
         """W of Re_W: the narrowest wall-to-wall extent across the flow axis, None without walls."""
@@ -244,24 +252,5 @@ class Scene:
         return out
 
     def warnings(self) -> list:
-        """Risky but allowed choices, one sentence each."""
-        tau, notes = self.fluid.tau, []
-        if tau - 0.5 < TAU_NEAR_HALF:
-            notes.append(f"fluid.tau = {tau:g} is within {TAU_NEAR_HALF} of 1/2: the lattice nears its stability limit")
-        if tau > TAU_HIGH:
-            notes.append(
-                f"fluid.tau = {tau:g} is above {TAU_HIGH:g}: BGK wall slip grows as (tau - 1/2)^2 and "
-                "immersed-boundary surfaces blur; accuracy drops"
-            )
-        if self.mach() > MACH_LIMIT:
-            notes.append(
-                f"Mach estimate {self.mach():.3g} is above {MACH_LIMIT}: compressibility errors (~ Ma^2) show; "
-                "slow the lattice down (smaller g, or for a fixed Ar a smaller tau or a larger d)"
-            )
-        if self.forcing.marker_spacing > 1.0:
-            notes.append(
-                f"forcing.marker_spacing = {self.forcing.marker_spacing:g} is above 1 cell: fluid leaks between markers"
-            )
-        if self.particles is not None and self.contacts.enabled:
-            notes += proximity_warnings(self.particles, self.domain)
-        return notes
+        """Risky but allowed choices, one sentence each: the named checks of warpfib.scene.checks."""
+        return [note for check in WARNINGS for note in check(self)]

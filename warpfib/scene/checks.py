@@ -1,0 +1,58 @@
+"""Warnings of a parsed scene: risky but allowed choices, one named check each.
+
+A check takes the `Scene` and returns its sentences (none when all is well); `Scene.warnings()`
+runs every check in WARNINGS, in order, so a new warning is one function and one entry there.
+Refusals are not here: a scene reader refuses what one key allows (warpfib.scene.sections),
+`warpfib.preflight` what a run needs beyond the scene.
+"""
+
+from warpfib.scene.placement import proximity_warnings
+
+TAU_NEAR_HALF = 0.02
+TAU_HIGH = 2.0
+MACH_LIMIT = 0.1
+
+
+def tau_near_half(scene) -> list:
+    tau = scene.fluid.tau
+    if tau - 0.5 >= TAU_NEAR_HALF:
+        return []
+    return [f"fluid.tau = {tau:g} is within {TAU_NEAR_HALF} of 1/2: the lattice nears its stability limit"]
+
+
+def tau_high(scene) -> list:
+    tau = scene.fluid.tau
+    if tau <= TAU_HIGH:
+        return []
+    return [
+        f"fluid.tau = {tau:g} is above {TAU_HIGH:g}: BGK wall slip grows as (tau - 1/2)^2 and immersed-boundary "
+        "surfaces blur; accuracy drops"
+    ]
+
+
+def mach(scene) -> list:
+    if scene.mach() <= MACH_LIMIT:
+        return []
+    speeds = scene.speeds()
+    fastest = max(speeds, key=speeds.get)
+    return [
+        f"Mach estimate {scene.mach():.3g} ({fastest} {speeds[fastest]:.3g}) is above {MACH_LIMIT}: compressibility "
+        "errors (~ Ma^2) show; slow the lattice down (smaller lattice speeds, or for fixed dimensionless groups a "
+        "smaller tau or a larger d)"
+    ]
+
+
+def marker_spacing(scene) -> list:
+    spacing = scene.forcing.marker_spacing
+    if spacing <= 1.0:
+        return []
+    return [f"forcing.marker_spacing = {spacing:g} is above 1 cell: fluid leaks between markers"]
+
+
+def proximity(scene) -> list:
+    if scene.particles is None or not scene.contacts.enabled:
+        return []
+    return proximity_warnings(scene.particles, scene.domain)
+
+
+WARNINGS = (tau_near_half, tau_high, mach, marker_spacing, proximity)
