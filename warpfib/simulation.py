@@ -28,7 +28,7 @@ from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
-from warpfib.kernels import coupling
+from warpfib.kernels import coupling, health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 # Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
@@ -379,9 +379,19 @@ class Simulation:
                     array.assign(state[key])
 
     def check_diverged(self):
-        """Raise FloatingPointError naming what diverged (the run stops with a clear message)."""
-        if self.particles is None:
-            return
+        """Raise FloatingPointError naming what diverged (the run stops with a clear message):
+        particle loads (with the first step they went non-finite) and states, then the fluid,
+        whose non-finite cells one device pass counts."""
+        if self.particles is not None:
+            self._check_particles()
+        bad = wp.zeros(1, dtype=int, device=self.device)
+        count_nonfinite = health.make_count_nonfinite(self.fluid.config.storage)
+        wp.launch(count_nonfinite, self.fluid.grid, [self.fluid.populations, bad], device=self.device)
+        cells = int(bad.numpy()[0])
+        if cells:
+            raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.cells} cells at step {self.steps}")
+
+    def _check_particles(self):
         b = self.bodies
         bad = int(self._bad_step.numpy()[0])
         if bad != coupling.NO_STEP:
