@@ -24,30 +24,32 @@ class _BadScene(Exception):
     """A scene that cannot be run; the message is already printed."""
 
 
-def _load_scene(path):
+def _load_scene(path, device=None, out=None, steps=None):
+    """The scene and its pre-flight plan (warpfib.preflight), or one line on stderr and _BadScene."""
+    from warpfib.preflight import preflight
     from warpfib.scene import Scene
 
     try:
         scene = Scene.load(path)
         scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
+        plan = preflight(scene, device, out, steps)
     except OSError as err:
         print(f"warpfib: {path}: cannot read the scene file ({err.strerror})", file=sys.stderr)
         raise _BadScene from err
     except ValueError as err:
         print(f"warpfib: {path}: {err}", file=sys.stderr)
         raise _BadScene from err
-    return scene
+    return scene, plan
 
 
 def _check(args) -> int:
-    scene = _load_scene(args.scene)
+    scene, plan = _load_scene(args.scene, args.device)
     print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
     for key, value in scene.derived().items():
         print(f"  {key:<18} {_format(value)}")
-    basis = [name for name, given in (("Stokes settling bound", scene.settling_velocity() is not None),
-                                       ("twice the flow's superficial velocity", scene.flow is not None)) if given]  # fmt: skip
-    basis = ", ".join(basis) or "nothing is driven"
-    print(f"Mach estimate {scene.mach():.3g} ({basis})")
+    basis = ", ".join(f"{name} {speed:.3g}" for name, speed in scene.speeds().items()) or "nothing is driven"
+    print(f"Mach estimate {scene.mach():.3g} (fastest of: {basis})")
+    print(plan.summary())
     warnings = scene.warnings()
     for warning in warnings:
         print(f"warning: {warning}")
@@ -59,7 +61,7 @@ def _check(args) -> int:
 def _run(args) -> int:
     from warpfib.run import run
 
-    scene = _load_scene(args.scene)
+    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps)
     for warning in scene.warnings():
         print(f"warning: {warning}")
     return _guarded(args.scene, lambda: run(scene, args.device, args.out, args.steps, progress=not args.quiet))
@@ -117,6 +119,7 @@ def main(argv=None) -> int:
     demo.set_defaults(func=_demo)
     check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
     check.add_argument("scene", help="scene file (TOML)")
+    check.add_argument("--device", default=None, help="Warp device to estimate the memory for [Warp's preferred]")
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
     run.add_argument("scene", help="scene file (TOML)")

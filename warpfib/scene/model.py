@@ -11,6 +11,7 @@ from warpfib import units
 from warpfib.fluid import LatticeConfig
 from warpfib.scene.checks import WARNINGS
 from warpfib.scene.placement import AXES, body_x
+from warpfib.scene.tables import SceneError
 from warpfib.units import LatticeUnits
 
 
@@ -153,7 +154,11 @@ class Scene:
     def load(cls, path) -> "Scene":
         """Read a scene file; OSError if it cannot be read, SceneError if it is not a valid scene."""
         path = Path(path)
-        return cls.from_text(path.read_text(encoding="utf-8"), name=path.stem)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            raise SceneError(f"not UTF-8 text: byte 0x{err.object[err.start]:02x} at offset {err.start}") from None
+        return cls.from_text(text, name=path.stem)
 
     @classmethod
     def from_text(cls, text: str, name: str = "scene") -> "Scene":

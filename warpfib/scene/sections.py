@@ -9,6 +9,7 @@ import numpy as np
 import warp as wp
 
 from warpfib import units
+from warpfib.beam import MIN_SEGMENTS
 from warpfib.fluid import COLLISIONS, FACE_KINDS
 from warpfib.kernels.lattice import FACES, STORAGE_DTYPES
 from warpfib.scene.model import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene
@@ -23,7 +24,6 @@ KERNELS = ("trilinear",)
 MARKER_SPACING_RANGE = (0.2, 2.0)  # beyond 2 cells markers leave holes wider than the trilinear stencil
 DEFAULT_SEGMENTS = 20
 MIN_SEGMENT_LENGTH = 2.0  # cells: shorter segments hold too few markers for a smooth load (paper §5.1)
-MIN_SEGMENTS = 3  # the beam's central differences need three nodes
 MIN_DIAMETER = 1.0  # cells: a particle smaller than a cell is not resolved by the lattice
 MAX_FORCING_ITERATIONS = 20  # each pass sweeps the grid; the slip settles within a few
 MAX_COUNT = 50_000  # particles placed at random (20 000 small spheres take about a second)

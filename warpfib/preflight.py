@@ -1,0 +1,252 @@
+"""Pre-flight of a run: what `warpfib run` needs beyond a valid scene, checked before anything is
+allocated or written, and checked the same way by `warpfib check` (one shared `preflight()`).
+
+Each refusal is one `SceneError` line naming the key or option at fault:
+  --device     a device Warp has here;
+  --steps      a step count the device can count to;
+  REFUSALS     named checks of the scene against what a run builds (add one there);
+  memory       `memory_estimate()` against the device's free memory;
+  output dir   the run directory can be created (only directories on its path) and written.
+"""
+
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import warp as wp
+
+from warpfib.contacts import PAIRS_PER_MARKER
+from warpfib.kernels.lattice import Q, STORAGE_DTYPES
+from warpfib.run import CHECKPOINT_FILE, PLAYBACK_FILE, SCENE_FILE, SERIES_FILE
+from warpfib.scene import SceneError
+from warpfib.scene.placement import AXES
+from warpfib.scene.sections import MAX_STEPS
+from warpfib.scene.tables import MAX_INTEGER, show
+from warpfib.simulation import CONTACT_SKIN
+
+# Bytes a run allocates per item (see memory_estimate for what each holds).
+FORCE_FIELD_BYTES = 12  # a cell: one vec3
+IB_CELL_BYTES = 40  # a cell: stencil stamp 4, u* 12, fixed-point force sums 24
+# a marker: body-frame position and normal 24, area, segment, body and global segment 16, world
+# position, normal and velocity 36 (MarkerSet); forcing weight 4, correction and force 24 (IB)
+MARKER_BYTES = 104
+# a marker, with contacts: fixed-point force and torque 48, selection flag and surface point 16,
+# its share of the hash grid's point sort 24 (Warp reserves 1.5 x two int pairs) and of the
+# pair list 8 (8 B a pair, as many pairs as markers to start)
+CONTACT_MARKER_BYTES = 96
+HASH_CELL_BYTES = 8  # a hash-grid cell: start and end index
+BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
+SEGMENT_BYTES = 96  # a bending segment: IB and contact loads 48, ranges 12, bending transform 28
+INTERNAL_CHUNK = 4096  # cells a partial sum of the internal momentum covers (warpfib.immersed)
+
+
+def estimated_markers(particles, marker_spacing: float) -> int:
+    """Markers of all particles: surface area / spacing^2 each, as the templates of
+    warpfib.markers place them (rings of round(pi d / s) markers every s; caps of annuli)."""
+    d, s = particles.diameter, marker_spacing
+    area = math.pi * d * d if particles.shape == "sphere" else math.pi * d * (particles.length + 0.5 * d)
+    return particles.count * math.ceil(area / s**2)
+
+
+def memory_estimate(scene) -> dict:
+    """Bytes of device memory a run of `scene` allocates, by term; terms the scene does not use
+    are left out. cells = nx ny nz; M = markers (`estimated_markers`); n = particles.
+
+      populations   2 buffers x 19 x cells x 4 B (fp32) or 2 B (fp16)              warpfib.fluid
+      force field   FORCE_FIELD_BYTES a cell, scenes with particles               warpfib.fluid
+      IB fields     IB_CELL_BYTES a cell: stamp, u*, fixed-point sums         warpfib.immersed
+      markers       MARKER_BYTES x M                            warpfib.markers, warpfib.immersed
+      contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a hash cell (cells of the
+                    contact reach); the pair list grows past M pairs as contacts need, up to
+                    PAIRS_PER_MARKER x M                                        warpfib.contacts
+      bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + the internal-momentum
+                    partial sums, 24 B per INTERNAL_CHUNK cells of each body's box
+
+    Not counted: Warp's own context and kernels, the density and velocity fields made on demand
+    (16 B a cell, only when something asks for them), host copies of outputs and checkpoints.
+    """
+    cells = scene.domain.volume
+    element = wp.types.type_size_in_bytes(STORAGE_DTYPES[scene.fluid.storage])
+    terms = {"populations": 2 * Q * cells * element}
+    p = scene.particles
+    if p is None:
+        return terms
+    markers = estimated_markers(p, scene.forcing.marker_spacing)
+    half = 0.0 if p.length is None else 0.5 * p.length
+    box_side = math.floor(2.0 * (math.hypot(half, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
+    chunks = -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
+    terms |= {
+        "force field": FORCE_FIELD_BYTES * cells,
+        "IB fields": IB_CELL_BYTES * cells,
+        "markers": MARKER_BYTES * markers,
+        "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
+    }
+    if scene.contacts.enabled:
+        reach = contact_reach(scene.contacts)
+        hash_cells = math.prod(max(3, math.ceil(n / reach)) for n in scene.domain.shape)
+        terms["contacts"] = CONTACT_MARKER_BYTES * markers + HASH_CELL_BYTES * hash_cells
+    return terms
+
+
+def contact_reach(settings) -> float:
+    """Cells within which the contact search pairs markers (warpfib.contacts): the force reach
+    plus the skin the sub-steps reuse pairs over."""
+    return math.hypot(settings.delta_d, settings.lam) + CONTACT_SKIN
+
+
+def free_memory(device) -> int | None:
+    """Bytes free on a Warp device: the CUDA driver's count, or the host's available memory for
+    the CPU; None where the system does not say."""
+    if device.is_cuda:
+        return int(device.free_memory)
+    try:
+        with open("/proc/meminfo", encoding="ascii") as info:
+            for line in info:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def size(nbytes: float) -> str:
+    return f"{nbytes / 1e9:.3g} GB" if nbytes >= 1e8 else f"{nbytes / 1e6:.3g} MB"
+
+
+# -- named refusals of the scene: each raises SceneError or returns ---------------------------
+
+
+def contacts_fit_periodic_axes(scene):
+    """A contact search wraps a periodic axis only if it is longer than twice the reach."""
+    if scene.particles is None or not scene.contacts.enabled:
+        return
+    reach = contact_reach(scene.contacts)
+    for axis, n, wrap in zip(AXES, scene.domain.shape, scene.domain.periodic):
+        if wrap and n <= 2.0 * reach:
+            raise SceneError(
+                f"domain.size: the periodic {axis} axis of {n} cells is not allowed with contacts: it must be longer "
+                f"than twice the contact reach, 2 x {reach:.3g} cells (hypot(contacts.delta_d, contacts.lam) plus a "
+                f"{CONTACT_SKIN:g} skin); lengthen it, narrow the contact ranges or set contacts.enabled = false"
+            )
+
+
+def markers_fit_32_bits(scene):
+    """Marker indices are 32-bit, and the contact pair list may grow to PAIRS_PER_MARKER a marker."""
+    p = scene.particles
+    if p is None:
+        return
+    markers = estimated_markers(p, scene.forcing.marker_spacing)
+    per_marker = PAIRS_PER_MARKER if scene.contacts.enabled else 1
+    if markers * per_marker > MAX_INTEGER:
+        why = f", {PAIRS_PER_MARKER} contact pairs a marker," if scene.contacts.enabled else ""
+        raise SceneError(
+            f"particles: about {markers} markers (particle surfaces / forcing.marker_spacing^2) are not allowed: "
+            f"32-bit indices{why} hold at most {MAX_INTEGER // per_marker}; use fewer or smaller particles or a "
+            "larger forcing.marker_spacing"
+        )
+
+
+REFUSALS = (contacts_fit_periodic_axes, markers_fit_32_bits)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the pre-flight found: the device, the memory estimate by term (bytes), the device's
+    free memory (None if unknown) and the run directory."""
+
+    device: str
+    memory: dict
+    free: int | None
+    out: Path
+
+    def summary(self) -> str:
+        terms = ", ".join(f"{name} {size(nbytes)}" for name, nbytes in self.memory.items())
+        free = "unknown" if self.free is None else size(self.free)
+        return f"memory estimate {size(sum(self.memory.values()))} on {self.device} ({terms}); free there: {free}"
+
+
+def preflight(scene, device=None, out=None, steps=None) -> Plan:
+    """Refuse, before anything is allocated or written, what a run of `scene` on `device` into
+    `out` (None: output.dir) for `steps` steps (None: run.steps) would fail on; SceneError."""
+    target = _device(device)
+    if steps is not None and not (isinstance(steps, int) and 1 <= steps <= MAX_STEPS):
+        raise SceneError(f"--steps = {show(steps)} is not allowed: must be a whole number from 1 to {MAX_STEPS}")
+    for check in REFUSALS:
+        check(scene)
+    memory, free = memory_estimate(scene), free_memory(target)
+    if free is not None and sum(memory.values()) > free:
+        terms = ", ".join(f"{name} {size(nbytes)}" for name, nbytes in memory.items())
+        raise SceneError(
+            f"{_largest_input(scene, memory)} is not allowed on {target}: a run needs about {size(sum(memory.values()))} "
+            f"there ({terms}), more than the {size(free)} free; shrink it, or use fluid.storage = \"fp16\" for the "
+            "populations"
+        )
+    path = Path(out if out is not None else scene.output.dir)
+    _check_output(path, "--out" if out is not None else "output.dir")
+    return Plan(str(target), memory, free, path)
+
+
+def _device(name):
+    try:
+        return wp.get_device(name)
+    except (RuntimeError, ValueError):
+        here = ", ".join(str(d) for d in wp.get_devices())
+        raise SceneError(f"--device = {show(str(name))} is not allowed: must be one of {here} (the devices here)") from None
+
+
+def _largest_input(scene, memory) -> str:
+    """The key and value behind the largest memory term: the domain for the per-cell terms,
+    the particles for the rest."""
+    given = tomllib.loads(scene.text)
+    largest = max(memory, key=memory.get)
+    if largest in ("populations", "force field", "IB fields"):
+        key = "size_d" if "size_d" in given.get("domain", {}) else "size"
+        return f"domain.{key} = {show(given['domain'][key])} ({' x '.join(map(str, scene.domain.shape))} cells)"
+    if "count" in given.get("particles", {}):
+        return f"particles.count = {scene.particles.count}"
+    return f"[[particles.list]] of {scene.particles.count} particles"
+
+
+def _check_output(out: Path, key: str):
+    """The run directory can be made (every existing part of its path a directory, new names not
+    too long) and written: a probe directory, or a probe file where it exists, is made and
+    removed there (permissions, read-only and special file systems all show), and the files a
+    run writes there, where they exist, are writable files."""
+
+    def refuse(why):
+        return SceneError(f"{key} = {show(str(out))} is not allowed: {why}")
+
+    if "\0" in str(out):
+        raise refuse("a path holds no NUL characters")
+    try:
+        existing = next(part for part in (out, *out.parents) if os.path.lexists(part))
+        if not existing.is_dir():
+            raise refuse(f"{existing} is not a directory")
+        longest = os.pathconf(existing, "PC_NAME_MAX")
+        for part in out.relative_to(existing).parts:
+            if len(os.fsencode(part)) > longest:
+                raise refuse(f"the name {show(part)} is longer than {longest} bytes")
+    except OSError as err:
+        raise refuse(err.strerror or str(err)) from None
+    try:
+        if existing != out:
+            os.rmdir(tempfile.mkdtemp(prefix=PROBE, dir=existing))
+        else:
+            with tempfile.NamedTemporaryFile(prefix=PROBE, dir=out):
+                pass
+    except OSError as err:
+        what = f"cannot make a directory in {existing}" if existing != out else f"cannot write a file in {out}"
+        raise refuse(f"{what} ({err.strerror or err})") from None
+    for name in (SCENE_FILE, SERIES_FILE, CHECKPOINT_FILE, PLAYBACK_FILE):
+        file = out / name
+        if os.path.lexists(file) and not (file.is_file() and os.access(file, os.W_OK)):
+            raise refuse(f"{file} is in the way (not a writable file)")
+
+
+PROBE = ".warpfib-probe-"  # names of the directory or file the output check makes and removes
