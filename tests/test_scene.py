@@ -3,6 +3,7 @@ message naming its key, random placement is non-overlapping, `warpfib check` exi
 
 import dataclasses
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,9 @@ import pytest
 
 from warpfib import units
 from warpfib.cli import main
-from warpfib.scene import Scene, SceneError
+from warpfib.scene import Domain, Particles, Scene, SceneError
+from warpfib.scene.checks import WARNINGS
+from warpfib.scene.placement import Geometry, body_x, random_quaternions
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
@@ -314,3 +317,78 @@ def test_check_of_a_missing_file_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"warpfib: {path}: cannot read the scene file")
     assert "Traceback" not in err
+
+
+def test_pairs_through_the_cell_list_are_the_brute_force_pairs():
+    """close_pairs against every pair measured directly, over boxes from 3 cells (one cell of the
+    list, wrapping onto itself) to 30, walled and periodic, spheres and long cylinders."""
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        shape = str(rng.choice(["sphere", "cylinder"]))
+        d = rng.uniform(1.0, 4.0)
+        body = Particles(shape=shape, diameter=d, length=None if shape == "sphere" else d * rng.uniform(0.5, 5.0),
+                         gamma=1.0, rigid=True, motion="free")  # fmt: skip
+        box = tuple(int(n) for n in rng.integers(3, 30, 3))
+        geometry = Geometry(body, Domain(box, tuple(rng.choice(["wall", "periodic"], 3))))
+        n = int(rng.integers(2, 50))
+        centres, axes = rng.random((n, 3)) * box, body_x(random_quaternions(rng, n))
+        gap = rng.uniform(0.0, 3.0)
+        brute = [(i, j, float(g)) for i in range(n - 1)
+                 for j, g in enumerate(geometry.gaps(centres[i], axes[i], centres[i + 1 :], axes[i + 1 :]), start=i + 1)
+                 if g < gap]  # fmt: skip
+        found = geometry.close_pairs(centres, axes, gap)
+        assert [pair[:2] for pair in found] == [pair[:2] for pair in brute]
+        np.testing.assert_allclose([pair[2] for pair in found], [pair[2] for pair in brute])
+
+
+SPHERES = """
+[domain]
+size = [200, 200, 200]
+faces = {{ x = "wall", y = "periodic", z = "wall" }}
+[fluid]
+tau = 0.8
+[particles]
+shape = "sphere"
+diameter = 2
+count = {count}
+[run]
+steps = 1
+"""
+
+
+def test_twenty_thousand_spheres_place_in_seconds_without_overlap():
+    start = time.perf_counter()
+    scene = Scene.from_text(SPHERES.format(count=20_000))
+    seconds = time.perf_counter() - start
+    assert seconds < 10.0, seconds
+    p, geometry = scene.particles, Geometry(scene.particles, scene.domain)
+    assert p.count == 20_000
+    sample = np.random.default_rng(0).choice(p.count, 200, replace=False)
+    for i in sample:  # brute force: each sampled sphere against all others
+        gaps = geometry.gaps(p.positions[i], p.axes[i], np.delete(p.positions, i, axis=0), np.delete(p.axes, i, axis=0))
+        assert gaps.min() >= 1.0 - 1e-9  # the clearance of one cell
+    walls = geometry.wall_gaps(p.positions, p.axes)
+    assert walls.min() >= 1.0 - 1e-9
+
+
+def test_tiny_axis_components_are_normalised_not_lost():
+    scene = Scene.from_text(edit(BASE, "axis = [1.0, 0.0, 0.0]\n\n[run]", "axis = [1e-300, 1e-300, 0.0]\n\n[run]"))
+    np.testing.assert_allclose(scene.particles.axes[1], [math.sqrt(0.5), math.sqrt(0.5), 0.0], atol=1e-12)
+
+
+def test_mach_is_the_fastest_named_speed():
+    walls = 'x = "wall", y = "wall", z = "wall" }\nwall_velocity = { "z+" = [0.2, 0.0, 0.0] }'
+    scene = Scene.from_text(edit(BASE, 'x = "wall", y = "wall", z = "wall" }', walls))
+    speeds = scene.speeds()
+    assert set(speeds) == {"Stokes settling bound", "fastest wall"}
+    assert speeds["fastest wall"] == 0.2 and speeds["Stokes settling bound"] == scene.settling_velocity()
+    assert scene.mach() == pytest.approx(0.2 * math.sqrt(3.0))
+    assert any("Mach estimate 0.346 (fastest wall 0.2)" in w for w in scene.warnings()), scene.warnings()
+
+
+def test_every_warning_is_a_named_check():
+    assert all(callable(check) and check.__name__ != "<lambda>" for check in WARNINGS)
+    text = edit(edit(BASE, "tau = 0.8", "tau = 0.51"), "[run]", "[forcing]\nmarker_spacing = 1.5\n\n[run]")
+    scene = Scene.from_text(text)
+    assert scene.warnings() == [note for check in WARNINGS for note in check(scene)]
+    assert len(scene.warnings()) == 2

@@ -41,6 +41,7 @@ HASH_CELL_BYTES = 8  # a hash-grid cell: start and end index
 BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
 SEGMENT_BYTES = 96  # a bending segment: IB and contact loads 48, ranges 12, bending transform 28
 INTERNAL_CHUNK = 4096  # cells a partial sum of the internal momentum covers (warpfib.immersed)
+FP16_HINT = ', or halve the populations with fluid.storage = "fp16"'
 
 
 def estimated_markers(particles, marker_spacing: float) -> int:
@@ -184,8 +185,7 @@ def preflight(scene, device=None, out=None, steps=None) -> Plan:
         terms = ", ".join(f"{name} {size(nbytes)}" for name, nbytes in memory.items())
         raise SceneError(
             f"{_largest_input(scene, memory)} is not allowed on {target}: a run needs about {size(sum(memory.values()))} "
-            f"there ({terms}), more than the {size(free)} free; shrink it, or use fluid.storage = \"fp16\" for the "
-            "populations"
+            f"there ({terms}), more than the {size(free)} free; shrink it{FP16_HINT if scene.fluid.storage == 'fp32' else ''}"
         )
     path = Path(out if out is not None else scene.output.dir)
     _check_output(path, "--out" if out is not None else "output.dir")
