@@ -20,7 +20,6 @@ import warp as wp
 
 from warpfib.contacts import PAIRS_PER_MARKER
 from warpfib.kernels.lattice import Q, STORAGE_DTYPES
-from warpfib.run import CHECKPOINT_FILE, PLAYBACK_FILE, SCENE_FILE, SERIES_FILE
 from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
 from warpfib.scene.sections import MAX_STEPS
@@ -243,6 +242,8 @@ def _check_output(out: Path, key: str):
     except OSError as err:
         what = f"cannot make a directory in {existing}" if existing != out else f"cannot write a file in {out}"
         raise refuse(f"{what} ({err.strerror or err})") from None
+    from warpfib.run import CHECKPOINT_FILE, PLAYBACK_FILE, SCENE_FILE, SERIES_FILE  # run.py may one day call this
+
     for name in (SCENE_FILE, SERIES_FILE, CHECKPOINT_FILE, PLAYBACK_FILE):
         file = out / name
         if os.path.lexists(file) and not (file.is_file() and os.access(file, os.W_OK)):
