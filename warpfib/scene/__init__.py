@@ -1,15 +1,21 @@
 """TOML scene -> validated, frozen `Scene`; every bad input is one `SceneError` naming its key.
 
-Lattice units throughout (cell = 1, step = 1, fluid density = 1; see warpfib.units). Sections
-and keys, defaults in brackets; where keys are alternatives, give exactly one of them:
+Lattice units throughout (cell = 1, step = 1, fluid density = 1; see warpfib.units). Every number
+is finite and at most 1e30 in magnitude, every whole number at most 2147483647 (the device's
+int32), and so is what the readers derive from them (gravity, dx, dt, EI; those that must be
+positive at least 1e-30); strings hold no NUL characters. Sections and keys, defaults in brackets; where keys are alternatives,
+give exactly one of them:
 
 [domain]      (required)
   size        = [nx, ny, nz]   cells, whole numbers >= 3             | one of these two
   size_d      = [8, 8, 12]     in particle diameters (needs [particles]); must give whole cells
+                               At most 536870911 cells in fp32 (1073741823 in fp16): Warp's
+                               32-bit strides must address a population plane.
   faces       = {x = "wall", y = "periodic", z = "wall"}  per axis "wall" | "periodic"
                                [an axis not named is "wall": the paper's closed boxes]
   wall_velocity = {"z+" = [u, v, 0], ...}  tangential velocity of wall faces (x-, x+, y-, ... z+)
-                               [walls at rest]; e.g. opposite velocities on z- and z+ for shear
+                               [walls at rest], speed below the sound speed 1/sqrt(3); e.g.
+                               opposite velocities on z- and z+ for shear
 [fluid]       (required)
   tau         relaxation time > 0.5; viscosity nu = (tau - 1/2)/3
   collision   "trt" | "bgk" ["trt"]
@@ -30,14 +36,14 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
               Particles feel (m - V) g; the fluid's own hydrostatics are left out (closed boxes).
 [particles]   optional; all particles share shape and material
   shape       "cylinder" | "sphere"
-  diameter    d in cells > 0: the resolution of the scene
+  diameter    d in cells >= 1: the resolution of the scene
   aspect      l/d > 0 (cylinders only)
   gamma       density ratio rho_p / rho > 0 [1.0]
   rigid       true | false [true]; false (cylinders only) needs groups.sigma | groups.chi |
               bending_stiffness
   bending_stiffness   EI in lattice units > 0 (flexible only)
   segments    n_s bending segments, whole number >= 3, each >= 2 cells long [20, the paper's for
-              l/d = 4, or as many as are 2 cells long if fewer] (flexible only)
+              l/d = 4, or as many as are 2 cells long if fewer] (flexible only; so l >= 6)
   motion      "free" | "fixed" ["free"]
   clamp       true | false [false]: each cylinder's end at body x1 = -l/2 is clamped to the wall
               it touches (within 1 cell, the cylinder pointing away from it), as the fiber of the
@@ -45,8 +51,10 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
               then) and bends as a cantilever (w = w' = 0 at the clamp). Flexible cylinders in
               [[particles.list]] only.
   placement, one of:
-    count     number of particles >= 1, placed at random without overlap, at least
-              max(1 cell, forcing.marker_spacing) from each other and from walls
+    count     number of particles, 1 to 50000, placed at random without overlap, at least
+              max(1 cell, forcing.marker_spacing) from each other and from walls; refused at once
+              if the particles grown by half that clearance would fill more than 0.4 of the
+              domain, and when 32768 tries in a row (or 2^21 in all) find no room
     placement "random" ["random"] (with count)
     seed      random seed, whole number >= 0 [0] (with count)
   | [[particles.list]]  one table per particle:
@@ -54,7 +62,7 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
     orientation = [x, y, z, w]   unit quaternion, body -> world  | axis = [ax, ay, az], the
                                  direction of the cylinder axis (body x) [body x along world x]
 [forcing]     optional immersed-boundary settings
-  iterations      direct-forcing iterations per step >= 1 [1]
+  iterations      direct-forcing iterations per step, 1 to 20 [1]
   marker_spacing  cells between surface markers, 0.2..2 [0.5, paper §3.1]; > 1 gets a warning
   kernel          "trilinear" ["trilinear", paper §3.1]
 [contacts]    optional marker contact forces, Derksen 2020 Table 2, lattice units
@@ -65,16 +73,20 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   delta_sat   lubrication saturation gap, 0 < delta_sat < delta_d [0.2]
   kt          tangential lubrication >= 0 [0.5]  (kn = 0 or kt = 0 leaves that force out)
 [flow]        optional: a flow held at a flow rate through a periodic channel (§5.2)
-  superficial_velocity  U = Q / A > 0 along flow.axis, lattice units: a uniform body force along
+  superficial_velocity  U = Q / A > 0 along flow.axis, lattice units, below the sound speed
+              1/sqrt(3): a uniform body force along
               the axis is adjusted as the run goes so that the mean momentum holds U (warpfib.flow)
   axis        "x" | "y" | "z", a periodic axis of domain.faces [the only periodic axis]
 [output]      optional
-  interval    steps between frames >= 1 [100]
+  interval    steps between frames, 1 to 2147483646 [100]
   checkpoint  steps between checkpoints, a multiple of interval, or 0 for none but the ones
               written at the end and on Ctrl-C / SIGTERM [10 x interval]
   dir         output folder, relative to the working directory ["output"]
 [run]         (required)
-  steps       number of time steps >= 1
+  steps       number of time steps, 1 to 2147483646
+
+What a run needs beyond the scene (the device, its memory, the output folder) is checked by
+warpfib.preflight, for `warpfib check` and `warpfib run` alike.
 
 Example (a small closed box, one settling cylinder):
 
