@@ -51,7 +51,7 @@ def toml(changes=(), poses=TWO_CYLINDERS) -> str:
         if name == "particles" and not keys:
             continue
         lines += [f"[{name}]", *(f"{key} = {value}" for key, value in keys.items()), ""]
-    if "particles" in sections and sections["particles"]:
+    if sections["particles"]:
         for position, axis in poses:
             lines += ["[[particles.list]]", f"position = {position}", f"axis = {axis}", ""]
     return "\n".join(lines)
@@ -318,7 +318,8 @@ def test_no_traceback_reaches_the_terminal(args, fragment, workdir):
     scene.write_text(toml({"fluid.tau": "inf"}), encoding="utf-8")
     command = [a.format(scene=scene, workdir=workdir) for a in args]
     done = subprocess.run(
-        [sys.executable, "-m", "warpfib.cli", *command], capture_output=True, text=True, timeout=60, cwd=workdir
+        [sys.executable, "-m", "warpfib.cli", *command], capture_output=True, text=True, timeout=60, cwd=workdir,
+        check=False,
     )  # fmt: skip
     assert done.returncode == 2
     assert "Traceback" not in done.stderr + done.stdout

@@ -25,8 +25,10 @@ def tau_high(scene) -> list:
     if tau <= TAU_HIGH:
         return []
     return [
-        f"fluid.tau = {tau:g} is above {TAU_HIGH:g}: BGK wall slip grows as (tau - 1/2)^2 and immersed-boundary "
-        "surfaces blur; accuracy drops"
+        (
+            f"fluid.tau = {tau:g} is above {TAU_HIGH:g}: BGK wall slip grows as (tau - 1/2)^2 and immersed-boundary "
+            "surfaces blur; accuracy drops"
+        )
     ]
 
 
@@ -36,9 +38,11 @@ def mach(scene) -> list:
     speeds = scene.speeds()
     fastest = max(speeds, key=speeds.get)
     return [
-        f"Mach estimate {scene.mach():.3g} ({fastest} {speeds[fastest]:.3g}) is above {MACH_LIMIT}: compressibility "
-        "errors (~ Ma^2) show; slow the lattice down (smaller lattice speeds, or for fixed dimensionless groups a "
-        "smaller tau or a larger d)"
+        (
+            f"Mach estimate {scene.mach():.3g} ({fastest} {speeds[fastest]:.3g}) is above {MACH_LIMIT}: "
+            "compressibility errors (~ Ma^2) show; slow the lattice down (smaller lattice speeds, or for fixed "
+            "dimensionless groups a smaller tau or a larger d)"
+        )
     ]
 
 
