@@ -148,7 +148,7 @@ class Geometry:
 class CellList:
     """Particle centres binned into cells at least `reach` wide (and no more cells than about
     `expected` particles), so the particles within reach of a point lie in its own cell and the
-    26 around it, wrapped on periodic axes. Cells hold up to `capacity` indices, doubled as needed."""
+    26 around it, wrapped on periodic axes. A cell's slots start at 4 and double as it fills."""
 
     def __init__(self, geometry: Geometry, reach: float, expected: int):
         box, self.periodic = geometry.box, geometry.periodic
@@ -296,7 +296,11 @@ def random_poses(count, seed, body, domain, clearance) -> tuple:
         new = tries[taken][:need]
         failed = used - 1 - new[-1] if len(new) else failed + used
         tried += used
-        if failed >= PLACEMENT_TRIES or tried >= PLACEMENT_BUDGET:
+        end = placed + len(new)
+        positions[placed:end], quaternions[placed:end], axes[placed:end] = centres[new], q[new], a[new]
+        cells.add(np.arange(placed, end), centres[new])
+        placed = end
+        if placed < count and (failed >= PLACEMENT_TRIES or tried >= PLACEMENT_BUDGET):
             fraction = units.solids_fraction(placed, body.volume, domain.volume)
             why = f"{failed} random tries in a row" if failed >= PLACEMENT_TRIES else f"all {tried} random tries"
             raise SceneError(
@@ -304,8 +308,4 @@ def random_poses(count, seed, body, domain, clearance) -> tuple:
                 f"{why} found no room for the next one, {clearance:g} cell(s) clear of walls and particles; enlarge "
                 "the domain or lower particles.count"
             )
-        end = placed + len(new)
-        positions[placed:end], quaternions[placed:end], axes[placed:end] = centres[new], q[new], a[new]
-        cells.add(np.arange(placed, end), centres[new])
-        placed = end
     return positions, quaternions
