@@ -26,7 +26,7 @@ DEFAULT_SEGMENTS = 20
 MIN_SEGMENT_LENGTH = 2.0  # cells: shorter segments hold too few markers for a smooth load (paper §5.1)
 MIN_DIAMETER = 1.0  # cells: a particle smaller than a cell is not resolved by the lattice
 MAX_FORCING_ITERATIONS = 20  # each pass sweeps the grid; the slip settles within a few
-MAX_COUNT = 50_000  # particles placed at random (20 000 small spheres take about a second)
+MAX_COUNT = 50_000  # particles placed at random (20 000 small spheres place in seconds)
 MAX_STEPS = MAX_INTEGER - 1  # the device counts steps in int32, MAX_INTEGER marking "no step yet"
 # Warp addresses arrays with 32-bit byte strides: one population plane (cells x bytes) must fit.
 MAX_PLANE_BYTES = MAX_INTEGER
@@ -57,8 +57,9 @@ def parse(text: str, name: str) -> Scene:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"not valid TOML: {err}") from None
-    except ValueError:  # int() refuses to read past sys.get_int_max_str_digits()
-        raise SceneError(f"not valid TOML: a whole number has more than {sys.get_int_max_str_digits()} digits") from None
+    except ValueError as err:  # int() refuses to read past sys.get_int_max_str_digits()
+        digits = f"a whole number has more than {sys.get_int_max_str_digits()} digits"
+        raise SceneError(f"not valid TOML: {digits if 'digits' in str(err) else err}") from None
     except RecursionError:
         raise SceneError("not valid TOML: arrays or tables nested too deeply") from None
     for section in data:
@@ -286,7 +287,10 @@ def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, sc
                 f"but particles.gamma = {body.gamma:g}; give gravity.g instead"
             )
         g = units.gravity_for_archimedes(ar, body.gamma, body.diameter, nu)
-        source = f"groups.Ar = {ar:g} (fluid.tau = {units.tau_for_viscosity(nu):g}, particles.gamma = {body.gamma:g}, d = {body.diameter:g})"
+        source = (
+            f"groups.Ar = {ar:g} (fluid.tau = {units.tau_for_viscosity(nu):g}, particles.gamma = {body.gamma:g}, "
+            f"d = {body.diameter:g})"
+        )  # fmt: skip
         return (0.0, 0.0, -derived("gravity in lattice units", g, source, positive_only=True))
     return (0.0, 0.0, 0.0)
 
