@@ -10,9 +10,11 @@ mkdir -p "$OUT"
 python - "$OUT/scenes_gpu.json" <<'PY'
 import json
 import sys
-import time
 
 import warp as wp
+
+sys.path.insert(0, "tools")
+from bench_lattice import timed
 
 wp.config.log_level = wp.LOG_WARNING
 from warpfib import preflight
@@ -36,21 +38,11 @@ steps = 1
 """)
 
 
-def seconds(job, repeats):
-    wp.synchronize_device(DEVICE)
-    start = time.perf_counter()
-    for _ in range(repeats):
-        job()
-    wp.synchronize_device(DEVICE)
-    return (time.perf_counter() - start) / repeats
-
-
 for storage in ("fp32", "fp16"):
     sim = Simulation(box(256, storage), DEVICE)
     sim.advance(20)
-    sim.check_diverged()  # compile
-    step = seconds(lambda: sim.advance(1), 100)
-    check = seconds(sim.check_diverged, 50)
+    step = timed(DEVICE, lambda: sim.advance(1), 100)
+    check = timed(DEVICE, sim.check_diverged, 50)
     record[f"256^3 {storage}"] = {"step_ms": 1e3 * step, "check_ms": 1e3 * check, "check_per_100_steps": check / (100 * step)}
     print(f"256^3 {storage}: lattice step {1e3 * step:.3f} ms, divergence check {1e3 * check:.3f} ms "
           f"({100 * check / (100 * step):.2f} % of 100 steps)")
