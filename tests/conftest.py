@@ -3,8 +3,7 @@
 import pytest
 import warp as wp
 
-wp.config.quiet = True
-wp.init()
+import warpfib  # noqa: F401  (initialises Warp quietly)
 
 DEVICES = [str(d) for d in wp.get_devices()]
 
