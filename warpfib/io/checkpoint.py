@@ -1,49 +1,86 @@
 """Checkpoints: the full state of a run in one HDF5 file, written atomically, read with checks.
 
-A checkpoint holds the scene text, the step and every evolving array (populations, body
-state, coupling memory) as datasets, each with the SHA-256 of its bytes, so a truncated or
-corrupted file is refused with a message instead of resuming from garbage. It is written to a
-temporary file in the same folder and renamed over the old one, so a kill during the write
-leaves the previous checkpoint intact.
+A checkpoint holds the scene text, the step, where the run is headed (target step, device),
+what its outputs held when it was written (series rows, the step of the last output), and
+every evolving array (populations, body state, coupling memory) as datasets. Each dataset
+carries the SHA-256 of its bytes, and the file carries one SHA-256 over all of that — the
+attributes, the names, types and shapes of the datasets and their digests — so an edited step,
+a removed dataset or a damaged tail is refused with a message instead of resuming from
+garbage. The checkpoint of step 0 holds no arrays: the scene's initial state is the state.
+It is written beside the old one and renamed over it (warpfib.io.atomic), so a kill or a full
+disk during the write leaves the previous checkpoint as it was.
 """
 
 import hashlib
-import os
+import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-FORMAT = "warpfib-checkpoint-1"
+from warpfib.io import atomic
+
+FORMAT = "warpfib-checkpoint-2"
 
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be resumed from; the message says why."""
 
 
+@dataclass(frozen=True)
+class Checkpoint:
+    """scene: the scene text; step: the step of `state`; target: the step the run is to reach;
+    device: the Warp device it ran on; rows: series rows written up to this step, the last at
+    step `last_output` (-1: none yet); outputs: the output files the run writes (names in the
+    run directory); state: name -> numpy array (names may hold '/' for groups), empty at step 0."""
+
+    scene: str
+    step: int
+    target: int
+    device: str
+    rows: int
+    last_output: int
+    outputs: tuple
+    state: dict = field(default_factory=dict)
+
+    def attributes(self) -> dict:
+        return {
+            "format": FORMAT, "scene": self.scene, "step": int(self.step), "target": int(self.target),
+            "device": str(self.device), "rows": int(self.rows), "last_output": int(self.last_output),
+            "outputs": json.dumps(list(self.outputs)),
+        }  # fmt: skip
+
+
 def _digest(array: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()
 
 
-def write_checkpoint(path, scene_text: str, step: int, state: dict):
-    """state: name -> numpy array (names may contain '/' for groups)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with h5py.File(tmp, "w") as f:
-        f.attrs["format"] = FORMAT
-        f.attrs["scene"] = scene_text
-        f.attrs["step"] = int(step)
-        for name, value in state.items():
-            value = np.asarray(value)
-            data = f.create_dataset(name, data=value)
-            data.attrs["sha256"] = _digest(value)
-        f.flush()
-        os.fsync(f.id.get_vfd_handle())
-    os.replace(tmp, path)
+def _manifest_digest(attributes: dict, datasets: dict) -> str:
+    """SHA-256 over the attributes and, per dataset, its name, type, shape and digest."""
+    listing = [[name, data["dtype"], list(data["shape"]), data["sha256"]] for name, data in sorted(datasets.items())]
+    text = json.dumps({"attributes": attributes, "datasets": listing}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
-def read_checkpoint(path) -> tuple:
-    """(scene_text, step, state) of a checkpoint; CheckpointError if it is unusable."""
+def write_checkpoint(path, checkpoint: Checkpoint):
+    """Write `checkpoint` to `path` atomically (OutputError if it cannot be written)."""
+    attributes = checkpoint.attributes()
+    arrays = {name: np.asarray(value) for name, value in checkpoint.state.items()}
+    described = {name: {"dtype": a.dtype.str, "shape": a.shape, "sha256": _digest(a)} for name, a in arrays.items()}
+
+    def write(temporary):
+        with h5py.File(temporary, "w") as f:
+            f.attrs.update(attributes)
+            f.attrs["sha256"] = _manifest_digest(attributes, described)
+            for name, value in arrays.items():
+                f.create_dataset(name, data=value).attrs["sha256"] = described[name]["sha256"]
+
+    atomic.replace(path, write)
+
+
+def read_checkpoint(path) -> Checkpoint:
+    """The checkpoint at `path`; CheckpointError if it is missing, damaged or edited."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
@@ -51,7 +88,7 @@ def read_checkpoint(path) -> tuple:
         with h5py.File(path, "r") as f:
             if f.attrs.get("format") != FORMAT:
                 raise CheckpointError(f"{path} is not a warpfib checkpoint ({FORMAT})")
-            state = {}
+            state, described = {}, {}
 
             def load(name, node):
                 if isinstance(node, h5py.Dataset):
@@ -59,10 +96,23 @@ def read_checkpoint(path) -> tuple:
                     if _digest(value) != node.attrs.get("sha256"):
                         raise CheckpointError(f"{path}: dataset {name} is corrupted (checksum mismatch)")
                     state[name] = value
+                    described[name] = {"dtype": value.dtype.str, "shape": value.shape, "sha256": node.attrs["sha256"]}
 
             f.visititems(load)
-            return str(f.attrs["scene"]), int(f.attrs["step"]), state
+            checkpoint = Checkpoint(
+                scene=str(f.attrs["scene"]), step=int(f.attrs["step"]), target=int(f.attrs["target"]),
+                device=str(f.attrs["device"]), rows=int(f.attrs["rows"]), last_output=int(f.attrs["last_output"]),
+                outputs=tuple(json.loads(f.attrs["outputs"])), state=state,
+            )  # fmt: skip
+            if _manifest_digest(checkpoint.attributes(), described) != f.attrs.get("sha256"):
+                raise CheckpointError(f"{path} was altered after it was written (its attributes or its set of "
+                                      "datasets do not match its checksum)")  # fmt: skip
     except CheckpointError:
         raise
-    except (OSError, KeyError) as err:
-        raise CheckpointError(f"{path} cannot be read as a checkpoint (truncated or corrupted): {err}") from None
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{path} cannot be read as a checkpoint (truncated or corrupted): {reason}") from None
+    if checkpoint.step < 0 or checkpoint.step > checkpoint.target or (checkpoint.step == 0) != (not state):
+        raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, target {checkpoint.target}, "
+                              f"{len(state)} arrays")  # fmt: skip
+    return checkpoint

@@ -1,71 +1,202 @@
-"""HDF5 run file: the scene and derived parameters as attributes, appendable time series.
+"""HDF5 series of a run: one row per output, readable while the run writes and after a kill.
 
-Every `append` extends each series by one row and flushes, so a run that is killed loses
-at most the rows since its last output.
+series.h5 is an index: the scene text and derived parameters as attributes and, under
+/series, one virtual dataset per quantity, (rows, ...) in output order, whose rows live in
+block files beside it, series.d/000000.h5, ... (consecutive rows, about BLOCK_BYTES each). An
+output adds its row to the last block, writes that block whole and then the index whole, each
+beside itself and renamed over the old one (warpfib.io.atomic). So a reader — `h5py.File(path)`
+on a live run, or after a kill at any instant — always opens complete files, and every row the
+index maps is one its block already holds. A row costs one block and the small index, not the
+whole series.
+
+Every series dataset has a `units` attribute, the unit of its numbers (lattice units: cell,
+step, and the mass unit rho_f cell^3, written "rho cell^3"), and where the scene has [units]
+also `si_units` and `si_factor` (value x si_factor = the SI value). Read it with plain h5py,
+f["series/position"][:]; keep series.d beside series.h5 (a virtual dataset whose block file is
+missing reads as its fill value, NaN or -1, and `check` reports it).
 """
 
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
 
+from warpfib.io import atomic
+
+FORMAT = "warpfib-series-2"
+BLOCK_BYTES = 4 << 20  # a block is rewritten at every output of its rows: keep that cheap
+
+# name: (unit of the stored numbers, SI unit, exponents of the lattice (mass, length, time)
+# units in it); None for numbers without a unit (counts, ratios).
+SERIES_UNITS = {
+    "step": ("step", None, None),
+    "time": ("step", "s", (0, 0, 1)),
+    "body_force": ("rho cell/step^2 (force per cell volume)", "N/m^3", (1, -2, -2)),
+    "superficial_velocity": ("cell/step", "m/s", (0, 1, -1)),
+    "position": ("cell", "m", (0, 1, 0)),
+    "quaternion": ("1 (x, y, z, w), body to world", None, None),
+    "velocity": ("cell/step", "m/s", (0, 1, -1)),
+    "omega": ("rad/step", "rad/s", (0, 0, -1)),
+    "settling_reynolds": ("1", None, None),
+    "contact_pairs": ("1 (count)", None, None),
+    "wall_contacts": ("1 (count)", None, None),
+    "smallest_gap": ("cell", "m", (0, 1, 0)),
+    "closest_distance": ("cell", "m", (0, 1, 0)),
+    "largest_contact_force": ("rho cell^4/step^2", "N", (1, 1, -2)),
+    "deflection": ("cell", "m", (0, 1, 0)),
+    "bending_load": ("rho cell^3/step^2 (force per length)", "N/m", (1, 0, -2)),
+    "delta_w": ("1 (per diameter)", None, None),
+    "delta_w_magnitude": ("1 (per diameter)", None, None),
+    "large_deflection_steps": ("step", None, None),
+    "tip_deflection": ("1 (per length)", None, None),
+}
+
+
+class SeriesError(ValueError):
+    """A series file that a run cannot continue; the message says why."""
+
+
+def units_attributes(name: str, scale=None) -> dict:
+    """The unit attributes of series `name`; scale: the scene's LatticeUnits or None."""
+    if name not in SERIES_UNITS:
+        raise KeyError(f"series {name!r} has no entry in warpfib.io.hdf5.SERIES_UNITS: give it its units")
+    unit, si_unit, exponents = SERIES_UNITS[name]
+    attributes = {"units": unit}
+    if scale is not None and si_unit is not None:
+        mass, length, time = exponents
+        factor = scale.scale("mass") ** mass * scale.scale("length") ** length * scale.scale("time") ** time
+        attributes |= {"si_units": si_unit, "si_factor": factor}
+    return attributes
+
+
+def _fill(dtype) -> object:
+    return np.nan if np.issubdtype(dtype, np.floating) else -1
+
 
 class SeriesFile:
-    """One HDF5 file per run; series live under /series/<name>, one row per output."""
+    """The series of one run; `append` adds a row and leaves both files complete on disk."""
 
-    def __init__(self, path, scene_text: str, derived: dict):
-        self.path = path
-        self.file = h5py.File(path, "w")
-        self.file.attrs["scene"] = scene_text
-        self.file.attrs["derived"] = json.dumps(derived, default=float)
+    def __init__(self, path, scene_text: str, derived: dict, scale=None):
+        """A new series without rows (replacing any at `path`)."""
+        self.path = Path(path)
+        self.scale = scale
+        self.attributes = {"format": FORMAT, "scene": scene_text, "derived": json.dumps(derived, default=float)}
         for key, value in derived.items():
             if isinstance(value, (int, float, str, bool, np.integer, np.floating)):
-                self.file.attrs[key] = value
-        self.series = self.file.create_group("series")
+                self.attributes[key] = value
+        self.layout = {}  # name -> (dtype, row shape), set by the first row
+        self.blocks = []  # [file name, first row, rows], the last one open for more rows
+        self.current = {}  # name -> rows of the last block
+        self.rows = 0
+        atomic.parts_folder(self.path).mkdir(exist_ok=True)
+        self._write_index()
+        self._remove_unused_blocks()
 
     @classmethod
-    def reopen(cls, path, after_step: int) -> "SeriesFile":
-        """Open an existing run's series to append to, dropping rows later than `after_step`
-        (written after the checkpoint a run resumes from)."""
+    def reopen(cls, path, keep_rows: int, scale=None) -> "SeriesFile":
+        """An existing series to append to, cut to its first `keep_rows` rows (those before the
+        checkpoint a run resumes from); `check` it first."""
         self = cls.__new__(cls)
-        self.path = path
-        self.file = h5py.File(path, "r+")
-        self.series = self.file["series"]
-        keep = int(np.count_nonzero(self.series["step"][:] <= after_step))
-        for data in self.series.values():
-            data.resize(keep, axis=0)
-        self.file.flush()
+        self.path, self.scale = Path(path), scale
+        with h5py.File(self.path, "r") as f:
+            self.attributes = {key: f.attrs[key] for key in f.attrs if key not in ("rows", "blocks")}
+            self.layout = {name: (data.dtype, data.shape[1:]) for name, data in f["series"].items()}
+            blocks = json.loads(f.attrs["blocks"])
+        self.blocks = [[name, start, min(rows, keep_rows - start)] for name, start, rows in blocks if start < keep_rows]
+        self.current = {name: [] for name in self.layout}
+        if self.blocks:
+            name, _, rows = self.blocks[-1]
+            with h5py.File(atomic.parts_folder(self.path) / name, "r") as f:
+                self.current = {key: list(f[key][:rows]) for key in self.layout}
+        self.rows = keep_rows
+        self._write_index()
+        self._remove_unused_blocks()
         return self
 
-    @property
-    def rows(self) -> int:
-        return self.series["step"].shape[0] if "step" in self.series else 0
+    @staticmethod
+    def check(path, scene_text: str, rows: int, last_step: int):
+        """SeriesError unless `path` is a series of this scene whose first `rows` rows are all
+        there, the last of them at step `last_step`. Reads only."""
+        path = Path(path)
+        if not path.is_file():
+            raise SeriesError(f"{path} is missing")
+        try:
+            with h5py.File(path, "r") as f:
+                if f.attrs.get("format") != FORMAT:
+                    raise SeriesError(f"{path} is not a warpfib series ({FORMAT})")
+                if f.attrs["scene"] != scene_text:
+                    raise SeriesError(f"{path} belongs to another scene than the checkpoint")
+                if int(f.attrs["rows"]) < rows:
+                    raise SeriesError(f"{path} holds {int(f.attrs['rows'])} rows; the checkpoint needs {rows}")
+                for name, start, count in json.loads(f.attrs["blocks"]):
+                    needed = min(count, rows - start)
+                    if needed > 0:
+                        _check_block(atomic.parts_folder(path) / name, f["series"].keys(), needed)
+                if rows and int(f["series/step"][rows - 1]) != last_step:
+                    raise SeriesError(f"{path}: row {rows - 1} is not step {last_step} where the checkpoint expects it")
+        except (OSError, KeyError, ValueError, RuntimeError) as err:
+            if isinstance(err, SeriesError):
+                raise
+            raise SeriesError(f"{path} cannot be read as a series: {err}") from None
 
     def append(self, row: dict):
-        """Append one output row: name -> scalar or array (same shape every row)."""
+        """Add one output row: name -> scalar or array (the first row sets names and shapes)."""
+        row = {name: np.asarray(value) for name, value in row.items()}
+        if not self.layout:
+            self.layout = {name: (value.dtype, value.shape) for name, value in row.items()}
+            for name in self.layout:
+                units_attributes(name)  # every series has its units before it is written
+            self.current = {name: [] for name in self.layout}
+        if row.keys() != self.layout.keys():
+            raise ValueError(f"series row has {sorted(row)}; the series holds {sorted(self.layout)}")
         for name, value in row.items():
-            value = np.asarray(value)
-            if name not in self.series:
-                self.series.create_dataset(
-                    name,
-                    shape=(0, *value.shape),
-                    maxshape=(None, *value.shape),
-                    dtype=value.dtype,
-                    chunks=(64, *value.shape),
-                    compression="gzip",
-                    compression_opts=4,
-                )
-            data = self.series[name]
-            data.resize(data.shape[0] + 1, axis=0)
-            data[-1] = value
-        self.file.flush()
+            if value.shape != self.layout[name][1]:
+                raise ValueError(f"series {name} has shape {value.shape}; its rows are {self.layout[name][1]}")
+        row_bytes = sum(value.nbytes for value in row.values())
+        if not self.blocks or (self.blocks[-1][2] and (self.blocks[-1][2] + 1) * row_bytes > BLOCK_BYTES):
+            self.blocks.append([f"{len(self.blocks):06d}.h5", self.rows, 0])
+            self.current = {name: [] for name in self.layout}
+        for name, value in row.items():
+            self.current[name].append(value.astype(self.layout[name][0]))
+        self.blocks[-1][2] += 1
+        self.rows += 1
+        atomic.replace(atomic.parts_folder(self.path) / self.blocks[-1][0], self._write_block)
+        self._write_index()
 
-    def close(self):
-        if self.file.id.valid:
-            self.file.close()
+    def _write_block(self, temporary):
+        with h5py.File(temporary, "w") as f:
+            for name, rows in self.current.items():
+                f.create_dataset(name, data=np.stack(rows))
 
-    def __enter__(self):
-        return self
+    def _write_index(self):
+        atomic.replace(self.path, self._index)
 
-    def __exit__(self, *exc):
-        self.close()
+    def _index(self, temporary):
+        folder = atomic.parts_folder(self.path).name
+        with h5py.File(temporary, "w") as f:
+            f.attrs.update(self.attributes)
+            f.attrs["rows"] = self.rows
+            f.attrs["blocks"] = json.dumps(self.blocks)
+            group = f.create_group("series")
+            for name, (dtype, shape) in self.layout.items():
+                layout = h5py.VirtualLayout(shape=(self.rows, *shape), dtype=dtype)
+                for block, start, rows in self.blocks:
+                    layout[start : start + rows] = h5py.VirtualSource(f"{folder}/{block}", name, shape=(rows, *shape))
+                data = group.create_virtual_dataset(name, layout, fillvalue=_fill(dtype))
+                data.attrs.update(units_attributes(name, self.scale))
+
+    def _remove_unused_blocks(self):
+        used = {block for block, _, _ in self.blocks}
+        for path in atomic.parts_folder(self.path).iterdir():
+            if path.name not in used:
+                path.unlink(missing_ok=True)
+
+
+def _check_block(path: Path, names, rows: int):
+    if not path.is_file():
+        raise SeriesError(f"{path} is missing")
+    with h5py.File(path, "r") as f:
+        for name in names:
+            if name not in f or f[name].shape[0] < rows:
+                raise SeriesError(f"{path} lacks rows of {name}")

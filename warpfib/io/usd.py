@@ -1,11 +1,24 @@
 """USD playback stage of a run: deformed cylinders coloured by deflection, the impeller turning,
 the domain box and optional velocity slices, one time sample per output frame.
 
-Time: a time code is a lattice step number. timeCodesPerSecond is the number of steps per
-second of simulated time (1 / dt) where the scene has an SI time step, so viewers that honour
-it play in simulated time; otherwise (`UsdWriter.for_scene`) 24 x the output interval: one
-output frame per viewer frame at 24 fps. Lengths are lattice cells; metersPerUnit is the SI
-cell size dx when known, else 1.
+Time: a time code is one lattice step (the stage's documentation and its customLayerData
+"warpfib:timeCodeUnit" say so, and "warpfib:secondsPerTimeCode" gives dt where the scene has an
+SI scale). timeCodesPerSecond is then 1 / dt, so viewers that honour it play in simulated time;
+otherwise (`UsdWriter.for_scene`) it is 24 x the output interval: one output frame per viewer
+frame at 24 fps. Lengths are lattice cells; metersPerUnit is the SI cell size dx when known,
+else 1.
+
+Files: the stage `playback.usd` is a small root layer; its geometry and its time samples live
+in the folder beside it, `playback.d/`:
+  static.usd      every prim, its topology and the names and types of animated attributes
+  manifest.usd    the animated attributes (the value-clip manifest)
+  000000.usd ...  value clips: consecutive frames' time samples, about CLIP_BYTES each
+The root sublayers static.usd and names the clips (USD value clips, on /World), so any USD
+reader composes one stage with every frame. Each write rewrites the last clip whole and then
+the root, each beside itself and renamed over the old one (warpfib.io.atomic): a viewer on a
+live run, or a kill at any instant, only ever meets a complete stage whose frames are all
+written. A frame costs one clip and the root, not the whole stage. Side files take the root's
+extension: .usd and .usdc are binary crate files, .usda is text (slower; for reading).
 
 Stage layout (z up):
   /World                      Xform, the default prim
@@ -19,18 +32,13 @@ Stage layout (z up):
   /World/Impeller             Xform (translate, rotateZ time-sampled) over the Mesh "Blades"
   /World/Slices/<axis>_<pos>  Mesh: a grid through cell centres, vertex colours of a field
 
-One mesh for all cylinders because a crate save rewrites the sample table of every
-time-sampled attribute: with per-cylinder prims (3 such attributes each) each save cost, and
-grew the file by, prims x frames so far; one mesh keeps that small and writes a frame in a few
-array-sized calls.
-
-The stage is saved after every write, so a run killed between writes leaves a stage that opens
-with its frames. .usd and .usdc are binary crate files, saved incrementally; .usda is text and
-rewritten whole at each save (fine for small runs and for reading).
+One mesh for all cylinders writes a frame in a few array-sized calls, however many cylinders.
 """
 
+import errno
 import functools
 import math
+import os
 import types
 from pathlib import Path
 
@@ -38,6 +46,8 @@ import numpy as np
 from matplotlib import colormaps
 
 from warpfib.bodies import quat_rotate
+from warpfib.io import atomic
+from warpfib.io.tubes import straight_centerlines, tube_points, tube_topology
 
 COLORMAP = "viridis"
 DEFORMATION_COLOR_TOP = 0.1  # |Δw|/d at the top of the colour scale (0 at the bottom); larger clamp
@@ -48,16 +58,22 @@ BOX_COLOR = (0.6, 0.6, 0.6)
 IMPELLER_COLOR = (0.75, 0.75, 0.8)
 STAGE_EXTENSIONS = (".usd", ".usdc", ".usda")
 AXES = "xyz"
+CLIP_BYTES = 8 << 20  # a clip is rewritten at every frame it holds: keep that cheap
+SLICE_KEY = "warpfib:slice"  # custom data of a slice prim: its plane and shape, for reopening
+
+
+class StageError(ValueError):
+    """A playback stage that a run cannot continue; the message says why."""
 
 
 @functools.cache
 def _pxr():
     """The pxr modules, imported when a stage is first written so that warpfib runs without them."""
     try:
-        from pxr import Gf, Usd, UsdGeom, Vt
+        from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
     except ImportError as err:
         raise ImportError("writing USD stages needs usd-core (the pxr package): python3 -m pip install usd-core") from err
-    return types.SimpleNamespace(Gf=Gf, Usd=Usd, UsdGeom=UsdGeom, Vt=Vt)
+    return types.SimpleNamespace(Gf=Gf, Sdf=Sdf, Tf=Tf, Usd=Usd, UsdGeom=UsdGeom, Vt=Vt)
 
 
 def _vec3f(array):
@@ -80,72 +96,6 @@ def colormap_rgb(values, top: float) -> np.ndarray:
     return np.asarray(colormaps[COLORMAP](scaled), dtype=np.float32)[..., :3]
 
 
-# ---------------------------------------------------------------------------------------------
-# Tube geometry
-
-
-def _reflect(vectors, normal):
-    """vectors mirrored in the plane perpendicular to normal (left as they are where normal is 0)."""
-    square = np.sum(normal * normal, axis=-1, keepdims=True)
-    return vectors - 2.0 * np.sum(normal * vectors, axis=-1, keepdims=True) / np.where(square > 0.0, square, 1.0) * normal
-
-
-def _perpendicular(tangents):
-    """A unit vector perpendicular to each unit tangent: body y made perpendicular (z where y is near the tangent)."""
-    guess = np.where(np.abs(tangents[..., 1:2]) < 0.9, [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
-    normal = guess - np.sum(guess * tangents, axis=-1, keepdims=True) * tangents
-    return normal / np.linalg.norm(normal, axis=-1, keepdims=True)
-
-
-def tube_frames(centerlines):
-    """Unit tangents and ring normals, both (n, K, 3), along (n, K, 3) centrelines.
-
-    Normals follow the rotation-minimising frame (double reflection, Wang et al. 2008), so the
-    rings do not twist as a fibre bends, however far it bends.
-    """
-    tangents = np.gradient(centerlines, axis=1)
-    tangents /= np.linalg.norm(tangents, axis=-1, keepdims=True)
-    normals = np.empty_like(tangents)
-    normals[:, 0] = _perpendicular(tangents[:, 0])
-    for k in range(centerlines.shape[1] - 1):
-        chord = centerlines[:, k + 1] - centerlines[:, k]
-        mirrored_normal = _reflect(normals[:, k], chord)
-        mirrored_tangent = _reflect(tangents[:, k], chord)
-        normals[:, k + 1] = _reflect(mirrored_normal, tangents[:, k + 1] - mirrored_tangent)
-    return tangents, normals
-
-
-def tube_points(centerlines, diameter: float, ring_points: int) -> np.ndarray:
-    """(n, K m, 3) tube points: a ring of m points of diameter d perpendicular to each of the
-    K centreline points of (n, K, 3) centrelines, rings in centreline order."""
-    centerlines = np.asarray(centerlines, dtype=np.float64)
-    tangents, normals = tube_frames(centerlines)
-    ring_axes = np.stack([normals, np.cross(tangents, normals)], axis=-2)  # (n, K, 2, 3)
-    angle = 2.0 * np.pi * np.arange(ring_points) / ring_points
-    ring = 0.5 * diameter * np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # (m, 2)
-    points = np.matmul(ring, ring_axes) + centerlines[:, :, None]
-    return points.reshape(len(centerlines), -1, 3)
-
-
-def tube_topology(n_segments: int, ring_points: int):
-    """faceVertexCounts and faceVertexIndices of one closed tube of tube_points' layout:
-    outward-facing side quads, then the caps at the first and the last ring."""
-    m = ring_points
-    start = np.arange(n_segments)[:, None] * m + np.arange(m)[None, :]
-    after = np.arange(n_segments)[:, None] * m + (np.arange(m)[None, :] + 1) % m
-    quads = np.stack([start, after, after + m, start + m], axis=-1).reshape(-1)
-    caps = np.concatenate([np.arange(m)[::-1], n_segments * m + np.arange(m)])
-    counts = np.concatenate([np.full(n_segments * m, 4), [m, m]])
-    return counts, np.concatenate([quads, caps])
-
-
-def straight_centerlines(length: float, n_segments: int) -> np.ndarray:
-    """(1, n_s + 1, 3) body-frame centreline of a rigid cylinder: -l/2 .. l/2 along x."""
-    line = np.zeros((1, n_segments + 1, 3))
-    line[0, :, 0] = np.linspace(-0.5 * length, 0.5 * length, n_segments + 1)
-    return line
-
-
 def _shaped(array, shape: tuple, name: str) -> np.ndarray:
     array = np.asarray(array, dtype=np.float64)
     if array.shape != shape:
@@ -153,24 +103,67 @@ def _shaped(array, shape: tuple, name: str) -> np.ndarray:
     return array
 
 
-# ---------------------------------------------------------------------------------------------
-# The stage
+def _export(layer, path):
+    """Write `layer` to `path` whole (atomic.replace); USD's write errors become OSError."""
+
+    def write(temporary):
+        try:
+            written = layer.Export(str(temporary))
+        except _pxr().Tf.ErrorException as err:
+            text = str(err)
+            code = next((c for c in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES) if os.strerror(c) in text), errno.EIO)
+            raise OSError(code, os.strerror(code)) from None
+        if not written:
+            raise OSError(errno.EIO, "USD could not write the layer")
+
+    atomic.replace(path, write)
+
+
+def _open_layer(path):
+    """The layer at `path` as an in-memory copy (edits never reach the file), or StageError."""
+    pxr = _pxr()
+    try:
+        layer = pxr.Sdf.Layer.OpenAsAnonymous(str(path)) if Path(path).is_file() else None
+    except pxr.Tf.ErrorException:
+        layer = None
+    if layer is None:
+        raise StageError(f"{path} is missing or does not open as a USD layer")
+    return layer
+
+
+def _clips(root) -> list:
+    """[file name, first time code] of each value clip the root layer names."""
+    world = root.GetPrimAtPath("/World")
+    clips = world.GetInfo("clips").get("default", {}) if world and world.HasInfo("clips") else {}
+    names = [Path(asset.path).name for asset in clips.get("assetPaths", [])]
+    return [[names[int(index)], float(time)] for time, index in clips.get("active", [])]
 
 
 class UsdWriter:
-    """One USD stage per run; `write_*` add one time sample at time code `step` and save."""
+    """One USD stage per run; `write_*` add time samples at time code `step`, each leaving a
+    complete stage on disk."""
 
-    def __init__(self, path, domain_shape, meters_per_unit=1.0, time_codes_per_second=DEFAULT_TIME_CODES_PER_SECOND, up_axis="Z"):
+    def __init__(
+        self, path, domain_shape, meters_per_unit=1.0, time_codes_per_second=DEFAULT_TIME_CODES_PER_SECOND,
+        up_axis="Z", seconds_per_step=None,
+    ):  # fmt: skip
         """path: .usd or .usdc (binary) or .usda (text); domain_shape (nx, ny, nz) cells;
         meters_per_unit: the SI cell size; time_codes_per_second: steps per second of simulated
-        time (1 / dt), by default one viewer frame per 100 steps at 24 fps."""
+        time (1 / dt), by default one viewer frame per 100 steps at 24 fps; seconds_per_step:
+        dt, recorded in the stage where known."""
         path = Path(path)
         if path.suffix not in STAGE_EXTENSIONS:
             raise ValueError(f"USD stage {path} must end in one of {', '.join(STAGE_EXTENSIONS)}")
         pxr = _pxr()
         self.path = path
-        self.stage = pxr.Usd.Stage.CreateNew(str(path))
-        self.stage.GetRootLayer().documentation = "warpfib run: time code = lattice step, lengths in cells"
+        self.stage = pxr.Usd.Stage.CreateInMemory(f"static{path.suffix}")  # every prim, no time samples
+        layer = self.stage.GetRootLayer()
+        unit = "" if seconds_per_step is None else f" of {seconds_per_step:.6g} s"
+        layer.documentation = f"warpfib run: a time code is one lattice step{unit}; lengths in cells"
+        info = {"warpfib:timeCodeUnit": "lattice step", "warpfib:lengthUnit": "cell"}
+        if seconds_per_step is not None:
+            info["warpfib:secondsPerTimeCode"] = float(seconds_per_step)
+        layer.customLayerData = info
         pxr.UsdGeom.SetStageUpAxis(self.stage, up_axis)
         pxr.UsdGeom.SetStageMetersPerUnit(self.stage, meters_per_unit)
         self.stage.SetTimeCodesPerSecond(time_codes_per_second)
@@ -178,55 +171,82 @@ class UsdWriter:
         world = pxr.UsdGeom.Xform.Define(self.stage, "/World")
         self.stage.SetDefaultPrim(world.GetPrim())
         self._define_box(np.asarray(domain_shape, dtype=np.float64))
+        self.manifest = pxr.Sdf.Layer.CreateAnonymous(f"manifest{path.suffix}")
+        self._clips = []  # [file name, first time code]; the last one takes new samples
+        self._clip, self._clip_bytes = None, 0
         self._steps = None  # (first, last) step written
         self._cylinders = None
         self._impeller_turn = None
         self._slices = {}
-        self.stage.Save()
+        atomic.parts_folder(path).mkdir(exist_ok=True)
+        self._changed = {"static", "manifest"}
+        self._save()
 
     @classmethod
     def for_scene(cls, path, scene) -> "UsdWriter":
         """The stage of a scene: its box, SI scale and time codes, and its cylinders if it has any."""
         si = scene.units
         time_codes = 1.0 / si.dt if si is not None else FRAMES_PER_SECOND * scene.output.interval
-        writer = cls(path, scene.domain.shape, si.dx if si is not None else 1.0, time_codes)
+        writer = cls(path, scene.domain.shape, si.dx if si is not None else 1.0, time_codes,
+                     seconds_per_step=si.dt if si is not None else None)  # fmt: skip
         p = scene.particles
         if p is not None and p.shape == "cylinder":
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)
         return writer
 
+    @staticmethod
+    def check(path, last_step: int):
+        """StageError unless the stage at `path` opens with every layer it names and its frames
+        reach `last_step` (-1: none needed). Reads only."""
+        root = _open_layer(path)
+        folder = atomic.parts_folder(path)
+        for name in ["static" + Path(path).suffix, "manifest" + Path(path).suffix] + [n for n, _ in _clips(root)]:
+            _open_layer(folder / name)
+        if last_step >= 0 and not (root.HasEndTimeCode() and root.endTimeCode >= last_step):
+            raise StageError(f"{path} ends before step {last_step}, the checkpoint's last frame")
+
     @classmethod
-    def reopen_for_scene(cls, path, scene, after_step: int) -> "UsdWriter":
+    def reopen(cls, path, after_step: int) -> "UsdWriter":
         """The stage of a run resumed at `after_step`: frames later than that (written after the
-        checkpoint by the interrupted leg) are cleared, and new frames append to the stage."""
+        checkpoint by the interrupted leg) are cleared, and new frames append to the stage;
+        `check` it first."""
         pxr = _pxr()
         self = cls.__new__(cls)
         self.path = Path(path)
-        self.stage = pxr.Usd.Stage.Open(str(path))
-        if self.stage is None:
-            raise ValueError(f"{path} does not open as a USD stage")
-        self._impeller_turn = None
-        self._slices = {}
+        ext, folder = self.path.suffix, atomic.parts_folder(self.path)
+        root = _open_layer(self.path)
+        self.stage = pxr.Usd.Stage.Open(_open_layer(folder / f"static{ext}"))
+        self.manifest = _open_layer(folder / f"manifest{ext}")
+        self._clips = [clip for clip in _clips(root) if clip[1] <= after_step]
+        self._clip, self._clip_bytes = None, 0
+        self._steps = None
+        if self._clips:
+            self._clip = _open_layer(folder / self._clips[-1][0])
+            self._clip_bytes = (folder / self._clips[-1][0]).stat().st_size
+            _erase_samples_after(self._clip, after_step)
+            self._steps = (int(root.startTimeCode), int(min(root.endTimeCode, after_step)))
+        self._find_prims()
+        self._changed = {"clip"} if self._clip is not None else set()
+        self._save()
+        return self
+
+    def _find_prims(self):
+        """The handles write_* need, from the prims of a reopened stage."""
+        pxr = _pxr()
         self._cylinders = None
-        p = scene.particles
         mesh = pxr.UsdGeom.Mesh.Get(self.stage, "/World/Particles/Cylinders")
         if mesh:
-            n_segments = p.segments or 1
-            ring_points = (len(mesh.GetFaceVertexCountsAttr().Get()) // p.count - 2) // n_segments  # n_s m quads + 2 caps
-            color = pxr.UsdGeom.PrimvarsAPI(mesh).GetPrimvar("displayColor")
-            self._cylinders = types.SimpleNamespace(
-                diameter=float(p.diameter), n_segments=n_segments, ring_points=ring_points, count=p.count,
-                straight=tube_points(straight_centerlines(p.length, n_segments), p.diameter, ring_points),
-                points=mesh.GetPointsAttr(), extent=mesh.GetExtentAttr(), colors=color.GetAttr(),
-            )  # fmt: skip
-            for attr in (self._cylinders.points, self._cylinders.extent, self._cylinders.colors):
-                for t in attr.GetTimeSamples():
-                    if t > after_step:
-                        attr.ClearAtTime(t)
-        self._steps = (int(self.stage.GetStartTimeCode()), int(after_step))
-        self.stage.SetEndTimeCode(after_step)
-        self.stage.Save()
-        return self
+            info = mesh.GetPrim().GetCustomData()
+            self._cylinders = self._cylinder_handles(mesh, info["diameter"], info["length"], info["segments"],
+                                                     info["count"], info["ring_points"])  # fmt: skip
+        turn = pxr.UsdGeom.Xformable.Get(self.stage, "/World/Impeller")
+        self._impeller_turn = turn.GetOrderedXformOps()[-1] if turn else None
+        self._slices = {}
+        slices = self.stage.GetPrimAtPath("/World/Slices")
+        for prim in slices.GetChildren() if slices else []:
+            key = prim.GetCustomDataByKey(SLICE_KEY)
+            mesh = pxr.UsdGeom.Mesh(prim)
+            self._slices[(key["axis"], float(key["position"]))] = (mesh.GetDisplayColorPrimvar().GetAttr(), tuple(key["shape"]))
 
     def _define_box(self, shape):
         corners = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)]) * shape
@@ -240,21 +260,78 @@ class UsdWriter:
         curves.CreateExtentAttr(_extent(corners))
         curves.CreateDisplayColorAttr(_vec3f(BOX_COLOR))
 
-    def _wrote(self, step: int):
-        """Stretch the stage's time range over `step` and save, so the frame survives a kill."""
-        step = int(step)
-        first, last = self._steps or (step, step)
-        self._steps = (min(first, step), max(last, step))
-        self.stage.SetStartTimeCode(self._steps[0])
-        self.stage.SetEndTimeCode(self._steps[1])
-        self.stage.Save()
-
     def _mesh(self, prim_path, counts, indices):
         mesh = _pxr().UsdGeom.Mesh.Define(self.stage, prim_path)
         mesh.CreateFaceVertexCountsAttr(_ints(counts))
         mesh.CreateFaceVertexIndicesAttr(_ints(indices))
         mesh.CreateSubdivisionSchemeAttr("none")  # flat polygons, not a Catmull-Clark cage
         return mesh
+
+    # -- writing ------------------------------------------------------------------------------
+
+    def _sample(self, attribute, value, step: int, nbytes: int):
+        """A time sample of `attribute` (declared on the static stage) into the last clip; a
+        clip past CLIP_BYTES is closed when a later step begins."""
+        pxr = _pxr()
+        if self._clip is None or (self._clip_bytes >= CLIP_BYTES and step > self._steps[1]):
+            self._clips.append([f"{len(self._clips):06d}{self.path.suffix}", float(step)])
+            self._clip, self._clip_bytes = pxr.Sdf.Layer.CreateAnonymous(f"clip{self.path.suffix}"), 0
+        path = attribute.GetPath()
+        for layer in (self.manifest, self._clip):
+            if not layer.GetAttributeAtPath(path):
+                prim = pxr.Sdf.CreatePrimInLayer(layer, path.GetPrimPath())
+                pxr.Sdf.AttributeSpec(prim, path.name, attribute.GetTypeName())
+                if layer is self.manifest:
+                    self._changed.add("manifest")
+        self._clip.SetTimeSample(path, step, value)
+        self._clip_bytes += nbytes
+        self._changed.add("clip")
+
+    def _wrote(self, step: int):
+        """Stretch the stage's time range over `step` and save, so the frame survives a kill."""
+        first, last = self._steps or (step, step)
+        self._steps = (min(first, step), max(last, step))
+        self._save()
+
+    def _save(self):
+        """Write what changed, the root last: it names only layers already on disk."""
+        folder, ext = atomic.parts_folder(self.path), self.path.suffix
+        if "static" in self._changed:
+            _export(self.stage.GetRootLayer(), folder / f"static{ext}")
+        if "manifest" in self._changed:
+            _export(self.manifest, folder / f"manifest{ext}")
+        if "clip" in self._changed:
+            _export(self._clip, folder / self._clips[-1][0])
+        _export(self._root(), self.path)
+        self._changed = set()
+        used = {f"static{ext}", f"manifest{ext}"} | {name for name, _ in self._clips}
+        for path in folder.iterdir():
+            if path.name not in used:
+                path.unlink(missing_ok=True)
+
+    def _root(self):
+        """The root layer: the stage's metadata, the static sublayer and the clips."""
+        pxr = _pxr()
+        static = self.stage.GetRootLayer()
+        root = pxr.Sdf.Layer.CreateAnonymous(f"root{self.path.suffix}")
+        for key in ("upAxis", "metersPerUnit"):
+            root.pseudoRoot.SetInfo(key, static.pseudoRoot.GetInfo(key))
+        for key in ("timeCodesPerSecond", "framesPerSecond", "documentation", "customLayerData", "defaultPrim"):
+            setattr(root, key, getattr(static, key))
+        root.subLayerPaths.append(f"{atomic.parts_folder(self.path).name}/static{self.path.suffix}")
+        if self._steps is not None:
+            root.startTimeCode, root.endTimeCode = self._steps
+        if self._clips:
+            folder = atomic.parts_folder(self.path).name
+            world = pxr.Sdf.CreatePrimInLayer(root, "/World")
+            world.SetInfo("clips", {"default": {
+                "assetPaths": pxr.Sdf.AssetPathArray([f"{folder}/{name}" for name, _ in self._clips]),
+                "active": pxr.Vt.Vec2dArray([pxr.Gf.Vec2d(first, k) for k, (_, first) in enumerate(self._clips)]),
+                "times": pxr.Vt.Vec2dArray([pxr.Gf.Vec2d(t, t) for t in self._steps]),  # stage time = clip time
+                "primPath": "/World",
+                "manifestAssetPath": pxr.Sdf.AssetPath(f"{folder}/manifest{self.path.suffix}"),
+            }})  # fmt: skip
+        return root
 
     # -- cylinders ----------------------------------------------------------------------------
 
@@ -265,19 +342,25 @@ class UsdWriter:
         offsets = per_cylinder * np.arange(count)[:, None]
         _pxr().UsdGeom.Scope.Define(self.stage, "/World/Particles")
         mesh = self._mesh("/World/Particles/Cylinders", np.tile(counts, count), (indices[None, :] + offsets).ravel())
+        mesh.CreatePointsAttr()
+        mesh.CreateExtentAttr()
         color = mesh.CreateDisplayColorPrimvar("uniform")
         color.SetIndices(_ints(np.repeat(np.arange(count), len(counts))))
-        self._cylinders = types.SimpleNamespace(
-            diameter=float(diameter),
-            n_segments=int(n_segments),
-            ring_points=int(ring_points),
-            count=int(count),
-            straight=tube_points(straight_centerlines(length, n_segments), diameter, ring_points),
-            points=mesh.CreatePointsAttr(),
-            extent=mesh.CreateExtentAttr(),
-            colors=color.GetAttr(),
-        )
-        self.stage.Save()
+        sizes = {"diameter": float(diameter), "length": float(length), "segments": int(n_segments),
+                 "count": int(count), "ring_points": int(ring_points)}  # fmt: skip
+        mesh.GetPrim().SetCustomData(sizes)
+        self._cylinders = self._cylinder_handles(mesh, **sizes)
+        self._changed.add("static")
+        self._save()
+
+    @staticmethod
+    def _cylinder_handles(mesh, diameter, length, segments, count, ring_points):
+        return types.SimpleNamespace(
+            diameter=float(diameter), n_segments=int(segments), ring_points=int(ring_points), count=int(count),
+            straight=tube_points(straight_centerlines(length, segments), diameter, ring_points),
+            points=mesh.GetPointsAttr(), extent=mesh.GetExtentAttr(),
+            colors=mesh.GetDisplayColorPrimvar().GetAttr(),
+        )  # fmt: skip
 
     def write_frame(self, step, positions, quats, centerlines=None, deformation=None):
         """One frame of the cylinders at time code `step`.
@@ -300,9 +383,11 @@ class UsdWriter:
         basis = quat_rotate(quats[:, None, :], np.eye(3))
         points = (np.matmul(body, basis) + positions[:, None, :]).astype(np.float32)
         deformation = np.zeros(c.count) if deformation is None else _shaped(deformation, (c.count,), "deformation")
-        c.points.Set(_vec3f(points), step)
-        c.extent.Set(_extent(points), step)
-        c.colors.Set(_vec3f(colormap_rgb(deformation, DEFORMATION_COLOR_TOP)), step)
+        colors = colormap_rgb(deformation, DEFORMATION_COLOR_TOP)
+        step = int(step)
+        self._sample(c.points, _vec3f(points), step, points.nbytes)
+        self._sample(c.extent, _extent(points), step, 24)
+        self._sample(c.colors, _vec3f(colors), step, colors.nbytes)
         self._wrote(step)
 
     # -- impeller -----------------------------------------------------------------------------
@@ -322,15 +407,16 @@ class UsdWriter:
         mesh.CreatePointsAttr(_vec3f(points))
         mesh.CreateExtentAttr(_extent(points))
         mesh.CreateDisplayColorAttr(_vec3f(IMPELLER_COLOR))
-        self.stage.Save()
+        self._changed.add("static")
+        self._save()
 
     def write_impeller(self, step, angle):
         """The impeller's turn at time code `step`, angle in radians about its z axis. Give the
         accumulated angle, not wrapped to 2π, so that playback between frames turns forward."""
         if self._impeller_turn is None:
             raise RuntimeError("add_impeller before write_impeller")
-        self._impeller_turn.Set(math.degrees(angle), step)
-        self._wrote(step)
+        self._sample(self._impeller_turn.GetAttr(), math.degrees(angle), int(step), 4)
+        self._wrote(int(step))
 
     # -- field slices -------------------------------------------------------------------------
 
@@ -351,8 +437,9 @@ class UsdWriter:
         if values.shape != shape:
             raise ValueError(f"slice {plane} values have shape {values.shape}; it was defined with {shape}")
         top = float(np.abs(values).max()) if vmax is None else float(vmax)
-        colors.Set(_vec3f(colormap_rgb(values, top if top > 0.0 else 1.0)), step)
-        self._wrote(step)
+        rgb = colormap_rgb(values, top if top > 0.0 else 1.0)
+        self._sample(colors, _vec3f(rgb), int(step), rgb.nbytes)
+        self._wrote(int(step))
 
     def _define_slice(self, axis, position, shape):
         if axis not in AXES:
@@ -373,19 +460,31 @@ class UsdWriter:
         mesh.CreatePointsAttr(_vec3f(points))
         mesh.CreateExtentAttr(_extent(points))
         mesh.CreateDoubleSidedAttr(True)
+        mesh.GetPrim().SetCustomDataByKey(SLICE_KEY, {"axis": axis, "position": position, "shape": _ints(shape)})
+        self._changed.add("static")
         return mesh.CreateDisplayColorPrimvar("vertex").GetAttr(), shape
 
     # -- end ----------------------------------------------------------------------------------
 
     def close(self):
-        """Save and let go of the stage (it can then be opened afresh, here or elsewhere)."""
-        if self.stage is not None:
-            self.stage.Save()
-            self.stage = self._cylinders = self._impeller_turn = None
-            self._slices = {}
+        """Let go of the stage: every write has already left it complete on disk."""
+        self.stage = self._cylinders = self._impeller_turn = self._clip = None
+        self._slices = {}
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _erase_samples_after(layer, step: int):
+    """Remove the time samples later than `step` from every attribute of `layer`."""
+
+    def visit(path):
+        if path.IsPropertyPath():
+            for time in layer.ListTimeSamplesForPath(path):
+                if time > step:
+                    layer.EraseTimeSample(path, time)
+
+    layer.Traverse(layer.pseudoRoot.path, visit)

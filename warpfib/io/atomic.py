@@ -1,0 +1,91 @@
+"""Files replaced whole: written beside their target, synced, then renamed over it.
+
+A rename within one folder is atomic, so a reader, a kill at any instant or a full disk only
+ever meets the old file or the new one, never half of one. A write that fails removes its
+temporary file and raises OutputError naming the target; the old file stays as it was.
+"""
+
+import os
+from pathlib import Path
+
+TEMPORARY_MARK = ".tmp"
+
+
+class OutputError(Exception):
+    """A file of a run could not be written (disk full, read-only, removed); names the path.
+
+    step: the step the run had reached when the write failed (None before the first step);
+    checkpoint: the step of the last good checkpoint then (None if there is none)."""
+
+    def __init__(self, path, reason: str, step=None, checkpoint=None):
+        super().__init__(f"cannot write {path}: {reason}")
+        self.path, self.reason, self.step, self.checkpoint = Path(path), reason, step, checkpoint
+
+    def at(self, step, checkpoint) -> "OutputError":
+        """The same failure, marked with where the run stopped."""
+        return OutputError(self.path, self.reason, step, checkpoint)
+
+
+def parts_folder(path) -> Path:
+    """The folder beside a file that holds its parts: series.h5 -> series.d."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.d")
+
+
+def temporary_path(path) -> Path:
+    """The name a file is written under before it replaces `path`: hidden, same folder and
+    extension (the writers pick their format by extension), e.g. .series.tmp.h5."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}{TEMPORARY_MARK}{path.suffix}")
+
+
+def is_temporary(path) -> bool:
+    path = Path(path)
+    return path.name.startswith(".") and path.stem.endswith(TEMPORARY_MARK)
+
+
+def replace(path, write):
+    """Write `path` whole: write(temporary_path) fills the temporary file, which is then synced
+    to disk and renamed over `path`. OSError on the way -> OutputError; nothing is left behind."""
+    path = Path(path)
+    temporary = temporary_path(path)
+    try:
+        write(temporary)
+        _sync(temporary)
+        os.replace(temporary, path)
+    except OSError as err:
+        temporary.unlink(missing_ok=True)
+        raise OutputError(path, reason(err)) from None
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def reason(err: OSError) -> str:
+    """One line for an OSError: "No space left on device" rather than HDF5's error stack."""
+    if err.errno:
+        return os.strerror(err.errno)
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
+def write_text(path, text: str):
+    replace(path, lambda temporary: Path(temporary).write_text(text, encoding="utf-8"))
+
+
+def _sync(path):
+    """Data on disk before the rename makes it visible: after a power cut the folder then holds
+    the old file or the whole new one."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def remove_temporaries(folder):
+    """Temporary files a killed writer left in `folder` (they are never read)."""
+    folder = Path(folder)
+    if folder.is_dir():
+        for path in folder.iterdir():
+            if path.is_file() and is_temporary(path):
+                path.unlink(missing_ok=True)
