@@ -1,7 +1,18 @@
-"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `plot RUN_DIR`, `demo`."""
+"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `plot RUN_DIR`, `demo`.
+
+Exit status: 0 done; 2 bad input (scene, options, run directory, device) or a file that cannot
+be written before the run starts, with one line saying what; 3 the run stopped on its way
+(diverged, or a file could not be written: the last checkpoint is kept); 130 stopped by Ctrl-C
+or SIGTERM after writing a checkpoint.
+"""
 
 import argparse
 import sys
+
+from warpfib.stop import EXIT_STATUS as STOPPED
+from warpfib.stop import StopRequest
+
+BAD_INPUT, FAILED = 2, 3
 
 
 def _demo(args) -> int:
@@ -20,30 +31,28 @@ def _format(value) -> str:
     return str(value)
 
 
-class _BadScene(Exception):
-    """A scene that cannot be run; the message is already printed."""
-
-
 def _load_scene(path):
+    """The scene at `path`; ValueError (one line naming the key) if it cannot be run."""
     from warpfib.scene import Scene
 
     try:
         scene = Scene.load(path)
-        scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
     except OSError as err:
-        print(f"warpfib: {path}: cannot read the scene file ({err.strerror})", file=sys.stderr)
-        raise _BadScene from err
+        raise ValueError(f"{path}: cannot read the scene file ({err.strerror})") from None
     except ValueError as err:
-        print(f"warpfib: {path}: {err}", file=sys.stderr)
-        raise _BadScene from err
+        raise ValueError(f"{path}: {err}") from None
+    scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
     return scene
 
 
 def _check(args) -> int:
     scene = _load_scene(args.scene)
-    print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
-    for key, value in scene.derived().items():
-        print(f"  {key:<18} {_format(value)}")
+    derived = scene.derived()
+    marked = " (the keys ending in _m and _s are SI)" if scene.units is not None else ""
+    print(f"scene {scene.name} ({args.scene}), lattice units{marked}:")
+    width = max(map(len, derived))
+    for key, value in derived.items():
+        print(f"  {key:<{width}}  {_format(value)}")
     basis = [name for name, given in (("Stokes settling bound", scene.settling_velocity() is not None),
                                        ("twice the flow's superficial velocity", scene.flow is not None)) if given]  # fmt: skip
     basis = ", ".join(basis) or "nothing is driven"
@@ -56,38 +65,49 @@ def _check(args) -> int:
     return 0
 
 
-def _run(args) -> int:
+def _run(args, stop) -> int:
     from warpfib.run import run
 
     scene = _load_scene(args.scene)
     for warning in scene.warnings():
         print(f"warning: {warning}")
-    return _guarded(args.scene, lambda: run(scene, args.device, args.out, args.steps, progress=not args.quiet))
+    # Pre-flight checks shared with `check` (memory, output folder, device) belong here: run()
+    # refuses a bad device or an occupied directory itself, before it writes anything.
+    run(scene, args.device, args.out, args.steps, progress=not args.quiet, overwrite=args.overwrite, stop=stop)
+    return 0
 
 
-def _resume(args) -> int:
-    from warpfib.io.checkpoint import CheckpointError
+def _resume(args, stop) -> int:
     from warpfib.run import resume
 
-    try:
-        return _guarded(args.run_dir, lambda: resume(args.run_dir, args.device, args.steps, progress=not args.quiet))
-    except CheckpointError as err:
-        print(f"warpfib: cannot resume: {err}", file=sys.stderr)
-        return 2
-
-
-def _guarded(what, job) -> int:
-    """Exit status of a run: 130 after Ctrl-C / SIGTERM (checkpoint written), 3 if it diverged."""
-    from warpfib.run import Interrupted
-
-    try:
-        job()
-    except Interrupted:
-        return 130
-    except FloatingPointError as err:
-        print(f"warpfib: {what}: the run diverged: {err}", file=sys.stderr)
-        return 3
+    resume(args.run_dir, args.device, args.steps, progress=not args.quiet, stop=stop)
     return 0
+
+
+def _stepping(job):
+    """A run or resume: signals become a stop request for its whole duration; the exit status
+    follows how it ended."""
+
+    def stepping(args) -> int:
+        from warpfib.io.atomic import OutputError
+        from warpfib.run import Interrupted
+
+        with StopRequest() as stop:
+            try:
+                status = job(args, stop)
+            except Interrupted:
+                return STOPPED
+            except OutputError as err:
+                where = "before it started" if err.step is None else f"at step {err.step}"
+                kept = "" if err.checkpoint is None else f"; its last checkpoint is step {err.checkpoint}"
+                print(f"warpfib: {err}; the run stopped {where}{kept}", file=sys.stderr)
+                return BAD_INPUT if err.step is None else FAILED
+            except FloatingPointError as err:
+                print(f"warpfib: the run diverged: {err}", file=sys.stderr)
+                return FAILED
+            return STOPPED if stop.requested else status
+
+    return stepping
 
 
 def _plot(args) -> int:
@@ -98,15 +118,15 @@ def _plot(args) -> int:
     return 0
 
 
-def _stepping_options(parser, func, device_help):
+def _stepping_options(parser, job, device_help, steps_help):
     parser.add_argument("--device", default=None, help=device_help)
-    parser.add_argument("--steps", type=int, default=None, help="total steps to reach [the scene's run.steps]")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.set_defaults(func=func)
+    parser.add_argument("--steps", type=int, default=None, help=steps_help)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar: only the result lines")
+    parser.set_defaults(func=_stepping(job))
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="warpfib", description=__doc__)
+    parser = argparse.ArgumentParser(prog="warpfib", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="body-force channel against the analytic parabola")
     demo.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's preferred)")
@@ -120,25 +140,29 @@ def main(argv=None) -> int:
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
     run.add_argument("scene", help="scene file (TOML)")
-    run.add_argument("--out", default=None, help="run directory [the scene's output.dir]")
-    _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0")
+    run.add_argument("--out", default=None, help="run directory [the scene's output.dir, relative to the working directory]")
+    run.add_argument("--overwrite", action="store_true", help="replace the run in a non-empty --out")
+    _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
+                      "total steps to reach [the scene's run.steps]")  # fmt: skip
     resume = sub.add_parser("resume", help="continue a run directory from its checkpoint")
     resume.add_argument("run_dir", help="run directory (holds checkpoint.h5)")
-    _stepping_options(resume, _resume, "Warp device (bit-identical continuation needs the same one)")
-    plot = sub.add_parser("plot", help="PNG plots of a run's series")
+    _stepping_options(resume, _resume, "Warp device [the run's own; another does not continue bit-identically]",
+                      "total steps to reach [the target the run was started or last resumed with]")  # fmt: skip
+    plot = sub.add_parser("plot", help="PNG plots of a run's series (also while it runs)")
     plot.add_argument("run_dir", help="run directory (holds series.h5)")
     plot.set_defaults(func=_plot)
     args = parser.parse_args(argv)
-    import warp as wp
-
-    wp.config.quiet = True
     try:
         return args.func(args)
-    except _BadScene:
-        return 2
-    except ValueError as err:
+    except ValueError as err:  # scene, options, run directory: one line, no traceback
         print(f"warpfib: {err}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
+    except OSError as err:
+        print(f"warpfib: {err}", file=sys.stderr)
+        return BAD_INPUT
+    except KeyboardInterrupt:  # before a run took over the signals: nothing was written
+        print("warpfib: interrupted", file=sys.stderr)
+        return STOPPED
 
 
 if __name__ == "__main__":

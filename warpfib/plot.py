@@ -19,17 +19,27 @@ def _curves(series) -> dict:
 
 
 def plot_run(run_dir) -> list:
-    """One PNG per available series against simulated time; returns the paths."""
+    """One PNG per available series against simulated time, also of a run still writing;
+    returns the paths. ValueError (one line) where there is no series to plot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
+    series_path = run_dir / "series.h5"
+    if not series_path.is_file():
+        raise ValueError(f"{run_dir}: no series.h5 here (is it a run directory?)")
+    try:
+        f = h5py.File(series_path, "r")
+    except OSError as err:
+        raise ValueError(f"{series_path} cannot be read: {err}") from None
     out = run_dir / "plots"
-    out.mkdir(exist_ok=True)
     paths = []
-    with h5py.File(run_dir / "series.h5", "r") as f:
+    with f:
+        if "series/step" not in f or not len(f["series/step"]):
+            raise ValueError(f"{series_path} has no rows yet")
+        out.mkdir(exist_ok=True)
         series, nu = f["series"], float(f.attrs["viscosity"])
         t = series["time"][:]
         d = float(f.attrs["diameter"]) if "diameter" in f.attrs else None

@@ -1,151 +1,294 @@
-"""`warpfib run` and `warpfib resume`: a scene stepped to its end, outputs written as it goes.
+"""`warpfib run` and `warpfib resume`: a scene stepped to its target, outputs written as it goes.
 
 A run directory holds:
   scene.toml      the scene text the run was started from
-  series.h5       one row per output interval (flushed each time)
-  playback.usd    one time sample per output frame (saved each time); a resumed leg clears
-                  the frames after its checkpoint and appends its own
-  checkpoint.h5   the full state every output.checkpoint steps, at the end, and on Ctrl-C or
-                  SIGTERM (atomically replaced), from which `warpfib resume DIR` continues
-So a crash loses at most one output interval of series and frames.
+  series.h5       one row per output interval, with its blocks in series.d/ (warpfib.io.hdf5)
+  playback.usd    one time sample per output frame, with its layers in playback.d/
+                  (warpfib.io.usd; scenes with cylinders, where usd-core is installed)
+  checkpoint.h5   the full state every output.checkpoint steps, at the end and when stopped
+                  by Ctrl-C or SIGTERM, with the target step and the device
+                  (warpfib.io.checkpoint); `warpfib resume DIR` continues from it
+Every file is replaced whole (warpfib.io.atomic), in an order that keeps them consistent: an
+output writes its series row, then its frame; a checkpoint follows the outputs of its step and
+records how many rows it has seen; the first checkpoint (step 0) is written last when a run
+directory is set up. So at any instant — a kill, a full disk — the directory holds complete
+files, the series and the stage hold every output up to the last one finished, and `resume`
+drops what came after the checkpoint and continues bit-identically on the same device.
 """
 
-import signal
+import shutil
 import time
-from contextlib import ExitStack, contextmanager
+from contextlib import nullcontext
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import warp as wp
 from tqdm import tqdm
 
-from warpfib.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from warpfib.io.hdf5 import SeriesFile
+from warpfib.io.atomic import OutputError, parts_folder, remove_temporaries, write_text
+from warpfib.io.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
+from warpfib.io.hdf5 import SeriesError, SeriesFile
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
+from warpfib.stop import StopRequest
 
-SCENE_FILE, SERIES_FILE, CHECKPOINT_FILE, PLAYBACK_FILE = "scene.toml", "series.h5", "checkpoint.h5", "playback.usd"
+SCENE_FILE, SERIES_FILE, PLAYBACK_FILE, CHECKPOINT_FILE = "scene.toml", "series.h5", "playback.usd", "checkpoint.h5"
+PLOTS_FOLDER = "plots"
+TICK_SECONDS = 1.0  # the loop advances in chunks of about this much work: the bar ticks, signals are read
+
+
+class RunError(ValueError):
+    """A run that cannot start or continue; the message says why and what to do."""
 
 
 class Interrupted(Exception):
     """Ctrl-C or SIGTERM stopped the run after a checkpoint was written."""
 
 
-@contextmanager
-def _terminate_as_interrupt():
-    """SIGTERM raises KeyboardInterrupt, so a killed batch job checkpoints like Ctrl-C."""
+def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, overwrite=False, stop=None) -> Path:
+    """Run `scene` from the start into a new run directory (an existing one only with
+    `overwrite`); returns the series path. RunError before anything is written if the device
+    or the directory cannot be used."""
+    out = Path(out_dir or scene.output.dir)
+    device = _device(device)
+    target = scene.steps if steps is None else _steps(steps, 0)
+    with _stopping(stop) as stop:
+        _clear(out, overwrite)
+        write_text(out / SCENE_FILE, scene.text)
+        outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)})
+        checkpoint = Checkpoint(scene.text, 0, target, str(device), 0, -1, outputs.files)
+        write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # last: it makes the directory resumable
+        sim = Simulation(scene, device)
+        return _advance(sim, out, checkpoint, outputs, stop, progress)
 
-    def handler(signum, frame):
-        raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, handler)
+def resume(run_dir, device=None, steps=None, progress=True, stop=None) -> Path:
+    """Continue a run directory from its checkpoint to its target (or to `steps`); on the
+    recorded device unless told another. RunError, every file as it was, unless checkpoint,
+    scene.toml, series and stage are all there and agree."""
+    out = Path(run_dir)
+    checkpoint, scene = check_run_directory(out)
+    target = checkpoint.target if steps is None else _steps(steps, checkpoint.step)
+    if device is not None and str(_device(device)) != checkpoint.device:
+        print(f"warning: the run was on {checkpoint.device}; on {device} it does not continue bit-identically")
+    device = _device(device or checkpoint.device)
+    if checkpoint.step == target:
+        print(f"{out} is at its target, step {target}; nothing to do (--steps N goes further)")
+        return out / SERIES_FILE
+    sim = Simulation(scene, device)
+    if checkpoint.step:
+        try:
+            sim.load_state(checkpoint.step, checkpoint.state)
+        except (KeyError, ValueError) as err:
+            raise RunError(f"{out / CHECKPOINT_FILE} does not fit its scene: {err}") from None
+    with _stopping(stop) as stop:
+        remove_temporaries(out)  # left by a killed writer (the output folders clear their own)
+        outputs = _Outputs.reopen(out, scene, checkpoint)
+        if (target, str(device)) != (checkpoint.target, checkpoint.device):
+            checkpoint = replace(checkpoint, target=target, device=str(device))
+            write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # should the run stop before its next one
+        return _advance(sim, out, checkpoint, outputs, stop, progress)
+
+
+def check_run_directory(out: Path) -> tuple:
+    """(checkpoint, scene) of a run directory whose files all agree, else RunError naming what
+    is wrong. Reads only."""
+    if not out.is_dir():
+        raise RunError(f"no run directory at {out}")
+    scene_file = out / SCENE_FILE
+    if not (out / CHECKPOINT_FILE).is_file() and scene_file.is_file():
+        raise RunError(f"{out} has no checkpoint: the run stopped before its first step; start it again with "
+                       f"warpfib run {scene_file} --out {out} --overwrite")  # fmt: skip
     try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _playback(stack: ExitStack, path, scene, resume_after=None):
-    """The USD writer of a run (closed with the stack), or None for a scene without cylinders;
-    a resumed run reopens its stage and clears the frames later than its checkpoint."""
-    p = scene.particles
-    if p is None or p.shape != "cylinder":
-        return None
-    from warpfib.io.usd import UsdWriter
-
+        checkpoint = read_checkpoint(out / CHECKPOINT_FILE)
+    except CheckpointError as err:
+        raise RunError(str(err)) from None
+    if not scene_file.is_file():
+        raise RunError(f"{scene_file} is missing; the run directory must keep the scene it started from")
+    on_disk = scene_file.read_text(encoding="utf-8")
+    if on_disk != checkpoint.scene:
+        raise RunError(f"{scene_file} differs from the scene in the checkpoint: {_first_difference(checkpoint.scene, on_disk)}")
+    scene = Scene.from_text(checkpoint.scene, name=out.name)
     try:
-        if resume_after is not None and path.is_file():
-            return stack.enter_context(UsdWriter.reopen_for_scene(path, scene, resume_after))
-        return stack.enter_context(UsdWriter.for_scene(path, scene))
-    except ImportError as err:  # usd-core missing: run on, say what is not written
-        print(f"warning: no {path.name}: {err}")
-        return None
+        if SERIES_FILE in checkpoint.outputs:
+            SeriesFile.check(out / SERIES_FILE, checkpoint.scene, checkpoint.rows, checkpoint.last_output)
+        if PLAYBACK_FILE in checkpoint.outputs:
+            from warpfib.io.usd import UsdWriter
+
+            UsdWriter.check(out / PLAYBACK_FILE, checkpoint.last_output)
+    except ImportError as err:
+        raise RunError(f"{out / PLAYBACK_FILE} cannot be continued: {err}") from None
+    except (SeriesError, ValueError) as err:
+        raise RunError(str(err)) from None
+    return checkpoint, scene
 
 
-def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFile, playback, progress: bool):
-    interval, every = scene.output.interval, scene.output.checkpoint
-    checkpoint = out / CHECKPOINT_FILE
+def _stopping(stop):
+    """The caller's StopRequest (already entered), else one for the run's duration."""
+    return StopRequest() if stop is None else nullcontext(stop)
 
-    def save():
-        write_checkpoint(checkpoint, scene.text, sim.steps, sim.state())
 
-    def output():
+def _device(name):
+    try:
+        return wp.get_device(name)
+    except (ValueError, RuntimeError):
+        available = ", ".join(str(d) for d in wp.get_devices())
+        raise RunError(f"device {name!r} is not available here (Warp has: {available})") from None
+
+
+def _steps(steps, start: int) -> int:
+    if int(steps) <= start:
+        raise RunError(f"--steps {steps}: the run must go past step {start}")
+    return int(steps)
+
+
+def _clear(out: Path, overwrite: bool):
+    """An empty run directory at `out`; a non-empty one only with `overwrite`, which removes the
+    files a run writes there (and nothing else)."""
+    if out.exists() and not out.is_dir():
+        raise RunError(f"{out} is a file, not a run directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise RunError(f"{out} is not empty (an earlier run?); choose another --out or pass --overwrite")
+        series, playback = out / SERIES_FILE, out / PLAYBACK_FILE
+        for path in (out / SCENE_FILE, series, parts_folder(series), playback, parts_folder(playback),
+                     out / CHECKPOINT_FILE, out / PLOTS_FOLDER):  # fmt: skip
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)
+        remove_temporaries(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(out, err.strerror or str(err)) from None
+
+
+class _Outputs:
+    """The series and the stage of a run, written at each output, and what they hold."""
+
+    def __init__(self, series, playback, rows: int, last_output: int):
+        self.series, self.playback = series, playback
+        self.rows, self.last_output = rows, last_output
+        self.files = (SERIES_FILE,) + ((PLAYBACK_FILE,) if playback is not None else ())
+
+    @classmethod
+    def create(cls, out: Path, scene: Scene, derived: dict) -> "_Outputs":
+        series = SeriesFile(out / SERIES_FILE, scene.text, derived, scene.units)
+        playback = None
+        if _has_stage(scene):
+            try:
+                from warpfib.io.usd import UsdWriter
+
+                playback = UsdWriter.for_scene(out / PLAYBACK_FILE, scene)
+            except ImportError as err:  # usd-core missing: run on, say what is not written
+                print(f"warning: no {PLAYBACK_FILE}: {err}")
+        return cls(series, playback, 0, -1)
+
+    @classmethod
+    def reopen(cls, out: Path, scene: Scene, checkpoint: Checkpoint) -> "_Outputs":
+        """The outputs of a run resumed from `checkpoint`, cut to what it had seen."""
+        series = SeriesFile.reopen(out / SERIES_FILE, checkpoint.rows, scene.units)
+        playback = None
+        if PLAYBACK_FILE in checkpoint.outputs:
+            from warpfib.io.usd import UsdWriter
+
+            playback = UsdWriter.reopen(out / PLAYBACK_FILE, checkpoint.last_output)
+        return cls(series, playback, checkpoint.rows, checkpoint.last_output)
+
+    def write(self, sim: Simulation):
+        """The output of the current step: its series row, then its frame."""
         row = sim.observables()
-        series.append(row)
-        if playback is not None:
+        self.series.append(row)
+        if self.playback is not None:
             bent = "deflection" in row
-            playback.write_frame(
+            self.playback.write_frame(
                 sim.steps, row["position"], row["quaternion"],
                 sim.centerlines() if bent else None, row["delta_w_magnitude"] if bent else None,
             )  # fmt: skip
+        self.rows, self.last_output = self.rows + 1, sim.steps
 
-    if series.rows == 0:
-        output()
-    bar = tqdm(total=total, initial=sim.steps, unit="step", disable=not progress, dynamic_ncols=True)
-    start, first = time.perf_counter(), sim.steps
+
+def _has_stage(scene: Scene) -> bool:
+    return scene.particles is not None and scene.particles.shape == "cylinder"
+
+
+def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outputs, stop: StopRequest, progress: bool):
+    """Step from the checkpoint to its target, writing outputs and checkpoints; a stop request
+    ends it between steps with a checkpoint (Interrupted)."""
+    scene, target = sim.scene, checkpoint.target
+    interval, every = scene.output.interval, scene.output.checkpoint
+    saved = checkpoint.step
+
+    def save():
+        nonlocal saved
+        state = sim.state() if sim.steps else {}
+        write_checkpoint(out / CHECKPOINT_FILE, replace(checkpoint, step=sim.steps, rows=outputs.rows,
+                                                         last_output=outputs.last_output, state=state))  # fmt: skip
+        saved = sim.steps
+
+    bar = _Progress(sim, target, progress)
     try:
-        while sim.steps < total:
-            chunk = min(interval - sim.steps % interval, total - sim.steps)
+        if sim.steps % interval == 0 and outputs.last_output < sim.steps:
+            outputs.write(sim)  # step 0, or a resumed step that is an output step
+        while sim.steps < target and not stop.requested:
+            chunk = min(bar.chunk(), interval - sim.steps % interval, target - sim.steps)
+            start = time.perf_counter()
             sim.advance(chunk)
             sim.check_diverged()
-            if sim.steps % interval == 0 or sim.steps == total:
-                output()
-            if every and sim.steps % every == 0 and sim.steps < total:  # the end saves anyway
-                save()
             wp.synchronize_device(sim.device)
-            rate = (sim.steps - first) / (time.perf_counter() - start)
-            bar.update(chunk)
-            bar.set_postfix(MLUPS=f"{sim.fluid.cells * rate / 1e6:.1f}", t=f"{sim.steps} steps", refresh=False)
-    except KeyboardInterrupt:
+            bar.advanced(chunk, time.perf_counter() - start)
+            if sim.steps % interval == 0 or sim.steps == target:
+                outputs.write(sim)
+            if every and sim.steps % every == 0:
+                save()
+        if saved != sim.steps:
+            save()
+    except OutputError as err:
+        raise err.at(sim.steps, saved) from None
+    finally:
         bar.close()
-        save()
-        print(f"interrupted at step {sim.steps}: checkpoint {checkpoint}; continue with: warpfib resume {out}")
-        raise Interrupted from None
-    bar.close()
-    save()
-
-
-def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True) -> Path:
-    """Run `scene` from the start into a run directory; returns the series path."""
-    out = Path(out_dir or scene.output.dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / SCENE_FILE).write_text(scene.text, encoding="utf-8")
-    sim = Simulation(scene, device)
-    total = scene.steps if steps is None else int(steps)
-    derived = scene.derived() | {"device": str(sim.device)}
-    with ExitStack() as stack:
-        series = stack.enter_context(SeriesFile(out / SERIES_FILE, scene.text, derived))
-        playback = _playback(stack, out / PLAYBACK_FILE, scene)
-        stack.enter_context(_terminate_as_interrupt())
-        _loop(sim, scene, out, total, series, playback, progress)
-    _report(sim, out)
+    if stop.requested:
+        print(f"interrupted at step {sim.steps} of {target}: checkpoint {out / CHECKPOINT_FILE}; "
+              f"continue with: warpfib resume {out}")  # fmt: skip
+        raise Interrupted
+    _report(sim, out, bar)
     return out / SERIES_FILE
 
 
-def resume(run_dir, device=None, steps=None, progress=True) -> Path:
-    """Continue a run directory from its checkpoint; refuses (CheckpointError) and changes
-    nothing if the checkpoint is unusable or the scene file differs from the checkpoint's."""
-    out = Path(run_dir)
-    text, step, state = read_checkpoint(out / CHECKPOINT_FILE)
-    scene_file = out / SCENE_FILE
-    on_disk = scene_file.read_text(encoding="utf-8") if scene_file.is_file() else text
-    if on_disk != text:
-        difference = _first_difference(text, on_disk)
-        raise CheckpointError(f"{scene_file} differs from the scene in the checkpoint: {difference}")
-    scene = Scene.from_text(text, name=out.name)
-    sim = Simulation(scene, device)
-    try:
-        sim.load_state(step, state)
-    except (KeyError, ValueError) as err:
-        raise CheckpointError(f"{out / CHECKPOINT_FILE} does not fit its scene: {err}") from None
-    total = scene.steps if steps is None else int(steps)
-    with ExitStack() as stack:
-        series = stack.enter_context(SeriesFile.reopen(out / SERIES_FILE, after_step=step))
-        playback = _playback(stack, out / PLAYBACK_FILE, scene, resume_after=step)
-        stack.enter_context(_terminate_as_interrupt())
-        _loop(sim, scene, out, total, series, playback, progress)
-    _report(sim, out)
-    return out / SERIES_FILE
+class _Progress:
+    """The progress bar of a run and its speed. The loop advances in chunks of about
+    TICK_SECONDS of work, so the bar moves even between distant outputs; speeds leave out the
+    first chunk (one step), which compiles the kernels."""
+
+    def __init__(self, sim: Simulation, target: int, enabled: bool):
+        self.sim = sim
+        self.bar = tqdm(total=target, initial=sim.steps, unit="step", disable=not enabled, dynamic_ncols=True)
+        self.chunks = 0
+        self.steps, self.seconds = 0, 0.0  # after the first chunk
+        self.seconds_per_step = None
+        self.dt = sim.scene.units.dt if sim.scene.units is not None else None
+
+    def chunk(self) -> int:
+        return 1 if self.seconds_per_step is None else max(1, int(TICK_SECONDS / self.seconds_per_step))
+
+    def advanced(self, steps: int, seconds: float):
+        self.seconds_per_step = seconds / steps
+        self.chunks += 1
+        if self.chunks > 1:
+            self.steps, self.seconds = self.steps + steps, self.seconds + seconds
+        postfix = {"MLUPS": f"{self.mlups():.1f}" if self.steps else "…"}
+        if self.dt is not None:
+            postfix["t"] = f"{self.sim.steps * self.dt:.4g} s"
+        self.bar.set_postfix(postfix, refresh=False)
+        self.bar.update(steps)
+
+    def mlups(self) -> float:
+        return self.sim.fluid.cells * self.steps / self.seconds / 1e6 if self.seconds else float("nan")
+
+    def close(self):
+        self.bar.close()
 
 
 def _first_difference(a: str, b: str) -> str:
@@ -155,17 +298,28 @@ def _first_difference(a: str, b: str) -> str:
     return "one is longer than the other"
 
 
-def _report(sim: Simulation, out: Path):
+def _describe(values) -> str:
+    """One number, or the mean and range over the particles."""
+    values = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    if values.size == 1:
+        return f"{values[0]:.4g}"
+    return f"mean {values.mean():.4g}, {values.min():.4g} to {values.max():.4g} over {values.size} particles"
+
+
+def _report(sim: Simulation, out: Path, bar: _Progress):
     last = sim.observables()
     if "settling_reynolds" in last and sim.scene.flow is None:
-        print(f"step {sim.steps}: settling Reynolds number {np.array2string(last['settling_reynolds'], precision=4)}")
+        print(f"step {sim.steps}: settling Reynolds number {_describe(last['settling_reynolds'])}")
     if "delta_w_magnitude" in last:
-        print(f"step {sim.steps}: deflection |dw|/d {np.array2string(last['delta_w_magnitude'], precision=4)}")
+        print(f"step {sim.steps}: deflection |dw|/d {_describe(last['delta_w_magnitude'])}")
         if "tip_deflection" in last:
-            print(f"step {sim.steps}: tip deflection w/l {np.array2string(last['tip_deflection'], precision=4)}")
+            tip = np.linalg.norm(last["tip_deflection"], axis=-1)
+            print(f"step {sim.steps}: tip deflection |w(l/2)|/l {_describe(tip)}")
         if last["large_deflection_steps"]:
             print(
                 f"warning: in {last['large_deflection_steps']} steps a cylinder bent beyond the small-deflection "
                 "range (|dw| > 0.1 d) where the linear beam model holds (series: large_deflection_steps)"
             )
+    if bar.steps:
+        print(f"speed: {bar.steps / bar.seconds:.4g} steps/s, {bar.mlups():.4g} MLUPS on {sim.device}")
     print(f"wrote {out}")
