@@ -301,7 +301,7 @@ class Simulation:
 
     def observables(self) -> dict:
         """One output row: time, held flow (body force, measured superficial velocity), particle
-        state, settling Reynolds number -v.g^ d / nu, bending (tip deflection w(l/2)/l of clamped
+        state, settling Reynolds number -v.g^ d / nu (with gravity), bending (tip deflection w(l/2)/l of clamped
         cylinders, body-frame (x2, x3))."""
         row = {"step": np.int64(self.steps), "time": np.float64(self.steps)}
         if self.flow is not None:
@@ -312,15 +312,11 @@ class Simulation:
         if self.particles is None:
             return row
         b = self.bodies.state()
+        row |= {"position": b["position"], "quaternion": b["quat"], "velocity": b["velocity"], "omega": b["omega"]}
         g = np.asarray(self.scene.gravity, dtype=np.float64)
-        down = g / np.linalg.norm(g) if np.any(g) else np.array([0.0, 0.0, -1.0])
-        row |= {
-            "position": b["position"],
-            "quaternion": b["quat"],
-            "velocity": b["velocity"],
-            "omega": b["omega"],
-            "settling_reynolds": units.settling_reynolds(b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity),
-        }
+        if np.any(g):  # without gravity nothing settles
+            down = g / np.linalg.norm(g)
+            row["settling_reynolds"] = units.settling_reynolds(b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity)
         if self.contacts is not None:
             diagnostics = self.contacts.diagnostics()
             row |= {
@@ -358,6 +354,8 @@ class Simulation:
                 state |= {"bending/deflection": self.deflection, "bending/large_steps": np.int64(self.large_deflection_steps)}
             if self._inside_known:
                 state |= {"coupling/inside_linear": _host(self._inside[0]), "coupling/inside_angular": _host(self._inside[1])}
+            if self.contacts is not None:  # extremes since the last output row, which the next row reports
+                state["contacts/extremes"] = _host(self.contacts.extremes)
         return state
 
     def load_state(self, step: int, state: dict):
@@ -372,6 +370,8 @@ class Simulation:
                 self.deflection = state["bending/deflection"]
                 self.large_deflection_steps = int(state["bending/large_steps"])
                 self._shape_markers()
+            if self.contacts is not None:
+                self.contacts.extremes.assign(state["contacts/extremes"])
             inside = ("coupling/inside_linear", "coupling/inside_angular")
             self._inside_known = inside[0] in state
             if self._inside_known:
