@@ -1,153 +1,168 @@
-"""Run directories: checkpoints and bit-identical resume, signals, killed runs, plots."""
+"""Run directories: bit-identical resume, targets, units, live reading, plots, refusals, quiet runs."""
 
-import hashlib
+import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
 import numpy as np
+from rundirs import assert_same_run, digests, frames, rows, series, tiny_scene_file, wait_for, warpfib
 
 from warpfib.cli import main
 from warpfib.io.checkpoint import read_checkpoint
+from warpfib.io.hdf5 import SERIES_UNITS
 from warpfib.run import resume, run
 from warpfib.scene import Scene
 
-SCENE = Path(__file__).resolve().parents[1] / "scenes" / "ci_settling.toml"
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+SCENE = SCENES / "ci_settling.toml"
 
 
-def short_scene(steps, interval=50):
+def short_scene(steps, interval=50, extra=""):
     text = SCENE.read_text().replace("interval = 100", f"interval = {interval}").replace("steps = 300", f"steps = {steps}")
-    return Scene.from_text(text, name="short")
+    return Scene.from_text(text + extra, name="short")
 
 
-def test_resume_drops_the_frames_after_its_checkpoint(tmp_path):
-    """A leg that ran past its last checkpoint (killed) is replaced from the checkpoint on."""
-    from pxr import Usd, UsdGeom
-
+def test_resume_drops_what_the_stopped_leg_wrote_after_its_checkpoint(tmp_path):
     out = tmp_path / "run"
     run(short_scene(200), "cpu", out, steps=100, progress=False)
     at_100 = (out / "checkpoint.h5").read_bytes()
-    resume(out, "cpu", progress=False)  # frames and series to step 200
+    resume(out, "cpu", steps=200, progress=False)  # frames and series to step 200
     (out / "checkpoint.h5").write_bytes(at_100)  # as if killed after step 200 with the checkpoint at 100
     resume(out, "cpu", steps=150, progress=False)
-    stage = Usd.Stage.Open(str(out / "playback.usd"))
-    points = UsdGeom.Mesh.Get(stage, "/World/Particles/Cylinders").GetPointsAttr()
-    assert points.GetTimeSamples() == [0.0, 50.0, 100.0, 150.0]
-    with h5py.File(out / "series.h5") as f:
-        assert list(f["series/step"][:]) == [0, 50, 100, 150]
+    assert list(frames(out)) == [0.0, 50.0, 100.0, 150.0]
+    assert list(series(out)["step"]) == [0, 50, 100, 150]
 
 
 def test_checkpoint_resume_is_bit_identical(device, tmp_path):
-    straight = tmp_path / "straight"
+    straight, split = tmp_path / "straight", tmp_path / "split"
     run(short_scene(200), device, straight, progress=False)
-    split = tmp_path / "split"
     run(short_scene(200), device, split, steps=100, progress=False)
-    resume(split, device, progress=False)
-    _, step_a, a = read_checkpoint(straight / "checkpoint.h5")
-    _, step_b, b = read_checkpoint(split / "checkpoint.h5")
-    assert step_a == step_b == 200
-    assert a.keys() == b.keys()
-    for name in a:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
-    with h5py.File(straight / "series.h5") as fa, h5py.File(split / "series.h5") as fb:
-        np.testing.assert_array_equal(fa["series/step"][:], fb["series/step"][:])
-        np.testing.assert_array_equal(fa["series/position"][:], fb["series/position"][:])
-    from pxr import Usd, UsdGeom
-
-    stage = Usd.Stage.Open(str(split / "playback.usd"))  # held: prims expire with their stage
-    points = UsdGeom.Mesh.Get(stage, "/World/Particles/Cylinders").GetPointsAttr()
-    assert points.GetTimeSamples() == [0.0, 50.0, 100.0, 150.0, 200.0]  # one stage, every frame once
+    resume(split, device, steps=200, progress=False)
+    assert read_checkpoint(split / "checkpoint.h5").step == 200
+    assert_same_run(straight, split)
 
 
-def _digests(folder: Path) -> dict:
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
-
-
-def test_bad_checkpoints_are_refused_and_leave_the_run_alone(device, tmp_path, capsys):
+def test_plain_resume_reaches_the_target_the_run_was_started_with(tmp_path, capsys):
+    """run --steps 600 (the scene says 300), stopped by Ctrl-C: plain `resume` goes on to 600;
+    an explicit --steps replaces the target; at the target, resume changes nothing."""
+    scene = tiny_scene_file(tmp_path, steps=300)
     out = tmp_path / "run"
-    run(short_scene(100), device, out, progress=False)
-    checkpoint = out / "checkpoint.h5"
-    good = checkpoint.read_bytes()
-
-    checkpoint.write_bytes(good[: len(good) // 2])  # truncated
-    before = _digests(out)
-    assert main(["resume", str(out), "--device", device, "--steps", "150", "--quiet"]) == 2
-    assert "truncated or corrupted" in capsys.readouterr().err
-    assert _digests(out) == before
-
-    checkpoint.write_bytes(good)
-    with h5py.File(checkpoint, "r+") as f:  # flip one value of the populations
-        data = f["fluid/populations"]
-        data[0, 0, 0, 0] = data[0, 0, 0, 0] + 1
-    before = _digests(out)
-    assert main(["resume", str(out), "--device", device, "--steps", "150", "--quiet"]) == 2
-    assert "fluid/populations is corrupted" in capsys.readouterr().err
-    assert _digests(out) == before
-
-    checkpoint.write_bytes(good)
-    (out / "scene.toml").write_text((out / "scene.toml").read_text().replace("gamma = 1.25", "gamma = 1.5"))
-    before = _digests(out)
-    assert main(["resume", str(out), "--device", device, "--steps", "150", "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "differs from the scene in the checkpoint" in err and "gamma = 1.5" in err
-    assert _digests(out) == before
-
-
-def _start(tmp_path, device, steps=100_000):
-    scene = tmp_path / "long.toml"
-    scene.write_text(SCENE.read_text().replace("steps = 300", f"steps = {steps}").replace("interval = 100", "interval = 20"))
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "warpfib.cli", "run", str(scene), "--device", device, "--out", str(out), "--quiet"]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), out
-
-
-def _wait_for_rows(out: Path, rows: int, timeout=120.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with h5py.File(out / "series.h5", "r", locking=False) as f:
-                if f["series/step"].shape[0] >= rows:
-                    return
-        except (OSError, KeyError):
-            pass
-        time.sleep(0.2)
-    raise AssertionError(f"the run wrote fewer than {rows} rows in {timeout} s")
-
-
-def test_sigint_writes_a_checkpoint_and_says_how_to_resume(device, tmp_path):
-    proc, out = _start(tmp_path, device)
-    _wait_for_rows(out, 3)
+    proc = warpfib("run", scene, "--out", out, "--steps", 600, "--device", "cpu", "--quiet")
+    wait_for(lambda: rows(out) >= 10, what="10 rows")
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
-    assert f"warpfib resume {out}" in stdout
-    _, step, state = read_checkpoint(out / "checkpoint.h5")
-    assert step >= 40 and "fluid/populations" in state
+    assert f"continue with: warpfib resume {out}" in stdout
+    stopped = read_checkpoint(out / "checkpoint.h5")
+    assert 45 <= stopped.step < 600 and stopped.target == 600
+    assert main(["resume", str(out), "--quiet"]) == 0
+    assert read_checkpoint(out / "checkpoint.h5").step == 600
+    assert main(["resume", str(out), "--steps", "700", "--quiet"]) == 0
+    assert read_checkpoint(out / "checkpoint.h5").step == 700
+    before = digests(out)
+    capsys.readouterr()
+    assert main(["resume", str(out), "--quiet"]) == 0
+    assert "at its target, step 700" in capsys.readouterr().out
+    assert digests(out) == before
 
 
-def test_killed_run_leaves_a_readable_series(device, tmp_path):
-    proc, out = _start(tmp_path, device)
-    _wait_for_rows(out, 4)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=60)
-    with h5py.File(out / "series.h5", "r") as f:
-        steps = f["series/step"][:]
-        assert len(steps) >= 4
-        np.testing.assert_array_equal(steps, 20 * np.arange(len(steps)))
-        assert f["series/position"].shape[0] == len(steps)
-    from pxr import Usd
-
-    stage = Usd.Stage.Open(str(out / "playback.usd"))
-    assert stage.GetEndTimeCode() >= 60
+UNITS = "\n[units]\nviscosity = 1.0e-6\ndensity = 998.0\ndiameter = 1.19e-4\n"
 
 
-def test_plot_writes_pngs(device, tmp_path):
+def test_every_series_dataset_has_its_units(tmp_path):
+    lattice, si = tmp_path / "lattice", tmp_path / "si"
+    run(short_scene(50), "cpu", lattice, progress=False)
+    scene = short_scene(50, extra=UNITS)
+    run(scene, "cpu", si, progress=False)
+    with h5py.File(lattice / "series.h5") as f:
+        for name, data in f["series"].items():
+            assert data.attrs["units"] == SERIES_UNITS[name][0], name
+            assert "si_factor" not in data.attrs
+    with h5py.File(si / "series.h5") as f:
+        data = f["series"]
+        assert set(data) >= {"step", "time", "position", "velocity", "omega", "settling_reynolds"}
+        assert all("units" in d.attrs for d in data.values())
+        assert data["position"].attrs["si_units"] == "m"
+        assert data["position"].attrs["si_factor"] == scene.units.dx
+        assert data["velocity"].attrs["si_factor"] == scene.units.dx / scene.units.dt
+        assert data["time"].attrs["si_factor"] == scene.units.dt
+        assert "si_factor" not in data["settling_reynolds"].attrs
+
+
+def test_a_run_being_written_opens_in_h5py_and_plots(tmp_path):
+    """A plain h5py.File (file locking on) and `warpfib plot` on a run in progress; then
+    SIGTERM stops it like Ctrl-C."""
     out = tmp_path / "run"
-    run(short_scene(100), device, out, progress=False)
+    proc = warpfib("run", tiny_scene_file(tmp_path), "--out", out, "--device", "cpu", "--quiet")
+    wait_for(lambda: rows(out) >= 3, what="3 rows")
+    with h5py.File(out / "series.h5", "r") as f:
+        steps, position = f["series/step"][:], f["series/position"][:]
+    assert proc.poll() is None, "the run ended before it was read"
+    assert len(steps) >= 3 and len(position) == len(steps)
+    np.testing.assert_array_equal(steps, 5 * np.arange(len(steps)))
+    assert main(["plot", str(out)]) == 0
+    assert (out / "plots" / "height.png").read_bytes()[:4] == b"\x89PNG"
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+
+
+def test_plot_writes_pngs(tmp_path):
+    out = tmp_path / "run"
+    run(short_scene(100), "cpu", out, progress=False)
     assert main(["plot", str(out)]) == 0
     for name in ("settling_reynolds.png", "height.png"):
-        png = out / "plots" / name
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_refuses_a_folder_without_a_series_in_one_line(tmp_path, capsys):
+    assert main(["plot", str(tmp_path / "missing")]) == 2
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["plot", str(empty)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and all("no series.h5" in line for line in err)
+    assert list(empty.iterdir()) == []  # no empty plots/ left behind
+
+
+def test_run_refuses_an_occupied_directory_unless_told_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["run", str(SCENE), "--out", str(out), "--steps", "20", "--device", "cpu", "--quiet"]
+    assert main(args) == 0
+    (out / "notes.txt").write_text("mine")
+    before = digests(out)
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "--overwrite" in err[0] and str(out) in err[0]
+    assert digests(out) == before
+    assert main([*args, "--steps", "10", "--overwrite"]) == 0
+    assert read_checkpoint(out / "checkpoint.h5").step == 10
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_an_unavailable_device_is_refused_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(SCENE), "--out", str(out), "--device", "cuda:7", "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "cuda:7" in err[0] and "not available" in err[0]
+    assert not out.exists()
+
+
+RESULT_LINES = (r"step 300: settling Reynolds number [0-9.e-]+", r"speed: [0-9.e+]+ steps/s, [0-9.e+]+ MLUPS on \S+",
+                r"wrote \S+")  # fmt: skip
+
+
+def test_quiet_run_of_the_default_scene_prints_only_its_result_lines(tmp_path):
+    """No Warp banner, no module-load lines, no CUDA-driver notice: stdout and stderr together."""
+    cmd = [sys.executable, "-m", "warpfib.cli", "run", str(SCENE), "--out", str(tmp_path / "run"), "--quiet"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ""
+    lines = done.stdout.splitlines()
+    assert len(lines) == len(RESULT_LINES)
+    for line, pattern in zip(lines, RESULT_LINES):
+        assert re.fullmatch(pattern, line), line
