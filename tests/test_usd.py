@@ -1,4 +1,4 @@
-"""USD playback stage: prims, time samples, tube geometry, compliance, a killed run's stage."""
+"""USD playback stage: prims, time samples, tube geometry, clips, reopening, compliance, a killed run's stage."""
 
 import subprocess
 import sys
@@ -9,7 +9,8 @@ import pytest
 from pxr import Usd, UsdGeom
 
 from warpfib.bodies import quat_rotate_inverse
-from warpfib.io.usd import DEFORMATION_COLOR_TOP, UsdWriter, colormap_rgb, straight_centerlines, tube_points, tube_topology
+from warpfib.io.tubes import straight_centerlines, tube_points, tube_topology
+from warpfib.io.usd import DEFORMATION_COLOR_TOP, StageError, UsdWriter, colormap_rgb
 from warpfib.scene import Scene
 
 DOMAIN = (40, 30, 50)
@@ -246,3 +247,60 @@ def test_frame_write_time_for_411_bending_fibers(tmp_path):
     print(f"\nUSD frame write, 411 cylinders x 20 segments x 16 around (incl. save): "
           f"straight {1e3 * times['straight']:.1f} ms, bending {1e3 * times['bending']:.1f} ms")  # fmt: skip
     assert times["bending"] < 1.0
+
+
+def test_stage_says_which_unit_a_time_code_is(tmp_path):
+    scene = Scene.from_text(SCENE)
+    UsdWriter.for_scene(tmp_path / "scene.usd", scene).close()
+    stage = Usd.Stage.Open(str(tmp_path / "scene.usd"))  # held: the layer expires with its stage
+    layer = stage.GetRootLayer()
+    assert layer.customLayerData["warpfib:timeCodeUnit"] == "lattice step"
+    assert layer.customLayerData["warpfib:secondsPerTimeCode"] == pytest.approx(scene.units.dt)
+    assert "a time code is one lattice step" in layer.documentation
+
+
+def test_frames_past_a_clip_go_to_the_next_and_compose_into_one_stage(tmp_path, monkeypatch):
+    import warpfib.io.usd as usd
+
+    monkeypatch.setattr(usd, "CLIP_BYTES", 1)  # a clip a frame
+    path = tmp_path / "clips.usd"
+    steps = write_run(path, frames=4)
+    assert sorted(p.name for p in (tmp_path / "clips.d").iterdir()) == [
+        "000000.usd", "000001.usd", "000002.usd", "000003.usd", "manifest.usd", "static.usd"]  # fmt: skip
+    stage = Usd.Stage.Open(str(path))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Particles/Cylinders"))
+    assert mesh.GetPointsAttr().GetTimeSamples() == steps
+    between = np.array(mesh.GetPointsAttr().Get(150))  # interpolated across the clips of 100 and 200
+    assert np.allclose(between, 0.5 * (cylinder_points(stage, 100) + cylinder_points(stage, 200)).reshape(-1, 3), atol=1e-4)
+    turn = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Impeller")).GetOrderedXformOps()[1]
+    assert turn.Get(300) == pytest.approx(np.degrees(1.5))
+
+
+def test_reopened_stage_drops_the_frames_after_its_step_and_writes_on(tmp_path):
+    path = tmp_path / "run.usd"
+    write_run(path, frames=4)  # frames 0, 100, 200, 300
+    UsdWriter.check(path, 300)
+    writer = UsdWriter.reopen(path, 150)
+    writer.write_frame(200, [[11, 15, 25], [30, 15, 25]], [TURN, [0, 0, 0, 1]], np.concatenate([bent(0.0), bent(1.0)]), [0.0, 0.02])
+    writer.write_impeller(200, 3.0)
+    writer.write_slice(200, ("y", 15.5), np.full((DOMAIN[2], DOMAIN[0]), 0.5))
+    writer.close()
+    stage = Usd.Stage.Open(str(path))
+    assert stage.GetEndTimeCode() == 200
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Particles/Cylinders"))
+    assert mesh.GetPointsAttr().GetTimeSamples() == [0, 100, 200]
+    assert np.allclose(cylinder_points(stage, 200)[0, 0].mean(axis=0)[0], 11.0 - L / 2 * np.cos(0.8), atol=1e-4)
+    turn = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Impeller")).GetOrderedXformOps()[1]
+    assert turn.GetAttr().GetTimeSamples() == [0, 100, 200] and turn.Get(200) == pytest.approx(np.degrees(3.0))
+    plane = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Slices/y_15_5"))
+    assert plane.GetDisplayColorPrimvar().GetAttr().GetTimeSamples() == [0, 100, 200]
+
+
+def test_stage_check_names_what_is_missing(tmp_path):
+    path = tmp_path / "run.usd"
+    write_run(path)
+    with pytest.raises(StageError, match="ends before step 300"):
+        UsdWriter.check(path, 300)
+    (tmp_path / "run.d" / "000000.usd").unlink()
+    with pytest.raises(StageError, match="000000.usd is missing"):
+        UsdWriter.check(path, 200)

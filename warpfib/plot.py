@@ -5,6 +5,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from warpfib.io.atomic import reason
+
 LABELS = {"settling_reynolds": "settling Reynolds number $Re_s$", "height": "centre height $z_p$ (cells)"}
 MAX_CURVES = 5  # more particles than this are plotted as their mean
 
@@ -39,7 +41,10 @@ def plot_run(run_dir) -> list:
     with f:
         if "series/step" not in f or not len(f["series/step"]):
             raise ValueError(f"{series_path} has no rows yet")
-        out.mkdir(exist_ok=True)
+        try:
+            out.mkdir(exist_ok=True)
+        except OSError as err:
+            raise ValueError(f"cannot write {out}: {reason(err)}") from None
         series, nu = f["series"], float(f.attrs["viscosity"])
         t = series["time"][:]
         d = float(f.attrs["diameter"]) if "diameter" in f.attrs else None

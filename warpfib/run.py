@@ -53,10 +53,11 @@ def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, over
     out = Path(out_dir or scene.output.dir)
     device = _device(device)
     target = scene.steps if steps is None else _steps(steps, 0)
+    stage_writer = _stage_writer(scene)  # imported before the directory is set up: it takes a while
     with _stopping(stop) as stop:
         _clear(out, overwrite)
         write_text(out / SCENE_FILE, scene.text)
-        outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)})
+        outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)}, stage_writer)
         checkpoint = Checkpoint(scene.text, 0, target, str(device), 0, -1, outputs.files)
         write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # last: it makes the directory resumable
         sim = Simulation(scene, device)
@@ -174,16 +175,9 @@ class _Outputs:
         self.files = (SERIES_FILE,) + ((PLAYBACK_FILE,) if playback is not None else ())
 
     @classmethod
-    def create(cls, out: Path, scene: Scene, derived: dict) -> "_Outputs":
+    def create(cls, out: Path, scene: Scene, derived: dict, stage_writer) -> "_Outputs":
         series = SeriesFile(out / SERIES_FILE, scene.text, derived, scene.units)
-        playback = None
-        if _has_stage(scene):
-            try:
-                from warpfib.io.usd import UsdWriter
-
-                playback = UsdWriter.for_scene(out / PLAYBACK_FILE, scene)
-            except ImportError as err:  # usd-core missing: run on, say what is not written
-                print(f"warning: no {PLAYBACK_FILE}: {err}")
+        playback = None if stage_writer is None else stage_writer.for_scene(out / PLAYBACK_FILE, scene)
         return cls(series, playback, 0, -1)
 
     @classmethod
@@ -210,8 +204,19 @@ class _Outputs:
         self.rows, self.last_output = self.rows + 1, sim.steps
 
 
-def _has_stage(scene: Scene) -> bool:
-    return scene.particles is not None and scene.particles.shape == "cylinder"
+def _stage_writer(scene: Scene):
+    """UsdWriter for a scene with cylinders, None for one without or where usd-core is missing
+    (the run goes on and says what it does not write)."""
+    if scene.particles is None or scene.particles.shape != "cylinder":
+        return None
+    try:
+        from warpfib.io import usd
+
+        usd.load_pxr()
+    except ImportError as err:
+        print(f"warning: no {PLAYBACK_FILE}: {err}")
+        return None
+    return usd.UsdWriter
 
 
 def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outputs, stop: StopRequest, progress: bool):

@@ -5,6 +5,7 @@ ever meets the old file or the new one, never half of one. A write that fails re
 temporary file and raises OutputError naming the target; the old file stays as it was.
 """
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -54,11 +55,16 @@ def replace(path, write):
         _sync(temporary)
         os.replace(temporary, path)
     except OSError as err:
-        temporary.unlink(missing_ok=True)
+        _discard(temporary)
         raise OutputError(path, reason(err)) from None
     except BaseException:
-        temporary.unlink(missing_ok=True)
+        _discard(temporary)
         raise
+
+
+def _discard(temporary: Path):
+    with contextlib.suppress(OSError):  # e.g. a read-only disk refuses even to look
+        temporary.unlink(missing_ok=True)
 
 
 def reason(err: OSError) -> str:
@@ -88,4 +94,4 @@ def remove_temporaries(folder):
     if folder.is_dir():
         for path in folder.iterdir():
             if path.is_file() and is_temporary(path):
-                path.unlink(missing_ok=True)
+                _discard(path)

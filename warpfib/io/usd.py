@@ -67,8 +67,9 @@ class StageError(ValueError):
 
 
 @functools.cache
-def _pxr():
-    """The pxr modules, imported when a stage is first written so that warpfib runs without them."""
+def load_pxr():
+    """The pxr modules, imported on first use so that warpfib runs without usd-core (ImportError
+    then, saying how to install it)."""
     try:
         from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
     except ImportError as err:
@@ -77,11 +78,11 @@ def _pxr():
 
 
 def _vec3f(array):
-    return _pxr().Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(array, dtype=np.float32).reshape(-1, 3))
+    return load_pxr().Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(array, dtype=np.float32).reshape(-1, 3))
 
 
 def _ints(array):
-    return _pxr().Vt.IntArray.FromNumpy(np.ascontiguousarray(array, dtype=np.int32).ravel())
+    return load_pxr().Vt.IntArray.FromNumpy(np.ascontiguousarray(array, dtype=np.int32).ravel())
 
 
 def _extent(points):
@@ -109,7 +110,7 @@ def _export(layer, path):
     def write(temporary):
         try:
             written = layer.Export(str(temporary))
-        except _pxr().Tf.ErrorException as err:
+        except load_pxr().Tf.ErrorException as err:
             text = str(err)
             code = next((c for c in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES) if os.strerror(c) in text), errno.EIO)
             raise OSError(code, os.strerror(code)) from None
@@ -121,7 +122,7 @@ def _export(layer, path):
 
 def _open_layer(path):
     """The layer at `path` as an in-memory copy (edits never reach the file), or StageError."""
-    pxr = _pxr()
+    pxr = load_pxr()
     try:
         layer = pxr.Sdf.Layer.OpenAsAnonymous(str(path)) if Path(path).is_file() else None
     except pxr.Tf.ErrorException:
@@ -154,7 +155,7 @@ class UsdWriter:
         path = Path(path)
         if path.suffix not in STAGE_EXTENSIONS:
             raise ValueError(f"USD stage {path} must end in one of {', '.join(STAGE_EXTENSIONS)}")
-        pxr = _pxr()
+        pxr = load_pxr()
         self.path = path
         self.stage = pxr.Usd.Stage.CreateInMemory(f"static{path.suffix}")  # every prim, no time samples
         layer = self.stage.GetRootLayer()
@@ -173,7 +174,7 @@ class UsdWriter:
         self._define_box(np.asarray(domain_shape, dtype=np.float64))
         self.manifest = pxr.Sdf.Layer.CreateAnonymous(f"manifest{path.suffix}")
         self._clips = []  # [file name, first time code]; the last one takes new samples
-        self._clip, self._clip_bytes = None, 0
+        self._clip, self._clip_bytes, self._clip_last = None, 0, None  # its layer, size, last step
         self._steps = None  # (first, last) step written
         self._cylinders = None
         self._impeller_turn = None
@@ -210,7 +211,7 @@ class UsdWriter:
         """The stage of a run resumed at `after_step`: frames later than that (written after the
         checkpoint by the interrupted leg) are cleared, and new frames append to the stage;
         `check` it first."""
-        pxr = _pxr()
+        pxr = load_pxr()
         self = cls.__new__(cls)
         self.path = Path(path)
         ext, folder = self.path.suffix, atomic.parts_folder(self.path)
@@ -218,7 +219,7 @@ class UsdWriter:
         self.stage = pxr.Usd.Stage.Open(_open_layer(folder / f"static{ext}"))
         self.manifest = _open_layer(folder / f"manifest{ext}")
         self._clips = [clip for clip in _clips(root) if clip[1] <= after_step]
-        self._clip, self._clip_bytes = None, 0
+        self._clip, self._clip_bytes, self._clip_last = None, 0, after_step
         self._steps = None
         if self._clips:
             self._clip = _open_layer(folder / self._clips[-1][0])
@@ -232,7 +233,7 @@ class UsdWriter:
 
     def _find_prims(self):
         """The handles write_* need, from the prims of a reopened stage."""
-        pxr = _pxr()
+        pxr = load_pxr()
         self._cylinders = None
         mesh = pxr.UsdGeom.Mesh.Get(self.stage, "/World/Particles/Cylinders")
         if mesh:
@@ -251,17 +252,17 @@ class UsdWriter:
     def _define_box(self, shape):
         corners = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)]) * shape
         edges = [(c, c | bit) for bit in (1, 2, 4) for c in range(8) if not c & bit]
-        curves = _pxr().UsdGeom.BasisCurves.Define(self.stage, "/World/Domain")
+        curves = load_pxr().UsdGeom.BasisCurves.Define(self.stage, "/World/Domain")
         curves.CreateTypeAttr("linear")
         curves.CreateCurveVertexCountsAttr(_ints(np.full(len(edges), 2)))
         curves.CreatePointsAttr(_vec3f(corners[np.array(edges).ravel()]))
-        curves.CreateWidthsAttr(_pxr().Vt.FloatArray([BOX_LINE_WIDTH * shape.max()]))
+        curves.CreateWidthsAttr(load_pxr().Vt.FloatArray([BOX_LINE_WIDTH * shape.max()]))
         curves.SetWidthsInterpolation("constant")
         curves.CreateExtentAttr(_extent(corners))
         curves.CreateDisplayColorAttr(_vec3f(BOX_COLOR))
 
     def _mesh(self, prim_path, counts, indices):
-        mesh = _pxr().UsdGeom.Mesh.Define(self.stage, prim_path)
+        mesh = load_pxr().UsdGeom.Mesh.Define(self.stage, prim_path)
         mesh.CreateFaceVertexCountsAttr(_ints(counts))
         mesh.CreateFaceVertexIndicesAttr(_ints(indices))
         mesh.CreateSubdivisionSchemeAttr("none")  # flat polygons, not a Catmull-Clark cage
@@ -272,10 +273,11 @@ class UsdWriter:
     def _sample(self, attribute, value, step: int, nbytes: int):
         """A time sample of `attribute` (declared on the static stage) into the last clip; a
         clip past CLIP_BYTES is closed when a later step begins."""
-        pxr = _pxr()
-        if self._clip is None or (self._clip_bytes >= CLIP_BYTES and step > self._steps[1]):
+        pxr = load_pxr()
+        if self._clip is None or (self._clip_bytes >= CLIP_BYTES and step > self._clip_last):
             self._clips.append([f"{len(self._clips):06d}{self.path.suffix}", float(step)])
             self._clip, self._clip_bytes = pxr.Sdf.Layer.CreateAnonymous(f"clip{self.path.suffix}"), 0
+        self._clip_last = step
         path = attribute.GetPath()
         for layer in (self.manifest, self._clip):
             if not layer.GetAttributeAtPath(path):
@@ -311,7 +313,7 @@ class UsdWriter:
 
     def _root(self):
         """The root layer: the stage's metadata, the static sublayer and the clips."""
-        pxr = _pxr()
+        pxr = load_pxr()
         static = self.stage.GetRootLayer()
         root = pxr.Sdf.Layer.CreateAnonymous(f"root{self.path.suffix}")
         for key in ("upAxis", "metersPerUnit"):
@@ -340,7 +342,7 @@ class UsdWriter:
         counts, indices = tube_topology(n_segments, ring_points)
         per_cylinder = (n_segments + 1) * ring_points
         offsets = per_cylinder * np.arange(count)[:, None]
-        _pxr().UsdGeom.Scope.Define(self.stage, "/World/Particles")
+        load_pxr().UsdGeom.Scope.Define(self.stage, "/World/Particles")
         mesh = self._mesh("/World/Particles/Cylinders", np.tile(counts, count), (indices[None, :] + offsets).ravel())
         mesh.CreatePointsAttr()
         mesh.CreateExtentAttr()
@@ -399,7 +401,7 @@ class UsdWriter:
         face_counts, face_indices = np.asarray(face_counts), np.asarray(face_indices)
         if face_counts.sum() != len(face_indices) or face_indices.min() < 0 or face_indices.max() >= len(points):
             raise ValueError("impeller faces: face_counts must sum to len(face_indices), indices within the points")
-        pxr = _pxr()
+        pxr = load_pxr()
         frame = pxr.UsdGeom.Xform.Define(self.stage, "/World/Impeller")
         frame.AddTranslateOp().Set(pxr.Gf.Vec3d(*map(float, center)))
         self._impeller_turn = frame.AddRotateZOp()
@@ -455,7 +457,7 @@ class UsdWriter:
         corner = np.arange(n_v - 1)[:, None] * n_u + np.arange(n_u - 1)[None, :]
         quads = np.stack([corner, corner + 1, corner + n_u + 1, corner + n_u], axis=-1)
         name = f"{axis}_{position:g}".replace(".", "_").replace("-", "m")
-        _pxr().UsdGeom.Scope.Define(self.stage, "/World/Slices")
+        load_pxr().UsdGeom.Scope.Define(self.stage, "/World/Slices")
         mesh = self._mesh(f"/World/Slices/{name}", np.full(corner.size, 4), quads)
         mesh.CreatePointsAttr(_vec3f(points))
         mesh.CreateExtentAttr(_extent(points))

@@ -1,0 +1,287 @@
+"""Faults a run must survive: kill -9 and Ctrl-C at random instants, a full disk, tampered files.
+
+The two chains are one run directory each, stopped 20 times at instants drawn with a fixed
+seed: a third of them while a file is being written (the test watches for the temporary file
+and strikes then), the rest at random delays after the run starts writing or, before that,
+while it starts up. kill -9 strikes processes of their own; Ctrl-C is sent from a thread to a
+`warpfib` run in the test's process (the same handler and loop, without a process start-up
+per stop; tests/test_outputs.py sends SIGINT and SIGTERM to processes). After every stop the directory must pass resume's own consistency check and
+its series and stage must be prefixes of the uninterrupted run's; at the end the resumed chain
+must equal the uninterrupted run bit for bit.
+"""
+
+import errno
+import os
+import shutil
+import signal
+import threading
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from rundirs import assert_prefix, assert_same_run, digests, frames, series, tiny_scene_file, warpfib
+
+from warpfib.cli import main
+from warpfib.io.atomic import is_temporary
+from warpfib.io.checkpoint import read_checkpoint
+from warpfib.run import check_run_directory, run
+from warpfib.scene import Scene
+from warpfib.stop import StopRequest
+
+STOPS = 20
+CHECKPOINT_EVERY = 10  # steps, as in rundirs.TINY
+
+
+def _snapshot(out: Path) -> dict:
+    """Path -> modification time of the files of a run directory (as far as they stay put)."""
+    found = {}
+    for folder in (out, out / "series.d", out / "playback.d"):
+        try:
+            with os.scandir(folder) as entries:
+                for entry in entries:
+                    found[Path(entry.path)] = entry.stat().st_mtime_ns
+        except FileNotFoundError:  # removed while it was listed: a writer renamed it away
+            pass
+    return found
+
+
+def _temporary_present(out: Path) -> bool:
+    return any(is_temporary(p) for p in _snapshot(out))
+
+
+def _writing(out: Path, before: dict) -> bool:
+    """A temporary file is there that was not there (or not so) at `before`: a write under way."""
+    return any(is_temporary(p) and before.get(p) != t for p, t in _snapshot(out).items())
+
+
+def _poll(condition, running, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if not running() or time.monotonic() > deadline:
+            return False
+        time.sleep(0.0005)
+    return True
+
+
+def _wait_for_an_instant(out: Path, kind: str, rng, running):
+    """Return at an instant of the given kind: "write" while a file of the run is being
+    written, "delay" some time after the run began to write, "early" before that."""
+    if kind == "early":
+        time.sleep(rng.uniform(0.0, 0.3))
+        return
+    before = _snapshot(out)
+    _poll(lambda: _snapshot(out) != before, running)
+    time.sleep(rng.uniform(0.0, 0.6 if kind == "delay" else 0.2))
+    if kind == "write":
+        _poll(lambda: _temporary_present(out), running)
+
+
+def _killed_leg(args, out: Path, kind: str, rng) -> str:
+    """`warpfib ARGS` in a process killed with SIGKILL (an "early" kill strikes while it starts up)."""
+    before = _snapshot(out)
+    proc = warpfib(*args)
+    if kind == "early":
+        time.sleep(rng.uniform(0.05, 1.0))  # start-up, checks, set-up
+    else:
+        _wait_for_an_instant(out, kind, rng, lambda: proc.poll() is None)
+    struck = "during a write" if _writing(out, before) else kind
+    proc.kill()
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == -signal.SIGKILL, stderr
+    return struck
+
+
+def _stop_request_is_in_charge() -> bool:
+    return isinstance(getattr(signal.getsignal(signal.SIGINT), "__self__", None), StopRequest)
+
+
+def _interrupted_leg(args, out: Path, kind: str, rng, capsys) -> str:
+    """`warpfib ARGS` in this process, sent SIGINT from a thread once warpfib holds the signals
+    (the same handler and loop as in a process of its own, without its start-up)."""
+    struck, before = [], _snapshot(out)
+
+    def strike():
+        _poll(_stop_request_is_in_charge, lambda: True)
+        _wait_for_an_instant(out, kind, rng, lambda: True)
+        struck.append("during a write" if _writing(out, before) else kind)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    thread = threading.Thread(target=strike)
+    thread.start()
+    status = main([*map(str, args)])
+    thread.join()
+    assert status == 130, capsys.readouterr().err
+    assert f"continue with: warpfib resume {out}" in capsys.readouterr().out
+    return struck[0]
+
+
+def _chain(tmp_path: Path, leg, seed: int) -> str:
+    """Stop one run STOPS times with `leg`, checking the directory after each stop; then finish
+    it and compare with the uninterrupted run. Returns what it did."""
+    scene_file = tiny_scene_file(tmp_path, steps=100_000)
+    out = tmp_path / "run"
+    rng = np.random.default_rng(seed)
+    kinds = rng.permutation(["write"] * 7 + ["delay"] * 9 + ["early"] * 4)
+    snapshots, struck = [], []
+
+    def args(*more):
+        started = (out / "checkpoint.h5").is_file()
+        return ("resume", out, *more) if started else ("run", scene_file, "--out", out, "--overwrite", *more)
+
+    for kind in kinds:
+        struck.append(leg(args("--device", "cpu", "--quiet"), out, kind, rng))
+        if not (out / "checkpoint.h5").is_file():
+            assert leg is _killed_leg, "only a run killed while it sets up has no checkpoint"
+            continue
+        checkpoint, _ = check_run_directory(out)  # what resume checks: all files there and agreeing
+        rows, stage = series(out), frames(out)
+        written = len(rows.get("step", ()))  # no datasets before the first row
+        assert written - 1 <= len(stage) <= written  # a row, then its frame
+        assert checkpoint.rows <= written
+        if written:
+            snapshots.append((rows, stage))
+    reached = read_checkpoint(out / "checkpoint.h5").step if (out / "checkpoint.h5").is_file() else 0
+    finish = CHECKPOINT_EVERY * (reached // CHECKPOINT_EVERY + 2)
+    assert main([*map(str, args("--steps", finish, "--device", "cpu", "--quiet"))]) == 0
+    reference = tmp_path / "reference"
+    run(Scene.from_text(scene_file.read_text(), name="tiny"), "cpu", reference, steps=finish, progress=False)
+    assert_same_run(out, reference)
+    whole_rows, whole_stage = series(reference), frames(reference)
+    for rows, stage in snapshots:
+        assert_prefix(rows, whole_rows, "series after a stop")
+        assert list(stage) == list(whole_stage)[: len(stage)]
+        for time_code, points in stage.items():
+            np.testing.assert_array_equal(points, whole_stage[time_code])
+    return f"{STOPS} stops, {struck.count('during a write')} during a write, finished at step {finish}"
+
+
+def test_kill_9_at_any_instant_leaves_readable_files_and_resumes_bit_identically(tmp_path):
+    print(f"\nkill -9: {_chain(tmp_path, _killed_leg, seed=9)}")
+
+
+def test_ctrl_c_at_any_instant_checkpoints_a_whole_step_and_resumes_bit_identically(tmp_path, capsys):
+    done = _chain(tmp_path, lambda *a: _interrupted_leg(*a, capsys), seed=2)
+    with capsys.disabled():
+        print(f"\nCtrl-C: {done}")
+
+
+def _no_space_at(call: int):
+    """os.fsync that fails like a full disk on its `call`-th use (the atomic writes sync every file)."""
+    real, count = os.fsync, [0]
+
+    def fsync(fd):
+        count[0] += 1
+        if count[0] == call:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(fd)
+
+    return fsync
+
+
+def test_a_disk_that_fills_up_stops_the_run_cleanly_and_it_resumes(tmp_path, monkeypatch, capsys):
+    scene_file = tiny_scene_file(tmp_path, steps=60)
+    reference = tmp_path / "reference"
+    run(Scene.from_text(scene_file.read_text(), name="tiny"), "cpu", reference, progress=False)
+    out = tmp_path / "run"
+    args = ["run", str(scene_file), "--out", str(out), "--device", "cpu", "--quiet"]
+    monkeypatch.setattr(os, "fsync", _no_space_at(1))  # scene.toml: before the run starts
+    assert main(args) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0] and "scene.toml" in err[0]
+    monkeypatch.setattr(os, "fsync", _no_space_at(40))  # mid-run, some output or checkpoint
+    assert main([*args, "--overwrite"]) == 3
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0] and "stopped at step" in err[0]
+    assert not [p for p in out.rglob("*") if is_temporary(p)]
+    check_run_directory(out)  # nothing corrupted: resume's checks pass
+    monkeypatch.setattr(os, "fsync", _no_space_at(1))  # still full: resume stops at its first write
+    assert main(["resume", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0] and "before it started" in err[0]
+    check_run_directory(out)
+    monkeypatch.undo()  # space is back
+    assert main(["resume", str(out), "--quiet"]) == 0
+    assert_same_run(out, reference)
+
+
+def _damage_tail(path: Path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) - 4096])
+
+
+def _edit_attribute(name, value):
+    def edit(out: Path):
+        with h5py.File(out / "checkpoint.h5", "r+") as f:
+            f.attrs[name] = value
+
+    return edit
+
+
+def _delete_dataset(name):
+    def edit(out: Path):
+        with h5py.File(out / "checkpoint.h5", "r+") as f:
+            assert name in f
+            del f[name]
+
+    return edit
+
+
+def _other_scene_checkpoint(out: Path):
+    """The checkpoint of the same scene with another density ratio, its scene.toml kept."""
+    other = out.parent / "other"
+    text = (out / "scene.toml").read_text().replace("gamma = 1.25", "gamma = 1.5")
+    run(Scene.from_text(text, name="other"), "cpu", other, progress=False)
+    shutil.copy(other / "checkpoint.h5", out / "checkpoint.h5")
+
+
+TAMPERED = {
+    "step moved ahead": (_edit_attribute("step", 160), "altered"),
+    "step negative": (_edit_attribute("step", -5), "altered"),
+    "target edited": (_edit_attribute("target", 10), "altered"),
+    "optional dataset deleted": (_delete_dataset("coupling/inside_linear"), "altered"),
+    "populations deleted": (_delete_dataset("fluid/populations"), "altered"),
+    "damaged tail": (lambda out: _damage_tail(out / "checkpoint.h5"), "cannot be read as a checkpoint"),
+    "checkpoint of another scene": (_other_scene_checkpoint, "differs from the scene in the checkpoint"),
+    "scene.toml edited": (lambda out: (out / "scene.toml").write_text((out / "scene.toml").read_text() + "# x\n"),
+                          "differs from the scene in the checkpoint"),  # fmt: skip
+    "scene.toml deleted": (lambda out: (out / "scene.toml").unlink(), "scene.toml is missing"),
+    "checkpoint deleted": (lambda out: (out / "checkpoint.h5").unlink(), "has no checkpoint"),
+    "series deleted": (lambda out: (out / "series.h5").unlink(), "series.h5 is missing"),
+    "series truncated": (lambda out: _damage_tail(out / "series.h5"), "series.h5 cannot be read"),
+    "series block deleted": (lambda out: (out / "series.d" / "000000.h5").unlink(), "000000.h5 is missing"),
+    "stage deleted": (lambda out: (out / "playback.usd").unlink(), "playback.usd is missing"),
+    "stage truncated": (lambda out: _damage_tail(out / "playback.usd"), "playback.usd is missing or does not open"),
+    "stage clip deleted": (lambda out: (out / "playback.d" / "000000.usd").unlink(), "000000.usd is missing"),
+}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tampered") / "run"
+    scene_file = tiny_scene_file(out.parent, steps=40)
+    run(Scene.from_text(scene_file.read_text(), name="tiny"), "cpu", out, progress=False)
+    return out
+
+
+@pytest.mark.parametrize("case", TAMPERED)
+def test_a_tampered_run_directory_is_refused_and_left_as_it_is(case, finished_run, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    tamper, message = TAMPERED[case]
+    tamper(out)
+    before = digests(out)
+    capsys.readouterr()
+    assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert digests(out) == before
+
+
+def test_an_untouched_copy_of_that_run_resumes(finished_run, tmp_path):
+    """The control of the tampering tests: the same directory, untouched, is accepted."""
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 0
+    assert read_checkpoint(out / "checkpoint.h5").step == 60
