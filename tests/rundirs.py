@@ -112,7 +112,9 @@ def assert_same_run(a: Path, b: Path):
     sa, sb = series(a), series(b)
     assert len(sa["step"]) == len(sb["step"])
     assert_prefix(sa, sb, "series")
-    fa, fb = frames(a), frames(b)
-    assert list(fa) == list(fb)
-    for time in fa:
-        np.testing.assert_array_equal(fa[time], fb[time], err_msg=f"frame {time}")
+    assert (a / "playback.usd").is_file() == (b / "playback.usd").is_file()
+    if (a / "playback.usd").is_file():  # not written where usd-core is missing
+        fa, fb = frames(a), frames(b)
+        assert list(fa) == list(fb)
+        for time in fa:
+            np.testing.assert_array_equal(fa[time], fb[time], err_msg=f"frame {time}")

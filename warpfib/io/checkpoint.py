@@ -20,6 +20,7 @@ import h5py
 import numpy as np
 
 from warpfib.io import atomic
+from warpfib.io.hdf5 import reading
 
 FORMAT = "warpfib-checkpoint-2"
 
@@ -82,36 +83,26 @@ def write_checkpoint(path, checkpoint: Checkpoint):
 def read_checkpoint(path) -> Checkpoint:
     """The checkpoint at `path`; CheckpointError if it is missing, damaged or edited."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"no checkpoint at {path}")
-    try:
-        with h5py.File(path, "r") as f:
-            if f.attrs.get("format") != FORMAT:
-                raise CheckpointError(f"{path} is not a warpfib checkpoint ({FORMAT})")
-            state, described = {}, {}
+    with reading(path, FORMAT, CheckpointError, "checkpoint") as f:
+        state, described = {}, {}
 
-            def load(name, node):
-                if isinstance(node, h5py.Dataset):
-                    value = node[()]
-                    if _digest(value) != node.attrs.get("sha256"):
-                        raise CheckpointError(f"{path}: dataset {name} is corrupted (checksum mismatch)")
-                    state[name] = value
-                    described[name] = {"dtype": value.dtype.str, "shape": value.shape, "sha256": node.attrs["sha256"]}
+        def load(name, node):
+            if isinstance(node, h5py.Dataset):
+                value = node[()]
+                if _digest(value) != node.attrs.get("sha256"):
+                    raise CheckpointError(f"{path}: dataset {name} is corrupted (checksum mismatch)")
+                state[name] = value
+                described[name] = {"dtype": value.dtype.str, "shape": value.shape, "sha256": node.attrs["sha256"]}
 
-            f.visititems(load)
-            checkpoint = Checkpoint(
-                scene=str(f.attrs["scene"]), step=int(f.attrs["step"]), target=int(f.attrs["target"]),
-                device=str(f.attrs["device"]), rows=int(f.attrs["rows"]), last_output=int(f.attrs["last_output"]),
-                outputs=tuple(json.loads(f.attrs["outputs"])), state=state,
-            )  # fmt: skip
-            if _manifest_digest(checkpoint.attributes(), described) != f.attrs.get("sha256"):
-                raise CheckpointError(f"{path} was altered after it was written (its attributes or its set of "
-                                      "datasets do not match its checksum)")  # fmt: skip
-    except CheckpointError:
-        raise
-    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
-        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{path} cannot be read as a checkpoint (truncated or corrupted): {reason}") from None
+        f.visititems(load)
+        checkpoint = Checkpoint(
+            scene=str(f.attrs["scene"]), step=int(f.attrs["step"]), target=int(f.attrs["target"]),
+            device=str(f.attrs["device"]), rows=int(f.attrs["rows"]), last_output=int(f.attrs["last_output"]),
+            outputs=tuple(json.loads(f.attrs["outputs"])), state=state,
+        )  # fmt: skip
+        if _manifest_digest(checkpoint.attributes(), described) != f.attrs.get("sha256"):
+            raise CheckpointError(f"{path} was altered after it was written (its attributes or its set of "
+                                  "datasets do not match its checksum)")  # fmt: skip
     if checkpoint.step < 0 or checkpoint.step > checkpoint.target or (checkpoint.step == 0) != (not state):
         raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, target {checkpoint.target}, "
                               f"{len(state)} arrays")  # fmt: skip

@@ -17,6 +17,7 @@ missing reads as its fill value, NaN or -1, and `check` reports it).
 """
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
@@ -70,6 +71,25 @@ def units_attributes(name: str, scale=None) -> dict:
     return attributes
 
 
+@contextmanager
+def reading(path, format_name: str, error, what: str):
+    """A warpfib HDF5 file of `format_name` open for reading; `error` (a ValueError class), in one
+    line, if it is missing, of another kind, or cannot be read."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path} is missing")
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != format_name:
+                raise error(f"{path} is not a warpfib {what} ({format_name})")
+            yield f
+    except error:
+        raise
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise error(f"{path} cannot be read as a {what} (truncated or corrupted): {reason}") from None
+
+
 def _fill(dtype) -> object:
     return np.nan if np.issubdtype(dtype, np.floating) else -1
 
@@ -119,26 +139,17 @@ class SeriesFile:
         """SeriesError unless `path` is a series of this scene whose first `rows` rows are all
         there, the last of them at step `last_step`. Reads only."""
         path = Path(path)
-        if not path.is_file():
-            raise SeriesError(f"{path} is missing")
-        try:
-            with h5py.File(path, "r") as f:
-                if f.attrs.get("format") != FORMAT:
-                    raise SeriesError(f"{path} is not a warpfib series ({FORMAT})")
-                if f.attrs["scene"] != scene_text:
-                    raise SeriesError(f"{path} belongs to another scene than the checkpoint")
-                if int(f.attrs["rows"]) < rows:
-                    raise SeriesError(f"{path} holds {int(f.attrs['rows'])} rows; the checkpoint needs {rows}")
-                for name, start, count in json.loads(f.attrs["blocks"]):
-                    needed = min(count, rows - start)
-                    if needed > 0:
-                        _check_block(atomic.parts_folder(path) / name, f["series"].keys(), needed)
-                if rows and int(f["series/step"][rows - 1]) != last_step:
-                    raise SeriesError(f"{path}: row {rows - 1} is not step {last_step} where the checkpoint expects it")
-        except (OSError, KeyError, ValueError, RuntimeError) as err:
-            if isinstance(err, SeriesError):
-                raise
-            raise SeriesError(f"{path} cannot be read as a series: {err}") from None
+        with reading(path, FORMAT, SeriesError, "series") as f:
+            if f.attrs["scene"] != scene_text:
+                raise SeriesError(f"{path} belongs to another scene than the checkpoint")
+            if int(f.attrs["rows"]) < rows:
+                raise SeriesError(f"{path} holds {int(f.attrs['rows'])} rows; the checkpoint needs {rows}")
+            for name, start, count in json.loads(f.attrs["blocks"]):
+                needed = min(count, rows - start)
+                if needed > 0:
+                    _check_block(atomic.parts_folder(path) / name, f["series"].keys(), needed)
+            if rows and int(f["series/step"][rows - 1]) != last_step:
+                raise SeriesError(f"{path}: row {rows - 1} is not step {last_step} where the checkpoint expects it")
 
     def append(self, row: dict):
         """Add one output row: name -> scalar or array (the first row sets names and shapes)."""
