@@ -26,9 +26,9 @@ import numpy as np
 import warp as wp
 from tqdm import tqdm
 
-from warpfib.io.atomic import OutputError, parts_folder, remove_temporaries, write_text
+from warpfib.io.atomic import OutputError, parts_folder, reason, remove_temporaries, write_text
 from warpfib.io.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
-from warpfib.io.hdf5 import SeriesError, SeriesFile
+from warpfib.io.hdf5 import SeriesFile
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 from warpfib.stop import StopRequest
@@ -120,7 +120,7 @@ def check_run_directory(out: Path) -> tuple:
             UsdWriter.check(out / PLAYBACK_FILE, checkpoint.last_output)
     except ImportError as err:
         raise RunError(f"{out / PLAYBACK_FILE} cannot be continued: {err}") from None
-    except (SeriesError, ValueError) as err:
+    except ValueError as err:  # SeriesError, StageError
         raise RunError(str(err)) from None
     return checkpoint, scene
 
@@ -163,7 +163,7 @@ def _clear(out: Path, overwrite: bool):
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise OutputError(out, err.strerror or str(err)) from None
+        raise OutputError(out, reason(err)) from None
 
 
 class _Outputs:
