@@ -138,8 +138,9 @@ def _chain(tmp_path: Path, leg, seed: int) -> str:
         checkpoint, _ = check_run_directory(out)  # what resume checks: all files there and agreeing
         rows, stage = series(out), frames(out)
         written = len(rows.get("step", ()))  # no datasets before the first row
-        assert written - 1 <= len(stage) <= written  # a row, then its frame
-        assert checkpoint.rows <= written
+        # every output up to the checkpoint is there; past it either may hold more (a resume cuts
+        # the series back, then the stage; a leg writes a row, then its frame)
+        assert checkpoint.rows <= written and checkpoint.rows <= len(stage)
         if written:
             snapshots.append((rows, stage))
     reached = read_checkpoint(out / "checkpoint.h5").step if (out / "checkpoint.h5").is_file() else 0
