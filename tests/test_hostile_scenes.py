@@ -391,8 +391,8 @@ def test_diverging_fluid_only_run_exits_3_naming_the_step(workdir, capsys):
     path.write_text(CAVITY.format(lid=0.4, tau=0.501))
     assert main(["run", str(path), "--quiet", "--device", "cpu"]) == 3
     err = capsys.readouterr().err
-    found = re.fullmatch(rf"warpfib: {re.escape(str(path))}: the run diverged: non-finite fluid populations in "
-                         r"(\d+) of 192 cells at step (\d+)\n", err)  # fmt: skip
+    found = re.fullmatch(r"warpfib: the run diverged: non-finite fluid populations in (\d+) of 192 cells at step (\d+)\n",
+                         err)  # fmt: skip
     assert found, err
     assert int(found[1]) > 0 and int(found[2]) % 50 == 0 and int(found[2]) < 300
 
