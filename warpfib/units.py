@@ -65,6 +65,44 @@ def shields(n, diameter, g, gamma, d):
     return n**2 * diameter**2 / (g * (gamma - 1.0) * d)
 
 
+def tip_speed(n, diameter):
+    """Blade-tip speed π N D of an impeller of diameter D at N revolutions per unit time."""
+    return math.pi * n * diameter
+
+
+def power_number(torque, n, diameter, rho=1.0):
+    """Power number Po = 2π N Γ / (ρ N³ D⁵) of the torque Γ that turns the impeller at speed N."""
+    return 2.0 * math.pi * n * torque / (rho * n**3 * diameter**5)
+
+
+@dataclass(frozen=True)
+class TankLattice:
+    """Lattice values of a stirred tank: impeller diameter D (cells), kinematic viscosity ν,
+    relaxation time τ and the gravity g that net-gravity groups need."""
+
+    diameter: float
+    viscosity: float
+    tau: float
+    gravity: float
+
+
+def tank_lattice(re, theta, ar, gamma, d, steps_per_revolution) -> TankLattice:
+    """The lattice values that give a tank the paper's groups at particle diameter d cells and
+    N = 1 / steps_per_revolution (Derksen 2020, §4 and Table 1).
+
+    Ar θ = N² D² d² / ν², so D = Re d / √(Ar θ) whatever N; then ν = N D² / Re and
+    g = Ar ν² / ((γ − 1) d³). At Re = 87, θ = 9.08, Ar = 4.15 this is D = 14.17 d.
+    """
+    diameter = re * d / math.sqrt(ar * theta)
+    nu = diameter**2 / (steps_per_revolution * re)
+    return TankLattice(diameter, nu, tau_for_viscosity(nu), gravity_for_archimedes(ar, gamma, d, nu))
+
+
+def particle_count(fraction, volume, particle_volume) -> int:
+    """Whole number of particles n closest to a solids fraction φ = n V_p / V."""
+    return round(fraction * volume / particle_volume)
+
+
 def settling_reynolds(u, d, nu):
     """Settling Reynolds number Re_s = u d / ν."""
     return u * d / nu
