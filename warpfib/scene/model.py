@@ -9,6 +9,7 @@ import numpy as np
 
 from warpfib import units
 from warpfib.fluid import LatticeConfig
+from warpfib.scene.impeller import ImpellerSettings
 from warpfib.scene.placement import AXES, body_x, proximity_warnings
 from warpfib.units import LatticeUnits
 
@@ -151,6 +152,7 @@ class Scene:
     units: LatticeUnits | None = None
     contacts: ContactSettings = dataclasses.field(default_factory=ContactSettings)
     flow: Flow | None = None
+    impeller: ImpellerSettings | None = None
 
     @classmethod
     def load(cls, path) -> "Scene":
@@ -166,11 +168,12 @@ class Scene:
         return parse(text, name)
 
     def lattice_config(self) -> LatticeConfig:
-        """The lattice of this scene; particles need the per-cell force field of the immersed boundary."""
+        """The lattice of this scene; particles and an impeller need the per-cell force field of the
+        immersed boundary."""
         faces = {f"{axis}{side}": kind for axis, kind in zip(AXES, self.domain.faces) for side in "-+"}
         return LatticeConfig(
             self.domain.shape, self.fluid.tau, self.fluid.collision, self.fluid.storage, faces=faces,
-            wall_velocity=self.domain.wall_velocity, force_field=self.particles is not None,
+            wall_velocity=self.domain.wall_velocity, force_field=self.particles is not None or self.impeller is not None,
         )  # fmt: skip
 
     def settling_velocity(self) -> float | None:
@@ -182,9 +185,11 @@ class Scene:
 
     def mach(self) -> float:
         """Mach estimate of the fastest motion the scene drives (0 for a fluid left at rest): the
-        Stokes settling bound, or twice a held superficial velocity (a duct's peak is 1.5-2.1 U)."""
+        Stokes settling bound, twice a held superficial velocity (a duct's peak is 1.5-2.1 U), or
+        an impeller's blade-tip speed."""
         flow = 0.0 if self.flow is None else 2.0 * self.flow.superficial_velocity
-        return units.mach(max(self.settling_velocity() or 0.0, flow))
+        tip = 0.0 if self.impeller is None else self.impeller.tip_speed
+        return units.mach(max(self.settling_velocity() or 0.0, flow, tip))
 
     def channel_depth(self) -> int | None:
         """W of Re_W: the narrowest wall-to-wall extent across the flow axis, None without walls."""
@@ -238,6 +243,8 @@ class Scene:
                 out["channel_reynolds"] = speed * self.channel_depth() / nu  # Re_W = U W / nu (Table 1)
             if p is not None and not p.rigid:
                 out["chi"] = units.chi(p.bending_stiffness, nu, speed, p.length, p.diameter)
+        if self.impeller is not None:
+            out |= self.impeller.derived(nu, g, p)
         out["mach"] = self.mach()
         if self.units is not None:
             out |= {"dx_m": self.units.dx, "dt_s": self.units.dt}
@@ -254,9 +261,11 @@ class Scene:
                 "immersed-boundary surfaces blur; accuracy drops"
             )
         if self.mach() > MACH_LIMIT:
+            tip = self.impeller is not None and units.mach(self.impeller.tip_speed) == self.mach()
+            slower = "more impeller.steps_per_revolution" if tip else "smaller g, or for a fixed Ar a smaller tau or a larger d"
             notes.append(
                 f"Mach estimate {self.mach():.3g} is above {MACH_LIMIT}: compressibility errors (~ Ma^2) show; "
-                "slow the lattice down (smaller g, or for a fixed Ar a smaller tau or a larger d)"
+                f"slow the lattice down ({slower})"
             )
         if self.forcing.marker_spacing > 1.0:
             notes.append(

@@ -9,6 +9,7 @@ import numpy as np
 from warpfib import units
 from warpfib.fluid import COLLISIONS, FACE_KINDS
 from warpfib.kernels.lattice import FACES, STORAGE_DTYPES
+from warpfib.scene.impeller import IMPELLER_KEYS, read_impeller
 from warpfib.scene.model import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene
 from warpfib.scene.placement import AXES, NEAR, body_x, check_clamps, check_listed_poses, quaternion_along, random_poses
 from warpfib.scene.tables import SceneError, Table, positive, show
@@ -35,6 +36,7 @@ SECTIONS = {
     "forcing": ("iterations", "marker_spacing", "kernel"),
     "contacts": ("enabled", "k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"),
     "flow": ("superficial_velocity", "axis"),
+    "impeller": IMPELLER_KEYS,
     "output": ("interval", "dir", "checkpoint"),
     "run": ("steps",),
 }  # fmt: skip
@@ -58,6 +60,7 @@ def parse(text: str, name: str) -> Scene:
     scale = _read_units(tables["units"], body, fluid.tau) if "units" in data else None
     gravity = _read_gravity(tables["gravity"], tables["groups"], body, fluid.viscosity, scale)
     flow = _read_flow(tables["flow"], domain) if "flow" in data else None
+    impeller = read_impeller(tables["impeller"], domain) if "impeller" in data else None
     particles = None
     if body is not None:
         segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity)
@@ -72,7 +75,7 @@ def parse(text: str, name: str) -> Scene:
     return Scene(
         name=name, text=text, domain=domain, fluid=fluid, gravity=gravity, particles=particles, forcing=forcing,
         output=_read_output(tables["output"]), steps=steps, units=scale, contacts=_read_contacts(tables["contacts"]),
-        flow=flow,
+        flow=flow, impeller=impeller,
     )  # fmt: skip
 
 
