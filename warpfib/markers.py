@@ -140,10 +140,12 @@ class MarkerSet:
     global_segment = body · n_segments + segment, with n_segments the largest of the templates
     (the row of the marker's segment in per-segment arrays of n_bodies · n_segments); per body
     (0 … max index): offsets (first marker) and count (0 for a body without markers).
-    `place` writes the world-frame position, normal and velocity of every marker.
+    `place` writes the world-frame position, normal and velocity of every marker. out: arrays
+    (position, normal, velocity) of at least n_markers to place into, e.g. shared with other
+    markers that one immersed boundary forces together (their heads are used) [allocated here].
     """
 
-    def __init__(self, bodies, device=None):
+    def __init__(self, bodies, device=None, out=None):
         if not bodies:
             raise ValueError("bodies: give at least one (template, body index) pair")
         indices = [int(index) for _, index in bodies]
@@ -171,9 +173,9 @@ class MarkerSet:
         body = np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts)
         self.body = upload(body, wp.int32)
         self.global_segment = upload(body * self.n_segments + segment, wp.int32)
-        self.position = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
-        self.normal = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
-        self.velocity = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
+        if out is None:
+            out = [wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device) for _ in range(3)]
+        self.position, self.normal, self.velocity = (array[: self.n_markers] for array in out)
 
     def place(
         self,

@@ -1,0 +1,351 @@
+"""The impeller: a pitched-blade turbine of surface markers turning at a prescribed speed
+(Derksen 2020, §4), its share of the immersed boundary, and the torque it takes.
+
+Geometry (impeller frame: origin at the hub centre, z up; settings in warpfib.scene.impeller):
+each blade is a flat box, radially from inside the hub to D/2, W wide along its chord
+c = cos α t + sin α z and b thick along n = sin α t − cos α z (t the tangent in the direction of
+rotation), so its front face n pushes the liquid down; the hub is a vertical cylinder, the
+shaft a vertical cylinder from the hub centre up to the lid. Every part carries markers about
+`spacing` apart on all its faces, with outward normals and the areas they stand for; the markers
+of a part that lie inside another part are dropped, so the markers cover the surface of the
+union. The angle is integrated exactly from the ramp, θ(t) = 2πN t²/(2 t_r) for t ≤ t_r and
+2πN (t − t_r/2) after, in float64 on the host (`turned`).
+
+Torque: the z torque about the axis of the fluid (the immersed boundary's loads on the impeller's
+markers) and of the contacts (the reactions of the particles on its markers, each contact sub-step
+weighted by its share of the step) is recorded on the device at every step and read only at
+outputs. The drive torque Γ that keeps the prescribed speed is minus that load; the power number
+is Po = 2π N Γ / (ρ N³ D⁵), N the steady speed.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from warpfib import units
+from warpfib.contacts import Obstacle
+from warpfib.kernels import impeller as kernels
+from warpfib.markers import cylinder_template
+from warpfib.scene import SceneError
+
+LOAD_RANGE = 2048  # impeller markers per immersed-boundary load range (one block reduces each)
+CULL = 1e-6  # cells: a marker deeper than this inside another part is dropped
+CAPSULE_MARGIN = 0.01  # cells added to the bounding capsule against float32 rounding
+MESH_SIDES = 32  # polygon sides of the hub and shaft in the playback mesh
+
+
+def turned(settings, step) -> float:
+    """Angle (radians, float64, not wrapped) after `step` steps of the ramped speed."""
+    n, ramp, t = settings.speed, settings.ramp_steps, float(step)
+    if t >= ramp:
+        return 2.0 * math.pi * n * (t - 0.5 * ramp)
+    return 2.0 * math.pi * n * t * t / (2.0 * ramp)
+
+
+def angular_speed(settings, step) -> float:
+    """ω = 2πN min(t / t_r, 1), radians per step."""
+    ramp = settings.ramp_steps
+    return 2.0 * math.pi * settings.speed * (1.0 if step >= ramp else step / ramp)
+
+
+@dataclass(frozen=True)
+class _Part:
+    """Markers on one solid's surface (impeller frame) and its signed distance function."""
+
+    positions: np.ndarray
+    normals: np.ndarray
+    areas: np.ndarray
+    distance: object  # (m, 3) points -> (m,) signed distance, < 0 inside
+
+
+@dataclass(frozen=True)
+class ImpellerMarkers:
+    """Markers on the impeller's surface in its frame, not retracted: positions, normals (m, 3), areas (m,)."""
+
+    positions: np.ndarray
+    normals: np.ndarray
+    areas: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.areas)
+
+
+def _grid(length: float, spacing: float) -> np.ndarray:
+    """Cell-centred offsets across a face of this length, about `spacing` apart, about its middle."""
+    n = max(1, round(length / spacing))
+    return ((np.arange(n) + 0.5) / n - 0.5) * length
+
+
+def _rectangle(middle, e1, l1, e2, l2, normal, spacing):
+    a, b = _grid(l1, spacing), _grid(l2, spacing)
+    points = middle + a[:, None, None] * e1 + b[None, :, None] * e2
+    m = points.shape[0] * points.shape[1]
+    return points.reshape(-1, 3), np.tile(normal, (m, 1)), np.full(m, l1 * l2 / m)
+
+
+def _box_distance(local, half) -> np.ndarray:
+    q = np.abs(local) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+
+def _blade_frames(settings):
+    """Per blade (radial e_r, chord c, face normal n), unit vectors in the impeller frame."""
+    a = math.radians(settings.pitch)
+    for k in range(settings.blades):
+        phi = 2.0 * math.pi * k / settings.blades
+        radial = np.array([math.cos(phi), math.sin(phi), 0.0])
+        tangent = np.array([-math.sin(phi), math.cos(phi), 0.0])
+        up = np.array([0.0, 0.0, 1.0])
+        yield radial, math.cos(a) * tangent + math.sin(a) * up, math.sin(a) * tangent - math.cos(a) * up
+
+
+def _blade_extent(settings):
+    """Radial start (inside the hub), middle radius, and half sizes along (e_r, c, n)."""
+    start, tip = 0.25 * settings.hub_diameter, 0.5 * settings.diameter
+    return 0.5 * (start + tip), np.array([0.5 * (tip - start), 0.5 * settings.blade_width, 0.5 * settings.blade_thickness])
+
+
+def _blades(settings, spacing):
+    middle, half = _blade_extent(settings)
+    for radial, chord, normal in _blade_frames(settings):
+        centre, axes = middle * radial, np.stack([radial, chord, normal])
+        faces = []
+        for k in range(3):  # the two faces across each box axis
+            i, j = [a for a in range(3) if a != k]
+            for side in (1.0, -1.0):
+                faces.append(_rectangle(centre + side * half[k] * axes[k], axes[i], 2 * half[i], axes[j], 2 * half[j],
+                                        side * axes[k], spacing))  # fmt: skip
+        positions, normals, areas = (np.concatenate(column) for column in zip(*faces))
+        yield _Part(positions, normals, areas, lambda p, c=centre, a=axes: _box_distance((p - c) @ a.T, half))
+
+
+def _vertical_cylinder(diameter, bottom, top, spacing, caps=True) -> _Part:
+    """A cylinder about the z axis from z = bottom to top (markers from markers.cylinder_template,
+    whose axis is body x)."""
+    t = cylinder_template(diameter, top - bottom, spacing)
+    keep = slice(None) if caps else np.abs(t.normals[:, 0]) < 0.5
+    to_frame = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # body (x, y, z) -> (z, x, y)
+    positions = t.positions[keep].astype(np.float64) @ to_frame.T + [0.0, 0.0, 0.5 * (bottom + top)]
+    normals = t.normals[keep].astype(np.float64) @ to_frame.T
+    middle, half = 0.5 * (bottom + top), 0.5 * (top - bottom)
+
+    def distance(p):
+        q = np.stack([np.hypot(p[:, 0], p[:, 1]) - 0.5 * diameter, np.abs(p[:, 2] - middle) - half], axis=-1)
+        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+    return _Part(positions, normals, t.areas[keep].astype(np.float64), distance)
+
+
+def _parts(settings, spacing) -> list:
+    s = settings
+    lid = s.lid - s.centre[2]  # the top wall, in the impeller frame
+    hub = _vertical_cylinder(s.hub_diameter, -0.5 * s.hub_height, 0.5 * s.hub_height, spacing)
+    # the shaft starts at the hub centre (its foot lies inside the hub) and has no cap at the lid
+    shaft = _vertical_cylinder(s.shaft_diameter, 0.0, lid, spacing, caps=False)
+    return [hub, shaft, *_blades(s, spacing)]
+
+
+def impeller_markers(settings, spacing: float) -> ImpellerMarkers:
+    """Markers on the surface of the union of blades, hub and shaft, about `spacing` apart."""
+    parts = _parts(settings, spacing)
+    kept = []
+    for i, part in enumerate(parts):
+        outside = np.ones(len(part.areas), dtype=bool)
+        for j, other in enumerate(parts):
+            if j != i:
+                outside &= other.distance(part.positions) >= -CULL
+        kept.append((part.positions[outside], part.normals[outside], part.areas[outside]))
+    positions, normals, areas = (np.concatenate(column) for column in zip(*kept))
+    return ImpellerMarkers(positions, normals, areas)
+
+
+def inside_impeller(settings, points) -> np.ndarray:
+    """Whether points (m, 3) in the impeller frame lie inside one of its parts."""
+    points = np.atleast_2d(points)
+    return np.min([part.distance(points) for part in _parts(settings, 1.0)], axis=0) < 0.0
+
+
+def impeller_mesh(settings) -> tuple:
+    """Playback mesh in the impeller frame: points (m, 3), face vertex counts, face vertex indices.
+    Blades are boxes; hub and shaft MESH_SIDES-gon prisms."""
+    points, counts, indices = [], [], []
+
+    def add(corners, faces):
+        base = sum(len(p) for p in points)
+        points.append(corners)
+        for face in faces:
+            counts.append(len(face))
+            indices.extend(base + v for v in face)
+
+    box_faces = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    middle, half = _blade_extent(settings)
+    for radial, chord, normal in _blade_frames(settings):
+        signs = np.array([[(c >> k) & 1 for k in range(3)] for c in range(8)]) * 2.0 - 1.0
+        add(middle * radial + (signs * half) @ np.stack([radial, chord, normal]), box_faces)
+    angle = 2.0 * np.pi * np.arange(MESH_SIDES) / MESH_SIDES
+    ring = np.stack([np.cos(angle), np.sin(angle), np.zeros(MESH_SIDES)], axis=-1)
+    side = [(k, (k + 1) % MESH_SIDES, MESH_SIDES + (k + 1) % MESH_SIDES, MESH_SIDES + k) for k in range(MESH_SIDES)]
+    caps = [tuple(range(MESH_SIDES - 1, -1, -1)), tuple(range(MESH_SIDES, 2 * MESH_SIDES))]
+    lid = settings.lid - settings.centre[2]
+    for diameter, bottom, top in ((settings.hub_diameter, -0.5 * settings.hub_height, 0.5 * settings.hub_height),
+                                  (settings.shaft_diameter, 0.5 * settings.hub_height, lid)):  # fmt: skip
+        r = 0.5 * diameter * ring
+        add(np.concatenate([r + [0.0, 0.0, bottom], r + [0.0, 0.0, top]]), side + caps)
+    return np.concatenate(points), np.array(counts), np.array(indices)
+
+
+def check_clear_of_particles(scene):
+    """SceneError naming the first particle that the impeller would start inside of or cut through."""
+    s, p = scene.impeller, scene.particles
+    if s is None or p is None:
+        return
+    surface = impeller_markers(s, scene.forcing.marker_spacing).positions + np.asarray(s.centre)
+    radius, half = 0.5 * p.diameter, 0.0 if p.length is None else 0.5 * p.length
+    centre = np.asarray(s.centre)
+    for i, (x, axis) in enumerate(zip(p.positions, p.axes)):
+        ends = x + np.outer([-half, half], axis)
+        along = np.clip((surface - x) @ axis, -half, half)
+        depth = radius - np.linalg.norm(surface - x - along[:, None] * axis, axis=1).min()
+        if depth > 0.0 or inside_impeller(s, np.vstack([x, ends]) - centre).any():
+            raise SceneError(
+                f"particle {i} (centre {np.round(x, 2).tolist()}) overlaps the impeller at the start"
+                f"{f' ({depth:.3g} cells into it)' if depth > 0.0 else ''}: start a tank from a settled bed "
+                "(warpfib bed, then warpfib run SCENE --from-bed BED) or place the particles clear of the impeller"
+            )
+
+
+def compact(row: dict) -> dict:
+    """The row with float64 arrays in float32 (positions to ~1e-5 cells in a 250-cell tank),
+    so that the series of hundreds of cylinders over hundreds of revolutions stays small."""
+    return {k: v.astype(np.float32) if isinstance(v, np.ndarray) and v.ndim and v.dtype == np.float64 else v
+            for k, v in row.items()}  # fmt: skip
+
+
+class Impeller:
+    """The impeller's markers on a device, placed every step at the prescribed angle, and the
+    torque on it.
+
+    On its own it holds its marker arrays; `share` puts them after the particles' in arrays the
+    immersed boundary forces all at once. history: steps of torque kept between reads (the
+    output interval).
+    """
+
+    def __init__(self, settings, spacing: float, retraction: float, device, history: int):
+        self.settings = s = settings
+        self.device = d = wp.get_device(device)
+        markers = impeller_markers(s, spacing)
+        self.count = markers.count
+        self.areas = markers.areas.astype(np.float32)
+        self.centre = tuple(float(c) for c in s.centre)
+        self._template_position = wp.array((markers.positions - retraction * markers.normals).astype(np.float32),
+                                           dtype=wp.vec3, device=d)  # fmt: skip
+        self._template_normal = wp.array(markers.normals.astype(np.float32), dtype=wp.vec3, device=d)
+        # bounding capsule of the true surface for the contact pre-check: the axis from the lowest
+        # to the highest point, as wide as the farthest point from the axis
+        reach = float(np.hypot(markers.positions[:, 0], markers.positions[:, 1]).max()) + CAPSULE_MARGIN
+        low, high = markers.positions[:, 2].min() - CAPSULE_MARGIN, markers.positions[:, 2].max() + CAPSULE_MARGIN
+        cx, cy, cz = self.centre
+        self.capsule = ((cx, cy, cz + low), (cx, cy, cz + high), reach)
+        self.history = wp.zeros((int(history), 2), dtype=float, device=d)
+        self._recorded = 0  # steps recorded since the last read
+        self._slot = 0
+        self.share(0, 0)
+        self.first_range = 0
+
+    def share(self, leading: int, bodies: int) -> tuple:
+        """Arrays (position, normal, velocity) of `leading` particle markers followed by the
+        impeller's, which it places in their tail; the load ranges' centres become the `bodies`
+        particles' (copied each step by `sync_centres`) and then the impeller's centre."""
+        d = self.device
+        full = tuple(wp.zeros(leading + self.count, dtype=wp.vec3, device=d) for _ in range(3))
+        self.position, self.normal, self.velocity = (a[leading:] for a in full)
+        self.centres = wp.array([self.centre] * (bodies + 1), dtype=wp.vec3, device=d)
+        self.forcing = (full[0], full[2], self.centres)  # what ImmersedBoundary.apply takes
+        self._bodies = bodies
+        return full
+
+    def append_ranges(self, weight, segment_start, segment_body) -> tuple:
+        """The immersed boundary's marker weights and load ranges with the impeller's appended:
+        ranges of LOAD_RANGE markers whose centre is the impeller's (index `bodies` of `share`)."""
+        leading = len(weight)
+        self.first_range = len(segment_body)
+        starts = leading + np.arange(LOAD_RANGE, self.count, LOAD_RANGE)
+        self.n_ranges = len(starts) + 1
+        return (
+            np.concatenate([weight, self.areas]),
+            np.concatenate([segment_start, starts, [leading + self.count]]).astype(np.int64),
+            np.concatenate([segment_body, np.full(self.n_ranges, self._bodies)]).astype(np.int64),
+        )
+
+    def obstacle(self, retraction: float) -> Obstacle:
+        return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsule, retraction)
+
+    def sync_centres(self, body_position: wp.array):
+        if self._bodies:
+            wp.copy(self.centres, body_position, count=self._bodies)
+
+    def place(self, step: int):
+        angle = math.fmod(turned(self.settings, step), 2.0 * math.pi)
+        wp.launch(
+            kernels.place_impeller, self.count,
+            [self._template_position, self._template_normal, wp.vec3(*self.centre), math.cos(angle), math.sin(angle),
+             angular_speed(self.settings, step), self.position, self.normal, self.velocity],
+            device=self.device,
+        )  # fmt: skip
+
+    def record_fluid_torque(self, segment_torque: wp.array):
+        """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
+        self._slot = self._recorded % self.history.shape[0]
+        self._recorded += 1
+        wp.launch(
+            kernels.record_fluid_torque, 1, [segment_torque, self.first_range, self.n_ranges, self.history, self._slot],
+            device=self.device,
+        )  # fmt: skip
+
+    def add_solids_torque(self, total_torque: wp.array, weight: float):
+        """Add a contact sub-step's torque on the impeller (Contacts.obstacle_total_torque)."""
+        wp.launch(kernels.add_solids_torque, 1, [total_torque, float(weight), self.history, self._slot], device=self.device)
+
+    def drive_torque(self) -> np.ndarray:
+        """(k, 2) drive torque (fluid, solids) of each step recorded since the last read, oldest
+        first (the last `history` steps if there were more); then forgets them."""
+        rows = self.history.shape[0]
+        history = self.history.numpy().astype(np.float64)
+        if self._recorded <= rows:
+            history = history[: self._recorded]
+        else:
+            history = np.roll(history, -(self._slot + 1), axis=0)
+        self._recorded = 0
+        return -history
+
+    def observables(self, step: int) -> dict:
+        """Series entries: revolutions turned, speed (revolutions per step), the drive torques and
+        power numbers averaged over the steps since the last output, and those torques per step
+        (NaN past the steps there were)."""
+        s = self.settings
+        drive = self.drive_torque()
+        per_step = np.full(self.history.shape, np.nan, dtype=np.float32)
+        per_step[: len(drive)] = drive
+        mean = drive.mean(axis=0) if len(drive) else np.full(2, np.nan)
+        po = units.power_number(mean, s.speed, s.diameter)
+        return {
+            "impeller_revolutions": np.float64(turned(s, step) / (2.0 * math.pi)),
+            "impeller_speed": np.float64(angular_speed(s, step) / (2.0 * math.pi)),
+            "torque_fluid": np.float64(mean[0]),
+            "torque_solids": np.float64(mean[1]),
+            "power_number_fluid": np.float64(po[0]),
+            "power_number_solids": np.float64(po[1]),
+            "power_number": np.float64(po.sum()),
+            "torque_steps": per_step,
+        }
+
+    def state(self) -> dict:
+        return {"impeller/torque_history": self.history.numpy().copy(), "impeller/recorded": np.int64(self._recorded),
+                "impeller/slot": np.int64(self._slot)}  # fmt: skip
+
+    def load_state(self, state: dict):
+        self.history.assign(state["impeller/torque_history"])
+        self._recorded, self._slot = int(state["impeller/recorded"]), int(state["impeller/slot"])
