@@ -12,6 +12,9 @@ Order of a step with particles:
 A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely. A scene
 with a [flow] sets the body force from the measured flow rate before stage 4, every
 flow.INTERVAL steps (after stage 2, whose force field is part of the momentum it measures).
+A scene with an [impeller] places its markers at the prescribed angle in stage 1 and forces
+them with the particles' in stage 2 (a single-phase tank runs stages 1, 2 and 4); they are the
+contacts' obstacle, and the torque on them is recorded in stages 2 and 5 (warpfib.impeller).
 """
 
 import dataclasses
@@ -28,6 +31,7 @@ from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
+from warpfib.impeller import Impeller, compact
 from warpfib.kernels import coupling
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
@@ -88,8 +92,15 @@ class Simulation:
         if scene.flow is not None:
             self.flow = FlowRateControl(self.fluid, scene.flow.superficial_velocity, scene.flow.axis)
         self.particles = scene.particles
+        self.ib = self.internal = self.impeller = None
+        if scene.impeller is not None:
+            self.impeller = Impeller(scene.impeller, scene.forcing.marker_spacing, RETRACTION, self.device,
+                                     history=scene.output.interval)  # fmt: skip
         if self.particles is not None:
             self._build_bodies(scene)
+        elif self.impeller is not None:  # a single-phase tank: the impeller's markers alone
+            ranges = self.impeller.append_ranges(np.zeros(0), np.zeros(1, dtype=int), np.zeros(0, dtype=int))
+            self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations)
 
     @property
     def steps(self) -> int:
@@ -107,22 +118,27 @@ class Simulation:
         self.gravity_force = net_gravity(mass, np.full(n, p.volume), np.asarray(scene.gravity))
         self._gravity = wp.array(self.gravity_force, dtype=wp.vec3d, device=d)
         template = forcing_template(p, scene.forcing.marker_spacing)
-        self.markers = MarkerSet([(template, b) for b in range(n)], d)
+        # with an impeller, one immersed boundary forces the particles' markers and then its own
+        shared = None if self.impeller is None else self.impeller.share(n * template.count, n)
+        self.markers = MarkerSet([(template, b) for b in range(n)], d, out=shared)
         per_body = np.bincount(template.segment, minlength=template.n_segments)
         self.n_segments = template.n_segments
         counts = np.tile(per_body, n)
         segment_start = np.concatenate([[0], np.cumsum(counts)])
         segment_body = np.repeat(np.arange(n), template.n_segments)
-        self.ib = ImmersedBoundary(
-            self.fluid, np.tile(template.areas, n), segment_start, segment_body, scene.forcing.iterations
-        )
+        ranges = (np.tile(template.areas, n), segment_start, segment_body)
+        if self.impeller is not None:
+            ranges = self.impeller.append_ranges(*ranges)
+        self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations)
         self.contacts = None
         if scene.contacts.enabled:
+            # Contacts takes no bound on the obstacle's speed yet; the blade tip moves up to
+            # impeller.tip_speed cells a step, while the particles' own markers are bounded by Mach.
+            obstacle = None if self.impeller is None else self.impeller.obstacle(RETRACTION)
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
-                segment_start=segment_start, skin=CONTACT_SKIN,
+                obstacle=obstacle, segment_start=segment_start, skin=CONTACT_SKIN,
             )  # fmt: skip
-        self.internal = None
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
@@ -148,13 +164,15 @@ class Simulation:
         self._beta = VIRTUAL_MASS / p.gamma
 
     def step(self):
-        if self.particles is None:
+        if self.ib is None:
             self._control_flow()
             self.fluid.step()
             return
         self._force_fluid()
         self._control_flow()  # after the forcing: it measures the momentum this collision sees
         self.fluid.step()
+        if self.particles is None:
+            return
         if self.contacts is not None:
             self.contacts.compute(self.bodies.position32, self.bodies.quat32, self.fluid.wall_velocity)
         self._move_bodies()
@@ -162,7 +180,7 @@ class Simulation:
     def advance(self, n: int):
         end = self.steps + n
         while self.steps < end:
-            if self.particles is not None:
+            if self.ib is not None:
                 self.step()
                 continue
             # the lattice alone runs in chunks between flow updates (CUDA graphs on a GPU)
@@ -185,14 +203,27 @@ class Simulation:
             self.markers.place(*pose, self._segment_offset, self._segment_quat, bodies=bodies)
 
     def _force_fluid(self):
-        b = self.bodies
-        self._place_markers()
-        self.ib.apply(self.markers.position, self.markers.velocity, b.position32)
+        if self.impeller is not None:
+            self.impeller.place(self.steps)
+        if self.particles is None:
+            self.ib.apply(*self.impeller.forcing)
+        else:
+            b = self.bodies
+            self._place_markers()
+            if self.impeller is None:
+                self.ib.apply(self.markers.position, self.markers.velocity, b.position32)
+            else:
+                self.impeller.sync_centres(b.position32)
+                self.ib.apply(*self.impeller.forcing)
+        if self.impeller is not None:
+            self.impeller.record_fluid_torque(self.ib.segment_torque)
         if self.internal is not None:
-            self.internal.measure(b.position32, b.quat32)
+            self.internal.measure(self.bodies.position32, self.bodies.quat32)
 
     def _per_segment(self, array) -> np.ndarray:
-        return array.numpy().astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
+        """The particles' rows of a per-segment array (an impeller's load ranges follow them)."""
+        rows = self.particles.count * self.n_segments
+        return array.numpy()[:rows].astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
 
     def hydrodynamic_loads(self):
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
@@ -236,6 +267,8 @@ class Simulation:
             if k:
                 self._place_markers(c.near)  # the contact forces read only these bodies' markers
                 c.compute(b.position32, b.quat32, self.fluid.wall_velocity, search=False)
+            if self.impeller is not None:
+                self.impeller.add_solids_torque(c.obstacle_total_torque, 1.0 / CONTACT_SUBSTEPS)
             wp.launch(
                 coupling.add_segment_loads, self.particles.count,
                 [*self._load, c.segment_force, c.segment_torque, self.n_segments, *self._total],
@@ -300,15 +333,18 @@ class Simulation:
         return np.concatenate([x[..., None], edges], axis=-1)
 
     def observables(self) -> dict:
-        """One output row: time, held flow (body force, measured superficial velocity), particle
-        state, settling Reynolds number -v.g^ d / nu, bending (tip deflection w(l/2)/l of clamped
-        cylinders, body-frame (x2, x3))."""
+        """One output row: time, held flow (body force, measured superficial velocity), impeller
+        (turn, torques and power numbers, warpfib.impeller), particle state, settling Reynolds
+        number -v.g^ d / nu, bending (tip deflection w(l/2)/l of clamped cylinders, body-frame
+        (x2, x3)). With an impeller the particle arrays are float32 (impeller.compact)."""
         row = {"step": np.int64(self.steps), "time": np.float64(self.steps)}
         if self.flow is not None:
             row |= {
                 "body_force": np.float64(self.flow.force),
                 "superficial_velocity": np.float64(self.flow.superficial_velocity()),
             }
+        if self.impeller is not None:
+            row |= self.impeller.observables(self.steps)
         if self.particles is None:
             return row
         b = self.bodies.state()
@@ -341,7 +377,7 @@ class Simulation:
             }
             if self.particles.clamp:
                 row["tip_deflection"] = self.beam.edge_deflections(self.deflection)[:, -1] / self.particles.length
-        return row
+        return row if self.impeller is None else compact(row)
 
     def state(self) -> dict:
         """Everything that evolves, as numpy arrays: a checkpoint from which `load_state` resumes
@@ -351,6 +387,8 @@ class Simulation:
         state = {"fluid/populations": self.fluid.populations.numpy()}
         if self.flow is not None:
             state |= self.flow.state()
+        if self.impeller is not None:
+            state |= self.impeller.state()
         if self.particles is not None:
             state |= {f"bodies/{k}": np.asarray(v) for k, v in self.bodies.state().items()}
             state |= {"coupling/load_force": _host(self._load[0]), "coupling/load_torque": _host(self._load[1])}
@@ -364,6 +402,8 @@ class Simulation:
         self.fluid.load_populations(state["fluid/populations"], step)
         if self.flow is not None:
             self.flow.load_state(state)
+        if self.impeller is not None:
+            self.impeller.load_state(state)
         if self.particles is not None:
             self.bodies.from_state({k.removeprefix("bodies/"): v for k, v in state.items() if k.startswith("bodies/")})
             for array, key in zip(self._load, ("coupling/load_force", "coupling/load_torque")):
