@@ -1,4 +1,4 @@
-"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `plot RUN_DIR`, `demo`."""
+"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `bed SCENE`, `plot RUN_DIR`, `demo`."""
 
 import argparse
 import sys
@@ -24,11 +24,18 @@ class _BadScene(Exception):
     """A scene that cannot be run; the message is already printed."""
 
 
-def _load_scene(path):
+def _load_scene(path, assignments=()):
+    """The scene of a file, with `--set table.key=value` assignments applied to its text."""
+    from pathlib import Path
+
     from warpfib.scene import Scene
+    from warpfib.scene.overrides import assign
 
     try:
-        scene = Scene.load(path)
+        text = Path(path).read_text(encoding="utf-8")
+        for assignment in assignments or ():
+            text = assign(text, assignment)
+        scene = Scene.from_text(text, name=Path(path).stem)
         scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
     except OSError as err:
         print(f"warpfib: {path}: cannot read the scene file ({err.strerror})", file=sys.stderr)
@@ -40,12 +47,13 @@ def _load_scene(path):
 
 
 def _check(args) -> int:
-    scene = _load_scene(args.scene)
+    scene = _load_scene(args.scene, args.set)
     print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
     for key, value in scene.derived().items():
         print(f"  {key:<18} {_format(value)}")
     basis = [name for name, given in (("Stokes settling bound", scene.settling_velocity() is not None),
-                                       ("twice the flow's superficial velocity", scene.flow is not None)) if given]  # fmt: skip
+                                       ("twice the flow's superficial velocity", scene.flow is not None),
+                                       ("the blade-tip speed", scene.impeller is not None)) if given]  # fmt: skip
     basis = ", ".join(basis) or "nothing is driven"
     print(f"Mach estimate {scene.mach():.3g} ({basis})")
     warnings = scene.warnings()
@@ -59,10 +67,37 @@ def _check(args) -> int:
 def _run(args) -> int:
     from warpfib.run import run
 
-    scene = _load_scene(args.scene)
+    scene = _load_scene(args.scene, args.set)
+    if args.from_bed:
+        scene = _on_bed(scene, args.from_bed)
     for warning in scene.warnings():
         print(f"warning: {warning}")
     return _guarded(args.scene, lambda: run(scene, args.device, args.out, args.steps, progress=not args.quiet))
+
+
+def _on_bed(scene, bed):
+    """The scene with the poses of a settled bed (warpfib.bed); a bed that does not fit is a bad scene."""
+    from warpfib.bed import on_bed
+    from warpfib.io.checkpoint import CheckpointError
+
+    try:
+        return on_bed(scene, bed)
+    except (CheckpointError, ValueError) as err:
+        print(f"warpfib: --from-bed {bed}: {err}", file=sys.stderr)
+        raise _BadScene from err
+
+
+def _bed(args) -> int:
+    """Exit status 1 if the bed did not come to rest within the steps (it can be settled further)."""
+    from warpfib.bed import REST, settle
+
+    scene = _load_scene(args.scene, args.set)
+    fraction = []
+    status = _guarded(args.scene, lambda: fraction.append(settle(scene, args.out, args.device, args.steps, not args.quiet)))
+    if status == 0 and fraction[0] >= REST:
+        print(f"warpfib: {args.out}: the bed is not at rest yet; settle it further with a larger --steps", file=sys.stderr)
+        return 1
+    return status
 
 
 def _resume(args) -> int:
@@ -105,6 +140,11 @@ def _stepping_options(parser, func, device_help):
     parser.set_defaults(func=func)
 
 
+def _setting_option(parser):
+    parser.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
+                        help="set one scene key (TOML value), e.g. --set groups.sigma=15; repeatable")  # fmt: skip
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="warpfib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -117,11 +157,20 @@ def main(argv=None) -> int:
     demo.set_defaults(func=_demo)
     check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
     check.add_argument("scene", help="scene file (TOML)")
+    _setting_option(check)
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
     run.add_argument("scene", help="scene file (TOML)")
     run.add_argument("--out", default=None, help="run directory [the scene's output.dir]")
+    run.add_argument("--from-bed", default=None, metavar="BED", help="start from the particle poses of a settled bed "
+                     "(a `warpfib bed` directory or checkpoint) [the scene's placement]")  # fmt: skip
+    _setting_option(run)
     _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0")
+    bed = sub.add_parser("bed", help="settle a tank scene's particles into a bed, without its impeller, until they rest")
+    bed.add_argument("scene", help="scene file (TOML)")
+    bed.add_argument("--out", required=True, help="bed directory (a run directory plus bed.h5)")
+    _setting_option(bed)
+    _stepping_options(bed, _bed, "Warp device, e.g. cpu or cuda:0")
     resume = sub.add_parser("resume", help="continue a run directory from its checkpoint")
     resume.add_argument("run_dir", help="run directory (holds checkpoint.h5)")
     _stepping_options(resume, _resume, "Warp device (bit-identical continuation needs the same one)")

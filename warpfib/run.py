@@ -10,6 +10,7 @@ A run directory holds:
 So a crash loses at most one output interval of series and frames.
 """
 
+import math
 import signal
 import time
 from contextlib import ExitStack, contextmanager
@@ -20,6 +21,7 @@ import warp as wp
 from tqdm import tqdm
 
 from warpfib.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from warpfib.impeller import check_clear_of_particles
 from warpfib.io.hdf5 import SeriesFile
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
@@ -46,10 +48,10 @@ def _terminate_as_interrupt():
 
 
 def _playback(stack: ExitStack, path, scene, resume_after=None):
-    """The USD writer of a run (closed with the stack), or None for a scene without cylinders;
-    a resumed run reopens its stage and clears the frames later than its checkpoint."""
+    """The USD writer of a run (closed with the stack), or None for a scene without cylinders or
+    an impeller; a resumed run reopens its stage and clears the frames later than its checkpoint."""
     p = scene.particles
-    if p is None or p.shape != "cylinder":
+    if (p is None or p.shape != "cylinder") and scene.impeller is None:
         return None
     from warpfib.io.usd import UsdWriter
 
@@ -73,11 +75,7 @@ def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFi
         row = sim.observables()
         series.append(row)
         if playback is not None:
-            bent = "deflection" in row
-            playback.write_frame(
-                sim.steps, row["position"], row["quaternion"],
-                sim.centerlines() if bent else None, row["delta_w_magnitude"] if bent else None,
-            )  # fmt: skip
+            _write_playback(playback, sim, row)
 
     if series.rows == 0:
         output()
@@ -105,8 +103,23 @@ def _loop(sim: Simulation, scene: Scene, out: Path, total: int, series: SeriesFi
     save()
 
 
+def _write_playback(playback, sim: Simulation, row: dict):
+    """One playback frame: the cylinders (bent where they bend) and the impeller's turn."""
+    p = sim.scene.particles
+    if p is not None and p.shape == "cylinder":
+        bent = "deflection" in row
+        playback.write_frame(
+            sim.steps, row["position"], row["quaternion"],
+            sim.centerlines() if bent else None, row["delta_w_magnitude"] if bent else None,
+        )  # fmt: skip
+    if "impeller_revolutions" in row:
+        playback.write_impeller(sim.steps, 2.0 * math.pi * row["impeller_revolutions"])
+
+
 def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True) -> Path:
-    """Run `scene` from the start into a run directory; returns the series path."""
+    """Run `scene` from the start into a run directory; returns the series path. A scene whose
+    impeller would start inside a particle is refused (SceneError)."""
+    check_clear_of_particles(scene)
     out = Path(out_dir or scene.output.dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / SCENE_FILE).write_text(scene.text, encoding="utf-8")
