@@ -38,6 +38,7 @@ import numpy as np
 from matplotlib import colormaps
 
 from warpfib.bodies import quat_rotate
+from warpfib.impeller import impeller_mesh
 
 COLORMAP = "viridis"
 DEFORMATION_COLOR_TOP = 0.1  # |Δw|/d at the top of the colour scale (0 at the bottom); larger clamp
@@ -193,6 +194,8 @@ class UsdWriter:
         p = scene.particles
         if p is not None and p.shape == "cylinder":
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)
+        if scene.impeller is not None:
+            writer.add_impeller(*impeller_mesh(scene.impeller), center=scene.impeller.centre)
         return writer
 
     @classmethod
@@ -223,6 +226,13 @@ class UsdWriter:
                 for t in attr.GetTimeSamples():
                     if t > after_step:
                         attr.ClearAtTime(t)
+        frame = pxr.UsdGeom.Xform.Get(self.stage, "/World/Impeller")
+        if frame:
+            turns = [op for op in frame.GetOrderedXformOps() if op.GetOpType() == pxr.UsdGeom.XformOp.TypeRotateZ]
+            self._impeller_turn = turns[0]
+            for t in self._impeller_turn.GetTimeSamples():
+                if t > after_step:
+                    self._impeller_turn.GetAttr().ClearAtTime(t)
         self._steps = (int(self.stage.GetStartTimeCode()), int(after_step))
         self.stage.SetEndTimeCode(after_step)
         self.stage.Save()
