@@ -127,7 +127,7 @@ def _vertical_cylinder(diameter, bottom, top, spacing, caps=True) -> _Part:
     whose axis is body x)."""
     t = cylinder_template(diameter, top - bottom, spacing)
     keep = slice(None) if caps else np.abs(t.normals[:, 0]) < 0.5
-    to_frame = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # body (x, y, z) -> (z, x, y)
+    to_frame = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # frame (x, y, z) = body (y, z, x)
     positions = t.positions[keep].astype(np.float64) @ to_frame.T + [0.0, 0.0, 0.5 * (bottom + top)]
     normals = t.normals[keep].astype(np.float64) @ to_frame.T
     middle, half = 0.5 * (bottom + top), 0.5 * (top - bottom)
