@@ -1,0 +1,58 @@
+"""Energy budget of the lattice fluid, per cell: viscous dissipation 2 rho nu S:S and the power
+F.u of the force field (device code only).
+
+Read from the stored (post-collision, shifted) populations g and the force F of the collision
+that wrote them: rho = 1 + sum g, rho u = sum g c - F/2 (the collision added F to the
+momentum), and with f_eq(rho, u) the second moment of g - f_eq is
+(1 - omega) Pi_neq + (1 - omega/2) (u F + F u) (TRT relaxes the even part with omega = 1/tau;
+the Guo source's second moment is u F + F u). Chapman-Enskog with Guo forcing then gives the
+strain rate S = -(Pi_neq + (u F + F u)/2) / (2 rho c_s^2 tau) (Krueger et al. 2017, §6.5), which
+needs tau != 1 (omega = 1 leaves no non-equilibrium part after the collision).
+"""
+
+import functools
+
+import warp as wp
+
+from warpfib.kernels.lattice import CX, CY, CZ, WQ, make_lattice_kernels
+
+
+@functools.cache
+def make_energy_budget(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
+    lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
+    sdt = lat.dtype
+
+    @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
+    def energy_budget(
+        g: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        tau: float,
+        out: wp.array3d(dtype=wp.vec2),
+    ):
+        """out = (2 rho nu S:S, F.u) of each cell."""
+        k, j, i = wp.tid()
+        fc = lat.cell_force(force, body_force, k, j, i)
+        drho = float(0.0)
+        m = wp.vec3()
+        for q in range(19):
+            gq = float(g[q, k, j, i])
+            drho += gq
+            m += gq * wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
+        rho = 1.0 + drho
+        u = (m - 0.5 * fc) / rho
+        usq = wp.dot(u, u)
+        second = wp.mat33()
+        for q in range(19):
+            c = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
+            cu = wp.dot(c, u)
+            geq = wp.static(WQ[q]) * (rho - 1.0 + rho * (3.0 * cu + 4.5 * cu * cu - 1.5 * usq))
+            second += (float(g[q, k, j, i]) - geq) * wp.outer(c, c)
+        omega = 1.0 / tau
+        uf = wp.outer(u, fc) + wp.outer(fc, u)
+        neq = (second - (1.0 - 0.5 * omega) * uf) / (1.0 - omega)
+        s = -(3.0 / (2.0 * rho * tau)) * (neq + 0.5 * uf)
+        nu = (tau - 0.5) / 3.0
+        out[k, j, i] = wp.vec2(2.0 * rho * nu * wp.ddot(s, s), wp.dot(fc, u))
+
+    return energy_budget

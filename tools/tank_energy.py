@@ -1,0 +1,82 @@
+"""Energy balance of a single-phase tank: the impeller's power 2 pi N Gamma against the viscous
+dissipation of the liquid (warpfib.energy), both averaged over the last revolution, for
+scenes/ci_tank_single.toml scaled up by whole factors (same Re = 2 and shape, D = 12 x scale).
+
+    python tools/tank_energy.py --device cpu --scale 1
+    python tools/tank_energy.py --device cuda:0 --scale 1 2 4 --json tank_energy.json
+
+Prints per scale the power, the force field's power sum F.u (below the impeller's by the
+immersed boundary's slip at the markers), the dissipation and their ratios.
+"""
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from warpfib.energy import EnergyBudget
+from warpfib.scene import Scene
+from warpfib.scene.overrides import assign
+from warpfib.simulation import Simulation
+
+SCENE = Path(__file__).resolve().parents[1] / "scenes" / "ci_tank_single.toml"
+LENGTHS = ("diameter", "blade_width", "blade_thickness", "hub_diameter", "hub_height", "shaft_diameter")
+
+
+def scaled(scale: int) -> Scene:
+    """The tiny tank with every length times `scale` and the steps times scale^2 (fixed Re and nu)."""
+    text, base = SCENE.read_text(), Scene.load(SCENE)
+    impeller = base.impeller
+    for key in LENGTHS:
+        text = assign(text, f"impeller.{key}={getattr(impeller, key) * scale}")
+    text = assign(text, f"domain.size={[n * scale for n in base.domain.shape]}")
+    for key in ("steps_per_revolution", "ramp_steps"):
+        text = assign(text, f"impeller.{key}={round(getattr(impeller, key) * scale**2)}")
+    revolution = round(impeller.steps_per_revolution * scale**2)
+    text = assign(text, f"output.interval={revolution}")
+    return Scene.from_text(assign(text, f"run.steps={2 * revolution}"), name=f"ci_tank_single_x{scale}")
+
+
+def balance(scene: Scene, device=None, samples: int = 90) -> dict:
+    """Run the scene's two revolutions; the last one's mean power, F.u and dissipation."""
+    sim = Simulation(scene, device)
+    revolution = scene.output.interval
+    sim.advance(scene.steps - revolution)
+    sim.observables()  # forget the first revolution's torque
+    budget, every = EnergyBudget(sim.fluid), max(1, revolution // samples)
+    measured = []
+    while sim.steps < scene.steps:
+        sim.advance(min(every, scene.steps - sim.steps))
+        measured.append(budget.measure())
+    dissipation, field = np.mean(measured, axis=0)
+    power = 2.0 * math.pi * scene.impeller.speed * sim.observables()["torque_fluid"]
+    return {"diameter": scene.impeller.diameter, "cells": scene.domain.volume, "power": power, "field_power": field,
+            "dissipation": dissipation, "dissipation_over_power": dissipation / power}  # fmt: skip
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default=None)
+    parser.add_argument("--scale", type=int, nargs="+", default=[1])
+    parser.add_argument("--json", default=None, help="write the results here")
+    args = parser.parse_args(argv)
+    wp.config.quiet = True
+    results = []
+    print("   D      cells     power 2piNG    sum F.u   dissipation   F.u/power  diss/power   wall s")
+    for scale in args.scale:
+        start = time.perf_counter()
+        r = balance(scaled(scale), args.device)
+        r["wall_s"] = time.perf_counter() - start
+        results.append(r)
+        print(f"{r['diameter']:5.0f} {r['cells']:10d} {r['power']:13.5e} {r['field_power']:11.5e} {r['dissipation']:12.5e} "
+              f"{r['field_power'] / r['power']:11.4f} {r['dissipation_over_power']:11.4f} {r['wall_s']:8.1f}", flush=True)  # fmt: skip
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
