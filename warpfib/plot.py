@@ -49,4 +49,88 @@ def plot_run(run_dir) -> list:
             fig.savefig(path, dpi=120)
             plt.close(fig)
             paths.append(path)
+        tank = "power_number" in series
+    if tank:
+        from warpfib.tank import TankRun
+
+        paths += plot_tank([TankRun.load(run_dir)], out)
+    return paths
+
+
+def plot_tank(runs, out, from_revolution=None) -> list:
+    """The paper's tank figures for one or more runs (warpfib.tank): ⟨z_p⟩/H and ⟨Δw⟩/d against
+    revolutions (Fig. 9), φ(z) (Fig. 11), the pdf of Δw/d and ⟨Δw⟩/d against z (Fig. 12), Po
+    per step (Fig. 13) and, for more than one run, the mean Po against σ (Fig. 14); averages
+    over `from_revolution` on [each run's second half]. Returns the PNG paths."""
+    import matplotlib.pyplot as plt
+
+    from warpfib import tank
+
+    out, paths = Path(out), []
+    particles = [r for r in runs if r.position is not None]
+    flexible = [r for r in particles if r.delta_w is not None]
+
+    def save(fig, name):
+        fig.tight_layout()
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+
+    if particles:
+        fig, axes = plt.subplots(2, 1, figsize=(5, 5), sharex=True)
+        for r in particles:
+            axes[0].plot(r.revolutions, tank.mean_height(r), label=r.label())
+        for r in flexible:
+            axes[1].plot(r.revolutions, tank.mean_deflection(r), label=r.label())
+        axes[0].set_ylabel(r"$\langle z_p \rangle / H$")
+        axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
+        axes[1].set_xlabel("impeller revolutions")
+        axes[0].legend(fontsize="small")
+        save(fig, "tank_height_deflection")
+        fig, ax = plt.subplots(figsize=(4, 5))
+        for r in particles:
+            z, phi = tank.solids_fraction_profile(r, r.steady(from_revolution))
+            ax.plot(phi, z, label=r.label())
+        ax.set_xlabel(r"solids fraction $\phi$")
+        ax.set_ylabel("$z / H$")
+        ax.legend(fontsize="small")
+        save(fig, "tank_solids_fraction")
+    if flexible:
+        fig, axes = plt.subplots(2, 1, figsize=(5, 6))
+        for r in flexible:
+            rows = r.steady(from_revolution)
+            axes[0].semilogy(*tank.deflection_pdf(r, rows), label=r.label())
+            z, mean = tank.deflection_profile(r, rows)
+            axes[1].plot(z, mean, "o-", label=r.label())
+        axes[0].set_xlabel(r"$\Delta w / d$")
+        axes[0].set_ylabel("pdf")
+        axes[1].set_xlabel("$z / H$")
+        axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
+        axes[0].legend(fontsize="small")
+        save(fig, "tank_deflection")
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for r in runs:
+        revolutions, fluid, solids = tank.power_steps(r)
+        line = ax.plot(revolutions, fluid + solids, lw=0.8, label=f"{r.label()}: total")[0]
+        ax.plot(revolutions, fluid, lw=0.6, ls="--", color=line.get_color(), label="fluid")
+        ax.plot(revolutions, solids, lw=0.6, ls=":", color=line.get_color(), label="solids")
+    ax.set_xlabel("impeller revolutions")
+    ax.set_ylabel("Po")
+    ax.legend(fontsize="x-small", ncol=2)
+    save(fig, "tank_power_number")
+    stiff = [r for r in flexible if r.sigma is not None]
+    if len(stiff) > 1:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for aspect, fill in zip(sorted({r.aspect for r in stiff}), ("none", "full")):
+            group = sorted((r for r in stiff if r.aspect == aspect), key=lambda r: r.sigma)
+            sigma = [r.sigma for r in group]
+            means = [tank.mean_power_numbers(r, r.steady(from_revolution)) for r in group]
+            for key, marker in (("total", "o"), ("fluid", "s"), ("solids", "^")):
+                ax.semilogx(sigma, [m[key] for m in means], marker=marker, fillstyle=fill,
+                            label=f"ℓ/d = {aspect:.3g}, {key}")  # fmt: skip
+        ax.set_xlabel(r"$\sigma$")
+        ax.set_ylabel(r"time-averaged Po")
+        ax.legend(fontsize="x-small")
+        save(fig, "tank_power_against_sigma")
     return paths
