@@ -1,0 +1,197 @@
+"""The impeller: prescribed turn, its surface, pumping, torque and power, contact reactions, input.
+
+scenes/ci_tank_single.toml: D = 12 in a closed 24^3 box at Re = 2. The runs print what they
+assert (python -m pytest -q -s tests/test_impeller.py).
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from warpfib import units
+from warpfib.cli import main
+from warpfib.energy import EnergyBudget
+from warpfib.impeller import Impeller, angular_speed, impeller_markers, inside_impeller, turned
+from warpfib.scene import Scene
+from warpfib.scene.overrides import assign
+from warpfib.simulation import RETRACTION, Simulation
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+SINGLE = SCENES / "ci_tank_single.toml"
+
+
+def single(*assignments) -> Scene:
+    text = SINGLE.read_text()
+    for assignment in assignments:
+        text = assign(text, assignment)
+    return Scene.from_text(text, name="single")
+
+
+def turn_z(angle, vectors):
+    c, s = math.cos(angle), math.sin(angle)
+    return np.stack([c * vectors[:, 0] - s * vectors[:, 1], s * vectors[:, 0] + c * vectors[:, 1], vectors[:, 2]], axis=1)
+
+
+def test_the_angle_is_the_integral_of_the_ramped_speed():
+    s = single("impeller.ramp_steps=300").impeller
+    t = np.linspace(0.0, 1000.0, 200001)
+    omega = np.array([angular_speed(s, v) for v in t])
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t))])
+    for step in (0, 150, 300, 1000):
+        assert turned(s, step) == pytest.approx(integral[np.searchsorted(t, step)], rel=1e-8, abs=1e-12)
+    assert angular_speed(s, 150) == pytest.approx(0.5 * 2.0 * math.pi / 720.0)
+    assert angular_speed(s, 5000) == pytest.approx(2.0 * math.pi / 720.0)
+
+
+def test_markers_follow_the_prescribed_angle_and_rigid_rotation(device):
+    """Through the ramp, after it, and a million steps on (the angle is not accumulated in float32)."""
+    scene = single("impeller.ramp_steps=300")
+    s = scene.impeller
+    impeller = Impeller(s, scene.forcing.marker_spacing, RETRACTION, device, history=10)
+    markers = impeller_markers(s, scene.forcing.marker_spacing)
+    body = markers.positions - RETRACTION * markers.normals
+    centre = np.asarray(s.centre)
+    for step in (0, 120, 300, 1000, 1_000_037):
+        impeller.place(step)
+        angle, omega = turned(s, step), angular_speed(s, step)
+        position = centre + turn_z(angle, body)
+        assert np.abs(impeller.position.numpy() - position).max() < 5e-5
+        assert np.abs(impeller.normal.numpy() - turn_z(angle, markers.normals)).max() < 1e-6
+        r = position - centre
+        velocity = omega * np.stack([-r[:, 1], r[:, 0], np.zeros(len(r))], axis=1)
+        assert np.abs(impeller.velocity.numpy() - velocity).max() < 1e-7
+
+
+def test_markers_cover_the_surface_of_blades_hub_and_shaft():
+    """Every marker lies on the surface of the union with its normal pointing out of it, and a
+    blade's faces carry the blade's area."""
+    s = single().impeller
+    m = impeller_markers(s, 0.5)
+    frame = m.positions
+    assert inside_impeller(s, frame - 1e-3 * m.normals).all()
+    assert not inside_impeller(s, frame + 1e-3 * m.normals).any()
+    assert np.allclose(np.linalg.norm(m.normals, axis=1), 1.0)
+    # blade 0 lies along +x: its front and back faces outside the hub, (D/2 - hub radius) x W each
+    front = (frame[:, 0] > 0.5 * s.hub_diameter + 0.5) & (np.abs(m.normals - [0.0, math.sqrt(0.5), -math.sqrt(0.5)]) < 1e-9).all(axis=1)
+    assert m.areas[front].sum() == pytest.approx((0.5 * s.diameter - 0.5 * s.hub_diameter - 0.5) * s.blade_width, rel=0.03)
+
+
+def revolutions(scene, device, count):
+    """Run `count` revolutions; the last one's mean drive torque, its per-step torques, and the
+    mean dissipation over it (sampled every 8 steps)."""
+    sim = Simulation(scene, device)
+    revolution = scene.output.interval
+    sim.advance((count - 1) * revolution)
+    previous = sim.observables()["torque_fluid"]
+    budget, dissipation = EnergyBudget(sim.fluid), []
+    for _ in range(revolution // 8):
+        sim.advance(8)
+        dissipation.append(budget.measure()[0])
+    return sim, previous, sim.observables(), float(np.mean(dissipation))
+
+
+def test_single_phase_tank_pumps_down_and_its_power_is_dissipated(device):
+    """Re = 2, second revolution: the flow through the swept disc goes down, the fluid's torque
+    opposes the rotation at every step, the power is periodic (within 1 % of the revolution
+    before) and 2 pi N Gamma equals the dissipation within 15 % (measured 11.8 %; converging
+    with resolution: tools/tank_energy.py)."""
+    scene = single()
+    s = scene.impeller
+    sim, previous, row, dissipation = revolutions(scene, device, 2)
+    u = sim.fluid.velocity()
+    x = np.arange(scene.domain.shape[0]) + 0.5
+    cx, cy, cz = s.centre
+    r = np.hypot(x[:, None, None] - cx, x[None, :, None] - cy) + 0.0 * x[None, None, :]
+    disc = (r < 0.5 * s.diameter) & (np.abs(x[None, None, :] - cz) < s.blade_half_height)
+    down = float(u[..., 2][disc].mean())
+    power = 2.0 * math.pi * s.speed * row["torque_fluid"]
+    print(f"mean axial velocity in the swept disc {down:.3e} (tip speed {s.tip_speed:.3g}); power {power:.5e}, "
+          f"dissipation {dissipation:.5e}, ratio {dissipation / power:.4f}; revolution before {previous:.5e} -> "
+          f"{row['torque_fluid']:.5e}")  # fmt: skip
+    assert down < -1e-3 * s.tip_speed
+    assert (row["torque_steps"][:, 0] > 0.0).all()  # the drive torque: the fluid's load turns against the rotation
+    assert row["torque_fluid"] == pytest.approx(previous, rel=0.01)
+    assert dissipation == pytest.approx(power, rel=0.15)
+
+
+def test_creeping_flow_power_number_times_reynolds_is_constant(device):
+    """Po Re = 2 pi Gamma / (rho N nu D^3) at fixed N and D: nu = 0.1 and 0.05 (Re = 0.5 and 1)
+    agree within 5 % (measured 3.9 %), averaged over a quarter revolution (the four blades' period)."""
+    po_re = []
+    for tau in (0.8, 0.65):
+        scene = single(f"fluid.tau={tau}", "impeller.steps_per_revolution=2880", "impeller.ramp_steps=200",
+                       "output.interval=720")  # fmt: skip
+        sim = Simulation(scene, device)
+        sim.advance(680)
+        sim.observables()
+        sim.advance(720)
+        s = scene.impeller
+        reynolds = units.impeller_reynolds(s.speed, s.diameter, scene.fluid.viscosity)
+        assert reynolds <= 1.0 + 1e-9
+        po_re.append(sim.observables()["power_number"] * reynolds)
+    print(f"Po Re at nu = 0.1 and 0.05: {po_re[0]:.4f}, {po_re[1]:.4f} ({100 * (po_re[1] / po_re[0] - 1):+.2f} %)")
+    assert po_re[1] == pytest.approx(po_re[0], rel=0.05)
+
+
+def test_solids_torque_is_the_reaction_on_a_cylinder_in_a_blades_path(device):
+    """A fixed cylinder that blade 1 sweeps into: the angular impulse about the axis that the
+    contacts give it equals minus the solids torque impulse the series records for the impeller."""
+    text = assign(SINGLE.read_text(), "impeller.ramp_steps=0")
+    text += """
+[gravity]
+g = [0.0, 0.0, 0.0]
+[particles]
+shape = "cylinder"
+diameter = 3
+aspect = 2
+motion = "fixed"
+[[particles.list]]
+position = [9.5, 16.0, 12.0]
+axis = [0.0, 0.0, 1.0]
+"""
+    scene = Scene.from_text(assign(text, "output.interval=120"), name="blade_hits")
+    sim = Simulation(scene, device)
+    centre, impulse = np.asarray(scene.impeller.centre), 0.0
+    for _ in range(120):
+        sim.step()
+        c = sim.contacts
+        force, torque = c.segment_force.numpy()[0].astype(np.float64), c.segment_torque.numpy()[0].astype(np.float64)
+        impulse += torque[2] + np.cross(sim.bodies.position[0] - centre, force)[2]
+    row = sim.observables()
+    solids = row["torque_solids"] * 120  # drive torque: minus the contacts' torque on the impeller
+    print(f"cylinder's angular impulse {impulse:.6e}, impeller's solids drive-torque impulse {solids:.6e}")
+    assert abs(impulse) > 1.0  # the blade did hit it
+    assert solids == pytest.approx(impulse, rel=1e-4)
+
+
+BAD = {
+    "larger than the tank": ("impeller.diameter=30", "impeller.diameter"),
+    "crossing the bottom": ("impeller.clearance=2", "impeller.clearance"),
+    "crossing the lid": ("impeller.clearance=23", "impeller.clearance"),
+    "blade narrower than 2 cells": ("impeller.blade_width=1.5", "impeller.blade_width"),
+    "blade thinner than 2 cells": ("impeller.blade_thickness=1", "impeller.blade_thickness"),
+    "negative ramp": ("impeller.ramp_steps=-1", "impeller.ramp_steps"),
+    "shaft wider than the hub": ("impeller.shaft_diameter=5", "impeller.shaft_diameter"),
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_impeller_is_refused_with_exit_2_naming_the_key(case, tmp_path, capsys):
+    assignment, key = BAD[case]
+    path = tmp_path / "bad.toml"
+    path.write_text(assign(SINGLE.read_text(), assignment))
+    assert main(["check", str(path)]) == 2
+    message = capsys.readouterr().err.strip()
+    assert key in message and len(message.splitlines()) == 1, message
+
+
+def test_check_reports_the_impeller_numbers(capsys):
+    """D, N, steps per revolution, tip speed pi N D and its Mach number (the scene's Mach estimate)."""
+    assert main(["check", str(SCENES / "tank_single.toml")]) == 0
+    out = capsys.readouterr().out
+    for entry in ("impeller_diameter  170.07", "impeller_speed     0.00025", "steps_per_revolution 4000",
+                  "tip_speed          0.1335", "tip_mach           0.2313", "impeller_reynolds  86.99",
+                  "Mach estimate 0.231 (the blade-tip speed)"):  # fmt: skip
+        assert entry in out, entry
