@@ -68,6 +68,18 @@ and keys, defaults in brackets; where keys are alternatives, give exactly one of
   superficial_velocity  U = Q / A > 0 along flow.axis, lattice units: a uniform body force along
               the axis is adjusted as the run goes so that the mean momentum holds U (warpfib.flow)
   axis        "x" | "y" | "z", a periodic axis of domain.faces [the only periodic axis]
+[impeller]    optional: a down-pumping pitched-blade turbine on the tank axis (x, y centre of the
+              domain), turning about +z; needs walls on the z faces (warpfib.scene.impeller).
+              Its markers are forced with the particles' and are the contacts' obstacle.
+  diameter    D, cells > 0: blade tip to blade tip; the blades' corners must sweep a circle that
+              stays 1 cell inside the side walls
+  steps_per_revolution   1 / N > 0, steps
+  ramp_steps  whole number >= 0 [steps_per_revolution]: the speed ramps linearly from 0 to N
+  clearance   height of the hub centre, cells [H/2]; blades and hub stay 1 cell inside the tank
+  blades      whole number >= 1 [4];  pitch  blade angle to the horizontal, 0 < pitch <= 90 [45]
+  blade_width     W, cells >= 2 [D/5];  blade_thickness  b, cells >= 2 [2]
+  hub_diameter    cells >= 3, <= D [D/5];  hub_height  cells >= 3 [the blades' height]
+  shaft_diameter  cells >= 3, <= hub_diameter [D/10]: from the hub up to the lid
 [output]      optional
   interval    steps between frames >= 1 [100]
   checkpoint  steps between checkpoints, a multiple of interval, or 0 for none but the ones
