@@ -13,7 +13,7 @@ import pytest
 from warpfib import units
 from warpfib.cli import main
 from warpfib.energy import EnergyBudget
-from warpfib.impeller import Impeller, angular_speed, impeller_markers, inside_impeller, turned
+from warpfib.impeller import Impeller, angular_speed, impeller_distance, impeller_markers, turned
 from warpfib.scene import Scene
 from warpfib.scene.overrides import assign
 from warpfib.simulation import RETRACTION, Simulation
@@ -70,8 +70,8 @@ def test_markers_cover_the_surface_of_blades_hub_and_shaft():
     s = single().impeller
     m = impeller_markers(s, 0.5)
     frame = m.positions
-    assert inside_impeller(s, frame - 1e-3 * m.normals).all()
-    assert not inside_impeller(s, frame + 1e-3 * m.normals).any()
+    assert (impeller_distance(s, frame - 1e-3 * m.normals) < 0.0).all()
+    assert (impeller_distance(s, frame + 1e-3 * m.normals) > 0.0).all()
     assert np.allclose(np.linalg.norm(m.normals, axis=1), 1.0)
     # blade 0 lies along +x: its front and back faces outside the hub, (D/2 - hub radius) x W each
     front = (frame[:, 0] > 0.5 * s.hub_diameter + 0.5) & (np.abs(m.normals - [0.0, math.sqrt(0.5), -math.sqrt(0.5)]) < 1e-9).all(axis=1)

@@ -133,7 +133,7 @@ def test_playback_turns_the_impeller(bed, tmp_path):
     assert main(["run", str(TINY), "--from-bed", str(out), "--device", "cpu", "--quiet", "--out", str(run)]) == 0
     stage = Usd.Stage.Open(str(run / "playback.usd"))
     frame = UsdGeom.Xform.Get(stage, "/World/Impeller")
-    turn = [op for op in frame.GetOrderedXformOps() if op.GetOpType() == UsdGeom.XformOp.TypeRotateZ][0]
+    turn = next(op for op in frame.GetOrderedXformOps() if op.GetOpType() == UsdGeom.XformOp.TypeRotateZ)
     with h5py.File(run / "series.h5") as f:
         steps, revolutions = f["series/step"][:], f["series/impeller_revolutions"][:]
     assert turn.GetTimeSamples() == [float(s) for s in steps]

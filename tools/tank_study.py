@@ -14,8 +14,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-from warpfib import tank  # noqa: E402
-from warpfib.plot import plot_tank  # noqa: E402
+from warpfib import tank
+from warpfib.plot import plot_tank
 
 
 def main(argv=None):

@@ -34,6 +34,7 @@ LOAD_RANGE = 2048  # impeller markers per immersed-boundary load range (one bloc
 CULL = 1e-6  # cells: a marker deeper than this inside another part is dropped
 CAPSULE_MARGIN = 0.01  # cells added to the bounding capsule against float32 rounding
 MESH_SIDES = 32  # polygon sides of the hub and shaft in the playback mesh
+OVERLAP_SAMPLING = 0.25  # cells between the points of a particle's axis checked against the impeller
 
 
 def turned(settings, step) -> float:
@@ -162,10 +163,10 @@ def impeller_markers(settings, spacing: float) -> ImpellerMarkers:
     return ImpellerMarkers(positions, normals, areas)
 
 
-def inside_impeller(settings, points) -> np.ndarray:
-    """Whether points (m, 3) in the impeller frame lie inside one of its parts."""
+def impeller_distance(settings, points) -> np.ndarray:
+    """Signed distance of points (m, 3), impeller frame, to the impeller's surface (< 0 inside)."""
     points = np.atleast_2d(points)
-    return np.min([part.distance(points) for part in _parts(settings, 1.0)], axis=0) < 0.0
+    return np.min([part.distance(points) for part in _parts(settings, 1.0)], axis=0)
 
 
 def impeller_mesh(settings) -> tuple:
@@ -198,23 +199,23 @@ def impeller_mesh(settings) -> tuple:
 
 
 def check_clear_of_particles(scene):
-    """SceneError naming the first particle that the impeller would start inside of or cut through."""
+    """SceneError naming the first particle that the impeller would start inside of or cut
+    through: its axis (sampled OVERLAP_SAMPLING cells apart) comes closer to the impeller's
+    surface than its radius."""
     s, p = scene.impeller, scene.particles
     if s is None or p is None:
         return
-    surface = impeller_markers(s, scene.forcing.marker_spacing).positions + np.asarray(s.centre)
-    radius, half = 0.5 * p.diameter, 0.0 if p.length is None else 0.5 * p.length
-    centre = np.asarray(s.centre)
-    for i, (x, axis) in enumerate(zip(p.positions, p.axes)):
-        ends = x + np.outer([-half, half], axis)
-        along = np.clip((surface - x) @ axis, -half, half)
-        depth = radius - np.linalg.norm(surface - x - along[:, None] * axis, axis=1).min()
-        if depth > 0.0 or inside_impeller(s, np.vstack([x, ends]) - centre).any():
-            raise SceneError(
-                f"particle {i} (centre {np.round(x, 2).tolist()}) overlaps the impeller at the start"
-                f"{f' ({depth:.3g} cells into it)' if depth > 0.0 else ''}: start a tank from a settled bed "
-                "(warpfib bed, then warpfib run SCENE --from-bed BED) or place the particles clear of the impeller"
-            )
+    half = 0.0 if p.length is None else 0.5 * p.length
+    along = np.linspace(-half, half, max(2, math.ceil(2.0 * half / OVERLAP_SAMPLING) + 1))
+    axis_points = p.positions[:, None, :] + along[None, :, None] * p.axes[:, None, :] - np.asarray(s.centre)
+    gap = impeller_distance(s, axis_points.reshape(-1, 3)).reshape(p.count, -1).min(axis=1) - 0.5 * p.diameter
+    if (gap < 0.0).any():
+        i = int(np.flatnonzero(gap < 0.0)[0])
+        raise SceneError(
+            f"particle {i} (centre {np.round(p.positions[i], 2).tolist()}) overlaps the impeller at the start "
+            f"({-gap[i]:.3g} cells into it): start a tank from a settled bed (warpfib bed, then warpfib run SCENE "
+            "--from-bed BED) or place the particles clear of the impeller"
+        )
 
 
 def compact(row: dict) -> dict:
@@ -229,8 +230,9 @@ class Impeller:
     torque on it.
 
     On its own it holds its marker arrays; `share` puts them after the particles' in arrays the
-    immersed boundary forces all at once. history: steps of torque kept between reads (the
-    output interval).
+    immersed boundary forces all at once; `append_ranges` (needed before the first torque
+    record) adds its markers to the immersed boundary's. retraction: how far the markers sit
+    inside the surface. history: steps of torque kept between reads (the output interval).
     """
 
     def __init__(self, settings, spacing: float, retraction: float, device, history: int):
@@ -252,8 +254,8 @@ class Impeller:
         self.history = wp.zeros((int(history), 2), dtype=float, device=d)
         self._recorded = 0  # steps recorded since the last read
         self._slot = 0
+        self.retraction = retraction
         self.share(0, 0)
-        self.first_range = 0
 
     def share(self, leading: int, bodies: int) -> tuple:
         """Arrays (position, normal, velocity) of `leading` particle markers followed by the
@@ -280,8 +282,9 @@ class Impeller:
             np.concatenate([segment_body, np.full(self.n_ranges, self._bodies)]).astype(np.int64),
         )
 
-    def obstacle(self, retraction: float) -> Obstacle:
-        return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsule, retraction)
+    def obstacle(self) -> Obstacle:
+        """The impeller as the contacts' obstacle."""
+        return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsule, self.retraction)
 
     def sync_centres(self, body_position: wp.array):
         if self._bodies:

@@ -134,7 +134,7 @@ class Simulation:
         if scene.contacts.enabled:
             # Contacts takes no bound on the obstacle's speed yet; the blade tip moves up to
             # impeller.tip_speed cells a step, while the particles' own markers are bounded by Mach.
-            obstacle = None if self.impeller is None else self.impeller.obstacle(RETRACTION)
+            obstacle = None if self.impeller is None else self.impeller.obstacle()
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
                 obstacle=obstacle, segment_start=segment_start, skin=CONTACT_SKIN,

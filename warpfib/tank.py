@@ -20,6 +20,7 @@ from warpfib.bodies import quat_rotate
 from warpfib.impeller import turned
 
 SAMPLES_ALONG, SAMPLES_ACROSS = 8, 12  # volume samples of a cylinder for the solids fraction profile
+POWER_NUMBERS = {"fluid": "_fluid", "solids": "_solids", "total": ""}  # suffixes of the series' power_number*
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -55,8 +56,7 @@ class TankRun:
                 position=read("position"),
                 quaternion=read("quaternion"),
                 delta_w=read("delta_w_magnitude"),
-                power_number={k: read(name) for k, name in (("fluid", "power_number_fluid"),
-                                                               ("solids", "power_number_solids"), ("total", "power_number"))},  # fmt: skip
+                power_number={k: read(f"power_number{suffix}") for k, suffix in POWER_NUMBERS.items()},
                 torque_steps=read("torque_steps"),
             )
 
@@ -147,7 +147,7 @@ def power_steps(run: TankRun) -> tuple:
     d = run.derived
     n, diameter = d["impeller_speed"], d["impeller_diameter"]
     settings = SimpleNamespace(speed=n, ramp_steps=d["ramp_steps"])
-    steps, torque = [], []
+    steps, torque = [np.zeros(0, dtype=np.int64)], [np.zeros((0, 2))]
     for previous, step, rows in zip(run.step[:-1], run.step[1:], run.torque_steps[1:]):
         count = int(min(step - previous, len(rows)))
         steps.append(np.arange(step - count, step))

@@ -228,8 +228,8 @@ class UsdWriter:
                         attr.ClearAtTime(t)
         frame = pxr.UsdGeom.Xform.Get(self.stage, "/World/Impeller")
         if frame:
-            turns = [op for op in frame.GetOrderedXformOps() if op.GetOpType() == pxr.UsdGeom.XformOp.TypeRotateZ]
-            self._impeller_turn = turns[0]
+            rotate_z = pxr.UsdGeom.XformOp.TypeRotateZ
+            self._impeller_turn = next(op for op in frame.GetOrderedXformOps() if op.GetOpType() == rotate_z)
             for t in self._impeller_turn.GetTimeSamples():
                 if t > after_step:
                     self._impeller_turn.GetAttr().ClearAtTime(t)
