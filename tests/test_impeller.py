@@ -193,5 +193,5 @@ def test_check_reports_the_impeller_numbers(capsys):
     out = capsys.readouterr().out
     for entry in ("impeller_diameter  170.07", "impeller_speed     0.00025", "steps_per_revolution 4000",
                   "tip_speed          0.1335", "tip_mach           0.2313", "impeller_reynolds  86.99",
-                  "Mach estimate 0.231 (the blade-tip speed)"):  # fmt: skip
+                  "Mach estimate 0.231 (fastest of: blade-tip speed 0.134)"):  # fmt: skip
         assert entry in out, entry

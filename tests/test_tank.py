@@ -87,7 +87,7 @@ def test_tiny_bed_rests_without_overlaps_at_its_solids_fraction(bed):
     assert "[impeller]" not in text
     position, quat = state["bodies/position"], state["bodies/quat"]
     geometry = Geometry(scene.particles, scene.domain)
-    gaps = [gap for _, _, gap in geometry.pair_gaps(position, body_x(quat))]
+    gaps = [gap for _, _, gap in geometry.close_pairs(position, body_x(quat), 1.0)]  # pairs closer than a cell
     walls = geometry.wall_gaps(position, body_x(quat))
     print(f"bed after {step} steps: fastest at {100 * fraction:.3f} % of the Stokes bound; closest pair gap "
           f"{min(gaps):.3f}, closest wall gap {walls.min():.3f}, highest centre {position[:, 2].max():.2f}")  # fmt: skip

@@ -24,38 +24,33 @@ class _BadScene(Exception):
     """A scene that cannot be run; the message is already printed."""
 
 
-def _load_scene(path, assignments=()):
-    """The scene of a file, with `--set table.key=value` assignments applied to its text."""
-    from pathlib import Path
-
+def _load_scene(path, device=None, out=None, steps=None, assignments=()):
+    """The scene, with `--set table.key=value` assignments applied to its text, and its pre-flight
+    plan (warpfib.preflight), or one line on stderr and _BadScene."""
+    from warpfib.preflight import preflight
     from warpfib.scene import Scene
-    from warpfib.scene.overrides import assign
 
     try:
-        text = Path(path).read_text(encoding="utf-8")
-        for assignment in assignments or ():
-            text = assign(text, assignment)
-        scene = Scene.from_text(text, name=Path(path).stem)
+        scene = Scene.load(path, assignments or ())
         scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
+        plan = preflight(scene, device, out, steps)
     except OSError as err:
         print(f"warpfib: {path}: cannot read the scene file ({err.strerror})", file=sys.stderr)
         raise _BadScene from err
     except ValueError as err:
         print(f"warpfib: {path}: {err}", file=sys.stderr)
         raise _BadScene from err
-    return scene
+    return scene, plan
 
 
 def _check(args) -> int:
-    scene = _load_scene(args.scene, args.set)
+    scene, plan = _load_scene(args.scene, args.device, assignments=args.set)
     print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
     for key, value in scene.derived().items():
         print(f"  {key:<18} {_format(value)}")
-    basis = [name for name, given in (("Stokes settling bound", scene.settling_velocity() is not None),
-                                       ("twice the flow's superficial velocity", scene.flow is not None),
-                                       ("the blade-tip speed", scene.impeller is not None)) if given]  # fmt: skip
-    basis = ", ".join(basis) or "nothing is driven"
-    print(f"Mach estimate {scene.mach():.3g} ({basis})")
+    basis = ", ".join(f"{name} {speed:.3g}" for name, speed in scene.speeds().items()) or "nothing is driven"
+    print(f"Mach estimate {scene.mach():.3g} (fastest of: {basis})")
+    print(plan.summary())
     warnings = scene.warnings()
     for warning in warnings:
         print(f"warning: {warning}")
@@ -67,7 +62,7 @@ def _check(args) -> int:
 def _run(args) -> int:
     from warpfib.run import run
 
-    scene = _load_scene(args.scene, args.set)
+    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
     if args.from_bed:
         scene = _on_bed(scene, args.from_bed)
     for warning in scene.warnings():
@@ -91,7 +86,7 @@ def _bed(args) -> int:
     """Exit status 1 if the bed did not come to rest within the steps (it can be settled further)."""
     from warpfib.bed import REST, settle
 
-    scene = _load_scene(args.scene, args.set)
+    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
     fraction = []
     status = _guarded(args.scene, lambda: fraction.append(settle(scene, args.out, args.device, args.steps, not args.quiet)))
     if status == 0 and fraction[0] >= REST:
@@ -157,6 +152,7 @@ def main(argv=None) -> int:
     demo.set_defaults(func=_demo)
     check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
     check.add_argument("scene", help="scene file (TOML)")
+    check.add_argument("--device", default=None, help="Warp device to estimate the memory for [Warp's preferred]")
     _setting_option(check)
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")

@@ -10,12 +10,11 @@ import numpy as np
 from warpfib import units
 from warpfib.fluid import LatticeConfig
 from warpfib.scene.impeller import ImpellerSettings
-from warpfib.scene.placement import AXES, body_x, proximity_warnings
+from warpfib.scene.overrides import assign
+from warpfib.scene.checks import WARNINGS
+from warpfib.scene.placement import AXES, body_x
+from warpfib.scene.tables import SceneError
 from warpfib.units import LatticeUnits
-
-TAU_NEAR_HALF = 0.02
-TAU_HIGH = 2.0
-MACH_LIMIT = 0.1
 
 
 def _readonly(array) -> np.ndarray:
@@ -155,10 +154,17 @@ class Scene:
     impeller: ImpellerSettings | None = None
 
     @classmethod
-    def load(cls, path) -> "Scene":
-        """Read a scene file; OSError if it cannot be read, SceneError if it is not a valid scene."""
+    def load(cls, path, assignments=()) -> "Scene":
+        """Read a scene file, with `table.key=value` assignments applied to its text (`--set`,
+        warpfib.scene.overrides); OSError if it cannot be read, SceneError if it is not a valid scene."""
         path = Path(path)
-        return cls.from_text(path.read_text(encoding="utf-8"), name=path.stem)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            raise SceneError(f"not UTF-8 text: byte 0x{err.object[err.start]:02x} at offset {err.start}") from None
+        for assignment in assignments:
+            text = assign(text, assignment)
+        return cls.from_text(text, name=path.stem)
 
     @classmethod
     def from_text(cls, text: str, name: str = "scene") -> "Scene":
@@ -183,13 +189,25 @@ class Scene:
             return None
         return units.stokes_settling_velocity(g, p.gamma, p.volume, self.fluid.viscosity)
 
+    def speeds(self) -> dict:
+        """Estimates of the fastest lattice speeds the scene drives, by source; a source that does
+        not apply is left out: the Stokes settling bound of the particles, twice a held
+        superficial velocity (a duct's peak is 1.5-2.1 U), the fastest moving wall and an
+        impeller's blade-tip speed."""
+        speeds = {}
+        if self.settling_velocity() is not None:
+            speeds["Stokes settling bound"] = self.settling_velocity()
+        if self.flow is not None:
+            speeds["twice the superficial velocity"] = 2.0 * self.flow.superficial_velocity
+        if self.domain.wall_velocity:
+            speeds["fastest wall"] = max(math.hypot(*v) for v in self.domain.wall_velocity.values())
+        if self.impeller is not None:
+            speeds["blade-tip speed"] = self.impeller.tip_speed
+        return speeds
+
     def mach(self) -> float:
-        """Mach estimate of the fastest motion the scene drives (0 for a fluid left at rest): the
-        Stokes settling bound, twice a held superficial velocity (a duct's peak is 1.5-2.1 U), or
-        an impeller's blade-tip speed."""
-        flow = 0.0 if self.flow is None else 2.0 * self.flow.superficial_velocity
-        tip = 0.0 if self.impeller is None else self.impeller.tip_speed
-        return units.mach(max(self.settling_velocity() or 0.0, flow, tip))
+        """Mach estimate of the fastest of `speeds()` (0 for a fluid left at rest)."""
+        return units.mach(max(self.speeds().values(), default=0.0))
 
     def channel_depth(self) -> int | None:
         """W of Re_W: the narrowest wall-to-wall extent across the flow axis, None without walls."""
@@ -251,26 +269,5 @@ class Scene:
         return out
 
     def warnings(self) -> list:
-        """Risky but allowed choices, one sentence each."""
-        tau, notes = self.fluid.tau, []
-        if tau - 0.5 < TAU_NEAR_HALF:
-            notes.append(f"fluid.tau = {tau:g} is within {TAU_NEAR_HALF} of 1/2: the lattice nears its stability limit")
-        if tau > TAU_HIGH:
-            notes.append(
-                f"fluid.tau = {tau:g} is above {TAU_HIGH:g}: BGK wall slip grows as (tau - 1/2)^2 and "
-                "immersed-boundary surfaces blur; accuracy drops"
-            )
-        if self.mach() > MACH_LIMIT:
-            tip = self.impeller is not None and units.mach(self.impeller.tip_speed) == self.mach()
-            slower = "more impeller.steps_per_revolution" if tip else "smaller g, or for a fixed Ar a smaller tau or a larger d"
-            notes.append(
-                f"Mach estimate {self.mach():.3g} is above {MACH_LIMIT}: compressibility errors (~ Ma^2) show; "
-                f"slow the lattice down ({slower})"
-            )
-        if self.forcing.marker_spacing > 1.0:
-            notes.append(
-                f"forcing.marker_spacing = {self.forcing.marker_spacing:g} is above 1 cell: fluid leaks between markers"
-            )
-        if self.particles is not None and self.contacts.enabled:
-            notes += proximity_warnings(self.particles, self.domain)
-        return notes
+        """Risky but allowed choices, one sentence each: the named checks of warpfib.scene.checks."""
+        return [note for check in WARNINGS for note in check(self)]
