@@ -85,7 +85,7 @@ def test_run_writes_a_flushed_series(device, tmp_path):
 def test_scene_without_particles_runs_the_lattice_alone(device):
     scene = Scene.from_text('[domain]\nsize = [8, 8, 8]\n[fluid]\ntau = 0.8\n[run]\nsteps = 3\n')
     sim = Simulation(scene, device)
-    assert not sim.fluid.config.force_field and not hasattr(sim, "ib")
+    assert not sim.fluid.config.force_field and sim.ib is None
     sim.advance(3)
     assert sim.steps == 3
 
