@@ -260,12 +260,12 @@ class Impeller:
     def share(self, leading: int, bodies: int) -> tuple:
         """Arrays (position, normal, velocity) of `leading` particle markers followed by the
         impeller's, which it places in their tail; the load ranges' centres become the `bodies`
-        particles' (copied each step by `sync_centres`) and then the impeller's centre."""
+        particles' (copied each step by `force`) and then the impeller's centre."""
         d = self.device
         full = tuple(wp.zeros(leading + self.count, dtype=wp.vec3, device=d) for _ in range(3))
         self.position, self.normal, self.velocity = (a[leading:] for a in full)
         self.centres = wp.array([self.centre] * (bodies + 1), dtype=wp.vec3, device=d)
-        self.forcing = (full[0], full[2], self.centres)  # what ImmersedBoundary.apply takes
+        self._forcing_position, self._forcing_velocity = full[0], full[2]
         self._bodies = bodies
         return full
 
@@ -286,9 +286,13 @@ class Impeller:
         """The impeller as the contacts' obstacle."""
         return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsule, self.retraction)
 
-    def sync_centres(self, body_position: wp.array):
+    def force(self, ib, body_position: wp.array | None = None):
+        """Force the shared markers with `ib` (the particles' centres `body_position` copied in
+        front of the impeller's) and start this step's torque record with the fluid's."""
         if self._bodies:
             wp.copy(self.centres, body_position, count=self._bodies)
+        ib.apply(self._forcing_position, self._forcing_velocity, self.centres)
+        self._record_fluid_torque(ib.segment_torque)
 
     def place(self, step: int):
         angle = math.fmod(turned(self.settings, step), 2.0 * math.pi)
@@ -299,7 +303,7 @@ class Impeller:
             device=self.device,
         )  # fmt: skip
 
-    def record_fluid_torque(self, segment_torque: wp.array):
+    def _record_fluid_torque(self, segment_torque: wp.array):
         """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
         self._slot = self._recorded % self.history.shape[0]
         self._recorded += 1

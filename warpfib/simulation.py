@@ -205,18 +205,12 @@ class Simulation:
     def _force_fluid(self):
         if self.impeller is not None:
             self.impeller.place(self.steps)
-        if self.particles is None:
-            self.ib.apply(*self.impeller.forcing)
-        else:
-            b = self.bodies
+        if self.particles is not None:
             self._place_markers()
-            if self.impeller is None:
-                self.ib.apply(self.markers.position, self.markers.velocity, b.position32)
-            else:
-                self.impeller.sync_centres(b.position32)
-                self.ib.apply(*self.impeller.forcing)
-        if self.impeller is not None:
-            self.impeller.record_fluid_torque(self.ib.segment_torque)
+        if self.impeller is None:
+            self.ib.apply(self.markers.position, self.markers.velocity, self.bodies.position32)
+        else:  # all markers at once, then the fluid's torque on the impeller's
+            self.impeller.force(self.ib, None if self.particles is None else self.bodies.position32)
         if self.internal is not None:
             self.internal.measure(self.bodies.position32, self.bodies.quat32)
 
