@@ -1,4 +1,4 @@
-"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `plot RUN_DIR`, `demo`.
+"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `bed SCENE`, `plot RUN_DIR`, `demo`.
 
 Exit status: 0 done; 2 bad input (scene, options, run directory, device) or a file that cannot
 be written before the run starts, with one line saying what; 3 the run stopped on its way
@@ -31,14 +31,14 @@ def _format(value) -> str:
     return str(value)
 
 
-def _load_scene(path, device=None, out=None, steps=None):
-    """The scene at `path` and its pre-flight plan (warpfib.preflight); ValueError (one line
-    naming the key) if it cannot be run."""
+def _load_scene(path, device=None, out=None, steps=None, assignments=()):
+    """The scene at `path`, with `--set table.key=value` assignments applied to its text, and its
+    pre-flight plan (warpfib.preflight); ValueError (one line naming the key) if it cannot be run."""
     from warpfib.preflight import preflight
     from warpfib.scene import Scene
 
     try:
-        scene = Scene.load(path)
+        scene = Scene.load(path, assignments or ())
         scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
         plan = preflight(scene, device, out, steps)
     except OSError as err:
@@ -49,7 +49,7 @@ def _load_scene(path, device=None, out=None, steps=None):
 
 
 def _check(args) -> int:
-    scene, plan = _load_scene(args.scene, args.device)
+    scene, plan = _load_scene(args.scene, args.device, assignments=args.set)
     derived = scene.derived()
     marked = " (the keys ending in _m and _s are SI)" if scene.units is not None else ""
     print(f"scene {scene.name} ({args.scene}), lattice units{marked}:")
@@ -70,10 +70,34 @@ def _check(args) -> int:
 def _run(args, stop) -> int:
     from warpfib.run import run
 
-    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps)
+    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
+    if args.from_bed:
+        scene = _on_bed(scene, args.from_bed)
     for warning in scene.warnings():
         print(f"warning: {warning}")
     run(scene, args.device, args.out, args.steps, progress=not args.quiet, overwrite=args.overwrite, stop=stop)
+    return 0
+
+
+def _on_bed(scene, bed):
+    """The scene with the poses of a settled bed (warpfib.bed); a bed that does not fit is a bad scene."""
+    from warpfib.bed import on_bed
+
+    try:
+        return on_bed(scene, bed)
+    except ValueError as err:  # CheckpointError and SceneError alike
+        raise ValueError(f"--from-bed {bed}: {err}") from None
+
+
+def _bed(args, stop) -> int:
+    """Exit status 1 if the bed did not come to rest within the steps (it can be settled further)."""
+    from warpfib.bed import REST, settle
+
+    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
+    fraction = settle(scene, args.out, args.device, args.steps, not args.quiet, stop)
+    if fraction >= REST and not stop.requested:
+        print(f"warpfib: {args.out}: the bed is not at rest yet; settle it further with a larger --steps", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -125,6 +149,11 @@ def _stepping_options(parser, job, device_help, steps_help):
     parser.set_defaults(func=_stepping(job))
 
 
+def _setting_option(parser):
+    parser.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
+                        help="set one scene key (TOML value), e.g. --set groups.sigma=15; repeatable")  # fmt: skip
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="warpfib", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -138,6 +167,7 @@ def main(argv=None) -> int:
     check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
     check.add_argument("scene", help="scene file (TOML)")
     check.add_argument("--device", default=None, help="Warp device to estimate the memory for [Warp's preferred]")
+    _setting_option(check)
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
     run.add_argument("scene", help="scene file (TOML)")
@@ -145,6 +175,15 @@ def main(argv=None) -> int:
     run.add_argument("--overwrite", action="store_true", help="replace the run in a non-empty --out")
     _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
                       "total steps to reach [the scene's run.steps]")  # fmt: skip
+    run.add_argument("--from-bed", default=None, metavar="BED", help="start from the particle poses of a settled bed "
+                     "(a `warpfib bed` directory or checkpoint) [the scene's placement]")  # fmt: skip
+    _setting_option(run)
+    bed = sub.add_parser("bed", help="settle a tank scene's particles into a bed, without its impeller, until they rest")
+    bed.add_argument("scene", help="scene file (TOML)")
+    bed.add_argument("--out", required=True, help="bed directory (a run directory plus bed.h5)")
+    _setting_option(bed)
+    _stepping_options(bed, _bed, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
+                      "steps to settle at most [the scene's run.steps]")  # fmt: skip
     resume = sub.add_parser("resume", help="continue a run directory from its checkpoint")
     resume.add_argument("run_dir", help="run directory (holds checkpoint.h5)")
     _stepping_options(resume, _resume, "Warp device [the run's own; another does not continue bit-identically]",

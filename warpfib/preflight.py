@@ -19,6 +19,7 @@ from pathlib import Path
 import warp as wp
 
 from warpfib.contacts import PAIRS_PER_MARKER
+from warpfib.impeller import impeller_markers
 from warpfib.kernels.lattice import Q, STORAGE_DTYPES
 from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
@@ -56,7 +57,7 @@ def memory_estimate(scene) -> dict:
     are left out. cells = nx ny nz; M = markers (`estimated_markers`); n = particles.
 
       populations   2 buffers x 19 x cells x 4 B (fp32) or 2 B (fp16)              warpfib.fluid
-      force field   FORCE_FIELD_BYTES a cell, scenes with particles               warpfib.fluid
+      force field   FORCE_FIELD_BYTES a cell, scenes with particles or an impeller  warpfib.fluid
       IB fields     IB_CELL_BYTES a cell: stamp, u*, fixed-point sums         warpfib.immersed
       markers       MARKER_BYTES x M                            warpfib.markers, warpfib.immersed
       contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a hash cell (cells of the
@@ -64,6 +65,8 @@ def memory_estimate(scene) -> dict:
                     PAIRS_PER_MARKER x M                                        warpfib.contacts
       bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + the internal-momentum
                     partial sums, 24 B per INTERNAL_CHUNK cells of each body's box
+      impeller      (MARKER_BYTES, + CONTACT_MARKER_BYTES with particles and contacts) x its
+                    markers (counted exactly) + 8 B a step of its torque history   warpfib.impeller
 
     Not counted: Warp's own context and kernels, the density and velocity fields made on demand
     (16 B a cell, only when something asks for them), host copies of outputs and checkpoints.
@@ -72,6 +75,12 @@ def memory_estimate(scene) -> dict:
     element = wp.types.type_size_in_bytes(STORAGE_DTYPES[scene.fluid.storage])
     terms = {"populations": 2 * Q * cells * element}
     p = scene.particles
+    if p is not None or scene.impeller is not None:
+        terms |= {"force field": FORCE_FIELD_BYTES * cells, "IB fields": IB_CELL_BYTES * cells}
+    if scene.impeller is not None:
+        count = impeller_markers(scene.impeller, scene.forcing.marker_spacing).count
+        contact = CONTACT_MARKER_BYTES if p is not None and scene.contacts.enabled else 0
+        terms["impeller"] = (MARKER_BYTES + contact) * count + 8 * scene.output.interval
     if p is None:
         return terms
     markers = estimated_markers(p, scene.forcing.marker_spacing)
@@ -79,8 +88,6 @@ def memory_estimate(scene) -> dict:
     box_side = math.floor(2.0 * (math.hypot(half, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
     chunks = -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
     terms |= {
-        "force field": FORCE_FIELD_BYTES * cells,
-        "IB fields": IB_CELL_BYTES * cells,
         "markers": MARKER_BYTES * markers,
         "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
     }

@@ -16,6 +16,7 @@ files, the series and the stage hold every output up to the last one finished, a
 drops what came after the checkpoint and continues bit-identically on the same device.
 """
 
+import math
 import shutil
 import time
 from contextlib import nullcontext
@@ -26,6 +27,7 @@ import numpy as np
 import warp as wp
 from tqdm import tqdm
 
+from warpfib.impeller import check_clear_of_particles
 from warpfib.io.atomic import OutputError, parts_folder, reason, remove_temporaries, write_text
 from warpfib.io.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
 from warpfib.io.hdf5 import SeriesFile
@@ -49,7 +51,8 @@ class Interrupted(Exception):
 def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, overwrite=False, stop=None) -> Path:
     """Run `scene` from the start into a new run directory (an existing one only with
     `overwrite`); returns the series path. RunError before anything is written if the device
-    or the directory cannot be used."""
+    or the directory cannot be used; SceneError if the impeller would start inside a particle."""
+    check_clear_of_particles(scene)
     out = Path(out_dir or scene.output.dir)
     device = _device(device)
     target = scene.steps if steps is None else _steps(steps, 0)
@@ -196,18 +199,28 @@ class _Outputs:
         row = sim.observables()
         self.series.append(row)
         if self.playback is not None:
-            bent = "deflection" in row
-            self.playback.write_frame(
-                sim.steps, row["position"], row["quaternion"],
-                sim.centerlines() if bent else None, row["delta_w_magnitude"] if bent else None,
-            )  # fmt: skip
+            _write_frame(self.playback, sim, row)
         self.rows, self.last_output = self.rows + 1, sim.steps
 
 
+def _write_frame(playback, sim: Simulation, row: dict):
+    """One playback frame: the cylinders (bent where they bend) and the impeller's turn."""
+    p = sim.scene.particles
+    if p is not None and p.shape == "cylinder":
+        bent = "deflection" in row
+        playback.write_frame(
+            sim.steps, row["position"], row["quaternion"],
+            sim.centerlines() if bent else None, row["delta_w_magnitude"] if bent else None,
+        )  # fmt: skip
+    if "impeller_revolutions" in row:
+        playback.write_impeller(sim.steps, 2.0 * math.pi * row["impeller_revolutions"])
+
+
 def _stage_writer(scene: Scene):
-    """UsdWriter for a scene with cylinders, None for one without or where usd-core is missing
-    (the run goes on and says what it does not write)."""
-    if scene.particles is None or scene.particles.shape != "cylinder":
+    """UsdWriter for a scene with cylinders or an impeller, None for one without or where
+    usd-core is missing (the run goes on and says what it does not write)."""
+    p = scene.particles
+    if (p is None or p.shape != "cylinder") and scene.impeller is None:
         return None
     try:
         from warpfib.io import usd

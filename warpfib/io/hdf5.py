@@ -51,6 +51,14 @@ SERIES_UNITS = {
     "delta_w_magnitude": ("1 (per diameter)", None, None),
     "large_deflection_steps": ("step", None, None),
     "tip_deflection": ("1 (per length)", None, None),
+    "impeller_revolutions": ("1 (revolutions)", None, None),
+    "impeller_speed": ("1/step (revolutions per step)", "1/s", (0, 0, -1)),
+    "torque_fluid": ("rho cell^5/step^2", "N m", (1, 2, -2)),
+    "torque_solids": ("rho cell^5/step^2", "N m", (1, 2, -2)),
+    "torque_steps": ("rho cell^5/step^2 (fluid, solids per step)", "N m", (1, 2, -2)),
+    "power_number_fluid": ("1", None, None),
+    "power_number_solids": ("1", None, None),
+    "power_number": ("1", None, None),
 }
 
 

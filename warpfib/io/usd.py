@@ -46,6 +46,7 @@ import numpy as np
 from matplotlib import colormaps
 
 from warpfib.bodies import quat_rotate
+from warpfib.impeller import impeller_mesh
 from warpfib.io import atomic
 from warpfib.io.tubes import straight_centerlines, tube_points, tube_topology
 
@@ -193,6 +194,8 @@ class UsdWriter:
         p = scene.particles
         if p is not None and p.shape == "cylinder":
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)
+        if scene.impeller is not None:
+            writer.add_impeller(*impeller_mesh(scene.impeller), center=scene.impeller.centre)
         return writer
 
     @staticmethod

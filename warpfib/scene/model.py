@@ -9,6 +9,8 @@ import numpy as np
 
 from warpfib import units
 from warpfib.fluid import LatticeConfig
+from warpfib.scene.impeller import ImpellerSettings
+from warpfib.scene.overrides import assign
 from warpfib.scene.checks import WARNINGS
 from warpfib.scene.placement import AXES, body_x
 from warpfib.scene.tables import SceneError
@@ -149,15 +151,19 @@ class Scene:
     units: LatticeUnits | None = None
     contacts: ContactSettings = dataclasses.field(default_factory=ContactSettings)
     flow: Flow | None = None
+    impeller: ImpellerSettings | None = None
 
     @classmethod
-    def load(cls, path) -> "Scene":
-        """Read a scene file; OSError if it cannot be read, SceneError if it is not a valid scene."""
+    def load(cls, path, assignments=()) -> "Scene":
+        """Read a scene file, with `table.key=value` assignments applied to its text (`--set`,
+        warpfib.scene.overrides); OSError if it cannot be read, SceneError if it is not a valid scene."""
         path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")
         except UnicodeDecodeError as err:
             raise SceneError(f"not UTF-8 text: byte 0x{err.object[err.start]:02x} at offset {err.start}") from None
+        for assignment in assignments:
+            text = assign(text, assignment)
         return cls.from_text(text, name=path.stem)
 
     @classmethod
@@ -168,11 +174,12 @@ class Scene:
         return parse(text, name)
 
     def lattice_config(self) -> LatticeConfig:
-        """The lattice of this scene; particles need the per-cell force field of the immersed boundary."""
+        """The lattice of this scene; particles and an impeller need the per-cell force field of the
+        immersed boundary."""
         faces = {f"{axis}{side}": kind for axis, kind in zip(AXES, self.domain.faces) for side in "-+"}
         return LatticeConfig(
             self.domain.shape, self.fluid.tau, self.fluid.collision, self.fluid.storage, faces=faces,
-            wall_velocity=self.domain.wall_velocity, force_field=self.particles is not None,
+            wall_velocity=self.domain.wall_velocity, force_field=self.particles is not None or self.impeller is not None,
         )  # fmt: skip
 
     def settling_velocity(self) -> float | None:
@@ -185,7 +192,8 @@ class Scene:
     def speeds(self) -> dict:
         """Estimates of the fastest lattice speeds the scene drives, by source; a source that does
         not apply is left out: the Stokes settling bound of the particles, twice a held
-        superficial velocity (a duct's peak is 1.5-2.1 U) and the fastest moving wall."""
+        superficial velocity (a duct's peak is 1.5-2.1 U), the fastest moving wall and an
+        impeller's blade-tip speed."""
         speeds = {}
         if self.settling_velocity() is not None:
             speeds["Stokes settling bound"] = self.settling_velocity()
@@ -193,6 +201,8 @@ class Scene:
             speeds["twice the superficial velocity"] = 2.0 * self.flow.superficial_velocity
         if self.domain.wall_velocity:
             speeds["fastest wall"] = max(math.hypot(*v) for v in self.domain.wall_velocity.values())
+        if self.impeller is not None:
+            speeds["blade-tip speed"] = self.impeller.tip_speed
         return speeds
 
     def mach(self) -> float:
@@ -251,6 +261,8 @@ class Scene:
                 out["channel_reynolds"] = speed * self.channel_depth() / nu  # Re_W = U W / nu (Table 1)
             if p is not None and not p.rigid:
                 out["chi"] = units.chi(p.bending_stiffness, nu, speed, p.length, p.diameter)
+        if self.impeller is not None:
+            out |= self.impeller.derived(nu, g, p)
         out["mach"] = self.mach()
         if self.units is not None:
             out |= {"dx_m": self.units.dx, "dt_s": self.units.dt}
