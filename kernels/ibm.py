@@ -1,23 +1,23 @@
-"""Immersed-boundary device code: interpolation, direct forcing, spreading, per-segment sums.
+"""Immersed-boundary device code: node list, interpolation, direct forcing, spreading, loads.
 
 Markers carry a world position X_m, a target (surface) velocity U_m and a weight
 dV_m = A_m * 1 (marker area times one lattice spacing). One forcing iteration is
 
-    u_m   = I[u*](X_m) + I[f](X_m) / 2         (trilinear interpolation I, fluid density ~ 1)
-    dF_m  = 2 (U_m - u_m)                      (force density that makes u_m = U_m under Guo)
-    f(x) += sum_m dF_m dV_m w(x - X_m)         (spreading with the same trilinear weights w)
+    rho_m = I[rho](X_m),  u_m = I[u*](X_m) + I[f](X_m) / (2 rho_m)   (trilinear interpolation I)
+    dF_m  = 2 rho_m (U_m - u_m)              (Guo: the force density that makes u_m = U_m)
+    f(x) += sum_m dF_m dV_m w(x - X_m)       (spreading with the same trilinear weights w)
 
 where u* is the velocity of the streamed populations without the immersed-boundary force
 and f the force field the next stream–collide adds. The force on a body is
--sum_m F_m dV_m over its markers (F_m the sum of its dF_m over iterations). The spreading adds
-into a fixed-point copy of f (kernels/fixed_point.py), so a node's sum over its ~10 markers does
-not depend on their order.
+-sum_m F_m dV_m over its markers (F_m the sum of its dF_m over iterations).
 
-Work per node, not per marker corner: the markers stamp their stencil nodes with the step's
-number (plain writes: all write the same value), then passes over the grid do each node's
-share once — clear last step's and this step's nodes, compute u* at this step's (19
-populations pulled once, where ~10 markers share a node), and write the fixed-point sums into
-f after each spreading pass. A grid pass reads 4 B a cell where it has nothing to do.
+Work per node, not per marker corner and not per cell: the markers claim their stencil nodes
+in a compact list (a per-cell slot map, FREE or the node's slot; slots handed out per block
+with one atomic), and the per-node work runs over the list only — clear last step's nodes,
+compute u* and rho (19 populations pulled once, where ~10 markers share a node), write the
+spread sums into f. The spreading adds into fixed-point sums per node
+(kernels/fixed_point.py), so a node's sum does not depend on the order its markers arrive
+in, nor on the slot it got: the result is the same on every run.
 
 Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap;
 beyond a wall they are dropped (a body that close to a wall is the contact model's business).
@@ -29,6 +29,11 @@ import warp as wp
 
 from warpfib.kernels import fixed_point
 from warpfib.kernels.lattice import make_lattice_kernels
+
+FREE = wp.constant(-1)  # slot map: the cell is not a stencil node of this step
+CLAIMED = wp.constant(-2)  # a marker won the cell, its slot is not written yet (claim_nodes only)
+
+vec8i = wp.types.vector(length=8, dtype=int)
 
 
 @wp.func
@@ -59,148 +64,223 @@ def corner_weight(frac: wp.vec3, c: int):
 
 
 @wp.func
-def corner_node(base: wp.vec3i, c: int, dims: wp.vec3i, periodic: wp.vec3i):
-    """Grid node (i, j, k) of stencil corner c, with i = -1 if it lies beyond a wall."""
+def corner_cell(base: wp.vec3i, c: int, dims: wp.vec3i, periodic: wp.vec3i):
+    """Cell index (x fastest, as in the lattice) of stencil corner c, or -1 beyond a wall."""
     i = wrap(base[0] + (c & 1), dims[0], periodic[0])
     j = wrap(base[1] + ((c >> 1) & 1), dims[1], periodic[1])
     k = wrap(base[2] + ((c >> 2) & 1), dims[2], periodic[2])
     if i < 0 or j < 0 or k < 0:
-        i = -1
-    return wp.vec3i(i, j, k)
-
-
-@wp.func
-def node_index(n: wp.vec3i, dims: wp.vec3i):
-    """Row of node (i, j, k) in a (cells, 3) fixed-point field, x fastest as in the lattice."""
-    return (n[2] * dims[1] + n[1]) * dims[0] + n[0]
-
-
-@wp.func
-def interpolate_field(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, dims: wp.vec3i, periodic: wp.vec3i):
-    base, frac = stencil_base(x)
-    acc = wp.vec3()
-    for c in range(8):
-        n = corner_node(base, c, dims, periodic)
-        if n[0] >= 0:
-            acc += corner_weight(frac, c) * field[n[2], n[1], n[0]]
-    return acc
+        return -1
+    return (k * dims[1] + j) * dims[0] + i
 
 
 @wp.kernel(enable_backward=False)
-def mark_stencils(pos: wp.array(dtype=wp.vec3), dims: wp.vec3i, periodic: wp.vec3i, stamp: int,
-                  node_stamp: wp.array3d(dtype=int)):  # fmt: skip
-    """Stamp each marker's stencil nodes with this step's number."""
-    m = wp.tid()
-    base, frac = stencil_base(pos[m])
-    for c in range(8):
-        n = corner_node(base, c, dims, periodic)
-        if n[0] >= 0:
-            node_stamp[n[2], n[1], n[0]] = stamp
-
-
-@wp.kernel(enable_backward=False)
-def settle_nodes(
-    node_stamp: wp.array3d(dtype=int),
-    stamp: int,
-    acc: wp.array2d(dtype=wp.int64),
-    field: wp.array3d(dtype=wp.vec3),
+def release_nodes(
+    listed: wp.array(dtype=int),
+    capacity: int,
+    node_cell: wp.array(dtype=int),
+    slot: wp.array(dtype=int),
+    field: wp.array(dtype=wp.vec3),
+    peak: wp.array(dtype=int),
 ):
-    """Write the fixed-point sums into the force field at this step's stencil nodes."""
-    k, j, i = wp.tid()
-    if node_stamp[k, j, i] == stamp:
-        field[k, j, i] = fixed_point.read_vec3(acc, node_index(wp.vec3i(i, j, k), wp.vec3i(field.shape[2], field.shape[1], field.shape[0])))
+    """Take last step's nodes out of the slot map and clear their force; keep the largest count."""
+    s = wp.tid()
+    if s == 0:
+        peak[0] = wp.max(peak[0], listed[0])
+    if s < wp.min(listed[0], capacity):
+        cell = node_cell[s]
+        slot[cell] = FREE
+        field[cell] = wp.vec3()
 
 
 @wp.kernel(enable_backward=False)
-def forcing_correction(
+def claim_nodes(
+    pos: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    periodic: wp.vec3i,
+    capacity: int,
+    slot: wp.array(dtype=int),
+    node_cell: wp.array(dtype=int),
+    listed: wp.array(dtype=int),
+):
+    """Each marker claims the free nodes of its stencil (compare-and-swap on the slot map); the
+    block's claims get consecutive slots from one atomic add. A node past the capacity is not
+    listed (listed[0] then exceeds it, which the host reports)."""
+    b, t = wp.tid()
+    m = b * wp.block_dim() + t
+    won = vec8i()
+    count = int(0)
+    if m < pos.shape[0]:
+        base, frac = stencil_base(pos[m])
+        for c in range(8):
+            cell = corner_cell(base, c, dims, periodic)
+            if cell >= 0:
+                if slot[cell] == FREE:
+                    if wp.atomic_cas(slot, cell, FREE, CLAIMED) == FREE:
+                        won[count] = cell
+                        count += 1
+    offset = wp.tile_scan_exclusive(wp.tile(count))
+    block_start = int(0)
+    if t == 0:
+        block_start = wp.atomic_add(listed, 0, wp.tile_extract(wp.tile_sum(wp.tile(count)), 0))
+    first = wp.tile_extract(wp.tile_sum(wp.tile(block_start)), 0) + wp.tile_extract(offset, t)
+    for c in range(count):
+        s = first + c
+        if s < capacity:
+            slot[won[c]] = s
+            node_cell[s] = won[c]
+        else:
+            slot[won[c]] = FREE
+
+
+@wp.kernel(enable_backward=False)
+def force_markers(
+    chunk_start: wp.array(dtype=int),
+    chunk_body: wp.array(dtype=int),
     pos: wp.array(dtype=wp.vec3),
     target: wp.array(dtype=wp.vec3),
-    node_u: wp.array3d(dtype=wp.vec3),
-    field: wp.array3d(dtype=wp.vec3),
-    dims: wp.vec3i,
-    periodic: wp.vec3i,
-    first: int,
-    d_force: wp.array(dtype=wp.vec3),
-    marker_force: wp.array(dtype=wp.vec3),
-):
-    """dF_m = 2 (U_m - u_m) for one iteration; accumulates F_m."""
-    m = wp.tid()
-    x = pos[m]
-    u = interpolate_field(node_u, x, dims, periodic)
-    if first == 0:
-        u += 0.5 * interpolate_field(field, x, dims, periodic)
-    df = 2.0 * (target[m] - u)
-    d_force[m] = df
-    if first != 0:
-        marker_force[m] = df
-    else:
-        marker_force[m] = marker_force[m] + df
-
-
-@wp.kernel(enable_backward=False)
-def spread(
-    pos: wp.array(dtype=wp.vec3),
-    d_force: wp.array(dtype=wp.vec3),
-    weight: wp.array(dtype=float),
-    dims: wp.vec3i,
-    periodic: wp.vec3i,
-    acc: wp.array2d(dtype=wp.int64),
-):
-    m = wp.tid()
-    base, frac = stencil_base(pos[m])
-    f = d_force[m] * weight[m]
-    for c in range(8):
-        n = corner_node(base, c, dims, periodic)
-        if n[0] >= 0:
-            fixed_point.add_vec3(acc, node_index(n, dims), corner_weight(frac, c) * f)
-
-
-@wp.kernel(enable_backward=False)
-def segment_loads(
-    segment_start: wp.array(dtype=int),
-    segment_body: wp.array(dtype=int),
-    pos: wp.array(dtype=wp.vec3),
-    marker_force: wp.array(dtype=wp.vec3),
     weight: wp.array(dtype=float),
     body_pos: wp.array(dtype=wp.vec3),
-    seg_force: wp.array(dtype=wp.vec3),
-    seg_torque: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    periodic: wp.vec3i,
+    slot: wp.array(dtype=int),
+    node_state: wp.array(dtype=wp.vec4),
+    field: wp.array(dtype=wp.vec3),
+    first: int,
+    acc: wp.array2d(dtype=wp.int64),
+    chunk_force: wp.array(dtype=wp.vec3),
+    chunk_torque: wp.array(dtype=wp.vec3),
 ):
-    """Force and torque (about the body centre) of the fluid on each segment: one block a segment.
-
-    Markers are sorted by body and by segment, so a block reduces a contiguous range: no atomics.
-    """
-    s, t = wp.tid()
-    c = body_pos[segment_body[s]]
+    """One forcing iteration over a chunk of one segment's markers (one block a chunk):
+    dF_m = 2 rho_m (U_m - u_m), spread into the nodes' fixed-point sums at once, and the
+    chunk's load -sum dF_m dV_m (torque about the body centre) added to its partial sums."""
+    ch, t = wp.tid()
+    centre = body_pos[chunk_body[ch]]
     f = wp.vec3()
     tq = wp.vec3()
-    m = segment_start[s] + t
-    while m < segment_start[s + 1]:
-        fm = -weight[m] * marker_force[m]
-        f += fm
-        tq += wp.cross(pos[m] - c, fm)
+    m = chunk_start[ch] + t
+    while m < chunk_start[ch + 1]:
+        x = pos[m]
+        base, frac = stencil_base(x)
+        slots = vec8i()
+        u = wp.vec3()
+        fi = wp.vec3()
+        rho = float(0.0)
+        known = float(0.0)
+        for c in range(8):
+            cell = corner_cell(base, c, dims, periodic)
+            s = int(FREE)
+            if cell >= 0:
+                s = slot[cell]
+            slots[c] = s
+            if s >= 0:
+                w = corner_weight(frac, c)
+                node = node_state[s]
+                u += w * wp.vec3(node[0], node[1], node[2])
+                rho += w * node[3]
+                known += w
+                if first == 0:
+                    fi += w * field[cell]
+        rho_m = wp.where(known > 0.0, rho / known, 1.0)  # nodes beyond a wall carry no density
+        df = 2.0 * rho_m * (target[m] - u - 0.5 * fi / rho_m)
+        g = weight[m] * df
+        for c in range(8):
+            if slots[c] >= 0:
+                fixed_point.add_vec3(acc, slots[c], corner_weight(frac, c) * g)
+        f -= g
+        tq -= wp.cross(x - centre, g)
         m += wp.block_dim()
     fs = wp.tile_sum(wp.tile(f, preserve_type=True))
     ts = wp.tile_sum(wp.tile(tq, preserve_type=True))
     if t == 0:
-        seg_force[s] = fs[0]
-        seg_torque[s] = ts[0]
+        if first != 0:
+            chunk_force[ch] = fs[0]
+            chunk_torque[ch] = ts[0]
+        else:
+            chunk_force[ch] = chunk_force[ch] + fs[0]
+            chunk_torque[ch] = chunk_torque[ch] + ts[0]
+
+
+@wp.kernel(enable_backward=False)
+def settle_nodes(
+    listed: wp.array(dtype=int),
+    capacity: int,
+    node_cell: wp.array(dtype=int),
+    acc: wp.array2d(dtype=wp.int64),
+    field: wp.array(dtype=wp.vec3),
+):
+    """Write the nodes' fixed-point sums into the force field."""
+    s = wp.tid()
+    if s < wp.min(listed[0], capacity):
+        field[node_cell[s]] = fixed_point.read_vec3(acc, s)
+
+
+@wp.kernel(enable_backward=False)
+def segment_loads(
+    segment_chunk: wp.array(dtype=int),
+    chunk_force: wp.array(dtype=wp.vec3),
+    chunk_torque: wp.array(dtype=wp.vec3),
+    seg_force: wp.array(dtype=wp.vec3),
+    seg_torque: wp.array(dtype=wp.vec3),
+):
+    """Each segment's load: its chunks' partial sums added in order (no atomics)."""
+    s = wp.tid()
+    f = wp.vec3()
+    tq = wp.vec3()
+    for ch in range(segment_chunk[s], segment_chunk[s + 1]):
+        f += chunk_force[ch]
+        tq += chunk_torque[ch]
+    seg_force[s] = f
+    seg_torque[s] = tq
+
+
+@functools.cache
+def make_prepare_nodes(storage: str, periodic: tuple, moving_walls: bool):
+    """Per listed node: zero its fixed-point sums and store (u*, rho) of the streamed
+    populations with the body force only."""
+    lat = make_lattice_kernels(storage, periodic, True, moving_walls)
+    sdt = lat.dtype
+
+    @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
+    def prepare_nodes(
+        g: wp.array4d(dtype=sdt),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        listed: wp.array(dtype=int),
+        capacity: int,
+        node_cell: wp.array(dtype=int),
+        node_state: wp.array(dtype=wp.vec4),
+        acc: wp.array2d(dtype=wp.int64),
+    ):
+        s = wp.tid()
+        if s >= wp.min(listed[0], capacity):
+            return
+        cell = node_cell[s]
+        nx = g.shape[3]
+        ny = g.shape[2]
+        i = cell % nx
+        j = (cell // nx) % ny
+        k = cell // (nx * ny)
+        rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), body_force[0])
+        node_state[s] = wp.vec4(u[0], u[1], u[2], rho)
+        for a in range(3):
+            acc[s, a] = wp.int64(0)
+
+    return prepare_nodes
 
 
 @wp.func
-def solid_fraction(p: wp.vec3, radius: float, half_length: float, sphere: int):
-    """Volume fraction of a cell whose centre is at body-frame p: clamp(1/2 - signed distance, 0, 1)."""
-    if sphere != 0:
-        sdf = wp.length(p) - radius
-    else:
-        sdf = wp.max(wp.sqrt(p[1] * p[1] + p[2] * p[2]) - radius, wp.abs(p[0]) - half_length)
-    return wp.clamp(0.5 - sdf, 0.0, 1.0)
+def axial_excess(y: wp.vec3, offset: wp.vec3, turn: wp.quat, x_mid: float, half_length: float):
+    """How far body-frame point y lies beyond the axial range |x1 - x_mid| <= half_length of a
+    segment moved to R p + offset (0 inside the range)."""
+    p = wp.quat_rotate_inv(turn, y - offset)
+    return wp.max(wp.abs(p[0] - x_mid) - half_length, 0.0)
 
 
 @wp.func
 def body_box(centre: wp.vec3, q: wp.quat, radius: float, half_length: float, sphere: int):
-    """Lower corner and extent (cells) of a body's axis-aligned bounding box, one cell added
-    all round for the solid-fraction ramp."""
+    """Lower corner and extent (cells) of the axis-aligned bounding box of a cylinder (axis
+    body x) or sphere, one cell added all round for the solid-fraction ramp."""
     a = wp.quat_rotate(q, wp.vec3(1.0, 0.0, 0.0))
     half = wp.vec3(radius + 1.0)
     if sphere == 0:
@@ -213,16 +293,21 @@ def body_box(centre: wp.vec3, q: wp.quat, radius: float, half_length: float, sph
 
 
 @functools.cache
-def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
+def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, moving_walls: bool, bent: bool):
     """Kernel of the fluid momentum inside each body (Kempe & Froehlich 2012).
 
     I_b = sum_cells alpha_c rho_c u_c and J_b = sum_cells alpha_c rho_c (x_c - X_b) x u_c, alpha_c the
-    cell's solid fraction and u_c the velocity the collision sees (body and IB forces
-    included). The hydrodynamic force on a body is then -sum_m F_m dV_m + d I_b / dt and its
-    torque -sum_m (X_m - X_b) x F_m dV_m + d J_b / dt: the fluid inside is not assumed to move
-    rigidly, which keeps near-neutrally-buoyant bodies stable.
-    One block reduces chunk c of body b's bounding box into partial[b, c] (zero past the box):
-    the sum over c, in order, is the body's, with no atomics (the same on every run).
+    cell's solid fraction clamp(1/2 - signed distance, 0, 1) and u_c the velocity the collision
+    sees (body and IB forces included). The hydrodynamic force on a body is then
+    -sum_m F_m dV_m + d I_b / dt and its torque -sum_m (X_m - X_b) x F_m dV_m + d J_b / dt: the
+    fluid inside is not assumed to move rigidly, which keeps near-neutrally-buoyant bodies stable.
+
+    bent: the body is the union of its n_s bending segments' cylinder pieces, each moved by its
+    segment transform (segment_offset / segment_quat, as for the markers); each piece sums over
+    its own bounding box the cells it is the nearest piece to (among itself and its two
+    neighbours), so every cell counts once. Otherwise the body is one cylinder (or sphere).
+    One block reduces chunk c of a piece's box into partial[b, s * chunks + c] (zero past the
+    box): the sum over the row, in order, is the body's, with no atomics (the same on every run).
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
     sdt = lat.dtype
@@ -234,19 +319,35 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         body_force: wp.array(dtype=wp.vec3),
         wall_velocity: wp.array(dtype=wp.vec3),
         chunk_size: int,
+        chunks: int,
         periodic_axes: wp.vec3i,
         body_pos: wp.array(dtype=wp.vec3),
         body_quat: wp.array(dtype=wp.quat),
         radius: wp.array(dtype=float),
         half_length: wp.array(dtype=float),
         sphere: wp.array(dtype=int),
+        segments: int,
+        segment_offset: wp.array(dtype=wp.vec3),
+        segment_quat: wp.array(dtype=wp.quat),
         linear: wp.array2d(dtype=wp.vec3),
         angular: wp.array2d(dtype=wp.vec3),
     ):
-        b, chunk, t = wp.tid()
+        b, column, t = wp.tid()
+        s = column // chunks
+        chunk = column - s * chunks
         centre = body_pos[b]
         q = body_quat[b]
-        lo, ext = body_box(centre, q, radius[b], half_length[b], sphere[b])
+        r_b = radius[b]
+        half = half_length[b]
+        piece_half = half / float(segments)
+        x_mid = -half + (2.0 * float(s) + 1.0) * piece_half
+        piece_centre = centre
+        piece_quat = q
+        if wp.static(bent):
+            row = b * segments + s
+            piece_centre = centre + wp.quat_rotate(q, segment_offset[row] + wp.quat_rotate(segment_quat[row], wp.vec3(x_mid, 0.0, 0.0)))
+            piece_quat = q * segment_quat[row]
+        lo, ext = body_box(piece_centre, piece_quat, r_b, piece_half, sphere[b])
         ex = ext[0]
         ey = ext[1]
         dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
@@ -259,7 +360,30 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             gj = lo[1] + (cell // ex) % ey
             gk = lo[2] + cell // (ex * ey)
             r = wp.vec3(float(gi) + 0.5, float(gj) + 0.5, float(gk) + 0.5) - centre
-            alpha = solid_fraction(wp.quat_rotate_inv(q, r), radius[b], half_length[b], sphere[b])
+            y = wp.quat_rotate_inv(q, r)
+            if sphere[b] != 0:
+                sdf = wp.length(y) - r_b
+            elif wp.static(bent):
+                # The cylinder about this segment's axis, capped at the body's own ends only; a
+                # neighbour segment whose axial range the cell lies closer to owns the cell.
+                row = b * segments + s
+                p = wp.quat_rotate_inv(segment_quat[row], y - segment_offset[row])
+                sdf = wp.sqrt(p[1] * p[1] + p[2] * p[2]) - r_b
+                if s == 0:
+                    sdf = wp.max(sdf, -half - p[0])
+                if s == segments - 1:
+                    sdf = wp.max(sdf, p[0] - half)
+                excess = wp.max(wp.abs(p[0] - x_mid) - piece_half, 0.0)
+                for n in range(2):
+                    o = s - 1 + 2 * n
+                    if o >= 0 and o < segments:
+                        other = axial_excess(y, segment_offset[row - s + o], segment_quat[row - s + o],
+                                             x_mid + float(o - s) * 2.0 * piece_half, piece_half)  # fmt: skip
+                        if other < excess or (other == excess and o < s):
+                            sdf = 1.0e6
+            else:
+                sdf = wp.max(wp.sqrt(y[1] * y[1] + y[2] * y[2]) - r_b, wp.abs(y[0]) - half)
+            alpha = wp.clamp(0.5 - sdf, 0.0, 1.0)
             i = wrap(gi, dims[0], periodic_axes[0])
             j = wrap(gj, dims[1], periodic_axes[1])
             k = wrap(gk, dims[2], periodic_axes[2])
@@ -272,41 +396,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         si = wp.tile_sum(wp.tile(li, preserve_type=True))
         sa = wp.tile_sum(wp.tile(la, preserve_type=True))
         if t == 0:
-            linear[b, chunk] = si[0]
-            angular[b, chunk] = sa[0]
+            linear[b, column] = si[0]
+            angular[b, column] = sa[0]
 
     return internal_momentum
-
-
-@functools.cache
-def make_prepare_nodes(storage: str, periodic: tuple, moving_walls: bool):
-    """Grid pass at the start of a step's forcing: clear the force field and its fixed-point
-    sums at last step's and this step's stencil nodes, and compute u* (streamed populations,
-    body force only) at this step's."""
-    lat = make_lattice_kernels(storage, periodic, True, moving_walls)
-    sdt = lat.dtype
-
-    @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
-    def prepare_nodes(
-        g: wp.array4d(dtype=sdt),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
-        node_stamp: wp.array3d(dtype=int),
-        stamp: int,
-        last_stamp: int,
-        node_u: wp.array3d(dtype=wp.vec3),
-        field: wp.array3d(dtype=wp.vec3),
-        acc: wp.array2d(dtype=wp.int64),
-    ):
-        k, j, i = wp.tid()
-        s = node_stamp[k, j, i]
-        if s == stamp or s == last_stamp:
-            field[k, j, i] = wp.vec3()
-            row = node_index(wp.vec3i(i, j, k), wp.vec3i(field.shape[2], field.shape[1], field.shape[0]))
-            for a in range(3):
-                acc[row, a] = wp.int64(0)
-        if s == stamp:
-            rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), body_force[0])
-            node_u[k, j, i] = u
-
-    return prepare_nodes

@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from warpfib.fluid import Fluid, LatticeConfig
-from warpfib.immersed import ImmersedBoundary
+from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.markers import cylinder_template, sphere_template
 
 RETRACTION = 0.3  # markers sit 0.3 cells inside the surface (Breugem 2012)
@@ -131,7 +131,6 @@ def test_fluid_momentum_change_equals_ib_force(device):
 def test_internal_momentum_of_uniform_and_rotating_fluid(device):
     """Fluid in rigid motion u = U + w x (x - c): the integral gives V U and I_f w (5 %)."""
     from warpfib.bodies import cylinder_inertia, quat_rotate
-    from warpfib.immersed import InternalMomentum
 
     n = 32
     fluid = Fluid(LatticeConfig((n, n, n), 0.8, force_field=True), device)
@@ -170,3 +169,245 @@ def test_spreading_gives_the_same_field_on_every_run(device):
     assert np.abs(fields[0]).max() > 1e-4
     for field in fields[1:]:
         np.testing.assert_array_equal(field, fields[0])
+
+
+def corner_stencils(pos, shape, periodic):
+    """Per marker its 8 trilinear corners: cell indices (x, y, z; -1 beyond a wall) and weights."""
+    s = pos.astype(np.float64) - 0.5
+    base = np.floor(s).astype(int)
+    frac = s - base
+    cells, weights = [], []
+    for c in range(8):
+        o = np.array([c & 1, (c >> 1) & 1, (c >> 2) & 1])
+        idx = base + o
+        inside = np.ones(len(pos), bool)
+        for a in range(3):
+            if periodic[a]:
+                idx[:, a] %= shape[a]
+            else:
+                inside &= (idx[:, a] >= 0) & (idx[:, a] < shape[a])
+        cells.append(np.where(inside[:, None], idx, -1))
+        weights.append(np.prod(np.where(o, frac, 1.0 - frac), axis=1))
+    return np.stack(cells, 1), np.stack(weights, 1)
+
+
+def reference_forcing(fluid, pos, target, weight, segment_start, centre, iterations):
+    """The direct forcing written out over the whole grid in float64 (numpy): u* and rho in
+    every cell, then per iteration rho_m = I[rho] / I[1], u_m = I[u*] + I[f] / (2 rho_m),
+    dF = 2 rho_m (U - u_m) spread with the same weights. Returns the field [x, y, z] and the
+    segment loads."""
+    shape, periodic = fluid.config.shape, fluid.config.periodic
+    ustar, rho = fluid.velocity().astype(np.float64), fluid.density().astype(np.float64)
+    cells, w = corner_stencils(pos, shape, periodic)
+    valid = cells[..., 0] >= 0
+    w = np.where(valid, w, 0.0)
+    ix = tuple(np.where(valid, cells[..., a], 0) for a in range(3))
+    field = np.zeros((*shape, 3))
+    total = np.zeros((len(pos), 3))
+    rho_m = (w * rho[ix]).sum(1) / w.sum(1)
+    for _ in range(iterations):
+        u = (w[..., None] * ustar[ix]).sum(1) + (w[..., None] * field[ix]).sum(1) / (2.0 * rho_m[:, None])
+        df = 2.0 * rho_m[:, None] * (target - u)
+        total += df
+        spread = np.zeros_like(field)
+        np.add.at(spread, ix, w[..., None] * (weight[:, None] * df)[:, None, :])
+        field += spread
+    load = -weight[:, None] * total
+    force = np.add.reduceat(load, segment_start[:-1], axis=0)
+    torque = np.add.reduceat(np.cross(pos - centre, load), segment_start[:-1], axis=0)
+    return field, force, torque
+
+
+def cylinder_near_wall(device, storage="fp32"):
+    """A turned 3-segment cylinder whose lowest markers come within half a cell of a z wall (their
+    stencils lose nodes there), in a compressed, moving fluid with a body force."""
+    shape = (14, 12, 10)
+    fluid = Fluid(LatticeConfig(shape, 0.8, storage=storage, faces={"z-": "wall", "z+": "wall"}, force_field=True,
+                                body_force=(1e-5, 0.0, -2e-6)), device)  # fmt: skip
+    rng = np.random.default_rng(7)
+    fluid.set_equilibrium(1.2 + 0.05 * rng.standard_normal(shape), 0.01 * rng.standard_normal((*shape, 3)))
+    cyl = cylinder_template(5.0, 9.0, n_segments=3)
+    turn = np.array([[0.8, -0.6, 0.0], [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]], np.float32)
+    cyl = dataclasses.replace(cyl, positions=cyl.positions @ turn.T, normals=cyl.normals @ turn.T)
+    ib, arrays = fixed_body(fluid, cyl, (7.1, 5.8, 2.4), iterations=2)
+    arrays[1].assign(rng.normal(scale=0.01, size=(ib.n_markers, 3)).astype(np.float32))
+    segment_start = np.concatenate([[0], np.cumsum(np.bincount(cyl.segment, minlength=cyl.n_segments))])
+    return fluid, ib, arrays, segment_start
+
+
+def test_node_list_forcing_matches_the_full_grid_formula(device):
+    """The node-list forcing gives the force field and segment loads of the forcing written out
+    over the whole grid (float64 numpy), to float32 round-off: density interpolated, two
+    iterations, stencil nodes beyond a wall dropped."""
+    fluid, ib, (pos, target, centre), segment_start = cylinder_near_wall(device)
+    p = pos.numpy().astype(np.float64)
+    field, force, torque = reference_forcing(fluid, p, target.numpy().astype(np.float64), ib.weight.numpy(),
+                                             segment_start, centre.numpy()[0], iterations=2)  # fmt: skip
+    assert (p[:, 2] < 0.5).any()  # some stencils reach beyond the wall
+    ib.apply(pos, target, centre)
+    got = fluid.force.numpy().transpose(2, 1, 0, 3)
+    scale = np.abs(field).max()
+    assert scale > 1e-3
+    np.testing.assert_allclose(got, field, rtol=0, atol=2e-6 * scale)
+    np.testing.assert_allclose(ib.segment_force.numpy(), force, rtol=0, atol=2e-6 * np.abs(force).max())
+    np.testing.assert_allclose(ib.segment_torque.numpy(), torque, rtol=0, atol=2e-6 * np.abs(torque).max())
+
+
+def test_forcing_is_the_same_in_any_marker_order_and_after_moving(device):
+    """Bit for bit: the force field does not depend on the order markers claim their nodes in
+    (a permutation hands out other slots and sums in another order) nor on what an earlier step
+    listed (its nodes are released); repeated steps repeat the field and the loads exactly."""
+    fluid, ib, (pos, target, centre), _ = cylinder_near_wall(device)
+    p, u = pos.numpy().copy(), target.numpy().copy()
+    ib.apply(pos, target, centre)
+    first = fluid.force.numpy().copy(), ib.segment_force.numpy().copy(), ib.segment_torque.numpy().copy()
+    pos.assign(p + np.float32([2.3, 1.1, 3.0]))  # a step elsewhere, then back
+    ib.apply(pos, target, centre)
+    assert not np.array_equal(fluid.force.numpy(), first[0])
+    pos.assign(p)
+    ib.apply(pos, target, centre)
+    for got, want in zip((fluid.force, ib.segment_force, ib.segment_torque), first):
+        np.testing.assert_array_equal(got.numpy(), want)
+    _, shuffled, (pos2, target2, centre2), _ = cylinder_near_wall(device)
+    order = np.random.default_rng(11).permutation(len(p))
+    pos2.assign(p[order])
+    target2.assign(u[order])
+    shuffled.weight.assign(ib.weight.numpy()[order])
+    shuffled.apply(pos2, target2, centre2)
+    np.testing.assert_array_equal(shuffled.fluid.force.numpy(), first[0])
+    assert np.abs(first[0]).max() > 1e-3
+
+
+@pytest.mark.parametrize("rho", [0.8, 1.3])
+def test_forcing_reaches_the_target_in_a_compressed_fluid(device, rho):
+    """Markers at node centres, one per node of a plane, each standing for one cell: after the
+    forcing the velocity the collision sees there is the target velocity exactly. Without the
+    density in dF = 2 rho (U - u) it would be U / rho (a slip of 23 % at rho = 1.3)."""
+    shape = (6, 6, 6)
+    fluid = Fluid(LatticeConfig(shape, 0.8, force_field=True), device)
+    fluid.set_equilibrium(rho, (0.01, 0.0, -0.005))
+    x, y = np.meshgrid(np.arange(6) + 0.5, np.arange(6) + 0.5, indexing="ij")
+    pos = np.column_stack([x.ravel(), y.ravel(), np.full(36, 3.5)]).astype(np.float32)
+    target = np.float32([0.02, -0.01, 0.0])
+    ib = ImmersedBoundary(fluid, np.ones(36), [0, 36], [0])
+    d = fluid.device
+    ib.apply(wp.array(pos, dtype=wp.vec3, device=d), wp.array(np.tile(target, (36, 1)), dtype=wp.vec3, device=d),
+             wp.zeros(1, dtype=wp.vec3, device=d))  # fmt: skip
+    u = fluid.velocity()[:, :, 3]
+    np.testing.assert_allclose(u, np.broadcast_to(target, u.shape), atol=1e-6 * np.abs(target).max() + 1e-9)
+    assert fluid.density()[:, :, 3] == pytest.approx(rho, rel=1e-5)
+
+
+def test_node_capacity_overflow_is_reported(device):
+    """A list too short for the stencils is an error at the next check, not a silent loss."""
+    fluid = Fluid(LatticeConfig((12, 12, 12), 0.8, force_field=True), device)
+    fluid.set_equilibrium()
+    ib, arrays = fixed_body(fluid, sphere_template(5.0), (6.2, 5.9, 6.1), iterations=1)
+    small = ImmersedBoundary(fluid, ib.weight.numpy(), [0, ib.n_markers], [0], node_capacity=50)
+    ib.apply(*arrays)
+    ib.check()
+    assert ib.nodes > 50
+    small.apply(*arrays)
+    with pytest.raises(FloatingPointError, match="node capacity 50"):
+        small.check()
+
+
+def test_stencil_node_bound_holds_in_any_pose_and_bent():
+    """stencil_node_bound against the nodes actually listed: a cylinder in random poses (off the
+    lattice), the same cylinder bent (delta w / d = 0.6), a sphere."""
+    from warpfib.beam import segment_transforms
+    from warpfib.bodies import quat_rotate
+    from warpfib.immersed import stencil_node_bound
+
+    rng = np.random.default_rng(2)
+    d, length, n_s = 6.0, 24.0, 8
+    straight = cylinder_template(d, length, n_segments=n_s)
+    x = np.linspace(-0.5 * length, 0.5 * length, n_s + 1)
+    edges = np.stack([0.6 * d * (2.0 * x / length) ** 2, np.zeros_like(x)], axis=-1)[None]
+    offset, turn = segment_transforms(edges, length)
+    segment_turn = turn[0][straight.segment]
+    bent = quat_rotate(segment_turn, straight.positions) + offset[0][straight.segment]
+    sphere = sphere_template(d)
+    cases = [(straight, straight.positions, straight.normals), (straight, bent, quat_rotate(segment_turn, straight.normals)),
+             (sphere, sphere.positions, sphere.normals)]  # fmt: skip
+    fluid = Fluid(LatticeConfig((40, 40, 40), 0.8, force_field=True), "cpu")
+    for template, body, normals in cases:
+        retracted = body - RETRACTION * normals
+        bound = stencil_node_bound(dataclasses.replace(template, positions=template.positions - RETRACTION * template.normals))
+        ib = ImmersedBoundary(fluid, np.ones(len(body)), [0, len(body)], [0])
+        most = 0
+        for _ in range(4):
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            pos = quat_rotate(np.tile(q, (len(body), 1)), retracted) + 20.0 + rng.random(3)
+            arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device="cpu") for a in (pos, np.zeros_like(pos), np.zeros((1, 3)))]
+            ib.apply(*arrays)
+            most = max(most, ib.nodes)
+        print(f"{template.shape}: at most {most} nodes listed, bound {bound}")
+        assert most <= bound < 2.5 * most
+
+
+def bent_body_moments(offset, turn, radius, length, step=0.2):
+    """Volume and first moment (body frame) of a bent cylinder by fine sampling (numpy): the
+    union of its segments' cylinders, a point belonging to the segment whose axial range it is
+    nearest, capped at the body's two ends."""
+    from warpfib.bodies import quat_rotate_inverse
+
+    n_s = len(offset)
+    h = length / n_s
+    reach = 0.5 * length + radius + np.abs(offset).max() + 1.0
+    axes = [np.arange(-reach, reach, step) + 0.5 * step] + [np.arange(-radius - 5.0, radius + 5.0, step) + 0.5 * step] * 2
+    y = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    best, inside = np.full(len(y), np.inf), np.zeros(len(y), bool)
+    for s in range(n_s):
+        p = quat_rotate_inverse(np.tile(turn[s], (len(y), 1)), y - offset[s])
+        x_mid = -0.5 * length + (s + 0.5) * h
+        excess = np.maximum(np.abs(p[:, 0] - x_mid) - 0.5 * h, 0.0)
+        mine = excess < best
+        ok = np.hypot(p[:, 1], p[:, 2]) < radius
+        if s == 0:
+            ok &= p[:, 0] > -0.5 * length
+        if s == n_s - 1:
+            ok &= p[:, 0] < 0.5 * length
+        best = np.where(mine, excess, best)
+        inside = np.where(mine, ok, inside)
+    return inside.sum() * step**3, y[inside].sum(axis=0) * step**3
+
+
+def test_internal_momentum_follows_the_bent_shape(device):
+    """A bent fiber (one-sided bow, delta w / d = 0.6, centroid 1.1 cells off its centre) turning
+    rigidly about its centre, in a fluid turning with it: the fluid inside has momentum
+    I = rho omega x S (S the shape's first moment) and, the pattern being fixed in the body,
+    the internal-momentum force omega x I. Measured over the bent shape that force is within
+    1e-4 of the fiber's weight (tank groups Ar = 4.15, gamma = 1.25, tau = 0.75 at d = 6) of the
+    value from the shape sampled finely; measured over the straight cylinder it is not."""
+    from warpfib.beam import segment_transforms
+    from warpfib.bodies import quat_rotate
+
+    d, length, n_s, tau = 6.0, 24.0, 8, 0.75
+    shape = (36, 26, 14)
+    centre, omega = np.array([18.2, 12.7, 7.1]), np.array([0.0, 0.0, 1e-3])
+    fluid = Fluid(LatticeConfig(shape, tau, force_field=True), device)
+    x = np.stack(np.meshgrid(*(np.arange(n) + 0.5 for n in shape), indexing="ij"), axis=-1)
+    fluid.set_equilibrium(1.0, np.cross(omega, x - centre))
+    xe = np.linspace(-0.5 * length, 0.5 * length, n_s + 1)
+    edges = np.stack([0.6 * d * (2.0 * xe / length) ** 2, np.zeros_like(xe)], axis=-1)[None]
+    offset, turn = segment_transforms(edges, length)
+    volume, moment = bent_body_moments(offset[0], turn[0], d / 2, length)
+    nu = (tau - 0.5) / 3.0
+    weight = 1.25 * volume * 4.15 * nu**2 / (0.25 * d**3)  # m g, g from Ar = (gamma - 1) g d^3 / nu^2
+    dev = fluid.device
+    transforms = (wp.array(offset[0].astype(np.float32), dtype=wp.vec3, device=dev),
+                  wp.array(turn[0].astype(np.float32), dtype=wp.quat, device=dev))  # fmt: skip
+    bent = InternalMomentum(fluid, [d / 2], [length / 2], [0], segments=n_s)
+    straight = InternalMomentum(fluid, [d / 2], [length / 2], [0])
+    for angle in (0.3, 0.7):
+        q = np.array([0.0, 0.0, np.sin(angle / 2), np.cos(angle / 2)])
+        pose = wp.array([centre], dtype=wp.vec3, device=dev), wp.array([q], dtype=wp.quat, device=dev)
+        exact = np.cross(omega, np.cross(omega, quat_rotate(q[None], moment[None])[0]))
+        bent.measure(*pose, *transforms)
+        straight.measure(*pose)
+        errors = [np.linalg.norm(np.cross(omega, m.totals()[0][0]) - exact) / weight for m in (bent, straight)]
+        print(f"angle {angle}: internal-momentum force error / weight: bent {errors[0]:.1e}, straight {errors[1]:.1e}")
+        assert errors[0] < 1e-4 < errors[1]
+    assert np.linalg.norm(moment) / volume > 1.0

@@ -1,7 +1,8 @@
 """Host side of the immersed boundary: launches the forcing of one step and returns loads.
 
 Markers are given as device arrays, sorted by body and by bending segment so that each
-segment's markers form one contiguous range (`segment_start`). Everything is allocated once.
+segment's markers form one contiguous range (`segment_start`). Everything is allocated once;
+a step reads nothing back to the host.
 """
 
 import numpy as np
@@ -9,14 +10,45 @@ import warp as wp
 
 from warpfib.kernels import ibm
 
-SEGMENT_BLOCK = 64  # threads reducing one segment's markers
-STAMPS = 1 << 30  # stencil stamps cycle through 1 .. STAMPS (the grid starts at -1: no step)
+CHUNK = 256  # markers a block forces (one segment's), with one partial load per chunk
+CLAIM_BLOCK = 256  # markers a block claims nodes for, with one atomic add for their slots
+STENCIL_REACH = 1.5 * np.sqrt(3.0)  # a stencil node's cell lies within this of its marker
+
+
+def stencil_node_bound(template) -> int:
+    """At most this many stencil nodes for one body of a marker template, in any pose.
+
+    Each node's unit cell lies within 1.5 cells of a marker in every axis, so within
+    r = 1.5 sqrt(3) of the markers, and the cells do not overlap: the nodes are at most the
+    volume of the r-shell of the marker surface. For a cylinder (markers on the surface of
+    radius R, half-length H) that shell lies in the cylinder of radius R + r, half-length
+    H + r, outside that of radius R - r, half-length H - r; for a sphere between R - r and
+    R + r. A bending cylinder keeps its surface area (rigid segment pieces), so the same
+    bound holds with the 10 % added for the segment joints.
+    """
+    p, r = np.asarray(template.positions, np.float64), STENCIL_REACH
+    if template.shape == "sphere":
+        radius = np.linalg.norm(p, axis=1).max()
+        volume = 4.0 / 3.0 * np.pi * ((radius + r) ** 3 - max(radius - r, 0.0) ** 3)
+    else:
+        radius, half = np.hypot(p[:, 1], p[:, 2]).max(), np.abs(p[:, 0]).max()
+        inner = np.pi * max(radius - r, 0.0) ** 2 * 2.0 * max(half - r, 0.0)
+        volume = np.pi * (radius + r) ** 2 * 2.0 * (half + r) - inner
+        if template.n_segments > 1:
+            volume *= 1.1
+    return int(np.ceil(volume))
 
 
 class ImmersedBoundary:
-    """Direct forcing of marker velocities onto a Fluid (which must have a force field)."""
+    """Direct forcing of marker velocities onto a Fluid (which must have a force field).
 
-    def __init__(self, fluid, weight: np.ndarray, segment_start: np.ndarray, segment_body: np.ndarray, iterations=1):
+    node_capacity: how many stencil nodes the step's list holds (default: every marker's 8,
+    or every cell, whichever is fewer; `stencil_node_bound` gives a tighter one per body).
+    A step that needs more leaves the extra nodes out; `check()` raises then.
+    """
+
+    def __init__(self, fluid, weight: np.ndarray, segment_start: np.ndarray, segment_body: np.ndarray, iterations=1,
+                 node_capacity=None):  # fmt: skip
         if not fluid.config.force_field:
             raise ValueError("the fluid needs force_field=True for an immersed boundary")
         if iterations < 1:
@@ -27,24 +59,52 @@ class ImmersedBoundary:
         n = len(weight)
         self.n_markers = n
         self.weight = wp.array(np.asarray(weight, np.float32), dtype=float, device=d)
-        self.segment_start = wp.array(np.asarray(segment_start, np.int32), dtype=int, device=d)
-        self.segment_body = wp.array(np.asarray(segment_body, np.int32), dtype=int, device=d)
         self.n_segments = len(segment_body)
-        self.d_force = wp.zeros(n, dtype=wp.vec3, device=d)
-        self.marker_force = wp.zeros(n, dtype=wp.vec3, device=d)
         self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
+        # Chunks of at most CHUNK markers, none across a segment boundary.
+        segment_start = np.asarray(segment_start, np.int64)
+        starts, bodies, per_segment = [], [], []
+        for s in range(self.n_segments):
+            first = list(range(segment_start[s], segment_start[s + 1], CHUNK))
+            starts += first
+            bodies += [segment_body[s]] * len(first)
+            per_segment.append(len(first))
+        self._chunk_start = wp.array(np.array(starts + [n], np.int32), dtype=int, device=d)
+        self._chunk_body = wp.array(np.array(bodies, np.int32), dtype=int, device=d)
+        self._segment_chunk = wp.array(np.concatenate([[0], np.cumsum(per_segment)]).astype(np.int32), dtype=int, device=d)
+        self._chunk_force = wp.zeros(len(starts), dtype=wp.vec3, device=d)
+        self._chunk_torque = wp.zeros(len(starts), dtype=wp.vec3, device=d)
         cfg = fluid.config
-        nx, ny, nz = cfg.shape
-        self.dims = wp.vec3i(nx, ny, nz)
+        self.dims = wp.vec3i(*cfg.shape)
         self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
         self._prepare_nodes = ibm.make_prepare_nodes(cfg.storage, cfg.periodic, fluid.moving_walls)
-        # Per cell, IB scenes only (40 B): the step number of the last stamp, u* where stamped,
-        # and the force field's fixed-point sums (kernels/fixed_point.py).
-        self._node_stamp = wp.full(fluid.grid, -1, dtype=int, device=d)
-        self._node_u = wp.zeros(fluid.grid, dtype=wp.vec3, device=d)
-        self._acc = wp.zeros((fluid.cells, 3), dtype=wp.int64, device=d)
-        self._stamp = 0  # 1 .. STAMPS, cycling
+        self._claim_block = CLAIM_BLOCK if d.is_cuda else 1  # Warp runs a CPU block as one thread
+        self._chunk_block = CHUNK if d.is_cuda else 1
+        # The node list. Per cell (4 B): the slot map; per node (44 B): its cell, (u*, rho) and
+        # the force field's fixed-point sums (kernels/fixed_point.py).
+        bound = min(fluid.cells, 8 * n)
+        self.node_capacity = bound if node_capacity is None else min(int(node_capacity), bound)
+        self._slot = wp.full(fluid.cells, -1, dtype=int, device=d)
+        self._node_cell = wp.zeros(self.node_capacity, dtype=int, device=d)
+        self._node_state = wp.zeros(self.node_capacity, dtype=wp.vec4, device=d)
+        self._acc = wp.zeros((self.node_capacity, 3), dtype=wp.int64, device=d)
+        self._listed = wp.zeros(1, dtype=int, device=d)  # nodes claimed this step (may exceed the capacity)
+        self._peak = wp.zeros(1, dtype=int, device=d)  # the most any earlier step claimed
+        self._field = fluid.force.flatten()
+
+    @property
+    def nodes(self) -> int:
+        """Stencil nodes of the last step (reads the device)."""
+        return int(self._listed.numpy()[0])
+
+    def check(self):
+        """Raise FloatingPointError (a run stops as if diverged) if some step needed more nodes
+        than the list holds, which only markers far outside their bodies' bound do (reads the device)."""
+        needed = max(int(self._peak.numpy()[0]), self.nodes)
+        if needed > self.node_capacity:
+            raise FloatingPointError(f"immersed boundary: a step had {needed} stencil nodes, more than the node "
+                               f"capacity {self.node_capacity}; give a larger node_capacity")  # fmt: skip
 
     def apply(self, pos: wp.array, target: wp.array, body_pos: wp.array):
         """Force the fluid toward the target velocities at marker positions; fill segment loads.
@@ -53,72 +113,84 @@ class ImmersedBoundary:
         stream–collide, and segment_force / segment_torque the fluid's load on each segment
         (torque about its body's centre).
         """
-        fl, d, n = self.fluid, self.fluid.device, self.n_markers
-        last, self._stamp = self._stamp, self._stamp % STAMPS + 1
-        stamps, grid = self._node_stamp, fl.grid
-        wp.launch(ibm.mark_stencils, n, [pos, self.dims, self.periodic, self._stamp, stamps], device=d)
+        fl, d, cap = self.fluid, self.fluid.device, self.node_capacity
+        listing = [self._listed, cap, self._node_cell]
+        wp.launch(ibm.release_nodes, cap, [*listing, self._slot, self._field, self._peak], device=d)
+        self._listed.zero_()
+        wp.launch_tiled(
+            ibm.claim_nodes, dim=[-(-self.n_markers // self._claim_block)],
+            inputs=[pos, self.dims, self.periodic, cap, self._slot, self._node_cell, self._listed],
+            block_dim=self._claim_block, device=d,
+        )  # fmt: skip
         wp.launch(
-            self._prepare_nodes, grid,
-            [fl.populations, fl.body_force, fl.wall_velocity, stamps, self._stamp, last, self._node_u, fl.force, self._acc],
+            self._prepare_nodes, cap,
+            [fl.populations, fl.body_force, fl.wall_velocity, *listing, self._node_state, self._acc],
             device=d,
         )  # fmt: skip
         for it in range(self.iterations):
-            wp.launch(
-                ibm.forcing_correction,
-                n,
-                [pos, target, self._node_u, fl.force, self.dims, self.periodic, int(it == 0), self.d_force, self.marker_force],
-                device=d,
-            )
-            wp.launch(ibm.spread, n, [pos, self.d_force, self.weight, self.dims, self.periodic, self._acc], device=d)
-            wp.launch(ibm.settle_nodes, grid, [stamps, self._stamp, self._acc, fl.force], device=d)
-        wp.launch_tiled(
-            ibm.segment_loads,
-            dim=[self.n_segments],
-            inputs=[self.segment_start, self.segment_body, pos, self.marker_force, self.weight, body_pos,
-             self.segment_force, self.segment_torque],  # fmt: skip
-            block_dim=SEGMENT_BLOCK,
+            wp.launch_tiled(
+                ibm.force_markers, dim=[self._chunk_body.shape[0]],
+                inputs=[self._chunk_start, self._chunk_body, pos, target, self.weight, body_pos, self.dims,
+                        self.periodic, self._slot, self._node_state, self._field, int(it == 0), self._acc,
+                        self._chunk_force, self._chunk_torque],
+                block_dim=self._chunk_block, device=d,
+            )  # fmt: skip
+            wp.launch(ibm.settle_nodes, cap, [*listing, self._acc, self._field], device=d)
+        wp.launch(
+            ibm.segment_loads, self.n_segments,
+            [self._segment_chunk, self._chunk_force, self._chunk_torque, self.segment_force, self.segment_torque],
             device=d,
-        )
+        )  # fmt: skip
 
 
 class InternalMomentum:
     """Fluid momentum inside each body (Kempe & Froehlich 2012), summed on the device.
 
-    Bodies are cylinders (axis = body x) or spheres; each step `measure()` fills the per-chunk
-    partial sums `linear` and `angular` (n, chunks), about the body centre, from the velocity
-    the next collision sees; `totals()` adds them up on the host (the body update adds them up
-    on the device, kernels/coupling.py).
+    Bodies are cylinders (axis = body x) or spheres; cylinders of `segments` > 1 bending
+    segments are measured over their bent shape (the segment transforms given to `measure`).
+    Each step `measure()` fills the per-chunk partial sums `linear` and `angular`
+    (n, columns), about the body centre, from the velocity the next collision sees;
+    `totals()` adds them up on the host (the body update adds them up on the device,
+    kernels/coupling.py).
     """
 
     BLOCK = 256
     CHUNK = 4096  # cells per block
 
-    def __init__(self, fluid, radius, half_length, sphere):
+    def __init__(self, fluid, radius, half_length, sphere, segments=1):
         self.fluid = fluid
         d = fluid.device
         self.n = len(radius)
+        self.segments = int(segments)
         self.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
         self.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
         self.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
-        # Every orientation's box has half sides h <= |(half length, radius)| + 1, so at most
-        # floor(2 h) + 3 cells a side (one more against float32 rounding).
-        reach = np.hypot(np.where(np.asarray(sphere) != 0, 0.0, half_length), radius)
-        side = np.floor(2.0 * (reach + 1.0)) + 4
+        # Every orientation's box of a piece has half sides h <= |(piece half length, radius)| + 1,
+        # so at most floor(2 h) + 3 cells a side (one more against float32 rounding).
+        piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / self.segments)
+        side = np.floor(2.0 * (np.hypot(piece, radius) + 1.0)) + 4
         self.chunks = int(-(-int(side.max()) ** 3 // self.CHUNK))
-        self.linear = wp.zeros((self.n, self.chunks), dtype=wp.vec3, device=d)
-        self.angular = wp.zeros((self.n, self.chunks), dtype=wp.vec3, device=d)
+        self.linear = wp.zeros((self.n, self.segments * self.chunks), dtype=wp.vec3, device=d)
+        self.angular = wp.zeros((self.n, self.segments * self.chunks), dtype=wp.vec3, device=d)
         cfg = fluid.config
         self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
-        self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
+        bent = self.segments > 1
+        self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls, bent)
+        self._straight = (wp.zeros(1, dtype=wp.vec3, device=d), wp.zeros(1, dtype=wp.quat, device=d))
 
-    def measure(self, body_pos: wp.array, body_quat: wp.array):
-        """Fill linear/angular from the bodies' float32 positions and orientations (device arrays)."""
+    def measure(self, body_pos: wp.array, body_quat: wp.array, segment_offset=None, segment_quat=None):
+        """Fill linear/angular from the bodies' float32 positions and orientations (device arrays)
+        and, for bending cylinders, the segment transforms (n · segments entries, vec3 / quat)."""
+        if (segment_offset is None) != (self.segments == 1):
+            raise ValueError(f"segment_offset / segment_quat: give them exactly when segments > 1 (here {self.segments})")
+        shape = self._straight if segment_offset is None else (segment_offset, segment_quat)
         fl = self.fluid
         wp.launch_tiled(
             self._kernel,
-            dim=[self.n, self.chunks],
-            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.CHUNK, self.periodic, body_pos,
-                    body_quat, self.radius, self.half_length, self.sphere, self.linear, self.angular],  # fmt: skip
+            dim=[self.n, self.segments * self.chunks],
+            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.CHUNK, self.chunks, self.periodic,
+                    body_pos, body_quat, self.radius, self.half_length, self.sphere, self.segments, *shape,
+                    self.linear, self.angular],  # fmt: skip
             block_dim=self.BLOCK,
             device=fl.device,
         )

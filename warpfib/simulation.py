@@ -27,7 +27,7 @@ from warpfib.contacts import Contacts
 from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
-from warpfib.immersed import ImmersedBoundary, InternalMomentum
+from warpfib.immersed import ImmersedBoundary, InternalMomentum, stencil_node_bound
 from warpfib.kernels import coupling
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
@@ -114,7 +114,8 @@ class Simulation:
         segment_start = np.concatenate([[0], np.cumsum(counts)])
         segment_body = np.repeat(np.arange(n), template.n_segments)
         self.ib = ImmersedBoundary(
-            self.fluid, np.tile(template.areas, n), segment_start, segment_body, scene.forcing.iterations
+            self.fluid, np.tile(template.areas, n), segment_start, segment_body, scene.forcing.iterations,
+            node_capacity=n * stencil_node_bound(template),
         )
         self.contacts = None
         if scene.contacts.enabled:
@@ -126,7 +127,8 @@ class Simulation:
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
-            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n)
+            segments = 1 if p.rigid else self.n_segments
+            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments)
             self._partials = (self.internal.linear, self.internal.angular)
         else:  # nothing to sum
             self._partials = (wp.zeros((n, 0), dtype=wp.vec3, device=d),) * 2
@@ -189,7 +191,8 @@ class Simulation:
         self._place_markers()
         self.ib.apply(self.markers.position, self.markers.velocity, b.position32)
         if self.internal is not None:
-            self.internal.measure(b.position32, b.quat32)
+            bent = () if self.beam is None else (self._segment_offset, self._segment_quat)
+            self.internal.measure(b.position32, b.quat32, *bent)
 
     def _per_segment(self, array) -> np.ndarray:
         return array.numpy().astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
@@ -382,6 +385,7 @@ class Simulation:
         """Raise FloatingPointError naming what diverged (the run stops with a clear message)."""
         if self.particles is None:
             return
+        self.ib.check()
         b = self.bodies
         bad = int(self._bad_step.numpy()[0])
         if bad != coupling.NO_STEP:
