@@ -64,11 +64,26 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         j: int,
         i: int,
     ):
-        """Stream: populations arriving at (k, j, i), with bounce-back where a link crosses a wall."""
+        """Stream: populations arriving at (k, j, i), with bounce-back where a link crosses a wall.
+
+        A moving wall adds Ladd's term 2 w_q rho_w c_q.u_w / c_s^2 with rho_w the density of the
+        cell next to it (its populations before streaming: the collision keeps the mass)."""
         nz = g.shape[1]
         ny = g.shape[2]
         nx = g.shape[3]
         out = vec19()
+        rho_w = float(1.0)
+        if wp.static(moving_walls):
+            edge = int(0)
+            if wp.static(not px):
+                edge += wp.where(i == 0 or i == nx - 1, 1, 0)
+            if wp.static(not py):
+                edge += wp.where(j == 0 or j == ny - 1, 1, 0)
+            if wp.static(not pz):
+                edge += wp.where(k == 0 or k == nz - 1, 1, 0)
+            if edge != 0:
+                for q in range(19):
+                    rho_w += float(g[q, k, j, i])
         for q in range(19):
             si = i - wp.static(CX[q])
             sj = j - wp.static(CY[q])
@@ -104,7 +119,7 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
                 gb = float(g[wp.static(OQ[q]), k, j, i])
                 if wp.static(moving_walls):
                     cq = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
-                    gb += 6.0 * wp.static(WQ[q]) * wp.dot(cq, wall_velocity[wall])
+                    gb += 6.0 * wp.static(WQ[q]) * rho_w * wp.dot(cq, wall_velocity[wall])
                 out[q] = gb
         return out
 

@@ -61,11 +61,14 @@ def test_fp16_storage_poiseuille_within_two_percent_of_fp32(device):
     assert np.abs(ux16 - ux32).max() < 0.02 * ux32.max()
 
 
-def test_couette_moving_wall_gives_linear_profile(device):
+@pytest.mark.parametrize("rho", [1.0, 1.25])
+def test_couette_moving_wall_gives_linear_profile(device, rho):
+    """The moving wall's momentum term carries the fluid's density: at rho = 1.25 a term
+    written for rho = 1 would move the fluid as a wall of speed U / rho (20 % off)."""
     height, U = 8, 0.04
     cfg = LatticeConfig((3, 3, height), 0.9, faces=Z_WALLS, wall_velocity={"z+": (U, 0.0, 0.0)})
     fluid = Fluid(cfg, device)
-    fluid.set_equilibrium()
+    fluid.set_equilibrium(rho)
     ux = run_to_steady(fluid)[1, 1, :, 0]
     exact = U * (np.arange(height) + 0.5) / height
     assert np.abs(ux - exact).max() < 1e-3 * U
