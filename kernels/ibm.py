@@ -376,7 +376,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
                 excess = wp.max(wp.abs(p[0] - x_mid) - piece_half, 0.0)
                 for n in range(2):
                     o = s - 1 + 2 * n
-                    if o >= 0 and o < segments:
+                    if sdf < 0.5 and o >= 0 and o < segments:  # (beyond 0.5 the cell is outside anyway)
                         other = axial_excess(y, segment_offset[row - s + o], segment_quat[row - s + o],
                                              x_mid + float(o - s) * 2.0 * piece_half, piece_half)  # fmt: skip
                         if other < excess or (other == excess and o < s):

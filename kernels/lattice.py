@@ -8,6 +8,15 @@ One kernel variant is generated per (storage dtype, periodic axes, force field, 
 what a scene does not use is left out of the generated code instead of being branched on
 per cell. BGK is the TRT kernel with omega_minus = omega_plus, so collision is a run-time
 parameter.
+
+Three stream–collide kernels do the same arithmetic and differ in how they stream (the
+candidates of the fp16 study, chosen per Fluid, see warpfib.fluid.LatticeVariant):
+  stream_collide          each link checks its faces and branches to a neighbour's or its own
+                          (bounced) population;
+  stream_collide_select   the same checks choose the address, and every link does one load;
+  stream_collide_interior + stream_collide_shell  the cells whose neighbours all lie inside
+                          the grid stream with no checks at all; the one-cell shell next to the
+                          faces takes the checked path, one thread per shell cell.
 """
 
 import functools
@@ -43,6 +52,29 @@ STORAGE_DTYPES = {"fp32": wp.float32, "fp16": wp.float16}
 vec19 = wp.types.vector(length=Q, dtype=wp.float32)
 
 
+def shell_cells(nz: int, ny: int, nx: int) -> int:
+    """Cells with an index 0 or n - 1 along some axis."""
+    return nx * ny * nz - max(nx - 2, 0) * max(ny - 2, 0) * max(nz - 2, 0)
+
+
+@wp.func
+def shell_cell(t: int, nz: int, ny: int, nx: int):
+    """(k, j, i) of shell cell t: the planes k = 0 and nz - 1, then for each inner k the rows
+    j = 0 and ny - 1, then the cells i = 0 and nx - 1 of its inner rows."""
+    plane = nx * ny
+    if t < 2 * plane:
+        r = t % plane
+        return (t // plane) * (nz - 1), r // nx, r % nx
+    t -= 2 * plane
+    ring = 2 * nx + 2 * (ny - 2)
+    k = 1 + t // ring
+    r = t % ring
+    if r < 2 * nx:
+        return k, (r // nx) * (ny - 1), r % nx
+    r -= 2 * nx
+    return k, 1 + r // 2, (r % 2) * (nx - 1)
+
+
 @functools.cache
 def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
     """Build the kernels of one lattice variant.
@@ -55,6 +87,22 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
     px, py, pz = (bool(p) for p in periodic)
     name = f"warpfib_lattice_{storage}_p{int(px)}{int(py)}{int(pz)}_f{int(force_field)}_m{int(moving_walls)}"
     wp.get_module(name).options.update({"enable_backward": False, "max_unroll": 64})
+
+    @wp.func
+    def wall_density(g: wp.array4d(dtype=sdt), k: int, j: int, i: int):
+        """Density of a cell next to a wall, for Ladd's term (1 elsewhere: no wall link there)."""
+        rho_w = float(1.0)
+        edge = int(0)
+        if wp.static(not px):
+            edge += wp.where(i == 0 or i == g.shape[3] - 1, 1, 0)
+        if wp.static(not py):
+            edge += wp.where(j == 0 or j == g.shape[2] - 1, 1, 0)
+        if wp.static(not pz):
+            edge += wp.where(k == 0 or k == g.shape[1] - 1, 1, 0)
+        if edge != 0:
+            for q in range(19):
+                rho_w += float(g[q, k, j, i])
+        return rho_w
 
     @wp.func
     def pull(
@@ -74,16 +122,7 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         out = vec19()
         rho_w = float(1.0)
         if wp.static(moving_walls):
-            edge = int(0)
-            if wp.static(not px):
-                edge += wp.where(i == 0 or i == nx - 1, 1, 0)
-            if wp.static(not py):
-                edge += wp.where(j == 0 or j == ny - 1, 1, 0)
-            if wp.static(not pz):
-                edge += wp.where(k == 0 or k == nz - 1, 1, 0)
-            if edge != 0:
-                for q in range(19):
-                    rho_w += float(g[q, k, j, i])
+            rho_w = wall_density(g, k, j, i)
         for q in range(19):
             si = i - wp.static(CX[q])
             sj = j - wp.static(CY[q])
@@ -124,6 +163,59 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         return out
 
     @wp.func
+    def pull_select(
+        g: wp.array4d(dtype=sdt),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        k: int,
+        j: int,
+        i: int,
+    ):
+        """As pull, with one load a link: a wall link loads the cell's own opposite population."""
+        nz = g.shape[1]
+        ny = g.shape[2]
+        nx = g.shape[3]
+        out = vec19()
+        rho_w = float(1.0)
+        if wp.static(moving_walls):
+            rho_w = wall_density(g, k, j, i)
+        for q in range(19):
+            si = i - wp.static(CX[q])
+            sj = j - wp.static(CY[q])
+            sk = k - wp.static(CZ[q])
+            wall = int(-1)
+            if wp.static(CX[q] != 0):
+                if wp.static(px):
+                    si = wp.where(si < 0, si + nx, wp.where(si >= nx, si - nx, si))
+                else:
+                    wall = wp.where(si < 0, 0, wp.where(si >= nx, 1, wall))
+            if wp.static(CY[q] != 0):
+                if wp.static(py):
+                    sj = wp.where(sj < 0, sj + ny, wp.where(sj >= ny, sj - ny, sj))
+                else:
+                    wall = wp.where(sj < 0, 2, wp.where(sj >= ny, 3, wall))
+            if wp.static(CZ[q] != 0):
+                if wp.static(pz):
+                    sk = wp.where(sk < 0, sk + nz, wp.where(sk >= nz, sk - nz, sk))
+                else:
+                    wall = wp.where(sk < 0, 4, wp.where(sk >= nz, 5, wall))
+            bounced = wall >= 0
+            v = float(g[wp.where(bounced, wp.static(OQ[q]), q), wp.where(bounced, k, sk), wp.where(bounced, j, sj),
+                        wp.where(bounced, i, si)])  # fmt: skip
+            if wp.static(moving_walls):
+                cq = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
+                v += wp.where(bounced, 6.0 * wp.static(WQ[q]) * rho_w * wp.dot(cq, wall_velocity[wp.max(wall, 0)]), 0.0)
+            out[q] = v
+        return out
+
+    @wp.func
+    def pull_interior(g: wp.array4d(dtype=sdt), k: int, j: int, i: int):
+        """Stream at a cell whose 18 neighbours all lie inside the grid: no face checks."""
+        out = vec19()
+        for q in range(19):
+            out[q] = float(g[q, k - wp.static(CZ[q]), j - wp.static(CY[q]), i - wp.static(CX[q])])
+        return out
+
+    @wp.func
     def cell_force(force: wp.array3d(dtype=wp.vec3), body_force: wp.array(dtype=wp.vec3), k: int, j: int, i: int):
         fb = body_force[0]
         if wp.static(force_field):
@@ -141,19 +233,18 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         rho = 1.0 + drho
         return rho, (m + 0.5 * fc) / rho
 
-    @wp.kernel(module=name)
-    def stream_collide(
-        g_src: wp.array4d(dtype=sdt),
-        g_dst: wp.array4d(dtype=sdt),
-        force: wp.array3d(dtype=wp.vec3),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
+    @wp.func
+    def collide_store(
+        g: vec19,
+        fc: wp.vec3,
         omega_plus: float,
         omega_minus: float,
+        g_dst: wp.array4d(dtype=sdt),
+        k: int,
+        j: int,
+        i: int,
     ):
-        k, j, i = wp.tid()
-        g = pull(g_src, wall_velocity, k, j, i)
-        fc = cell_force(force, body_force, k, j, i)
+        """TRT collision with Guo forcing of streamed populations g; stores the result."""
         rho, u = moments(g, fc)
         usq = wp.dot(u, u)
         # Non-equilibrium part and Guo source term of every direction.
@@ -180,6 +271,67 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
                 + (1.0 - 0.5 * omega_minus) * s_odd
             )
             g_dst[q, k, j, i] = sdt(post)
+
+    @wp.kernel(module=name)
+    def stream_collide(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        k, j, i = wp.tid()
+        g = pull(g_src, wall_velocity, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+
+    @wp.kernel(module=name)
+    def stream_collide_select(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        k, j, i = wp.tid()
+        g = pull_select(g_src, wall_velocity, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+
+    @wp.kernel(module=name)
+    def stream_collide_interior(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        """Cells 1 .. n - 2 along every axis (launched over n - 2 cells an axis)."""
+        k, j, i = wp.tid()
+        k += 1
+        j += 1
+        i += 1
+        g = pull_interior(g_src, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+
+    @wp.kernel(module=name)
+    def stream_collide_shell(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        """The cells with an index 0 or n - 1 along some axis, one thread each (shell_cell)."""
+        k, j, i = shell_cell(wp.tid(), g_src.shape[1], g_src.shape[2], g_src.shape[3])
+        g = pull(g_src, wall_velocity, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
     @wp.kernel(module=name)
     def macroscopic(
@@ -223,6 +375,9 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
 
     return SimpleNamespace(
         stream_collide=stream_collide,
+        stream_collide_select=stream_collide_select,
+        stream_collide_interior=stream_collide_interior,
+        stream_collide_shell=stream_collide_shell,
         macroscopic=macroscopic,
         equilibrium=equilibrium,
         uniform_equilibrium=uniform_equilibrium,

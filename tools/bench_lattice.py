@@ -1,11 +1,15 @@
 """Benchmark the fused D3Q19 stream–collide step against the device's copy bandwidth.
 
     python tools/bench_lattice.py [--device cuda:0] [--steps 200] [--json out.json] [--small]
+                                  [--variants NAME ...]
 
 For each case (256^3 periodic box, 251 x 251 x 240 tank with walls all round; fp32 and fp16
-storage) it prints MLUPS, the effective bandwidth (bytes per cell update: 2 x 19 x 4 = 152 in
-fp32, 76 in fp16), the ratio to the device-to-device copy bandwidth measured in the same run,
-and the device memory the fluid holds. --small runs tiny grids (for a CPU smoke test).
+storage) and each kernel variant (warpfib.fluid.LatticeVariant: how links are streamed, the
+row pitch of the population arrays, the block size; all give the same populations) it prints
+MLUPS, the effective bandwidth (bytes per cell update: 2 x 19 x 4 = 152 in fp32, 76 in fp16),
+the ratio to the device-to-device copy bandwidth measured in the same run, the speed-up over
+the default variant in fp32 on the same grid, and the device memory the fluid holds; then the
+fastest variant of each case. --small runs tiny grids (for a CPU smoke test).
 """
 
 import argparse
@@ -17,10 +21,22 @@ import time
 import numpy as np
 import warp as wp
 
-from warpfib.fluid import Fluid, LatticeConfig
+from warpfib.fluid import Fluid, LatticeConfig, LatticeVariant
 
 WALLS = {f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")}
 BYTES_PER_CELL_UPDATE = {"fp32": 2 * 19 * 4, "fp16": 2 * 19 * 2}
+# Candidates for the walled fp16 grid: branch-free or check-free streaming, rows on 64-byte
+# (fp16) / 128-byte (fp32) boundaries, other block sizes. "branch" is Fluid's default.
+VARIANTS = {
+    "branch": LatticeVariant(),
+    "select": LatticeVariant(kernel="select"),
+    "split": LatticeVariant(kernel="split"),
+    "branch+pitch32": LatticeVariant(pitch=32),
+    "select+pitch32": LatticeVariant(kernel="select", pitch=32),
+    "split+pitch32": LatticeVariant(kernel="split", pitch=32),
+    "branch+block128": LatticeVariant(block_dim=128),
+    "branch+block512": LatticeVariant(block_dim=512),
+}
 
 
 def timed(device, fn, repeats):
@@ -56,10 +72,11 @@ def used_memory(device):
     return wp.get_mempool_used_mem_current(device) if device.is_cuda else 0
 
 
-def bench_case(device, name, shape, faces, storage, steps):
+def bench_case(device, name, shape, faces, storage, steps, variant="branch"):
     wp.synchronize_device(device)
     before = used_memory(device)
-    fluid = Fluid(LatticeConfig(shape, 0.6, "trt", storage, faces=faces, body_force=(1e-6, 0.0, 0.0)), device)
+    config = LatticeConfig(shape, 0.6, "trt", storage, faces=faces, body_force=(1e-6, 0.0, 0.0))
+    fluid = Fluid(config, device, VARIANTS[variant])
     fluid.set_equilibrium()
     seconds = timed(device, functools.partial(fluid.advance, steps), 3) / steps
     wp.synchronize_device(device)
@@ -69,6 +86,7 @@ def bench_case(device, name, shape, faces, storage, steps):
     del fluid  # free the device memory before the next case
     return {
         "case": name,
+        "variant": variant,
         "shape": list(shape),
         "storage": storage,
         "cells": int(np.prod(shape)),
@@ -88,6 +106,7 @@ def main():
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--json", default="bench_lattice.json")
     parser.add_argument("--small", action="store_true", help="tiny grids, for a smoke test on the CPU")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     args = parser.parse_args()
     wp.config.quiet = True
     device = wp.get_device(args.device)
@@ -97,29 +116,40 @@ def main():
         ("tank", (251 // scale, 251 // scale, 240 // scale), WALLS),
     ]
     copy_bw = copy_bandwidth(device, (1 << 30) // scale**3)
-    rows = [bench_case(device, n, s, f, st, args.steps) for n, s, f in cases for st in ("fp32", "fp16")]
-    by = {(r["case"], r["storage"]): r for r in rows}
+    variants = list(dict.fromkeys(["branch", *args.variants]))  # the default first: the reference
+    rows = [bench_case(device, n, s, f, st, args.steps, v) for n, s, f in cases for st in ("fp32", "fp16") for v in variants]
+    by = {(r["case"], r["storage"], r["variant"]): r for r in rows}
     for r in rows:
         r["fraction_of_copy_bandwidth"] = r["effective_bandwidth_GBs"] * 1e9 / copy_bw
-        r["speedup_vs_fp32"] = r["mlups"] / by[(r["case"], "fp32")]["mlups"]
+        r["speedup_vs_fp32"] = r["mlups"] / by[(r["case"], "fp32", "branch")]["mlups"]
+    best = {}
+    for r in rows:
+        key = f"{r['case']} {r['storage']}"
+        if key not in best or r["mlups"] > best[key]["mlups"]:
+            best[key] = r
     record = {
         "tool": "bench_lattice",
         **device_record(device),
         "steps_per_case": args.steps,
         "copy_bandwidth_GBs": copy_bw / 1e9,
         "cases": rows,
+        "fastest": {k: {"variant": r["variant"], "mlups": r["mlups"], "speedup_vs_fp32": r["speedup_vs_fp32"]}
+                    for k, r in best.items()},  # fmt: skip
     }
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
     print(f"device-to-device copy bandwidth: {copy_bw / 1e9:.0f} GB/s")
-    head = f"{'case':9s} {'grid':>13s} {'store':>5s} {'ms/step':>8s} {'MLUPS':>7s} {'GB/s':>6s} {'of copy':>7s} {'vs fp32':>7s} {'MiB':>7s} {'B/cell':>6s}"
+    head = f"{'case':9s} {'variant':16s} {'grid':>13s} {'store':>5s} {'ms/step':>8s} {'MLUPS':>7s} {'GB/s':>6s} {'of copy':>7s} {'vs fp32':>7s} {'MiB':>7s} {'B/cell':>6s}"
     print(head)
     for r in rows:
         grid = "x".join(map(str, r["shape"]))
         print(
-            f"{r['case']:9s} {grid:>13s} {r['storage']:>5s} {r['ms_per_step']:8.3f} {r['mlups']:7.0f} "
+            f"{r['case']:9s} {r['variant']:16s} {grid:>13s} {r['storage']:>5s} {r['ms_per_step']:8.3f} {r['mlups']:7.0f} "
             f"{r['effective_bandwidth_GBs']:6.0f} {100 * r['fraction_of_copy_bandwidth']:6.1f}% "
             f"{r['speedup_vs_fp32']:6.2f}x {r['device_memory_bytes'] / 2**20:7.0f} {r['device_bytes_per_cell']:6.1f}"
         )
+    print("fastest variant per case (speed-up over the default variant in fp32 on the same grid):")
+    for key, r in best.items():
+        print(f"  {key:14s} {r['variant']:16s} {r['mlups']:7.0f} MLUPS  {r['speedup_vs_fp32']:5.2f}x")
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)
     print(f"wrote {args.json}")

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels
+from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels, shell_cells
 
 COLLISIONS = ("bgk", "trt")
 FACE_KINDS = ("wall", "periodic")
@@ -94,11 +94,45 @@ class LatticeConfig:
         return omega_plus, 1.0 / (MAGIC_TRT / (self.tau - 0.5) + 0.5)
 
 
+KERNELS = ("branch", "select", "split")
+
+
+@dataclass(frozen=True)
+class LatticeVariant:
+    """How the step runs, not what it computes (every variant gives the same populations).
+
+    kernel: "branch" (each link branches on its faces), "select" (the faces choose the load
+    address, one load a link) or "split" (a check-free kernel for the cells away from the faces
+    and a checked one for the one-cell shell): kernels/lattice.py.
+    pitch: each x row of the population arrays starts a multiple of `pitch` cells after the
+    last (1: rows packed; 32 puts every row of a 251-cell-wide grid on a 64-byte boundary in
+    fp16, 128 bytes in fp32; the cells past nx are never read).
+    block_dim: threads a block of the stream–collide launch.
+    """
+
+    kernel: str = "branch"
+    pitch: int = 1
+    block_dim: int = 256
+
+    def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel = {self.kernel!r} is not allowed; choose one of {', '.join(KERNELS)}")
+        for name in ("pitch", "block_dim"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
+                raise ValueError(f"{name} = {value!r} is not allowed; give a whole number 1..1024")
+
+    @property
+    def name(self) -> str:
+        return f"{self.kernel}/pitch{self.pitch}/block{self.block_dim}"
+
+
 class Fluid:
     """D3Q19 populations on one device with on-demand density and velocity fields."""
 
-    def __init__(self, config: LatticeConfig, device=None):
+    def __init__(self, config: LatticeConfig, device=None, variant: LatticeVariant = LatticeVariant()):
         self.config = config
+        self.variant = variant
         self.device = wp.get_device(device)
         nx, ny, nz = config.shape
         self.grid = (nz, ny, nx)  # launch and storage order: x fastest
@@ -106,7 +140,9 @@ class Fluid:
         self.kernels = make_lattice_kernels(config.storage, config.periodic, config.force_field, self.moving_walls)
         dt = self.kernels.dtype
         d = self.device
-        self._buffers = [wp.zeros((Q, nz, ny, nx), dtype=dt, device=d) for _ in range(2)]
+        pitch = -(-nx // variant.pitch) * variant.pitch
+        # (19, nz, ny, nx) views of (19, nz, ny, pitch) buffers: kernels index through the strides
+        self._buffers = [wp.zeros((Q, nz, ny, pitch), dtype=dt, device=d)[:, :, :, :nx] for _ in range(2)]
         self._parity = 0
         # A force field of one cell stands in when the scene has none; the kernel never reads it.
         self.force = wp.zeros(self.grid if config.force_field else (1, 1, 1), dtype=wp.vec3, device=d)
@@ -157,21 +193,18 @@ class Fluid:
         self.steps = int(steps)
 
     def _launch_step(self, parity: int):
-        omega_plus, omega_minus = self.config.omegas
-        wp.launch(
-            self.kernels.stream_collide,
-            self.grid,
-            [
-                self._buffers[parity],
-                self._buffers[1 - parity],
-                self.force,
-                self.body_force,
-                self.wall_velocity,
-                omega_plus,
-                omega_minus,
-            ],
-            device=self.device,
-        )
+        args = [self._buffers[parity], self._buffers[1 - parity], self.force, self.body_force, self.wall_velocity,
+                *self.config.omegas]  # fmt: skip
+        block, kernels = self.variant.block_dim, self.kernels
+        if self.variant.kernel == "split":
+            nz, ny, nx = self.grid
+            inner = (nz - 2, ny - 2, nx - 2)
+            if min(inner) > 0:
+                wp.launch(kernels.stream_collide_interior, inner, args, device=self.device, block_dim=block)
+            wp.launch(kernels.stream_collide_shell, shell_cells(*self.grid), args, device=self.device, block_dim=block)
+            return
+        kernel = kernels.stream_collide_select if self.variant.kernel == "select" else kernels.stream_collide
+        wp.launch(kernel, self.grid, args, device=self.device, block_dim=block)
 
     def step(self):
         """One stream–collide step."""

@@ -42,6 +42,8 @@ def stencil_node_bound(template) -> int:
 class ImmersedBoundary:
     """Direct forcing of marker velocities onto a Fluid (which must have a force field).
 
+    weight: per marker dV_m (numpy, or a float32 device array used without a copy).
+
     node_capacity: how many stencil nodes the step's list holds (default: every marker's 8,
     or every cell, whichever is fewer; `stencil_node_bound` gives a tighter one per body).
     A step that needs more leaves the extra nodes out; `check()` raises then.
@@ -58,7 +60,8 @@ class ImmersedBoundary:
         d = fluid.device
         n = len(weight)
         self.n_markers = n
-        self.weight = wp.array(np.asarray(weight, np.float32), dtype=float, device=d)
+        # a float32 device array (the marker areas of a MarkerSet) is used as it is
+        self.weight = weight if isinstance(weight, wp.array) else wp.array(np.asarray(weight, np.float32), dtype=float, device=d)
         self.n_segments = len(segment_body)
         self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)

@@ -114,7 +114,7 @@ class Simulation:
         segment_start = np.concatenate([[0], np.cumsum(counts)])
         segment_body = np.repeat(np.arange(n), template.n_segments)
         self.ib = ImmersedBoundary(
-            self.fluid, np.tile(template.areas, n), segment_start, segment_body, scene.forcing.iterations,
+            self.fluid, self.markers.area, segment_start, segment_body, scene.forcing.iterations,
             node_capacity=n * stencil_node_bound(template),
         )
         self.contacts = None

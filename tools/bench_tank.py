@@ -1,0 +1,195 @@
+"""Benchmark the stirred tank's step: every stage and every kernel against the lattice step.
+
+    python tools/bench_tank.py [--device cuda:0] [--steps 20] [--storage fp32 fp16] [--json bench_tank.json]
+                               [--small] [--impeller]
+
+The paper's tank load: 411 flexible cylinders, l/d = 4, d = 12 cells, sigma = 50, contacts on,
+placed at random (solids fraction 0.148) in the 251 x 251 x 240 walled box, Ar = 4.15,
+gamma = 1.25, tau = 0.75. For each storage it times, with a device synchronisation around
+each call: the lattice step of the same fluid, each stage of a step (markers, immersed
+boundary, internal momentum, contacts, bodies and bending) and the whole step; per step it
+counts the kernel launches and the host time (how long step() takes to return: launches are
+asynchronous, the beam solve's read-back waits for the device); on a GPU it adds the device
+time of every kernel of a step (CUDA events). It also states the bytes a cell that the
+simulation's device arrays hold, and the immersed boundary's share of them.
+--small: a 40 x 40 x 36 box with 12 cylinders of d = 6 (a CPU smoke test).
+--impeller: the tank with its impeller; refused until warpfib has an impeller scene.
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+import warp as wp
+
+from bench_ibm import kernel_breakdown, print_kernels  # same directory: run as python tools/bench_tank.py
+from bench_lattice import device_record, timed
+
+from warpfib.scene import Scene
+from warpfib.simulation import Simulation
+
+TANK = """
+[domain]
+size = [{nx}, {nx}, {nz}]
+[fluid]
+tau = 0.75
+storage = "{storage}"
+[groups]
+Ar = 4.15
+sigma = 50
+[particles]
+shape = "cylinder"
+diameter = {d}
+aspect = 4
+gamma = 1.25
+rigid = false
+count = {count}
+seed = 1
+[contacts]
+enabled = true
+[run]
+steps = 1
+"""
+FULL = {"nx": 251, "nz": 240, "d": 12, "count": 411}
+SMALL = {"nx": 40, "nz": 36, "d": 6, "count": 12}
+
+
+def held_bytes(root) -> dict:
+    """Bytes of the distinct device arrays reachable from an object's attributes, by owner path."""
+    seen, sizes = set(), {}
+
+    def visit(obj, path, depth):
+        if isinstance(obj, wp.array):
+            key = (obj.ptr, obj.capacity)
+            if obj.ptr is not None and key not in seen:
+                seen.add(key)
+                sizes[path] = obj.capacity
+            return
+        if depth > 4 or isinstance(obj, (str, bytes, int, float, np.ndarray, type)) or callable(obj) and not hasattr(obj, "__dict__"):
+            return
+        items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, (list, tuple)) else vars(obj).items() if hasattr(obj, "__dict__") else ()
+        for name, value in items:
+            visit(value, f"{path}.{name}", depth + 1)
+
+    visit(root, "sim", 0)
+    return sizes
+
+
+def launches_per_step(step) -> int:
+    """Kernel launches of one call of step (wp.launch and wp.launch_tiled counted)."""
+    count = [0]
+    originals = wp.launch, wp.launch_tiled
+
+    def counting(original):
+        def launch(*args, **kwargs):
+            count[0] += 1
+            return original(*args, **kwargs)
+
+        return launch
+
+    wp.launch, wp.launch_tiled = (counting(f) for f in originals)
+    try:
+        step()
+    finally:
+        wp.launch, wp.launch_tiled = originals
+    return count[0]
+
+
+def bench_storage(args, sizes, storage) -> dict:
+    if args.impeller:
+        raise SystemExit("--impeller: warpfib has no impeller scene yet; run without it")
+    t0 = time.perf_counter()
+    scene = Scene.from_text(TANK.format(storage=storage, **sizes), name="tank_bench")
+    sim = Simulation(scene, args.device)
+    setup = time.perf_counter() - t0
+    device = sim.device
+    sim.advance(3)  # compile and warm up every stage
+    b, ib = sim.bodies, sim.ib
+    bent = (sim._segment_offset, sim._segment_quat)
+    stages = {
+        "markers": sim._place_markers,
+        "immersed_boundary": lambda: ib.apply(sim.markers.position, sim.markers.velocity, b.position32),
+        "internal_momentum": lambda: sim.internal.measure(b.position32, b.quat32, *bent),
+        "contacts": lambda: sim.contacts.compute(b.position32, b.quat32, sim.fluid.wall_velocity),
+        "bodies_and_bending": sim._move_bodies,
+    }
+    ms = {"lattice_step": 1e3 * timed(device, sim.fluid.step, args.steps)}
+    ms |= {name: 1e3 * timed(device, fn, args.steps) for name, fn in stages.items()}
+    ms["whole_step"] = 1e3 * timed(device, sim.step, args.steps)
+    wp.synchronize_device(device)
+    host = []
+    for _ in range(args.steps):
+        t = time.perf_counter()
+        sim.step()
+        host.append(time.perf_counter() - t)
+        wp.synchronize_device(device)
+    kernels = kernel_breakdown(device, sim.step, 5)
+    stage_device = {name: sum(kernel_breakdown(device, fn, 5).values()) for name, fn in stages.items()} if device.is_cuda else {}
+    held = held_bytes(sim)
+    cells = sim.fluid.cells
+    ib_bytes = sum(v for k, v in held.items() if k.startswith("sim.ib."))
+    sim.check_diverged()
+    record = {
+        "storage": storage,
+        "setup_s": setup,
+        "markers": sim.markers.n_markers,
+        "stencil_nodes": ib.nodes,
+        "node_capacity": ib.node_capacity,
+        "ms": ms,
+        "stage_device_ms": stage_device,
+        "kernel_ms_per_step": kernels,
+        "device_ms_per_step": sum(kernels.values()) if kernels else None,
+        "launches_per_step": launches_per_step(sim.step),
+        "host_ms_per_step": 1e3 * float(np.median(host)),
+        "step_over_lattice": ms["whole_step"] / ms["lattice_step"],
+        "ib_over_lattice": ms["immersed_boundary"] / ms["lattice_step"],
+        "bytes_per_cell": sum(held.values()) / cells,
+        "ib_bytes_per_cell": ib_bytes / cells,
+        "largest_arrays_MiB": {k: v / 2**20 for k, v in sorted(held.items(), key=lambda kv: -kv[1])[:12]},
+    }
+    del sim
+    return record
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default=None)
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--storage", nargs="+", default=["fp32", "fp16"], choices=["fp32", "fp16"])
+    parser.add_argument("--json", default="bench_tank.json")
+    parser.add_argument("--small", action="store_true")
+    parser.add_argument("--impeller", action="store_true", help="with the impeller (not available yet)")
+    args = parser.parse_args()
+    wp.config.quiet = True
+    sizes = SMALL if args.small else FULL
+    device = wp.get_device(args.device)
+    record = {
+        "tool": "bench_tank",
+        **device_record(device),
+        "grid": [sizes["nx"], sizes["nx"], sizes["nz"]],
+        "cylinders": sizes["count"],
+        "diameter": sizes["d"],
+        "steps_per_timing": args.steps,
+        "runs": [bench_storage(args, sizes, s) for s in args.storage],
+    }
+    print(f"device: {record['device']} ({device}), warp {wp.__version__}")
+    print(f"grid {'x'.join(map(str, record['grid']))}, {sizes['count']} flexible cylinders d={sizes['d']} l/d=4 sigma=50, contacts on")
+    for r in record["runs"]:
+        print(f"{r['storage']}: {r['markers']} markers, {r['stencil_nodes']} stencil nodes (capacity {r['node_capacity']}), "
+              f"{r['bytes_per_cell']:.1f} B/cell held ({r['ib_bytes_per_cell']:.1f} of them the immersed boundary)")  # fmt: skip
+        for name, v in r["ms"].items():
+            device_ms = r["stage_device_ms"].get(name)
+            extra = f"   device {device_ms:8.3f} ms" if device_ms is not None else ""
+            print(f"  {name:20s} {v:8.3f} ms{extra}")
+        print(f"  launches per step {r['launches_per_step']}, host time per step {r['host_ms_per_step']:.3f} ms")
+        print(f"  whole step / lattice step {r['step_over_lattice']:.2f}, immersed boundary / lattice step "
+              f"{100 * r['ib_over_lattice']:.1f} % (target <= 50 %)")  # fmt: skip
+        print_kernels(r["kernel_ms_per_step"], f"a whole {r['storage']} step")
+    with open(args.json, "w") as fh:
+        json.dump(record, fh, indent=2)
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
