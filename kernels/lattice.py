@@ -16,7 +16,8 @@ candidates of the fp16 study, chosen per Fluid, see warpfib.fluid.LatticeVariant
   stream_collide_select   the same checks choose the address, and every link does one load;
   stream_collide_interior + stream_collide_shell  the cells whose neighbours all lie inside
                           the grid stream with no checks at all; the one-cell shell next to the
-                          faces takes the checked path, one thread per shell cell.
+                          faces takes the checked path, one thread per shell cell;
+  stream_collide_interior_pairs  the same interior, two cells along x a thread.
 """
 
 import functools
@@ -319,6 +320,31 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
     @wp.kernel(module=name)
+    def stream_collide_interior_pairs(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        """As stream_collide_interior, two neighbouring cells along x a thread (launched over
+        ceil((nx - 2) / 2) threads along x): both cells' loads in flight at once."""
+        k, j, t = wp.tid()
+        k += 1
+        j += 1
+        i = 1 + 2 * t
+        second = i + 1 < g_src.shape[3] - 1
+        ga = pull_interior(g_src, k, j, i)
+        gb = ga
+        if second:
+            gb = pull_interior(g_src, k, j, i + 1)
+        collide_store(ga, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+        if second:
+            collide_store(gb, cell_force(force, body_force, k, j, i + 1), omega_plus, omega_minus, g_dst, k, j, i + 1)
+
+    @wp.kernel(module=name)
     def stream_collide_shell(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -377,6 +403,7 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         stream_collide=stream_collide,
         stream_collide_select=stream_collide_select,
         stream_collide_interior=stream_collide_interior,
+        stream_collide_interior_pairs=stream_collide_interior_pairs,
         stream_collide_shell=stream_collide_shell,
         macroscopic=macroscopic,
         equilibrium=equilibrium,

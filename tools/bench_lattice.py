@@ -34,6 +34,8 @@ VARIANTS = {
     "branch+pitch32": LatticeVariant(pitch=32),
     "select+pitch32": LatticeVariant(kernel="select", pitch=32),
     "split+pitch32": LatticeVariant(kernel="split", pitch=32),
+    "split_pairs": LatticeVariant(kernel="split_pairs"),
+    "split_pairs+pitch32": LatticeVariant(kernel="split_pairs", pitch=32),
     "branch+block128": LatticeVariant(block_dim=128),
     "branch+block512": LatticeVariant(block_dim=512),
 }
@@ -106,7 +108,8 @@ def main():
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--json", default="bench_lattice.json")
     parser.add_argument("--small", action="store_true", help="tiny grids, for a smoke test on the CPU")
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), metavar="NAME",
+                        help=f"variants to time [all]: {', '.join(VARIANTS)}")
     args = parser.parse_args()
     wp.config.quiet = True
     device = wp.get_device(args.device)
@@ -138,18 +141,18 @@ def main():
     }
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
     print(f"device-to-device copy bandwidth: {copy_bw / 1e9:.0f} GB/s")
-    head = f"{'case':9s} {'variant':16s} {'grid':>13s} {'store':>5s} {'ms/step':>8s} {'MLUPS':>7s} {'GB/s':>6s} {'of copy':>7s} {'vs fp32':>7s} {'MiB':>7s} {'B/cell':>6s}"
+    head = f"{'case':9s} {'variant':19s} {'grid':>13s} {'store':>5s} {'ms/step':>8s} {'MLUPS':>7s} {'GB/s':>6s} {'of copy':>7s} {'vs fp32':>7s} {'MiB':>7s} {'B/cell':>6s}"
     print(head)
     for r in rows:
         grid = "x".join(map(str, r["shape"]))
         print(
-            f"{r['case']:9s} {r['variant']:16s} {grid:>13s} {r['storage']:>5s} {r['ms_per_step']:8.3f} {r['mlups']:7.0f} "
+            f"{r['case']:9s} {r['variant']:19s} {grid:>13s} {r['storage']:>5s} {r['ms_per_step']:8.3f} {r['mlups']:7.0f} "
             f"{r['effective_bandwidth_GBs']:6.0f} {100 * r['fraction_of_copy_bandwidth']:6.1f}% "
             f"{r['speedup_vs_fp32']:6.2f}x {r['device_memory_bytes'] / 2**20:7.0f} {r['device_bytes_per_cell']:6.1f}"
         )
     print("fastest variant per case (speed-up over the default variant in fp32 on the same grid):")
     for key, r in best.items():
-        print(f"  {key:14s} {r['variant']:16s} {r['mlups']:7.0f} MLUPS  {r['speedup_vs_fp32']:5.2f}x")
+        print(f"  {key:14s} {r['variant']:19s} {r['mlups']:7.0f} MLUPS  {r['speedup_vs_fp32']:5.2f}x")
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)
     print(f"wrote {args.json}")

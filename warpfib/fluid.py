@@ -94,7 +94,7 @@ class LatticeConfig:
         return omega_plus, 1.0 / (MAGIC_TRT / (self.tau - 0.5) + 0.5)
 
 
-KERNELS = ("branch", "select", "split")
+KERNELS = ("branch", "select", "split", "split_pairs")
 
 
 @dataclass(frozen=True)
@@ -102,8 +102,9 @@ class LatticeVariant:
     """How the step runs, not what it computes (every variant gives the same populations).
 
     kernel: "branch" (each link branches on its faces), "select" (the faces choose the load
-    address, one load a link) or "split" (a check-free kernel for the cells away from the faces
-    and a checked one for the one-cell shell): kernels/lattice.py.
+    address, one load a link), "split" (a check-free kernel for the cells away from the faces
+    and a checked one for the one-cell shell) or "split_pairs" (the same, two cells along x a
+    thread away from the faces): kernels/lattice.py.
     pitch: each x row of the population arrays starts a multiple of `pitch` cells after the
     last (1: rows packed; 32 puts every row of a 251-cell-wide grid on a 64-byte boundary in
     fp16, 128 bytes in fp32; the cells past nx are never read).
@@ -196,11 +197,14 @@ class Fluid:
         args = [self._buffers[parity], self._buffers[1 - parity], self.force, self.body_force, self.wall_velocity,
                 *self.config.omegas]  # fmt: skip
         block, kernels = self.variant.block_dim, self.kernels
-        if self.variant.kernel == "split":
+        if self.variant.kernel.startswith("split"):
             nz, ny, nx = self.grid
-            inner = (nz - 2, ny - 2, nx - 2)
-            if min(inner) > 0:
-                wp.launch(kernels.stream_collide_interior, inner, args, device=self.device, block_dim=block)
+            if min(self.grid) > 2:
+                if self.variant.kernel == "split_pairs":
+                    kernel, inner = kernels.stream_collide_interior_pairs, (nz - 2, ny - 2, (nx - 1) // 2)
+                else:
+                    kernel, inner = kernels.stream_collide_interior, (nz - 2, ny - 2, nx - 2)
+                wp.launch(kernel, inner, args, device=self.device, block_dim=block)
             wp.launch(kernels.stream_collide_shell, shell_cells(*self.grid), args, device=self.device, block_dim=block)
             return
         kernel = kernels.stream_collide_select if self.variant.kernel == "select" else kernels.stream_collide

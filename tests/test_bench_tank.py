@@ -1,0 +1,29 @@
+"""Smoke test of tools/bench_tank.py on a tiny tank (the GPU run uses the full one)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_tank_benchmark_runs_small_and_reports_every_stage(tmp_path):
+    out = tmp_path / "bench_tank.json"
+    cmd = [sys.executable, str(ROOT / "tools" / "bench_tank.py"), "--small", "--steps", "1", "--storage", "fp32",
+           "--device", "cpu", "--json", str(out)]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path)
+    record = json.loads(out.read_text())
+    run = record["runs"][0]
+    assert record["cylinders"] == 12 and run["storage"] == "fp32"
+    stages = ("lattice_step", "markers", "immersed_boundary", "internal_momentum", "contacts", "bodies_and_bending",
+              "whole_step")  # fmt: skip
+    assert all(run["ms"][s] > 0.0 for s in stages)
+    assert run["ms"]["whole_step"] > run["ms"]["lattice_step"]
+    assert np.isclose(run["step_over_lattice"], run["ms"]["whole_step"] / run["ms"]["lattice_step"])
+    assert 0 < run["stencil_nodes"] <= run["node_capacity"]
+    assert run["launches_per_step"] >= 10
+    # populations alone are 152 B a cell in fp32
+    assert 152.0 < run["bytes_per_cell"] and 0.0 < run["ib_bytes_per_cell"] < run["bytes_per_cell"] - 152.0
