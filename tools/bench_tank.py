@@ -56,7 +56,8 @@ SMALL = {"nx": 40, "nz": 36, "d": 6, "count": 12}
 
 
 def held_bytes(root) -> dict:
-    """Bytes of the distinct device arrays reachable from an object's attributes, by owner path."""
+    """Bytes of the distinct device arrays that warpfib objects reachable from root hold, by path
+    (views of one allocation counted once)."""
     seen, sizes = set(), {}
 
     def visit(obj, path, depth):
@@ -66,11 +67,17 @@ def held_bytes(root) -> dict:
                 seen.add(key)
                 sizes[path] = obj.capacity
             return
-        if depth > 4 or isinstance(obj, (str, bytes, int, float, np.ndarray, type)) or callable(obj) and not hasattr(obj, "__dict__"):
+        if isinstance(obj, dict):
+            items = obj.items()
+        elif isinstance(obj, (list, tuple)):
+            items = enumerate(obj)
+        elif type(obj).__module__.startswith("warpfib") and hasattr(obj, "__dict__"):
+            items = vars(obj).items()
+        else:
             return
-        items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, (list, tuple)) else vars(obj).items() if hasattr(obj, "__dict__") else ()
-        for name, value in items:
-            visit(value, f"{path}.{name}", depth + 1)
+        if depth < 6:
+            for name, value in items:
+                visit(value, f"{path}.{name}", depth + 1)
 
     visit(root, "sim", 0)
     return sizes

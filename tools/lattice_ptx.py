@@ -1,0 +1,50 @@
+"""Count what the stream–collide kernels compile to, without a GPU (NVRTC, PTX for sm_90).
+
+    python tools/lattice_ptx.py [--storage fp16] [--walls] [--arch 90] [--out ptx]
+
+Per kernel of the lattice module: global loads and stores by width, conversions, local-memory
+instructions (spills of per-thread arrays), branches. The PTX files stay in --out.
+"""
+
+import argparse
+import re
+from collections import Counter
+from pathlib import Path
+
+import warp as wp
+
+from warpfib.kernels.lattice import make_lattice_kernels
+
+COUNTED = {
+    "global loads": r"ld\.global\.\S+",
+    "global stores": r"st\.global\.\S+",
+    "conversions f16<->f32": r"cvt\.(?:rn\.f16\.f32|f32\.f16)",
+    "local memory": r"(?:ld|st)\.local\.\S+",
+    "branches": r"\bbra(?:\.uni)?\b",
+}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--storage", default="fp16", choices=["fp32", "fp16"])
+    parser.add_argument("--walls", action="store_true", help="walls on every face (else periodic)")
+    parser.add_argument("--arch", type=int, default=90)
+    parser.add_argument("--out", default="ptx")
+    args = parser.parse_args()
+    wp.config.quiet = True
+    kernels = make_lattice_kernels(args.storage, (not args.walls,) * 3, False, False)
+    paths = wp.compile_aot_module(kernels.stream_collide.module, arch=args.arch, module_dir=args.out, use_ptx=True)
+    text = Path(paths[0]).read_text()
+    for entry in re.split(r"\.visible \.entry ", text)[1:]:
+        name = re.match(r"\S*?__locals__(\w+?)_[0-9a-f]{8}_cuda", entry)
+        if name is None or not name.group(1).startswith("stream_collide"):
+            continue
+        print(name.group(1))
+        for what, pattern in COUNTED.items():
+            found = Counter(re.findall(pattern, entry))
+            detail = ", ".join(f"{n} {k}" for k, n in sorted(found.items())) or "none"
+            print(f"  {what:22s} {sum(found.values()):4d}  ({detail})")
+
+
+if __name__ == "__main__":
+    main()
