@@ -203,8 +203,9 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
             v = float(g[wp.where(bounced, wp.static(OQ[q]), q), wp.where(bounced, k, sk), wp.where(bounced, j, sj),
                         wp.where(bounced, i, si)])  # fmt: skip
             if wp.static(moving_walls):
-                cq = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
-                v += wp.where(bounced, 6.0 * wp.static(WQ[q]) * rho_w * wp.dot(cq, wall_velocity[wp.max(wall, 0)]), 0.0)
+                if bounced:  # the same expression as in pull (the same rounding on every compiler)
+                    cq = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
+                    v += 6.0 * wp.static(WQ[q]) * rho_w * wp.dot(cq, wall_velocity[wall])
             out[q] = v
         return out
 
