@@ -10,7 +10,7 @@ internal-momentum integral, each also alone), the contact stage (random placemen
 most bodies apart, so this is mostly its pre-check cost) and the body update (filtered loads
 and Newton–Euler, on the device since the host version missed its target; with contacts near,
 its sub-steps). On a GPU it also lists the device time of every kernel of a whole step.
-Targets (issue 3): IB stage <= 50 % of the lattice step; body update <= 15 % of the whole step.
+Targets: IB stage <= 50 % of the lattice step; body update <= 15 % of the whole step.
 --small runs a 63 x 63 x 60 box with 6 cylinders (a CPU smoke test).
 """
 

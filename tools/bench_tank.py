@@ -155,7 +155,6 @@ def bench_storage(args, sizes, storage) -> dict:
         "ib_bytes_per_cell": ib_bytes / cells,
         "largest_arrays_MiB": {k: v / 2**20 for k, v in sorted(held.items(), key=lambda kv: -kv[1])[:12]},
     }
-    del sim
     return record
 
 

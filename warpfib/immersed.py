@@ -23,8 +23,10 @@ def stencil_node_bound(template) -> int:
     volume of the r-shell of the marker surface. For a cylinder (markers on the surface of
     radius R, half-length H) that shell lies in the cylinder of radius R + r, half-length
     H + r, outside that of radius R - r, half-length H - r; for a sphere between R - r and
-    R + r. A bending cylinder keeps its surface area (rigid segment pieces), so the same
-    bound holds with the 10 % added for the segment joints.
+    R + r. A bending cylinder's pieces are rigid copies of the straight one's, so its shell
+    keeps about the same volume; 10 % is added for the segment joints (not a proof: a test
+    counts the nodes of a strongly bent cylinder, and `ImmersedBoundary.check` catches a step
+    beyond the capacity).
     """
     p, r = np.asarray(template.positions, np.float64), STENCIL_REACH
     if template.shape == "sphere":
@@ -106,8 +108,8 @@ class ImmersedBoundary:
         than the list holds, which only markers far outside their bodies' bound do (reads the device)."""
         needed = max(int(self._peak.numpy()[0]), self.nodes)
         if needed > self.node_capacity:
-            raise FloatingPointError(f"immersed boundary: a step had {needed} stencil nodes, more than the node "
-                               f"capacity {self.node_capacity}; give a larger node_capacity")  # fmt: skip
+            raise FloatingPointError(f"immersed boundary: a step needed {needed} stencil nodes, more than the node "
+                                     f"capacity {self.node_capacity} sized for the bodies' shapes")  # fmt: skip
 
     def apply(self, pos: wp.array, target: wp.array, body_pos: wp.array):
         """Force the fluid toward the target velocities at marker positions; fill segment loads.
