@@ -21,6 +21,7 @@ candidates of the fp16 study, chosen per Fluid, see warpfib.fluid.LatticeVariant
 """
 
 import functools
+import inspect
 from types import SimpleNamespace
 
 import numpy as np
@@ -274,7 +275,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
             )
             g_dst[q, k, j, i] = sdt(post)
 
-    @wp.kernel(module=name)
     def stream_collide(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -288,7 +288,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         g = pull(g_src, wall_velocity, k, j, i)
         collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
-    @wp.kernel(module=name)
     def stream_collide_select(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -302,7 +301,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         g = pull_select(g_src, wall_velocity, k, j, i)
         collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
-    @wp.kernel(module=name)
     def stream_collide_interior(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -320,7 +318,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         g = pull_interior(g_src, k, j, i)
         collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
-    @wp.kernel(module=name)
     def stream_collide_interior_pairs(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -345,7 +342,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         if second:
             collide_store(gb, cell_force(force, body_force, k, j, i + 1), omega_plus, omega_minus, g_dst, k, j, i + 1)
 
-    @wp.kernel(module=name)
     def stream_collide_shell(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -400,12 +396,25 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         k, j, i = wp.tid()
         store_equilibrium(g_dst, k, j, i, rho, u)
 
+    streams = (stream_collide, stream_collide_select, stream_collide_interior, stream_collide_interior_pairs,
+               stream_collide_shell)  # fmt: skip
+
+    @functools.cache
+    def stream_kernels(min_blocks: int = 0, block_dim: int = 256):
+        """The stream–collide kernels by name. min_blocks > 0: compiled, in a module of their own,
+        with CUDA launch bounds (block_dim, min_blocks), i.e. few enough registers a thread for
+        min_blocks blocks a multiprocessor: more loads in flight, perhaps some spilled."""
+        module, bounds = name, {}
+        if min_blocks:
+            if "launch_bounds" not in inspect.signature(wp.kernel).parameters:
+                raise ValueError(f"min_blocks = {min_blocks} needs kernel launch bounds, which Warp {wp.__version__} lacks")
+            module, bounds = f"{name}_bounds{block_dim}x{min_blocks}", {"launch_bounds": (block_dim, min_blocks)}
+            wp.get_module(module).options.update({"enable_backward": False, "max_unroll": 64})
+        return SimpleNamespace(**{f.__name__: wp.kernel(f, module=module, **bounds) for f in streams})
+
     return SimpleNamespace(
-        stream_collide=stream_collide,
-        stream_collide_select=stream_collide_select,
-        stream_collide_interior=stream_collide_interior,
-        stream_collide_interior_pairs=stream_collide_interior_pairs,
-        stream_collide_shell=stream_collide_shell,
+        **vars(stream_kernels()),
+        stream_kernels=stream_kernels,
         macroscopic=macroscopic,
         equilibrium=equilibrium,
         uniform_equilibrium=uniform_equilibrium,

@@ -8,7 +8,7 @@ from warpfib.fluid import Fluid, LatticeConfig, LatticeVariant
 
 VARIANTS = [LatticeVariant(kernel=k, pitch=p, block_dim=b) for k, p, b in
             [("select", 1, 256), ("split", 1, 256), ("split_pairs", 1, 256), ("branch", 8, 256), ("split", 8, 128),
-             ("select", 8, 512), ("split_pairs", 32, 64)]]  # fmt: skip
+             ("select", 8, 512), ("split_pairs", 32, 64)]] + [LatticeVariant(kernel="split_pairs", min_blocks=3)]  # fmt: skip
 CASES = {
     "walls, moving, fp16": dict(storage="fp16", faces={f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")},
                                 wall_velocity={"z+": (0.03, -0.01, 0.0), "x-": (0.0, 0.02, 0.0)}),  # fmt: skip

@@ -36,6 +36,9 @@ VARIANTS = {
     "split+pitch32": LatticeVariant(kernel="split", pitch=32),
     "split_pairs": LatticeVariant(kernel="split_pairs"),
     "split_pairs+pitch32": LatticeVariant(kernel="split_pairs", pitch=32),
+    "branch+bounds4": LatticeVariant(min_blocks=4),
+    "split_pairs+bounds3": LatticeVariant(kernel="split_pairs", min_blocks=3),
+    "split_pairs+pitch32+bounds3": LatticeVariant(kernel="split_pairs", pitch=32, min_blocks=3),
     "branch+block128": LatticeVariant(block_dim=128),
     "branch+block512": LatticeVariant(block_dim=512),
 }
@@ -120,6 +123,14 @@ def main():
     ]
     copy_bw = copy_bandwidth(device, (1 << 30) // scale**3)
     variants = list(dict.fromkeys(["branch", *args.variants]))  # the default first: the reference
+    skipped = {}
+    for v in variants:
+        try:
+            Fluid(LatticeConfig((3, 3, 3), 0.6), device, VARIANTS[v])
+        except ValueError as err:  # e.g. launch bounds on a Warp without them
+            skipped[v] = str(err)
+            print(f"skipping {v}: {err}")
+    variants = [v for v in variants if v not in skipped]
     rows = [bench_case(device, n, s, f, st, args.steps, v) for n, s, f in cases for st in ("fp32", "fp16") for v in variants]
     by = {(r["case"], r["storage"], r["variant"]): r for r in rows}
     for r in rows:
@@ -136,6 +147,7 @@ def main():
         "steps_per_case": args.steps,
         "copy_bandwidth_GBs": copy_bw / 1e9,
         "cases": rows,
+        "skipped_variants": skipped,
         "fastest": {k: {"variant": r["variant"], "mlups": r["mlups"], "speedup_vs_fp32": r["speedup_vs_fp32"]}
                     for k, r in best.items()},  # fmt: skip
     }

@@ -109,23 +109,26 @@ class LatticeVariant:
     last (1: rows packed; 32 puts every row of a 251-cell-wide grid on a 64-byte boundary in
     fp16, 128 bytes in fp32; the cells past nx are never read).
     block_dim: threads a block of the stream–collide launch.
+    min_blocks: 0, or compile the stream kernels for at least this many blocks a
+    multiprocessor (CUDA launch bounds: fewer registers a thread, more loads in flight).
     """
 
     kernel: str = "branch"
     pitch: int = 1
     block_dim: int = 256
+    min_blocks: int = 0
 
     def __post_init__(self):
         if self.kernel not in KERNELS:
             raise ValueError(f"kernel = {self.kernel!r} is not allowed; choose one of {', '.join(KERNELS)}")
-        for name in ("pitch", "block_dim"):
+        for name, lo in (("pitch", 1), ("block_dim", 1), ("min_blocks", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
-                raise ValueError(f"{name} = {value!r} is not allowed; give a whole number 1..1024")
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= 1024:
+                raise ValueError(f"{name} = {value!r} is not allowed; give a whole number {lo}..1024")
 
     @property
     def name(self) -> str:
-        return f"{self.kernel}/pitch{self.pitch}/block{self.block_dim}"
+        return f"{self.kernel}/pitch{self.pitch}/block{self.block_dim}/min_blocks{self.min_blocks}"
 
 
 class Fluid:
@@ -139,6 +142,7 @@ class Fluid:
         self.grid = (nz, ny, nx)  # launch and storage order: x fastest
         self.moving_walls = any(np.any(np.asarray(v) != 0.0) for v in config.wall_velocity.values())
         self.kernels = make_lattice_kernels(config.storage, config.periodic, config.force_field, self.moving_walls)
+        self._stream = self.kernels.stream_kernels(variant.min_blocks, variant.block_dim)
         dt = self.kernels.dtype
         d = self.device
         pitch = -(-nx // variant.pitch) * variant.pitch
@@ -196,7 +200,7 @@ class Fluid:
     def _launch_step(self, parity: int):
         args = [self._buffers[parity], self._buffers[1 - parity], self.force, self.body_force, self.wall_velocity,
                 *self.config.omegas]  # fmt: skip
-        block, kernels = self.variant.block_dim, self.kernels
+        block, kernels = self.variant.block_dim, self._stream
         if self.variant.kernel.startswith("split"):
             nz, ny, nx = self.grid
             if min(self.grid) > 2:

@@ -12,7 +12,8 @@ mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 # every variant but the other block sizes (each block size compiles the lattice module again)
 python tools/bench_lattice.py --device cuda:0 --json "$OUT/bench_lattice.json" --variants branch select split \
-    branch+pitch32 select+pitch32 split+pitch32 split_pairs split_pairs+pitch32 | tee "$OUT/bench_lattice.txt"
+    branch+pitch32 select+pitch32 split+pitch32 split_pairs split_pairs+pitch32 branch+bounds4 split_pairs+bounds3 \
+    split_pairs+pitch32+bounds3 | tee "$OUT/bench_lattice.txt"
 python tools/bench_ibm.py --device cuda:0 --json "$OUT/bench_ibm.json" | tee "$OUT/bench_ibm.txt"
 python tools/bench_tank.py --device cuda:0 --json "$OUT/bench_tank.json" | tee "$OUT/bench_tank.txt"
 python tools/sphere_drag.py --device cuda:0 --d 6 12 --json "$OUT/sphere_drag.json" | tee "$OUT/sphere_drag.txt"
