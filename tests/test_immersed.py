@@ -218,11 +218,11 @@ def reference_forcing(fluid, pos, target, weight, segment_start, centre, iterati
     return field, force, torque
 
 
-def cylinder_near_wall(device, storage="fp32"):
+def cylinder_near_wall(device):
     """A turned 3-segment cylinder whose lowest markers come within half a cell of a z wall (their
     stencils lose nodes there), in a compressed, moving fluid with a body force."""
     shape = (14, 12, 10)
-    fluid = Fluid(LatticeConfig(shape, 0.8, storage=storage, faces={"z-": "wall", "z+": "wall"}, force_field=True,
+    fluid = Fluid(LatticeConfig(shape, 0.8, faces={"z-": "wall", "z+": "wall"}, force_field=True,
                                 body_force=(1e-5, 0.0, -2e-6)), device)  # fmt: skip
     rng = np.random.default_rng(7)
     fluid.set_equilibrium(1.2 + 0.05 * rng.standard_normal(shape), 0.01 * rng.standard_normal((*shape, 3)))
