@@ -15,30 +15,41 @@ CLAIM_BLOCK = 256  # markers a block claims nodes for, with one atomic add for t
 STENCIL_REACH = 1.5 * np.sqrt(3.0)  # a stencil node's cell lies within this of its marker
 
 
-def stencil_node_bound(template) -> int:
-    """At most this many stencil nodes for one body of a marker template, in any pose.
+SLOT_BYTES = 4  # a cell: the slot map
+NODE_BYTES = 44  # a listed node: its cell 4, (u*, rho) 16, fixed-point force sums 24
+CHUNK_BYTES = 36  # a chunk of markers: first marker, body, partial force and torque
+
+
+def shell_node_bound(shape: str, radius: float, half_length: float, bent: bool) -> int:
+    """At most this many stencil nodes for markers on the surface of a cylinder (axis x1, that
+    radius and half-length) or sphere, in any pose.
 
     Each node's unit cell lies within 1.5 cells of a marker in every axis, so within
     r = 1.5 sqrt(3) of the markers, and the cells do not overlap: the nodes are at most the
-    volume of the r-shell of the marker surface. For a cylinder (markers on the surface of
-    radius R, half-length H) that shell lies in the cylinder of radius R + r, half-length
-    H + r, outside that of radius R - r, half-length H - r; for a sphere between R - r and
-    R + r. A bending cylinder's pieces are rigid copies of the straight one's, so its shell
-    keeps about the same volume; 10 % is added for the segment joints (not a proof: a test
-    counts the nodes of a strongly bent cylinder, and `ImmersedBoundary.check` catches a step
-    beyond the capacity).
+    volume of the r-shell of the marker surface. For a cylinder that shell lies in the cylinder
+    of radius R + r, half-length H + r, outside that of radius R - r, half-length H - r; for a
+    sphere between R - r and R + r. A bending cylinder's pieces are rigid copies of the straight
+    one's, so its shell keeps about the same volume; 10 % is added for the segment joints (not
+    a proof: a test counts the nodes of a strongly bent cylinder, and `ImmersedBoundary.check`
+    catches a step beyond the capacity).
     """
-    p, r = np.asarray(template.positions, np.float64), STENCIL_REACH
-    if template.shape == "sphere":
-        radius = np.linalg.norm(p, axis=1).max()
+    r = STENCIL_REACH
+    if shape == "sphere":
         volume = 4.0 / 3.0 * np.pi * ((radius + r) ** 3 - max(radius - r, 0.0) ** 3)
     else:
-        radius, half = np.hypot(p[:, 1], p[:, 2]).max(), np.abs(p[:, 0]).max()
-        inner = np.pi * max(radius - r, 0.0) ** 2 * 2.0 * max(half - r, 0.0)
-        volume = np.pi * (radius + r) ** 2 * 2.0 * (half + r) - inner
-        if template.n_segments > 1:
+        inner = np.pi * max(radius - r, 0.0) ** 2 * 2.0 * max(half_length - r, 0.0)
+        volume = np.pi * (radius + r) ** 2 * 2.0 * (half_length + r) - inner
+        if bent:
             volume *= 1.1
     return int(np.ceil(volume))
+
+
+def stencil_node_bound(template) -> int:
+    """`shell_node_bound` of one body of a marker template (its markers' radius and half-length)."""
+    p = np.asarray(template.positions, np.float64)
+    if template.shape == "sphere":
+        return shell_node_bound("sphere", np.linalg.norm(p, axis=1).max(), 0.0, False)
+    return shell_node_bound("cylinder", np.hypot(p[:, 1], p[:, 2]).max(), np.abs(p[:, 0]).max(), template.n_segments > 1)
 
 
 class ImmersedBoundary:
@@ -86,8 +97,8 @@ class ImmersedBoundary:
         self._prepare_nodes = ibm.make_prepare_nodes(cfg.storage, cfg.periodic, fluid.moving_walls)
         self._claim_block = CLAIM_BLOCK if d.is_cuda else 1  # Warp runs a CPU block as one thread
         self._chunk_block = CHUNK if d.is_cuda else 1
-        # The node list. Per cell (4 B): the slot map; per node (44 B): its cell, (u*, rho) and
-        # the force field's fixed-point sums (kernels/fixed_point.py).
+        # The node list. Per cell: the slot map; per node: its cell, (u*, rho) and the force
+        # field's fixed-point sums (kernels/fixed_point.py): SLOT_BYTES and NODE_BYTES.
         bound = min(fluid.cells, 8 * n)
         self.node_capacity = bound if node_capacity is None else min(int(node_capacity), bound)
         self._slot = wp.full(fluid.cells, -1, dtype=int, device=d)
@@ -96,7 +107,6 @@ class ImmersedBoundary:
         self._acc = wp.zeros((self.node_capacity, 3), dtype=wp.int64, device=d)
         self._listed = wp.zeros(1, dtype=int, device=d)  # nodes claimed this step (may exceed the capacity)
         self._peak = wp.zeros(1, dtype=int, device=d)  # the most any earlier step claimed
-        self._field = fluid.force.flatten()
 
     @property
     def nodes(self) -> int:
@@ -119,8 +129,9 @@ class ImmersedBoundary:
         (torque about its body's centre).
         """
         fl, d, cap = self.fluid, self.fluid.device, self.node_capacity
+        field = fl.force.flatten()  # a view: the kernels index the force field by cell
         listing = [self._listed, cap, self._node_cell]
-        wp.launch(ibm.release_nodes, cap, [*listing, self._slot, self._field, self._peak], device=d)
+        wp.launch(ibm.release_nodes, cap, [*listing, self._slot, field, self._peak], device=d)
         self._listed.zero_()
         wp.launch_tiled(
             ibm.claim_nodes, dim=[-(-self.n_markers // self._claim_block)],
@@ -136,11 +147,11 @@ class ImmersedBoundary:
             wp.launch_tiled(
                 ibm.force_markers, dim=[self._chunk_body.shape[0]],
                 inputs=[self._chunk_start, self._chunk_body, pos, target, self.weight, body_pos, self.dims,
-                        self.periodic, self._slot, self._node_state, self._field, int(it == 0), self._acc,
+                        self.periodic, self._slot, self._node_state, field, int(it == 0), self._acc,
                         self._chunk_force, self._chunk_torque],
                 block_dim=self._chunk_block, device=d,
             )  # fmt: skip
-            wp.launch(ibm.settle_nodes, cap, [*listing, self._acc, self._field], device=d)
+            wp.launch(ibm.settle_nodes, cap, [*listing, self._acc, field], device=d)
         wp.launch(
             ibm.segment_loads, self.n_segments,
             [self._segment_chunk, self._chunk_force, self._chunk_torque, self.segment_force, self.segment_torque],
