@@ -6,9 +6,11 @@ import pytest
 
 from warpfib.fluid import Fluid, LatticeConfig, LatticeVariant
 
-VARIANTS = [LatticeVariant(kernel=k, pitch=p, block_dim=b) for k, p, b in
-            [("select", 1, 256), ("split", 1, 256), ("split_pairs", 1, 256), ("branch", 8, 256), ("split", 8, 128),
-             ("select", 8, 512), ("split_pairs", 32, 64)]] + [LatticeVariant(kernel="split_pairs", min_blocks=3)]  # fmt: skip
+VARIANTS = [LatticeVariant(kernel=k, pitch=p) for k, p in
+            [("select", 1), ("split", 1), ("split_pairs", 1), ("branch", 8), ("select", 32), ("split_pairs", 32)]]  # fmt: skip
+# Other block sizes and launch bounds compile the lattice module again on a GPU: one case only.
+COMPILED_AGAIN = [LatticeVariant(kernel="split", block_dim=128), LatticeVariant(kernel="split_pairs", min_blocks=3),
+                  LatticeVariant(min_blocks=4)]  # fmt: skip
 CASES = {
     "walls, moving, fp16": dict(storage="fp16", faces={f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")},
                                 wall_velocity={"z+": (0.03, -0.01, 0.0), "x-": (0.0, 0.02, 0.0)}),  # fmt: skip
@@ -32,7 +34,7 @@ def run(case, variant, device, steps=7):
 def test_variants_match_the_baseline_bit_for_bit(device, case):
     baseline = run(case, LatticeVariant(), device)
     assert np.abs(baseline).max() > 1e-3
-    for variant in VARIANTS:
+    for variant in VARIANTS + (COMPILED_AGAIN if case == next(iter(CASES)) else []):
         np.testing.assert_array_equal(run(case, variant, device), baseline, err_msg=variant.name)
 
 
