@@ -83,6 +83,15 @@ def held_bytes(root) -> dict:
     return sizes
 
 
+def owners(held: dict, cells: int) -> dict:
+    """held_bytes summed by the simulation's attribute that holds them, in bytes a cell."""
+    by = {}
+    for path, size in held.items():
+        owner = path.split(".")[1]
+        by[owner] = by.get(owner, 0.0) + size / cells
+    return dict(sorted(by.items(), key=lambda kv: -kv[1]))
+
+
 def launches_per_step(step) -> int:
     """Kernel launches of one call of step (wp.launch and wp.launch_tiled counted)."""
     count = [0]
@@ -153,6 +162,7 @@ def bench_storage(args, sizes, storage) -> dict:
         "ib_over_lattice": ms["immersed_boundary"] / ms["lattice_step"],
         "bytes_per_cell": sum(held.values()) / cells,
         "ib_bytes_per_cell": ib_bytes / cells,
+        "bytes_per_cell_by_owner": owners(held, cells),
         "largest_arrays_MiB": {k: v / 2**20 for k, v in sorted(held.items(), key=lambda kv: -kv[1])[:12]},
     }
     return record
@@ -183,7 +193,8 @@ def main():
     print(f"grid {'x'.join(map(str, record['grid']))}, {sizes['count']} flexible cylinders d={sizes['d']} l/d=4 sigma=50, contacts on")
     for r in record["runs"]:
         print(f"{r['storage']}: {r['markers']} markers, {r['stencil_nodes']} stencil nodes (capacity {r['node_capacity']}), "
-              f"{r['bytes_per_cell']:.1f} B/cell held ({r['ib_bytes_per_cell']:.1f} of them the immersed boundary)")  # fmt: skip
+              f"{r['bytes_per_cell']:.1f} B/cell held: "
+              + ", ".join(f"{k} {v:.1f}" for k, v in r["bytes_per_cell_by_owner"].items() if v >= 0.05))  # fmt: skip
         for name, v in r["ms"].items():
             device_ms = r["stage_device_ms"].get(name)
             extra = f"   device {device_ms:8.3f} ms" if device_ms is not None else ""
