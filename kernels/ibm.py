@@ -119,10 +119,12 @@ def claim_nodes(
                     if wp.atomic_cas(slot, cell, FREE, CLAIMED) == FREE:
                         won[count] = cell
                         count += 1
+    # Tile operations synchronise the block: every thread takes part, none inside a branch.
     offset = wp.tile_scan_exclusive(wp.tile(count))
+    total = wp.tile_extract(wp.tile_sum(wp.tile(count)), 0)
     block_start = int(0)
     if t == 0:
-        block_start = wp.atomic_add(listed, 0, wp.tile_extract(wp.tile_sum(wp.tile(count)), 0))
+        block_start = wp.atomic_add(listed, 0, total)
     first = wp.tile_extract(wp.tile_sum(wp.tile(block_start)), 0) + wp.tile_extract(offset, t)
     for c in range(count):
         s = first + c
