@@ -71,7 +71,6 @@ def main():
     parser.add_argument("--json", default="bench_ibm.json")
     parser.add_argument("--small", action="store_true")
     args = parser.parse_args()
-    wp.config.quiet = True
     nx, nz, count = (63, 60, 6) if args.small else (251, 240, 411)
     t0 = time.perf_counter()
     scene = Scene.from_text(TANK_HEAD.format(nx=nx, nz=nz, d=12) + RANDOM_PLACEMENT.format(count=count), name="tank_bench")

@@ -114,7 +114,6 @@ def main():
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), metavar="NAME",
                         help=f"variants to time [all]: {', '.join(VARIANTS)}")
     args = parser.parse_args()
-    wp.config.quiet = True
     device = wp.get_device(args.device)
     scale = 8 if args.small else 1
     cases = [

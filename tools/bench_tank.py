@@ -177,7 +177,6 @@ def main():
     parser.add_argument("--small", action="store_true")
     parser.add_argument("--impeller", action="store_true", help="with the impeller (not available yet)")
     args = parser.parse_args()
-    wp.config.quiet = True
     sizes = SMALL if args.small else FULL
     device = wp.get_device(args.device)
     record = {

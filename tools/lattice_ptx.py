@@ -64,7 +64,6 @@ def main():
     parser.add_argument("--arch", type=int, default=90)
     parser.add_argument("--out", default="ptx")
     args = parser.parse_args()
-    wp.config.quiet = True
     kernels = make_lattice_kernels(args.storage, (not args.walls,) * 3, False, False).stream_kernels(args.min_blocks)
     paths = wp.compile_aot_module(kernels.stream_collide.module, arch=args.arch, module_dir=args.out, use_ptx=True)
     text = Path(paths[0]).read_text()

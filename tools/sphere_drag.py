@@ -66,7 +66,6 @@ def main():
     parser.add_argument("--iterations", type=int, default=1)
     parser.add_argument("--json", default="sphere_drag.json")
     args = parser.parse_args()
-    wp.config.quiet = True
     device = wp.get_device(args.device)
     rows = [drag_ratio(device, d, args.tau, args.iterations) for d in args.d]
     for r in rows:
