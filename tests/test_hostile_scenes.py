@@ -334,7 +334,7 @@ def test_memory_beyond_the_device_is_refused_by_check_and_run_before_allocating(
     scene = SCENES / "ci_settling.toml"
     for command in (["check", str(scene)], ["run", str(scene), "--quiet", "--out", "run"]):
         err = refused(command, capsys, "domain.size_d = [6, 3, 6] (36 x 18 x 36 cells) is not allowed on cpu")
-        assert re.search(r"a run needs about 5\.\d+ MB there \(populations 3\.55 MB, .*\), more than the 1 MB free", err)
+        assert re.search(r"a run needs about 4\.\d+ MB there \(populations 3\.55 MB, .*\), more than the 1 MB free", err)
     assert built == [] and not (workdir / "run").exists()
 
 

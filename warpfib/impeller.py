@@ -282,6 +282,10 @@ class Impeller:
             np.concatenate([segment_body, np.full(self.n_ranges, self._bodies)]).astype(np.int64),
         )
 
+    def node_bound(self) -> int:
+        """Stencil nodes the impeller's markers can touch: at most 8 each (the trilinear stencil)."""
+        return 8 * self.count
+
     def obstacle(self) -> Obstacle:
         """The impeller as the contacts' obstacle."""
         return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsule, self.retraction)

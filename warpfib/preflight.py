@@ -19,20 +19,20 @@ from pathlib import Path
 import warp as wp
 
 from warpfib.contacts import PAIRS_PER_MARKER
+from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, shell_node_bound
 from warpfib.impeller import impeller_markers
-from warpfib.kernels.lattice import Q, STORAGE_DTYPES
+from warpfib.kernels.lattice import STORAGE_DTYPES, Q
 from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
 from warpfib.scene.sections import MAX_STEPS
 from warpfib.scene.tables import MAX_INTEGER, show
-from warpfib.simulation import CONTACT_SKIN
+from warpfib.simulation import CONTACT_SKIN, RETRACTION
 
 # Bytes a run allocates per item (see memory_estimate for what each holds).
 FORCE_FIELD_BYTES = 12  # a cell: one vec3
-IB_CELL_BYTES = 40  # a cell: stencil stamp 4, u* 12, fixed-point force sums 24
-# a marker: body-frame position and normal 24, area, segment, body and global segment 16, world
-# position, normal and velocity 36 (MarkerSet); forcing weight 4, correction and force 24 (IB)
-MARKER_BYTES = 104
+# a marker: body-frame position and normal 24, area (also the forcing weight), segment, body and
+# global segment 16, world position, normal and velocity 36 (MarkerSet)
+MARKER_BYTES = 76
 # a marker, with contacts: fixed-point force and torque 48, selection flag and surface point 16,
 # its share of the hash grid's point sort 24 (Warp reserves 1.5 x two int pairs) and of the
 # pair list 8 (8 B a pair, as many pairs as markers to start)
@@ -58,7 +58,10 @@ def memory_estimate(scene) -> dict:
 
       populations   2 buffers x 19 x cells x 4 B (fp32) or 2 B (fp16)              warpfib.fluid
       force field   FORCE_FIELD_BYTES a cell, scenes with particles or an impeller  warpfib.fluid
-      IB fields     IB_CELL_BYTES a cell: stamp, u*, fixed-point sums         warpfib.immersed
+      IB fields     SLOT_BYTES a cell (slot map) + NODE_BYTES a node of the node list, which
+                    holds n x shell_node_bound nodes (at most 8 M, at most cells) and 8 a
+                    marker of the impeller, + CHUNK_BYTES a chunk of up to 256 markers of one
+                    segment (or load range of the impeller)                    warpfib.immersed
       markers       MARKER_BYTES x M                            warpfib.markers, warpfib.immersed
       contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a hash cell (cells of the
                     contact reach); the pair list grows past M pairs as contacts need, up to
@@ -75,22 +78,32 @@ def memory_estimate(scene) -> dict:
     element = wp.types.type_size_in_bytes(STORAGE_DTYPES[scene.fluid.storage])
     terms = {"populations": 2 * Q * cells * element}
     p = scene.particles
-    if p is not None or scene.impeller is not None:
-        terms |= {"force field": FORCE_FIELD_BYTES * cells, "IB fields": IB_CELL_BYTES * cells}
+    if p is None and scene.impeller is None:
+        return terms
+    terms["force field"] = FORCE_FIELD_BYTES * cells
+    nodes = ranges = 0  # of the immersed boundary's node list and load chunks
     if scene.impeller is not None:
         count = impeller_markers(scene.impeller, scene.forcing.marker_spacing).count
         contact = CONTACT_MARKER_BYTES if p is not None and scene.contacts.enabled else 0
         terms["impeller"] = (MARKER_BYTES + contact) * count + 8 * scene.output.interval
+        nodes, ranges = 8 * count, count // 256 + 1
+    if p is not None:
+        markers = estimated_markers(p, scene.forcing.marker_spacing)
+        half = 0.0 if p.length is None else 0.5 * p.length
+        pieces = 1 if p.rigid else p.segments  # a bending cylinder's internal momentum is summed per segment
+        box_side = math.floor(2.0 * (math.hypot(half / pieces, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
+        chunks = pieces * -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
+        segments = p.count * (p.segments or 1)
+        nodes += min(8 * markers, p.count * shell_node_bound(p.shape, 0.5 * p.diameter - RETRACTION,
+                                                             half - RETRACTION, not p.rigid))  # fmt: skip
+        ranges += markers // 256 + segments
+        terms |= {
+            "markers": MARKER_BYTES * markers,
+            "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
+        }
+    terms["IB fields"] = SLOT_BYTES * cells + NODE_BYTES * min(cells, nodes) + CHUNK_BYTES * ranges
     if p is None:
         return terms
-    markers = estimated_markers(p, scene.forcing.marker_spacing)
-    half = 0.0 if p.length is None else 0.5 * p.length
-    box_side = math.floor(2.0 * (math.hypot(half, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
-    chunks = -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
-    terms |= {
-        "markers": MARKER_BYTES * markers,
-        "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
-    }
     if scene.contacts.enabled:
         reach = contact_reach(scene.contacts)
         hash_cells = math.prod(max(3, math.ceil(n / reach)) for n in scene.domain.shape)
@@ -249,7 +262,12 @@ def _check_output(out: Path, key: str):
     except OSError as err:
         what = f"cannot make a directory in {existing}" if existing != out else f"cannot write a file in {out}"
         raise refuse(f"{what} ({err.strerror or err})") from None
-    from warpfib.run import CHECKPOINT_FILE, PLAYBACK_FILE, SCENE_FILE, SERIES_FILE  # run.py may one day call this
+    from warpfib.run import (  # run.py may one day call this
+        CHECKPOINT_FILE,
+        PLAYBACK_FILE,
+        SCENE_FILE,
+        SERIES_FILE,
+    )
 
     for name in (SCENE_FILE, SERIES_FILE, CHECKPOINT_FILE, PLAYBACK_FILE):
         file = out / name

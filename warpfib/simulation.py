@@ -30,7 +30,7 @@ from warpfib.contacts import Contacts
 from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
-from warpfib.immersed import ImmersedBoundary, InternalMomentum
+from warpfib.immersed import ImmersedBoundary, InternalMomentum, stencil_node_bound
 from warpfib.impeller import Impeller, compact
 from warpfib.kernels import coupling, health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
@@ -127,9 +127,11 @@ class Simulation:
         segment_start = np.concatenate([[0], np.cumsum(counts)])
         segment_body = np.repeat(np.arange(n), template.n_segments)
         ranges = (np.tile(template.areas, n), segment_start, segment_body)
+        capacity = n * stencil_node_bound(template)
         if self.impeller is not None:
             ranges = self.impeller.append_ranges(*ranges)
-        self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations)
+            capacity += self.impeller.node_bound()
+        self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations, node_capacity=capacity)
         self.contacts = None
         if scene.contacts.enabled:
             # Contacts takes no bound on the obstacle's speed yet; the blade tip moves up to
@@ -142,7 +144,8 @@ class Simulation:
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
-            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n)
+            segments = 1 if p.rigid else self.n_segments
+            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments)
             self._partials = (self.internal.linear, self.internal.angular)
         else:  # nothing to sum
             self._partials = (wp.zeros((n, 0), dtype=wp.vec3, device=d),) * 2
@@ -212,7 +215,8 @@ class Simulation:
         else:  # all markers at once, then the fluid's torque on the impeller's
             self.impeller.force(self.ib, None if self.particles is None else self.bodies.position32)
         if self.internal is not None:
-            self.internal.measure(self.bodies.position32, self.bodies.quat32)
+            bent = () if self.beam is None else (self._segment_offset, self._segment_quat)
+            self.internal.measure(self.bodies.position32, self.bodies.quat32, *bent)
 
     def _per_segment(self, array) -> np.ndarray:
         """The particles' rows of a per-segment array (an impeller's load ranges follow them)."""
@@ -426,6 +430,7 @@ class Simulation:
             raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.cells} cells at step {self.steps}")
 
     def _check_particles(self):
+        self.ib.check()
         b = self.bodies
         bad = int(self._bad_step.numpy()[0])
         if bad != coupling.NO_STEP:
