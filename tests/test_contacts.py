@@ -1,17 +1,22 @@
 """Marker contacts (Derksen 2020 Table 2): approach paths of patches, cylinders and walls,
-momentum balance over dense random markers, hash-grid pairs against brute force, pair-list
-overflow, the pre-check that skips far bodies, and the [contacts] scene keys."""
+momentum balance over dense random markers, grid pairs against brute force, pair-list overflow,
+the pre-check that skips far bodies; moving bodies: no tunnelling at the speeds contacts allow,
+every pair within reach listed by the adaptive search, deep overlaps pushed apart, nothing read
+back from the device in a step; the [contacts] scene keys."""
 
 import dataclasses
 import math
+import sys
 
 import numpy as np
 import pytest
 import warp as wp
 
-from warpfib.contacts import ContactOverflowError, Contacts, Obstacle, template_capsule
+from warpfib.bodies import RigidBodies, cylinder_inertia
+from warpfib.contacts import MAX_CLOSING_SPEED, ContactOverflowError, Contacts, Obstacle, template_capsule
 from warpfib.markers import MarkerSet, MarkerTemplate, cylinder_template, sphere_template
 from warpfib.scene import ContactSettings, Scene, SceneError
+from warpfib.simulation import Simulation, advance_in_contact
 
 RETRACTION = 0.3
 LAW = ContactSettings()
@@ -61,7 +66,8 @@ class Bodies:
         self.markers.place(self.pos, self.quat, upload(velocities, still, wp.vec3), upload(omegas, still, wp.vec3))
         if wall_velocity is not None:
             wall_velocity = wp.array(np.asarray(wall_velocity, np.float32), dtype=wp.vec3, device=d)
-        return self.contacts.compute(self.pos, self.quat, wall_velocity)
+        self.contacts.compute(self.pos, self.quat, wall_velocity, search=True)
+        return self.contacts.near_anything()
 
     def body_forces(self) -> np.ndarray:
         return self.contacts.segment_force.numpy().astype(np.float64)
@@ -159,7 +165,8 @@ def test_skin_pairs_serve_moved_markers(device):
     unmoved = reused.body_forces()
     reused.pos.assign(np.float32(after))
     reused.markers.place(reused.pos, reused.quat, *(wp.zeros(2, dtype=wp.vec3, device=device),) * 2)
-    assert reused.contacts.compute(reused.pos, reused.quat, search=False)
+    reused.contacts.forces(reused.pos, reused.quat)
+    assert reused.contacts.near_anything()
     fresh.step(after, quats=[IDENTITY, turn])
     np.testing.assert_array_equal(reused.contacts.marker_loads()[0], fresh.contacts.marker_loads()[0])
     assert np.abs(fresh.body_forces()[1, 2]) > 1.5 * np.abs(unmoved[1, 2]) > 0.0
@@ -304,6 +311,8 @@ def test_hash_grid_pairs_equal_brute_force(device):
     quats = wp.array(np.tile(IDENTITY, (5, 1)).astype(np.float32), dtype=wp.quat, device=device)
     markers.place(zeros, quats, zeros, zeros)  # world positions = template positions, exactly
     contacts.compute(zeros, quats)
+    contacts.diagnostics()  # a dense cloud overflows the initial list: the read grows it, the next step searches
+    contacts.compute(zeros, quats)
     found = contacts.pair_list()
     found = {(int(i), int(j)) if j < 0 else (int(min(i, j)), int(max(i, j))) for i, j in found}
     expected, unsure = brute_force_pairs(markers.position.numpy().astype(np.float64), markers.body.numpy(),
@@ -314,44 +323,56 @@ def test_hash_grid_pairs_equal_brute_force(device):
     assert (400, 805) in found and (400, 805) in expected  # x = 0 and x = 11, 0.3 apart in y across the face
 
 
-def test_pair_list_grows_to_fit_or_reports_overflow(device):
-    """A capacity too small grows (same pairs and forces as an ample one); past max_capacity the
-    step raises ContactOverflowError; pairs are never dropped silently."""
+def test_pair_list_overflow_keeps_every_pair_then_grows(device):
+    """A list too short gives the loads of an ample one in the same step, bit for bit (the points
+    whose runs do not fit find their partners in the grid); the next host read grows it to fit
+    and the next step fills it; past max_capacity the read raises ContactOverflowError. No pair
+    is ever dropped."""
     positions = [(10.0, 10.0, 10.0), (10.3, 10.1, 10.0)]
     ample = Bodies([patch(+1.0), patch(-1.0)], (20, 20, 20), device=device)
     ample.step(positions)
     small = Bodies([patch(+1.0), patch(-1.0)], (20, 20, 20), device=device, capacity=8)
     small.step(positions)
-    assert small.contacts.capacity >= small.contacts.n_pairs == ample.contacts.n_pairs > 8
-    np.testing.assert_allclose(small.body_forces(), ample.body_forces(), rtol=1e-5)
+    np.testing.assert_array_equal(small.contacts.marker_loads()[0], ample.contacts.marker_loads()[0])
+    small.contacts.diagnostics()
+    assert small.contacts.capacity >= 2 * small.contacts.n_pairs and small.contacts.n_pairs == ample.contacts.n_pairs > 8
+    small.step(positions)
+    assert len(small.contacts.pair_list()) == ample.contacts.n_pairs  # every run in the list now
+    np.testing.assert_array_equal(small.contacts.marker_loads()[0], ample.contacts.marker_loads()[0])
     capped = Bodies([patch(+1.0), patch(-1.0)], (20, 20, 20), device=device, capacity=8, max_capacity=16)
+    capped.step(positions)
+    np.testing.assert_array_equal(capped.contacts.marker_loads()[0], ample.contacts.marker_loads()[0])
     with pytest.raises(ContactOverflowError, match="max_capacity = 16"):
-        capped.step(positions)
+        capped.contacts.diagnostics()
 
 
 # ---------------------------------------------------------------------------------------------
 # Pre-check and capsules
 
 
-def test_far_bodies_launch_nothing_and_loads_clear(device, monkeypatch):
-    """Bodies far from each other and from walls: no grid build, no pairs, zero loads; after a
-    contact the loads go back to zero once the bodies part; a body near a wall alone runs the
-    wall stage without a grid."""
+def test_far_bodies_list_nothing_and_loads_clear(device):
+    """Bodies far from each other and from walls: no point listed, no pairs, zero loads; after a
+    contact the loads go back to zero once the bodies part; a body near a wall alone lists its
+    points near the wall and no pairs."""
     cyl = retracted(cylinder_template(4.0, 6.0, spacing=0.5))
     scene = Bodies([cyl, cyl], (30, 20, 20), device=device)
-    builds = []
-    build = scene.contacts.grid.build
-    monkeypatch.setattr(scene.contacts.grid, "build", lambda *args: builds.append(1) or build(*args))
+    c = scene.contacts
+
+    def listed():
+        return int(c.search.listed.numpy()[0])
+
     apart = [(8.0, 10.0, 10.0), (22.0, 10.0, 10.0)]
     assert not scene.step(apart)
-    assert builds == [] and scene.contacts.n_pairs == 0 and np.all(scene.contacts.marker_loads()[0] == 0.0)
+    assert listed() == 0 and c.n_pairs == 0 and np.all(c.marker_loads()[0] == 0.0)
     assert scene.step([(12.0, 10.0, 10.0), (12.0, 10.0, 14.2)])
-    assert builds == [1] and np.abs(scene.body_forces()).max() > 0.0
+    assert listed() > 0 and c.n_pairs > 0 and np.abs(scene.body_forces()).max() > 0.0
     assert not scene.step(apart)
-    for array in (*scene.contacts.marker_loads(), scene.contacts.segment_force.numpy()):
+    assert listed() == 0
+    for array in (*c.marker_loads(), c.segment_force.numpy()):
         assert np.all(array == 0.0)
     assert scene.step([(8.0, 10.0, 2.2), (22.0, 10.0, 10.0)])  # body 0 touches the z- wall
-    assert builds == [1] and scene.body_forces()[0, 2] > 0.0 and np.all(scene.body_forces()[1] == 0.0)
+    assert 0 < listed() < c.markers.templates[0].count and c.n_pairs == 0
+    assert scene.body_forces()[0, 2] > 0.0 and np.all(scene.body_forces()[1] == 0.0)
 
 
 def test_precheck_looks_past_the_nearest_image_of_centres(device):
@@ -394,6 +415,232 @@ def test_capsule_margin_flags_deformed_bodies(device):
     assert scene.step(far) and scene.contacts.n_pairs == 0
     with pytest.raises(ValueError, match="capsule_margin"):
         scene.contacts.set_capsule_margin(-1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Moving bodies
+
+
+def about_y(angle):
+    return (0.0, math.sin(0.5 * angle), 0.0, math.cos(0.5 * angle))
+
+
+BODY_X_UP = about_y(-0.5 * math.pi)  # turns body x onto world z
+
+
+def true_surface(markers, body) -> np.ndarray:
+    """World true-surface points of one body's markers where they are now (float64)."""
+    first, count = int(markers.offsets.numpy()[body]), markers.templates[body].count
+    points = markers.position.numpy()[first : first + count] + RETRACTION * markers.normal.numpy()[first : first + count]
+    return points.astype(np.float64)
+
+
+class Dynamics:
+    """Bodies moved by their contact loads and a constant drive (n, 3) alone, no fluid, as a
+    simulation step moves them: markers placed, contacts computed (the device decides whether
+    to search), then the sub-steps of simulation.advance_in_contact."""
+
+    def __init__(self, templates, bodies: RigidBodies, size, drive, device, **options):
+        self.markers = MarkerSet([(t, b) for b, t in enumerate(templates)], device)
+        self.bodies = bodies
+        self.contacts = Contacts(self.markers, size, (False, False, False), RETRACTION, **options)
+        n = len(templates)
+        self.load = (wp.array(np.asarray(drive, np.float64), dtype=wp.vec3d, device=device),
+                     wp.zeros(n, dtype=wp.vec3d, device=device))  # fmt: skip
+        self.total = tuple(wp.zeros(n, dtype=wp.vec3d, device=device) for _ in range(2))
+        self.searches = 0
+
+    def place(self, flags=None):
+        b = self.bodies
+        self.markers.place(b.position32, b.quat32, b.velocity32, b.omega32, bodies=flags)
+
+    def step(self):
+        b = self.bodies
+        self.place()
+        self.contacts.compute(b.position32, b.quat32, body_velocity=b.velocity32, body_omega=b.omega32)
+        self.searches += int(self.contacts.search.flag.numpy()[0])
+        advance_in_contact(b, self.contacts, self.load, self.total, 1, self.place)
+        self.place()
+
+
+IMPACT_DIAMETER, IMPACT_LENGTH, IMPACT_GAMMA = 6.0, 12.0, 1.25
+IMPACT_GAP = 2.5  # the cylinder's lowest point above the plate at the start
+
+
+def impact(device, tilt, speed, striker):
+    """A free cylinder (d = 6, l = 12, gamma = 1.25), its axis tilted from the vertical, and a
+    flat 16 x 16 plate of markers at z = 6 closing in at `speed`: striker "cylinder": the
+    cylinder falls onto a fixed plate body, pushed down by a constant force (2e-3 g its mass);
+    "plate": an obstacle plate moving up at `speed` strikes the cylinder at rest. Returns the
+    smallest distance of the cylinder's true-surface points above the plate's plane, step by
+    step, and the dynamics."""
+    d, length = IMPACT_DIAMETER, IMPACT_LENGTH
+    axis = np.array([math.sin(tilt), 0.0, math.cos(tilt)])
+    low = 0.5 * length * axis[2] + 0.5 * d * axis[0]  # of the lowest rim point below the centre
+    quat = about_y(-0.5 * math.pi + tilt)
+    mass = IMPACT_GAMMA * math.pi * d * d / 4.0 * length
+    cylinder = retracted(cylinder_template(d, length, 0.5))
+    plate, plate_z, centre = patch(+1.0, n=33), 6.0, (12.0, 12.0, 6.0 + IMPACT_GAP + low)
+    size = (24.0, 24.0, 48.0)
+    if striker == "cylinder":
+        bodies = RigidBodies([centre, (12.0, 12.0, plate_z)], [quat, BODY_X_UP], [mass, 1.0],
+                             [cylinder_inertia(mass, d, length), (1.0, 1.0, 1.0)], velocity=[(0, 0, -speed), (0, 0, 0)],
+                             motion=["free", "fixed"], device=device)  # fmt: skip
+        scene = Dynamics([cylinder, plate], bodies, size, [(0.0, 0.0, -2e-3 * mass), (0.0, 0.0, 0.0)], device, speed=speed)
+        moved = 0.0
+    else:
+        turn = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # BODY_X_UP as a matrix
+        points = plate.positions.astype(np.float64) @ turn.T + (12.0, 12.0, plate_z)
+        arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+                  for a in (points, plate.normals @ turn.T, np.tile([0.0, 0.0, speed], (len(points), 1)))]  # fmt: skip
+        obstacle = Obstacle(*arrays, centre=(12.0, 12.0, plate_z), capsule=((4.0, 12.0, plate_z), (20.0, 12.0, plate_z), 8.01),
+                            retraction=RETRACTION)  # fmt: skip
+        bodies = RigidBodies([centre], [quat], [mass], [cylinder_inertia(mass, d, length)], device=device)
+        scene = Dynamics([cylinder], bodies, size, [(0.0, 0.0, 0.0)], device, speed=speed, obstacle=obstacle,
+                         obstacle_speed=speed)  # fmt: skip
+        moved = speed
+    distances = []
+    for step in range(int((IMPACT_GAP + 1.0) / speed) + 30):
+        if moved:  # the obstacle's owner moves it before each step's contacts
+            arrays[0].assign((points + (0.0, 0.0, moved * step)).astype(np.float32))
+        scene.step()
+        plane = plate_z + moved * (step + 1)
+        distances.append(true_surface(scene.markers, 0)[:, 2].min() - plane)
+    return np.array(distances), scene
+
+
+@pytest.mark.parametrize("striker", ["cylinder", "plate"])
+@pytest.mark.parametrize("tilt", [0.0, 0.25 * math.pi], ids=["end-on", "rim-first"])
+@pytest.mark.parametrize("speed", [0.05, 0.1, 0.2, MAX_CLOSING_SPEED])
+def test_impacts_never_pass_into_a_plate(device, speed, tilt, striker):
+    """End-on and rim-first impacts of a cylinder and a plate at up to MAX_CLOSING_SPEED: the
+    cylinder's true-surface points stay above the plate at every step (without contacts the
+    cylinder would cross the plate's plane within the run)."""
+    distances, scene = impact(device, tilt, speed, striker)
+    print(f"smallest distance {distances.min():.3f}, searches {scene.searches} in {len(distances)} steps")
+    assert distances[0] > 1.0 and distances.min() > 0.0
+
+
+@pytest.mark.parametrize("deforming", [False, True], ids=["rigid", "deforming"])
+def test_adaptive_search_lists_every_pair_within_reach(device, deforming):
+    """Three spinning cylinders on crossing paths and an obstacle moving at its bound speed, in a
+    box periodic in x and y: at every quarter step the pairs of the last search hold every pair
+    within the force reach that a brute-force search of the present points finds, while the
+    search runs on fewer than half the steps. deforming: the schedule that tracks each point."""
+    rng = np.random.default_rng(5)
+    size, periodic = (20.0, 20.0, 16.0), (True, True, False)
+    cylinder = retracted(cylinder_template(3.0, 6.0, 0.5))
+    speed, obstacle_speed = 0.12, 0.08  # the bounds given to Contacts: markers move at up to 0.1
+    centres = [(6.5, 10.0, 8.0), (13.5, 13.2, 8.5), (10.0, 6.2, 7.5)]
+    velocity = [(0.05, 0.0, 0.0), (-0.05, 0.0, 0.0), (0.0, 0.04, 0.01)]
+    omega = [(0.0, 0.0, 0.01), (0.01, 0.0, 0.0), (0.0, 0.008, 0.0)]
+    quats = [IDENTITY, (0.0, 0.0, math.sin(math.pi / 8), math.cos(math.pi / 8)), BODY_X_UP]
+    bodies = RigidBodies(centres, quats, 1.0, (1.0, 1.0, 1.0), velocity=velocity, omega=omega, motion="prescribed",
+                         device=device)  # fmt: skip
+    points, normals = random_markers(rng, 150, 1.5)
+    points += (10.0, 10.0, 12.5)
+    obstacle_velocity = np.array([0.0, 0.0, -obstacle_speed])
+    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+              for a in (points - RETRACTION * normals, normals, np.tile(obstacle_velocity, (150, 1)))]  # fmt: skip
+    markers = MarkerSet([(cylinder, b) for b in range(3)], device)
+    contacts = Contacts(markers, size, periodic, RETRACTION, speed=speed, obstacle_speed=obstacle_speed,
+                        deforming=deforming, capacity=200_000,  # prescribed bodies pass into each other
+                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), capsule=((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0),
+                                          retraction=RETRACTION))  # fmt: skip
+
+    def place():
+        markers.place(bodies.position32, bodies.quat32, bodies.velocity32, bodies.omega32)
+
+    first = markers.offsets.numpy()
+    steps, searches, checked = 40, 0, 0
+    for step in range(steps):
+        arrays[0].assign((points - RETRACTION * normals + obstacle_velocity * step).astype(np.float32))
+        place()
+        contacts.compute(bodies.position32, bodies.quat32, body_velocity=bodies.velocity32, body_omega=bodies.omega32)
+        searches += int(contacts.search.flag.numpy()[0])
+        found = {(int(i), int(j)) for i, j in contacts.pair_list()}
+        for quarter in range(4):
+            surface = [true_surface(markers, b) for b in range(3)] + [points + obstacle_velocity * step]
+            for a in range(3):
+                for b in range(a + 1, 4):
+                    near, edge = pairs_within(surface[a], surface[b], size, periodic)
+                    i, j = np.nonzero(near & ~edge)
+                    j = first[b] + j if b < 3 else -1 - j
+                    missing = set(zip((first[a] + i).tolist(), j.tolist())) - found
+                    assert not missing, (step, quarter, sorted(missing)[:5])
+                    checked += len(i)
+            bodies.advance(np.zeros((3, 3)), np.zeros((3, 3)), 0.25)
+            place()
+    print(f"{searches} searches in {steps} steps; {checked} pairs within reach checked")
+    assert checked > 2000 and searches <= steps // 2
+
+
+def pairs_within(a, b, size, periodic):
+    """(len(a), len(b)) masks: points within REACH (nearest image), and within 1e-4 of it (float32
+    may round those either way); nothing where the bounding boxes are farther apart."""
+    size, wrap = np.asarray(size), np.asarray(periodic)
+    centres = 0.5 * (b.max(0) + b.min(0)) - 0.5 * (a.max(0) + a.min(0))
+    centres -= wrap * size * np.round(centres / size)
+    apart = np.abs(centres) - 0.5 * (a.max(0) - a.min(0) + b.max(0) - b.min(0))
+    if np.any(apart > REACH):
+        none = np.zeros((len(a), len(b)), bool)
+        return none, none
+    d = b[None, :, :] - a[:, None, :]
+    d -= wrap * size * np.round(d / size)
+    r = np.linalg.norm(d, axis=-1)
+    return r < REACH, np.abs(r - REACH) < 1e-4
+
+
+TOUCHING = """
+[domain]
+size = [20, 16, 14]
+[fluid]
+tau = 0.8
+[gravity]
+g = [0.0, 0.0, -0.002]
+[particles]
+shape = "cylinder"
+diameter = 4
+aspect = 2
+gamma = 1.5
+[[particles.list]]
+position = [10.0, 5.5, 2.6]
+axis = [1.0, 0.0, 0.0]
+[[particles.list]]
+position = [10.0, 10.1, 2.6]
+axis = [1.0, 0.0, 0.0]
+[run]
+steps = 10
+"""
+
+
+def test_contact_stage_reads_nothing_back(device, monkeypatch):
+    """Ten steps of two cylinders lying side by side 0.6 apart on the floor: the contact stage
+    (the search, the forces, the sub-steps) makes no wp.array.numpy or wp.copy call, while the
+    pair and wall contacts act (read afterwards)."""
+    sim = Simulation(Scene.from_text(TOUCHING), device)
+    sim.advance(1)  # compile and warm up outside the count
+    calls = []
+
+    def counted(original):
+        def call(*args, **kwargs):
+            frame = sys._getframe(1)
+            while frame is not None:
+                if frame.f_code.co_filename.endswith("contacts.py") or frame.f_code.co_name == "advance_in_contact":
+                    calls.append(original.__name__)
+                    break
+                frame = frame.f_back
+            return original(*args, **kwargs)
+
+        return call
+
+    monkeypatch.setattr(wp.array, "numpy", counted(wp.array.numpy))
+    monkeypatch.setattr(wp, "copy", counted(wp.copy))
+    sim.advance(10)
+    monkeypatch.undo()
+    diagnostics = sim.contacts.diagnostics()
+    assert calls == []
+    assert diagnostics.active_pairs > 0 and diagnostics.wall_contacts > 0
 
 
 # ---------------------------------------------------------------------------------------------

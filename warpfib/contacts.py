@@ -1,26 +1,36 @@
 """Marker contacts between bodies, walls and an obstacle: host side of `warpfib.kernels.contact`.
 
-Forces follow Derksen (2020) Table 2; the kernel module's docstring defines delta, delta_x and
-the relative velocities. One `compute()` per step, after the markers are placed:
+Forces follow Derksen (2020) Table 2; the kernel module's docstring defines delta, delta_x, the
+relative velocities and the deep-overlap backstop. The host launches a fixed sequence of
+kernels and reads nothing back: every decision is taken on the device, by flags that the
+kernels read and return on, with launch sizes fixed at their bounds, so a step can be
+captured as a CUDA graph. `compute()` once a step, after the markers are placed:
 
-  1. pre-check (one small kernel, a thread per capsule pair): each body's bounding capsule
-     against every other capsule and the walls, giving each body its list of neighbour capsules;
-     the host reads three counts back and launches nothing more if nothing is near;
-  2. if a body is near another body or the obstacle: the markers whose true-surface point lies
-     within reach of a neighbour's capsule are selected (only they can be in a pair: a partner's
-     point lies inside its own capsule); a hash grid (cell = reach) of their points, rebuilt
-     each step; they (and the selected obstacle markers) query it and append pairs within reach
-     to a preallocated list; then one thread a pair adds equal and opposite forces;
-  3. if a body is near a wall: one thread a marker of those bodies, against each wall face.
+  1. how far any true-surface point may have moved since the last search by the end of this
+     step (rigid bodies: a bound from the pose, one thread a body; deforming bodies: each
+     point), and from it whether to search: when two bodies, or a body and the obstacle
+     (obstacle_speed), may have closed in by more than the skin. Pairs found within the force
+     reach + skin at a search then hold every pair within the force reach until the next one
+     (a Verlet list), whatever the speeds, and a step where nothing moved far searches nothing.
+  2. a search: bounding capsules within reach + skin of each other or of a wall give each body
+     its neighbours; the points within reach of a neighbour's capsule or a wall (only they can
+     be in a pair) go into a cell grid (cells of at least the reach, a linked list a cell);
+     each finds its partners there and writes them to its run of the partner list.
+  3. forces, one block a marker range (segment): each listed point sums Table 2 over its
+     partners and walls and the backstop against its neighbour bodies, and writes its load;
+     the block writes the range's sum. `forces()` repeats this for the contact sub-steps.
 
-Pair list overflow: the kernel keeps counting past the capacity, the host reads the count, grows
-the list to fit and repeats the search in the same step, so no pair is ever dropped. Growth
-stops at `max_capacity`; beyond it `ContactOverflowError` says so.
+Pair list capacity: sized up front (ENTRIES_PER_POINT a point); a point whose run does not fit
+is marked and finds its partners in the grid at every evaluation instead (the same pairs, more
+slowly), so no pair is ever dropped. The host sees the entries needed when it next reads
+(`diagnostics()`, at outputs), grows the list to 1.5 times that and searches again at the next
+step; growth stops at `max_capacity`, where `ContactOverflowError` says so.
 
-Outputs (world frame, zero in a step where nothing touches): per particle marker force and
-torque (about its body's centre; the force acts at the pair's contact point), per obstacle
-marker force and torque (about `Obstacle.centre`), both in fixed point (`marker_loads()` reads
-them), and their sums over contiguous marker ranges (segments) and over the obstacle.
+Outputs (world frame, zero where nothing touches): per particle marker force and torque (about
+its body's centre; a pair's force acts at its midpoint), per obstacle marker force and torque
+(about `Obstacle.centre`), both in fixed point (`marker_loads()` reads them), their sums over
+the marker ranges (`segment_force`, `segment_torque`, which also hold the backstop's reactions
+on the bodies) and over the obstacle.
 """
 
 import math
@@ -29,18 +39,33 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpfib.kernels import contact, fixed_point
+from warpfib.kernels import contact, contact_points, contact_search, fixed_point
 from warpfib.kernels.lattice import FACES
 from warpfib.markers import MarkerSet
 from warpfib.scene import ContactSettings
 
-BLOCK = 128  # threads a block for the pair/wall kernels and the range sums (1 on CPU)
-CHUNK = 1024  # pairs or markers a block: one atomic per block and counter
-PAIRS_PER_MARKER = 32  # default max_capacity per marker: a marker faces ~16 within reach on one surface
+BLOCK = 128  # threads a block for the range, motion and obstacle kernels (1 on CPU)
+CHUNK = 1024  # markers a block of the point motion; obstacle markers a range
+ENTRIES_PER_POINT = 8  # initial partner list entries a point (a pair takes one on each side)
+PAIRS_PER_MARKER = 32  # default max_capacity, entries a point: a marker faces ~16 within reach on one surface
+GROWTH = 1.5  # a list that overflowed grows to this times the entries needed
+
+# The fastest closing speed (cells a step) of the contact tests (tests/test_contacts.py -k
+# impacts): a d = 6 cylinder end-on and rim-first onto a plate, and a plate onto the cylinder,
+# keep their true-surface points apart; at 0.3 the plate meets the rim (-0.025 cells).
+# `warpfib check` warns beyond it.
+MAX_CLOSING_SPEED = 0.25
 
 
 class ContactOverflowError(RuntimeError):
     """More marker pairs than the pair list may hold."""
+
+
+def skin_for(speed: float, obstacle_speed: float = 0.0) -> float:
+    """The skin (cells) for bodies moving at up to `speed` cells a step and an obstacle at up to
+    `obstacle_speed`: twice the fastest closing speed, so that at those speeds a search comes
+    every second step at most."""
+    return 2.0 * (speed + max(speed, obstacle_speed))
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -67,17 +92,20 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class ContactDiagnostics:
-    """pairs: marker pairs within reach, last step; active_pairs, wall_contacts: those with a
-    non-zero force, last step; smallest_gap: the smallest normal distance delta of a contact
-    with a force (< 0: overlap; inf if none) and largest_force: the largest |F| of one contact,
-    both since the previous read; closest_distance: the smallest distance between the two
-    true-surface points of a contact with a force (to a wall: its distance), since the previous
-    read (delta can be negative for points that are not close, e.g. rim markers).
+    """pairs: marker pairs within the search reach at the last search; active_pairs,
+    wall_contacts, backstops: those with a non-zero force at the last evaluation (backstops:
+    points pushed out of a body or back from beyond a wall); smallest_gap: the smallest normal
+    distance delta of a contact with a force (< 0: overlap; a backstop's is minus its depth;
+    inf if none) and largest_force: the largest |F| of one contact, both since the previous
+    read; closest_distance: the smallest distance between the two true-surface points of a
+    contact with a force (to a wall: its distance), since the previous read (delta can be
+    negative for points that are not close, e.g. rim markers).
     """
 
     pairs: int
     active_pairs: int
     wall_contacts: int
+    backstops: int
     smallest_gap: float
     largest_force: float
     closest_distance: float
@@ -86,11 +114,15 @@ class ContactDiagnostics:
 def template_capsule(template, retraction: float) -> tuple:
     """(half length, radius) of a capsule along body x, centred on the body origin, enclosing the
     template's true-surface points p + r n: the smallest radius, then the shortest segment."""
-    p = template.positions.astype(np.float64) + retraction * template.normals
+    p = _true_surface(template, retraction)
     rho2 = p[:, 1] ** 2 + p[:, 2] ** 2
     radius = math.sqrt(rho2.max())
     half = np.abs(p[:, 0]) - np.sqrt(np.maximum(radius**2 - rho2, 0.0))
     return max(0.0, float(half.max())), radius
+
+
+def _true_surface(template, retraction: float) -> np.ndarray:
+    return template.positions.astype(np.float64) + retraction * template.normals
 
 
 class Contacts:
@@ -102,11 +134,13 @@ class Contacts:
     caller's choice (settings.enabled is not read here). obstacle: optional `Obstacle`, body
     index n_bodies. capsule_margin: extra capsule radius per body (scalar or (n_bodies,)) for
     markers that bending moves off the rigid template; `set_capsule_margin` updates it.
-    segment_start: (n_ranges + 1,) marker ranges for `segment_force`/`segment_torque`
-    [one range per body]. capacity: initial pair list length [max(1024, n_markers)];
-    max_capacity: the most it may grow to [PAIRS_PER_MARKER * n_markers]. skin: cells added to
-    the search reach so that `compute(search=False)` may reuse the pairs while no two markers
-    have closed in by more than the skin since the search (a Verlet list) [0].
+    segment_start: (n_ranges + 1,) marker ranges, each within one body, for
+    `segment_force`/`segment_torque` [one range per body]. capacity: initial partner list
+    entries [ENTRIES_PER_POINT a point]; max_capacity: the most it may grow to
+    [PAIRS_PER_MARKER a point]. speed, obstacle_speed: the fastest a body's marker and an
+    obstacle marker may move, cells a step (e.g. the impeller tip speed); skin: cells added to
+    the search reach [skin_for(speed, obstacle_speed)]. deforming: whether markers move
+    relative to their body (bending), which the search schedule then tracks point by point.
     """
 
     def __init__(
@@ -121,11 +155,19 @@ class Contacts:
         segment_start=None,
         capacity: int | None = None,
         max_capacity: int | None = None,
-        skin: float = 0.0,
+        skin: float | None = None,
+        speed: float = 0.0,
+        obstacle_speed: float = 0.0,
+        deforming: bool = False,
     ):
+        for name, value in (("speed", speed), ("obstacle_speed", obstacle_speed)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} = {value} is not allowed; give cells a step >= 0")
+        skin = skin_for(speed, obstacle_speed) if skin is None else skin
         if not (math.isfinite(skin) and skin >= 0.0):
             raise ValueError(f"skin = {skin} is not allowed; give cells >= 0")
         force_reach = math.hypot(settings.delta_d, settings.lam)  # no pair has a force beyond it
+        self.skin = skin
         self.reach = force_reach + skin  # of the search
         size = np.asarray(size, dtype=np.float64)
         periodic = tuple(bool(p) for p in periodic)
@@ -137,91 +179,168 @@ class Contacts:
         self.markers, self.obstacle = markers, obstacle
         self.device = d = markers.device
         self.n_bodies, self.n_markers = markers.n_bodies, markers.n_markers
-        self.obstacle_body = self.n_bodies  # the obstacle's index in the pre-check's capsules
+        self.n_points = self.n_markers + (0 if obstacle is None else obstacle.count)
+        self.deforming = bool(deforming)
 
         self.law = contact.ContactLaw()
         for name in ("k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"):
             setattr(self.law, name, float(getattr(settings, name)))
         self.law.reach = force_reach
-        self.domain = contact.ContactDomain()
+        self.domain = contact_points.ContactDomain()
         self.domain.size = wp.vec3(*size)
         self.domain.periodic = wp.vec3i(*(int(p) for p in periodic))
         self.domain.reach = self.reach
-        self._build_capsules(retraction, capsule_margin)
 
-        # capsules within reach of each capsule (bodies, then the obstacle), and the walls'
-        self.neighbours = wp.zeros((self.n_bodies + 1, contact.MAX_NEIGHBOURS), dtype=wp.int32, device=d)
-        self.neighbour_count = wp.zeros(self.n_bodies + 1, dtype=wp.int32, device=d)
-        self.near_wall = wp.zeros(self.n_bodies, dtype=wp.int32, device=d)
-        self.near = wp.zeros(self.n_bodies, dtype=wp.int32, device=d)  # per body: anything within reach
-        self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
-        self.extremes = wp.array([contact.BIG, 0.0, contact.BIG], dtype=float, device=d)
-
-        self.force = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)  # fixed point: marker_loads()
-        self.torque = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)
-        self.particles = _surface_markers(markers.position, markers.normal, markers.velocity, markers.body, retraction,
-                                          self.force, self.torque)  # fmt: skip
-        # markers that may be in a pair this step, with their true-surface points
-        self.selected = wp.zeros(self.n_markers, dtype=wp.int32, device=d)
-        self.surface = wp.zeros(self.n_markers, dtype=wp.vec3, device=d)
-        self.n_selected = wp.zeros(1, dtype=wp.int32, device=d)
-        self._build_obstacle()
-
-        self.grid = wp.HashGrid(*(max(3, math.ceil(extent / self.reach)) for extent in size), device=d)
-        self.capacity = int(capacity or max(1024, self.n_markers))
-        self.max_capacity = int(max_capacity or max(self.capacity, PAIRS_PER_MARKER * self.n_markers))
+        self._build_bodies(retraction, capsule_margin)
+        self._build_points(retraction)
+        self._build_ranges(segment_start)
+        self._build_schedule(obstacle_speed)
+        self._build_grid(size)
+        self.capacity = int(capacity or max(1024, ENTRIES_PER_POINT * self.n_points))
+        self.max_capacity = int(max_capacity or max(self.capacity, PAIRS_PER_MARKER * self.n_points))
         if self.capacity > self.max_capacity:
             raise ValueError(f"capacity = {self.capacity} is more than max_capacity = {self.max_capacity}")
-        self.pairs = wp.zeros(self.capacity, dtype=wp.vec2i, device=d)
-        self.pair_count = wp.zeros(1, dtype=wp.int32, device=d)
-        self.n_pairs = 0
+        self.partners = contact_points.PartnerList()
+        self.partners.start = wp.zeros(self.n_points, dtype=wp.int32, device=d)
+        self.partners.count = wp.zeros(self.n_points, dtype=wp.int32, device=d)
+        self.partners.ids = wp.zeros(self.capacity, dtype=wp.int32, device=d)
+        self._search_next = False  # a host request: search at the next compute (after the list grew)
 
-        if segment_start is None:
-            segment_start = np.append(markers.offsets.numpy(), self.n_markers)
-        self.segment_start = wp.array(np.asarray(segment_start, np.int32), dtype=wp.int32, device=d)
-        self.segment_force = wp.zeros(self.segment_start.shape[0] - 1, dtype=wp.vec3, device=d)
-        self.segment_torque = wp.zeros(self.segment_start.shape[0] - 1, dtype=wp.vec3, device=d)
+        self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
+        self.extremes = wp.array([contact_points.BIG, 0.0, contact_points.BIG], dtype=float, device=d)
         self._still_walls = wp.zeros(len(FACES), dtype=wp.vec3, device=d)
-        self._outputs = (self.force, self.torque, self.obstacle_force, self.obstacle_torque, self.segment_force,
-                         self.segment_torque, self.obstacle_total_force, self.obstacle_total_torque)  # fmt: skip
-        self.touching = False  # whether the last search found anything near
-        self._near_body = self._near_wall = False  # near what, at the last search
-        self._loaded = False  # whether the output arrays may hold non-zero loads
+        self._still_bodies = wp.zeros(self.n_bodies, dtype=wp.vec3, device=d)
 
-    def _build_capsules(self, retraction, capsule_margin):
-        capsules = np.zeros((self.n_bodies, 2))
-        capsules[:, 1] = -contact.BIG  # a body without markers never comes near anything
+    # --- set-up -------------------------------------------------------------------------------
+
+    def _build_bodies(self, retraction, capsule_margin):
+        """Per body: capsule, extent and backstop shape from its template; neighbour lists."""
+        d, n = self.device, self.n_bodies
+        capsules = np.zeros((n, 2))
+        capsules[:, 1] = -contact_points.BIG  # a body without markers never comes near anything
+        extent = np.zeros(n)
+        kind, radius, half, segments = np.zeros(n, np.int32), np.zeros(n), np.zeros(n), np.ones(n, np.int32)
         for index, template in self.markers.templates.items():
             capsules[index] = template_capsule(template, retraction)
+            extent[index] = np.linalg.norm(_true_surface(template, retraction), axis=1).max()
+            kind[index] = {"cylinder": contact.CYLINDER, "sphere": contact.SPHERE}.get(template.shape, contact.NO_SHAPE)
+            radius[index], half[index] = 0.5 * template.diameter, 0.5 * template.length
+            segments[index] = template.n_segments
         self._template_radius = capsules[:, 1]
-        self.half_length = wp.array(capsules[:, 0].astype(np.float32), dtype=float, device=self.device)
-        self.radius = wp.zeros(self.n_bodies, dtype=float, device=self.device)
+        self.half_length = wp.array(capsules[:, 0].astype(np.float32), dtype=float, device=d)
+        self.radius = wp.zeros(n, dtype=float, device=d)
         self.set_capsule_margin(capsule_margin)
+        self._extent = wp.array(extent.astype(np.float32), dtype=float, device=d)
+        self.shapes = contact.Shapes()
+        self.shapes.kind = wp.array(kind, dtype=wp.int32, device=d)
+        self.shapes.radius = wp.array(radius.astype(np.float32), dtype=float, device=d)
+        self.shapes.half_length = wp.array(half.astype(np.float32), dtype=float, device=d)
+        self.shapes.template_radius = wp.array(np.maximum(self._template_radius, 0.0).astype(np.float32),
+                                               dtype=float, device=d)  # fmt: skip
+        self.shapes.capsule_radius = self.radius
+        self.shapes.segments = wp.array(segments, dtype=wp.int32, device=d)
+        self.shapes.max_segments = int(segments.max())
+        # capsules within reach of each capsule (bodies, then the obstacle), and the walls'
+        self.neighbours = wp.zeros((n + 1, contact_points.MAX_NEIGHBOURS), dtype=wp.int32, device=d)
+        self.neighbour_count = wp.zeros(n + 1, dtype=wp.int32, device=d)
+        self.near_wall = wp.zeros(n, dtype=wp.int32, device=d)
+        self.near = wp.zeros(n, dtype=wp.int32, device=d)  # per body: anything within reach at the last search
 
-    def _build_obstacle(self):
-        """Obstacle markers, loads and capsule; with no obstacle, empty arrays the kernels never index."""
-        o, d = self.obstacle, self.device
+    def _build_points(self, retraction):
+        """Particle and obstacle markers as one point set, their loads and per-point flags."""
+        d, o = self.device, self.obstacle
         m = 0 if o is None else o.count
-        self.obstacle_force = wp.zeros((m, 3), dtype=wp.int64, device=d)  # fixed point: marker_loads()
+        self.force = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)  # fixed point: marker_loads()
+        self.torque = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)
+        self.obstacle_force = wp.zeros((m, 3), dtype=wp.int64, device=d)
         self.obstacle_torque = wp.zeros((m, 3), dtype=wp.int64, device=d)
         self.obstacle_total_force = wp.zeros(1, dtype=wp.vec3, device=d)
         self.obstacle_total_torque = wp.zeros(1, dtype=wp.vec3, device=d)
-        self.obstacle_surface = wp.zeros(m, dtype=wp.vec3, device=d)
-        self.obstacle_selected = wp.zeros(m, dtype=wp.int32, device=d)
-        self._obstacle_range = wp.array([0, m], dtype=wp.int32, device=d)
-        self._obstacle_capsule = contact.Capsule()
-        self._obstacle_centre = wp.vec3()
+        self._obstacle_capsule = contact_points.Capsule()
+        pts = contact_points.Points()
+        mk = self.markers
+        pts.particles = _surface_markers(mk.position, mk.normal, mk.velocity, mk.body, retraction, self.force,
+                                         self.torque)  # fmt: skip
         if o is None:
             empty = wp.zeros(0, dtype=wp.vec3, device=d)
-            arrays = (empty, empty, empty, wp.zeros(0, dtype=wp.int32, device=d), 0.0)
+            pts.obstacle = _surface_markers(empty, empty, empty, wp.zeros(0, dtype=wp.int32, device=d), 0.0,
+                                            self.obstacle_force, self.obstacle_torque)  # fmt: skip
         else:
             a, b, radius = o.capsule
             self._obstacle_capsule.a, self._obstacle_capsule.b = wp.vec3(*a), wp.vec3(*b)
             self._obstacle_capsule.radius = float(radius)
-            self._obstacle_centre = wp.vec3(*o.centre)
-            body = wp.full(m, self.obstacle_body, dtype=wp.int32, device=d)
-            arrays = (o.position, o.normal, o.velocity, body, o.retraction)
-        self._obstacle = _surface_markers(*arrays, self.obstacle_force, self.obstacle_torque)
+            body = wp.full(m, self.n_bodies, dtype=wp.int32, device=d)
+            pts.obstacle = _surface_markers(o.position, o.normal, o.velocity, body, o.retraction, self.obstacle_force,
+                                            self.obstacle_torque)  # fmt: skip
+            pts.obstacle_centre = wp.vec3(*o.centre)
+        pts.n_particles, pts.n_bodies = self.n_markers, self.n_bodies
+        self.points = pts
+        self.active = wp.zeros(self.n_points, dtype=wp.int32, device=d)  # listed at the last search
+
+    def _build_ranges(self, segment_start):
+        """Particle ranges (segment_start), then the obstacle in chunks; where reactions go."""
+        d, mk = self.device, self.markers
+        offsets = mk.offsets.numpy()
+        start = np.append(offsets, self.n_markers) if segment_start is None else np.asarray(segment_start, np.int64)
+        body = mk.body.numpy()
+        if start[0] != 0 or start[-1] != self.n_markers or np.any(np.diff(start) <= 0):
+            raise ValueError(f"segment_start must rise from 0 to {self.n_markers} markers")
+        if np.any(body[start[:-1]] != body[start[1:] - 1]):
+            raise ValueError("segment_start: each range must lie within one body")
+        self.n_ranges = len(start) - 1
+        self.segment_start = wp.array(start.astype(np.int32), dtype=wp.int32, device=d)
+        chunks = np.arange(self.n_markers, self.n_points, CHUNK)
+        ranges = contact_points.Ranges()
+        ranges.start = wp.array(np.concatenate([start[:-1], chunks, [self.n_points]]).astype(np.int32), dtype=wp.int32,
+                                device=d)  # fmt: skip
+        range_body = np.concatenate([body[start[:-1]], np.full(len(chunks), self.n_bodies)]).astype(np.int32)
+        ranges.body = wp.array(range_body, dtype=wp.int32, device=d)
+        ranges.active = wp.zeros(len(range_body), dtype=wp.int32, device=d)
+        self.ranges = ranges
+        self.range_force = wp.zeros(len(range_body), dtype=wp.vec3, device=d)
+        self.range_torque = wp.zeros(len(range_body), dtype=wp.vec3, device=d)
+        self.segment_force = self.range_force[: self.n_ranges]
+        self.segment_torque = self.range_torque[: self.n_ranges]
+        self._reaction_force = wp.zeros((self.n_ranges, 3), dtype=wp.int64, device=d)
+        self._reaction_torque = wp.zeros((self.n_ranges, 3), dtype=wp.int64, device=d)
+        # the range of each body segment's first marker takes the backstop's reactions there
+        width = self.shapes.max_segments
+        reaction = np.zeros(self.n_bodies * width, np.int32)
+        for index, template in mk.templates.items():
+            for s in range(template.n_segments):
+                first = offsets[index] + (int(np.argmax(template.segment == s)) if np.any(template.segment == s) else 0)
+                reaction[index * width + s] = np.searchsorted(start, first, side="right") - 1
+        self.shapes.reaction_range = wp.array(reaction, dtype=wp.int32, device=d)
+
+    def _build_schedule(self, obstacle_speed):
+        d = self.device
+        s = contact_search.Search()
+        s.flag = wp.zeros(1, dtype=wp.int32, device=d)
+        s.steps = wp.full(1, -1, dtype=wp.int32, device=d)
+        s.motion = wp.zeros(1, dtype=float, device=d)
+        s.listed = wp.zeros(2, dtype=wp.int32, device=d)
+        s.entries = wp.zeros(2, dtype=wp.int32, device=d)
+        s.skin = float(self.skin)
+        s.obstacle_speed = float(obstacle_speed)
+        self.search = s
+        self._anchor_pos = wp.zeros(self.n_bodies, dtype=wp.vec3, device=d)
+        self._anchor_quat = wp.zeros(self.n_bodies, dtype=wp.quat, device=d)
+        self._anchor_points = wp.zeros(self.n_markers if self.deforming else 0, dtype=wp.vec3, device=d)
+
+    def _build_grid(self, size):
+        """Cells of at least the reach that tile the domain (an axis of n cells wraps exactly)."""
+        d = self.device
+        dims = np.maximum(1, np.floor(size / self.reach)).astype(np.int64)
+        while np.prod(dims) > 2**27:  # a huge box: wider cells, the same pairs
+            dims = np.maximum(1, dims // 2)
+        g = contact_points.CellGrid()
+        g.dims = wp.vec3i(*(int(n) for n in dims))
+        g.width = wp.vec3(*(size / dims))
+        g.head = wp.full(int(np.prod(dims)), -1, dtype=wp.int32, device=d)
+        g.next = wp.zeros(self.n_points, dtype=wp.int32, device=d)
+        g.points = wp.zeros(self.n_points, dtype=wp.vec3, device=d)
+        g.ids = wp.zeros(self.n_points, dtype=wp.int32, device=d)
+        self.grid = g
 
     def set_capsule_margin(self, margin):
         """Extra capsule radius (cells, scalar or (n_bodies,)) enclosing the bodies' deformed markers."""
@@ -230,157 +349,159 @@ class Contacts:
             raise ValueError("capsule_margin: give finite numbers of cells >= 0")
         self.radius.assign((self._template_radius + margin).astype(np.float32))
 
-    def compute(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None,
-                search: bool = True) -> bool:  # fmt: skip
-        """Contact loads of this step from the placed markers; True if anything came near.
+    # --- a step -------------------------------------------------------------------------------
 
-        body_pos (vec3), body_quat (quat xyzw): per-body device arrays, as given to
-        `MarkerSet.place`. wall_velocity: (6,) vec3 per face in FACES order (Fluid.wall_velocity)
-        [walls at rest]. search=False: the forces of the last search's pairs and wall flags at
-        the markers' new places (see skin).
+    def compute(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None,
+                search: bool | None = None, body_velocity: wp.array | None = None,
+                body_omega: wp.array | None = None):  # fmt: skip
+        """Contact loads of this step from the placed markers, searching first if the device
+        finds it needed (search=True: search anyway; False: the forces of the last search's
+        pairs, as `forces`).
+
+        body_pos (vec3), body_quat (quat xyzw), body_velocity, body_omega (vec3, world) [at rest]:
+        per-body device arrays, as given to `MarkerSet.place`. wall_velocity: (6,) vec3 per face
+        in FACES order (Fluid.wall_velocity) [walls at rest].
         """
+        if search is not False:
+            self._track_motion(body_pos, body_quat, body_velocity, body_omega)
+            self._search(body_pos, body_quat, bool(search) or self._search_next)
+            self._search_next = False
+        self.forces(body_pos, body_quat, wall_velocity)
+
+    def _track_motion(self, body_pos, body_quat, body_velocity, body_omega):
         d = self.device
-        wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
-        if not search:
-            if self.touching:
-                self._forces(body_pos, wall_velocity)
-            return self.touching
-        self.counts.zero_()
-        self.neighbour_count.zero_()
+        if self.deforming:
+            wp.launch_tiled(
+                contact_search.point_motion, dim=[-(-self.n_markers // CHUNK)],
+                inputs=[CHUNK, self.points.particles, self._anchor_points, self.search], block_dim=BLOCK, device=d,
+            )  # fmt: skip
+        else:
+            still = self._still_bodies
+            wp.launch(
+                contact_search.body_motion, self.n_bodies,
+                [body_pos, body_quat, still if body_velocity is None else body_velocity,
+                 still if body_omega is None else body_omega, self._anchor_pos, self._anchor_quat, self._extent,
+                 self.search],
+                device=d,
+            )  # fmt: skip
+
+    def _search(self, body_pos, body_quat, forced: bool):
+        """The search kernels (each returns at once unless begin_search flagged a search)."""
+        d, s, g = self.device, self.search, self.grid
+        wp.launch(contact_search.begin_search, 1, [int(forced), s, self.neighbour_count], device=d)
+        wp.launch(contact_search.clear_cells, self.n_points, [s, g], device=d)
         n_capsules = self.n_bodies + (self.obstacle is not None)
+        capsules = [body_pos, body_quat, self.half_length, self.radius, self._obstacle_capsule]
         wp.launch(
-            contact.flag_touching, (n_capsules, n_capsules),
-            [body_pos, body_quat, self.half_length, self.radius, self._obstacle_capsule, n_capsules, self.domain,
-             self.neighbours, self.neighbour_count, self.near_wall, self.counts],
+            contact_search.find_neighbours, (n_capsules, n_capsules),
+            [*capsules, n_capsules, self.domain, s, self.neighbours, self.neighbour_count, self.near_wall,
+             self._anchor_pos, self._anchor_quat],
             device=d,
         )  # fmt: skip
-        counts = self.counts.numpy()  # the one read-back of a step where nothing is near
-        near_body, near_wall, near_obstacle = (int(counts[k]) for k in (contact.NEAR_BODY, contact.NEAR_WALL,
-                                                                          contact.NEAR_OBSTACLE))  # fmt: skip
-        self.touching = bool(near_body or near_wall)
-        self.n_pairs = 0
-        if not self.touching:
-            self._clear_outputs()
-            return False
-        self._near_body, self._near_wall = bool(near_body), bool(near_wall)
-        wp.launch(contact.flag_bodies, self.n_bodies, [self.neighbour_count, self.near_wall, self.near], device=d)
-        if near_body:
-            self._find_pairs(body_pos, body_quat, bool(near_obstacle))
-        self._forces(body_pos, wall_velocity)
-        return True
-
-    def _clear_outputs(self):
-        if self._loaded:
-            for array in self._outputs:
-                array.zero_()
-        self._loaded = False
-
-    def _forces(self, body_pos, wall_velocity):
-        """Table 2 forces of the listed pairs and flagged walls, and their range sums."""
-        d = self.device
-        self._clear_outputs()
-        self._loaded = True
-        self.counts.zero_()  # the active-contact counters count this evaluation only
-        if self._near_body and self.n_pairs:
-            wp.launch_tiled(
-                contact.pair_forces, dim=[-(-self.n_pairs // CHUNK)],
-                inputs=[self.pairs, self.n_pairs, CHUNK, self.particles, self._obstacle, body_pos,
-                        self._obstacle_centre, self.law, self.domain, self.counts, self.extremes],
-                block_dim=BLOCK, device=d,
-            )  # fmt: skip
-        if self._near_wall:
-            wp.launch_tiled(
-                contact.wall_forces, dim=[-(-self.n_markers // CHUNK)],
-                inputs=[CHUNK, self.particles, self.near_wall, body_pos, wall_velocity, self.law, self.domain,
-                        self.counts, self.extremes],
-                block_dim=BLOCK, device=d,
-            )  # fmt: skip
-        self._sum_ranges()
-        return True
-
-    def _select(self, markers, body_pos, body_quat, selected, points) -> int:
-        """Select the markers within reach of a neighbour capsule (kernel select_markers); their count."""
-        self.n_selected.zero_()
-        wp.launch(
-            contact.select_markers, markers.body.shape[0],
-            [markers, self.neighbours, self.neighbour_count, body_pos, body_quat, self.half_length, self.radius,
-             self._obstacle_capsule, self.domain, self.n_selected, selected, points],
-            device=self.device,
+        wp.launch_tiled(
+            contact_search.select_points, dim=[self.ranges.body.shape[0]],
+            inputs=[self.points, self.ranges, self.neighbours, self.neighbour_count, self.near_wall, *capsules,
+                    self.domain, s, g, int(self.deforming), self._anchor_points, self.active, self.near],
+            block_dim=BLOCK, device=d,
         )  # fmt: skip
-        return int(self.n_selected.numpy()[0])
+        wp.launch(contact_search.insert_points, self.n_points, [s, g], device=d)
+        wp.launch(contact_search.find_partners, self.n_points, [self.points, s, g, self.domain, self.partners], device=d)
 
-    def _find_pairs(self, body_pos, body_quat, near_obstacle: bool):
-        """Fill the pair list, growing it until every pair within reach fits. Only selected
-        markers go into the hash grid and query it: the pairs are the same, the grid smaller."""
+    def forces(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None):
+        """Table 2 forces and the backstop on the points listed at the last search, at the
+        markers' present places (the contact sub-steps), and their range sums."""
         d = self.device
-        n = self._select(self.particles, body_pos, body_quat, self.selected, self.surface)
-        if n == 0:
-            return
-        points = self.surface[:n]
-        self.grid.build(points, self.reach)
-        queries = [(points, self.selected, self.markers.body, 0)]
-        if near_obstacle:
-            m = self._select(self._obstacle, body_pos, body_quat, self.obstacle_selected, self.obstacle_surface)
-            if m:
-                queries.append((self.obstacle_surface[:m], self.obstacle_selected, self._obstacle.body, 1))
-        while True:
-            self.pair_count.zero_()
-            for query_points, query_markers, query_body, from_obstacle in queries:
-                wp.launch(
-                    contact.find_pairs, query_points.shape[0],
-                    [self.grid.id, points, self.selected, self.markers.body, query_points, query_markers, query_body,
-                     from_obstacle, self.domain, self.pairs, self.pair_count],
-                    device=d,
-                )  # fmt: skip
-            found = int(self.pair_count.numpy()[0])
-            if found <= self.capacity:
-                self.n_pairs = found
-                return
-            if found > self.max_capacity:
-                raise ContactOverflowError(
-                    f"{found} marker pairs lie within {self.reach:.3g} cells of each other, more than "
-                    f"max_capacity = {self.max_capacity}: bodies overlap deeply (check the time step and contact "
-                    "stiffness) or raise max_capacity"
-                )
-            self.capacity = min(self.max_capacity, max(found + found // 4, 2 * self.capacity))
-            self.pairs = wp.zeros(self.capacity, dtype=wp.vec2i, device=d)
-
-    def _sum_ranges(self):
-        ranges = [(self.segment_start, self.force, self.torque, self.segment_force, self.segment_torque)]
+        wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
+        self.counts.zero_()  # the active-contact counters count this evaluation only
+        wp.launch_tiled(
+            contact.contact_loads, dim=[self.ranges.body.shape[0]],
+            inputs=[self.points, self.ranges, self.partners, self.grid, self.active, self.neighbours,
+                    self.neighbour_count, self.near_wall, self.shapes, body_pos, body_quat, wall_velocity, self.law,
+                    self.domain, self.range_force, self.range_torque, self._reaction_force, self._reaction_torque,
+                    self.counts, self.extremes],
+            block_dim=BLOCK, device=d,
+        )  # fmt: skip
+        wp.launch(
+            contact.add_reactions, self.n_ranges,
+            [self.range_force, self.range_torque, self._reaction_force, self._reaction_torque], device=d,
+        )  # fmt: skip
         if self.obstacle is not None:
-            ranges.append((self._obstacle_range, self.obstacle_force, self.obstacle_torque, self.obstacle_total_force,
-                           self.obstacle_total_torque))  # fmt: skip
-        for start, force, torque, out_force, out_torque in ranges:
             wp.launch_tiled(
-                contact.range_loads, dim=[start.shape[0] - 1], inputs=[start, force, torque, out_force, out_torque],
-                block_dim=BLOCK, device=self.device,
+                contact.obstacle_totals, dim=[1],
+                inputs=[self.n_ranges, self.range_force, self.range_torque, self.obstacle_total_force,
+                        self.obstacle_total_torque],
+                block_dim=BLOCK, device=d,
             )  # fmt: skip
+
+    # --- host reads (outputs, tests) ----------------------------------------------------------
 
     def marker_loads(self, obstacle: bool = False) -> tuple:
-        """(force, torque) on each particle (or obstacle) marker, (m, 3) float64 on the host."""
+        """(force, torque) on each particle (or obstacle) marker, (m, 3) float64 on the host.
+        The backstop's reactions act on the bodies as a whole: they are in the range sums only."""
         arrays = (self.obstacle_force, self.obstacle_torque) if obstacle else (self.force, self.torque)
         return tuple(a.numpy() * fixed_point.RESOLUTION for a in arrays)
 
+    @property
+    def n_pairs(self) -> int:
+        """Marker pairs within the search reach at the last search (a host read)."""
+        return int(self.search.entries.numpy()[0]) // 2
+
+    def near_anything(self) -> bool:
+        """Whether some capsule was within reach of another or of a wall at the last search (a host read)."""
+        return bool(self.near.numpy().any() or self.neighbour_count.numpy()[self.n_bodies])
+
     def pair_list(self) -> np.ndarray:
-        """(n_pairs, 2) pairs of the last step: (particle marker, particle marker or -1 - obstacle marker)."""
-        return self.pairs.numpy()[: self.n_pairs]
+        """(n_pairs, 2) pairs of the last search: (particle marker, particle marker or -1 - obstacle
+        marker), each once."""
+        start, count = self.partners.start.numpy(), self.partners.count.numpy()
+        listed = np.flatnonzero(self.active.numpy()[: self.n_markers])
+        if np.any(start[listed] < 0):
+            raise ContactOverflowError("the last search's pairs did not fit the list; read diagnostics() and search again")
+        runs = [np.arange(a, a + c) for a, c in zip(start[listed], count[listed])]
+        other = self.partners.ids.numpy()[np.concatenate(runs)] if runs else np.zeros(0, np.int32)
+        own = np.repeat(listed, count[listed])
+        obstacle = other >= self.n_markers
+        keep = obstacle | (own < other)
+        other = np.where(obstacle, -1 - (other - self.n_markers), other)
+        return np.column_stack([own[keep], other[keep]])
 
     def diagnostics(self) -> ContactDiagnostics:
-        """Read the diagnostics (one small copy each of counts and extremes) and restart the extremes."""
+        """Read the diagnostics (one small copy each of counts, extremes and entries), restart
+        the extremes, and grow the partner list if a search since the last read overflowed it."""
         counts, (gap, largest, closest) = self.counts.numpy(), self.extremes.numpy()
-        self.extremes.assign(np.array([contact.BIG, 0.0, contact.BIG], dtype=np.float32))
+        listed, needed = (int(n) for n in self.search.entries.numpy())
+        self.extremes.assign(np.array([contact_points.BIG, 0.0, contact_points.BIG], dtype=np.float32))
+        self.search.entries.assign(np.array([listed, 0], dtype=np.int32))
+        self._grow(needed)
         return ContactDiagnostics(
-            pairs=self.n_pairs,
-            active_pairs=int(counts[contact.ACTIVE_PAIRS]),
+            pairs=listed // 2,
+            active_pairs=int(counts[contact.PAIR_ENTRIES]) // 2,
             wall_contacts=int(counts[contact.WALL_CONTACTS]),
-            smallest_gap=math.inf if gap >= 0.5 * contact.BIG else float(gap),
+            backstops=int(counts[contact.BACKSTOPS]),
+            smallest_gap=math.inf if gap >= 0.5 * contact_points.BIG else float(gap),
             largest_force=float(largest),
-            closest_distance=math.inf if closest >= 0.5 * contact.BIG else float(closest),
+            closest_distance=math.inf if closest >= 0.5 * contact_points.BIG else float(closest),
         )
 
+    def _grow(self, needed: int):
+        """A list too short for `needed` entries grows (GROWTH x needed), and the next step searches."""
+        if needed <= self.capacity:
+            return
+        if needed > self.max_capacity:
+            raise ContactOverflowError(
+                f"{needed} partner entries lie within {self.reach:.3g} cells of each other, more than "
+                f"max_capacity = {self.max_capacity}: bodies overlap deeply (check the time step and contact "
+                "stiffness) or raise max_capacity"
+            )
+        self.capacity = min(self.max_capacity, math.ceil(GROWTH * needed))
+        grown = wp.zeros(self.capacity, dtype=wp.int32, device=self.device)
+        wp.copy(grown, self.partners.ids)  # the last search's runs stay valid until the next one
+        self.partners.ids = grown
+        self._search_next = True
 
-def _surface_markers(position, normal, velocity, body, retraction, force, torque) -> contact.SurfaceMarkers:
-    m = contact.SurfaceMarkers()
+
+def _surface_markers(position, normal, velocity, body, retraction, force, torque) -> contact_points.SurfaceMarkers:
+    m = contact_points.SurfaceMarkers()
     m.position, m.normal, m.velocity, m.body = position, normal, velocity, body
     m.retraction, m.force, m.torque = float(retraction), force, torque
     return m

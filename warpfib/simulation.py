@@ -5,8 +5,8 @@ Order of a step with particles:
   2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
   3. fluid momentum inside each free body (Kempe & Froehlich), from the forced velocity;
   4. fused stream–collide of the lattice; marker contacts (paper Table 2) while it runs;
-  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity, and, where
-     contacts act, their forces, in sub-steps that recompute them;
+  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity and, in a scene
+     with contacts, their forces, in sub-steps that recompute them;
   6. flexible cylinders only: the quasistatic beam solve, whose deflection shapes the markers
      of the next step (the paper's quasistatic assumption makes a one-step lag harmless).
 A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely. A scene
@@ -30,6 +30,7 @@ from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.kernels import coupling
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
+from warpfib.scene.model import MACH_LIMIT
 
 # Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
 # surface lies about 0.3 cells outside the markers (Breugem 2012); with it a sphere's
@@ -52,12 +53,38 @@ VIRTUAL_MASS = 1.0
 # at once, and the explicit marker–fluid feedback grows from there.
 BENDING_RELAXATION = 0.05
 
-# Body sub-steps per lattice step while contacts act (see Simulation._advance_in_contact).
+# Body sub-steps per lattice step in a scene with contacts (see advance_in_contact).
 CONTACT_SUBSTEPS = 4
-# Cells added to the contact search reach, so that the sub-steps reuse the step's marker pairs:
-# enough while markers move less than 0.1 cells a step (two markers close in by at most 0.2),
-# which the lattice's own Mach limit on body speeds implies.
-CONTACT_SKIN = 0.2
+
+
+def contact_speed(scene) -> float:
+    """The fastest a body's marker may move, cells a step, for the contact skin: the scene's own
+    estimate (Scene.mach) or the speed of the lattice's Mach limit, whichever is larger (a body
+    that outruns the latter breaks the lattice first)."""
+    return units.SOUND_SPEED * max(MACH_LIMIT, scene.mach())
+
+
+def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wall_velocity=None):
+    """The body update of a step in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
+
+    Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
+    fluid load: a light body (d = 6) integrated once a lattice step overshoots them. The load
+    (force, torque: per-body vec3d device arrays, the filtered fluid load and gravity) stays for
+    the whole step; the contacts (`Contacts`, computed for this step) follow the bodies, over
+    the pairs of the last search (its skin covers the step). Whether anything touches is known
+    on the device only, so every step sub-steps: where nothing is near, the contact kernels
+    return at once and the sub-steps integrate the same load in four parts. total: scratch
+    (force, torque) arrays; n_segments: contact ranges per body; place(flags) moves the markers
+    of the flagged bodies (per-body int32 device array)."""
+    for k in range(CONTACT_SUBSTEPS):
+        if k:
+            place(contacts.near)  # the contact forces read only these bodies' markers
+            contacts.forces(bodies.position32, bodies.quat32, wall_velocity)
+        wp.launch(
+            coupling.add_segment_loads, bodies.n,
+            [*load, contacts.segment_force, contacts.segment_torque, n_segments, *total], device=bodies.device,
+        )  # fmt: skip
+        bodies.advance(*total, 1.0 / CONTACT_SUBSTEPS)
 
 
 def forcing_template(particles, marker_spacing: float):
@@ -120,7 +147,7 @@ class Simulation:
         if scene.contacts.enabled:
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
-                segment_start=segment_start, skin=CONTACT_SKIN,
+                segment_start=segment_start, speed=contact_speed(scene), deforming=not p.rigid,
             )  # fmt: skip
         self.internal = None
         if p.motion == "free":
@@ -156,7 +183,9 @@ class Simulation:
         self._control_flow()  # after the forcing: it measures the momentum this collision sees
         self.fluid.step()
         if self.contacts is not None:
-            self.contacts.compute(self.bodies.position32, self.bodies.quat32, self.fluid.wall_velocity)
+            b = self.bodies
+            self.contacts.compute(b.position32, b.quat32, self.fluid.wall_velocity, body_velocity=b.velocity32,
+                                  body_omega=b.omega32)  # fmt: skip
         self._move_bodies()
 
     def advance(self, n: int):
@@ -198,9 +227,6 @@ class Simulation:
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
         return self._per_segment(self.ib.segment_force).sum(axis=1), self._per_segment(self.ib.segment_torque).sum(axis=1)
 
-    def _touching(self) -> bool:
-        return self.contacts is not None and self.contacts.touching
-
     def _move_bodies(self):
         """The filtered load (kernels/coupling.py) and the body update, all on the device; the
         beam solve of flexible cylinders reads this step's segment forces and poses back."""
@@ -215,33 +241,15 @@ class Simulation:
             device=d,
         )  # fmt: skip
         self._inside_known = measured
-        if self._touching():
-            self._advance_in_contact()
+        if self.contacts is not None:
+            advance_in_contact(b, self.contacts, self._load, self._total, self.n_segments, self._place_markers,
+                               self.fluid.wall_velocity)  # fmt: skip
         else:
             b.advance(*self._load)
         if self.beam is not None:
             if not np.isfinite(segment_force).all():
                 raise FloatingPointError(f"non-finite load on a particle at step {self.steps}")
             self._bend(pose, segment_force)
-
-    def _advance_in_contact(self):
-        """The body update in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
-
-        Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
-        fluid load: a light body (d = 6) integrated once a lattice step overshoots them. The
-        fluid load stays as filtered for the whole step; the contacts follow the bodies, over the
-        pairs the step's search found (CONTACT_SKIN)."""
-        b, c = self.bodies, self.contacts
-        for k in range(CONTACT_SUBSTEPS):
-            if k:
-                self._place_markers(c.near)  # the contact forces read only these bodies' markers
-                c.compute(b.position32, b.quat32, self.fluid.wall_velocity, search=False)
-            wp.launch(
-                coupling.add_segment_loads, self.particles.count,
-                [*self._load, c.segment_force, c.segment_torque, self.n_segments, *self._total],
-                device=self.device,
-            )  # fmt: skip
-            b.advance(*self._total, 1.0 / CONTACT_SUBSTEPS)
 
     def _bend(self, quat, fluid_force):
         """Deflect each cylinder under this step's segment loads (fluid_force: the fluid's, world
@@ -257,7 +265,7 @@ class Simulation:
         p, beam = self.particles, self.beam
         n, s = p.count, self.n_segments
         world = fluid_force
-        if self._touching():
+        if self.contacts is not None:
             world = world + self._per_segment(self.contacts.segment_force)
         force = quat_rotate_inverse(quat[:, None, :], world)
         gravity = quat_rotate_inverse(quat, self.gravity_force)
