@@ -34,7 +34,11 @@ lies inside a neighbour body B (its true shape, a cylinder or sphere) by a depth
 reach (plus B's capsule margin, which bending may use up) is pushed out along B's nearest face
 by Table 2's spring continued, k (delta0 + p) (delta = -p, one partner straight across, w = 1);
 B takes the opposite force at x*_i. A point beyond a wall by more than the reach is pushed back
-the same way. Within the reach Table 2 alone acts.
+the same way. Within the reach Table 2 alone acts. The backstop has no lubrication: saturated
+over hundreds of deep points it would exceed the explicit body update's stability limit; Table
+2's lubrication damps the approach before. A point past the middle of B meets B's far face
+first and is pushed on through: the backstop holds overlaps shallower than the radius of the
+body entered.
 
 The obstacle (e.g. the impeller) has no shape of its own: its points are pushed out of particles.
 

@@ -7,15 +7,17 @@ back from the device in a step; the [contacts] scene keys."""
 import dataclasses
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import warp as wp
 
 from warpfib.bodies import RigidBodies, cylinder_inertia
-from warpfib.contacts import MAX_CLOSING_SPEED, ContactOverflowError, Contacts, Obstacle, template_capsule
+from warpfib.contacts import ContactOverflowError, Contacts, Obstacle, template_capsule
 from warpfib.markers import MarkerSet, MarkerTemplate, cylinder_template, sphere_template
 from warpfib.scene import ContactSettings, Scene, SceneError
+from warpfib.scene.model import MAX_CLOSING_SPEED
 from warpfib.simulation import Simulation, advance_in_contact
 
 RETRACTION = 0.3
@@ -591,6 +593,51 @@ def pairs_within(a, b, size, periodic):
     return r < REACH, np.abs(r - REACH) < 1e-4
 
 
+def test_deep_overlap_is_pushed_apart(device):
+    """Crossed cylinders (d = 4) overlapping by 1, 1.5 and 2 cells: past the force reach (1.118)
+    the backstop joins Table 2 (only there); the loads push the bodies apart, harder the deeper,
+    balance, and their torques about the origin cancel."""
+    cyl = retracted(cylinder_template(4.0, 10.0, spacing=0.5))
+    turn = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
+    pushes = []
+    for depth in (1.0, 1.5, 2.0):
+        scene = Bodies([cyl, cyl], (24, 24, 24), device=device)
+        scene.step([(12.0, 12.0, 10.0), (12.0, 12.0, 14.0 - depth)], quats=[IDENTITY, turn])
+        f, backstops = scene.body_forces(), scene.contacts.diagnostics().backstops
+        assert (backstops > 0) == (depth > REACH), depth
+        scale = 1e-6 * np.abs(f).max()
+        np.testing.assert_allclose(f[0] + f[1], 0.0, atol=scale)
+        torque = scene.contacts.segment_torque.numpy() + np.cross(scene.pos.numpy(), f)  # reactions: in the range sums
+        np.testing.assert_allclose(torque.sum(axis=0), 0.0, atol=50.0 * scale)
+        assert f[1, 2] > 0.0 and abs(f[1, 0]) < 1e-3 * f[1, 2] and abs(f[1, 1]) < 1e-3 * f[1, 2]
+        pushes.append(f[1, 2])
+    assert np.all(np.diff(pushes) > 0.0)
+
+
+def test_a_heavy_cylinder_past_the_force_reach_is_pushed_back(device):
+    """A heavy cylinder (d = 6, l = 12, gamma = 300) falls at 0.25 cells a step onto a fixed one
+    crossed under it: Table 2 does not stop it within its reach (the overlap passes 1.118 cells,
+    where marker pairs fall silent); the backstop stops it short of the lower one's middle and
+    pushes it back out (without the backstop it sinks 4.3 cells deep and is still 2.1 cells into
+    the lower cylinder after 80 steps)."""
+    d, length = 6.0, 12.0
+    cyl = retracted(cylinder_template(d, length, 0.5))
+    turn = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
+    mass = 300.0 * math.pi * d * d / 4.0 * length
+    bodies = RigidBodies([(12.0, 12.0, 10.0), (12.0, 12.0, 10.0 + d + 2.5)], [IDENTITY, turn], mass,
+                         cylinder_inertia(mass, d, length), velocity=[(0, 0, 0), (0, 0, -0.25)], motion=["fixed", "free"],
+                         device=device)  # fmt: skip
+    scene = Dynamics([cyl, cyl], bodies, (24.0, 24.0, 28.0), np.zeros((2, 3)), device, speed=0.25)
+    separation, backstops = [], 0
+    for _ in range(80):
+        scene.step()
+        separation.append(true_surface(scene.markers, 1)[:, 2].min() - true_surface(scene.markers, 0)[:, 2].max())
+        backstops = max(backstops, scene.contacts.diagnostics().backstops)
+    print(f"deepest overlap {-min(separation):.3f}, backstops {backstops}, apart by {separation[-1]:.3f}")
+    assert REACH < -min(separation) < 0.5 * d and backstops > 0
+    assert separation[-1] > 0.0 and bodies.velocity[1, 2] > 0.0
+
+
 TOUCHING = """
 [domain]
 size = [20, 16, 14]
@@ -682,3 +729,13 @@ def test_bad_contacts_key_is_named(text, fragments):
         Scene.from_text(SCENE + "[contacts]\n" + text + "\n")
     for fragment in fragments:
         assert fragment in str(err.value)
+
+
+def test_check_warns_of_closing_speeds_beyond_the_tested_ones():
+    """The bed (fastest motion 0.042 cells a step) gets no contact-speed warning; with four times
+    its gravity (closing at 0.33, above MAX_CLOSING_SPEED) it gets one that names both speeds."""
+    text = (Path(__file__).resolve().parents[1] / "scenes" / "bed_d6.toml").read_text()
+    assert not [w for w in Scene.from_text(text).warnings() if "close in" in w]
+    fast = Scene.from_text(text.replace("g = [0.0, 0.0, -0.002]", "g = [0.0, 0.0, -0.008]"))
+    (note,) = [w for w in fast.warnings() if "close in" in w]
+    assert "0.333 cells a step" in note and f"{MAX_CLOSING_SPEED:g}" in note

@@ -50,12 +50,6 @@ ENTRIES_PER_POINT = 8  # initial partner list entries a point (a pair takes one 
 PAIRS_PER_MARKER = 32  # default max_capacity, entries a point: a marker faces ~16 within reach on one surface
 GROWTH = 1.5  # a list that overflowed grows to this times the entries needed
 
-# The fastest closing speed (cells a step) of the contact tests (tests/test_contacts.py -k
-# impacts): a d = 6 cylinder end-on and rim-first onto a plate, and a plate onto the cylinder,
-# keep their true-surface points apart; at 0.3 the plate meets the rim (-0.025 cells).
-# `warpfib check` warns beyond it.
-MAX_CLOSING_SPEED = 0.25
-
 
 class ContactOverflowError(RuntimeError):
     """More marker pairs than the pair list may hold."""

@@ -15,6 +15,10 @@ from warpfib.units import LatticeUnits
 TAU_NEAR_HALF = 0.02
 TAU_HIGH = 2.0
 MACH_LIMIT = 0.1
+# The fastest closing speed (cells a step) the contact tests drive bodies into each other at
+# (tests/test_contacts.py -k impacts): a d = 6 cylinder end-on and rim-first onto a plate, and a
+# plate onto the cylinder, keep their true-surface points apart; at 0.3 the plate meets the rim.
+MAX_CLOSING_SPEED = 0.25
 
 
 def _readonly(array) -> np.ndarray:
@@ -264,4 +268,11 @@ class Scene:
             )
         if self.particles is not None and self.contacts.enabled:
             notes += proximity_warnings(self.particles, self.domain)
+            closing = 2.0 * units.SOUND_SPEED * self.mach()  # two bodies head-on at the fastest motion
+            if closing > MAX_CLOSING_SPEED:
+                notes.append(
+                    f"particles may close in at {closing:.3g} cells a step (twice the fastest motion of the Mach "
+                    f"estimate), above the {MAX_CLOSING_SPEED:g} that contacts are tested at: bodies may pass into each "
+                    "other; slow the scene down as for the Mach limit"
+                )
         return notes
