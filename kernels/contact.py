@@ -58,13 +58,15 @@ from warpfib.kernels.contact_points import (
     ContactDomain,
     PartnerList,
     Points,
-    Ranges,
+    Chunks,
     body_centre,
     cell_of,
     nearest_image,
     next_candidate,
     partner_in_slot,
     point_state,
+    point_surface,
+    point_velocity,
 )
 
 PARALLEL = wp.constant(1.0e-4)
@@ -223,10 +225,13 @@ def tally_pair(
     law: ContactLaw,
     dom: ContactDomain,
 ):
-    """Add the Table 2 force on a point (x, n, u; lever: x less its body's centre) from partner j."""
-    xj, nj, uj, bj = point_state(pts, j)
+    """Add the Table 2 force on a point (x, n, u; lever: x less its body's centre) from partner j
+    (most listed partners lie beyond the force reach: their velocity is not read)."""
+    xj, nj = point_surface(pts, j)
     d = nearest_image(xj - x, dom)
-    f, delta, on = table2_force(d, n, nj, uj - u, law)
+    if wp.length_sq(d) >= law.reach * law.reach:
+        return t
+    f, delta, on = table2_force(d, n, nj, point_velocity(pts, j) - u, law)
     if on == 0:
         return t
     out = tally_load(t, f, lever + 0.5 * d, delta, wp.length(d))
@@ -347,7 +352,7 @@ def fresh_tally():
 @wp.kernel(enable_backward=False)
 def contact_loads(
     pts: Points,
-    ranges: Ranges,
+    chunks: Chunks,
     partners: PartnerList,
     grid: CellGrid,
     active: wp.array(dtype=wp.int32),
@@ -360,31 +365,31 @@ def contact_loads(
     wall_velocity: wp.array(dtype=wp.vec3),
     law: ContactLaw,
     dom: ContactDomain,
-    range_force: wp.array(dtype=wp.vec3),
-    range_torque: wp.array(dtype=wp.vec3),
+    chunk_force: wp.array(dtype=wp.vec3),
+    chunk_torque: wp.array(dtype=wp.vec3),
     reaction_force: wp.array2d(dtype=wp.int64),
     reaction_torque: wp.array2d(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
     extremes: wp.array(dtype=float),
 ):
-    """One block a range: each listed point sums its load from its partners, the walls and the
-    backstop against its neighbour bodies, and writes it; the block sums the range's force and
+    """One block a chunk: each listed point sums its load from its partners, the walls and the
+    backstop against its neighbour bodies, and writes it; the block sums the chunk's force and
     torque in a fixed order (the reactions on other bodies go to their ranges' reaction sums)."""
     r, lane = wp.tid()
-    if ranges.active[r] == 0:
+    if chunks.active[r] == 0:
         if lane == 0:
-            range_force[r] = wp.vec3()
-            range_torque[r] = wp.vec3()
+            chunk_force[r] = wp.vec3()
+            chunk_torque[r] = wp.vec3()
         return
-    b = ranges.body[r]
+    b = chunks.body[r]
     centre = body_centre(pts, body_pos, b)
     walls = b < pts.n_bodies and near_wall[b] != 0
     n_neighbours = wp.min(neighbour_count[b], MAX_NEIGHBOURS)
     stats = fresh_tally()
     f_sum = wp.vec3()
     t_sum = wp.vec3()
-    p = ranges.start[r] + lane
-    while p < ranges.start[r + 1]:
+    p = chunks.start[r] + lane
+    while p < chunks.start[r + 1]:
         if active[p] != 0:
             x, n, u, body = point_state(pts, p)
             lever = x - centre
@@ -417,46 +422,31 @@ def contact_loads(
     fs = wp.tile_sum(wp.tile(f_sum, preserve_type=True))
     ts = wp.tile_sum(wp.tile(t_sum, preserve_type=True))
     if lane == 0:
-        range_force[r] = fs[0]
-        range_torque[r] = ts[0]
+        chunk_force[r] = fs[0]
+        chunk_torque[r] = ts[0]
     reduce_stats(stats, counts, extremes, lane)
 
 
 @wp.kernel(enable_backward=False)
-def add_reactions(
-    range_force: wp.array(dtype=wp.vec3),
-    range_torque: wp.array(dtype=wp.vec3),
+def sum_ranges(
+    first: wp.array(dtype=wp.int32),
+    chunk_force: wp.array(dtype=wp.vec3),
+    chunk_torque: wp.array(dtype=wp.vec3),
     reaction_force: wp.array2d(dtype=wp.int64),
     reaction_torque: wp.array2d(dtype=wp.int64),
-):
-    """One thread a particle range: add the backstop reactions it took and clear them."""
-    r = wp.tid()
-    range_force[r] = range_force[r] + fixed_point.read_vec3(reaction_force, r)
-    range_torque[r] = range_torque[r] + fixed_point.read_vec3(reaction_torque, r)
-    for c in range(3):
-        reaction_force[r, c] = wp.int64(0)
-        reaction_torque[r, c] = wp.int64(0)
-
-
-@wp.kernel(enable_backward=False)
-def obstacle_totals(
-    first: int,
     range_force: wp.array(dtype=wp.vec3),
     range_torque: wp.array(dtype=wp.vec3),
-    total_force: wp.array(dtype=wp.vec3),
-    total_torque: wp.array(dtype=wp.vec3),
 ):
-    """One block: the obstacle's force and torque, summed over its ranges first.. in a fixed order."""
-    _, lane = wp.tid()
-    f = wp.vec3()
-    t = wp.vec3()
-    r = first + lane
-    while r < range_force.shape[0]:
-        f += range_force[r]
-        t += range_torque[r]
-        r += wp.block_dim()
-    fs = wp.tile_sum(wp.tile(f, preserve_type=True))
-    ts = wp.tile_sum(wp.tile(t, preserve_type=True))
-    if lane == 0:
-        total_force[0] = fs[0]
-        total_torque[0] = ts[0]
+    """One thread a range: its chunks' sums in order, plus the backstop reactions it took (then
+    cleared)."""
+    r = wp.tid()
+    f = fixed_point.read_vec3(reaction_force, r)
+    t = fixed_point.read_vec3(reaction_torque, r)
+    for c in range(first[r], first[r + 1]):
+        f += chunk_force[c]
+        t += chunk_torque[c]
+    range_force[r] = f
+    range_torque[r] = t
+    for k in range(3):
+        reaction_force[r, k] = wp.int64(0)
+        reaction_torque[r, k] = wp.int64(0)

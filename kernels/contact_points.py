@@ -3,8 +3,9 @@ then the obstacle's), periodic geometry, bounding capsules and the cell grid of 
 
 A marker at x with outward unit normal n stands for the point x* = x + r n of the true surface
 (r: the immersed-boundary retraction). Points 0..n_particles-1 are the particle markers, the
-rest the obstacle's (body index n_bodies). Ranges are contiguous runs of points (segments of a
-body, chunks of the obstacle): a block of the range kernels takes one.
+rest the obstacle's (body index n_bodies). The loads are summed over ranges of points (the
+segments of a body, the obstacle); the kernels that visit points take chunks of a range, of at
+most CHUNK points, a block each, so that a few large bodies still fill the device.
 """
 
 import warp as wp
@@ -81,9 +82,9 @@ class PartnerList:
 
 
 @wp.struct
-class Ranges:
-    """Contiguous point ranges (segments of bodies, chunks of the obstacle): start (n + 1), the
-    body of each, and whether any point of it was listed at the last search."""
+class Chunks:
+    """Contiguous pieces of the point ranges: start (n + 1), the body of each, and whether any
+    point of it was listed at the last search."""
 
     start: wp.array(dtype=wp.int32)
     body: wp.array(dtype=wp.int32)
@@ -119,20 +120,33 @@ def surface_point(m: SurfaceMarkers, i: int):
 
 
 @wp.func
-def point_state(pts: Points, p: int):
-    """True-surface point, normal, velocity and body of point p."""
-    if p < pts.n_particles:
-        m = pts.particles
-        return surface_point(m, p), m.normal[p], m.velocity[p], m.body[p]
-    k = p - pts.n_particles
-    return surface_point(pts.obstacle, k), pts.obstacle.normal[k], pts.obstacle.velocity[k], pts.n_bodies
-
-
-@wp.func
 def point_body(pts: Points, p: int):
     if p < pts.n_particles:
         return pts.particles.body[p]
     return pts.n_bodies
+
+
+@wp.func
+def point_surface(pts: Points, p: int):
+    """True-surface point and normal of point p."""
+    if p < pts.n_particles:
+        return surface_point(pts.particles, p), pts.particles.normal[p]
+    k = p - pts.n_particles
+    return surface_point(pts.obstacle, k), pts.obstacle.normal[k]
+
+
+@wp.func
+def point_velocity(pts: Points, p: int):
+    if p < pts.n_particles:
+        return pts.particles.velocity[p]
+    return pts.obstacle.velocity[p - pts.n_particles]
+
+
+@wp.func
+def point_state(pts: Points, p: int):
+    """True-surface point, normal, velocity and body of point p."""
+    x, n = point_surface(pts, p)
+    return x, n, point_velocity(pts, p), point_body(pts, p)
 
 
 @wp.func

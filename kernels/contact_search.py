@@ -10,7 +10,7 @@ body and the obstacle (its speed bound times the steps since the search).
 
 The search kernels return at once in a step that does not search (flag), so their launches
 are fixed and a step can be captured: capsule pairs within reach (find_neighbours), the points
-within reach of a neighbour's capsule or a wall, one block a range (select_points), into the
+within reach of a neighbour's capsule or a wall, one block a chunk (select_points), into the
 cells of the grid (insert_points), and each point's partners into its run of the partner list
 (find_partners).
 """
@@ -25,7 +25,7 @@ from warpfib.kernels.contact_points import (
     ContactDomain,
     PartnerList,
     Points,
-    Ranges,
+    Chunks,
     SurfaceMarkers,
     body_capsule,
     capsule_gap,
@@ -199,7 +199,7 @@ def near_something(
 @wp.kernel(enable_backward=False)
 def select_points(
     pts: Points,
-    ranges: Ranges,
+    chunks: Chunks,
     neighbours: wp.array2d(dtype=wp.int32),
     neighbour_count: wp.array(dtype=wp.int32),
     near_wall: wp.array(dtype=wp.int32),
@@ -216,23 +216,23 @@ def select_points(
     active: wp.array(dtype=wp.int32),
     near: wp.array(dtype=wp.int32),
 ):
-    """One block a range: clear the loads its points got from the previous search, list the
+    """One block a chunk: clear the loads its points got from the previous search, list the
     points near something (they alone can be in a pair or touch a wall) in the grid's slots in
-    arbitrary order, flag the range and the body; deforming: note every particle point."""
+    arbitrary order, flag the chunk and the body; deforming: note every particle point."""
     r, lane = wp.tid()
     if search.flag[0] == 0:
         return
-    b = ranges.body[r]
+    b = chunks.body[r]
     count = neighbour_count[b]
     walls = b < pts.n_bodies and near_wall[b] != 0
     listed = count > 0 or walls
     if lane == 0 and b < pts.n_bodies:
         near[b] = wp.where(listed, 1, 0)
-    if not listed and ranges.active[r] == 0 and deforming == 0:
+    if not listed and chunks.active[r] == 0 and deforming == 0:
         return
     some = int(0)
-    p = ranges.start[r] + lane
-    while p < ranges.start[r + 1]:
+    p = chunks.start[r] + lane
+    while p < chunks.start[r + 1]:
         x, n, u, body = point_state(pts, p)
         if deforming != 0 and p < pts.n_particles:
             anchor[p] = x
@@ -251,7 +251,7 @@ def select_points(
         p += wp.block_dim()
     flag = wp.tile_max(wp.tile(some))
     if lane == 0:
-        ranges.active[r] = flag[0]
+        chunks.active[r] = flag[0]
 
 
 @wp.kernel(enable_backward=False)

@@ -1,18 +1,23 @@
-"""Benchmark the contact stage on a packed bed of the tank against the lattice step.
+"""Benchmark the contact stage in the tank, suspended and packed, against the lattice step.
 
     python tools/bench_contacts.py [--device cuda:0] [--steps 50] [--gap 0.6] [--json bench_contacts.json] [--small]
 
-411 cylinders, l/d = 4, d = 12 cells, in the 251 x 251 x 240 walled tank, stacked at the
-bottom in layers of parallel cylinders (alternate layers turned by 90 degrees) with a surface
-gap of --gap cells between neighbours and to the floor: a stand-in for a settled bed in which
-every cylinder has lubrication (and, below delta0 = 0.5, elastic) contacts. Times, with a
-device synchronisation around each: the lattice step of the same fluid, one contact search
-(capsule pre-check, marker selection, hash-grid build, pair search, Table 2 forces, wall
-contacts, per-segment sums), the contact stage of a step (that search, then for each further
-body sub-step the contacting bodies' markers moved and the forces of the listed pairs) and the
-whole step; on a GPU the device time of each kernel of the contact stage.
-Target (issue 6): the contact stage <= 25 % of the lattice step.
---small: a 63 x 63 x 60 box with a few cylinders (a CPU smoke test).
+411 rigid cylinders, l/d = 4, d = 12 cells, in the 251 x 251 x 240 walled tank, two cases:
+  suspended  placed at random (solids fraction 0.148): few bodies near each other;
+  bed        stacked at the bottom in layers of parallel cylinders (alternate layers turned by 90
+             degrees) with a surface gap of --gap cells between neighbours and to the floor: a
+             stand-in for a settled bed in which every cylinder has lubrication (and, below
+             delta0 = 0.5, elastic) contacts.
+Per case, each timed with a device synchronisation around it: the lattice step of the same
+fluid; the contact stage of a step (compute, then for each further body sub-step the near
+bodies' markers moved and the forces of the listed pairs) without a search (what the schedule
+decides for bodies at rest, as in most steps) and with one (forced, the worst case); one
+search alone; one force evaluation; the whole step. On a GPU also: the same two stages
+captured as CUDA graphs and replayed (the stage reads nothing back, so it captures; this is
+its device time without Python's launch cost) and the device time of each kernel of the stage
+with a search. The partner list is sized by a host read after the warm-up, as outputs do.
+Targets: the contact stage <= 25 % of the lattice step in the suspended tank, <= 100 % in the bed.
+--small: a 63 x 63 x 60 box with a few d = 6 cylinders (a CPU smoke test).
 """
 
 import argparse
@@ -21,11 +26,14 @@ import time
 
 import warp as wp
 
-from bench_ibm import TANK_HEAD, kernel_breakdown, print_kernels  # same directory: run as python tools/bench_contacts.py
+from bench_ibm import RANDOM_PLACEMENT, TANK_HEAD, kernel_breakdown, print_kernels  # same directory: run as python tools/bench_contacts.py
 from bench_lattice import device_record, timed
 
 from warpfib.scene import Scene
 from warpfib.simulation import CONTACT_SUBSTEPS, Simulation
+
+TARGETS = {"suspended": 0.25, "bed": 1.0}  # contact stage / lattice step
+
 
 def bed(nx: int, d: float, count: int, gap: float) -> list:
     """Centres and axes of `count` cylinders stacked in layers from the floor up."""
@@ -46,65 +54,107 @@ def bed(nx: int, d: float, count: int, gap: float) -> list:
     return poses[:count]
 
 
+def scene_text(case: str, nx: int, nz: int, d: float, count: int, gap: float) -> str:
+    text = TANK_HEAD.format(nx=nx, nz=nz, d=d)
+    if case == "suspended":
+        return text + RANDOM_PLACEMENT.format(count=count)
+    for (x, y, z), axis in bed(nx, d, count, gap):
+        text += f"[[particles.list]]\nposition = [{x}, {y}, {z}]\naxis = {list(map(float, axis))}\n"
+    return text + "[forcing]\nmarker_spacing = 0.5\n[run]\nsteps = 1\n"
+
+
+def graph_timed(device, fn, repeats):
+    """Seconds per replay of fn captured as a CUDA graph (None on the CPU)."""
+    if not device.is_cuda:
+        return None
+    fn()
+    with wp.ScopedCapture(device=device) as capture:
+        fn()
+    return timed(device, lambda: wp.capture_launch(capture.graph), repeats)
+
+
+def bench_case(case: str, text: str, device, steps: int) -> dict:
+    t0 = time.perf_counter()
+    sim = Simulation(Scene.from_text(text, name=f"contacts_{case}"), device)
+    setup = time.perf_counter() - t0
+    device = sim.device
+    sim.advance(2)  # compile, warm up, first search
+    sim.contacts.diagnostics()  # the host read of an output: grows the partner list to what the search needed
+    sim.advance(1)  # a search into the grown list
+    c, b, walls = sim.contacts, sim.bodies, sim.fluid.wall_velocity
+    pose, motion = (b.position32, b.quat32), {"body_velocity": b.velocity32, "body_omega": b.omega32}
+
+    def stage(search):
+        def run():
+            c.compute(*pose, walls, search=search, **motion)
+            for _ in range(CONTACT_SUBSTEPS - 1):
+                sim._place_markers(c.near)
+                c.forces(*pose, walls)
+
+        return run
+
+    times = {
+        "lattice_step": timed(device, sim.fluid.step, steps),
+        "stage": timed(device, stage(None), steps),
+        "stage_searching": timed(device, stage(True), steps),
+        "search": timed(device, lambda: c._search(*pose, True), steps),
+        "forces": timed(device, lambda: c.forces(*pose, walls), steps),
+        "whole_step": timed(device, sim.step, steps),
+    }
+    graphs = {}
+    for name, search in (("stage_graph", None), ("stage_searching_graph", True)):
+        try:
+            graphs[name] = graph_timed(device, stage(search), steps)
+        except Exception as err:  # a capture that fails is a finding to report, not a reason to lose the rest
+            graphs[name] = None
+            print(f"  {name}: capture failed: {err}")
+    times |= {k: v for k, v in graphs.items() if v is not None}
+    kernels = kernel_breakdown(device, stage(True), 10)
+    diagnostics = c.diagnostics()
+    lattice = times["lattice_step"]
+    return {
+        "case": case,
+        "cylinders": sim.particles.count,
+        "markers": sim.markers.n_markers,
+        "skin": c.skin,
+        "search_reach": c.reach,
+        "pairs": diagnostics.pairs,
+        "active_pairs": diagnostics.active_pairs,
+        "wall_contacts": diagnostics.wall_contacts,
+        "partner_list_entries": c.capacity,
+        "setup_s": setup,
+        "ms": {k: 1e3 * v for k, v in times.items()},
+        "kernel_ms_per_stage": kernels,
+        "over_lattice": {k: v / lattice for k, v in times.items() if k.startswith("stage")},
+        "target": TARGETS[case],
+    }
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default=None)
     parser.add_argument("--steps", type=int, default=50)
-    parser.add_argument("--gap", type=float, default=0.6, help="surface gap between neighbours, cells (> 0)")
+    parser.add_argument("--gap", type=float, default=0.6, help="surface gap between neighbours in the bed, cells (> 0)")
     parser.add_argument("--json", default="bench_contacts.json")
     parser.add_argument("--small", action="store_true")
     args = parser.parse_args()
     wp.config.quiet = True
-    nx, nz, d, count = (63, 60, 6, 12) if args.small else (251, 240, 12, 411)
-    text = TANK_HEAD.format(nx=nx, nz=nz, d=d)
-    for (x, y, z), axis in bed(nx, d, count, args.gap):
-        text += f"[[particles.list]]\nposition = [{x}, {y}, {z}]\naxis = {list(map(float, axis))}\n"
-    text += "[forcing]\nmarker_spacing = 0.5\n[run]\nsteps = 1\n"
-    t0 = time.perf_counter()
-    sim = Simulation(Scene.from_text(text, name="bed_bench"), args.device)
-    setup = time.perf_counter() - t0
-    device = sim.device
-    sim.advance(2)
-
-    c, pose = sim.contacts, (sim.bodies.position32, sim.bodies.quat32, sim.fluid.wall_velocity)
-
-    def contact_stage():
-        """A step's contact work: the search and forces, then the sub-steps' marker moves and forces."""
-        c.compute(*pose)
-        for _ in range(CONTACT_SUBSTEPS - 1):
-            sim._place_markers(c.near)
-            c.compute(*pose, search=False)
-
-    times = {
-        "lattice_step": timed(device, sim.fluid.step, args.steps),
-        "search": timed(device, lambda: c.compute(*pose), args.steps),
-        "contacts": timed(device, contact_stage, args.steps),
-        "whole_step": timed(device, sim.step, args.steps),
-    }
-    kernels = kernel_breakdown(device, contact_stage, 10)
-    diagnostics = sim.contacts.diagnostics()
-    record = {
-        "tool": "bench_contacts",
-        **device_record(device),
-        "grid": [nx, nx, nz],
-        "cylinders": count,
-        "markers": sim.markers.n_markers,
-        "gap": args.gap,
-        "pairs": diagnostics.pairs,
-        "active_pairs": diagnostics.active_pairs,
-        "wall_contacts": diagnostics.wall_contacts,
-        "setup_s": setup,
-        "ms": {k: 1e3 * v for k, v in times.items()},
-        "kernel_ms_per_step": kernels,
-        "contacts_over_lattice": times["contacts"] / times["lattice_step"],
-    }
-    print(f"device: {record['device']} ({device}), warp {wp.__version__}")
-    print(f"grid {nx}x{nx}x{nz}, {count} cylinders d={d} l/d=4 in a bed (gap {args.gap}), {sim.markers.n_markers} markers")
-    print(f"pairs listed (search reach incl. skin) {diagnostics.pairs}, with force {diagnostics.active_pairs}, wall contacts {diagnostics.wall_contacts}")
-    for k, v in record["ms"].items():
-        print(f"  {k:13s} {v:8.3f} ms")
-    print_kernels(kernels, "the contact stage")
-    print(f"contacts / lattice step: {100 * record['contacts_over_lattice']:.1f} %  (target <= 25 %)")
+    device = wp.get_device(args.device)
+    nx, nz, d, counts = (63, 60, 6, {"suspended": 6, "bed": 12}) if args.small else (251, 240, 12, {"suspended": 411, "bed": 411})
+    print(f"device: {device_record(device)['device']} ({device}), warp {wp.__version__}")
+    cases = {}
+    for case, count in counts.items():
+        r = cases[case] = bench_case(case, scene_text(case, nx, nz, d, count, args.gap), device, args.steps)
+        print(f"{case}: grid {nx}x{nx}x{nz}, {count} cylinders d={d} l/d=4, {r['markers']} markers, "
+              f"skin {r['skin']:.3f}, search reach {r['search_reach']:.3f}")  # fmt: skip
+        print(f"  pairs listed {r['pairs']}, with force {r['active_pairs']}, wall contacts {r['wall_contacts']}, "
+              f"partner list {r['partner_list_entries']} entries")  # fmt: skip
+        for k, v in r["ms"].items():
+            print(f"  {k:22s} {v:8.3f} ms")
+        print_kernels(r["kernel_ms_per_stage"], f"the {case} contact stage with a search")
+        for k, v in r["over_lattice"].items():
+            print(f"  {k:22s} {100 * v:7.1f} % of the lattice step  (target <= {100 * r['target']:.0f} %)")
+    record = {"tool": "bench_contacts", **device_record(device), "gap": args.gap, "steps": args.steps, "cases": cases}
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)
     print(f"wrote {args.json}")

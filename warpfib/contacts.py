@@ -248,8 +248,6 @@ class Contacts:
         self.torque = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)
         self.obstacle_force = wp.zeros((m, 3), dtype=wp.int64, device=d)
         self.obstacle_torque = wp.zeros((m, 3), dtype=wp.int64, device=d)
-        self.obstacle_total_force = wp.zeros(1, dtype=wp.vec3, device=d)
-        self.obstacle_total_torque = wp.zeros(1, dtype=wp.vec3, device=d)
         self._obstacle_capsule = contact_points.Capsule()
         pts = contact_points.Points()
         mk = self.markers
@@ -272,32 +270,42 @@ class Contacts:
         self.active = wp.zeros(self.n_points, dtype=wp.int32, device=d)  # listed at the last search
 
     def _build_ranges(self, segment_start):
-        """Particle ranges (segment_start), then the obstacle in chunks; where reactions go."""
+        """The ranges loads are summed over (segment_start, then the obstacle), their chunks, and
+        the range that takes the backstop's reactions on each body segment."""
         d, mk = self.device, self.markers
-        offsets = mk.offsets.numpy()
+        offsets, body = mk.offsets.numpy(), mk.body.numpy()
         start = np.append(offsets, self.n_markers) if segment_start is None else np.asarray(segment_start, np.int64)
-        body = mk.body.numpy()
-        if start[0] != 0 or start[-1] != self.n_markers or np.any(np.diff(start) <= 0):
+        if start[0] != 0 or start[-1] != self.n_markers or np.any(np.diff(start) < 0):
             raise ValueError(f"segment_start must rise from 0 to {self.n_markers} markers")
-        if np.any(body[start[:-1]] != body[start[1:] - 1]):
+        filled = np.diff(start) > 0
+        if np.any(body[start[:-1][filled]] != body[start[1:][filled] - 1]):
             raise ValueError("segment_start: each range must lie within one body")
         self.n_ranges = len(start) - 1
         self.segment_start = wp.array(start.astype(np.int32), dtype=wp.int32, device=d)
-        chunks = np.arange(self.n_markers, self.n_points, CHUNK)
-        ranges = contact_points.Ranges()
-        ranges.start = wp.array(np.concatenate([start[:-1], chunks, [self.n_points]]).astype(np.int32), dtype=wp.int32,
-                                device=d)  # fmt: skip
-        range_body = np.concatenate([body[start[:-1]], np.full(len(chunks), self.n_bodies)]).astype(np.int32)
-        ranges.body = wp.array(range_body, dtype=wp.int32, device=d)
-        ranges.active = wp.zeros(len(range_body), dtype=wp.int32, device=d)
-        self.ranges = ranges
-        self.range_force = wp.zeros(len(range_body), dtype=wp.vec3, device=d)
-        self.range_torque = wp.zeros(len(range_body), dtype=wp.vec3, device=d)
-        self.segment_force = self.range_force[: self.n_ranges]
-        self.segment_torque = self.range_torque[: self.n_ranges]
-        self._reaction_force = wp.zeros((self.n_ranges, 3), dtype=wp.int64, device=d)
-        self._reaction_torque = wp.zeros((self.n_ranges, 3), dtype=wp.int64, device=d)
-        # the range of each body segment's first marker takes the backstop's reactions there
+        bounds = np.append(start, self.n_points) if self.obstacle is not None else start
+        pieces = [np.arange(a, b, CHUNK) for a, b in zip(bounds[:-1], bounds[1:])]
+        chunks = contact_points.Chunks()
+        chunk_start = np.concatenate([*pieces, [self.n_points]])
+        chunk_body = np.where(chunk_start[:-1] < self.n_markers, body[np.minimum(chunk_start[:-1], self.n_markers - 1)],
+                              self.n_bodies)  # fmt: skip
+        chunks.start = wp.array(chunk_start.astype(np.int32), dtype=wp.int32, device=d)
+        chunks.body = wp.array(chunk_body.astype(np.int32), dtype=wp.int32, device=d)
+        chunks.active = wp.zeros(len(chunk_body), dtype=wp.int32, device=d)
+        self.chunks = chunks
+        self._chunk_force = wp.zeros(len(chunk_body), dtype=wp.vec3, device=d)
+        self._chunk_torque = wp.zeros(len(chunk_body), dtype=wp.vec3, device=d)
+        n_sums = len(bounds) - 1
+        self._first_chunk = wp.array(np.cumsum([0] + [len(p) for p in pieces]).astype(np.int32), dtype=wp.int32, device=d)
+        self._range_force = wp.zeros(n_sums, dtype=wp.vec3, device=d)
+        self._range_torque = wp.zeros(n_sums, dtype=wp.vec3, device=d)
+        self.segment_force, self.segment_torque = self._range_force[: self.n_ranges], self._range_torque[: self.n_ranges]
+        if self.obstacle is None:
+            self.obstacle_total_force = wp.zeros(1, dtype=wp.vec3, device=d)
+            self.obstacle_total_torque = wp.zeros(1, dtype=wp.vec3, device=d)
+        else:
+            self.obstacle_total_force, self.obstacle_total_torque = self._range_force[-1:], self._range_torque[-1:]
+        self._reaction_force = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
+        self._reaction_torque = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
         width = self.shapes.max_segments
         reaction = np.zeros(self.n_bodies * width, np.int32)
         for index, template in mk.templates.items():
@@ -393,8 +401,8 @@ class Contacts:
             device=d,
         )  # fmt: skip
         wp.launch_tiled(
-            contact_search.select_points, dim=[self.ranges.body.shape[0]],
-            inputs=[self.points, self.ranges, self.neighbours, self.neighbour_count, self.near_wall, *capsules,
+            contact_search.select_points, dim=[self.chunks.body.shape[0]],
+            inputs=[self.points, self.chunks, self.neighbours, self.neighbour_count, self.near_wall, *capsules,
                     self.domain, s, g, int(self.deforming), self._anchor_points, self.active, self.near],
             block_dim=BLOCK, device=d,
         )  # fmt: skip
@@ -408,24 +416,19 @@ class Contacts:
         wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
         self.counts.zero_()  # the active-contact counters count this evaluation only
         wp.launch_tiled(
-            contact.contact_loads, dim=[self.ranges.body.shape[0]],
-            inputs=[self.points, self.ranges, self.partners, self.grid, self.active, self.neighbours,
+            contact.contact_loads, dim=[self.chunks.body.shape[0]],
+            inputs=[self.points, self.chunks, self.partners, self.grid, self.active, self.neighbours,
                     self.neighbour_count, self.near_wall, self.shapes, body_pos, body_quat, wall_velocity, self.law,
-                    self.domain, self.range_force, self.range_torque, self._reaction_force, self._reaction_torque,
+                    self.domain, self._chunk_force, self._chunk_torque, self._reaction_force, self._reaction_torque,
                     self.counts, self.extremes],
             block_dim=BLOCK, device=d,
         )  # fmt: skip
         wp.launch(
-            contact.add_reactions, self.n_ranges,
-            [self.range_force, self.range_torque, self._reaction_force, self._reaction_torque], device=d,
+            contact.sum_ranges, self._range_force.shape[0],
+            [self._first_chunk, self._chunk_force, self._chunk_torque, self._reaction_force, self._reaction_torque,
+             self._range_force, self._range_torque],
+            device=d,
         )  # fmt: skip
-        if self.obstacle is not None:
-            wp.launch_tiled(
-                contact.obstacle_totals, dim=[1],
-                inputs=[self.n_ranges, self.range_force, self.range_torque, self.obstacle_total_force,
-                        self.obstacle_total_torque],
-                block_dim=BLOCK, device=d,
-            )  # fmt: skip
 
     # --- host reads (outputs, tests) ----------------------------------------------------------
 
