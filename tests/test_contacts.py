@@ -465,38 +465,37 @@ class Dynamics:
         self.place()
 
 
-IMPACT_DIAMETER, IMPACT_LENGTH, IMPACT_GAMMA = 6.0, 12.0, 1.25
 IMPACT_GAP = 2.5  # the cylinder's lowest point above the plate at the start
 
 
-def impact(device, tilt, speed, striker):
-    """A free cylinder (d = 6, l = 12, gamma = 1.25), its axis tilted from the vertical, and a
-    flat 16 x 16 plate of markers at z = 6 closing in at `speed`: striker "cylinder": the
+def impact(device, tilt, speed, striker, d=6.0, length=12.0, gamma=1.25):
+    """A free cylinder (diameter d, length, density gamma), its axis tilted from the vertical,
+    and a flat square plate of markers at z = 6 closing in at `speed`: striker "cylinder": the
     cylinder falls onto a fixed plate body, pushed down by a constant force (2e-3 g its mass);
     "plate": an obstacle plate moving up at `speed` strikes the cylinder at rest. Returns the
     smallest distance of the cylinder's true-surface points above the plate's plane, step by
-    step, and the dynamics."""
-    d, length = IMPACT_DIAMETER, IMPACT_LENGTH
+    step, and the dynamics. (tools/contact_impacts.py runs it for other cylinders.)"""
     axis = np.array([math.sin(tilt), 0.0, math.cos(tilt)])
     low = 0.5 * length * axis[2] + 0.5 * d * axis[0]  # of the lowest rim point below the centre
     quat = about_y(-0.5 * math.pi + tilt)
-    mass = IMPACT_GAMMA * math.pi * d * d / 4.0 * length
+    mass = gamma * math.pi * d * d / 4.0 * length
     cylinder = retracted(cylinder_template(d, length, 0.5))
-    plate, plate_z, centre = patch(+1.0, n=33), 6.0, (12.0, 12.0, 6.0 + IMPACT_GAP + low)
-    size = (24.0, 24.0, 48.0)
+    width = max(4.0 * d, length + 2.0 * d)
+    half, middle, plate_z = 0.5 * width - 4.0, 0.5 * width, 6.0
+    plate, centre, size = patch(+1.0, n=int(4 * half) + 1), (middle, middle, plate_z + IMPACT_GAP + low), (width, width, 8.0 * d)
     if striker == "cylinder":
-        bodies = RigidBodies([centre, (12.0, 12.0, plate_z)], [quat, BODY_X_UP], [mass, 1.0],
+        bodies = RigidBodies([centre, (middle, middle, plate_z)], [quat, BODY_X_UP], [mass, 1.0],
                              [cylinder_inertia(mass, d, length), (1.0, 1.0, 1.0)], velocity=[(0, 0, -speed), (0, 0, 0)],
                              motion=["free", "fixed"], device=device)  # fmt: skip
         scene = Dynamics([cylinder, plate], bodies, size, [(0.0, 0.0, -2e-3 * mass), (0.0, 0.0, 0.0)], device, speed=speed)
         moved = 0.0
     else:
         turn = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # BODY_X_UP as a matrix
-        points = plate.positions.astype(np.float64) @ turn.T + (12.0, 12.0, plate_z)
+        points = plate.positions.astype(np.float64) @ turn.T + (middle, middle, plate_z)
         arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
                   for a in (points, plate.normals @ turn.T, np.tile([0.0, 0.0, speed], (len(points), 1)))]  # fmt: skip
-        obstacle = Obstacle(*arrays, centre=(12.0, 12.0, plate_z), capsule=((4.0, 12.0, plate_z), (20.0, 12.0, plate_z), 8.01),
-                            retraction=RETRACTION)  # fmt: skip
+        capsule = ((middle - half, middle, plate_z), (middle + half, middle, plate_z), half + 0.01)
+        obstacle = Obstacle(*arrays, centre=(middle, middle, plate_z), capsule=capsule, retraction=RETRACTION)
         bodies = RigidBodies([centre], [quat], [mass], [cylinder_inertia(mass, d, length)], device=device)
         scene = Dynamics([cylinder], bodies, size, [(0.0, 0.0, 0.0)], device, speed=speed, obstacle=obstacle,
                          obstacle_speed=speed)  # fmt: skip
@@ -515,9 +514,9 @@ def impact(device, tilt, speed, striker):
 @pytest.mark.parametrize("tilt", [0.0, 0.25 * math.pi], ids=["end-on", "rim-first"])
 @pytest.mark.parametrize("speed", [0.05, 0.1, 0.2, MAX_CLOSING_SPEED])
 def test_impacts_never_pass_into_a_plate(device, speed, tilt, striker):
-    """End-on and rim-first impacts of a cylinder and a plate at up to MAX_CLOSING_SPEED: the
-    cylinder's true-surface points stay above the plate at every step (without contacts the
-    cylinder would cross the plate's plane within the run)."""
+    """End-on and rim-first impacts of a cylinder (d = 6, l = 12, gamma = 1.25) and a plate at up
+    to MAX_CLOSING_SPEED: the cylinder's true-surface points stay above the plate at every step
+    (without contacts the cylinder would cross the plate's plane within the run)."""
     distances, scene = impact(device, tilt, speed, striker)
     print(f"smallest distance {distances.min():.3f}, searches {scene.searches} in {len(distances)} steps")
     assert distances[0] > 1.0 and distances.min() > 0.0
