@@ -55,10 +55,11 @@ from warpfib.kernels.contact_points import (
     MAX_NEIGHBOURS,
     NEIGHBOUR_CELLS,
     CellGrid,
+    Chunks,
     ContactDomain,
+    Neighbours,
     PartnerList,
     Points,
-    Chunks,
     body_centre,
     cell_of,
     nearest_image,
@@ -356,9 +357,7 @@ def contact_loads(
     partners: PartnerList,
     grid: CellGrid,
     active: wp.array(dtype=wp.int32),
-    neighbours: wp.array2d(dtype=wp.int32),
-    neighbour_count: wp.array(dtype=wp.int32),
-    near_wall: wp.array(dtype=wp.int32),
+    nb: Neighbours,
     shapes: Shapes,
     body_pos: wp.array(dtype=wp.vec3),
     body_quat: wp.array(dtype=wp.quat),
@@ -383,8 +382,8 @@ def contact_loads(
         return
     b = chunks.body[r]
     centre = body_centre(pts, body_pos, b)
-    walls = b < pts.n_bodies and near_wall[b] != 0
-    n_neighbours = wp.min(neighbour_count[b], MAX_NEIGHBOURS)
+    walls = b < pts.n_bodies and nb.near_wall[b] != 0
+    n_neighbours = wp.min(nb.count[b], MAX_NEIGHBOURS)
     stats = fresh_tally()
     f_sum = wp.vec3()
     t_sum = wp.vec3()
@@ -410,7 +409,7 @@ def contact_loads(
             if walls:
                 t = tally_walls(t, x, n, u, lever, wall_velocity, law, dom)
             for k in range(n_neighbours):
-                other = neighbours[b, k]
+                other = nb.ids[b, k]
                 if other < pts.n_bodies:
                     t = tally_backstop(t, x, lever, other, shapes, body_pos, body_quat, law, dom, reaction_force,
                                        reaction_torque)  # fmt: skip

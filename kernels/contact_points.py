@@ -34,6 +34,28 @@ class Capsule:
 
 
 @wp.struct
+class Capsules:
+    """Bounding capsules: per body its pose, half length and radius along body x (a segment of
+    the axis, swept by the radius, enclosing its true surface), then the obstacle's (index n)."""
+
+    position: wp.array(dtype=wp.vec3)
+    quat: wp.array(dtype=wp.quat)
+    half_length: wp.array(dtype=float)
+    radius: wp.array(dtype=float)
+    obstacle: Capsule
+
+
+@wp.struct
+class Neighbours:
+    """What the last search's capsule pre-check found: per capsule (bodies, then the obstacle) the
+    capsules within reach, ids[b, :min(count[b], MAX_NEIGHBOURS)], and per body whether a wall is."""
+
+    ids: wp.array2d(dtype=wp.int32)
+    count: wp.array(dtype=wp.int32)
+    near_wall: wp.array(dtype=wp.int32)
+
+
+@wp.struct
 class SurfaceMarkers:
     """World-frame markers of one set (particles or obstacle) and the contact loads on them
     (fixed point, kernels/fixed_point.py: a marker's pairs add up the same on every run)."""
@@ -190,22 +212,15 @@ def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
 
 
 @wp.func
-def body_capsule(
-    b: int,
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
-    half_length: wp.array(dtype=float),
-    radius: wp.array(dtype=float),
-    obstacle: Capsule,
-):
+def body_capsule(b: int, caps: Capsules):
     """Capsule of body b along its body x axis; b = n is the obstacle."""
-    if b == half_length.shape[0]:
-        return obstacle
-    axis = wp.quat_rotate(body_quat[b], wp.vec3(half_length[b], 0.0, 0.0))
+    if b == caps.half_length.shape[0]:
+        return caps.obstacle
+    axis = wp.quat_rotate(caps.quat[b], wp.vec3(caps.half_length[b], 0.0, 0.0))
     c = Capsule()
-    c.a = body_pos[b] - axis
-    c.b = body_pos[b] + axis
-    c.radius = radius[b]
+    c.a = caps.position[b] - axis
+    c.b = caps.position[b] + axis
+    c.radius = caps.radius[b]
     return c
 
 

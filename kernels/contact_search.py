@@ -17,15 +17,17 @@ cells of the grid (insert_points), and each point's partners into its run of the
 
 import warp as wp
 
+from warpfib.kernels.contact import vec3l, write_load
 from warpfib.kernels.contact_points import (
     MAX_NEIGHBOURS,
     NEIGHBOUR_CELLS,
-    Capsule,
+    Capsules,
     CellGrid,
+    Chunks,
     ContactDomain,
+    Neighbours,
     PartnerList,
     Points,
-    Chunks,
     SurfaceMarkers,
     body_capsule,
     capsule_gap,
@@ -36,11 +38,10 @@ from warpfib.kernels.contact_points import (
     partner_in_slot,
     point_body,
     point_capsule,
-    point_state,
+    point_surface,
     surface_point,
     wrap_into_domain,
 )
-from warpfib.kernels.contact import write_load, vec3l
 
 
 @wp.struct
@@ -99,7 +100,7 @@ def point_motion(chunk: int, m: SurfaceMarkers, anchor: wp.array(dtype=wp.vec3),
 
 
 @wp.kernel(enable_backward=False)
-def begin_search(forced: int, search: Search, neighbour_count: wp.array(dtype=wp.int32)):
+def begin_search(forced: int, search: Search, nb: Neighbours):
     """One thread: search this step if asked, before the first evaluation, or if a pair may have
     closed in by more than the skin since the last search by the end of this step: two bodies
     by 2 motion, a body and the obstacle by motion + obstacle_speed x steps."""
@@ -113,8 +114,8 @@ def begin_search(forced: int, search: Search, neighbour_count: wp.array(dtype=wp
         search.listed[1] = search.listed[0]
         search.listed[0] = 0
         search.entries[0] = 0
-        for b in range(neighbour_count.shape[0]):
-            neighbour_count[b] = 0
+        for b in range(nb.count.shape[0]):
+            nb.count[b] = 0
     else:
         search.flag[0] = 0
         search.steps[0] = steps + 1
@@ -131,17 +132,11 @@ def clear_cells(search: Search, grid: CellGrid):
 
 @wp.kernel(enable_backward=False)
 def find_neighbours(
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
-    half_length: wp.array(dtype=float),
-    radius: wp.array(dtype=float),
-    obstacle: Capsule,
+    caps: Capsules,
     n_capsules: int,
     dom: ContactDomain,
     search: Search,
-    neighbours: wp.array2d(dtype=wp.int32),
-    neighbour_count: wp.array(dtype=wp.int32),
-    near_wall: wp.array(dtype=wp.int32),
+    nb: Neighbours,
     anchor_pos: wp.array(dtype=wp.vec3),
     anchor_quat: wp.array(dtype=wp.quat),
 ):
@@ -151,20 +146,20 @@ def find_neighbours(
     i, j = wp.tid()
     if search.flag[0] == 0 or j < i:  # the pair is thread (j, i)'s
         return
-    n = half_length.shape[0]
-    ci = body_capsule(i, body_pos, body_quat, half_length, radius, obstacle)
+    n = caps.half_length.shape[0]
+    ci = body_capsule(i, caps)
     if j == i:
         if i < n:
-            near_wall[i] = wp.where(capsule_wall_gap(ci, dom) < dom.reach, 1, 0)
-            anchor_pos[i] = body_pos[i]
-            anchor_quat[i] = body_quat[i]
+            nb.near_wall[i] = wp.where(capsule_wall_gap(ci, dom) < dom.reach, 1, 0)
+            anchor_pos[i] = caps.position[i]
+            anchor_quat[i] = caps.quat[i]
         return
-    if capsule_gap(ci, body_capsule(j, body_pos, body_quat, half_length, radius, obstacle), dom) < dom.reach:
+    if capsule_gap(ci, body_capsule(j, caps), dom) < dom.reach:
         for k in range(2):
             a = wp.where(k == 0, i, j)
-            slot = wp.atomic_add(neighbour_count, a, 1)
+            slot = wp.atomic_add(nb.count, a, 1)
             if slot < MAX_NEIGHBOURS:
-                neighbours[a, slot] = wp.where(k == 0, j, i)
+                nb.ids[a, slot] = wp.where(k == 0, j, i)
 
 
 @wp.func
@@ -172,13 +167,9 @@ def near_something(
     x: wp.vec3,
     b: int,
     walls: bool,
-    neighbours: wp.array2d(dtype=wp.int32),
+    nb: Neighbours,
     count: int,
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
-    half_length: wp.array(dtype=float),
-    radius: wp.array(dtype=float),
-    obstacle: Capsule,
+    caps: Capsules,
     dom: ContactDomain,
 ):
     """Whether x lies within reach of a wall or of a neighbour's capsule (a partner's point lies
@@ -190,7 +181,7 @@ def near_something(
             if dom.periodic[k] == 0 and (x[k] < dom.reach or x[k] > dom.size[k] - dom.reach):
                 return True
     for k in range(count):
-        cj = body_capsule(neighbours[b, k], body_pos, body_quat, half_length, radius, obstacle)
+        cj = body_capsule(nb.ids[b, k], caps)
         if capsule_gap(point_capsule(x), cj, dom) < dom.reach:
             return True
     return False
@@ -200,14 +191,8 @@ def near_something(
 def select_points(
     pts: Points,
     chunks: Chunks,
-    neighbours: wp.array2d(dtype=wp.int32),
-    neighbour_count: wp.array(dtype=wp.int32),
-    near_wall: wp.array(dtype=wp.int32),
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
-    half_length: wp.array(dtype=float),
-    radius: wp.array(dtype=float),
-    obstacle: Capsule,
+    nb: Neighbours,
+    caps: Capsules,
     dom: ContactDomain,
     search: Search,
     grid: CellGrid,
@@ -223,8 +208,8 @@ def select_points(
     if search.flag[0] == 0:
         return
     b = chunks.body[r]
-    count = neighbour_count[b]
-    walls = b < pts.n_bodies and near_wall[b] != 0
+    count = nb.count[b]
+    walls = b < pts.n_bodies and nb.near_wall[b] != 0
     listed = count > 0 or walls
     if lane == 0 and b < pts.n_bodies:
         near[b] = wp.where(listed, 1, 0)
@@ -233,15 +218,14 @@ def select_points(
     some = int(0)
     p = chunks.start[r] + lane
     while p < chunks.start[r + 1]:
-        x, n, u, body = point_state(pts, p)
+        x, _ = point_surface(pts, p)
         if deforming != 0 and p < pts.n_particles:
             anchor[p] = x
         if active[p] != 0:
             write_load(pts, p, vec3l(), vec3l())
         now = int(0)
-        if listed:
-            if near_something(x, b, walls, neighbours, count, body_pos, body_quat, half_length, radius, obstacle, dom):
-                now = 1
+        if listed and near_something(x, b, walls, nb, count, caps, dom):
+            now = 1
         active[p] = now
         if now != 0:
             slot = wp.atomic_add(search.listed, 0, 1)

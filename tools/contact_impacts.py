@@ -19,7 +19,7 @@ from pathlib import Path
 import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_contacts import impact  # noqa: E402  the harness the contact test asserts on
+from test_contacts import impact  # the harness the contact test asserts on
 
 
 def main():

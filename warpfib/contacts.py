@@ -33,6 +33,7 @@ the marker ranges (`segment_force`, `segment_torque`, which also hold the backst
 on the bodies) and over the obstacle.
 """
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -224,6 +225,8 @@ class Contacts:
         self.half_length = wp.array(capsules[:, 0].astype(np.float32), dtype=float, device=d)
         self.radius = wp.zeros(n, dtype=float, device=d)
         self.set_capsule_margin(capsule_margin)
+        self._capsules = contact_points.Capsules()  # the bodies' poses are set at each search
+        self._capsules.half_length, self._capsules.radius = self.half_length, self.radius
         self._extent = wp.array(extent.astype(np.float32), dtype=float, device=d)
         self.shapes = contact.Shapes()
         self.shapes.kind = wp.array(kind, dtype=wp.int32, device=d)
@@ -234,10 +237,10 @@ class Contacts:
         self.shapes.capsule_radius = self.radius
         self.shapes.segments = wp.array(segments, dtype=wp.int32, device=d)
         self.shapes.max_segments = int(segments.max())
-        # capsules within reach of each capsule (bodies, then the obstacle), and the walls'
-        self.neighbours = wp.zeros((n + 1, contact_points.MAX_NEIGHBOURS), dtype=wp.int32, device=d)
-        self.neighbour_count = wp.zeros(n + 1, dtype=wp.int32, device=d)
-        self.near_wall = wp.zeros(n, dtype=wp.int32, device=d)
+        self.neighbours = contact_points.Neighbours()
+        self.neighbours.ids = wp.zeros((n + 1, contact_points.MAX_NEIGHBOURS), dtype=wp.int32, device=d)
+        self.neighbours.count = wp.zeros(n + 1, dtype=wp.int32, device=d)
+        self.neighbours.near_wall = wp.zeros(n, dtype=wp.int32, device=d)
         self.near = wp.zeros(n, dtype=wp.int32, device=d)  # per body: anything within reach at the last search
 
     def _build_points(self, retraction):
@@ -248,7 +251,7 @@ class Contacts:
         self.torque = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)
         self.obstacle_force = wp.zeros((m, 3), dtype=wp.int64, device=d)
         self.obstacle_torque = wp.zeros((m, 3), dtype=wp.int64, device=d)
-        self._obstacle_capsule = contact_points.Capsule()
+        obstacle_capsule = contact_points.Capsule()
         pts = contact_points.Points()
         mk = self.markers
         pts.particles = _surface_markers(mk.position, mk.normal, mk.velocity, mk.body, retraction, self.force,
@@ -259,14 +262,15 @@ class Contacts:
                                             self.obstacle_force, self.obstacle_torque)  # fmt: skip
         else:
             a, b, radius = o.capsule
-            self._obstacle_capsule.a, self._obstacle_capsule.b = wp.vec3(*a), wp.vec3(*b)
-            self._obstacle_capsule.radius = float(radius)
+            obstacle_capsule.a, obstacle_capsule.b = wp.vec3(*a), wp.vec3(*b)
+            obstacle_capsule.radius = float(radius)
             body = wp.full(m, self.n_bodies, dtype=wp.int32, device=d)
             pts.obstacle = _surface_markers(o.position, o.normal, o.velocity, body, o.retraction, self.obstacle_force,
                                             self.obstacle_torque)  # fmt: skip
             pts.obstacle_centre = wp.vec3(*o.centre)
         pts.n_particles, pts.n_bodies = self.n_markers, self.n_bodies
         self.points = pts
+        self._capsules.obstacle = obstacle_capsule
         self.active = wp.zeros(self.n_points, dtype=wp.int32, device=d)  # listed at the last search
 
     def _build_ranges(self, segment_start):
@@ -283,7 +287,7 @@ class Contacts:
         self.n_ranges = len(start) - 1
         self.segment_start = wp.array(start.astype(np.int32), dtype=wp.int32, device=d)
         bounds = np.append(start, self.n_points) if self.obstacle is not None else start
-        pieces = [np.arange(a, b, CHUNK) for a, b in zip(bounds[:-1], bounds[1:])]
+        pieces = [np.arange(a, b, CHUNK) for a, b in itertools.pairwise(bounds)]
         chunks = contact_points.Chunks()
         chunk_start = np.concatenate([*pieces, [self.n_points]])
         chunk_body = np.where(chunk_start[:-1] < self.n_markers, body[np.minimum(chunk_start[:-1], self.n_markers - 1)],
@@ -390,20 +394,19 @@ class Contacts:
     def _search(self, body_pos, body_quat, forced: bool):
         """The search kernels (each returns at once unless begin_search flagged a search)."""
         d, s, g = self.device, self.search, self.grid
-        wp.launch(contact_search.begin_search, 1, [int(forced), s, self.neighbour_count], device=d)
+        wp.launch(contact_search.begin_search, 1, [int(forced), s, self.neighbours], device=d)
         wp.launch(contact_search.clear_cells, self.n_points, [s, g], device=d)
         n_capsules = self.n_bodies + (self.obstacle is not None)
-        capsules = [body_pos, body_quat, self.half_length, self.radius, self._obstacle_capsule]
+        caps = self._capsules
+        caps.position, caps.quat = body_pos, body_quat
         wp.launch(
             contact_search.find_neighbours, (n_capsules, n_capsules),
-            [*capsules, n_capsules, self.domain, s, self.neighbours, self.neighbour_count, self.near_wall,
-             self._anchor_pos, self._anchor_quat],
-            device=d,
+            [caps, n_capsules, self.domain, s, self.neighbours, self._anchor_pos, self._anchor_quat], device=d,
         )  # fmt: skip
         wp.launch_tiled(
             contact_search.select_points, dim=[self.chunks.body.shape[0]],
-            inputs=[self.points, self.chunks, self.neighbours, self.neighbour_count, self.near_wall, *capsules,
-                    self.domain, s, g, int(self.deforming), self._anchor_points, self.active, self.near],
+            inputs=[self.points, self.chunks, self.neighbours, caps, self.domain, s, g, int(self.deforming),
+                    self._anchor_points, self.active, self.near],
             block_dim=BLOCK, device=d,
         )  # fmt: skip
         wp.launch(contact_search.insert_points, self.n_points, [s, g], device=d)
@@ -417,10 +420,9 @@ class Contacts:
         self.counts.zero_()  # the active-contact counters count this evaluation only
         wp.launch_tiled(
             contact.contact_loads, dim=[self.chunks.body.shape[0]],
-            inputs=[self.points, self.chunks, self.partners, self.grid, self.active, self.neighbours,
-                    self.neighbour_count, self.near_wall, self.shapes, body_pos, body_quat, wall_velocity, self.law,
-                    self.domain, self._chunk_force, self._chunk_torque, self._reaction_force, self._reaction_torque,
-                    self.counts, self.extremes],
+            inputs=[self.points, self.chunks, self.partners, self.grid, self.active, self.neighbours, self.shapes,
+                    body_pos, body_quat, wall_velocity, self.law, self.domain, self._chunk_force, self._chunk_torque,
+                    self._reaction_force, self._reaction_torque, self.counts, self.extremes],
             block_dim=BLOCK, device=d,
         )  # fmt: skip
         wp.launch(
@@ -445,7 +447,7 @@ class Contacts:
 
     def near_anything(self) -> bool:
         """Whether some capsule was within reach of another or of a wall at the last search (a host read)."""
-        return bool(self.near.numpy().any() or self.neighbour_count.numpy()[self.n_bodies])
+        return bool(self.near.numpy().any() or self.neighbours.count.numpy()[self.n_bodies])
 
     def pair_list(self) -> np.ndarray:
         """(n_pairs, 2) pairs of the last search: (particle marker, particle marker or -1 - obstacle
