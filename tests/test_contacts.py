@@ -17,7 +17,7 @@ from warpfib.bodies import RigidBodies, cylinder_inertia
 from warpfib.contacts import ContactOverflowError, Contacts, Obstacle, template_capsule
 from warpfib.markers import MarkerSet, MarkerTemplate, cylinder_template, sphere_template
 from warpfib.scene import ContactSettings, Scene, SceneError
-from warpfib.scene.model import MAX_CLOSING_SPEED
+from warpfib.scene.checks import MAX_CLOSING_SPEED
 from warpfib.simulation import Simulation, advance_in_contact
 
 RETRACTION = 0.3

@@ -23,14 +23,14 @@ import warp as wp
 from warpfib import units
 from warpfib.beam import BeamOperator, segment_transforms
 from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, quat_rotate_inverse, sphere_inertia
-from warpfib.contacts import Contacts
+from warpfib.contacts import Contacts, skin_for
 from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
-from warpfib.kernels import coupling
+from warpfib.kernels import coupling, health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
-from warpfib.scene.model import MACH_LIMIT
+from warpfib.scene.checks import MACH_LIMIT
 
 # Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
 # surface lies about 0.3 cells outside the markers (Breugem 2012); with it a sphere's
@@ -62,6 +62,11 @@ def contact_speed(scene) -> float:
     estimate (Scene.mach) or the speed of the lattice's Mach limit, whichever is larger (a body
     that outruns the latter breaks the lattice first)."""
     return units.SOUND_SPEED * max(MACH_LIMIT, scene.mach())
+
+
+def contact_skin(scene) -> float:
+    """Cells the contact search of `scene` reaches past the force reach (warpfib.contacts.skin_for)."""
+    return skin_for(contact_speed(scene))
 
 
 def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wall_velocity=None):
@@ -147,7 +152,7 @@ class Simulation:
         if scene.contacts.enabled:
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
-                segment_start=segment_start, speed=contact_speed(scene), deforming=not p.rigid,
+                segment_start=segment_start, skin=contact_skin(scene), deforming=not p.rigid,
             )  # fmt: skip
         self.internal = None
         if p.motion == "free":
@@ -387,9 +392,19 @@ class Simulation:
                     array.assign(state[key])
 
     def check_diverged(self):
-        """Raise FloatingPointError naming what diverged (the run stops with a clear message)."""
-        if self.particles is None:
-            return
+        """Raise FloatingPointError naming what diverged (the run stops with a clear message):
+        particle loads (with the first step they went non-finite) and states, then the fluid,
+        whose non-finite cells one device pass counts."""
+        if self.particles is not None:
+            self._check_particles()
+        bad = wp.zeros(1, dtype=int, device=self.device)
+        count_nonfinite = health.make_count_nonfinite(self.fluid.config.storage)
+        wp.launch(count_nonfinite, self.fluid.grid, [self.fluid.populations, bad], device=self.device)
+        cells = int(bad.numpy()[0])
+        if cells:
+            raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.cells} cells at step {self.steps}")
+
+    def _check_particles(self):
         b = self.bodies
         bad = int(self._bad_step.numpy()[0])
         if bad != coupling.NO_STEP:
