@@ -1,10 +1,10 @@
-"""Issue 6's bed: twenty d = 6 cylinders settle onto the floor of a closed box and come to rest.
+"""The bed: twenty d = 6 cylinders settle onto the floor of a closed box and come to rest.
 
 scenes/bed_d6.toml (five layers of four, 1.5 cells apart, large g): 4000 steps, about two
 minutes on one CPU core. Every 100 steps: nothing non-finite, no particle outside the box, no
 two contacting true-surface points closer than 0.1 cells. At the end the bed rests: the fastest
 body moves at under 5 % of the speed the bodies fell at and slower than 1000 steps before (the
-last creep still decays; measured 2.0 %), and the top of the pile stays put over the last 500
+last creep still decays; measured 3.2 %), and the top of the pile stays put over the last 500
 steps.
 """
 
