@@ -16,9 +16,10 @@ captured as a CUDA graph. `compute()` once a step, after the markers are placed:
      its neighbours; the points within reach of a neighbour's capsule or a wall (only they can
      be in a pair) go into a cell grid (cells of at least the reach, a linked list a cell);
      each finds its partners there and writes them to its run of the partner list.
-  3. forces, one block a marker range (segment): each listed point sums Table 2 over its
-     partners and walls and the backstop against its neighbour bodies, and writes its load;
-     the block writes the range's sum. `forces()` repeats this for the contact sub-steps.
+  3. forces, one block a chunk (at most CHUNK points of a marker range): each listed point sums
+     Table 2 over its partners and walls and the backstop against its neighbour bodies, and
+     writes its load; the block writes the chunk's sum, a small kernel each range's sum of its
+     chunks in order. `forces()` repeats this for the contact sub-steps.
 
 Pair list capacity: sized up front (ENTRIES_PER_POINT a point); a point whose run does not fit
 is marked and finds its partners in the grid at every evaluation instead (the same pairs, more
@@ -45,8 +46,8 @@ from warpfib.kernels.lattice import FACES
 from warpfib.markers import MarkerSet
 from warpfib.scene import ContactSettings
 
-BLOCK = 128  # threads a block for the range, motion and obstacle kernels (1 on CPU)
-CHUNK = 1024  # markers a block of the point motion; obstacle markers a range
+BLOCK = 128  # threads a block of the chunk and point-motion kernels (1 on CPU)
+CHUNK = 1024  # points a chunk: the work of one block of the select, force and point-motion kernels
 ENTRIES_PER_POINT = 8  # initial partner list entries a point (a pair takes one on each side)
 PAIRS_PER_MARKER = 32  # default max_capacity, entries a point: a marker faces ~16 within reach on one surface
 GROWTH = 1.5  # a list that overflowed grows to this times the entries needed
