@@ -116,5 +116,5 @@ def assert_same_run(a: Path, b: Path):
     if (a / "playback.usd").is_file():  # not written where usd-core is missing
         fa, fb = frames(a), frames(b)
         assert list(fa) == list(fb)
-        for time in fa:
-            np.testing.assert_array_equal(fa[time], fb[time], err_msg=f"frame {time}")
+        for code in fa:
+            np.testing.assert_array_equal(fa[code], fb[code], err_msg=f"frame {code}")

@@ -339,8 +339,8 @@ def test_memory_beyond_the_device_is_refused_by_check_and_run_before_allocating(
 
 
 def test_memory_estimate_holds_the_arrays_a_run_allocates():
-    """The estimate against the bytes of every Warp array the simulation holds (the hash grid of
-    the contacts is Warp's own and adds to the estimate only)."""
+    """The estimate against the bytes of every Warp array the simulation holds (in its objects
+    and in the Warp structs they hold)."""
 
     def held(obj, seen):
         if id(obj) in seen:
@@ -350,7 +350,7 @@ def test_memory_estimate_holds_the_arrays_a_run_allocates():
             return obj.capacity
         if isinstance(obj, (list, tuple)):
             return sum(held(o, seen) for o in obj)
-        if type(obj).__module__.startswith("warpfib") and hasattr(obj, "__dict__"):
+        if any(c.__module__.startswith("warpfib") for c in type(obj).__mro__) and hasattr(obj, "__dict__"):
             return sum(held(v, seen) for v in vars(obj).values())
         return 0
 

@@ -26,18 +26,18 @@ from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
 from warpfib.scene.sections import MAX_STEPS
 from warpfib.scene.tables import MAX_INTEGER, show
-from warpfib.simulation import CONTACT_SKIN, RETRACTION
+from warpfib.simulation import RETRACTION, contact_skin
 
 # Bytes a run allocates per item (see memory_estimate for what each holds).
 FORCE_FIELD_BYTES = 12  # a cell: one vec3
 # a marker: body-frame position and normal 24, area (also the forcing weight), segment, body and
 # global segment 16, world position, normal and velocity 36 (MarkerSet)
 MARKER_BYTES = 76
-# a marker, with contacts: fixed-point force and torque 48, selection flag and surface point 16,
-# its share of the hash grid's point sort 24 (Warp reserves 1.5 x two int pairs) and of the
-# pair list 8 (8 B a pair, as many pairs as markers to start)
-CONTACT_MARKER_BYTES = 96
-HASH_CELL_BYTES = 8  # a hash-grid cell: start and end index
+# a marker, with contacts: fixed-point force and torque 48, listed flag 4, partner run 8, grid
+# slot (next, point, id) 20, its share of the partner list 32 (8 entries to start) and the
+# anchor point of a bending marker 12 (counted for rigid ones too)
+CONTACT_MARKER_BYTES = 124
+HASH_CELL_BYTES = 4  # a cell of the contact grid: the head of its list
 BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
 SEGMENT_BYTES = 96  # a bending segment: IB and contact loads 48, ranges 12, bending transform 28
 INTERNAL_CHUNK = 4096  # cells a partial sum of the internal momentum covers (warpfib.immersed)
@@ -63,9 +63,9 @@ def memory_estimate(scene) -> dict:
                     marker of the impeller, + CHUNK_BYTES a chunk of up to 256 markers of one
                     segment (or load range of the impeller)                    warpfib.immersed
       markers       MARKER_BYTES x M                            warpfib.markers, warpfib.immersed
-      contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a hash cell (cells of the
-                    contact reach); the pair list grows past M pairs as contacts need, up to
-                    PAIRS_PER_MARKER x M                                        warpfib.contacts
+      contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a grid cell (cells of the
+                    contact reach); the partner list grows as contacts need, up to
+                    PAIRS_PER_MARKER x M entries                                warpfib.contacts
       bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + the internal-momentum
                     partial sums, 24 B per INTERNAL_CHUNK cells of each body's box
       impeller      (MARKER_BYTES, + CONTACT_MARKER_BYTES with particles and contacts) x its
@@ -105,16 +105,16 @@ def memory_estimate(scene) -> dict:
     if p is None:
         return terms
     if scene.contacts.enabled:
-        reach = contact_reach(scene.contacts)
-        hash_cells = math.prod(max(3, math.ceil(n / reach)) for n in scene.domain.shape)
+        reach = contact_reach(scene)
+        hash_cells = math.prod(max(1, math.floor(n / reach)) for n in scene.domain.shape)
         terms["contacts"] = CONTACT_MARKER_BYTES * markers + HASH_CELL_BYTES * hash_cells
     return terms
 
 
-def contact_reach(settings) -> float:
+def contact_reach(scene) -> float:
     """Cells within which the contact search pairs markers (warpfib.contacts): the force reach
-    plus the skin the sub-steps reuse pairs over."""
-    return math.hypot(settings.delta_d, settings.lam) + CONTACT_SKIN
+    plus the skin for the scene's speeds (warpfib.simulation.contact_skin)."""
+    return math.hypot(scene.contacts.delta_d, scene.contacts.lam) + contact_skin(scene)
 
 
 def free_memory(device) -> int | None:
@@ -146,13 +146,13 @@ def contacts_fit_periodic_axes(scene):
     """A contact search wraps a periodic axis only if it is longer than twice the reach."""
     if scene.particles is None or not scene.contacts.enabled:
         return
-    reach = contact_reach(scene.contacts)
+    reach = contact_reach(scene)
     for axis, n, wrap in zip(AXES, scene.domain.shape, scene.domain.periodic):
         if wrap and n <= 2.0 * reach:
             raise SceneError(
                 f"domain.size: the periodic {axis} axis of {n} cells is not allowed with contacts: it must be longer "
                 f"than twice the contact reach, 2 x {reach:.3g} cells (hypot(contacts.delta_d, contacts.lam) plus a "
-                f"{CONTACT_SKIN:g} skin); lengthen it, narrow the contact ranges or set contacts.enabled = false"
+                f"{contact_skin(scene):.3g} skin); lengthen it, narrow the contact ranges or set contacts.enabled = false"
             )
 
 

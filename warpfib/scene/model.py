@@ -16,6 +16,8 @@ from warpfib.scene.placement import AXES, body_x
 from warpfib.scene.tables import SceneError
 from warpfib.units import LatticeUnits
 
+TIP_SPEED = "blade-tip speed"  # the name of an impeller's speed among Scene.speeds()
+
 
 def _readonly(array) -> np.ndarray:
     array = np.array(array, dtype=np.float64)
@@ -202,7 +204,7 @@ class Scene:
         if self.domain.wall_velocity:
             speeds["fastest wall"] = max(math.hypot(*v) for v in self.domain.wall_velocity.values())
         if self.impeller is not None:
-            speeds["blade-tip speed"] = self.impeller.tip_speed
+            speeds[TIP_SPEED] = self.impeller.tip_speed
         return speeds
 
     def mach(self) -> float:
