@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The GPU runs of the project, one or more phases per call, from the repository root on a CUDA
+# machine (warp, numpy, h5py, tqdm, matplotlib, pytest there; usd-core need not be).
+#
+#   tools/gpu_runs.sh tests              the cuda:0 cases of every device-parametrised test
+#   tools/gpu_runs.sh perf contacts      tools/gpu/perf.sh, tools/gpu/contacts.sh, ...
+#   tools/gpu_runs.sh "tank bed l4 d8"   a phase with arguments (quoted): tools/gpu/tank.sh bed l4 d8
+#
+# Each phase writes its files under a folder of its own and comes back as one archive,
+# "$OUT/<phase>.tgz" (the device machine returns at most 8 files), with its log inside and its
+# wall time printed; a failing phase is reported and the next one still runs.
+set -uo pipefail
+: "${OUT:?set OUT to the folder for the result files}"
+export PYTHONUNBUFFERED=1
+WORK="${WORK:-/tmp/gpu_runs}"
+mkdir -p "$OUT" "$WORK"
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$OUT/card.txt"
+
+status=0
+for phase in "$@"; do
+  read -r -a words <<<"$phase"
+  name=$(IFS=_; echo "${words[*]}")
+  dir="$WORK/$name"
+  mkdir -p "$dir"
+  start=$(date +%s)
+  if [ "${words[0]}" = tests ]; then
+    python -m pytest -q -k cuda -n 8 -p no:cacheprovider tests "${words[@]:1}" >"$dir/log.txt" 2>&1
+  else
+    OUT="$dir" bash "tools/gpu/${words[0]}.sh" "${words[@]:1}" >"$dir/log.txt" 2>&1
+  fi
+  code=$?
+  [ $code -eq 0 ] || status=1
+  echo "== $phase: exit $code after $(( $(date +%s) - start )) s"
+  tail -n 25 "$dir/log.txt"
+  tar czf "$OUT/$name.tgz" -C "$WORK" "$name"
+done
+exit $status
