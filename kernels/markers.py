@@ -3,7 +3,7 @@
 Markers of all bodies are concatenated body-major; the template arrays are per marker (the
 host replicates each body's template). Rigid bodies use `place_markers`; bending cylinders use
 `place_deformed_markers`, which first moves each marker with its segment's body-frame rigid
-motion, so rigid scenes pay nothing for bending. Positions are not wrapped into a periodic
+motion and adds that motion's velocity, so rigid scenes pay nothing for bending. Positions are not wrapped into a periodic
 domain; that is up to whoever reads them.
 """
 
@@ -16,6 +16,7 @@ def to_world(
     b: int,
     p: wp.vec3,
     n: wp.vec3,
+    v: wp.vec3,
     body_pos: wp.array(dtype=wp.vec3),
     body_quat: wp.array(dtype=wp.quat),
     body_vel: wp.array(dtype=wp.vec3),
@@ -24,12 +25,13 @@ def to_world(
     out_normal: wp.array(dtype=wp.vec3),
     out_vel: wp.array(dtype=wp.vec3),
 ):
-    """Body-frame point p and normal n of marker m on body b to the world frame, with u = V + ω × r."""
+    """Body-frame point p, normal n and velocity v (relative to the body frame) of marker m on
+    body b to the world frame: u = V + ω × r + R v."""
     q = body_quat[b]
     r = wp.quat_rotate(q, p)
     out_pos[m] = body_pos[b] + r
     out_normal[m] = wp.quat_rotate(q, n)
-    out_vel[m] = body_vel[b] + wp.cross(body_omega[b], r)
+    out_vel[m] = body_vel[b] + wp.cross(body_omega[b], r) + wp.quat_rotate(q, v)
 
 
 @wp.kernel(enable_backward=False)
@@ -53,7 +55,7 @@ def place_markers(
     b = marker_body[m]
     if selected != 0 and body_selected[b] == 0:
         return
-    to_world(m, b, template_pos[m], template_normal[m],
+    to_world(m, b, template_pos[m], template_normal[m], wp.vec3(),
              body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip
 
 
@@ -67,6 +69,8 @@ def place_deformed_markers(
     marker_segment: wp.array(dtype=wp.int32),
     segment_offset: wp.array(dtype=wp.vec3),
     segment_quat: wp.array(dtype=wp.quat),
+    segment_velocity: wp.array(dtype=wp.vec3),
+    segment_omega: wp.array(dtype=wp.vec3),
     body_pos: wp.array(dtype=wp.vec3),
     body_quat: wp.array(dtype=wp.quat),
     body_vel: wp.array(dtype=wp.vec3),
@@ -76,8 +80,8 @@ def place_deformed_markers(
     out_vel: wp.array(dtype=wp.vec3),
 ):
     """As `place_markers`, after the marker's bending segment s (global index) moved it in the
-    body frame: p' = R_s p + t_s, n' = R_s n (warpfib.beam.segment_transforms). The velocity is
-    the rigid-body one of the deformed position; dw/dt is neglected (paper §3.2, 3b)."""
+    body frame: p' = R_s p + t_s, n' = R_s n, with the velocity of that motion at p',
+    v_s + ω_s × p' (kernels/fiber.py, `Shape`), added to the rigid-body one."""
     m = wp.tid()
     b = marker_body[m]
     if selected != 0 and body_selected[b] == 0:
@@ -85,5 +89,6 @@ def place_deformed_markers(
     s = marker_segment[m]
     qs = segment_quat[s]
     p = segment_offset[s] + wp.quat_rotate(qs, template_pos[m])
-    to_world(m, b, p, wp.quat_rotate(qs, template_normal[m]),
+    v = segment_velocity[s] + wp.cross(segment_omega[s], p)
+    to_world(m, b, p, wp.quat_rotate(qs, template_normal[m]), v,
              body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip

@@ -174,6 +174,7 @@ class MarkerSet:
         self.position = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
         self.normal = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
         self.velocity = wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device)
+        self._still = None  # zero segment velocities, for bent shapes given without them
 
     def place(
         self,
@@ -184,13 +185,18 @@ class MarkerSet:
         segment_offset: wp.array | None = None,
         segment_quat: wp.array | None = None,
         bodies: wp.array | None = None,
+        segment_velocity: wp.array | None = None,
+        segment_omega: wp.array | None = None,
     ):
         """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world).
 
         With segment_offset (vec3) and segment_quat (quat), n_bodies · n_segments entries indexed
-        by global_segment (`warpfib.beam.segment_transforms`, reshaped), each marker first moves in
-        the body frame to R_s p + t_s; without them the bodies are rigid. bodies: per-body int32
-        flags; only the markers of flagged bodies move (the others keep their places) [all].
+        by global_segment (the bent shape, kernels/fiber.py `Shape`), each marker first moves in
+        the body frame to p' = R_s p + t_s; without them the bodies are rigid. segment_velocity
+        and segment_omega (vec3, body frame, as many entries) add the segment's velocity field
+        v_s + ω_s × p' to the marker velocities [none: the segments hold still in the body frame].
+        bodies: per-body int32 flags; only the markers of flagged bodies move (the others keep
+        their places) [all].
         """
         given = {
             "body_position": body_position,
@@ -203,18 +209,26 @@ class MarkerSet:
                 raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {self.n_bodies}")
         if (segment_offset is None) != (segment_quat is None):
             raise ValueError("segment_offset and segment_quat: give both (bending) or neither (rigid)")
+        if (segment_velocity is None) != (segment_omega is None):
+            raise ValueError("segment_velocity and segment_omega: give both or neither")
+        if segment_offset is None and segment_velocity is not None:
+            raise ValueError("segment_velocity and segment_omega move bent segments: give segment_offset and segment_quat too")
         selection = [int(bodies is not None), self.body if bodies is None else bodies]
         if segment_offset is None:
             kernel = place_markers
             inputs = [self.template_position, self.template_normal, self.body, *selection]
         else:
             needed = self.n_bodies * self.n_segments
-            for name, array in (("segment_offset", segment_offset), ("segment_quat", segment_quat)):
+            if segment_velocity is None:
+                segment_velocity = segment_omega = self._still_segments(needed)
+            segments = {"segment_offset": segment_offset, "segment_quat": segment_quat,
+                        "segment_velocity": segment_velocity, "segment_omega": segment_omega}  # fmt: skip
+            for name, array in segments.items():
                 if array.shape[0] < needed:
                     raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {needed} (n_bodies · n_segments)")
             kernel = place_deformed_markers
             inputs = [self.template_position, self.template_normal, self.body, *selection, self.global_segment,
-                      segment_offset, segment_quat]  # fmt: skip
+                      *segments.values()]  # fmt: skip
         wp.launch(
             kernel,
             dim=self.n_markers,
@@ -222,6 +236,12 @@ class MarkerSet:
             outputs=[self.position, self.normal, self.velocity],
             device=self.device,
         )
+
+    def _still_segments(self, count: int) -> wp.array:
+        """Zero segment velocities (allocated on first use): bent segments at rest in the body frame."""
+        if self._still is None:
+            self._still = wp.zeros(count, dtype=wp.vec3, device=self.device)
+        return self._still
 
 
 def _disk(radius: float, spacing: float):
