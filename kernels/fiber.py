@@ -1,0 +1,486 @@
+"""Bending of flexible cylinders on the device: one float64 thread a fiber (warpfib/fiber.py).
+
+Every fiber is n segments of length h = l/n along its body x1 axis; per-segment arrays hold
+n_bodies * n entries, fiber-major, edge arrays n_bodies * (n + 1). A step reads the world-frame
+segment forces of the fluid (and contacts) and the frame the markers were placed in, turns
+them into body-frame loads without their rigid-body part (`body_loads`), and advances a model:
+
+  rod_step     the geometrically exact inextensible rod (segment angles psi, linearly implicit)
+  linear_step  the paper's linear quasistatic beam with its relaxation
+
+A shape kernel then writes what the markers, the contacts and the outputs read (`Shape`):
+per segment the body-frame rigid motion p -> R_s p + offset_s and the velocity field of that
+motion (v = velocity_s + omega_s x p), the edge points, and each body's contact capsule radius.
+"""
+
+import warp as wp
+
+from warpfib.kernels.bodies import turn
+
+NO_STEP = wp.constant(2147483647)
+# Entries of the int flags array of a fiber stage.
+NONFINITE = wp.constant(0)  # first step with a non-finite load (NO_STEP while none)
+STEEP = wp.constant(1)  # linear beam: first step with a segment slope >= 1 (NO_STEP while none)
+COUNTED = wp.constant(2)  # the last step counted in OUT_OF_RANGE (-1 before any)
+OUT_OF_RANGE = wp.constant(3)  # steps in which some fiber left its model's range (see warpfib/fiber.py)
+FLAGS = 4
+
+CAPSULE_SLACK = wp.constant(0.5)  # cells of capsule radius beyond the farthest edge point's lateral distance
+STEEPEST_SINE_SQUARED = wp.constant(wp.float64(0.999999))  # linear beam: slopes clipped here (and flagged)
+
+
+@wp.struct
+class Geometry:
+    """What both models share: segments per fiber, length, clamped (0/1), the mass of a fiber and
+    the line inertia of its segment masses about the centre, m l^2/12 (1 - 1/n^2)."""
+
+    n: int
+    length: wp.float64
+    clamped: int
+    mass: wp.float64
+    line_inertia: wp.float64
+
+
+@wp.struct
+class Loads:
+    """A step's loads: world-frame segment forces of the fluid and (touching != 0) the contacts,
+    the body quaternions they were measured with, net gravity per body; body: the output."""
+
+    fluid: wp.array(dtype=wp.vec3)
+    contact: wp.array(dtype=wp.vec3)
+    touching: int
+    quat: wp.array(dtype=wp.quat)
+    gravity: wp.array(dtype=wp.vec3d)
+    body: wp.array(dtype=wp.vec3d)
+
+
+@wp.struct
+class Shape:
+    """The bent shape, body frame: per segment offset, quat (float32, for the markers), velocity
+    and omega (the segment's velocity field v = velocity + omega x p); per edge its point; per
+    body the contact capsule radius, base_radius (the straight template's) plus the slack."""
+
+    offset: wp.array(dtype=wp.vec3)
+    quat: wp.array(dtype=wp.quat)
+    velocity: wp.array(dtype=wp.vec3)
+    omega: wp.array(dtype=wp.vec3)
+    edge: wp.array(dtype=wp.vec3d)
+    base_radius: wp.array(dtype=float)
+    capsule_radius: wp.array(dtype=float)
+
+
+@wp.struct
+class Rod:
+    """The rod's constant operator: joint stiffness EI/h and clamp stiffness 2 EI/h, segment mass,
+    virtual-mass ratio beta = C/gamma, the (n, n + 1) constrained inverse `solve` and the frame
+    constraint `frame` (free fibers: frame . psi = 0), the joint angle beyond which a step counts."""
+
+    stiffness: wp.float64
+    clamp_stiffness: wp.float64
+    segment_mass: wp.float64
+    beta: wp.float64
+    solve: wp.array2d(dtype=wp.float64)
+    frame: wp.array(dtype=wp.float64)
+    joint_limit: wp.float64
+
+
+@wp.struct
+class RodState:
+    """Per segment: the lateral angle vector psi = (psi2, psi3), its rate, and last step's change of
+    the rate (the lagged acceleration of the virtual-mass term)."""
+
+    angle: wp.array(dtype=wp.vec2d)
+    rate: wp.array(dtype=wp.vec2d)
+    acceleration: wp.array(dtype=wp.vec2d)
+
+
+@wp.struct
+class Linear:
+    """The linear beam: response (n, n) maps body-frame lateral segment forces to the quasistatic
+    nodal deflection (BeamOperator.response / (EI h)); edge_map (n + 1, n) nodes to edges; the
+    relaxation toward the quasistatic deflection; |dw| beyond which a step counts."""
+
+    response: wp.array2d(dtype=wp.float64)
+    edge_map: wp.array2d(dtype=wp.float64)
+    relaxation: wp.float64
+    deflection_limit: wp.float64
+
+
+@wp.func
+def straight_x(g: Geometry, j: wp.float64):
+    """x1 of the straight centreline at j segment lengths from the x1 = -l/2 end."""
+    return g.length * (j / wp.float64(g.n) - wp.float64(0.5))
+
+
+@wp.func
+def lateral(v: wp.vec3d):
+    return wp.vec2d(v[1], v[2])
+
+
+@wp.func
+def count_step(flags: wp.array(dtype=int), step: int):
+    """Count `step` once in OUT_OF_RANGE, however many fibers flag it."""
+    if wp.atomic_max(flags, COUNTED, step) < step:
+        wp.atomic_add(flags, OUT_OF_RANGE, 1)
+
+
+@wp.func
+def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dtype=int)):
+    """loads.body of fiber b: its segment forces in the body frame, plus 1/n of net gravity, minus
+    the rigid-body part (free fibers; paper Eqs. 1-2 times the segment length):
+
+        F'_i = R^T F_i + R^T G / n - (m / n) (du/dt + dw/dt x x_i e1),
+        du/dt = (sum_i R^T F_i + R^T G) / m,   lateral dw/dt = tau / I_line,   tau = sum_i x_i e1 x R^T F_i,
+
+    with x_i the straight segment centres: the accelerations consistent with the instantaneous
+    forces, so that sum_i F'_i = 0 and sum_i x_i F'_i,lateral = 0 (the lag of the damped body
+    update does not bend). Clamped fibers do not move: F'_i = R^T F_i + R^T G / n."""
+    n = g.n
+    base = b * n
+    q = wp.quatd(loads.quat[b])
+    total = wp.vec3d()
+    moment2 = wp.float64(0.0)
+    moment3 = wp.float64(0.0)
+    for i in range(n):
+        f = wp.vec3d(loads.fluid[base + i])
+        if loads.touching != 0:
+            f += wp.vec3d(loads.contact[base + i])
+        f = wp.quat_rotate_inv(q, f)
+        loads.body[base + i] = f
+        total += f
+        x = straight_x(g, wp.float64(i) + wp.float64(0.5))
+        moment2 -= x * f[2]
+        moment3 += x * f[1]
+    gravity = wp.quat_rotate_inv(q, loads.gravity[b])
+    if not wp.isfinite(total):
+        wp.atomic_min(flags, NONFINITE, step)
+    acceleration = wp.vec3d()
+    turn2 = wp.float64(0.0)
+    turn3 = wp.float64(0.0)
+    if g.clamped == 0:
+        acceleration = (total + gravity) / g.mass
+        turn2 = moment2 / g.line_inertia
+        turn3 = moment3 / g.line_inertia
+    share = wp.float64(1.0) / wp.float64(n)
+    for i in range(n):
+        x = straight_x(g, wp.float64(i) + wp.float64(0.5))
+        rigid = acceleration + wp.vec3d(wp.float64(0.0), turn3 * x, -turn2 * x)
+        loads.body[base + i] = loads.body[base + i] + share * (gravity - g.mass * rigid)
+
+
+# --- the rod --------------------------------------------------------------------------------
+
+
+@wp.func
+def sinc(a: wp.float64):
+    """sin(a)/a, smooth at 0."""
+    if a < wp.float64(1e-4):
+        return wp.float64(1.0) - a * a / wp.float64(6.0)
+    return wp.sin(a) / a
+
+
+@wp.func
+def tangent(psi: wp.vec2d):
+    """t = (cos|psi|, sin|psi| psi/|psi|): the unit tangent of a segment turned by |psi| from e1."""
+    a = wp.length(psi)
+    s = sinc(a)
+    return wp.vec3d(wp.cos(a), s * psi[0], s * psi[1])
+
+
+@wp.func
+def tangent_slopes(psi: wp.vec2d):
+    """(s, c) with dt/dpsi = [-s psi^T; s I + c psi psi^T]: s = sin(a)/a, c = (a cos a - sin a)/a^3."""
+    a = wp.length(psi)
+    c = wp.float64(-1.0) / wp.float64(3.0) + a * a / wp.float64(30.0)
+    if a >= wp.float64(1e-3):
+        c = (a * wp.cos(a) - wp.sin(a)) / (a * a * a)
+    return wp.vec2d(sinc(a), c)
+
+
+@wp.func
+def tangent_rate(psi: wp.vec2d, rate: wp.vec2d):
+    """(dt/dpsi) rate: the rate of `tangent`."""
+    k = tangent_slopes(psi)
+    along = wp.dot(psi, rate)
+    side = k[0] * rate + k[1] * along * psi
+    return wp.vec3d(-k[0] * along, side[0], side[1])
+
+
+@wp.func
+def tangent_load(psi: wp.vec2d, load: wp.vec3d):
+    """(dt/dpsi)^T load: the generalised force of a load on a segment's tangent."""
+    k = tangent_slopes(psi)
+    side = lateral(load)
+    return -k[0] * load[0] * psi + k[0] * side + k[1] * wp.dot(psi, side) * psi
+
+
+@wp.func
+def rotation_vector(psi: wp.vec2d):
+    """phi = e1 x psi-direction times |psi|: the turn that takes e1 to tangent(psi)."""
+    return wp.vec3d(wp.float64(0.0), -psi[1], psi[0])
+
+
+@wp.func
+def spatial_rate(phi: wp.vec3d, rate: wp.vec3d):
+    """Angular velocity of exp([phi]) for d(phi)/dt = rate: the left Jacobian of SO(3),
+    rate + (1 - cos a)/a^2 phi x rate + (a - sin a)/a^3 phi x (phi x rate), a = |phi|."""
+    a = wp.length(phi)
+    c1 = wp.float64(0.5) - a * a / wp.float64(24.0)
+    c2 = wp.float64(1.0) / wp.float64(6.0) - a * a / wp.float64(120.0)
+    if a >= wp.float64(1e-3):
+        c1 = (wp.float64(1.0) - wp.cos(a)) / (a * a)
+        c2 = (a - wp.sin(a)) / (a * a * a)
+    across = wp.cross(phi, rate)
+    return rate + c1 * across + c2 * wp.cross(phi, across)
+
+
+@wp.func
+def rod_velocity(rod: Rod, state: RodState, i: int):
+    """The combination of rate and lagged acceleration the inertia acts on: M0 of it is
+    M_eff psi'/dt + C M_f psi''_lag with M_eff = (1 + beta) M0, C M_f = beta M0 (dt = 1)."""
+    return (wp.float64(1.0) + rod.beta) * state.rate[i] + rod.beta * state.acceleration[i]
+
+
+@wp.kernel(enable_backward=False)
+def rod_step(
+    g: Geometry,
+    rod: Rod,
+    loads: Loads,
+    state: RodState,
+    work: wp.array(dtype=wp.vec2d),
+    step: int,
+    flags: wp.array(dtype=int),
+):
+    """One linearly implicit Euler step of fiber b (formulas: warpfib/fiber.py, `RodModel`):
+
+        (M_eff + K) dpsi = Q(psi) - K psi + M0 [(1 + beta) psi' + beta psi''_lag]   (+ frame . psi_new = 0)
+        psi'' = dpsi - psi',  psi' = dpsi,  psi += dpsi
+
+    Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i (free)];
+    M0 v = m_s h^2 (A^T A v + v/12) with (A v)_i = sum_{j<i} v_j + v_i/2 (minus its mean: free), done
+    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber)."""
+    b = wp.tid()
+    body_loads(g, loads, b, step, flags)
+    n = g.n
+    base = b * n
+    wbase = b * (n + 1)
+    h = g.length / wp.float64(n)
+    half = wp.float64(0.5)
+    # work = A v: centre displacements of the segment rates
+    running = wp.vec2d()
+    mean = wp.vec2d()
+    for i in range(n):
+        v = rod_velocity(rod, state, base + i)
+        work[wbase + i] = running + half * v
+        mean += running + half * v
+        running += v
+    if g.clamped == 0:
+        mean = mean / wp.float64(n)
+        for i in range(n):
+            work[wbase + i] = work[wbase + i] - mean
+    total = wp.vec3d()
+    for i in range(n):
+        total += loads.body[base + i]
+    beyond = wp.vec3d()  # sum of the loads on segments past s
+    moved = wp.vec2d()  # sum of (A v)_i past s
+    constraint = wp.vec2d()  # -frame . psi: what brings the frame back to frame . psi = 0
+    for k in range(n):
+        s = n - 1 - k
+        f = loads.body[base + s]
+        arm = beyond + half * f
+        if g.clamped == 0:
+            arm -= ((wp.float64(n - s) - half) / wp.float64(n)) * total
+        beyond += f
+        u = work[wbase + s]
+        inertia = rod.segment_mass * h * h * (moved + half * u + rod_velocity(rod, state, base + s) / wp.float64(12.0))
+        moved += u
+        psi = state.angle[base + s]
+        elastic = wp.vec2d()
+        if s > 0:
+            elastic += rod.stiffness * (psi - state.angle[base + s - 1])
+        elif g.clamped != 0:
+            elastic += rod.clamp_stiffness * psi
+        if s < n - 1:
+            elastic -= rod.stiffness * (state.angle[base + s + 1] - psi)
+        work[wbase + s] = h * tangent_load(psi, arm) - elastic + inertia
+        constraint -= rod.frame[s] * psi
+    work[wbase + n] = constraint
+    open_joint = int(0)
+    previous = wp.vec2d()
+    for s in range(n):
+        change = wp.vec2d()
+        for j in range(n):
+            change += rod.solve[s, j] * work[wbase + j]
+        change += rod.solve[s, n] * work[wbase + n]
+        state.acceleration[base + s] = change - state.rate[base + s]
+        state.rate[base + s] = change
+        psi = state.angle[base + s] + change
+        state.angle[base + s] = psi
+        if s > 0 and wp.length(psi - previous) > rod.joint_limit:
+            open_joint = 1
+        previous = psi
+    if open_joint != 0:
+        count_step(flags, step)
+
+
+@wp.func
+def straight_point(g: Geometry, j: wp.float64):
+    return wp.vec3d(straight_x(g, j), wp.float64(0.0), wp.float64(0.0))
+
+
+@wp.func
+def write_segment(g: Geometry, shape: Shape, b: int, s: int, moved: wp.vec3d, q: wp.quatd):
+    """Segment s turned by q about its straight centre c, which moves by `moved`: the offset is
+    moved + c - R c, exactly 0 for a straight segment in place."""
+    straight = straight_point(g, wp.float64(s) + wp.float64(0.5))
+    i = b * g.n + s
+    shape.offset[i] = wp.vec3(moved + (straight - wp.quat_rotate(q, straight)))
+    shape.quat[i] = wp.quat(q)
+
+
+@wp.func
+def write_capsule(shape: Shape, b: int, reach: wp.float64):
+    """Capsule radius of body b whose edge points lie within `reach` of its x1 axis."""
+    shape.capsule_radius[b] = shape.base_radius[b] + float(reach) + CAPSULE_SLACK
+
+
+@wp.kernel(enable_backward=False)
+def rod_shape(g: Geometry, state: RodState, shape: Shape):
+    """Edges x_{j+1} = x_j + h t_j from x_0 = (-l/2, 0, 0) (clamped) or from the x_0 that puts the
+    mean of the segment centres c_s = x_s + h t_s / 2 on the body origin (free); the segment turn
+    is exp([phi_s]) (`rotation_vector`), its velocity field has omega_s = `spatial_rate` and
+    velocity_s = dc_s/dt - omega_s x c_s. Two passes: the first finds the mean."""
+    b = wp.tid()
+    n = g.n
+    base = b * n
+    h = g.length / wp.float64(n)
+    half = wp.float64(0.5)
+    start = wp.vec3d(-half * g.length, wp.float64(0.0), wp.float64(0.0))
+    start_rate = wp.vec3d()
+    if g.clamped == 0:
+        x = wp.vec3d()
+        xd = wp.vec3d()
+        centres = wp.vec3d()
+        rates = wp.vec3d()
+        for s in range(n):
+            t = tangent(state.angle[base + s])
+            td = tangent_rate(state.angle[base + s], state.rate[base + s])
+            centres += x + half * h * t
+            rates += xd + half * h * td
+            x += h * t
+            xd += h * td
+        start = -centres / wp.float64(n)
+        start_rate = -rates / wp.float64(n)
+    x = start
+    xd = start_rate
+    reach = wp.float64(0.0)
+    for s in range(n):
+        shape.edge[b * (n + 1) + s] = x
+        reach = wp.max(reach, wp.length(lateral(x)))
+        psi = state.angle[base + s]
+        rate = state.rate[base + s]
+        t = tangent(psi)
+        td = tangent_rate(psi, rate)
+        centre = x + half * h * t
+        phi = rotation_vector(psi)
+        omega = spatial_rate(phi, rotation_vector(rate))
+        write_segment(g, shape, b, s, centre - straight_point(g, wp.float64(s) + half), turn(phi))
+        shape.velocity[base + s] = wp.vec3(xd + half * h * td - wp.cross(omega, centre))
+        shape.omega[base + s] = wp.vec3(omega)
+        x += h * t
+        xd += h * td
+    shape.edge[b * (n + 1) + n] = x
+    write_capsule(shape, b, wp.max(reach, wp.length(lateral(x))))
+
+
+# --- the linear beam ------------------------------------------------------------------------
+
+
+@wp.kernel(enable_backward=False)
+def linear_step(
+    g: Geometry,
+    beam: Linear,
+    loads: Loads,
+    deflection: wp.array(dtype=wp.vec2d),
+    step: int,
+    flags: wp.array(dtype=int),
+):
+    """w += r (w_qs - w), w_qs = response . lateral loads (paper Eqs. 3-4 through one matrix)."""
+    b = wp.tid()
+    body_loads(g, loads, b, step, flags)
+    n = g.n
+    base = b * n
+    for s in range(n):
+        quasistatic = wp.vec2d()
+        for j in range(n):
+            quasistatic += beam.response[s, j] * lateral(loads.body[base + j])
+        w = deflection[base + s]
+        deflection[base + s] = w + beam.relaxation * (quasistatic - w)
+
+
+@wp.func
+def slope(shape: Shape, edge: int, h: wp.float64):
+    """Lateral rise per x1 of the segment from `edge` to the next."""
+    return (lateral(shape.edge[edge + 1]) - lateral(shape.edge[edge])) / h
+
+
+@wp.kernel(enable_backward=False)
+def linear_shape(
+    g: Geometry,
+    beam: Linear,
+    deflection: wp.array(dtype=wp.vec2d),
+    shape: Shape,
+    step: int,
+    count: int,
+    flags: wp.array(dtype=int),
+):
+    """Paper Fig. 3: edge deflections w_e = edge_map w; segment s turns by arcsin|sigma_s|,
+    sigma_s = (w_e,s+1 - w_e,s)/h, the shortest turn taking e1 to (sqrt(1 - |sigma|^2), sigma), in
+    half-angle form; edges keep w_e and shift along x1 by the accumulated shortening
+    h (1 - cos), counted from x1 = 0 (free: the centreline point there stays) or from the clamp.
+    count != 0 (a step, not a set-up): flags a slope |sigma| >= 1 (clipped, the run is stopped
+    by the check) and counts the step where some |dw| exceeds the limit."""
+    b = wp.tid()
+    n = g.n
+    base = b * n
+    edges = b * (n + 1)
+    h = g.length / wp.float64(n)
+    one = wp.float64(1.0)
+    for j in range(n + 1):
+        w = wp.vec2d()
+        for i in range(n):
+            w += beam.edge_map[j, i] * deflection[base + i]
+        shape.edge[edges + j] = wp.vec3d(wp.float64(0.0), w[0], w[1])  # x1: the shortening before j, for now
+    shortening = wp.float64(0.0)
+    for s in range(n):
+        sine_squared = wp.length_sq(slope(shape, edges + s, h))
+        if sine_squared >= STEEPEST_SINE_SQUARED:
+            if count != 0:
+                wp.atomic_min(flags, STEEP, step)
+            sine_squared = STEEPEST_SINE_SQUARED
+        # 1 - cos as sin^2/(1 + cos): no cancellation, exactly 0 when straight
+        shortening += h * sine_squared / (one + wp.sqrt(one - sine_squared))
+        e = shape.edge[edges + s + 1]
+        shape.edge[edges + s + 1] = wp.vec3d(shortening, e[1], e[2])
+    held = wp.float64(0.0)  # the shortening up to the point that stays
+    if g.clamped == 0:
+        held = wp.float64(0.5) * (shape.edge[edges + n // 2][0] + shape.edge[edges + (n + 1) // 2][0])
+    reach = wp.float64(0.0)
+    for j in range(n + 1):
+        e = shape.edge[edges + j]
+        shape.edge[edges + j] = wp.vec3d(straight_x(g, wp.float64(j)) + held - e[0], e[1], e[2])
+        reach = wp.max(reach, wp.length(lateral(e)))
+    write_capsule(shape, b, reach)
+    for s in range(n):
+        sigma = slope(shape, edges + s, h)
+        sine_squared = wp.min(wp.length_sq(sigma), STEEPEST_SINE_SQUARED)
+        half_cos = wp.sqrt(wp.float64(0.5) * (one + wp.sqrt(one - sine_squared)))
+        q = wp.quatd(wp.float64(0.0), -wp.float64(0.5) * sigma[1] / half_cos, wp.float64(0.5) * sigma[0] / half_cos, half_cos)
+        moved = shape.edge[edges + s] - straight_point(g, wp.float64(s))
+        moved += shape.edge[edges + s + 1] - straight_point(g, wp.float64(s + 1))
+        write_segment(g, shape, b, s, wp.float64(0.5) * moved, q)
+    if count != 0:
+        middle = wp.float64(0.5) * (lateral(shape.edge[edges + n // 2]) + lateral(shape.edge[edges + (n + 1) // 2]))
+        ends = wp.float64(0.5) * (lateral(shape.edge[edges]) + lateral(shape.edge[edges + n]))
+        if wp.length(middle - ends) > beam.deflection_limit:
+            count_step(flags, step)

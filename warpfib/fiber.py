@@ -1,0 +1,305 @@
+"""Bending of flexible cylinders, advanced on the device: the rod (default) or the paper's beam.
+
+Every flexible cylinder is n segments of length h = l/n along its body x1 axis, the segments
+the markers already use. The rigid body (warpfib/bodies.py) carries the frame; the bending lives
+in that body frame, under the segment loads without their rigid-body part (kernels/fiber.py,
+`body_loads`, the paper's Eqs. 1-2). Two models, chosen by `particles.bending`:
+
+"rod" (`RodModel`): a dynamic, geometrically exact, inextensible rod.
+  Coordinates: per segment a lateral angle vector psi_s = (psi2, psi3); the segment tangent is
+  t_s = (cos|psi|, sin|psi| psi/|psi|) and the segment is turned from e1 to t_s by the rotation
+  vector (0, -psi3, psi2). Edges x_{j+1} = x_j + h t_j: inextensible by construction, exact for
+  planar bending at any angle below pi. Free fibers: x_0 puts the mean of the segment centres
+  on the body origin (the centre of mass); clamped fibers: x_0 = (-l/2, 0, 0), e1 at the clamp.
+  Bending energy E = (EI/h) sum_j |psi_j - psi_{j-1}|^2 / 2 over the joints, plus the clamp joint
+  (2 EI/h) |psi_0|^2 / 2 (half a segment from the clamp to the first centre): the discrete
+  elastica, with a constant stiffness matrix K. Tip positions converge at O(h^2) to the elastica
+  (tests/test_fiber.py).
+  Loads: the virtual work of the body-frame segment forces F_i at the centres c_i gives
+  Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i] (the last term from
+  the centroid condition; free fibers only, and zero for balanced loads).
+  Inertia: each segment a thin rigid rod of mass m_s = m/n, with the small-deflection mass matrix
+  M0 = m_s h^2 (A^T A + I/12) (c = h A psi: (A psi)_i = sum_{j<i} psi_j + psi_i/2, minus its mean
+  for free fibers; I/12 the segment's own turning, which gives the zig-zag mode of the free
+  chain its mass), the same n x n matrix for both lateral components. The fluid's added mass
+  enters as in the body update (simulation.VIRTUAL_MASS, Schwarz, Kempe & Froehlich 2015):
+  C m_f = beta m, beta = C/gamma, on both sides, lagged on the right. With dt = 1:
+      (M_eff + K) dpsi = Q(psi_n) - K psi_n + M_eff psi'_n + beta M0 psi''_lag,   M_eff = (1 + beta) M0,
+  psi'_{n+1} = dpsi, psi''_lag = psi'_{n+1} - psi'_n: linearly implicit Euler, unconditionally stable
+  in the bending stiffness; statics are exact (K psi = Q(psi), the elastica, at rest) and
+  small-amplitude modes are those of the Euler-Bernoulli beam at O(h^2).
+  Frame of a free fiber: frame . psi = 0 with frame = A^T xbar (xbar the straight centres), the
+  linearised mean-axis condition sum_i m_s xbar_i c_i,lateral = 0: the deformation carries no
+  angular momentum, the rigid body carries it all, and the free-free modes (first and second)
+  are exact (tests/test_fiber.py). The paper's w(-l/2) = w(l/2) (sum psi = 0) would fix the
+  frame by the end chord instead: the same symmetric modes, but antisymmetric deformation would
+  carry angular momentum the rigid body does not know of. Delta w is measured against the mean
+  of the two ends, which no choice of frame changes; for free fibers the rod's linearisation
+  gives the linear beam's edge deflections exactly, up to that rigid turn.
+  So one constant (n, n + 1) matrix, the inverse of the constrained system, set up once in
+  float64, serves every fiber and every step.
+  Markers follow each segment's rigid motion, and their velocities include it (kernels/fiber.py,
+  `rod_shape`): the bending is no longer quasistatic, dw/dt is in the no-slip condition.
+  Range: the segments stay connected at any angle; what a coarse chain loses is the surface at a
+  joint: turning by theta opens the markers on the outer side to s + (d/2) theta apart (s the
+  marker spacing). A step counts in `open_joint_steps` when some joint turns more than
+  2 (1 - s)/d, where that exceeds 1 cell, the spacing past which the scene warns (forcing).
+  Left out: the centripetal and Coriolis loads of the body's turn, and segment couples (the
+  paper's loads are forces per length).
+
+"linear" (`LinearBeamModel`): the paper's linear quasistatic Euler-Bernoulli beam (§3.2), its
+  small-deflection limit: load -> deflection through BeamOperator's fixed n x n matrix, the
+  markers turned by arcsin of the edge slope (Fig. 3) and at rest in the body frame (§3.2, 3b).
+  The deflection relaxes toward each step's quasistatic solution, w += RELAXATION (w_qs - w):
+  without it the start-up spike of the forcing bent soft cylinders (sigma <= 2 at d = 12) past
+  any slope at once; a quasistatic beam has no time scale of its own, so it needs the filter.
+  A slope |dw_e/dx1| >= 1 stops the run (far outside the model); a step counts in
+  `large_deflection_steps` when some |dw| > 0.1 d, beyond Eq. 4's small deflections.
+
+Each step is two launches (the model's step, then its shape), one thread a fiber, and reads
+nothing back; `observables`, `state` and `check` read the device at output time only.
+"""
+
+import numpy as np
+import warp as wp
+
+from warpfib.beam import BeamOperator
+from warpfib.kernels import fiber as kernels
+
+MODELS = ("rod", "linear")
+RELAXATION = 0.05  # linear beam: the fraction of the way to the quasistatic deflection a step goes
+SMALL_DEFLECTION = 0.1  # linear beam: |dw| / d beyond which Eq. 4 does not hold
+
+
+class FiberModel:
+    """What both models share: the loads in, the bent shape out, the flags, the outputs.
+
+    n_bodies fibers of n_segments segments, length, diameter and mass each; clamped: all are
+    cantilevers clamped at body x1 = -l/2; gravity: (n_bodies,) vec3d device array of the net
+    gravity; base_radius: (n_bodies,) straight contact capsule radii; capsule_radius: the device
+    array the bent capsule radii go to (the contacts'), or None.
+    """
+
+    state_keys: tuple = ()
+    out_of_range: str = ""  # series key of the steps counted in kernels.fiber.OUT_OF_RANGE
+
+    def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
+                 capsule_radius=None, device=None):  # fmt: skip
+        self.device = d = wp.get_device(device)
+        self.n_bodies, self.n_segments = int(n_bodies), int(n_segments)
+        self.length, self.diameter, self.clamped = float(length), float(diameter), bool(clamped)
+        per_segment, per_edge = self.n_bodies * self.n_segments, self.n_bodies * (self.n_segments + 1)
+        g = self.geometry = kernels.Geometry()
+        g.n, g.length, g.clamped, g.mass = self.n_segments, self.length, int(clamped), float(mass)
+        g.line_inertia = float(mass) * self.length**2 / 12.0 * (1.0 - 1.0 / self.n_segments**2)
+        loads = self.loads = kernels.Loads()
+        loads.contact = wp.zeros(0, dtype=wp.vec3, device=d)
+        loads.touching = 0
+        loads.gravity = gravity
+        loads.body = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
+        shape = self.shape = kernels.Shape()
+        shape.offset = wp.zeros(per_segment, dtype=wp.vec3, device=d)
+        shape.quat = wp.zeros(per_segment, dtype=wp.quat, device=d)
+        shape.velocity = wp.zeros(per_segment, dtype=wp.vec3, device=d)
+        shape.omega = wp.zeros(per_segment, dtype=wp.vec3, device=d)
+        shape.edge = wp.zeros(per_edge, dtype=wp.vec3d, device=d)
+        shape.base_radius = wp.array(np.broadcast_to(base_radius, (self.n_bodies,)).astype(np.float32), dtype=float, device=d)
+        if capsule_radius is None:
+            capsule_radius = wp.zeros(self.n_bodies, dtype=float, device=d)
+        shape.capsule_radius = capsule_radius
+        self.flags = wp.zeros(kernels.FLAGS, dtype=int, device=d)
+        self._clear_flags()
+
+    def _clear_flags(self):
+        self.flags.assign(np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32))
+
+    @property
+    def motion(self) -> dict:
+        """The bent shape as `MarkerSet.place` takes it (keyword arguments)."""
+        s = self.shape
+        return {"segment_offset": s.offset, "segment_quat": s.quat, "segment_velocity": s.velocity, "segment_omega": s.omega}
+
+    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array, step: int):
+        """Advance all fibers under this step's segment forces (world frame, fluid and, unless
+        None, contacts) measured with the body quaternions `quat`, and shape them anew."""
+        loads = self.loads
+        loads.fluid, loads.quat = fluid_force, quat
+        loads.touching = int(contact_force is not None)
+        if contact_force is not None:
+            loads.contact = contact_force
+        self._advance(step)
+        self._shape(step, count=True)
+
+    def edges(self) -> np.ndarray:
+        """Body-frame centreline points at the segment edges (n, n_s + 1, 3), float64."""
+        return self.shape.edge.numpy().reshape(self.n_bodies, self.n_segments + 1, 3).copy()
+
+    def observables(self) -> dict:
+        """Series entries: nodal lateral deflections (n, n_s, 2), lateral loads per length (n, n_s, 2),
+        dw/d = (middle edge - mean of the end edges) / d both components, |dw|/d, the steps out
+        of the model's range, and for clamped fibers the tip's lateral position / l."""
+        edges = self.edges()
+        n_s = self.n_segments
+        middle = 0.5 * (edges[:, n_s // 2] + edges[:, (n_s + 1) // 2])
+        delta = (middle - 0.5 * (edges[:, 0] + edges[:, -1]))[:, 1:]
+        load = self.loads.body.numpy().reshape(self.n_bodies, n_s, 3)[..., 1:] / (self.length / n_s)
+        row = {
+            "deflection": self.deflection(),
+            "bending_load": load,
+            "delta_w": delta / self.diameter,
+            "delta_w_magnitude": np.linalg.norm(delta, axis=-1) / self.diameter,
+            self.out_of_range: np.int64(self.flags.numpy()[kernels.OUT_OF_RANGE]),
+        }
+        if self.clamped:
+            row["tip_deflection"] = edges[:, -1, 1:] / self.length
+        return row
+
+    def state(self) -> dict:
+        """The model's evolving arrays and the flags, host copies (checkpoint keys bending/...)."""
+        arrays = {f"bending/{key}": array.numpy().copy() for key, array in self._state_arrays().items()}
+        return arrays | {"bending/flags": self.flags.numpy().copy()}
+
+    def load_state(self, state: dict):
+        for key, array in self._state_arrays().items():
+            array.assign(state[f"bending/{key}"])
+        self.flags.assign(state["bending/flags"])
+        self._shape(0, count=False)
+
+    def check(self):
+        """Raise FloatingPointError naming the first step whose bending went wrong."""
+        flags = self.flags.numpy()
+        if flags[kernels.NONFINITE] != kernels.NO_STEP:
+            raise FloatingPointError(f"non-finite bending load on a particle at step {flags[kernels.NONFINITE]}")
+
+    def warning(self) -> str | None:
+        """One line for the end of a run, or None: how many steps left the model's range."""
+        return None
+
+
+class RodModel(FiberModel):
+    """The rod of the module docstring. bending_stiffness EI, beta = C/gamma (0 in vacuum),
+    marker_spacing s (for the joint limit 2 (1 - s)/d)."""
+
+    out_of_range = "open_joint_steps"
+
+    def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
+                 bending_stiffness, beta, marker_spacing, capsule_radius=None, device=None):  # fmt: skip
+        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device)
+        d, n = self.device, self.n_segments
+        h = self.length / n
+        self.joint_limit = max(0.0, 2.0 * (1.0 - marker_spacing) / self.diameter)
+        rod = self.rod = kernels.Rod()
+        rod.stiffness = bending_stiffness / h
+        rod.clamp_stiffness = 2.0 * bending_stiffness / h
+        rod.segment_mass = float(mass) / n
+        rod.beta = float(beta)
+        rod.joint_limit = self.joint_limit
+        solve, frame = rod_operator(n, self.length, bending_stiffness, float(mass) / n, beta, clamped)
+        rod.solve = wp.array(solve, dtype=wp.float64, device=d)
+        rod.frame = wp.array(frame, dtype=wp.float64, device=d)
+        state = self.rod_state = kernels.RodState()
+        per_segment = self.n_bodies * n
+        state.angle = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
+        state.rate = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
+        state.acceleration = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
+        self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
+        self._shape(0, count=False)
+
+    def _state_arrays(self) -> dict:
+        s = self.rod_state
+        return {"angle": s.angle, "rate": s.rate, "acceleration": s.acceleration}
+
+    def _advance(self, step: int):
+        wp.launch(kernels.rod_step, self.n_bodies,
+                  [self.geometry, self.rod, self.loads, self.rod_state, self._work, step, self.flags], device=self.device)  # fmt: skip
+
+    def _shape(self, step: int, count: bool):
+        wp.launch(kernels.rod_shape, self.n_bodies, [self.geometry, self.rod_state, self.shape], device=self.device)
+
+    def deflection(self) -> np.ndarray:
+        """Lateral positions of the segment centres (n, n_s, 2)."""
+        edges = self.edges()
+        return 0.5 * (edges[:, 1:, 1:] + edges[:, :-1, 1:])
+
+    def warning(self):
+        steps = int(self.flags.numpy()[kernels.OUT_OF_RANGE])
+        if steps:
+            return (f"in {steps} steps some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on its "
+                    f"outer side were more than 1 cell apart (series: {self.out_of_range})")  # fmt: skip
+        return None
+
+
+class LinearBeamModel(FiberModel):
+    """The paper's linear quasistatic beam of the module docstring, EI = bending_stiffness."""
+
+    out_of_range = "large_deflection_steps"
+
+    def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
+                 bending_stiffness, capsule_radius=None, device=None):  # fmt: skip
+        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device)
+        d, n = self.device, self.n_segments
+        operator = BeamOperator(n, self.length, "clamped" if clamped else "free")
+        beam = self.beam = kernels.Linear()
+        beam.response = wp.array(operator.response / (bending_stiffness * operator.segment_length), dtype=wp.float64, device=d)
+        beam.edge_map = wp.array(operator.edge_map, dtype=wp.float64, device=d)
+        beam.relaxation = RELAXATION
+        beam.deflection_limit = SMALL_DEFLECTION * self.diameter
+        self._deflection = wp.zeros(self.n_bodies * n, dtype=wp.vec2d, device=d)
+        self._shape(0, count=False)
+
+    def _state_arrays(self) -> dict:
+        return {"deflection": self._deflection}
+
+    def _advance(self, step: int):
+        wp.launch(kernels.linear_step, self.n_bodies,
+                  [self.geometry, self.beam, self.loads, self._deflection, step, self.flags], device=self.device)  # fmt: skip
+
+    def _shape(self, step: int, count: bool):
+        wp.launch(kernels.linear_shape, self.n_bodies,
+                  [self.geometry, self.beam, self._deflection, self.shape, step, int(count), self.flags], device=self.device)  # fmt: skip
+
+    def deflection(self) -> np.ndarray:
+        """Nodal deflections w (n, n_s, 2), the beam's unknowns."""
+        return self._deflection.numpy().reshape(self.n_bodies, self.n_segments, 2).copy()
+
+    def check(self):
+        super().check()
+        steep = self.flags.numpy()[kernels.STEEP]
+        if steep != kernels.NO_STEP:
+            raise FloatingPointError(
+                f"bending at step {steep}: a segment slope |dw_e|/dx1 reached 1, far beyond the linear beam's small "
+                'deflections; stiffen the cylinders (larger sigma) or use particles.bending = "rod"'
+            )
+
+    def warning(self):
+        steps = int(self.flags.numpy()[kernels.OUT_OF_RANGE])
+        if steps:
+            return (f"in {steps} steps a cylinder bent beyond the small-deflection range (|dw| > {SMALL_DEFLECTION:g} d) "
+                    f"where the linear beam model holds (series: {self.out_of_range})")  # fmt: skip
+        return None
+
+
+def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: float, beta: float, clamped: bool):
+    """(solve (n, n + 1), frame (n,)) of the rod update, float64: dpsi = solve . [rhs, -frame . psi].
+
+    The system matrix is (1 + beta) M0 + K (module docstring); a free fiber adds the frame
+    condition frame . psi = 0 through a Lagrange multiplier (the last row and column of the
+    inverted block matrix); a clamped one has no frame condition (last column and frame zero)."""
+    h = length / n
+    a = np.tril(np.ones((n, n)), -1) + 0.5 * np.eye(n)
+    if not clamped:
+        a -= a.mean(axis=0)
+    mass = segment_mass * h**2 * (a.T @ a + np.eye(n) / 12.0)
+    joints = np.diff(np.eye(n), axis=0)  # psi_j - psi_{j-1}
+    stiffness = bending_stiffness / h * joints.T @ joints
+    if clamped:
+        stiffness[0, 0] += 2.0 * bending_stiffness / h
+    system = (1.0 + beta) * mass + stiffness
+    if clamped:
+        return np.column_stack([np.linalg.inv(system), np.zeros(n)]), np.zeros(n)
+    straight = length * ((np.arange(n) + 0.5) / n - 0.5)
+    frame = a.T @ straight
+    frame /= np.linalg.norm(frame)
+    block = np.zeros((n + 1, n + 1))
+    block[:n, :n], block[:n, n], block[n, :n] = system, frame, frame
+    return np.linalg.inv(block)[:n], frame
