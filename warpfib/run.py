@@ -163,9 +163,7 @@ def _report(sim: Simulation, out: Path):
         print(f"step {sim.steps}: deflection |dw|/d {np.array2string(last['delta_w_magnitude'], precision=4)}")
         if "tip_deflection" in last:
             print(f"step {sim.steps}: tip deflection w/l {np.array2string(last['tip_deflection'], precision=4)}")
-        if last["large_deflection_steps"]:
-            print(
-                f"warning: in {last['large_deflection_steps']} steps a cylinder bent beyond the small-deflection "
-                "range (|dw| > 0.1 d) where the linear beam model holds (series: large_deflection_steps)"
-            )
+        warning = sim.fiber.warning()
+        if warning:
+            print(f"warning: {warning}")
     print(f"wrote {out}")

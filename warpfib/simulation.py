@@ -5,11 +5,11 @@ Order of a step with particles:
   2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
   3. fluid momentum inside each free body (Kempe & Froehlich), from the forced velocity;
   4. fused stream–collide of the lattice; marker contacts (paper Table 2) while it runs;
-  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity, and, where
-     contacts act, their forces, in sub-steps that recompute them;
-  6. flexible cylinders only: the quasistatic beam solve, whose deflection shapes the markers
-     of the next step (the paper's quasistatic assumption makes a one-step lag harmless).
-A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely. A scene
+  5. flexible cylinders only: the fiber model (warpfib/fiber.py) advances under this step's
+     segment loads, in the frame they were measured in, and shapes the markers of the next step;
+  6. Newton–Euler update of the bodies from hydrodynamic force + net gravity, and, where
+     contacts act, their forces, in sub-steps that recompute them.
+A scene without particles runs stage 4 alone; rigid particles skip stage 5 entirely. A scene
 with a [flow] sets the body force from the measured flow rate before stage 4, every
 flow.INTERVAL steps (after stage 2, whose force field is part of the momentum it measures).
 """
@@ -21,9 +21,9 @@ import numpy as np
 import warp as wp
 
 from warpfib import units
-from warpfib.beam import BeamOperator, segment_transforms
-from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, quat_rotate_inverse, sphere_inertia
-from warpfib.contacts import Contacts
+from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_inertia
+from warpfib.contacts import Contacts, template_capsule
+from warpfib.fiber import LinearBeamModel, RodModel
 from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
@@ -44,13 +44,6 @@ RETRACTION = 0.3
 # a d = 6 cylinder at gamma = 1.25 spins up unboundedly (the forcing shell outweighs the
 # body); with C = 0.5 or 1 it settles to the same plateau.
 VIRTUAL_MASS = 1.0
-
-# Deflections relax toward the quasistatic solution of each step, w += r (w_qs - w): a lag of
-# 1/r steps, short against the flow time scales (d^2/nu = 432 steps at d = 6) that the
-# quasistatic beam assumes the loads vary on. Without it the start-up spike of the forcing
-# (fluid at rest, body accelerating) bends soft cylinders (sigma <= 2 at d = 12) past any slope
-# at once, and the explicit marker–fluid feedback grows from there.
-BENDING_RELAXATION = 0.05
 
 # Body sub-steps per lattice step while contacts act (see Simulation._advance_in_contact).
 CONTACT_SUBSTEPS = 4
@@ -137,15 +130,27 @@ class Simulation:
         self._load = (wp.zeros(n, dtype=wp.vec3d, device=d), wp.zeros(n, dtype=wp.vec3d, device=d))
         self._total = (wp.zeros(n, dtype=wp.vec3d, device=d), wp.zeros(n, dtype=wp.vec3d, device=d))
         self._bad_step = wp.full(1, coupling.NO_STEP, dtype=int, device=d)
-        self.beam = None
-        if not p.rigid:
-            self.beam = BeamOperator(self.n_segments, p.length, "clamped" if p.clamp else "free")
-            self.deflection = np.zeros((n, self.n_segments, 2))
-            self.bending_load = np.zeros((n, self.n_segments, 2))  # last step's loads per length
-            self._segment_offset = wp.zeros(n * self.n_segments, dtype=wp.vec3, device=d)
-            self._segment_quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n * self.n_segments, 1)), dtype=wp.quat, device=d)
-            self.large_deflection_steps = 0  # steps in which some body left the small-deflection range
         self._beta = VIRTUAL_MASS / p.gamma
+        self.fiber = None
+        if not p.rigid:
+            self.fiber = self._build_fiber(scene, template)
+            # the bent shape, n_bodies * n_segments: a body-frame point p of segment s goes to R_s p + offset_s
+            self._segment_offset, self._segment_quat = self.fiber.shape.offset, self.fiber.shape.quat
+
+    def _build_fiber(self, scene, template):
+        """The bending model of flexible cylinders (particles.bending), all on the device. The
+        contact capsules it widens are those of the contacts, if any."""
+        p = self.particles
+        common = {
+            "n_bodies": p.count, "n_segments": self.n_segments, "length": p.length, "diameter": p.diameter,
+            "mass": p.mass, "clamped": p.clamp, "gravity": self._gravity,
+            "base_radius": template_capsule(template, RETRACTION)[1],
+            "capsule_radius": None if self.contacts is None else self.contacts.radius, "device": self.device,
+        }  # fmt: skip
+        if p.bending == "linear":
+            return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness)
+        return RodModel(**common, bending_stiffness=p.bending_stiffness, beta=self._beta,
+                        marker_spacing=scene.forcing.marker_spacing)  # fmt: skip
 
     def step(self):
         if self.particles is None:
@@ -157,6 +162,8 @@ class Simulation:
         self.fluid.step()
         if self.contacts is not None:
             self.contacts.compute(self.bodies.position32, self.bodies.quat32, self.fluid.wall_velocity)
+        if self.fiber is not None:
+            self._bend()
         self._move_bodies()
 
     def advance(self, n: int):
@@ -179,10 +186,10 @@ class Simulation:
         """All markers, or those of the bodies flagged in `bodies` (per-body int32, device)."""
         b = self.bodies
         pose = (b.position32, b.quat32, b.velocity32, b.omega32)
-        if self.beam is None:
+        if self.fiber is None:
             self.markers.place(*pose, bodies=bodies)
         else:
-            self.markers.place(*pose, self._segment_offset, self._segment_quat, bodies=bodies)
+            self.markers.place(*pose, bodies=bodies, **self.fiber.motion)
 
     def _force_fluid(self):
         b = self.bodies
@@ -202,11 +209,8 @@ class Simulation:
         return self.contacts is not None and self.contacts.touching
 
     def _move_bodies(self):
-        """The filtered load (kernels/coupling.py) and the body update, all on the device; the
-        beam solve of flexible cylinders reads this step's segment forces and poses back."""
+        """The filtered load (kernels/coupling.py) and the body update, all on the device."""
         b, n, d = self.bodies, self.particles.count, self.device
-        if self.beam is not None:
-            segment_force, pose = self._per_segment(self.ib.segment_force), b.quat
         measured = self.internal is not None
         wp.launch(
             coupling.filtered_loads, n,
@@ -219,10 +223,6 @@ class Simulation:
             self._advance_in_contact()
         else:
             b.advance(*self._load)
-        if self.beam is not None:
-            if not np.isfinite(segment_force).all():
-                raise FloatingPointError(f"non-finite load on a particle at step {self.steps}")
-            self._bend(pose, segment_force)
 
     def _advance_in_contact(self):
         """The body update in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
@@ -243,66 +243,20 @@ class Simulation:
             )  # fmt: skip
             b.advance(*self._total, 1.0 / CONTACT_SUBSTEPS)
 
-    def _bend(self, quat, fluid_force):
-        """Deflect each cylinder under this step's segment loads (fluid_force: the fluid's, world
-        frame, (n, n_s, 3); contacts are added here), in the frame they were measured in.
-
-        Free cylinders: the loads are the segment forces minus their rigid-body part: with the
-        accelerations consistent with the instantaneous forces, du/dt = (sum F + G)/m and
-        lateral d(omega)/dt = tau / I_line, the loads of Eqs. 1-2 have zero sum and zero first
-        moment, so the lag of the damped body update does not bend the beam. Clamped cylinders
-        do not move: their loads are the segment forces (and net gravity) per length as they
-        are, and the clamp takes the net force and moment.
-        """
-        p, beam = self.particles, self.beam
-        n, s = p.count, self.n_segments
-        world = fluid_force
-        if self._touching():
-            world = world + self._per_segment(self.contacts.segment_force)
-        force = quat_rotate_inverse(quat[:, None, :], world)
-        gravity = quat_rotate_inverse(quat, self.gravity_force)
-        mass = self.bodies.mass
-        if p.clamp:
-            linear = angular = np.zeros((n, 3))
-        else:
-            x = beam.nodes[None, :]
-            torque = np.stack([np.zeros(n), -(x * force[..., 2]).sum(1), (x * force[..., 1]).sum(1)], axis=-1)
-            line_inertia = mass * p.length**2 / 12.0 * (1.0 - 1.0 / s**2)
-            linear, angular = (force.sum(1) + gravity) / mass[:, None], torque / line_inertia[:, None]
-        self.bending_load = beam.bending_loads(force, linear, angular, mass, gravity)
-        self.deflection += BENDING_RELAXATION * (beam.deflect(self.bending_load, p.bending_stiffness) - self.deflection)
-        if beam.exceeds_small_deflection(self.deflection, p.diameter).any():
-            self.large_deflection_steps += 1
-        self._shape_markers()
-        if self.contacts is not None:  # bounding capsules must hold the bent markers
-            self.contacts.set_capsule_margin(np.abs(self.deflection).max(axis=(1, 2)) + 0.5)
-
-    def _shape_markers(self):
-        """Segment transforms of the current deflection, for the next marker placement."""
-        length = self.particles.length
-        try:
-            offset, turn = segment_transforms(self.beam.edge_deflections(self.deflection), length)
-        except ValueError as err:  # a slope past 1: the run has left any meaning; stop it clearly
-            raise FloatingPointError(f"bending at step {self.steps}: {err}; stiffen the cylinders (larger sigma)") from None
-        if self.particles.clamp:
-            # The transforms keep the centreline point at x1 = 0 in place; a cantilever keeps its
-            # clamped end there instead, so undo the axial shift (the shortening) of that end.
-            clamped_end = quat_rotate(turn[:, 0], np.array([-0.5 * length, 0.0, 0.0])) + offset[:, 0]
-            offset[..., 0] -= clamped_end[:, None, 0] + 0.5 * length
-        self._segment_offset.assign(offset.reshape(-1, 3).astype(np.float32))
-        self._segment_quat.assign(turn.reshape(-1, 4).astype(np.float32))
+    def _bend(self):
+        """Flexible cylinders: the fiber model advances under this step's segment forces (fluid
+        and, while touching, contacts) in the frame they were measured in, before the bodies
+        move, and shapes the markers of the next step (warpfib/fiber.py)."""
+        contact = self.contacts.segment_force if self._touching() else None
+        self.fiber.step(self.ib.segment_force, contact, self.bodies.quat32, self.steps)
 
     def centerlines(self) -> np.ndarray:
         """Body-frame centreline points at the segment edges (n, n_s + 1, 3), for playback."""
-        p = self.particles
-        edges = self.beam.edge_deflections(self.deflection)
-        x = np.broadcast_to(np.linspace(-0.5 * p.length, 0.5 * p.length, self.n_segments + 1), edges.shape[:2])
-        return np.concatenate([x[..., None], edges], axis=-1)
+        return self.fiber.edges()
 
     def observables(self) -> dict:
         """One output row: time, held flow (body force, measured superficial velocity), particle
-        state, settling Reynolds number -v.g^ d / nu, bending (tip deflection w(l/2)/l of clamped
-        cylinders, body-frame (x2, x3))."""
+        state, settling Reynolds number -v.g^ d / nu, bending (warpfib/fiber.py, `observables`)."""
         row = {"step": np.int64(self.steps), "time": np.float64(self.steps)}
         if self.flow is not None:
             row |= {
@@ -330,17 +284,8 @@ class Simulation:
                 "closest_distance": np.float64(diagnostics.closest_distance),
                 "largest_contact_force": np.float64(diagnostics.largest_force),
             }
-        if self.beam is not None:
-            delta, magnitude = self.beam.delta_w(self.deflection)
-            row |= {
-                "deflection": self.deflection.copy(),
-                "bending_load": self.bending_load.copy(),
-                "delta_w": delta / self.particles.diameter,
-                "delta_w_magnitude": magnitude / self.particles.diameter,
-                "large_deflection_steps": np.int64(self.large_deflection_steps),
-            }
-            if self.particles.clamp:
-                row["tip_deflection"] = self.beam.edge_deflections(self.deflection)[:, -1] / self.particles.length
+        if self.fiber is not None:
+            row |= self.fiber.observables()
         return row
 
     def state(self) -> dict:
@@ -354,8 +299,8 @@ class Simulation:
         if self.particles is not None:
             state |= {f"bodies/{k}": np.asarray(v) for k, v in self.bodies.state().items()}
             state |= {"coupling/load_force": _host(self._load[0]), "coupling/load_torque": _host(self._load[1])}
-            if self.beam is not None:
-                state |= {"bending/deflection": self.deflection, "bending/large_steps": np.int64(self.large_deflection_steps)}
+            if self.fiber is not None:
+                state |= self.fiber.state()
             if self._inside_known:
                 state |= {"coupling/inside_linear": _host(self._inside[0]), "coupling/inside_angular": _host(self._inside[1])}
         return state
@@ -368,10 +313,8 @@ class Simulation:
             self.bodies.from_state({k.removeprefix("bodies/"): v for k, v in state.items() if k.startswith("bodies/")})
             for array, key in zip(self._load, ("coupling/load_force", "coupling/load_torque")):
                 array.assign(state[key])
-            if self.beam is not None:
-                self.deflection = state["bending/deflection"]
-                self.large_deflection_steps = int(state["bending/large_steps"])
-                self._shape_markers()
+            if self.fiber is not None:
+                self.fiber.load_state(state)
             inside = ("coupling/inside_linear", "coupling/inside_angular")
             self._inside_known = inside[0] in state
             if self._inside_known:
@@ -386,6 +329,8 @@ class Simulation:
         bad = int(self._bad_step.numpy()[0])
         if bad != coupling.NO_STEP:
             raise FloatingPointError(f"non-finite load on a particle at step {bad}")
+        if self.fiber is not None:
+            self.fiber.check()
         unconverged = b.unconverged_steps()
         if unconverged:
             warnings.warn(f"{unconverged} body updates by step {self.steps} did not converge the mid-step angular "

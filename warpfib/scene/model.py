@@ -56,8 +56,9 @@ class FluidSettings:
 class Particles:
     """Particles of one shape and material. positions: (n, 3) centres in cells; quaternions:
     (n, 4) (x, y, z, w), body -> world, the body x axis being the cylinder axis. length is
-    None for spheres; segments and bending_stiffness (EI, lattice units) None for rigid ones.
-    clamp: each cylinder is a cantilever clamped to a wall at its body x1 = -l/2 end (fixed)."""
+    None for spheres; segments, bending_stiffness (EI, lattice units) and bending (the model,
+    warpfib/fiber.py) None for rigid ones. clamp: each cylinder is a cantilever clamped to a wall
+    at its body x1 = -l/2 end (fixed)."""
 
     shape: str
     diameter: float
@@ -68,6 +69,7 @@ class Particles:
     clamp: bool = False
     segments: int | None = None
     bending_stiffness: float | None = None
+    bending: str | None = None
     positions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     quaternions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))
 

@@ -7,6 +7,7 @@ import tomllib
 import numpy as np
 
 from warpfib import units
+from warpfib.fiber import MODELS as BENDING_MODELS
 from warpfib.fluid import COLLISIONS, FACE_KINDS
 from warpfib.kernels.lattice import FACES, STORAGE_DTYPES
 from warpfib.scene.model import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene
@@ -29,7 +30,7 @@ SECTIONS = {
     "groups": ("Ar", "sigma", "chi"),
     "gravity": ("g", "g_si"),
     "particles": (
-        "shape", "diameter", "aspect", "gamma", "rigid", "bending_stiffness", "segments", "motion", "clamp",
+        "shape", "diameter", "aspect", "gamma", "rigid", "bending_stiffness", "segments", "bending", "motion", "clamp",
         "count", "placement", "seed", "list",
     ),
     "forcing": ("iterations", "marker_spacing", "kernel"),
@@ -61,7 +62,8 @@ def parse(text: str, name: str) -> Scene:
     particles = None
     if body is not None:
         segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity)
-        body = dataclasses.replace(body, segments=segments, bending_stiffness=stiffness)
+        bending = None if body.rigid else tables["particles"].choice("bending", BENDING_MODELS, default=BENDING_MODELS[0])
+        body = dataclasses.replace(body, segments=segments, bending_stiffness=stiffness, bending=bending)
         positions, quaternions = _read_poses(tables["particles"], body, domain, max(NEAR, forcing.marker_spacing))
         particles = dataclasses.replace(body, positions=positions, quaternions=quaternions)
     else:
@@ -251,7 +253,7 @@ def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, sc
 def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flow | None, nu: float) -> tuple:
     """(segments, EI) of flexible particles; (None, None) for rigid ones."""
     sources = ((groups, "sigma"), (groups, "chi"), (t, "bending_stiffness"))
-    given = [table.key(k) for table, k in (*sources, (t, "segments")) if k in table]
+    given = [table.key(k) for table, k in (*sources, (t, "segments"), (t, "bending")) if k in table]
     if body.rigid:
         if given:
             raise SceneError(
