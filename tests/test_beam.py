@@ -1,4 +1,4 @@
-"""Euler–Bernoulli beam operator against analytic solutions; bending loads of Eqs. 1–2 balance."""
+"""The paper's Euler–Bernoulli beam operator (warpfib/beam.py) against analytic solutions."""
 
 import numpy as np
 import pytest
@@ -108,68 +108,6 @@ def test_deflection_is_linear_in_load_and_inverse_in_stiffness():
     assert np.allclose(lhs, rhs, rtol=0, atol=1e-13 * np.abs(rhs).max())
 
 
-@pytest.mark.parametrize("n_s", [20, 21])
-def test_delta_w_is_middle_minus_end_of_the_edge_polyline(n_s):
-    # the cosine load sags the middle against the ends: Δw matches the analytic w(0) − w(ℓ/2) within 1 %
-    beam = BeamOperator(n_s, LENGTH)
-    load, _ = cosine(beam.nodes)
-    w = beam.deflect(np.stack([load, 0.5 * load], axis=-1)[None], EI)
-    delta, magnitude = beam.delta_w(w)
-    _, (middle, end) = cosine(np.array([0.0, L]))
-    assert delta[0] == pytest.approx([middle - end, 0.5 * (middle - end)], rel=0.01)
-    assert magnitude[0] == pytest.approx(np.hypot(*delta[0]), rel=1e-14)
-    diameter = np.array([10.0 * magnitude[0] * 0.99, 10.0 * magnitude[0] * 1.01])
-    assert beam.exceeds_small_deflection(np.repeat(w, 2, axis=0), diameter).tolist() == [True, False]
-    assert beam.exceeds_small_deflection(w, 2.0 * magnitude[0], limit=0.49).tolist() == [True]
-
-
-def random_free_bodies(rng, n, beam, mass):
-    """Segment forces and net gravity, and the rigid accelerations they give a line of point masses."""
-    force = rng.normal(size=(n, beam.n_segments, 3))
-    gravity = rng.normal(size=(n, 3))
-    u_dot = (force.sum(axis=1) + gravity) / mass[:, None]
-    x = beam.nodes
-    torque = np.stack([np.zeros(n), -(x * force[..., 2]).sum(axis=1), (x * force[..., 1]).sum(axis=1)], axis=-1)
-    line_inertia = mass * LENGTH**2 / 12.0 * (1.0 - 1.0 / beam.n_segments**2)
-    omega_dot = torque / line_inertia[:, None]
-    omega_dot[:, 0] = rng.normal(size=n)  # the spin about the axis does not bend
-    return force, u_dot, omega_dot, gravity
-
-
-def test_bending_loads_of_a_free_body_are_balanced():
-    # consistent accelerations: Σ a Δx1 and Σ x a Δx1 below 1e-12 of Σ |F|
-    rng = np.random.default_rng(11)
-    beam = BeamOperator(20, LENGTH)
-    mass = rng.uniform(1.0, 5.0, 6)
-    force, u_dot, omega_dot, gravity = random_free_bodies(rng, 6, beam, mass)
-    a = beam.bending_loads(force, u_dot, omega_dot, mass, gravity)
-    scale = np.abs(force).sum()
-    h = beam.segment_length
-    assert a.shape == (6, 20, 2)
-    assert np.abs(a.sum(axis=1) * h).max() < 1e-12 * scale
-    assert np.abs((beam.nodes[None, :, None] * a).sum(axis=1) * h).max() < 1e-12 * scale * LENGTH
-
-
-def test_bending_loads_follow_equations_1_and_2_term_by_term():
-    # each term alone, to 1e-14: b = F/Δx1, + G/ℓ, − α du/dt, − α x1 dω3/dt in x2, + α x1 dω2/dt in x3
-    beam = BeamOperator(4, LENGTH)
-    h, x, alpha = beam.segment_length, beam.nodes, 2.0 / LENGTH
-    zero3, zero_force = np.zeros((1, 3)), np.zeros((1, 4, 3))
-    force = zero_force.copy()
-    force[0, :, 1] = [1.0, 2.0, 3.0, 4.0]
-    force[0, :, 0] = 9.0  # axial: does not bend
-    cases = [
-        ((force, zero3, zero3, zero3), np.stack([force[0, :, 1] / h, np.zeros(4)], axis=-1)),
-        ((zero_force, zero3, zero3, [[5.0, 1.0, -2.0]]), np.tile([1.0, -2.0], (4, 1)) / LENGTH),
-        ((zero_force, [[7.0, 1.0, 3.0]], zero3, zero3), -alpha * np.tile([1.0, 3.0], (4, 1))),
-        ((zero_force, zero3, [[4.0, 0.0, 1.5]], zero3), -alpha * np.stack([1.5 * x, np.zeros(4)], axis=-1)),
-        ((zero_force, zero3, [[4.0, 0.5, 0.0]], zero3), alpha * np.stack([np.zeros(4), 0.5 * x], axis=-1)),
-    ]
-    for (f, u_dot, omega_dot, gravity), expected in cases:
-        a = beam.bending_loads(f, np.asarray(u_dot), np.asarray(omega_dot), 2.0, np.asarray(gravity))
-        assert np.allclose(a[0], expected, rtol=0, atol=1e-14)
-
-
 @pytest.mark.parametrize(
     "make, name",
     [
@@ -179,7 +117,6 @@ def test_bending_loads_follow_equations_1_and_2_term_by_term():
         (lambda: BeamOperator(10, 1.0, "pinned"), "ends"),
         (lambda: BeamOperator(10, 1.0).deflect(np.zeros((1, 9, 2)), 1.0), "load"),
         (lambda: BeamOperator(10, 1.0).deflect(np.zeros((1, 10, 2)), -1.0), "bending_stiffness"),
-        (lambda: BeamOperator(10, 1.0).bending_loads(np.zeros((2, 10, 3)), np.zeros((1, 3)), np.zeros((2, 3)), 1.0, np.zeros((2, 3))), "linear_acceleration"),
     ],
 )
 def test_bad_input_raises_naming_it(make, name):

@@ -1,22 +1,38 @@
-"""Segment motions of a deflected cylinder (paper Fig. 3) and the deformed-marker placement kernel."""
+"""Segment motions of a deflected cylinder (paper Fig. 3, the linear beam's shape kernel) and the
+deformed-marker placement kernel."""
 
 import numpy as np
 import pytest
 import warp as wp
 
-from warpfib.beam import BeamOperator, segment_transforms
+from warpfib.beam import BeamOperator
 from warpfib.bodies import quat_rotate
+from warpfib.fiber import LinearBeamModel
+from warpfib.kernels import fiber as kernels
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 LENGTH, DIAMETER = 24.0, 6.0
 
 
-def deflected_edges(n_s, peak, seed=0, n_bodies=3):
-    """Edge deflections of beams under random loads, scaled to max |w_e| = peak (n, n_s + 1, 2)."""
+def deflections(n_s, peak, seed=0, n_bodies=3):
+    """Nodal deflections of beams under random loads, scaled to max |w_e| = peak (n, n_s, 2)."""
     beam = BeamOperator(n_s, LENGTH)
-    load = np.random.default_rng(seed).normal(size=(n_bodies, n_s, 2))
-    edges = beam.edge_deflections(beam.deflect(load, 1.0))
-    return edges * peak / np.abs(edges).max(axis=(1, 2), keepdims=True)
+    w = beam.deflect(np.random.default_rng(seed).normal(size=(n_bodies, n_s, 2)), 1.0)
+    return w * peak / np.abs(beam.edge_deflections(w)).max(axis=(1, 2), keepdims=True)
+
+
+def linear_shape(w, device="cpu", clamped=False):
+    """The linear beam's shape of nodal deflections w (n, n_s, 2), as the device writes it:
+    (offset (n, n_s, 3), quat (n, n_s, 4) float64 copies of the float32 arrays, edges (n, n_s + 1, 3))."""
+    n, n_s, _ = w.shape
+    gravity = wp.zeros(n, dtype=wp.vec3d, device=device)
+    model = LinearBeamModel(n, n_s, LENGTH, DIAMETER, 1.0, clamped, gravity, 0.0, bending_stiffness=1.0, device=device)
+    flags = np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32)
+    model.load_state({"bending/deflection": w.reshape(-1, 2), "bending/flags": flags})
+    s = model.shape
+    offset = s.offset.numpy().astype(np.float64).reshape(n, n_s, 3)
+    quat = s.quat.numpy().astype(np.float64).reshape(n, n_s, 4)
+    return offset, quat, model.edges()
 
 
 def segment_ends(offset, quat, n_s):
@@ -34,42 +50,47 @@ def deform(positions, segment, offset, quat):
 
 
 @pytest.mark.parametrize("n_s", [10, 11])
-def test_segments_stay_connected_and_edges_keep_their_deflection(n_s):
-    # gap between neighbouring segment ends < 1e-6 ℓ; the joints' lateral position is w_e and
-    # the centreline point at x1 = 0 stays at x1 = 0, both to 1e-12 ℓ (float64)
-    edges = deflected_edges(n_s, peak=0.05 * LENGTH)
-    offset, quat = segment_transforms(edges, LENGTH)
+def test_segments_stay_connected_and_edges_keep_their_deflection(device, n_s):
+    # gap between neighbouring segment ends < 1e-5 ℓ (float32 transforms); the edges' lateral
+    # position is w_e and the centreline point at x1 = 0 stays at x1 = 0, both to 1e-12 ℓ (float64)
+    w = deflections(n_s, peak=0.05 * LENGTH)
+    offset, quat, edges = linear_shape(w, device)
     low, high = segment_ends(offset, quat, n_s)
-    assert np.abs(high[:, :-1] - low[:, 1:]).max() < 1e-6 * LENGTH
-    joints = np.concatenate([low[:, :1], high], axis=1)
-    assert np.abs(joints[..., 1:] - edges).max() < 1e-12 * LENGTH
-    middle = 0.5 * (joints[:, n_s // 2, 0] + joints[:, (n_s + 1) // 2, 0])
+    assert np.abs(high[:, :-1] - low[:, 1:]).max() < 1e-5 * LENGTH
+    assert np.abs(np.concatenate([low[:, :1], high], axis=1) - edges).max() < 1e-5 * LENGTH
+    assert np.abs(edges[..., 1:] - BeamOperator(n_s, LENGTH).edge_deflections(w)).max() < 1e-12 * LENGTH
+    middle = 0.5 * (edges[:, n_s // 2, 0] + edges[:, (n_s + 1) // 2, 0])
     assert np.abs(middle).max() < 1e-12 * LENGTH
 
 
-def test_centreline_keeps_its_length_and_shortens_at_second_order():
+def test_clamped_end_stays_in_place(device):
+    # a cantilever's edge 0 stays at x1 = -ℓ/2 with no lateral deflection, exactly
+    w = deflections(8, peak=0.1 * LENGTH)
+    w = np.concatenate([np.zeros((3, 1, 2)), w[:, 1:]], axis=1)  # w_0 = 0, as the clamped operator gives
+    _, _, edges = linear_shape(w, device, clamped=True)
+    assert np.array_equal(edges[:, 0], np.tile([-0.5 * LENGTH, 0.0, 0.0], (3, 1)))
+
+
+def test_centreline_keeps_its_length_and_shortens_at_second_order(device):
     # segment lengths kept to 1e-12 ℓ; the end-to-end shortening along x1 is Σ Δx1 |σ|²/2 within 1 %
     # and grows 4x (3.95 … 4.05) when w doubles: the length change is second order in w/ℓ
     n_s = 20
     shortening = []
     for peak in (0.01 * LENGTH, 0.02 * LENGTH):
-        edges = deflected_edges(n_s, peak)
-        offset, quat = segment_transforms(edges, LENGTH)
-        low, high = segment_ends(offset, quat, n_s)
-        assert np.abs(np.linalg.norm(high - low, axis=-1) - LENGTH / n_s).max() < 1e-12 * LENGTH
-        chord = high[:, -1, 0] - low[:, 0, 0]
-        shortening.append(LENGTH - chord)
-        slope = np.diff(edges, axis=1) / (LENGTH / n_s)
+        _, _, edges = linear_shape(deflections(n_s, peak), device)
+        assert np.abs(np.linalg.norm(np.diff(edges, axis=1), axis=-1) - LENGTH / n_s).max() < 1e-12 * LENGTH
+        shortening.append(LENGTH - (edges[:, -1, 0] - edges[:, 0, 0]))
+        slope = np.diff(edges[..., 1:], axis=1) / (LENGTH / n_s)
         small_slope = 0.5 * (LENGTH / n_s) * np.sum(slope**2, axis=(1, 2))
         assert shortening[-1] == pytest.approx(small_slope, rel=0.01)
     ratio = shortening[1] / shortening[0]
     assert np.all((ratio > 3.95) & (ratio < 4.05)), ratio
 
 
-def test_doubling_the_load_doubles_w_and_the_marker_displacement_to_first_order():
-    # w exactly linear (1e-13); marker displacement d under a settling-like load (cosine in x2,
-    # balanced sine in x3) at max|w| = 0.01 ℓ, max slope 0.05: |d(2a) − 2 d(a)| below 5 % of
-    # |2 d(a)| (measured 3.5 %), and that departure is second order: it grows 4x (3.6 … 4.4)
+def test_doubling_the_load_doubles_w_and_the_marker_displacement_to_first_order(device):
+    # marker displacement d under a settling-like load (cosine in x2, balanced sine in x3) at
+    # max|w| = 0.01 ℓ, max slope 0.05: |d(2a) − 2 d(a)| below 5 % of |2 d(a)| (measured 3.5 %),
+    # and that departure is second order: it grows 4x (3.6 … 4.4)
     n_s = 20
     beam = BeamOperator(n_s, LENGTH)
     template = cylinder_template(DIAMETER, LENGTH, n_segments=n_s)
@@ -79,12 +100,10 @@ def test_doubling_the_load_doubles_w_and_the_marker_displacement_to_first_order(
     unit = 0.01 * LENGTH / np.abs(w1).max()
 
     def displacement(scale):
-        w = beam.deflect(scale * unit * load, 1.0)
-        offset, quat = segment_transforms(beam.edge_deflections(w), LENGTH)
-        return w, deform(template.positions, template.segment, offset[0], quat[0]) - template.positions
+        offset, quat, _ = linear_shape(beam.deflect(scale * unit * load, 1.0), device)
+        return deform(template.positions, template.segment, offset[0], quat[0]) - template.positions
 
-    (wa, da), (wb, db), (_, dc) = displacement(1.0), displacement(2.0), displacement(4.0)
-    assert np.abs(wb - 2.0 * wa).max() < 1e-13 * np.abs(wb).max()
+    da, db, dc = displacement(1.0), displacement(2.0), displacement(4.0)
     departure = [np.abs(db - 2.0 * da).max(), np.abs(dc - 2.0 * db).max()]
     assert departure[0] < 0.05 * np.abs(2.0 * da).max()
     assert 3.6 < departure[1] / departure[0] < 4.4
@@ -110,23 +129,41 @@ def upload_transforms(offset, quat, device):
     )
 
 
-def test_zero_deflection_places_exactly_the_rigid_markers(device):
-    # bit-identical positions, normals and velocities to place_markers
+def upload_segments(rng, offset, quat, device):
+    """The segment motions on the device, with random segment velocities (vec3, body frame)."""
+    velocity, omega = rng.normal(size=offset.shape), rng.normal(size=offset.shape)
+    arrays = {"segment_offset": (offset, wp.vec3), "segment_quat": (quat, wp.quat),
+              "segment_velocity": (velocity, wp.vec3), "segment_omega": (omega, wp.vec3)}  # fmt: skip
+    uploaded = {k: wp.array(v.reshape(-1, v.shape[-1]), dtype=dtype, device=device) for k, (v, dtype) in arrays.items()}
+    return uploaded, velocity, omega
+
+
+def test_zero_deflection_places_the_rigid_markers(device):
+    """The straight shape is offset 0 and quat (0, 0, 0, 1) exactly; its markers are those of
+    place_markers, bit-identical on the CPU. On a GPU the compiler contracts the two kernels'
+    multiply-adds differently, so there they agree to 4 float32 ulps of the largest coordinate
+    (each output is a chain of ~10 float32 operations on values below it)."""
     n_s, n_bodies = 10, 3
     markers = MarkerSet([(cylinder_template(DIAMETER, LENGTH, n_segments=n_s), b) for b in range(n_bodies)], device)
     _, pose = upload_pose(np.random.default_rng(4), n_bodies, device)
-    offset, quat = segment_transforms(np.zeros((n_bodies, n_s + 1, 2)), LENGTH)
+    offset, quat, _ = linear_shape(np.zeros((n_bodies, n_s, 2)), device)
     assert not offset.any() and np.array_equal(quat, np.tile([0.0, 0.0, 0.0, 1.0], (n_bodies, n_s, 1)))
     markers.place(*pose)
     rigid = [a.numpy().copy() for a in (markers.position, markers.normal, markers.velocity)]
-    markers.place(*pose, *upload_transforms(offset, quat, device))
+    segments, _, _ = upload_segments(np.random.default_rng(5), offset, quat, device)
+    del segments["segment_velocity"], segments["segment_omega"]  # at rest in the body frame
+    markers.place(*pose, **segments)
     deformed = [a.numpy() for a in (markers.position, markers.normal, markers.velocity)]
     for r, d in zip(rigid, deformed):
-        assert np.array_equal(r, d)
+        if wp.get_device(device).is_cpu:
+            assert np.array_equal(r, d)
+        else:
+            assert np.abs(r - d).max() <= 4.0 * np.finfo(np.float32).eps * np.abs(r).max()
 
 
 def test_deformed_kernel_matches_the_numpy_reference(device):
-    # float32 on the device against float64 numpy: 2e-5 absolute at |x| <~ 35 (as place_markers)
+    # float32 on the device against float64 numpy: 2e-5 absolute at |x| <~ 35 (as place_markers);
+    # velocities u = V + ω × r + R (v_s + ω_s × p') with random segment velocities
     n_s = 10
     rng = np.random.default_rng(8)
     templates = {0: cylinder_template(DIAMETER, LENGTH, n_segments=n_s), 1: sphere_template(3.0),
@@ -134,19 +171,20 @@ def test_deformed_kernel_matches_the_numpy_reference(device):
     markers = MarkerSet([(t, b) for b, t in templates.items()], device)
     assert markers.n_segments == n_s
     pose, arrays = upload_pose(rng, 3, device)
-    edges = deflected_edges(n_s, peak=0.5 * DIAMETER, seed=9)
-    offset, quat = segment_transforms(edges, LENGTH)
-    markers.place(*arrays, *upload_transforms(offset, quat, device))
+    offset, quat, _ = linear_shape(deflections(n_s, peak=0.5 * DIAMETER, seed=9), device)
+    segments, segment_velocity, segment_omega = upload_segments(rng, offset, quat, device)
+    markers.place(*arrays, **segments)
 
     position, normal, velocity = [], [], []
     for b, t in templates.items():
         local = deform(t.positions, t.segment, offset[b], quat[b])
         local_normal = quat_rotate(quat[b][t.segment], t.normals.astype(np.float64))
+        local_velocity = segment_velocity[b][t.segment] + np.cross(segment_omega[b][t.segment], local)
         body_quat = np.broadcast_to(pose["quat"][b], (t.count, 4))
         r = quat_rotate(body_quat, local)
         position.append(pose["position"][b] + r)
         normal.append(quat_rotate(body_quat, local_normal))
-        velocity.append(pose["velocity"][b] + np.cross(pose["omega"][b], r))
+        velocity.append(pose["velocity"][b] + np.cross(pose["omega"][b], r) + quat_rotate(body_quat, local_velocity))
     assert np.allclose(markers.position.numpy(), np.concatenate(position), rtol=0, atol=2e-5)
     assert np.allclose(markers.normal.numpy(), np.concatenate(normal), rtol=0, atol=2e-6)
     assert np.allclose(markers.velocity.numpy(), np.concatenate(velocity), rtol=0, atol=2e-5)
@@ -154,19 +192,19 @@ def test_deformed_kernel_matches_the_numpy_reference(device):
     assert np.array_equal(markers.global_segment.numpy(), markers.body.numpy() * n_s + segment)
 
 
-def test_place_rejects_half_or_short_segment_transforms():
+def test_place_rejects_half_or_short_segment_motions():
     markers = MarkerSet([(cylinder_template(2.0, 8.0, n_segments=4), 0)], "cpu")
     _, pose = upload_pose(np.random.default_rng(0), 1, "cpu")
-    offset, quat = upload_transforms(*segment_transforms(np.zeros((1, 5, 2)), 8.0), "cpu")
+    segments, _, _ = upload_segments(np.random.default_rng(1), np.zeros((1, 4, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (1, 4, 1)), "cpu")
+    offset, quat = segments["segment_offset"], segments["segment_quat"]
     with pytest.raises(ValueError, match="segment_quat"):
         markers.place(*pose, segment_offset=offset)
     short = wp.zeros(3, dtype=wp.quat, device="cpu")
     with pytest.raises(ValueError, match="segment_quat"):
         markers.place(*pose, offset, short)
-
-
-def test_segment_steeper_than_its_length_raises():
-    edges = np.zeros((2, 5, 2))
-    edges[1, 2, 0] = 3.0  # Δx1 = 2: slope 1.5 on body 1
-    with pytest.raises(ValueError, match=r"bodies \[1\]"):
-        segment_transforms(edges, 8.0)
+    with pytest.raises(ValueError, match="segment_omega"):
+        markers.place(*pose, offset, quat, segment_velocity=segments["segment_velocity"])
+    with pytest.raises(ValueError, match="segment_offset"):
+        markers.place(*pose, segment_velocity=segments["segment_velocity"], segment_omega=segments["segment_omega"])
+    with pytest.raises(ValueError, match="segment_velocity"):
+        markers.place(*pose, offset, quat, segment_velocity=short, segment_omega=short)

@@ -47,8 +47,9 @@ def test_flow_rate_control_holds_the_target_in_an_empty_channel(device):
     assert row["superficial_velocity"] == pytest.approx(expected, rel=0.02)
 
 
-def ci_scene(chi):
-    return Scene.from_text(CI.replace("chi = 1e-3 ", f"chi = {chi:g} "), name=f"ci_microchannel_chi{chi:g}")
+def ci_scene(chi, bending="rod"):
+    text = CI.replace("chi = 1e-3 ", f"chi = {chi:g} ").replace("clamp = true", f'clamp = true\nbending = "{bending}"')
+    return Scene.from_text(text, name=f"ci_microchannel_chi{chi:g}_{bending}")
 
 
 def tip_in_world(sim):
@@ -68,7 +69,8 @@ def test_small_chi_tip_deflection_is_proportional_to_one_over_ei(device):
         sim.advance(sim.scene.steps)
         tips.append(tip_in_world(sim))
         lateral = quat_rotate_inverse(sim.bodies.quat, sim.hydrodynamic_loads()[0])[0, 1:]
-        np.testing.assert_allclose(sim.bending_load[0].sum(axis=0) * sim.beam.segment_length, lateral, rtol=1e-6)
+        h = sim.particles.length / sim.n_segments
+        np.testing.assert_allclose(sim.observables()["bending_load"][0].sum(axis=0) * h, lateral, rtol=1e-6)
     soft, stiff = tips[1], tips[0]
     assert stiff[0] > 0.002  # downstream, along +x
     assert np.abs(stiff[1:]).max() < 1e-3 * stiff[0]  # no sideways or axial component
@@ -76,10 +78,11 @@ def test_small_chi_tip_deflection_is_proportional_to_one_over_ei(device):
 
 
 def test_clamped_end_stays_at_the_wall_and_the_fiber_does_not_move(device):
-    """A soft fiber (chi = 1e-2, tip ~ 0.4 l after 300 steps): the body pose does not change at
-    all, and the clamped end cap stays on the wall: its markers' mean height is the retraction
-    to 1e-2 cells (without holding the clamp, the bent centreline's shortening lifts it 0.66)."""
-    scene = ci_scene(1e-2)
+    """A soft fiber, the linear beam (chi = 1e-2, tip ~ 0.4 l after 300 steps): the body pose does
+    not change at all, and the clamped end cap stays on the wall: its markers' mean height is the
+    retraction to 1e-2 cells (without holding the clamp, the bent centreline's shortening lifts
+    it 0.66). The rod starts its edges at the clamp: tests/test_fiber.py."""
+    scene = ci_scene(1e-2, "linear")
     sim = Simulation(scene, device)
     sim.advance(300)
     assert tip_in_world(sim)[0] > 0.3
@@ -104,7 +107,8 @@ def test_flow_state_resumes_bit_identically(device):
     resumed.load_state(first.steps, first.state())
     resumed.advance(20)
     assert resumed.flow.force == whole.flow.force
-    np.testing.assert_array_equal(resumed.deflection, whole.deflection)
+    for key, value in whole.fiber.state().items():
+        np.testing.assert_array_equal(resumed.fiber.state()[key], value, err_msg=key)
     np.testing.assert_array_equal(resumed.fluid.populations.numpy(), whole.fluid.populations.numpy())
 
 

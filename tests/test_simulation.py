@@ -92,20 +92,22 @@ def test_scene_without_particles_runs_the_lattice_alone(device):
 
 def flexible_ci_scene(sigma):
     text = (SCENES / "ci_settling.toml").read_text()
-    text = text.replace("\nAr = 4.15 ", f"\nAr = 4.15\nsigma = {sigma} ").replace("\ngamma = 1.25", "\ngamma = 1.25\nrigid = false\nsegments = 10")
+    text = text.replace("\nAr = 4.15 ", f"\nAr = 4.15\nsigma = {sigma} ")
+    text = text.replace("\ngamma = 1.25", '\ngamma = 1.25\nrigid = false\nsegments = 10\nbending = "linear"')
     return Scene.from_text(text, name=f"flexible_sigma{sigma}")
 
 
 def test_flexible_cylinder_bends_ends_up_and_linearly_in_one_over_sigma(device):
-    """Settling at d = 6: the ends trail the middle (dw_z = w(0) - w(l/2) < 0, body z = world z),
-    and doubling sigma halves dw within 10 % (linear range); bending keeps the beam constraints."""
+    """Settling at d = 6, the paper's linear beam: the ends trail the middle (dw_z < 0, body z =
+    world z), and doubling sigma halves dw within 10 % (linear range); bending keeps the beam
+    constraints. (The rod: tests/test_fiber.py.)"""
     deflections = []
     for sigma in (5.0, 10.0):
         sim = Simulation(flexible_ci_scene(sigma), device)
         sim.advance(300)
         row = sim.observables()
         deflections.append(row["delta_w"][0])
-        w = sim.deflection[0]
+        w = sim.fiber.deflection()[0]
         assert abs(w.sum(axis=0)).max() < 1e-9 * abs(w).max()  # zero mean deflection
     (dw5, dw10) = deflections
     assert dw5[1] < 0.0  # ends above the middle
@@ -115,7 +117,7 @@ def test_flexible_cylinder_bends_ends_up_and_linearly_in_one_over_sigma(device):
 
 def test_rigid_scene_pays_nothing_for_bending(device):
     sim = Simulation(Scene.load(SCENES / "ci_settling.toml"), device)
-    assert sim.beam is None and sim.n_segments == 1
+    assert sim.fiber is None and sim.n_segments == 1
     assert "deflection" not in sim.observables()
 
 

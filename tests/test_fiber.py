@@ -1,0 +1,449 @@
+"""The fiber models on the device (warpfib/fiber.py): the rod against the elastica and Euler–
+Bernoulli modes in vacuum, against the linear beam at small loads; the loads of Eqs. 1–2; the
+kinematics the markers take; whole settling and micro-channel runs; no host copy in a step."""
+
+import functools
+import traceback
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+
+from warpfib.beam import BeamOperator
+from warpfib.bodies import quat_rotate, quat_rotate_inverse
+from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel
+from warpfib.kernels import fiber as kernels
+from warpfib.markers import MarkerSet, cylinder_template
+from warpfib.scene import Scene
+from warpfib.simulation import Simulation
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+LENGTH, EI = 1.0, 1.0
+
+
+def fibers(n_bodies, n_s, *, clamped, mass, model=RodModel, diameter=0.05, device="cpu", **kwargs):
+    """Fibers in vacuum (no gravity, no virtual mass) of length 1 and EI = 1, unless told."""
+    gravity = wp.zeros(n_bodies, dtype=wp.vec3d, device=device)
+    if model is RodModel:
+        kwargs = {"beta": 0.0, "marker_spacing": 0.5} | kwargs
+    return model(n_bodies, n_s, LENGTH, diameter, mass, clamped, gravity, 0.0, bending_stiffness=EI, device=device, **kwargs)
+
+
+def identity_quats(n_bodies, device):
+    return wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n_bodies, 1)), dtype=wp.quat, device=device)
+
+
+def drive(model, force, steps, quat=None):
+    """`steps` steps under fixed world-frame segment forces (n_bodies, n_s, 3)."""
+    d = model.device
+    force = wp.array(np.asarray(force, np.float32).reshape(-1, 3), dtype=wp.vec3, device=d)
+    quat = identity_quats(model.n_bodies, d) if quat is None else quat
+    for k in range(steps):
+        model.step(force, None, quat, k)
+
+
+def set_state(model, **arrays):
+    """Load a state (the model's arrays by key, the rest zero) and shape it."""
+    state = {f"bending/{k}": a.numpy() * 0.0 for k, a in model._state_arrays().items()}
+    state |= {f"bending/{k}": np.asarray(v, np.float64).reshape(-1, 2) for k, v in arrays.items()}
+    flags = np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32)
+    model.load_state(state | {"bending/flags": flags})
+
+
+# --- the elastica, by numpy shooting (no scipy) ---------------------------------------------
+
+
+def rk4(f, y, s0, s1, steps):
+    hs = (s1 - s0) / steps
+    s = s0
+    for _ in range(steps):
+        k1 = f(s, y)
+        k2 = f(s + hs / 2, y + hs / 2 * k1)
+        k3 = f(s + hs / 2, y + hs / 2 * k2)
+        k4 = f(s + hs, y + hs * k3)
+        y, s = y + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4), s + hs
+    return y
+
+
+@functools.cache
+def elastica_tip(q=0.0, point=0.0, at=LENGTH, steps=200, ramps=8):
+    """Tip (x, y) of the inextensible cantilever clamped at the origin along x, dead loads along y:
+    q per length over [0, l] and `point` at arc length `at`. theta'' = -V(s) cos(theta) / EI with
+    V the load beyond s, theta(0) = 0, theta'(at) = 0 (straight beyond the point load), shot by
+    the secant method on theta'(0), the load ramped up from a straight start."""
+    slope = 0.0
+    for r in range(1, ramps + 1):
+        qr, pr = q * r / ramps, point * r / ramps
+
+        def f(s, y, qr=qr, pr=0.0):  # pr: the point load, inside [0, at] only
+            shear = qr * (LENGTH - s) + pr
+            return np.array([y[1], -shear * np.cos(y[0]) / EI, np.cos(y[0]), np.sin(y[0])])
+
+        def shoot(k, f=f, pr=pr):
+            y = rk4(lambda s, y: f(s, y, pr=pr), np.array([0.0, k, 0.0, 0.0]), 0.0, at, steps)
+            return rk4(f, y, at, LENGTH, 20) if at < LENGTH else y
+
+        a, b = slope, slope + (0.5 * q * LENGTH**2 + point * at) / (EI * ramps)  # the last load's, one ramp up
+        miss_a, miss_b = shoot(a)[1], shoot(b)[1]
+        for _ in range(30):
+            if abs(miss_b) < 1e-12 or miss_a == miss_b:
+                break
+            a, b, miss_a = b, b - miss_b * (b - a) / (miss_b - miss_a), miss_b
+            miss_b = shoot(b)[1]
+        slope = b
+    return shoot(slope)[2:]
+
+
+CASES = [("uniform", 1.0), ("uniform", 10.0), ("tip", 1.0), ("tip", 10.0)]
+
+
+def cantilever_tips(n_s, device):
+    """Steady tips of rods under CASES (qL^3/EI or PL^2/EI; the 'tip' load acts on the last
+    segment's centre), their elastica tips, and the edge distances. m l = 137: the first mode
+    turns 0.3 rad a step, which implicit Euler damps to rest within the run."""
+    h = LENGTH / n_s
+    force = np.zeros((len(CASES), n_s, 3))
+    for b, (kind, load) in enumerate(CASES):
+        if kind == "uniform":
+            force[b, :, 1] = load * h
+        else:
+            force[b, -1, 1] = load
+    rod = fibers(len(CASES), n_s, clamped=True, mass=137.0, device=device)
+    drive(rod, force, 700)
+    before = rod.edges()
+    drive(rod, force, 100)
+    edges = rod.edges()
+    assert np.abs(edges - before).max() < 1e-10  # at rest
+    tips = edges[:, -1, :2] + [0.5 * LENGTH, 0.0]
+    exact = [elastica_tip(q=load) if kind == "uniform" else elastica_tip(point=load, at=LENGTH - h / 2) for kind, load in CASES]
+    return tips, np.array(exact), np.linalg.norm(np.diff(edges, axis=1), axis=-1)
+
+
+def test_cantilever_bends_as_the_elastica_at_large_loads(device):
+    """Tip within 1 % of l of the elastica up to qL^3/EI = PL^2/EI = 10 at n_s = 20 (measured
+    0.15 %), converging at second order (error ratio 3.6 ... 4.4 from 10 to 20 to 40 segments),
+    and inextensible: every edge distance is h to 1e-12."""
+    errors = []
+    for n_s in (10, 20, 40):
+        tips, exact, distances = cantilever_tips(n_s, device)
+        errors.append(np.linalg.norm(tips - exact, axis=-1) / LENGTH)
+        assert np.abs(distances - LENGTH / n_s).max() < 1e-12
+    errors = np.array(errors)
+    assert errors[1].max() < 0.01, errors[1]
+    assert exact[3, 0] < 0.5  # PL^2/EI = 10 bends far past small deflections
+    ratio = errors[:-1] / errors[1:]
+    assert np.all((ratio > 3.6) & (ratio < 4.4)), ratio
+
+
+def test_small_loads_bend_the_rod_as_the_linear_beam(device):
+    """Linear limit: a free rod's edges equal the linear beam's (BeamOperator) up to the rigid turn
+    that the frames define differently, to 1e-5 at qL^3/EI = 1e-4 (nonlinear terms); so does dw.
+    A clamped rod's tip differs from the linear beam's by O(h^2): the difference falls 3.5 ... 4.5
+    times from 10 to 20 to 40 segments (both converge to the same Euler–Bernoulli cantilever)."""
+    scale = 1e-4
+    clamped_difference = []
+    for n_s in (10, 20, 40):
+        h = LENGTH / n_s
+        free_beam, clamped_beam = BeamOperator(n_s, LENGTH, "free"), BeamOperator(n_s, LENGTH, "clamped")
+        x = free_beam.nodes
+        balanced = np.stack([np.cos(2 * np.pi * x), np.sin(2 * np.pi * x)], axis=-1)
+        balanced -= x[:, None] * (x @ balanced) / (x @ x)  # no first moment (nor sum): nothing for the rigid body
+        uniform = np.ones((n_s, 2)) * [1.0, 0.5]
+        rods = {}
+        for clamped, load in ((False, balanced), (True, uniform)):
+            rod = fibers(1, n_s, clamped=clamped, mass=137.0, device=device)
+            force = np.zeros((1, n_s, 3))
+            force[0, :, 1:] = scale * load * h
+            drive(rod, force, 600)
+            rods[clamped] = rod.edges()[0, :, 1:] / scale
+        linear = free_beam.edge_deflections(free_beam.deflect(balanced[None], EI))[0]
+        difference = rods[False] - linear
+        edge_x = np.linspace(-0.5, 0.5, n_s + 1)
+        for k in range(2):  # the frames differ by a rigid turn
+            difference[:, k] -= np.polyval(np.polyfit(edge_x, difference[:, k], 1), edge_x)
+        assert np.abs(difference).max() < 1e-5 * np.abs(linear).max()
+        tip = clamped_beam.edge_deflections(clamped_beam.deflect(uniform[None], EI))[0, -1]
+        clamped_difference.append(np.abs(rods[True][-1] - tip).max() / np.abs(tip).max())
+    ratio = np.array(clamped_difference[:-1]) / np.array(clamped_difference[1:])
+    assert np.all((ratio > 3.5) & (ratio < 4.5)), (clamped_difference, ratio)
+
+
+def zero_crossings(signal):
+    """Times (in steps) where a sampled signal crosses zero upwards, linearly interpolated."""
+    k = np.flatnonzero((signal[:-1] < 0.0) & (signal[1:] >= 0.0))
+    return k + signal[k] / (signal[k] - signal[k + 1])
+
+
+def measured_frequency(rod, shape, signal, steps):
+    """Angular frequency (per step) of a rod released from rest in `shape` (psi per segment)."""
+    set_state(rod, angle=shape)
+    force = np.zeros((1, rod.n_segments, 3))
+    values = []
+    for _ in range(steps):
+        drive(rod, force, 1)
+        values.append(signal(rod.edges()[0, :, 1]))
+    crossings = zero_crossings(np.array(values))
+    return 2.0 * np.pi / np.diff(crossings[1:]).mean()
+
+
+@pytest.mark.parametrize(
+    "clamped, mode, coefficient",
+    [(True, 1, 3.5160), (False, 1, 22.373), (False, 2, 61.673)],
+    ids=["cantilever", "free-free first", "free-free second"],
+)
+def test_vacuum_modes_are_euler_bernoulli(device, clamped, mode, coefficient):
+    """Released from a bent rest, the rod (n_s = 20) vibrates at c sqrt(EI / (m l^4)), m the mass
+    per length, within 2 % (measured to better than 0.3 %): c = 3.516 (cantilever), 22.37 and
+    61.67 (free–free, symmetric and antisymmetric: the mean-axis frame leaves both exact).
+    The mass gives 0.02 rad a step, so implicit Euler's damping and phase error are small."""
+    n_s = 20
+    mass_per_length = (coefficient / 0.02) ** 2 * EI / LENGTH**4
+    rod = fibers(1, n_s, clamped=clamped, mass=mass_per_length * LENGTH, device=device)
+    x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    if clamped:
+        s = x + 0.5 * LENGTH  # the slope of the uniformly loaded cantilever, close to the first mode
+        psi, signal = 12 * s - 12 * s**2 + 4 * s**3, lambda w: w[-1]
+    elif mode == 1:
+        psi, signal = x.copy(), lambda w: w[n_s // 2] - 0.5 * (w[0] + w[-1])
+    else:
+        psi, signal = x**2, lambda w: w[-1] - w[0]
+    frame = rod.rod.frame.numpy()
+    psi -= frame * (frame @ psi)  # on the frame condition
+    shape = np.stack([1e-3 * psi / np.abs(psi).max(), np.zeros(n_s)], axis=-1)
+    omega = measured_frequency(rod, shape, signal, 1600)
+    assert omega / 0.02 == pytest.approx(1.0, rel=0.02)
+
+
+# --- the loads and the linear beam ----------------------------------------------------------
+
+
+def random_loads(rng, n_bodies, n_s, device):
+    quat = rng.normal(size=(n_bodies, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    force = rng.normal(size=(n_bodies, n_s, 3))
+    gravity = rng.normal(size=(n_bodies, 3))
+    return quat, force, gravity
+
+
+def launch_loads(model, quat, force, gravity):
+    d = model.device
+    model.loads.gravity.assign(gravity)
+    drive(model, force, 1, quat=wp.array(quat, dtype=wp.quat, device=d))
+    return model.loads.body.numpy().reshape(model.n_bodies, model.n_segments, 3)
+
+
+def test_loads_are_the_segment_forces_without_their_rigid_body_part(device):
+    """Body-frame loads of a free fiber: R^T F + R^T G / n - (m/n)(du/dt + dw/dt x x e1) with the
+    accelerations of the instantaneous forces (numpy reference, to 1e-6 of the forces: the device
+    rotates by the bodies' float32 quaternions, unit to ~1e-7), so they sum to zero and have no
+    first moment (1e-12);
+    a clamped fiber's are R^T F + R^T G / n as they are."""
+    n_bodies, n_s, mass = 5, 12, 3.0
+    rng = np.random.default_rng(3)
+    quat, force, gravity = random_loads(rng, n_bodies, n_s, device)
+    quat = quat.astype(np.float32).astype(np.float64)  # what the device reads
+    force, gravity = force.astype(np.float32).astype(np.float64), gravity
+    body = quat_rotate_inverse(quat[:, None, :], force)
+    g = quat_rotate_inverse(quat, gravity)
+    x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    for clamped in (False, True):
+        model = fibers(n_bodies, n_s, clamped=clamped, mass=mass, model=LinearBeamModel, device=device)
+        loads = launch_loads(model, quat, force, gravity)
+        expected = body + g[:, None, :] / n_s
+        if not clamped:
+            u_dot = (body.sum(axis=1) + g) / mass
+            inertia = mass * LENGTH**2 / 12.0 * (1.0 - 1.0 / n_s**2)
+            w2, w3 = -(x * body[..., 2]).sum(axis=1) / inertia, (x * body[..., 1]).sum(axis=1) / inertia
+            rigid = u_dot[:, None, :] + np.stack([np.zeros((n_bodies, n_s)), w3[:, None] * x, -w2[:, None] * x], axis=-1)
+            expected = expected - mass / n_s * rigid
+            scale = np.abs(force).sum()
+            assert np.abs(loads.sum(axis=1)).max() < 1e-12 * scale
+            assert np.abs((x[None, :, None] * loads[..., 1:]).sum(axis=1)).max() < 1e-12 * scale
+        np.testing.assert_allclose(loads, expected, rtol=0, atol=1e-6 * np.abs(force).max())
+
+
+def test_linear_beam_relaxes_toward_the_operators_deflection(device):
+    """Under fixed loads the device's linear beam is w_k = (1 - (1 - r)^k) w_qs with w_qs the
+    BeamOperator deflection of the loads per length, to 1e-12 (free and clamped)."""
+    n_s = 10
+    rng = np.random.default_rng(5)
+    force = rng.normal(size=(2, n_s, 3))
+    for clamped in (False, True):
+        beam = BeamOperator(n_s, LENGTH, "clamped" if clamped else "free")
+        model = fibers(2, n_s, clamped=clamped, mass=1.0, model=LinearBeamModel, device=device)
+        drive(model, force, 7)
+        per_length = model.loads.body.numpy().reshape(2, n_s, 3)[..., 1:] / beam.segment_length
+        expected = (1.0 - (1.0 - RELAXATION) ** 7) * beam.deflect(per_length, EI)
+        np.testing.assert_allclose(model.deflection(), expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
+# --- kinematics -------------------------------------------------------------------------
+
+
+def place(markers, rod, pose):
+    markers.place(*pose, **rod.motion)
+    return markers.position.numpy().astype(np.float64), markers.velocity.numpy().astype(np.float64)
+
+
+@pytest.mark.parametrize("clamped", [False, True], ids=["free", "clamped"])
+def test_marker_velocities_are_the_rate_of_the_bent_marker_positions(device, clamped):
+    """A rod bent far (|psi| up to 1.2 rad, in both lateral directions) and moving (psi' random):
+    the marker velocities the kernels give equal the central difference of the marker positions
+    over psi -/+ psi' dt, to 2e-3 of the fastest (truncation (psi' dt)^2 ~ 1e-4, float32 positions);
+    segment ends stay joined (1e-5 l) and a free rod's segment centres average to the body origin."""
+    n_s, length, diameter = 8, 24.0, 6.0
+    rng = np.random.default_rng(11)
+    template = cylinder_template(diameter, length, n_segments=n_s)
+    markers = MarkerSet([(template, 0)], device)
+    zero3 = wp.zeros(1, dtype=wp.vec3, device=device)
+    pose = (wp.array([[10.0, -3.0, 5.0]], dtype=wp.vec3, device=device), identity_quats(1, device), zero3, zero3)
+    gravity = wp.zeros(1, dtype=wp.vec3d, device=device)
+    rod = RodModel(1, n_s, length, diameter, 100.0, clamped, gravity, 0.0, 1.0, 0.0, 0.5, device=device)
+    angle = np.cumsum(rng.uniform(-0.3, 0.3, (n_s, 2)), axis=0)
+    angle[:, 0] += np.linspace(-1.6, 1.6, n_s)
+    if not clamped:
+        frame = rod.rod.frame.numpy()
+        angle -= frame[:, None] * (frame @ angle)
+    rate = rng.normal(size=(n_s, 2))
+    dt = 2e-3 / np.abs(rate).max()
+    positions = []
+    for sign in (-1.0, 1.0):
+        set_state(rod, angle=angle + sign * dt * rate)
+        positions.append(place(markers, rod, pose)[0])
+    set_state(rod, angle=angle, rate=rate)
+    _, velocity = place(markers, rod, pose)
+    difference = (positions[1] - positions[0]) / (2.0 * dt)
+    assert np.abs(angle).max() > 1.0
+    assert np.abs(velocity - difference).max() < 2e-3 * np.abs(velocity).max()
+    offset, quat = rod.shape.offset.numpy().astype(np.float64), rod.shape.quat.numpy().astype(np.float64)
+    straight = length * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    half = np.array([0.5 * length / n_s, 0.0, 0.0])
+    centre = np.column_stack([straight, np.zeros((n_s, 2))])
+    low, high = offset + quat_rotate(quat, centre - half), offset + quat_rotate(quat, centre + half)
+    assert np.abs(high[:-1] - low[1:]).max() < 1e-5 * length
+    if clamped:
+        assert np.abs(low[0] - [-0.5 * length, 0.0, 0.0]).max() < 1e-5 * length
+    else:
+        assert np.abs(0.5 * (low + high).mean(axis=0)).max() < 1e-5 * length
+
+
+# --- whole runs ---------------------------------------------------------------------------
+
+
+def settling_scene(sigma, bending, diameter=6, steps=300):
+    """ci_settling.toml flexible: sigma, n_s = l/2 cells, the bending model."""
+    text = (SCENES / "ci_settling.toml").read_text()
+    segments = 2 * diameter
+    text = text.replace("\nAr = 4.15 ", f"\nAr = 4.15\nsigma = {sigma} ")
+    text = text.replace("\ngamma = 1.25", f'\ngamma = 1.25\nrigid = false\nsegments = {segments}\nbending = "{bending}"')
+    if diameter != 6:
+        text = text.replace("diameter = 6\n", f"diameter = {diameter}\n")
+        text = text.replace("position = [18.0, 9.0, 27.0]", f"position = [{3 * diameter}.0, {1.5 * diameter}, {4.5 * diameter}]")
+    return Scene.from_text(text.replace("steps = 300 ", f"steps = {steps} "), name=f"settling_{bending}_sigma{sigma:g}")
+
+
+def test_settling_deflection_is_the_linear_models_at_small_deflection(device):
+    """d = 4 (n_s = 8) after 600 steps (3.1 viscous times d^2/nu, the loads changing by ~1 % per
+    100 steps, slower than either model responds): at sigma = 5 and 50 the rod's dw/d is within
+    1 % of the linear model's in the same scene (measured 0.002 % and 0.3 %); the rod's
+    linearisation is the linear beam's for free fibers (test_small_loads_bend_the_rod_as_the_linear_beam)."""
+    for sigma in (5.0, 50.0):
+        dw = {}
+        for bending in ("rod", "linear"):
+            sim = Simulation(settling_scene(sigma, bending, diameter=4), device)
+            sim.advance(600)
+            sim.check_diverged()
+            dw[bending] = sim.observables()["delta_w"][0, 1]
+        assert dw["linear"] < 0.0
+        assert dw["rod"] / dw["linear"] == pytest.approx(1.0, rel=0.01)
+
+
+def test_soft_fiber_settles_stably_without_relaxation(device):
+    """sigma = 0.5, the paper's softest, at d = 6 over 5000 steps: no non-finite value; the fiber
+    bends far (|dw| > 0.5 d at the end, measured 0.56: it approaches its shape over thousands
+    of steps, its own time scale); the step-to-step change of dw falls from 40 steps after
+    step 100 to 40 after step 2500 and to the last 40 (measured 1.3e-4, 1.0e-4, 3.8e-5) and
+    changes sign in no more than a quarter of the steps (a period-2 oscillation: in every step;
+    measured: never)."""
+    sim = Simulation(settling_scene(0.5, "rod"), device)
+    windows = []
+    for start in (100, 2500, 4960):
+        sim.advance(start - sim.steps)
+        dw = []
+        for _ in range(40):
+            sim.advance(1)
+            dw.append(sim.observables()["delta_w"][0, 1])
+        windows.append(np.diff(dw))
+    sim.check_diverged()
+    assert sim.steps == 5000 and abs(dw[-1]) > 0.5
+    largest = [np.abs(change).max() for change in windows]
+    assert largest[0] > largest[1] > largest[2], largest
+    for change in windows:
+        assert np.mean(np.sign(change[1:]) != np.sign(change[:-1])) <= 0.25, change
+
+
+def test_micro_channel_at_the_largest_chi_runs_and_follows_the_flow(device):
+    """chi = 0.1 (Fig. 7's largest) at d = 4, 600 steps: finite; so soft a fiber first moves with
+    the flow (its relaxation time is thousands of steps): the tip goes downstream, never back,
+    by 0.5 ... 2 times U t (measured 1.2); the clamped end stays on the wall (its edge at x1 = -l/2
+    exactly) and the fiber is inextensible (edge distances h to 1e-12)."""
+    text = (SCENES / "ci_microchannel.toml").read_text().replace("chi = 1e-3 ", "chi = 0.1 ")
+    sim = Simulation(Scene.from_text(text), device)
+    tips = []
+    for _ in range(6):
+        sim.advance(100)
+        edges = sim.centerlines()[0]
+        tips.append(quat_rotate(sim.bodies.quat[0], edges[-1] - edges[0])[0])
+    sim.check_diverged()
+    assert np.all(np.diff(tips) > 0.0), tips
+    assert 0.5 < tips[-1] / (sim.scene.flow.superficial_velocity * sim.steps) < 2.0
+    np.testing.assert_array_equal(edges[0], [-0.5 * sim.particles.length, 0.0, 0.0])
+    h = sim.particles.length / sim.n_segments
+    assert np.abs(np.linalg.norm(np.diff(edges, axis=0), axis=-1) - h).max() < 1e-12 * h
+
+
+def test_no_host_copy_in_the_bending_stage(device, monkeypatch):
+    """10 steps of a flexible settling scene (contacts on) between outputs: no wp.array.numpy and
+    no wp.copy to the host is called from the bending stage (warpfib/fiber.py or Simulation._bend)."""
+    calls = []
+    numpy, copy = wp.array.numpy, wp.copy
+
+    def record(*args):
+        calls.append(traceback.extract_stack())
+
+    def counting_numpy(self):
+        record()
+        return numpy(self)
+
+    def counting_copy(dest, src, *args, **kwargs):
+        if not dest.device.is_cuda:  # to the host (on a CPU run: every copy)
+            record()
+        return copy(dest, src, *args, **kwargs)
+
+    sim = Simulation(settling_scene(5.0, "rod"), device)
+    sim.advance(2)
+    monkeypatch.setattr(wp.array, "numpy", counting_numpy)
+    monkeypatch.setattr(wp, "copy", counting_copy)
+    sim.advance(10)
+    monkeypatch.undo()
+    stage = (str(Path("warpfib", "fiber.py")), str(Path("kernels", "fiber.py")))
+    bending = [c for c in calls if any(f.filename.endswith(stage) or f.name == "_bend" for f in c)]
+    assert sim.steps == 12 and bending == []
+
+
+def test_bending_key_chooses_the_model_and_names_itself_when_wrong():
+    """particles.bending: "rod" by default, "linear" on request, anything else (or on a rigid
+    cylinder) one SceneError line naming the key."""
+    assert settling_scene(5.0, "rod").particles.bending == "rod"
+    assert settling_scene(5.0, "linear").particles.bending == "linear"
+    text = settling_scene(5.0, "rod").text
+    assert Scene.from_text(text.replace('bending = "rod"\n', "")).particles.bending == "rod"
+    from warpfib.scene import SceneError
+
+    with pytest.raises(SceneError, match=r'particles.bending = "beam" is not allowed.*"rod", "linear"'):
+        Scene.from_text(text.replace('bending = "rod"', 'bending = "beam"'))
+    rigid = (SCENES / "ci_settling.toml").read_text().replace("\ngamma = 1.25", "\ngamma = 1.25\nbending = \"rod\"")
+    with pytest.raises(SceneError, match="particles.bending given but particles.rigid = true"):
+        Scene.from_text(rigid)
+    assert Scene.load(SCENES / "ci_settling.toml").particles.bending is None
