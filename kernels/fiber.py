@@ -71,13 +71,15 @@ class Shape:
 
 @wp.struct
 class Rod:
-    """The rod's constant operator: joint stiffness EI/h and clamp stiffness 2 EI/h, segment mass,
-    virtual-mass ratio beta = C/gamma, the (n, n + 1) constrained inverse `solve` and the frame
-    constraint `frame` (free fibers: frame . psi = 0), the joint angle beyond which a step counts."""
+    """The rod's constants: joint stiffness EI/h and clamp stiffness 2 EI/h, segment mass and turning
+    inertia (about its centre), the load filter's beta = C/gamma, the (n, n + 1) constrained
+    inverse `solve` of M0 + K and the frame condition `frame` (free fibers: frame . psi = 0),
+    the joint angle beyond which a step counts."""
 
     stiffness: wp.float64
     clamp_stiffness: wp.float64
     segment_mass: wp.float64
+    segment_inertia: wp.float64
     beta: wp.float64
     solve: wp.array2d(dtype=wp.float64)
     frame: wp.array(dtype=wp.float64)
@@ -86,12 +88,12 @@ class Rod:
 
 @wp.struct
 class RodState:
-    """Per segment: the lateral angle vector psi = (psi2, psi3), its rate, and last step's change of
-    the rate (the lagged acceleration of the virtual-mass term)."""
+    """Per segment: the lateral angle vector psi = (psi2, psi3), its rate, and the filtered load
+    (body frame) the rod bends under."""
 
     angle: wp.array(dtype=wp.vec2d)
     rate: wp.array(dtype=wp.vec2d)
-    acceleration: wp.array(dtype=wp.vec2d)
+    load: wp.array(dtype=wp.vec3d)
 
 
 @wp.struct
@@ -221,24 +223,20 @@ def rotation_vector(psi: wp.vec2d):
 
 
 @wp.func
-def spatial_rate(phi: wp.vec3d, rate: wp.vec3d):
-    """Angular velocity of exp([phi]) for d(phi)/dt = rate: the left Jacobian of SO(3),
-    rate + (1 - cos a)/a^2 phi x rate + (a - sin a)/a^3 phi x (phi x rate), a = |phi|."""
+def spatial_rate(psi: wp.vec2d, rate: wp.vec2d):
+    """Angular velocity of a segment at psi turning at `rate`: the left Jacobian of SO(3) at
+    phi = rotation_vector(psi) applied to its rate, v + (1 - cos a)/a^2 phi x v
+    + (a - sin a)/a^3 phi x (phi x v), a = |phi|."""
+    phi = rotation_vector(psi)
+    v = rotation_vector(rate)
     a = wp.length(phi)
     c1 = wp.float64(0.5) - a * a / wp.float64(24.0)
     c2 = wp.float64(1.0) / wp.float64(6.0) - a * a / wp.float64(120.0)
     if a >= wp.float64(1e-3):
         c1 = (wp.float64(1.0) - wp.cos(a)) / (a * a)
         c2 = (a - wp.sin(a)) / (a * a * a)
-    across = wp.cross(phi, rate)
-    return rate + c1 * across + c2 * wp.cross(phi, across)
-
-
-@wp.func
-def rod_velocity(rod: Rod, state: RodState, i: int):
-    """The combination of rate and lagged acceleration the inertia acts on: M0 of it is
-    M_eff psi'/dt + C M_f psi''_lag with M_eff = (1 + beta) M0, C M_f = beta M0 (dt = 1)."""
-    return (wp.float64(1.0) + rod.beta) * state.rate[i] + rod.beta * state.acceleration[i]
+    across = wp.cross(phi, v)
+    return v + c1 * across + c2 * wp.cross(phi, across)
 
 
 @wp.kernel(enable_backward=False)
@@ -253,11 +251,12 @@ def rod_step(
 ):
     """One linearly implicit Euler step of fiber b (formulas: warpfib/fiber.py, `RodModel`):
 
-        (M_eff + K) dpsi = Q(psi) - K psi + M0 [(1 + beta) psi' + beta psi''_lag]   (+ frame . psi_new = 0)
-        psi'' = dpsi - psi',  psi' = dpsi,  psi += dpsi
+        F~ = (F' + beta F~_prev) / (1 + beta)                 the loads, filtered (state.load)
+        (M0 + K) dpsi = Q(psi, F~) - K psi + M0 psi'            (+ frame . psi_new = 0)
+        psi' = dpsi,  psi += dpsi
 
-    Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i (free)];
-    M0 v = m_s h^2 (A^T A v + v/12) with (A v)_i = sum_{j<i} v_j + v_i/2 (minus its mean: free), done
+    Q_s = h (dt_s/dpsi_s)^T [F~_s/2 + sum_{i>s} F~_i - ((n - s - 1/2)/n) sum_i F~_i (free)];
+    M0 v = m_s h^2 A^T A v + J v with (A v)_i = sum_{j<i} v_j + v_i/2 (minus its mean: free), done
     with two running sums; work holds A v, then the right-hand side (n + 1 a fiber)."""
     b = wp.tid()
     body_loads(g, loads, b, step, flags)
@@ -270,7 +269,7 @@ def rod_step(
     running = wp.vec2d()
     mean = wp.vec2d()
     for i in range(n):
-        v = rod_velocity(rod, state, base + i)
+        v = state.rate[base + i]
         work[wbase + i] = running + half * v
         mean += running + half * v
         running += v
@@ -280,19 +279,21 @@ def rod_step(
             work[wbase + i] = work[wbase + i] - mean
     total = wp.vec3d()
     for i in range(n):
-        total += loads.body[base + i]
+        f = (loads.body[base + i] + rod.beta * state.load[base + i]) / (wp.float64(1.0) + rod.beta)
+        state.load[base + i] = f
+        total += f
     beyond = wp.vec3d()  # sum of the loads on segments past s
     moved = wp.vec2d()  # sum of (A v)_i past s
     constraint = wp.vec2d()  # -frame . psi: what brings the frame back to frame . psi = 0
     for k in range(n):
         s = n - 1 - k
-        f = loads.body[base + s]
+        f = state.load[base + s]
         arm = beyond + half * f
         if g.clamped == 0:
             arm -= ((wp.float64(n - s) - half) / wp.float64(n)) * total
         beyond += f
         u = work[wbase + s]
-        inertia = rod.segment_mass * h * h * (moved + half * u + rod_velocity(rod, state, base + s) / wp.float64(12.0))
+        inertia = rod.segment_mass * h * h * (moved + half * u) + rod.segment_inertia * state.rate[base + s]
         moved += u
         psi = state.angle[base + s]
         elastic = wp.vec2d()
@@ -312,7 +313,6 @@ def rod_step(
         for j in range(n):
             change += rod.solve[s, j] * work[wbase + j]
         change += rod.solve[s, n] * work[wbase + n]
-        state.acceleration[base + s] = change - state.rate[base + s]
         state.rate[base + s] = change
         psi = state.angle[base + s] + change
         state.angle[base + s] = psi
@@ -382,9 +382,8 @@ def rod_shape(g: Geometry, state: RodState, shape: Shape):
         t = tangent(psi)
         td = tangent_rate(psi, rate)
         centre = x + half * h * t
-        phi = rotation_vector(psi)
-        omega = spatial_rate(phi, rotation_vector(rate))
-        write_segment(g, shape, b, s, centre - straight_point(g, wp.float64(s) + half), turn(phi))
+        omega = spatial_rate(psi, rate)
+        write_segment(g, shape, b, s, centre - straight_point(g, wp.float64(s) + half), turn(rotation_vector(psi)))
         shape.velocity[base + s] = wp.vec3(xd + half * h * td - wp.cross(omega, centre))
         shape.omega[base + s] = wp.vec3(omega)
         x += h * t

@@ -218,45 +218,34 @@ def test_vacuum_modes_are_euler_bernoulli(device, clamped, mode, coefficient):
 # --- the loads and the linear beam ----------------------------------------------------------
 
 
-def random_loads(rng, n_bodies, n_s, device):
-    quat = rng.normal(size=(n_bodies, 4))
-    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
-    force = rng.normal(size=(n_bodies, n_s, 3))
-    gravity = rng.normal(size=(n_bodies, 3))
-    return quat, force, gravity
-
-
-def launch_loads(model, quat, force, gravity):
-    d = model.device
-    model.loads.gravity.assign(gravity)
-    drive(model, force, 1, quat=wp.array(quat, dtype=wp.quat, device=d))
-    return model.loads.body.numpy().reshape(model.n_bodies, model.n_segments, 3)
-
-
-def test_loads_are_the_segment_forces_without_their_rigid_body_part(device):
-    """Body-frame loads of a free fiber: R^T F + R^T G / n - (m/n)(du/dt + dw/dt x x e1) with the
-    accelerations of the instantaneous forces (numpy reference, to 1e-6 of the forces: the device
-    rotates by the bodies' float32 quaternions, unit to ~1e-7), so they sum to zero and have no
-    first moment (1e-12);
-    a clamped fiber's are R^T F + R^T G / n as they are."""
+@pytest.mark.parametrize("model", [LinearBeamModel, RodModel], ids=["linear", "rod"])
+def test_loads_are_the_segment_forces_without_their_rigid_body_part(device, model):
+    """Both models' body-frame loads of a free fiber: R^T F + R^T G / n - (m/n)(du/dt + dw/dt x x e1)
+    with the accelerations of the instantaneous forces, du/dt = (sum R^T F + R^T G)/m and lateral
+    dw/dt = tau / I_line, I_line = m l^2/12 (1 - 1/n^2): a numpy reference to 1e-6 of the forces
+    (the device rotates by the bodies' float32 quaternions, unit to ~1e-7); they sum to zero and
+    have no lateral first moment (1e-12). A clamped fiber's are R^T F + R^T G / n as they are."""
     n_bodies, n_s, mass = 5, 12, 3.0
     rng = np.random.default_rng(3)
-    quat, force, gravity = random_loads(rng, n_bodies, n_s, device)
-    quat = quat.astype(np.float32).astype(np.float64)  # what the device reads
-    force, gravity = force.astype(np.float32).astype(np.float64), gravity
+    quat = rng.normal(size=(n_bodies, 4))
+    quat = (quat / np.linalg.norm(quat, axis=1, keepdims=True)).astype(np.float32).astype(np.float64)
+    force = rng.normal(size=(n_bodies, n_s, 3)).astype(np.float32).astype(np.float64)
+    gravity = rng.normal(size=(n_bodies, 3))
     body = quat_rotate_inverse(quat[:, None, :], force)
     g = quat_rotate_inverse(quat, gravity)
     x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    inertia = mass * LENGTH**2 / 12.0 * (1.0 - 1.0 / n_s**2)
     for clamped in (False, True):
-        model = fibers(n_bodies, n_s, clamped=clamped, mass=mass, model=LinearBeamModel, device=device)
-        loads = launch_loads(model, quat, force, gravity)
+        fiber = fibers(n_bodies, n_s, clamped=clamped, mass=mass, model=model, device=device)
+        fiber.loads.gravity.assign(gravity)
+        drive(fiber, force, 1, quat=wp.array(quat, dtype=wp.quat, device=device))
+        loads = fiber.loads.body.numpy().reshape(n_bodies, n_s, 3)
         expected = body + g[:, None, :] / n_s
         if not clamped:
-            u_dot = (body.sum(axis=1) + g) / mass
-            inertia = mass * LENGTH**2 / 12.0 * (1.0 - 1.0 / n_s**2)
             w2, w3 = -(x * body[..., 2]).sum(axis=1) / inertia, (x * body[..., 1]).sum(axis=1) / inertia
-            rigid = u_dot[:, None, :] + np.stack([np.zeros((n_bodies, n_s)), w3[:, None] * x, -w2[:, None] * x], axis=-1)
-            expected = expected - mass / n_s * rigid
+            turning = np.zeros_like(body)  # dw/dt x x e1
+            turning[..., 1], turning[..., 2] = w3[:, None] * x, -w2[:, None] * x
+            expected -= mass / n_s * ((body.sum(axis=1) + g)[:, None, :] / mass + turning)
             scale = np.abs(force).sum()
             assert np.abs(loads.sum(axis=1)).max() < 1e-12 * scale
             assert np.abs((x[None, :, None] * loads[..., 1:]).sum(axis=1)).max() < 1e-12 * scale
@@ -346,7 +335,7 @@ def settling_scene(sigma, bending, diameter=6, steps=300):
 def test_settling_deflection_is_the_linear_models_at_small_deflection(device):
     """d = 4 (n_s = 8) after 600 steps (3.1 viscous times d^2/nu, the loads changing by ~1 % per
     100 steps, slower than either model responds): at sigma = 5 and 50 the rod's dw/d is within
-    1 % of the linear model's in the same scene (measured 0.002 % and 0.3 %); the rod's
+    1 % of the linear model's in the same scene (measured 0.02 % and 0.3 %); the rod's
     linearisation is the linear beam's for free fibers (test_small_loads_bend_the_rod_as_the_linear_beam)."""
     for sigma in (5.0, 50.0):
         dw = {}
@@ -363,7 +352,7 @@ def test_soft_fiber_settles_stably_without_relaxation(device):
     """sigma = 0.5, the paper's softest, at d = 6 over 5000 steps: no non-finite value; the fiber
     bends far (|dw| > 0.5 d at the end, measured 0.56: it approaches its shape over thousands
     of steps, its own time scale); the step-to-step change of dw falls from 40 steps after
-    step 100 to 40 after step 2500 and to the last 40 (measured 1.3e-4, 1.0e-4, 3.8e-5) and
+    step 100 to 40 after step 2500 and to the last 40 (measured 1.3e-4, 1.1e-4, 3.8e-5) and
     changes sign in no more than a quarter of the steps (a period-2 oscillation: in every step;
     measured: never)."""
     sim = Simulation(settling_scene(0.5, "rod"), device)

@@ -1,29 +1,36 @@
 """Clamped fiber in micro channel flow, Derksen (2020) §5.2 and Fig. 7: tip deflection against chi.
 
     python tools/microchannel_study.py [--device cuda:0] [--d 16 24] [--chi 1e-4 ... 1e-1]
-                                       [--length 2] [--linear-below 1e-3] [--steps-scale 1]
+                                       [--length 2] [--bending rod] [--linear-below 1e-3]
+                                       [--tolerance 2e-3] [--max-viscous-times 3000]
                                        [--out runs/microchannel]
 
 Each run is scenes/microchannel.toml with the channel rebuilt at d cells per fiber diameter
 (d = 0.85 W, l = 4.3 d, l = 0.6 S, L = --length x S, each rounded to whole cells; the tool
 checks that d = 16, L = 2 S gives the scene file's numbers), the flow held at Re_W = U W / nu
 = 0.1 and the stiffness EI of chi = rho nu U l^2 d / EI: chi varies through EI at a fixed flow
-rate, as in the paper. Runs last VISCOUS_TIMES gap viscous times W^2 / nu (times --steps-scale).
+rate, as in the paper. --bending picks the fiber model (particles.bending).
 
-Per run: the steady tip deflection |w(l/2)|/l (mean over the last quarter of the outputs), its
-drift (relative change from the quarter before: how far from steady the run ended), its world
-component along the flow (positive: the fiber bends downstream), the measured superficial
-velocity and the body force that held it, and the cantilever check: the tip deflection that
-the clamped beam operator gives under the run's last bending loads (equal to the run's own at
-steady state) and that of the exact Euler–Bernoulli cantilever under the same piecewise-
-constant loads (the operator's discretisation error, O(1/n_s^2)). A run that bends past any
-meaning (a segment slope beyond 1) is recorded as failed and the sweep goes on.
+Run length: the rod bends on its own time scale. A clamped fiber in the Hele-Shaw gap is
+overdamped: its first mode relaxes at EI lambda^4 / (zeta l^4) (lambda^4 = 12.4, zeta the drag
+per length and velocity), which grows with chi (measured at d = 4, chi = 1e-2: about 8 W^2/nu).
+So the chi are run in ascending order, each starting from the previous one's final state (flow
+and fiber; the steady state does not depend on where it starts), and each runs until steady:
+at least --min-viscous-times W^2/nu, then in windows (doubled while the approach is slow) until
+the Aitken extrapolation of the last three tip values, w + dw r/(1 - r), r the ratio of the
+last two changes, moves the tip by less than --tolerance of itself, or --max-viscous-times.
+
+Per run: the steady tip deflection |w(l/2)|/l, its remaining change (the Aitken correction),
+its world component along the flow (positive: downstream), the measured superficial velocity
+and the body force that held it, and the linear Euler-Bernoulli cantilever's tip under the
+run's own final loads (piecewise constant): the rod departs from it by geometric nonlinearity,
+the whole curve from c chi also by the flow's response to the bent shape.
 
 Per resolution: the slope of log(w/l) against log(chi) fitted over chi <= --linear-below, the
 proportional fit w/l = c chi over the same points, and the onset of nonlinearity, the chi (log-
 interpolated) where w/l first departs from c chi by more than 5 % (the paper: chi ~ 1e-2).
-Writes microchannel_study.json, microchannel_fig7.png (w3/l against chi, log-log, as Fig. 7)
-and microchannel_series.png (w/l against t nu / W^2, for convergence), run directories under --out.
+Writes microchannel_study.json (after every run), microchannel_fig7.png (w3/l against chi,
+log-log, as Fig. 7) and microchannel_series.png (w/l against t nu / W^2) to --out.
 """
 
 import argparse
@@ -33,13 +40,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 
-from warpfib.beam import BeamOperator
 from warpfib.bodies import quat_rotate
-from warpfib.run import run
 from warpfib.scene import DEFAULT_SEGMENTS, MIN_SEGMENT_LENGTH, Scene
+from warpfib.simulation import Simulation
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 D_OVER_W = 0.85  # s/W = d/W (§5.2)
@@ -47,10 +52,8 @@ ASPECT = 4.3  # l/d of Wexler et al.'s data set (§5.2; see scenes/microchannel.
 L_OVER_S = 0.60  # l/S (§5.2)
 REYNOLDS_W = 0.1  # U W / nu (Table 1)
 BASE = (16, 2.0)  # d and L/S of scenes/microchannel.toml
-VISCOUS_TIMES = 3.0  # run length in W^2 / nu: d = 8 is steady to 1e-4 after 1.2 (chi = 1e-3)
-OUTPUTS = 60  # series rows a run
-WINDOW = 0.25  # fraction of the outputs the steady values are averaged over
 NONLINEAR = 0.05  # departure from the proportional fit that marks the nonlinear regime
+SLOW = 0.8  # a window whose change is more than this fraction of the last one's doubles
 DEFAULT_CHI = [float(f"{c:.3g}") for c in np.logspace(-4, -1, 10)]
 
 
@@ -93,23 +96,18 @@ def _number(value: float) -> str:
     return text if "." in text else text + ".0"
 
 
-def scene_for(d: int, chi: float, length_in_s: float, steps_scale: float) -> Scene:
+def scene_for(d: int, chi: float, length_in_s: float, bending: str) -> Scene:
     base = Scene.load(SCENES / "microchannel.toml")
     nu = base.fluid.viscosity
     channel = Channel.at(d, length_in_s, nu)
-    steps = int(VISCOUS_TIMES * channel.depth**2 / nu * steps_scale)
     replacements = {old: channel.lines()[key] for key, old in Channel.at(*BASE, nu).lines().items()}
-    replacements |= {
-        "chi = 1e-3 ": f"chi = {chi:g} ",
-        f"interval = {base.output.interval}": f"interval = {max(1, steps // OUTPUTS)}\ncheckpoint = 0",
-        f"steps = {base.steps}": f"steps = {steps}",
-    }
+    replacements |= {"chi = 1e-3 ": f"chi = {chi:g} ", 'bending = "rod"': f'bending = "{bending}"'}
     text = base.text
     for old, new in replacements.items():
         if old not in text:
             raise RuntimeError(f"microchannel.toml no longer contains {old!r}; update this tool")
         text = text.replace(old, new)
-    return Scene.from_text(text, name=f"microchannel_d{d}_L{length_in_s:g}S_chi{chi:g}")
+    return Scene.from_text(text, name=f"microchannel_d{d}_L{length_in_s:g}S_chi{chi:g}_{bending}")
 
 
 def cantilever_tip(load: np.ndarray, length: float, bending_stiffness: float) -> np.ndarray:
@@ -120,34 +118,55 @@ def cantilever_tip(load: np.ndarray, length: float, bending_stiffness: float) ->
     return np.diff(integral) @ load / bending_stiffness
 
 
-def steady(path: Path, scene: Scene) -> dict:
-    p = scene.particles
-    with h5py.File(path) as f:
-        s = f["series"]
-        t = s["time"][:] * scene.fluid.viscosity / scene.channel_depth() ** 2
-        tip = s["tip_deflection"][:, 0]
-        velocity, force = s["superficial_velocity"][:], s["body_force"][:]
-        load, quat = s["bending_load"][-1, 0], s["quaternion"][-1, 0]
-    magnitude = np.linalg.norm(tip, axis=1)
-    n = max(2, int(WINDOW * len(t)))
-    last, before = slice(-n, None), slice(-2 * n, -n)
-    beam = BeamOperator(p.segments, p.length, "clamped")
-    by_operator = np.linalg.norm(beam.edge_deflections(beam.deflect(load[None], p.bending_stiffness))[0, -1]) / p.length
-    exact = np.linalg.norm(cantilever_tip(load, p.length, p.bending_stiffness)) / p.length
-    world = quat_rotate(quat, np.concatenate([[0.0], tip[last].mean(axis=0)]))
+def tip(sim: Simulation) -> float:
+    return float(np.linalg.norm(sim.observables()["tip_deflection"][0]))
+
+
+def run_to_steady(sim: Simulation, viscous: float, args) -> dict:
+    """Advance until the tip is steady (module docstring); returns the tip series and the end."""
+    start = sim.steps
+    window = max(1, round(viscous))  # steps in one W^2/nu
+    sim.advance(round(args.min_viscous_times * viscous))
+    sim.check_diverged()
+    times, tips = [sim.steps - start], [tip(sim)]
+    correction = np.inf
+    while sim.steps - start < args.max_viscous_times * viscous:
+        sim.advance(window)
+        sim.check_diverged()
+        times.append(sim.steps - start)
+        tips.append(tip(sim))
+        if len(tips) < 3:
+            continue
+        first, last = tips[-2] - tips[-3], tips[-1] - tips[-2]
+        ratio = last / first if first != 0.0 else np.inf
+        correction = last * ratio / (1.0 - ratio) if 0.0 <= ratio < 1.0 else np.inf
+        if abs(last) < 1e-2 * args.tolerance * tips[-1]:  # settled to round-off
+            correction = last
+        if abs(correction) < args.tolerance * tips[-1]:
+            break
+        if ratio > SLOW:  # slow approach: longer windows, so that three span the relaxation
+            window *= 2
+    return {"times": times, "tips": tips, "correction": float(correction)}
+
+
+def steady(sim: Simulation, series: dict, viscous: float) -> dict:
+    p, row = sim.particles, sim.observables()
+    load = row["bending_load"][0]
+    linear = np.linalg.norm(cantilever_tip(load, p.length, p.bending_stiffness)) / p.length
+    world = quat_rotate(sim.bodies.quat[0], np.concatenate([[0.0], row["tip_deflection"][0]]))
+    w = series["tips"][-1]
     return {
-        "tip": float(magnitude[last].mean()),
-        "tip_drift": float(magnitude[last].mean() / magnitude[before].mean() - 1.0),
-        "downstream": float(world[scene.flow.axis]),
-        "tip_operator": float(by_operator),
-        "operator_vs_run": float(by_operator / magnitude[-1] - 1.0),
-        "tip_cantilever": float(exact),
-        "cantilever_vs_run": float(exact / magnitude[-1] - 1.0),
-        "superficial_velocity": float(velocity[last].mean()),
-        "velocity_error": float(velocity[last].mean() / scene.flow.superficial_velocity - 1.0),
-        "body_force": float(force[last].mean()),
-        "t_visc": t.tolist(),
-        "tip_series": magnitude.tolist(),
+        "tip": w,
+        "tip_correction": series["correction"] / w,
+        "viscous_times": series["times"][-1] / viscous,
+        "downstream": float(world[sim.scene.flow.axis]),
+        "tip_linear_beam": float(linear),
+        "linear_beam_vs_run": float(linear / w - 1.0),
+        "superficial_velocity": float(row["superficial_velocity"]),
+        "velocity_error": float(row["superficial_velocity"] / sim.scene.flow.superficial_velocity - 1.0),
+        "body_force": float(row["body_force"]),
+        "t_visc": [t / viscous for t in series["times"]],
+        "tip_series": series["tips"],
     }
 
 
@@ -189,8 +208,11 @@ def figures(rows: list, fits: dict, out: Path):
     fig, ax = plt.subplots(figsize=(5, 4))
     for (d, length), group in groups:
         done = [r for r in group if "tip" in r]
+        if not done:
+            continue
         label = series_label(d, length)
         (line,) = ax.loglog([r["chi"] for r in done], [r["tip"] for r in done], "o-", label=label)
+        ax.loglog([r["chi"] for r in done], [r["tip_linear_beam"] for r in done], "x:", color=line.get_color(), lw=0.8)
         f = fits[label]
         if "coefficient" in f:
             chi = np.array([done[0]["chi"], done[-1]["chi"]])
@@ -198,7 +220,7 @@ def figures(rows: list, fits: dict, out: Path):
             if f["onset_chi"] is not None:
                 ax.axvline(f["onset_chi"], ls=":", color=line.get_color(), lw=0.8)
     ax.set_xlabel(r"$\chi = \rho\nu U\ell^2 d / EI$")
-    ax.set_ylabel(r"$w_3/\ell$ (tip)")
+    ax.set_ylabel(r"$w_3/\ell$ (tip; x: linear beam under the same loads)")
     ax.legend(fontsize="small")
     fig.tight_layout()
     fig.savefig(out / "microchannel_fig7.png", dpi=120)
@@ -207,7 +229,7 @@ def figures(rows: list, fits: dict, out: Path):
     for r in rows:
         if "tip_series" in r:
             ax.semilogy(r["t_visc"], r["tip_series"], lw=0.8, label=r["label"])
-    ax.set_xlabel(r"$t\nu/W^2$")
+    ax.set_xlabel(r"$t\nu/W^2$ (each run from the previous one's end)")
     ax.set_ylabel(r"$|w(\ell/2)|/\ell$")
     ax.legend(fontsize="xx-small", ncol=2)
     fig.tight_layout()
@@ -220,14 +242,14 @@ def series_label(d: int, length_in_s: float) -> str:
 
 
 def report(rows: list, fits: dict):
-    print(f"{'run':34s} {'w/l':>9s} {'drift':>7s} {'downstr':>8s} {'op/run':>7s} {'exact/run':>9s} {'U err':>7s} {'wall s':>6s}")
+    print(f"{'run':34s} {'w/l':>9s} {'left':>7s} {'W2/nu':>6s} {'downstr':>8s} {'lin/run':>8s} {'U err':>7s} {'wall s':>6s}")
     for r in rows:
         if "tip" not in r:
             print(f"{r['label']:34s} failed: {r['failed']}")
             continue
-        print(f"{r['label']:34s} {r['tip']:9.3e} {100 * r['tip_drift']:+6.2f}% {r['downstream']:+8.1e} "
-              f"{100 * r['operator_vs_run']:+6.2f}% {100 * r['cantilever_vs_run']:+8.2f}% "
-              f"{100 * r['velocity_error']:+6.2f}% {r['wall_s']:6.0f}")  # fmt: skip
+        print(f"{r['label']:34s} {r['tip']:9.3e} {100 * r['tip_correction']:+6.2f}% {r['viscous_times']:6.0f} "
+              f"{r['downstream']:+8.1e} {100 * r['linear_beam_vs_run']:+7.2f}% {100 * r['velocity_error']:+6.2f}% "
+              f"{r['wall_s']:6.0f}")  # fmt: skip
     for label, f in fits.items():
         if "slope" not in f:
             print(f"{label}: {f['note']}")
@@ -243,8 +265,11 @@ def main():
     parser.add_argument("--d", type=int, nargs="+", default=[16, 24], help="cells per fiber diameter")
     parser.add_argument("--chi", type=float, nargs="+", default=DEFAULT_CHI)
     parser.add_argument("--length", type=float, nargs="+", default=[2.0], help="L / S (paper: 2; 3 as a check)")
+    parser.add_argument("--bending", default="rod", choices=["rod", "linear"])
     parser.add_argument("--linear-below", type=float, default=1e-3, help="largest chi of the linear fit")
-    parser.add_argument("--steps-scale", type=float, default=1.0, help="fraction of the full run length")
+    parser.add_argument("--tolerance", type=float, default=2e-3, help="steady when the tip has this much left to go")
+    parser.add_argument("--min-viscous-times", type=float, default=3.0, help="each run at least this many W^2/nu")
+    parser.add_argument("--max-viscous-times", type=float, default=3000.0, help="each run at most this many W^2/nu")
     parser.add_argument("--out", default="runs/microchannel")
     args = parser.parse_args()
     out = Path(args.out)
@@ -254,21 +279,27 @@ def main():
     def save():  # after every run, so that a sweep cut short keeps what it finished
         (out / "microchannel_study.json").write_text(json.dumps({"runs": rows, "fits": fits}, indent=1))
 
-    for d, length, chi in itertools.product(args.d, args.length, args.chi):
-        scene = scene_for(d, chi, length, args.steps_scale)
-        row = {"d": d, "length_s": length, "chi": chi, "label": f"{series_label(d, length)}, chi = {chi:g}",
-               "cells": scene.domain.volume, "steps": scene.steps, "bending_stiffness": scene.particles.bending_stiffness}  # fmt: skip
-        t0 = time.perf_counter()
-        try:
-            path = run(scene, args.device, out / scene.name, progress=False)
-            row |= steady(path, scene)
-        except FloatingPointError as err:
-            row["failed"] = str(err)
-        row["wall_s"] = time.perf_counter() - t0
-        rows.append(row)
-        save()
-        result = row.get("failed") or f"w/l = {row['tip']:.4g} (drift {100 * row['tip_drift']:+.2f} %)"
-        print(f"{row['label']}: {result} ({scene.steps} steps, {row['wall_s']:.0f} s)", flush=True)
+    for d, length in itertools.product(args.d, args.length):
+        previous = None  # (step, state) of the last finished run at this resolution
+        for chi in sorted(args.chi):
+            scene = scene_for(d, chi, length, args.bending)
+            viscous = scene.channel_depth() ** 2 / scene.fluid.viscosity
+            row = {"d": d, "length_s": length, "chi": chi, "label": f"{series_label(d, length)}, chi = {chi:g}",
+                   "cells": scene.domain.volume, "bending_stiffness": scene.particles.bending_stiffness}  # fmt: skip
+            t0 = time.perf_counter()
+            sim = Simulation(scene, args.device)
+            if previous is not None:
+                sim.load_state(*previous)
+            try:
+                row |= steady(sim, run_to_steady(sim, viscous, args), viscous)
+                previous = (sim.steps, sim.state())
+            except FloatingPointError as err:
+                row["failed"] = str(err)
+            row["wall_s"] = time.perf_counter() - t0
+            rows.append(row)
+            save()
+            result = row.get("failed") or f"w/l = {row['tip']:.4g} ({100 * row['tip_correction']:+.2f} % left)"
+            print(f"{row['label']}: {result} ({sim.steps} steps in all, {row['wall_s']:.0f} s)", flush=True)
     for (d, length), group in itertools.groupby(rows, key=lambda r: (r["d"], r["length_s"])):
         fits[series_label(d, length)] = fit(list(group), args.linear_below)
     report(rows, fits)

@@ -15,24 +15,32 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   (2 EI/h) |psi_0|^2 / 2 (half a segment from the clamp to the first centre): the discrete
   elastica, with a constant stiffness matrix K. Tip positions converge at O(h^2) to the elastica
   (tests/test_fiber.py).
-  Loads: the virtual work of the body-frame segment forces F_i at the centres c_i gives
-  Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i] (the last term from
-  the centroid condition; free fibers only, and zero for balanced loads).
-  Inertia: each segment a thin rigid rod of mass m_s = m/n, with the small-deflection mass matrix
-  M0 = m_s h^2 (A^T A + I/12) (c = h A psi: (A psi)_i = sum_{j<i} psi_j + psi_i/2, minus its mean
-  for free fibers; I/12 the segment's own turning, which gives the zig-zag mode of the free
-  chain its mass), the same n x n matrix for both lateral components. The fluid's added mass
-  enters as in the body update (simulation.VIRTUAL_MASS, Schwarz, Kempe & Froehlich 2015):
-  C m_f = beta m, beta = C/gamma, on both sides, lagged on the right. With dt = 1:
-      (M_eff + K) dpsi = Q(psi_n) - K psi_n + M_eff psi'_n + beta M0 psi''_lag,   M_eff = (1 + beta) M0,
-  psi'_{n+1} = dpsi, psi''_lag = psi'_{n+1} - psi'_n: linearly implicit Euler, unconditionally stable
-  in the bending stiffness; statics are exact (K psi = Q(psi), the elastica, at rest) and
-  small-amplitude modes are those of the Euler-Bernoulli beam at O(h^2).
-  Frame of a free fiber: frame . psi = 0 with frame = A^T xbar (xbar the straight centres), the
-  linearised mean-axis condition sum_i m_s xbar_i c_i,lateral = 0: the deformation carries no
+  Loads: the paper's, the segment forces F_i (body frame, the rigid-body part removed) at the
+  segment centres c_i; their virtual work gives
+      Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i]
+  (the last term from the centroid condition, free fibers only, zero for balanced loads).
+  Inertia: each segment a rigid cylinder of mass m_s = m/n and turning inertia
+  J = m_s (d^2/16 + h^2/12), with the small-deflection mass matrix M0 = m_s h^2 A^T A + J I
+  (c = h A psi: (A psi)_i = sum_{j<i} psi_j + psi_i/2, minus its mean for free fibers), the same
+  n x n matrix for both lateral components. Without J the zig-zag of a free chain would move no
+  centre and have no mass; with it the modes are those of a Rayleigh beam (Euler-Bernoulli's for
+  slender fibers). The explicit marker forcing acts on the segments like a damper of about twice
+  their surface area (per step) which, for thin segments, outweighs them; as in the body update
+  (Schwarz, Kempe & Froehlich 2015) the loads go through the virtual-mass filter
+  F~ = (F' + beta F~_prev) / (1 + beta), beta = VIRTUAL_MASS/gamma: exact at rest, a lag of
+  about beta steps. For a rigid body it equals C m_f a on both sides, lagged on the right; for
+  the rod, whose stiffness is implicit, that lagged-acceleration form grows on stiff modes for
+  beta > 1 (marginal at 1), while the filter is stable at any stiffness and holds an explicit
+  damper D below 2 m (1 + 2 beta) (the characteristic roots of one mode). With dt = 1:
+      (M0 + K) dpsi = Q(psi_n, F~) - K psi_n + M0 psi'_n,   psi'_{n+1} = dpsi,
+  linearly implicit Euler, unconditionally stable in the bending stiffness; statics are exact
+  (K psi = Q(psi), the elastica, at rest) and small-amplitude modes in vacuum (beta = 0) are
+  those of the beam at O(h^2).
+  Frame of a free fiber: frame . psi = 0 with frame = M0 1, the linearised mean-axis condition
+  (the deformation is M0-orthogonal to the rigid turn psi = const): the deformation carries no
   angular momentum, the rigid body carries it all, and the free-free modes (first and second)
-  are exact (tests/test_fiber.py). The paper's w(-l/2) = w(l/2) (sum psi = 0) would fix the
-  frame by the end chord instead: the same symmetric modes, but antisymmetric deformation would
+  are those of the beam (tests/test_fiber.py). The paper's w(-l/2) = w(l/2) (sum psi = 0)
+  would fix the frame by the end chord instead: the same symmetric modes, but antisymmetric deformation would
   carry angular momentum the rigid body does not know of. Delta w is measured against the mean
   of the two ends, which no choice of frame changes; for free fibers the rod's linearisation
   gives the linear beam's edge deflections exactly, up to that rigid turn.
@@ -44,11 +52,15 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   joint: turning by theta opens the markers on the outer side to s + (d/2) theta apart (s the
   marker spacing). A step counts in `open_joint_steps` when some joint turns more than
   2 (1 - s)/d, where that exceeds 1 cell, the spacing past which the scene warns (forcing).
-  Left out: the centripetal and Coriolis loads of the body's turn, and segment couples (the
-  paper's loads are forces per length).
+  Left out, as in the paper: the couples of the marker forces about the segment centres (the
+  markers' velocities include each segment's turn, their loads only its force), and the
+  centripetal and Coriolis loads of the body's turn. The couples are kept out on purpose: the
+  end caps' couples bend a settling fiber further than the paper's loads do, a model change
+  beyond the paper that would need its own validation.
 
 "linear" (`LinearBeamModel`): the paper's linear quasistatic Euler-Bernoulli beam (§3.2), its
-  small-deflection limit: load -> deflection through BeamOperator's fixed n x n matrix, the
+  small-deflection limit, under the same loads: load -> deflection through BeamOperator's fixed
+  n x n matrix, the
   markers turned by arcsin of the edge slope (Fig. 3) and at rest in the body frame (§3.2, 3b).
   The deflection relaxes toward each step's quasistatic solution, w += RELAXATION (w_qs - w):
   without it the start-up spike of the forcing bent soft cylinders (sigma <= 2 at d = 12) past
@@ -67,6 +79,12 @@ from warpfib.beam import BeamOperator
 from warpfib.kernels import fiber as kernels
 
 MODELS = ("rod", "linear")
+# The rod's virtual-mass coefficient C (beta = C/gamma, module docstring). The filter is stable
+# for any C and holds the explicit forcing below 2 m (1 + 2 beta); C = 1, the body update's,
+# left the d = 4 micro-channel fiber at chi = 0.1 jittering once its joints opened, C = 4 let it
+# settle smoothly to the same shape. It lags the loads by about beta steps, against the
+# hundreds to thousands of steps a fiber takes to bend.
+VIRTUAL_MASS = 4.0
 RELAXATION = 0.05  # linear beam: the fraction of the way to the quasistatic deflection a step goes
 SMALL_DEFLECTION = 0.1  # linear beam: |dw| / d beyond which Eq. 4 does not hold
 
@@ -192,22 +210,23 @@ class RodModel(FiberModel):
         rod.stiffness = bending_stiffness / h
         rod.clamp_stiffness = 2.0 * bending_stiffness / h
         rod.segment_mass = float(mass) / n
+        rod.segment_inertia = float(mass) / n * (self.diameter**2 / 16.0 + h**2 / 12.0)
         rod.beta = float(beta)
         rod.joint_limit = self.joint_limit
-        solve, frame = rod_operator(n, self.length, bending_stiffness, float(mass) / n, beta, clamped)
+        solve, frame = rod_operator(n, self.length, bending_stiffness, rod.segment_mass, rod.segment_inertia, clamped)
         rod.solve = wp.array(solve, dtype=wp.float64, device=d)
         rod.frame = wp.array(frame, dtype=wp.float64, device=d)
         state = self.rod_state = kernels.RodState()
         per_segment = self.n_bodies * n
         state.angle = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
         state.rate = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
-        state.acceleration = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
+        state.load = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
         self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
         self._shape(0, count=False)
 
     def _state_arrays(self) -> dict:
         s = self.rod_state
-        return {"angle": s.angle, "rate": s.rate, "acceleration": s.acceleration}
+        return {"angle": s.angle, "rate": s.rate, "load": s.load}
 
     def _advance(self, step: int):
         wp.launch(kernels.rod_step, self.n_bodies,
@@ -279,26 +298,26 @@ class LinearBeamModel(FiberModel):
         return None
 
 
-def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: float, beta: float, clamped: bool):
+def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: float, segment_inertia: float,
+                 clamped: bool):  # fmt: skip
     """(solve (n, n + 1), frame (n,)) of the rod update, float64: dpsi = solve . [rhs, -frame . psi].
 
-    The system matrix is (1 + beta) M0 + K (module docstring); a free fiber adds the frame
+    The system matrix is M0 + K (module docstring); a free fiber adds the frame
     condition frame . psi = 0 through a Lagrange multiplier (the last row and column of the
     inverted block matrix); a clamped one has no frame condition (last column and frame zero)."""
     h = length / n
     a = np.tril(np.ones((n, n)), -1) + 0.5 * np.eye(n)
     if not clamped:
         a -= a.mean(axis=0)
-    mass = segment_mass * h**2 * (a.T @ a + np.eye(n) / 12.0)
+    mass = segment_mass * h**2 * a.T @ a + segment_inertia * np.eye(n)
     joints = np.diff(np.eye(n), axis=0)  # psi_j - psi_{j-1}
     stiffness = bending_stiffness / h * joints.T @ joints
     if clamped:
         stiffness[0, 0] += 2.0 * bending_stiffness / h
-    system = (1.0 + beta) * mass + stiffness
+    system = mass + stiffness
     if clamped:
         return np.column_stack([np.linalg.inv(system), np.zeros(n)]), np.zeros(n)
-    straight = length * ((np.arange(n) + 0.5) / n - 0.5)
-    frame = a.T @ straight
+    frame = mass.sum(axis=1)  # M0 1: the rigid turn's momentum
     frame /= np.linalg.norm(frame)
     block = np.zeros((n + 1, n + 1))
     block[:n, :n], block[:n, n], block[n, :n] = system, frame, frame

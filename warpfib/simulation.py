@@ -23,6 +23,7 @@ import warp as wp
 from warpfib import units
 from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_inertia
 from warpfib.contacts import Contacts, template_capsule
+from warpfib.fiber import VIRTUAL_MASS as FIBER_VIRTUAL_MASS
 from warpfib.fiber import LinearBeamModel, RodModel
 from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
@@ -149,7 +150,7 @@ class Simulation:
         }  # fmt: skip
         if p.bending == "linear":
             return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness)
-        return RodModel(**common, bending_stiffness=p.bending_stiffness, beta=self._beta,
+        return RodModel(**common, bending_stiffness=p.bending_stiffness, beta=FIBER_VIRTUAL_MASS / p.gamma,
                         marker_spacing=scene.forcing.marker_spacing)  # fmt: skip
 
     def step(self):
