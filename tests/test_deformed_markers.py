@@ -7,8 +7,7 @@ import warp as wp
 
 from warpfib.beam import BeamOperator
 from warpfib.bodies import quat_rotate
-from warpfib.fiber import LinearBeamModel
-from warpfib.kernels import fiber as kernels
+from warpfib.fiber import LinearBeamModel, initial_flags
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 LENGTH, DIAMETER = 24.0, 6.0
@@ -27,7 +26,7 @@ def linear_shape(w, device="cpu", clamped=False):
     n, n_s, _ = w.shape
     gravity = wp.zeros(n, dtype=wp.vec3d, device=device)
     model = LinearBeamModel(n, n_s, LENGTH, DIAMETER, 1.0, clamped, gravity, 0.0, bending_stiffness=1.0, device=device)
-    flags = np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32)
+    flags = initial_flags()
     model.load_state({"bending/deflection": w.reshape(-1, 2), "bending/flags": flags})
     s = model.shape
     offset = s.offset.numpy().astype(np.float64).reshape(n, n_s, 3)

@@ -12,10 +12,9 @@ import warp as wp
 
 from warpfib.beam import BeamOperator
 from warpfib.bodies import quat_rotate, quat_rotate_inverse
-from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel
-from warpfib.kernels import fiber as kernels
+from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel, initial_flags
 from warpfib.markers import MarkerSet, cylinder_template
-from warpfib.scene import Scene
+from warpfib.scene import Scene, SceneError
 from warpfib.simulation import Simulation
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
@@ -47,7 +46,7 @@ def set_state(model, **arrays):
     """Load a state (the model's arrays by key, the rest zero) and shape it."""
     state = {f"bending/{k}": a.numpy() * 0.0 for k, a in model._state_arrays().items()}
     state |= {f"bending/{k}": np.asarray(v, np.float64).reshape(-1, 2) for k, v in arrays.items()}
-    flags = np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32)
+    flags = initial_flags()
     model.load_state(state | {"bending/flags": flags})
 
 
@@ -130,6 +129,7 @@ def test_cantilever_bends_as_the_elastica_at_large_loads(device):
         errors.append(np.linalg.norm(tips - exact, axis=-1) / LENGTH)
         assert np.abs(distances - LENGTH / n_s).max() < 1e-12
     errors = np.array(errors)
+    print(f"tip error / l at n_s = 10, 20, 40 (uniform 1, 10, tip 1, 10): {np.array2string(errors, precision=5)}")
     assert errors[1].max() < 0.01, errors[1]
     assert exact[3, 0] < 0.5  # PL^2/EI = 10 bends far past small deflections
     ratio = errors[:-1] / errors[1:]
@@ -166,6 +166,7 @@ def test_small_loads_bend_the_rod_as_the_linear_beam(device):
         tip = clamped_beam.edge_deflections(clamped_beam.deflect(uniform[None], EI))[0, -1]
         clamped_difference.append(np.abs(rods[True][-1] - tip).max() / np.abs(tip).max())
     ratio = np.array(clamped_difference[:-1]) / np.array(clamped_difference[1:])
+    print(f"clamped rod tip vs linear beam at n_s = 10, 20, 40: {np.array2string(np.array(clamped_difference), precision=5)}")
     assert np.all((ratio > 3.5) & (ratio < 4.5)), (clamped_difference, ratio)
 
 
@@ -212,6 +213,7 @@ def test_vacuum_modes_are_euler_bernoulli(device, clamped, mode, coefficient):
     psi -= frame * (frame @ psi)  # on the frame condition
     shape = np.stack([1e-3 * psi / np.abs(psi).max(), np.zeros(n_s)], axis=-1)
     omega = measured_frequency(rod, shape, signal, 1600)
+    print(f"{'clamped' if clamped else 'free'} mode {mode}: {omega / 0.02:.5f} of Euler-Bernoulli")
     assert omega / 0.02 == pytest.approx(1.0, rel=0.02)
 
 
@@ -344,6 +346,7 @@ def test_settling_deflection_is_the_linear_models_at_small_deflection(device):
             sim.advance(600)
             sim.check_diverged()
             dw[bending] = sim.observables()["delta_w"][0, 1]
+        print(f"sigma = {sigma:g}: dw/d rod {dw['rod']:.6f}, linear {dw['linear']:.6f}")
         assert dw["linear"] < 0.0
         assert dw["rod"] / dw["linear"] == pytest.approx(1.0, rel=0.01)
 
@@ -365,11 +368,13 @@ def test_soft_fiber_settles_stably_without_relaxation(device):
             dw.append(sim.observables()["delta_w"][0, 1])
         windows.append(np.diff(dw))
     sim.check_diverged()
-    assert sim.steps == 5000 and abs(dw[-1]) > 0.5
     largest = [np.abs(change).max() for change in windows]
+    alternating = [np.mean(np.sign(change[1:]) != np.sign(change[:-1])) for change in windows]
+    print(f"sigma = 0.5: dw/d {dw[-1]:.4f} at step 5000; largest change per step {np.array2string(np.array(largest), precision=3)};"
+          f" sign changes {alternating}")  # fmt: skip
+    assert sim.steps == 5000 and abs(dw[-1]) > 0.5
     assert largest[0] > largest[1] > largest[2], largest
-    for change in windows:
-        assert np.mean(np.sign(change[1:]) != np.sign(change[:-1])) <= 0.25, change
+    assert max(alternating) <= 0.25, windows
 
 
 def test_micro_channel_at_the_largest_chi_runs_and_follows_the_flow(device):
@@ -385,8 +390,10 @@ def test_micro_channel_at_the_largest_chi_runs_and_follows_the_flow(device):
         edges = sim.centerlines()[0]
         tips.append(quat_rotate(sim.bodies.quat[0], edges[-1] - edges[0])[0])
     sim.check_diverged()
+    moved = tips[-1] / (sim.scene.flow.superficial_velocity * sim.steps)
+    print(f"chi = 0.1: tip moved {moved:.3f} U t downstream in {sim.steps} steps")
     assert np.all(np.diff(tips) > 0.0), tips
-    assert 0.5 < tips[-1] / (sim.scene.flow.superficial_velocity * sim.steps) < 2.0
+    assert 0.5 < moved < 2.0
     np.testing.assert_array_equal(edges[0], [-0.5 * sim.particles.length, 0.0, 0.0])
     h = sim.particles.length / sim.n_segments
     assert np.abs(np.linalg.norm(np.diff(edges, axis=0), axis=-1) - h).max() < 1e-12 * h
@@ -428,8 +435,6 @@ def test_bending_key_chooses_the_model_and_names_itself_when_wrong():
     assert settling_scene(5.0, "linear").particles.bending == "linear"
     text = settling_scene(5.0, "rod").text
     assert Scene.from_text(text.replace('bending = "rod"\n', "")).particles.bending == "rod"
-    from warpfib.scene import SceneError
-
     with pytest.raises(SceneError, match=r'particles.bending = "beam" is not allowed.*"rod", "linear"'):
         Scene.from_text(text.replace('bending = "rod"', 'bending = "beam"'))
     rigid = (SCENES / "ci_settling.toml").read_text().replace("\ngamma = 1.25", "\ngamma = 1.25\nbending = \"rod\"")

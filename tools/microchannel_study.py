@@ -198,8 +198,11 @@ def fit(rows: list, linear_below: float) -> dict:
 
 
 def figures(rows: list, fits: dict, out: Path):
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:
+        print("no figures: matplotlib is not installed (the JSON has every number)")
+        return
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

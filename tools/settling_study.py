@@ -82,8 +82,11 @@ def plateau(path: Path, d: float) -> dict:
 
 
 def figures(rows, out: Path):
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:
+        print("no figures: matplotlib is not installed (the JSON has every number)")
+        return
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -103,7 +106,7 @@ def figures(rows, out: Path):
     if len({r["sigma"] for r in flexible}) < 2:
         return
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(5, 5), sharex=True)
-    key = lambda r: (r["d"], r["segments"], r["bending"])  # noqa: E731
+    key = lambda r: (r["d"], r["segments"], r["bending"])
     for (d, ns, bending), group in itertools.groupby(sorted(flexible, key=lambda r: (*key(r), r["sigma"])), key=key):
         group = list(group)
         inv = [1.0 / r["sigma"] for r in group]

@@ -80,13 +80,18 @@ from warpfib.kernels import fiber as kernels
 
 MODELS = ("rod", "linear")
 # The rod's virtual-mass coefficient C (beta = C/gamma, module docstring). The filter is stable
-# for any C and holds the explicit forcing below 2 m (1 + 2 beta); C = 1, the body update's,
-# left the d = 4 micro-channel fiber at chi = 0.1 jittering once its joints opened, C = 4 let it
-# settle smoothly to the same shape. It lags the loads by about beta steps, against the
-# hundreds to thousands of steps a fiber takes to bend.
+# for any C and holds the explicit forcing below 2 m (1 + 2 beta); with C = 1, the body
+# update's, the d = 4 micro-channel fiber at chi = 0.1 jittered once its joints opened, with
+# C = 4 it settles. It lags the loads by about beta steps, against the hundreds to thousands
+# of steps a fiber takes to bend.
 VIRTUAL_MASS = 4.0
 RELAXATION = 0.05  # linear beam: the fraction of the way to the quasistatic deflection a step goes
 SMALL_DEFLECTION = 0.1  # linear beam: |dw| / d beyond which Eq. 4 does not hold
+
+
+def initial_flags() -> np.ndarray:
+    """The flags of a fresh stage (kernels/fiber.py): no bad step, nothing counted."""
+    return np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32)
 
 
 class FiberModel:
@@ -98,8 +103,8 @@ class FiberModel:
     array the bent capsule radii go to (the contacts'), or None.
     """
 
-    state_keys: tuple = ()
     out_of_range: str = ""  # series key of the steps counted in kernels.fiber.OUT_OF_RANGE
+    out_of_range_means: str = ""  # what such a step is, for the warning
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
                  capsule_radius=None, device=None):  # fmt: skip
@@ -125,11 +130,7 @@ class FiberModel:
         if capsule_radius is None:
             capsule_radius = wp.zeros(self.n_bodies, dtype=float, device=d)
         shape.capsule_radius = capsule_radius
-        self.flags = wp.zeros(kernels.FLAGS, dtype=int, device=d)
-        self._clear_flags()
-
-    def _clear_flags(self):
-        self.flags.assign(np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32))
+        self.flags = wp.array(initial_flags(), dtype=int, device=d)
 
     @property
     def motion(self) -> dict:
@@ -153,8 +154,8 @@ class FiberModel:
         return self.shape.edge.numpy().reshape(self.n_bodies, self.n_segments + 1, 3).copy()
 
     def observables(self) -> dict:
-        """Series entries: nodal lateral deflections (n, n_s, 2), lateral loads per length (n, n_s, 2),
-        dw/d = (middle edge - mean of the end edges) / d both components, |dw|/d, the steps out
+        """Series entries: nodal lateral deflections (n, n_s, 2), the last step's lateral loads per
+        length (n, n_s, 2; the rod bends under them filtered), dw/d = (middle edge - mean of the end edges) / d both components, |dw|/d, the steps out
         of the model's range, and for clamped fibers the tip's lateral position / l."""
         edges = self.edges()
         n_s = self.n_segments
@@ -191,7 +192,8 @@ class FiberModel:
 
     def warning(self) -> str | None:
         """One line for the end of a run, or None: how many steps left the model's range."""
-        return None
+        steps = int(self.flags.numpy()[kernels.OUT_OF_RANGE])
+        return f"in {steps} steps {self.out_of_range_means} (series: {self.out_of_range})" if steps else None
 
 
 class RodModel(FiberModel):
@@ -222,6 +224,8 @@ class RodModel(FiberModel):
         state.rate = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
         state.load = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
         self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
+        self.out_of_range_means = (f"some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on "
+                                   "its outer side were more than 1 cell apart")  # fmt: skip
         self._shape(0, count=False)
 
     def _state_arrays(self) -> dict:
@@ -240,18 +244,14 @@ class RodModel(FiberModel):
         edges = self.edges()
         return 0.5 * (edges[:, 1:, 1:] + edges[:, :-1, 1:])
 
-    def warning(self):
-        steps = int(self.flags.numpy()[kernels.OUT_OF_RANGE])
-        if steps:
-            return (f"in {steps} steps some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on its "
-                    f"outer side were more than 1 cell apart (series: {self.out_of_range})")  # fmt: skip
-        return None
 
 
 class LinearBeamModel(FiberModel):
     """The paper's linear quasistatic beam of the module docstring, EI = bending_stiffness."""
 
     out_of_range = "large_deflection_steps"
+    out_of_range_means = (f"a cylinder bent beyond the small-deflection range (|dw| > {SMALL_DEFLECTION:g} d) where "
+                          "the linear beam model holds")  # fmt: skip
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
                  bending_stiffness, capsule_radius=None, device=None):  # fmt: skip
@@ -290,12 +290,6 @@ class LinearBeamModel(FiberModel):
                 'deflections; stiffen the cylinders (larger sigma) or use particles.bending = "rod"'
             )
 
-    def warning(self):
-        steps = int(self.flags.numpy()[kernels.OUT_OF_RANGE])
-        if steps:
-            return (f"in {steps} steps a cylinder bent beyond the small-deflection range (|dw| > {SMALL_DEFLECTION:g} d) "
-                    f"where the linear beam model holds (series: {self.out_of_range})")  # fmt: skip
-        return None
 
 
 def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: float, segment_inertia: float,
