@@ -195,8 +195,10 @@ def measured_frequency(rod, shape, signal, steps):
 )
 def test_vacuum_modes_are_euler_bernoulli(device, clamped, mode, coefficient):
     """Released from a bent rest, the rod (n_s = 20) vibrates at c sqrt(EI / (m l^4)), m the mass
-    per length, within 2 % (measured to better than 0.3 %): c = 3.516 (cantilever), 22.37 and
-    61.67 (free–free, symmetric and antisymmetric: the mean-axis frame leaves both exact).
+    per length, within 2 % (measured 0.2 %, 0.4 %, 0.5 % low; the segments' turning inertia
+    makes the rod a Rayleigh beam, a little slower than Euler–Bernoulli's at l/d = 20):
+    c = 3.516 (cantilever), 22.37 and 61.67 (free–free, symmetric and antisymmetric: the
+    mean-axis frame gets both right).
     The mass gives 0.02 rad a step, so implicit Euler's damping and phase error are small."""
     n_s = 20
     mass_per_length = (coefficient / 0.02) ** 2 * EI / LENGTH**4
