@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 import warp as wp
+from shapes import linear_shape
 
 from warpfib.fluid import Fluid, LatticeConfig
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
@@ -315,16 +316,13 @@ def test_node_capacity_overflow_is_reported(device):
 def test_stencil_node_bound_holds_in_any_pose_and_bent():
     """stencil_node_bound against the nodes actually listed: a cylinder in random poses (off the
     lattice), the same cylinder bent (delta w / d = 0.6), a sphere."""
-    from warpfib.beam import segment_transforms
     from warpfib.bodies import quat_rotate
     from warpfib.immersed import stencil_node_bound
 
     rng = np.random.default_rng(2)
     d, length, n_s = 6.0, 24.0, 8
     straight = cylinder_template(d, length, n_segments=n_s)
-    x = np.linspace(-0.5 * length, 0.5 * length, n_s + 1)
-    edges = np.stack([0.6 * d * (2.0 * x / length) ** 2, np.zeros_like(x)], axis=-1)[None]
-    offset, turn = segment_transforms(edges, length)
+    offset, turn, _ = linear_shape(bow(d, length, n_s), length=length, diameter=d)
     segment_turn = turn[0][straight.segment]
     bent = quat_rotate(segment_turn, straight.positions) + offset[0][straight.segment]
     sphere = sphere_template(d)
@@ -345,6 +343,12 @@ def test_stencil_node_bound_holds_in_any_pose_and_bent():
             most = max(most, ib.nodes)
         print(f"{template.shape}: at most {most} nodes listed, bound {bound}")
         assert most <= bound < 2.5 * most
+
+
+def bow(d, length, n_s):
+    """Nodal deflections (1, n_s, 2) of a one-sided bow, 0.6 d (2 x / l)^2 along x2: delta w / d = 0.6."""
+    x = -0.5 * length + (np.arange(n_s) + 0.5) * length / n_s
+    return np.stack([0.6 * d * (2.0 * x / length) ** 2, np.zeros(n_s)], axis=-1)[None]
 
 
 def bent_body_moments(offset, turn, radius, length, step=0.2):
@@ -381,7 +385,6 @@ def test_internal_momentum_follows_the_bent_shape(device):
     the internal-momentum force omega x I. Measured over the bent shape that force is within
     1e-4 of the fiber's weight (tank groups Ar = 4.15, gamma = 1.25, tau = 0.75 at d = 6) of the
     value from the shape sampled finely; measured over the straight cylinder it is not."""
-    from warpfib.beam import segment_transforms
     from warpfib.bodies import quat_rotate
 
     d, length, n_s, tau = 6.0, 24.0, 8, 0.75
@@ -390,9 +393,7 @@ def test_internal_momentum_follows_the_bent_shape(device):
     fluid = Fluid(LatticeConfig(shape, tau, force_field=True), device)
     x = np.stack(np.meshgrid(*(np.arange(n) + 0.5 for n in shape), indexing="ij"), axis=-1)
     fluid.set_equilibrium(1.0, np.cross(omega, x - centre))
-    xe = np.linspace(-0.5 * length, 0.5 * length, n_s + 1)
-    edges = np.stack([0.6 * d * (2.0 * xe / length) ** 2, np.zeros_like(xe)], axis=-1)[None]
-    offset, turn = segment_transforms(edges, length)
+    offset, turn, _ = linear_shape(bow(d, length, n_s), length=length, diameter=d)
     volume, moment = bent_body_moments(offset[0], turn[0], d / 2, length)
     nu = (tau - 0.5) / 3.0
     weight = 1.25 * volume * 4.15 * nu**2 / (0.25 * d**3)  # m g, g from Ar = (gamma - 1) g d^3 / nu^2

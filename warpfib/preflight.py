@@ -40,6 +40,11 @@ CONTACT_MARKER_BYTES = 124
 HASH_CELL_BYTES = 4  # a cell of the contact grid: the head of its list
 BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
 SEGMENT_BYTES = 96  # a bending segment: IB and contact loads 48, ranges 12, bending transform 28
+# a segment of the fiber model (warpfib.fiber, the rod; the linear beam holds less): body-frame
+# loads 24, shape (offset, quat, velocity, omega) 52, edge 24, angles, rates and filtered loads
+# 56, solver work 16; a fiber: its extra edge and work 40 and its flags and radius 4
+FIBER_SEGMENT_BYTES = 172
+FIBER_BODY_BYTES = 44
 INTERNAL_CHUNK = 4096  # cells a partial sum of the internal momentum covers (warpfib.immersed)
 FP16_HINT = ', or halve the populations with fluid.storage = "fp16"'
 
@@ -68,6 +73,8 @@ def memory_estimate(scene) -> dict:
                     PAIRS_PER_MARKER x M entries                                warpfib.contacts
       bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + the internal-momentum
                     partial sums, 24 B per INTERNAL_CHUNK cells of each body's box
+      fiber         FIBER_SEGMENT_BYTES a bending segment + FIBER_BODY_BYTES a fiber + two
+                    n_s x n_s float64 operators                                  warpfib.fiber
       impeller      (MARKER_BYTES, + CONTACT_MARKER_BYTES with particles and contacts) x its
                     markers (counted exactly) + 8 B a step of its torque history   warpfib.impeller
 
@@ -101,6 +108,8 @@ def memory_estimate(scene) -> dict:
             "markers": MARKER_BYTES * markers,
             "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
         }
+        if not p.rigid:  # and two n_s x n_s float64 operators shared by all fibers
+            terms["fiber"] = p.count * (FIBER_SEGMENT_BYTES * p.segments + FIBER_BODY_BYTES) + 16 * p.segments**2
     terms["IB fields"] = SLOT_BYTES * cells + NODE_BYTES * min(cells, nodes) + CHUNK_BYTES * ranges
     if p is None:
         return terms

@@ -333,11 +333,9 @@ def _report(sim: Simulation, out: Path, bar: _Progress):
         if "tip_deflection" in last:
             tip = np.linalg.norm(last["tip_deflection"], axis=-1)
             print(f"step {sim.steps}: tip deflection |w(l/2)|/l {_describe(tip)}")
-        if last["large_deflection_steps"]:
-            print(
-                f"warning: in {last['large_deflection_steps']} steps a cylinder bent beyond the small-deflection "
-                "range (|dw| > 0.1 d) where the linear beam model holds (series: large_deflection_steps)"
-            )
+        warning = sim.fiber.warning()
+        if warning:
+            print(f"warning: {warning}")
     if bar.steps:
         print(f"speed: {bar.steps / bar.seconds:.4g} steps/s, {bar.mlups():.4g} MLUPS on {sim.device}")
     print(f"wrote {out}")
