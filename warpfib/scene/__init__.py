@@ -84,6 +84,16 @@ give exactly one of them:
   dir         output folder, relative to the working directory ["output"]
 [run]         (required)
   steps       number of time steps, 1 to 2147483646
+[quality]     optional: a preset of the resolution-independent knobs (warpfib.scene.quality), chosen
+              from measured speed against accuracy (README, "Speed and accuracy"); a key given in
+              its own section wins over the preset. The diameter in cells and tau stay yours.
+  preset      "draft" | "standard" | "paper"
+                        forcing.iterations  forcing.marker_spacing  fluid.storage  segments per d
+              draft     1                   0.7                     "fp16"         2.5
+              standard  1                   0.5                     "fp32"         5
+              paper     3                   0.5                     "fp32"         5
+              (particles.segments = segments per d x particles.aspect, rounded, within the
+              allowed 3 to l/2; without a preset the defaults are those of each key above)
 
 What a run needs beyond the scene (the device, its memory, the output folder) is checked by
 warpfib.preflight, for `warpfib check` and `warpfib run` alike.

@@ -135,7 +135,7 @@ class Output:
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
 class Scene:
     """A validated scene. text: the TOML it came from; gravity: lattice units; units: the SI
-    scale, or None for a scene in lattice units only."""
+    scale, or None for a scene in lattice units only; quality: the [quality] preset, if any."""
 
     name: str
     text: str
@@ -149,6 +149,7 @@ class Scene:
     units: LatticeUnits | None = None
     contacts: ContactSettings = dataclasses.field(default_factory=ContactSettings)
     flow: Flow | None = None
+    quality: str | None = None  # the [quality] preset the defaults came from
 
     @classmethod
     def load(cls, path) -> "Scene":
@@ -252,6 +253,8 @@ class Scene:
             if p is not None and not p.rigid:
                 out["chi"] = units.chi(p.bending_stiffness, nu, speed, p.length, p.diameter)
         out["mach"] = self.mach()
+        if self.quality is not None:
+            out["quality"] = self.quality
         if self.units is not None:
             out |= {"dx_m": self.units.dx, "dt_s": self.units.dt}
         return out

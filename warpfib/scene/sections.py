@@ -14,6 +14,7 @@ from warpfib.fluid import COLLISIONS, FACE_KINDS
 from warpfib.kernels.lattice import FACES, STORAGE_DTYPES
 from warpfib.scene.model import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene
 from warpfib.scene.placement import AXES, NEAR, body_x, check_clamps, check_listed_poses, quaternion_along, random_poses
+from warpfib.scene.quality import NO_PRESET, Preset, read_quality
 from warpfib.scene.tables import MAX_INTEGER, SceneError, Table, derived, positive, show, show_key
 from warpfib.units import LatticeUnits
 
@@ -48,6 +49,7 @@ SECTIONS = {
     "flow": ("superficial_velocity", "axis"),
     "output": ("interval", "dir", "checkpoint"),
     "run": ("steps",),
+    "quality": ("preset",),
 }  # fmt: skip
 LIST_ENTRY_KEYS = ("position", "orientation", "axis")
 
@@ -67,8 +69,9 @@ def parse(text: str, name: str) -> Scene:
             allowed = ", ".join(f"[{s}]" for s in SECTIONS)
             raise SceneError(f"unknown section [{show_key(section)}]; allowed sections: {allowed}")
     tables = {section: Table(data.get(section, {}), section, keys) for section, keys in SECTIONS.items()}
-    fluid = _read_fluid(tables["fluid"])
-    forcing = _read_forcing(tables["forcing"])
+    preset = read_quality(tables["quality"]) if "quality" in data else NO_PRESET
+    fluid = _read_fluid(tables["fluid"], preset)
+    forcing = _read_forcing(tables["forcing"], preset)
     body = _read_body(tables["particles"]) if "particles" in data else None
     domain = _read_domain(tables["domain"], body, fluid.storage)
     scale = _read_units(tables["units"], body, fluid.tau) if "units" in data else None
@@ -76,7 +79,7 @@ def parse(text: str, name: str) -> Scene:
     flow = _read_flow(tables["flow"], domain) if "flow" in data else None
     particles = None
     if body is not None:
-        segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity)
+        segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity, preset)
         body = dataclasses.replace(body, segments=segments, bending_stiffness=stiffness)
         positions, quaternions = _read_poses(tables["particles"], body, domain, max(NEAR, forcing.marker_spacing))
         particles = dataclasses.replace(body, positions=positions, quaternions=quaternions)
@@ -88,28 +91,28 @@ def parse(text: str, name: str) -> Scene:
     return Scene(
         name=name, text=text, domain=domain, fluid=fluid, gravity=gravity, particles=particles, forcing=forcing,
         output=_read_output(tables["output"]), steps=steps, units=scale, contacts=_read_contacts(tables["contacts"]),
-        flow=flow,
+        flow=flow, quality=preset.name,
     )  # fmt: skip
 
 
-def _read_fluid(t: Table) -> FluidSettings:
+def _read_fluid(t: Table, preset: Preset) -> FluidSettings:
     return FluidSettings(
         tau=t.number("tau", "a number > 0.5 (the viscosity (tau - 1/2)/3 must be positive)", lambda v: v > 0.5),
         collision=t.choice("collision", COLLISIONS, default="trt"),
-        storage=t.choice("storage", tuple(STORAGE_DTYPES), default="fp32"),
+        storage=t.choice("storage", tuple(STORAGE_DTYPES), default=preset.storage),
     )
 
 
-def _read_forcing(t: Table) -> Forcing:
+def _read_forcing(t: Table, preset: Preset) -> Forcing:
     low, high = MARKER_SPACING_RANGE
     return Forcing(
         iterations=t.integer(
             "iterations", f"a whole number from 1 to {MAX_FORCING_ITERATIONS}", lambda v: 1 <= v <= MAX_FORCING_ITERATIONS,
-            default=Forcing.iterations,
+            default=preset.iterations,
         ),  # fmt: skip
         marker_spacing=t.number(
             "marker_spacing", f"a number of cells from {low:g} to {high:g}", lambda v: low <= v <= high,
-            default=Forcing.marker_spacing,
+            default=preset.marker_spacing,
         ),  # fmt: skip
         kernel=t.choice("kernel", KERNELS, default=Forcing.kernel),
     )
@@ -295,7 +298,7 @@ def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, sc
     return (0.0, 0.0, 0.0)
 
 
-def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flow | None, nu: float) -> tuple:
+def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flow | None, nu: float, preset: Preset) -> tuple:
     """(segments, EI) of flexible particles; (None, None) for rigid ones."""
     sources = ((groups, "sigma"), (groups, "chi"), (t, "bending_stiffness"))
     given = [table.key(k) for table, k in (*sources, (t, "segments")) if k in table]
@@ -318,9 +321,8 @@ def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flo
             f"particles.diameter): a flexible one needs at least {MIN_SEGMENTS} segments of {MIN_SEGMENT_LENGTH:g} cells, "
             f"l >= {MIN_SEGMENTS * MIN_SEGMENT_LENGTH:g}"
         )
-    segments = t.integer(
-        "segments", f"a whole number >= {MIN_SEGMENTS}", lambda v: v >= MIN_SEGMENTS, default=min(DEFAULT_SEGMENTS, most)
-    )
+    default = preset.segments(body.length, body.diameter, most) or min(DEFAULT_SEGMENTS, most)
+    segments = t.integer("segments", f"a whole number >= {MIN_SEGMENTS}", lambda v: v >= MIN_SEGMENTS, default=default)
     if body.length / segments < MIN_SEGMENT_LENGTH:
         raise SceneError(
             f"particles.segments = {segments} makes segments {body.length / segments:.3g} cells long "
