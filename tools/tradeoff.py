@@ -1,0 +1,460 @@
+"""Speed against accuracy: reference problems over the knobs, each run's error against its
+reference and its cost (device, ms per step, steps, wall time to the answer, device memory).
+
+    python tools/tradeoff.py [--problems sphere settling fiber] [--d 6 8 12 16] [--finest 24]
+                             [--presets draft standard paper] [--vary tau iterations spacing
+                             storage segments] [--vary-at D] [--box small|paper] [--max-steps N]
+                             [--budget SECONDS] [--device cpu] [--out runs/tradeoff]
+    python tools/tradeoff.py --merge RECORD.json [...]   # into warpfib/data/tradeoff.json
+    python tools/tradeoff.py --rescore RECORD.json       # references and errors again, no runs
+
+Problems (PROBLEMS):
+  sphere    a fixed sphere in a periodic cube (side 8d/3) with the flow held at Re = U d / nu =
+            0.1: the drag (the holding body force times the volume) against Sangani & Acrivos
+            (1982) at the sphere's volume fraction; run until the drag changes by less than
+            1e-4 over a chunk of steps.
+  settling  the flexible cylinder of scenes/settling.toml (paper §5.1, sigma = 5): plateau Re_s
+            and dw/d (median over t nu/d^2 from 4 to 6, tools/settling_study.py) against a
+            Richardson extrapolation (`richardson`) from the two finest standard runs; --box
+            small runs it in a 6d x 3d x 7d box instead of the paper's 8d x 8d x 12d.
+  fiber     the clamped fiber of scenes/microchannel.toml (§5.2) at chi = 1e-4 and 1e-3: the
+            tip deflection at chi = 1e-3 against a Richardson extrapolation from the two finest
+            standard runs; beside it the tip against the exact cantilever under the run's own
+            loads (tools/microchannel_study.py: the beam's share of the error) and the slope
+            of log(w/l) against log(chi) (Fig. 7; 1 in the linear regime).
+  The single-phase tank's power number against the finest resolution belongs here once a scene
+  has an [impeller] section; its knob is the steps per impeller revolution.
+
+Runs, most needed first (past --budget seconds a problem starts no new run): the standard preset at
+every --d and --finest, the other presets (draft, paper) at every --d; at --vary-at (the
+smallest d by default), each knob of --vary changed alone from the standard preset (VARIES).
+A scene the readers refuse (e.g. 30 segments of fewer than 2 cells) is recorded as refused.
+Timing starts after the first step (kernel compilation left out) and stops at the answer.
+
+Writes tradeoff.json (the record; --merge adds its runs to the table warpfib.prediction reads,
+replacing runs of the same device, problem, box, d and knobs), tradeoff.png (error against wall
+time, a curve of the fastest-for-its-error runs per problem) and prints a table.
+"""
+
+import argparse
+import gc
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from warpfib import prediction, preflight, units
+from warpfib.io.hdf5 import SeriesFile
+from warpfib.scene import MIN_SEGMENT_LENGTH, Scene, SceneError
+from warpfib.scene.quality import PRESETS
+from warpfib.simulation import Simulation
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import microchannel_study  # noqa: E402
+import settling_study  # noqa: E402
+
+STANDARD = "standard"
+VARIES = {  # knob: the values tried alone at --vary-at, from the standard preset
+    "tau": [0.6, 1.0],
+    "iterations": [2, 3],
+    "spacing": [0.35, 0.7],
+    "storage": ["fp16"],
+    "segments": [10, 30],
+}
+KEYS = {  # knob: (section, key) in the scene
+    "tau": ("fluid", "tau"),
+    "iterations": ("forcing", "iterations"),
+    "spacing": ("forcing", "marker_spacing"),
+    "storage": ("fluid", "storage"),
+    "segments": ("particles", "segments"),
+}
+PRESET_KEYS = ("iterations", "spacing", "storage", "segments")  # what a preset sets
+
+
+def edit(text: str, section: str, key: str, value=None) -> str:
+    """The TOML text with section.key set to `value` (a Python value) or removed (None)."""
+    lines = text.splitlines()
+    header = f"[{section}]"
+    start = next((i for i, line in enumerate(lines) if line.strip() == header), None)
+    if start is None:
+        return text if value is None else text.rstrip("\n") + f"\n{header}\n{key} = {json.dumps(value)}\n"
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("[")), len(lines))
+    for i in range(start + 1, end):
+        if lines[i].split("=")[0].strip() == key:
+            if value is None:
+                del lines[i]
+            else:
+                lines[i] = f"{key} = {json.dumps(value)}"
+            return "\n".join(lines) + "\n"
+    if value is not None:
+        lines.insert(start + 1, f"{key} = {json.dumps(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def with_knobs(text: str, preset: str, knobs: dict) -> str:
+    """A scene text on a [quality] preset: the keys the preset sets are removed so that it applies,
+    then the explicit knobs are set."""
+    for knob in PRESET_KEYS:
+        text = edit(text, *KEYS[knob])
+    text = edit(text, "quality", "preset", preset)
+    for knob, value in knobs.items():
+        text = edit(text, *KEYS[knob], value)
+    return text
+
+
+def drive(scene: Scene, device, path: Path, converged=None) -> dict:
+    """Run `scene` to run.steps (or until converged(sim) after an output), writing its series to
+    `path`; the cost of the steps after the first."""
+    gc.collect()  # the last run's arrays go back to the pool before this run's are counted
+    before = _used_memory(wp.get_device(device))
+    sim = Simulation(scene, device)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with SeriesFile(path, scene.text, scene.derived()) as series:
+        series.append(sim.observables())
+        sim.advance(1)  # compiles the kernels, outside the timing
+        wp.synchronize_device(sim.device)
+        start, first = time.perf_counter(), sim.steps
+        while sim.steps < scene.steps:
+            sim.advance(min(scene.output.interval - sim.steps % scene.output.interval, scene.steps - sim.steps))
+            sim.check_diverged()
+            series.append(sim.observables())
+            if converged is not None and converged(sim):
+                break
+        wp.synchronize_device(sim.device)
+        wall = time.perf_counter() - start
+    device = sim.device
+    return {
+        "device": device.name, "steps": sim.steps, "cells": scene.domain.volume,
+        "markers": sim.markers.n_markers if scene.particles is not None else 0,
+        "ms_per_step": 1e3 * wall / (sim.steps - first), "wall_s": wall * sim.steps / (sim.steps - first),
+        "memory_bytes": _used_memory(device) - before if device.is_cuda else None,
+        "memory_estimate_bytes": sum(preflight.memory_estimate(scene).values()),
+        "sim": sim,
+    }  # fmt: skip
+
+
+def _used_memory(device) -> int:
+    return wp.get_mempool_used_mem_current(device) if device.is_cuda else 0
+
+
+def sangani_acrivos(c: float) -> float:
+    """K(c) of a simple cubic array of spheres at volume fraction c: F = 6 pi mu a U K."""
+    return 1.0 / (1 - 1.7601 * c ** (1 / 3) + c - 1.5593 * c**2 + 3.9799 * c ** (8 / 3) - 3.0734 * c ** (10 / 3))
+
+
+class Sphere:
+    name, quantity = "sphere", "drag"
+    REYNOLDS = 0.1
+    TOLERANCE = 1e-4  # relative change of the drag over a chunk of outputs that counts as steady
+
+    def scene(self, d: int, preset: str, knobs: dict, args) -> Scene:
+        n = round(8 * d / 3)
+        tau = knobs.get("tau", 0.75)
+        text = f"""
+[domain]
+size = [{n}, {n}, {n}]
+faces = {{ x = "periodic", y = "periodic", z = "periodic" }}
+[fluid]
+tau = {tau}
+[flow]
+superficial_velocity = {self.REYNOLDS * units.viscosity(tau) / d:.6e}
+axis = "x"
+[particles]
+shape = "sphere"
+diameter = {d}
+motion = "fixed"
+[[particles.list]]
+position = [{n / 2}, {n / 2}, {n / 2}]
+[contacts]
+enabled = false
+[output]
+interval = {max(10, 10 * round(n * n / units.viscosity(tau) / 500))}
+[run]
+steps = {args.max_steps or 2_000_000}
+"""
+        return Scene.from_text(with_knobs(text, preset, {k: v for k, v in knobs.items() if k != "tau"}), f"sphere_d{d}")
+
+    def run(self, scene: Scene, args, path: Path) -> dict:
+        drags = []
+
+        def converged(sim):
+            drags.append(sim.flow.force * sim.fluid.cells)
+            return len(drags) > 2 and abs(drags[-1] - drags[-2]) < self.TOLERANCE * abs(drags[-1])
+
+        cost = drive(scene, args.device, path, converged)
+        sim, p = cost.pop("sim"), scene.particles
+        c = p.volume / scene.domain.volume
+        nu, u = scene.fluid.viscosity, scene.flow.superficial_velocity
+        ratio = drags[-1] / (6 * math.pi * nu * 0.5 * p.diameter * u * sangani_acrivos(c))
+        return cost | {"value": ratio, "error": ratio - 1.0, "converged": len(drags) > 2 and sim.steps < scene.steps}
+
+    def references(self, runs: list) -> dict:
+        return {"drag": "Sangani & Acrivos (1982), analytic: error = drag / (6 pi mu a U K(c)) - 1"}
+
+
+class Settling:
+    name, quantity = "settling", "Re_s"
+    PLATEAU_TO = 6.0  # viscous times d^2/nu a run lasts; the plateau starts at settling_study.PLATEAU_FROM
+    OUTPUTS = 60
+
+    def scene(self, d: int, preset: str, knobs: dict, args) -> Scene:
+        most = int(4 * d // MIN_SEGMENT_LENGTH)  # the segments of l = 4d; the preset or knob sets them below
+        text = settling_study.scene_for(d, 5.0, min(20, most), 1.0).text
+        tau = knobs.get("tau", 0.75)
+        steps = round(self.PLATEAU_TO * d * d / units.viscosity(tau))
+        if args.max_steps:
+            steps = min(steps, args.max_steps)
+        if args.box == "small":
+            text = text.replace("size_d = [8, 8, 12]", "size_d = [6, 3, 7]")
+            text = text.replace(f"position = [{4.0 * d}, {4.0 * d}, {10.5 * d}]", f"position = [{3.0 * d}, {1.5 * d}, {5.5 * d}]")
+        text = edit(text, "run", "steps", steps)
+        text = edit(text, "output", "interval", max(1, steps // self.OUTPUTS))
+        knobs = knobs | {"tau": tau}
+        return Scene.from_text(with_knobs(text, preset, knobs), f"settling_d{d}")
+
+    def run(self, scene: Scene, args, path: Path) -> dict:
+        cost = drive(scene, args.device, path)
+        cost.pop("sim")
+        found = settling_study.plateau(path, scene.particles.diameter)
+        return cost | {"value": found["re_plateau"], "dw": found["dw_plateau"]}
+
+    def references(self, runs: list) -> dict:
+        return {box: richardson([r for r in runs if r["box"] == box], ("value", "dw")) for box in {r["box"] for r in runs}}
+
+
+class Fiber:
+    name, quantity = "fiber", "tip deflection"
+    CHI = (1e-4, 1e-3)
+
+    def scene(self, d: int, preset: str, knobs: dict, args, chi=CHI[-1]) -> Scene:
+        tau = knobs.get("tau", 0.75)
+        text = microchannel_study.scene_for(d, chi, 2.0, 1.0).text
+        text = edit(text, "fluid", "tau", tau)
+        base = Scene.from_text(text)  # the flow is held at Re_W = 0.1 for the scene's tau
+        velocity = microchannel_study.REYNOLDS_W * base.fluid.viscosity / base.channel_depth()
+        steps = round(microchannel_study.VISCOUS_TIMES * base.channel_depth() ** 2 / base.fluid.viscosity)
+        if args.max_steps:
+            steps = min(steps, args.max_steps)
+        text = edit(text, "flow", "superficial_velocity", float(f"{velocity:.6e}"))
+        text = edit(text, "run", "steps", steps)
+        text = edit(text, "output", "interval", max(1, steps // microchannel_study.OUTPUTS))
+        return Scene.from_text(with_knobs(text, preset, knobs), f"fiber_d{d}_chi{chi:g}")
+
+    def run(self, scene: Scene, args, path: Path) -> dict:
+        """Both chi; the cost is that of the pair (the slope needs both)."""
+        found, total = [], None
+        for chi in self.CHI:
+            text = scene.text.replace(f"chi = {self.CHI[-1]:g}", f"chi = {chi:g}")
+            each = Scene.from_text(text, f"{scene.name}_chi{chi:g}")
+            cost = drive(each, args.device, path.with_name(f"{path.stem}_chi{chi:g}.h5"))
+            cost.pop("sim")
+            found.append(microchannel_study.steady(path.with_name(f"{path.stem}_chi{chi:g}.h5"), each))
+            total = cost if total is None else total | {k: total[k] + cost[k] for k in ("steps", "wall_s")}
+        slope = math.log(found[1]["tip"] / found[0]["tip"]) / math.log(self.CHI[1] / self.CHI[0])
+        return total | {"value": found[-1]["tip"], "beam_error": found[-1]["cantilever_vs_run"], "slope": slope,
+                        "slope_error": slope - 1.0, "tip_drift": found[-1]["tip_drift"]}  # fmt: skip
+
+    def references(self, runs: list) -> dict:
+        return richardson(runs, ("value",)) | {"beam": "exact Euler-Bernoulli cantilever under the run's own loads", "slope": 1.0}
+
+
+def richardson(runs: list, quantities: tuple) -> dict:
+    """Richardson extrapolation of each quantity from the finest standard-preset runs: its order
+    from the three finest where they converge monotonically at an order from MIN_ORDER to
+    MAX_ORDER (`order_from`), else 1 (the trilinear immersed boundary's formal order), and the
+    limit from the two finest. Each run gets its relative error against it (`error` for "value",
+    else `<quantity>_error`). Empty with fewer than two such runs."""
+    base = sorted((r for r in runs if _is_base(r) and "value" in r), key=lambda r: r["d"])
+    if len(base) < 2:
+        return {}
+    coarse, fine = base[-2:]
+    out = {"from_d": [coarse["d"], fine["d"]], "limit": {}, "order": {}}
+    for q in quantities:
+        order = order_from([(r["d"], r[q]) for r in base[-3:]]) if len(base) > 2 else None
+        p = 1.0 if order is None else order
+        limit = fine[q] + (fine[q] - coarse[q]) / ((fine["d"] / coarse["d"]) ** p - 1.0)
+        out["limit"][q], out["order"][q] = limit, (p if order is not None else "1 (assumed)")
+        for r in runs:
+            if "value" in r:
+                r["error" if q == "value" else f"{q}_error"] = r[q] / limit - 1.0
+    return out
+
+
+MIN_ORDER, MAX_ORDER = 0.5, 3.0
+
+
+def order_from(points: list) -> float | None:
+    """The order p of v(d) = v_inf + C d^-p through three (d, v), by bisection, or None where the
+    differences change sign or need p outside MIN_ORDER..MAX_ORDER."""
+    (d1, v1), (d2, v2), (d3, v3) = points
+    if (v2 - v1) * (v3 - v2) <= 0.0:
+        return None
+    target = (v2 - v1) / (v3 - v2)
+
+    def ratio(p):  # grows with p
+        return (d1**-p - d2**-p) / (d2**-p - d3**-p)
+
+    low, high = MIN_ORDER, MAX_ORDER
+    if not ratio(low) <= target <= ratio(high):
+        return None
+    for _ in range(60):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if ratio(middle) < target else (low, middle)
+    return 0.5 * (low + high)
+
+
+PROBLEMS = {p.name: p for p in (Sphere(), Settling(), Fiber())}
+
+
+def _is_base(run: dict) -> bool:
+    return run["preset"] == STANDARD and not run["knobs"]
+
+
+def plan(d_values: list, finest: list, presets: list, vary: list, vary_at: int) -> list:
+    """(d, preset, knobs), most needed first: the standard preset at every d and the finest, the
+    other presets at every d, then one knob at a time at vary_at."""
+    runs = [(d, STANDARD, {}) for d in sorted({*d_values, *finest}) if STANDARD in presets]
+    runs += [(d, preset, {}) for d in d_values for preset in presets if preset != STANDARD]
+    return runs + [(vary_at, STANDARD, {knob: value}) for knob in vary for value in VARIES[knob]]
+
+
+def label(run: dict) -> str:
+    knobs = ", ".join(f"{k}={v}" for k, v in run["knobs"].items())
+    return f"{run['problem']} d={run['d']} {run['preset']}" + (f" {knobs}" if knobs else "")
+
+
+def report(runs: list):
+    print(f"{'run':40s} {'value':>9s} {'error':>8s} {'steps':>8s} {'ms/step':>8s} {'wall s':>8s} {'memory':>9s}")
+    for r in runs:
+        if "value" not in r:
+            print(f"{label(r):40s} {r.get('refused') or r.get('failed')}")
+            continue
+        error = f"{100 * r['error']:+7.2f}%" if "error" in r else "    -   "
+        print(f"{label(r):40s} {r['value']:9.4g} {error} {r['steps']:8d} {r['ms_per_step']:8.3f} {r['wall_s']:8.1f} "
+              f"{preflight.size(r['memory_bytes'] or r['memory_estimate_bytes']):>9s}")  # fmt: skip
+
+
+def pareto_figure(runs: list, path: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for problem in PROBLEMS.values():
+        done = sorted((r for r in runs if r["problem"] == problem.name and "error" in r), key=lambda r: r["wall_s"])
+        if not done:
+            continue
+        wall, error = np.array([r["wall_s"] for r in done]), np.array([max(abs(r["error"]), 1e-5) for r in done])
+        (dots,) = ax.loglog(wall, 100 * error, "o", ms=4, alpha=0.6)
+        front = np.minimum.accumulate(error)
+        keep = np.r_[True, front[1:] < front[:-1]]
+        ax.loglog(wall[keep], 100 * front[keep], "-", color=dots.get_color(), label=f"{problem.name} ({problem.quantity})")
+    ax.set_xlabel("wall time to the answer [s]")
+    ax.set_ylabel("|error| [%]")
+    ax.set_title(f"speed against accuracy on {runs[0]['device'] if runs else '?'}", fontsize="small")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def score(runs: list) -> dict:
+    """The references of each device's runs of each problem; sets every run's errors."""
+    groups = {(r["device"], r["problem"]) for r in runs}
+    return {f"{problem} on {device}": PROBLEMS[problem].references([r for r in runs if (r["device"], r["problem"]) == (device, problem)])
+            for device, problem in sorted(groups)}  # fmt: skip
+
+
+def rescore(path: Path):
+    """Recompute the references and errors of a record from its runs' values (after a change of
+    how a problem scores, without running again)."""
+    record = json.loads(path.read_text())
+    record["references"] = score(record["runs"])
+    path.write_text(json.dumps(record, indent=1) + "\n")
+    report(record["runs"])
+
+
+def merge(records: list, table: Path):
+    """Add the records' measured runs to the table, replacing runs with the same key, and score
+    the table anew (a reference comes from all of a device's runs of a problem)."""
+    known = json.loads(table.read_text()) if table.is_file() else {"runs": []}
+    runs = {prediction.run_key(r): r for r in known["runs"]}
+    for record in records:
+        runs |= {prediction.run_key(r): r for r in json.loads(Path(record).read_text())["runs"] if "value" in r}
+    known["runs"] = sorted(runs.values(), key=lambda r: (r["device"], r["problem"], r["box"] or "", r["d"], label(r)))
+    known["references"] = score(known["runs"])
+    table.write_text(json.dumps(known, indent=1) + "\n")
+    print(f"{table}: {len(known['runs'])} runs")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--problems", nargs="+", choices=list(PROBLEMS), default=list(PROBLEMS))
+    parser.add_argument("--d", type=int, nargs="+", default=[6, 8, 12, 16], help="diameters in cells of every preset")
+    parser.add_argument("--finest", type=int, nargs="*", default=[24], help="diameters of the standard preset only")
+    parser.add_argument("--presets", nargs="+", choices=list(PRESETS), default=list(PRESETS))
+    parser.add_argument("--vary", nargs="*", choices=list(VARIES), default=list(VARIES))
+    parser.add_argument("--vary-at", type=int, default=None, help="d of the one-knob runs [the smallest --d]")
+    parser.add_argument("--box", choices=("small", "paper"), default="paper", help="settling box")
+    parser.add_argument("--max-steps", type=int, default=None, help="cap on the steps of every run (quick checks)")
+    parser.add_argument("--budget", type=float, default=None, help="seconds a problem may take before no new run of it starts")
+    parser.add_argument("--device", default=None)
+    parser.add_argument("--out", default="runs/tradeoff")
+    parser.add_argument("--merge", nargs="+", default=None, help="records to add to the table, then exit")
+    parser.add_argument("--rescore", default=None, help="a record whose references and errors to recompute, then exit")
+    parser.add_argument("--table", default=str(prediction.TABLE_PATH))
+    args = parser.parse_args()
+    if args.merge:
+        merge(args.merge, Path(args.table))
+        return
+    if args.rescore:
+        rescore(Path(args.rescore))
+        return
+    wp.config.quiet = True
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, references = [], {}
+    command = "python tools/tradeoff.py " + " ".join(sys.argv[1:])
+
+    def save():
+        record = {"command": command, "device": runs[0]["device"] if runs else None, "references": references, "runs": runs}
+        (out / "tradeoff.json").write_text(json.dumps(record, indent=1) + "\n")
+
+    for problem in (PROBLEMS[name] for name in args.problems):
+        mine, started = [], time.perf_counter()
+        for d, preset, knobs in plan(args.d, args.finest, args.presets, args.vary, args.vary_at or min(args.d)):
+            if args.budget is not None and time.perf_counter() - started > args.budget:
+                print(f"budget of {args.budget:g} s spent: {label({'problem': problem.name, 'd': d, 'preset': preset, 'knobs': knobs})} and later runs not started")
+                break
+            run = {"problem": problem.name, "quantity": problem.quantity, "box": args.box if problem.name == "settling" else None,
+                   "d": d, "preset": preset, "knobs": knobs}  # fmt: skip
+            try:
+                scene = problem.scene(d, preset, knobs, args)
+                run |= {"tau": scene.fluid.tau, "iterations": scene.forcing.iterations,
+                        "spacing": scene.forcing.marker_spacing, "storage": scene.fluid.storage,
+                        "segments": scene.particles.segments}  # fmt: skip
+                run |= problem.run(scene, args, out / f"{label(run).replace(' ', '_')}.h5")
+            except SceneError as err:
+                run["refused"] = str(err)
+            except FloatingPointError as err:
+                run["failed"] = str(err)
+            run.setdefault("device", wp.get_device(args.device).name)
+            mine.append(run)
+            print(f"{label(run)}: " + (f"{run['value']:.5g} in {run['wall_s']:.1f} s" if "value" in run else
+                                         run.get("refused") or run["failed"]), flush=True)  # fmt: skip
+            runs.append(run)
+            save()
+        references |= score(mine)
+        save()
+    report(runs)
+    pareto_figure(runs, out / "tradeoff.png")
+    print(f"wrote {out}/tradeoff.json and tradeoff.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,161 @@
+"""Expected error and run time of a scene, read from the measured table of tools/tradeoff.py
+(warpfib/data/tradeoff.json): what `warpfib check` prints.
+
+A scene is matched to the reference problem it resembles: free particles under gravity to the
+settling cylinder (Re_s), a clamped fiber in a held flow to the micro channel (tip deflection),
+fixed particles in a held flow to the sphere in a periodic array (drag). Its error is read from
+the measured runs of that problem with the scene's knobs (forcing iterations, marker spacing,
+storage; the nearest measured tau), interpolated in log d between the measured diameters
+that bracket the scene's (the nearest outside them); the band is the errors at those diameters.
+Its run time is run.steps at the ms per step of the measured runs on the named device, scaled
+by cells and markers (a least-squares fit of ms/step = a cells + b markers over that device's
+runs).
+"""
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from warpfib.preflight import estimated_markers
+
+TABLE_PATH = Path(__file__).resolve().parent / "data" / "tradeoff.json"
+
+
+def run_key(run: dict) -> tuple:
+    """What makes two measured runs the same run (a newer one replaces an older one)."""
+    return (run["device"], run["problem"], run["box"], run["d"], run["preset"], json.dumps(run["knobs"], sort_keys=True))
+
+
+def load_table(path=TABLE_PATH) -> list:
+    return json.loads(Path(path).read_text())["runs"] if Path(path).is_file() else []
+
+
+def problem_of(scene) -> str | None:
+    """The reference problem a scene resembles, or None."""
+    p = scene.particles
+    if p is None:
+        return None
+    if p.motion == "free" and any(scene.gravity):
+        return "settling"
+    if p.clamp and scene.flow is not None:
+        return "fiber"
+    if p.motion == "fixed" and scene.flow is not None:
+        return "sphere"
+    return None
+
+
+def _same_knobs(run: dict, scene) -> bool:
+    return (
+        run["iterations"] == scene.forcing.iterations
+        and math.isclose(run["spacing"], scene.forcing.marker_spacing)
+        and run["storage"] == scene.fluid.storage
+    )
+
+
+@dataclass(frozen=True)
+class ErrorBand:
+    """The expected |error| of the scene's reference quantity at its d (interpolated) and the
+    errors measured at the diameters that bracket it (low, high), on `device` at tau."""
+
+    problem: str
+    quantity: str
+    d: float
+    value: float
+    low: float
+    high: float
+    measured_d: tuple
+    tau: float
+    device: str
+
+    def line(self, scene) -> str:
+        at = " and ".join(f"{m:g}" for m in self.measured_d)
+        band = f"{100 * self.low:.2g} % measured at d = {at}" if self.low == self.high else (
+            f"{100 * self.low:.2g}-{100 * self.high:.2g} % measured at d = {at}"
+        )  # fmt: skip
+        return (
+            f"expected {self.quantity} error ≈ {100 * self.value:.2g} % at d = {self.d:g} ({band}; {self.problem} runs "
+            f"at tau = {self.tau:g} with {_knobs(scene)}, on {self.device})"
+        )
+
+
+def _knobs(scene) -> str:
+    return (
+        f"forcing.iterations = {scene.forcing.iterations}, forcing.marker_spacing = {scene.forcing.marker_spacing:g}, "
+        f'fluid.storage = "{scene.fluid.storage}"'
+    )
+
+
+def expected_error(scene, runs: list) -> ErrorBand:
+    """The error band of the scene from the measured runs; LookupError saying why there is none."""
+    problem = problem_of(scene)
+    if problem is None:
+        raise LookupError("no measured reference problem matches this scene")
+    matching = [r for r in runs if r["problem"] == problem and "error" in r and _same_knobs(r, scene)]
+    if not matching:
+        raise LookupError(f"no {problem} run measured with {_knobs(scene)}")
+    tau = min({r["tau"] for r in matching}, key=lambda t: abs(math.log((t - 0.5) / (scene.fluid.tau - 0.5))))
+    by_d = {}
+    for r in matching:
+        if r["tau"] == tau:
+            by_d.setdefault(r["d"], []).append(abs(r["error"]))
+    errors = {d: float(np.mean(e)) for d, e in sorted(by_d.items())}
+    d = scene.particles.diameter
+    below, above = [m for m in errors if m <= d], [m for m in errors if m >= d]
+    low, high = (below[-1] if below else above[0]), (above[0] if above else below[-1])
+    if low == high:
+        value = errors[low]
+    else:  # a power law between the two
+        f = math.log(d / low) / math.log(high / low)
+        value = math.exp((1 - f) * math.log(max(errors[low], 1e-9)) + f * math.log(max(errors[high], 1e-9)))
+    pair = (errors[low], errors[high])
+    return ErrorBand(
+        problem, matching[0]["quantity"], d, value, min(pair), max(pair), tuple(sorted({low, high})), tau,
+        matching[0]["device"],
+    )  # fmt: skip
+
+
+def cost_model(runs: list, device: str) -> tuple:
+    """((a, b), count): ms/step = a cells + b markers fitted to the `count` runs on `device`;
+    LookupError if none ran there."""
+    mine = [r for r in runs if r["device"] == device and "ms_per_step" in r]
+    if not mine:
+        measured = sorted({r["device"] for r in runs})
+        raise LookupError(f"nothing measured on {device} (measured on: {', '.join(measured) or 'none'})")
+    design = np.array([[r["cells"], r["markers"]] for r in mine], dtype=np.float64)
+    ms = np.array([r["ms_per_step"] for r in mine])
+    coefficients, *_ = np.linalg.lstsq(design, ms, rcond=None)
+    if coefficients[1] < 0.0:  # markers explain nothing here: cells alone
+        coefficients = np.array([ms @ design[:, 0] / (design[:, 0] @ design[:, 0]), 0.0])
+    return tuple(coefficients), len(mine)
+
+
+def lines(scene, device: str, runs=None) -> list:
+    """What `warpfib check` prints: the expected error band and the run time of run.steps steps
+    on `device` (a Warp device name)."""
+    runs = load_table() if runs is None else runs
+    markers = 0 if scene.particles is None else estimated_markers(scene.particles, scene.forcing.marker_spacing)
+    try:
+        error = expected_error(scene, runs).line(scene)
+    except LookupError as why:
+        error = f"expected error: {why} (tools/tradeoff.py)"
+    try:
+        (a, b), count = cost_model(runs, device)
+        ms = a * scene.domain.volume + b * markers
+        time = (
+            f"expected run time ≈ {_duration(1e-3 * ms * scene.steps)} on {device} ({scene.steps} steps at ≈ {ms:.3g} ms "
+            f"a step, fitted to {count} measured runs there)"
+        )  # fmt: skip
+    except LookupError as why:
+        time = f"expected run time: {why}"
+    return [error, time]
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.2g} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.2g} min"
+    return f"{seconds / 3600:.3g} h"
