@@ -391,4 +391,4 @@ def test_every_warning_is_a_named_check():
     text = edit(edit(BASE, "tau = 0.8", "tau = 0.51"), "[run]", "[forcing]\nmarker_spacing = 1.5\n\n[run]")
     scene = Scene.from_text(text)
     assert scene.warnings() == [note for check in WARNINGS for note in check(scene)]
-    assert len(scene.warnings()) == 2
+    assert len(scene.warnings()) == 3  # tau near 1/2, spacing, and near the stability map's tau window

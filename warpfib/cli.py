@@ -43,6 +43,10 @@ def _load_scene(path, device=None, out=None, steps=None):
 
 
 def _check(args) -> int:
+    import warp as wp
+
+    from warpfib import prediction
+
     scene, plan = _load_scene(args.scene, args.device)
     print(f"scene {scene.name} ({args.scene}), lattice units unless marked _m or _s:")
     for key, value in scene.derived().items():
@@ -50,6 +54,8 @@ def _check(args) -> int:
     basis = ", ".join(f"{name} {speed:.3g}" for name, speed in scene.speeds().items()) or "nothing is driven"
     print(f"Mach estimate {scene.mach():.3g} (fastest of: {basis})")
     print(plan.summary())
+    for line in prediction.lines(scene, wp.get_device(plan.device).name):
+        print(line)
     warnings = scene.warnings()
     for warning in warnings:
         print(f"warning: {warning}")

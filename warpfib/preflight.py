@@ -4,7 +4,8 @@ allocated or written, and checked the same way by `warpfib check` (one shared `p
 Each refusal is one `SceneError` line naming the key or option at fault:
   --device     a device Warp has here;
   --steps      a step count the device can count to;
-  REFUSALS     named checks of the scene against what a run builds (add one there);
+  REFUSALS     named checks of the scene against what a run builds and against the measured
+               stability map (add one there);
   memory       `memory_estimate()` against the device's free memory;
   output dir   the run directory can be created (only directories on its path) and written.
 """
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import warp as wp
 
+from warpfib import stability
 from warpfib.contacts import PAIRS_PER_MARKER
 from warpfib.kernels.lattice import Q, STORAGE_DTYPES
 from warpfib.scene import SceneError
@@ -152,7 +154,15 @@ def markers_fit_32_bits(scene):
         )
 
 
-REFUSALS = (contacts_fit_periodic_axes, markers_fit_32_bits)
+def stable_on_the_map(scene):
+    """What the measured stability map shows diverging (warpfib.stability): tau outside the
+    window of free particles, settling too fast, too soft, too dense."""
+    for finding in stability.assess(scene):
+        if finding.diverges:
+            raise SceneError(finding.message)
+
+
+REFUSALS = (contacts_fit_periodic_axes, markers_fit_32_bits, stable_on_the_map)
 
 
 @dataclass(frozen=True)

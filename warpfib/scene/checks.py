@@ -6,6 +6,7 @@ Refusals are not here: a scene reader refuses what one key allows (warpfib.scene
 `warpfib.preflight` what a run needs beyond the scene.
 """
 
+from warpfib import stability
 from warpfib.scene.placement import proximity_warnings
 
 TAU_NEAR_HALF = 0.02
@@ -59,4 +60,10 @@ def proximity(scene) -> list:
     return proximity_warnings(scene.particles, scene.domain)
 
 
-WARNINGS = (tau_near_half, tau_high, mach, marker_spacing, proximity)
+def stability_margin(scene) -> list:
+    """Limits of the measured stability map that the scene comes near (those it crosses are
+    refused by warpfib.preflight)."""
+    return [finding.message for finding in stability.assess(scene) if not finding.diverges]
+
+
+WARNINGS = (tau_near_half, tau_high, mach, marker_spacing, proximity, stability_margin)

@@ -37,7 +37,7 @@ NO_PRESET = Preset(None, Forcing.iterations, Forcing.marker_spacing, "fp32", Non
 PRESETS = {
     "draft": Preset("draft", 1, 0.7, "fp16", 2.5),
     "standard": Preset("standard", 1, 0.5, "fp32", 5.0),
-    "paper": Preset("paper", 3, 0.5, "fp32", 5.0),
+    "paper": Preset("paper", 1, 0.5, "fp32", 7.5),
 }
 
 
