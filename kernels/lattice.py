@@ -8,9 +8,20 @@ One kernel variant is generated per (storage dtype, periodic axes, force field, 
 what a scene does not use is left out of the generated code instead of being branched on
 per cell. BGK is the TRT kernel with omega_minus = omega_plus, so collision is a run-time
 parameter.
+
+Three stream–collide kernels do the same arithmetic and differ in how they stream (the
+candidates of the fp16 study, chosen per Fluid, see warpfib.fluid.LatticeVariant):
+  stream_collide          each link checks its faces and branches to a neighbour's or its own
+                          (bounced) population;
+  stream_collide_select   the same checks choose the address, and every link does one load;
+  stream_collide_interior + stream_collide_shell  the cells whose neighbours all lie inside
+                          the grid stream with no checks at all; the one-cell shell next to the
+                          faces takes the checked path, one thread per shell cell;
+  stream_collide_interior_pairs  the same interior, two cells along x a thread.
 """
 
 import functools
+import inspect
 from types import SimpleNamespace
 
 import numpy as np
@@ -43,6 +54,29 @@ STORAGE_DTYPES = {"fp32": wp.float32, "fp16": wp.float16}
 vec19 = wp.types.vector(length=Q, dtype=wp.float32)
 
 
+def shell_cells(nz: int, ny: int, nx: int) -> int:
+    """Cells with an index 0 or n - 1 along some axis."""
+    return nx * ny * nz - max(nx - 2, 0) * max(ny - 2, 0) * max(nz - 2, 0)
+
+
+@wp.func
+def shell_cell(t: int, nz: int, ny: int, nx: int):
+    """(k, j, i) of shell cell t: the planes k = 0 and nz - 1, then for each inner k the rows
+    j = 0 and ny - 1, then the cells i = 0 and nx - 1 of its inner rows."""
+    plane = nx * ny
+    if t < 2 * plane:
+        r = t % plane
+        return (t // plane) * (nz - 1), r // nx, r % nx
+    t -= 2 * plane
+    ring = 2 * nx + 2 * (ny - 2)
+    k = 1 + t // ring
+    r = t % ring
+    if r < 2 * nx:
+        return k, (r // nx) * (ny - 1), r % nx
+    r -= 2 * nx
+    return k, 1 + r // 2, (r % 2) * (nx - 1)
+
+
 @functools.cache
 def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
     """Build the kernels of one lattice variant.
@@ -57,6 +91,22 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
     wp.get_module(name).options.update({"enable_backward": False, "max_unroll": 64})
 
     @wp.func
+    def wall_density(g: wp.array4d(dtype=sdt), k: int, j: int, i: int):
+        """Density of a cell next to a wall, for Ladd's term (1 elsewhere: no wall link there)."""
+        rho_w = float(1.0)
+        edge = int(0)
+        if wp.static(not px):
+            edge += wp.where(i == 0 or i == g.shape[3] - 1, 1, 0)
+        if wp.static(not py):
+            edge += wp.where(j == 0 or j == g.shape[2] - 1, 1, 0)
+        if wp.static(not pz):
+            edge += wp.where(k == 0 or k == g.shape[1] - 1, 1, 0)
+        if edge != 0:
+            for q in range(19):
+                rho_w += float(g[q, k, j, i])
+        return rho_w
+
+    @wp.func
     def pull(
         g: wp.array4d(dtype=sdt),
         wall_velocity: wp.array(dtype=wp.vec3),
@@ -64,11 +114,17 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         j: int,
         i: int,
     ):
-        """Stream: populations arriving at (k, j, i), with bounce-back where a link crosses a wall."""
+        """Stream: populations arriving at (k, j, i), with bounce-back where a link crosses a wall.
+
+        A moving wall adds Ladd's term 2 w_q rho_w c_q.u_w / c_s^2 with rho_w the density of the
+        cell next to it (its populations before streaming: the collision keeps the mass)."""
         nz = g.shape[1]
         ny = g.shape[2]
         nx = g.shape[3]
         out = vec19()
+        rho_w = float(1.0)
+        if wp.static(moving_walls):
+            rho_w = wall_density(g, k, j, i)
         for q in range(19):
             si = i - wp.static(CX[q])
             sj = j - wp.static(CY[q])
@@ -104,8 +160,62 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
                 gb = float(g[wp.static(OQ[q]), k, j, i])
                 if wp.static(moving_walls):
                     cq = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
-                    gb += 6.0 * wp.static(WQ[q]) * wp.dot(cq, wall_velocity[wall])
+                    gb += 6.0 * wp.static(WQ[q]) * rho_w * wp.dot(cq, wall_velocity[wall])
                 out[q] = gb
+        return out
+
+    @wp.func
+    def pull_select(
+        g: wp.array4d(dtype=sdt),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        k: int,
+        j: int,
+        i: int,
+    ):
+        """As pull, with one load a link: a wall link loads the cell's own opposite population."""
+        nz = g.shape[1]
+        ny = g.shape[2]
+        nx = g.shape[3]
+        out = vec19()
+        rho_w = float(1.0)
+        if wp.static(moving_walls):
+            rho_w = wall_density(g, k, j, i)
+        for q in range(19):
+            si = i - wp.static(CX[q])
+            sj = j - wp.static(CY[q])
+            sk = k - wp.static(CZ[q])
+            wall = int(-1)
+            if wp.static(CX[q] != 0):
+                if wp.static(px):
+                    si = wp.where(si < 0, si + nx, wp.where(si >= nx, si - nx, si))
+                else:
+                    wall = wp.where(si < 0, 0, wp.where(si >= nx, 1, wall))
+            if wp.static(CY[q] != 0):
+                if wp.static(py):
+                    sj = wp.where(sj < 0, sj + ny, wp.where(sj >= ny, sj - ny, sj))
+                else:
+                    wall = wp.where(sj < 0, 2, wp.where(sj >= ny, 3, wall))
+            if wp.static(CZ[q] != 0):
+                if wp.static(pz):
+                    sk = wp.where(sk < 0, sk + nz, wp.where(sk >= nz, sk - nz, sk))
+                else:
+                    wall = wp.where(sk < 0, 4, wp.where(sk >= nz, 5, wall))
+            bounced = wall >= 0
+            v = float(g[wp.where(bounced, wp.static(OQ[q]), q), wp.where(bounced, k, sk), wp.where(bounced, j, sj),
+                        wp.where(bounced, i, si)])  # fmt: skip
+            if wp.static(moving_walls):
+                if bounced:  # the same expression as in pull (the same rounding on every compiler)
+                    cq = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))
+                    v += 6.0 * wp.static(WQ[q]) * rho_w * wp.dot(cq, wall_velocity[wall])
+            out[q] = v
+        return out
+
+    @wp.func
+    def pull_interior(g: wp.array4d(dtype=sdt), k: int, j: int, i: int):
+        """Stream at a cell whose 18 neighbours all lie inside the grid: no face checks."""
+        out = vec19()
+        for q in range(19):
+            out[q] = float(g[q, k - wp.static(CZ[q]), j - wp.static(CY[q]), i - wp.static(CX[q])])
         return out
 
     @wp.func
@@ -126,19 +236,18 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         rho = 1.0 + drho
         return rho, (m + 0.5 * fc) / rho
 
-    @wp.kernel(module=name)
-    def stream_collide(
-        g_src: wp.array4d(dtype=sdt),
-        g_dst: wp.array4d(dtype=sdt),
-        force: wp.array3d(dtype=wp.vec3),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
+    @wp.func
+    def collide_store(
+        g: vec19,
+        fc: wp.vec3,
         omega_plus: float,
         omega_minus: float,
+        g_dst: wp.array4d(dtype=sdt),
+        k: int,
+        j: int,
+        i: int,
     ):
-        k, j, i = wp.tid()
-        g = pull(g_src, wall_velocity, k, j, i)
-        fc = cell_force(force, body_force, k, j, i)
+        """TRT collision with Guo forcing of streamed populations g; stores the result."""
         rho, u = moments(g, fc)
         usq = wp.dot(u, u)
         # Non-equilibrium part and Guo source term of every direction.
@@ -165,6 +274,87 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
                 + (1.0 - 0.5 * omega_minus) * s_odd
             )
             g_dst[q, k, j, i] = sdt(post)
+
+    def stream_collide(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        k, j, i = wp.tid()
+        g = pull(g_src, wall_velocity, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+
+    def stream_collide_select(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        k, j, i = wp.tid()
+        g = pull_select(g_src, wall_velocity, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+
+    def stream_collide_interior(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        """Cells 1 .. n - 2 along every axis (launched over n - 2 cells an axis)."""
+        k, j, i = wp.tid()
+        k += 1
+        j += 1
+        i += 1
+        g = pull_interior(g_src, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+
+    def stream_collide_interior_pairs(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        """As stream_collide_interior, two neighbouring cells along x a thread (launched over
+        ceil((nx - 2) / 2) threads along x): both cells' loads in flight at once."""
+        k, j, t = wp.tid()
+        k += 1
+        j += 1
+        i = 1 + 2 * t
+        second = i + 1 < g_src.shape[3] - 1
+        ga = pull_interior(g_src, k, j, i)
+        gb = ga
+        if second:
+            gb = pull_interior(g_src, k, j, i + 1)
+        collide_store(ga, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
+        if second:
+            collide_store(gb, cell_force(force, body_force, k, j, i + 1), omega_plus, omega_minus, g_dst, k, j, i + 1)
+
+    def stream_collide_shell(
+        g_src: wp.array4d(dtype=sdt),
+        g_dst: wp.array4d(dtype=sdt),
+        force: wp.array3d(dtype=wp.vec3),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        omega_plus: float,
+        omega_minus: float,
+    ):
+        """The cells with an index 0 or n - 1 along some axis, one thread each (shell_cell)."""
+        k, j, i = shell_cell(wp.tid(), g_src.shape[1], g_src.shape[2], g_src.shape[3])
+        g = pull(g_src, wall_velocity, k, j, i)
+        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
     @wp.kernel(module=name)
     def macroscopic(
@@ -206,8 +396,25 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         k, j, i = wp.tid()
         store_equilibrium(g_dst, k, j, i, rho, u)
 
+    streams = (stream_collide, stream_collide_select, stream_collide_interior, stream_collide_interior_pairs,
+               stream_collide_shell)  # fmt: skip
+
+    @functools.cache
+    def stream_kernels(min_blocks: int = 0, block_dim: int = 256):
+        """The stream–collide kernels by name. min_blocks > 0: compiled, in a module of their own,
+        with CUDA launch bounds (block_dim, min_blocks), i.e. few enough registers a thread for
+        min_blocks blocks a multiprocessor: more loads in flight, perhaps some spilled."""
+        module, bounds = name, {}
+        if min_blocks:
+            if "launch_bounds" not in inspect.signature(wp.kernel).parameters:
+                raise ValueError(f"min_blocks = {min_blocks} needs kernel launch bounds, which Warp {wp.__version__} lacks")
+            module, bounds = f"{name}_bounds{block_dim}x{min_blocks}", {"launch_bounds": (block_dim, min_blocks)}
+            wp.get_module(module).options.update({"enable_backward": False, "max_unroll": 64})
+        return SimpleNamespace(**{f.__name__: wp.kernel(f, module=module, **bounds) for f in streams})
+
     return SimpleNamespace(
-        stream_collide=stream_collide,
+        **vars(stream_kernels()),
+        stream_kernels=stream_kernels,
         macroscopic=macroscopic,
         equilibrium=equilibrium,
         uniform_equilibrium=uniform_equilibrium,

@@ -334,13 +334,13 @@ def test_memory_beyond_the_device_is_refused_by_check_and_run_before_allocating(
     scene = SCENES / "ci_settling.toml"
     for command in (["check", str(scene)], ["run", str(scene), "--quiet", "--out", "run"]):
         err = refused(command, capsys, "domain.size_d = [6, 3, 6] (36 x 18 x 36 cells) is not allowed on cpu")
-        assert re.search(r"a run needs about 5\.\d+ MB there \(populations 3\.55 MB, .*\), more than the 1 MB free", err)
+        assert re.search(r"a run needs about 4\.\d+ MB there \(populations 3\.55 MB, .*\), more than the 1 MB free", err)
     assert built == [] and not (workdir / "run").exists()
 
 
 def test_memory_estimate_holds_the_arrays_a_run_allocates():
-    """The estimate against the bytes of every Warp array the simulation holds (the hash grid of
-    the contacts is Warp's own and adds to the estimate only)."""
+    """The estimate against the bytes of every Warp array the simulation holds (in its objects
+    and in the Warp structs they hold)."""
 
     def held(obj, seen):
         if id(obj) in seen:
@@ -350,7 +350,7 @@ def test_memory_estimate_holds_the_arrays_a_run_allocates():
             return obj.capacity
         if isinstance(obj, (list, tuple)):
             return sum(held(o, seen) for o in obj)
-        if type(obj).__module__.startswith("warpfib") and hasattr(obj, "__dict__"):
+        if any(c.__module__.startswith("warpfib") for c in type(obj).__mro__) and hasattr(obj, "__dict__"):
             return sum(held(v, seen) for v in vars(obj).values())
         return 0
 
@@ -391,8 +391,8 @@ def test_diverging_fluid_only_run_exits_3_naming_the_step(workdir, capsys):
     path.write_text(CAVITY.format(lid=0.4, tau=0.501))
     assert main(["run", str(path), "--quiet", "--device", "cpu"]) == 3
     err = capsys.readouterr().err
-    found = re.fullmatch(rf"warpfib: {re.escape(str(path))}: the run diverged: non-finite fluid populations in "
-                         r"(\d+) of 192 cells at step (\d+)\n", err)  # fmt: skip
+    found = re.fullmatch(r"warpfib: the run diverged: non-finite fluid populations in (\d+) of 192 cells at step (\d+)\n",
+                         err)  # fmt: skip
     assert found, err
     assert int(found[1]) > 0 and int(found[2]) % 50 == 0 and int(found[2]) < 300
 

@@ -21,24 +21,25 @@ import warp as wp
 
 from warpfib import stability
 from warpfib.contacts import PAIRS_PER_MARKER
-from warpfib.kernels.lattice import Q, STORAGE_DTYPES
+from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, shell_node_bound
+from warpfib.impeller import impeller_markers
+from warpfib.kernels.lattice import STORAGE_DTYPES, Q
 from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
 from warpfib.scene.sections import MAX_STEPS
 from warpfib.scene.tables import MAX_INTEGER, show
-from warpfib.simulation import CONTACT_SKIN
+from warpfib.simulation import RETRACTION, contact_skin
 
 # Bytes a run allocates per item (see memory_estimate for what each holds).
 FORCE_FIELD_BYTES = 12  # a cell: one vec3
-IB_CELL_BYTES = 40  # a cell: stencil stamp 4, u* 12, fixed-point force sums 24
-# a marker: body-frame position and normal 24, area, segment, body and global segment 16, world
-# position, normal and velocity 36 (MarkerSet); forcing weight 4, correction and force 24 (IB)
-MARKER_BYTES = 104
-# a marker, with contacts: fixed-point force and torque 48, selection flag and surface point 16,
-# its share of the hash grid's point sort 24 (Warp reserves 1.5 x two int pairs) and of the
-# pair list 8 (8 B a pair, as many pairs as markers to start)
-CONTACT_MARKER_BYTES = 96
-HASH_CELL_BYTES = 8  # a hash-grid cell: start and end index
+# a marker: body-frame position and normal 24, area (also the forcing weight), segment, body and
+# global segment 16, world position, normal and velocity 36 (MarkerSet)
+MARKER_BYTES = 76
+# a marker, with contacts: fixed-point force and torque 48, listed flag 4, partner run 8, grid
+# slot (next, point, id) 20, its share of the partner list 32 (8 entries to start) and the
+# anchor point of a bending marker 12 (counted for rigid ones too)
+CONTACT_MARKER_BYTES = 124
+HASH_CELL_BYTES = 4  # a cell of the contact grid: the head of its list
 BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
 SEGMENT_BYTES = 96  # a bending segment: IB and contact loads 48, ranges 12, bending transform 28
 INTERNAL_CHUNK = 4096  # cells a partial sum of the internal momentum covers (warpfib.immersed)
@@ -58,14 +59,19 @@ def memory_estimate(scene) -> dict:
     are left out. cells = nx ny nz; M = markers (`estimated_markers`); n = particles.
 
       populations   2 buffers x 19 x cells x 4 B (fp32) or 2 B (fp16)              warpfib.fluid
-      force field   FORCE_FIELD_BYTES a cell, scenes with particles               warpfib.fluid
-      IB fields     IB_CELL_BYTES a cell: stamp, u*, fixed-point sums         warpfib.immersed
+      force field   FORCE_FIELD_BYTES a cell, scenes with particles or an impeller  warpfib.fluid
+      IB fields     SLOT_BYTES a cell (slot map) + NODE_BYTES a node of the node list, which
+                    holds n x shell_node_bound nodes (at most 8 M, at most cells) and 8 a
+                    marker of the impeller, + CHUNK_BYTES a chunk of up to 256 markers of one
+                    segment (or load range of the impeller)                    warpfib.immersed
       markers       MARKER_BYTES x M                            warpfib.markers, warpfib.immersed
-      contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a hash cell (cells of the
-                    contact reach); the pair list grows past M pairs as contacts need, up to
-                    PAIRS_PER_MARKER x M                                        warpfib.contacts
+      contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a grid cell (cells of the
+                    contact reach); the partner list grows as contacts need, up to
+                    PAIRS_PER_MARKER x M entries                                warpfib.contacts
       bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + the internal-momentum
                     partial sums, 24 B per INTERNAL_CHUNK cells of each body's box
+      impeller      (MARKER_BYTES, + CONTACT_MARKER_BYTES with particles and contacts) x its
+                    markers (counted exactly) + 8 B a step of its torque history   warpfib.impeller
 
     Not counted: Warp's own context and kernels, the density and velocity fields made on demand
     (16 B a cell, only when something asks for them), host copies of outputs and checkpoints.
@@ -74,29 +80,43 @@ def memory_estimate(scene) -> dict:
     element = wp.types.type_size_in_bytes(STORAGE_DTYPES[scene.fluid.storage])
     terms = {"populations": 2 * Q * cells * element}
     p = scene.particles
+    if p is None and scene.impeller is None:
+        return terms
+    terms["force field"] = FORCE_FIELD_BYTES * cells
+    nodes = ranges = 0  # of the immersed boundary's node list and load chunks
+    if scene.impeller is not None:
+        count = impeller_markers(scene.impeller, scene.forcing.marker_spacing).count
+        contact = CONTACT_MARKER_BYTES if p is not None and scene.contacts.enabled else 0
+        terms["impeller"] = (MARKER_BYTES + contact) * count + 8 * scene.output.interval
+        nodes, ranges = 8 * count, count // 256 + 1
+    if p is not None:
+        markers = estimated_markers(p, scene.forcing.marker_spacing)
+        half = 0.0 if p.length is None else 0.5 * p.length
+        pieces = 1 if p.rigid else p.segments  # a bending cylinder's internal momentum is summed per segment
+        box_side = math.floor(2.0 * (math.hypot(half / pieces, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
+        chunks = pieces * -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
+        segments = p.count * (p.segments or 1)
+        nodes += min(8 * markers, p.count * shell_node_bound(p.shape, 0.5 * p.diameter - RETRACTION,
+                                                             half - RETRACTION, not p.rigid))  # fmt: skip
+        ranges += markers // 256 + segments
+        terms |= {
+            "markers": MARKER_BYTES * markers,
+            "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
+        }
+    terms["IB fields"] = SLOT_BYTES * cells + NODE_BYTES * min(cells, nodes) + CHUNK_BYTES * ranges
     if p is None:
         return terms
-    markers = estimated_markers(p, scene.forcing.marker_spacing)
-    half = 0.0 if p.length is None else 0.5 * p.length
-    box_side = math.floor(2.0 * (math.hypot(half, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
-    chunks = -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
-    terms |= {
-        "force field": FORCE_FIELD_BYTES * cells,
-        "IB fields": IB_CELL_BYTES * cells,
-        "markers": MARKER_BYTES * markers,
-        "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
-    }
     if scene.contacts.enabled:
-        reach = contact_reach(scene.contacts)
-        hash_cells = math.prod(max(3, math.ceil(n / reach)) for n in scene.domain.shape)
+        reach = contact_reach(scene)
+        hash_cells = math.prod(max(1, math.floor(n / reach)) for n in scene.domain.shape)
         terms["contacts"] = CONTACT_MARKER_BYTES * markers + HASH_CELL_BYTES * hash_cells
     return terms
 
 
-def contact_reach(settings) -> float:
+def contact_reach(scene) -> float:
     """Cells within which the contact search pairs markers (warpfib.contacts): the force reach
-    plus the skin the sub-steps reuse pairs over."""
-    return math.hypot(settings.delta_d, settings.lam) + CONTACT_SKIN
+    plus the skin for the scene's speeds (warpfib.simulation.contact_skin)."""
+    return math.hypot(scene.contacts.delta_d, scene.contacts.lam) + contact_skin(scene)
 
 
 def free_memory(device) -> int | None:
@@ -128,13 +148,13 @@ def contacts_fit_periodic_axes(scene):
     """A contact search wraps a periodic axis only if it is longer than twice the reach."""
     if scene.particles is None or not scene.contacts.enabled:
         return
-    reach = contact_reach(scene.contacts)
+    reach = contact_reach(scene)
     for axis, n, wrap in zip(AXES, scene.domain.shape, scene.domain.periodic):
         if wrap and n <= 2.0 * reach:
             raise SceneError(
                 f"domain.size: the periodic {axis} axis of {n} cells is not allowed with contacts: it must be longer "
                 f"than twice the contact reach, 2 x {reach:.3g} cells (hypot(contacts.delta_d, contacts.lam) plus a "
-                f"{CONTACT_SKIN:g} skin); lengthen it, narrow the contact ranges or set contacts.enabled = false"
+                f"{contact_skin(scene):.3g} skin); lengthen it, narrow the contact ranges or set contacts.enabled = false"
             )
 
 
@@ -252,7 +272,12 @@ def _check_output(out: Path, key: str):
     except OSError as err:
         what = f"cannot make a directory in {existing}" if existing != out else f"cannot write a file in {out}"
         raise refuse(f"{what} ({err.strerror or err})") from None
-    from warpfib.run import CHECKPOINT_FILE, PLAYBACK_FILE, SCENE_FILE, SERIES_FILE  # run.py may one day call this
+    from warpfib.run import (  # run.py may one day call this
+        CHECKPOINT_FILE,
+        PLAYBACK_FILE,
+        SCENE_FILE,
+        SERIES_FILE,
+    )
 
     for name in (SCENE_FILE, SERIES_FILE, CHECKPOINT_FILE, PLAYBACK_FILE):
         file = out / name

@@ -5,13 +5,16 @@ Order of a step with particles:
   2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
   3. fluid momentum inside each free body (Kempe & Froehlich), from the forced velocity;
   4. fused stream–collide of the lattice; marker contacts (paper Table 2) while it runs;
-  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity, and, where
-     contacts act, their forces, in sub-steps that recompute them;
+  5. Newton–Euler update of the bodies from hydrodynamic force + net gravity and, in a scene
+     with contacts, their forces, in sub-steps that recompute them;
   6. flexible cylinders only: the quasistatic beam solve, whose deflection shapes the markers
      of the next step (the paper's quasistatic assumption makes a one-step lag harmless).
 A scene without particles runs stage 4 alone; rigid particles skip stage 6 entirely. A scene
 with a [flow] sets the body force from the measured flow rate before stage 4, every
 flow.INTERVAL steps (after stage 2, whose force field is part of the momentum it measures).
+A scene with an [impeller] places its markers at the prescribed angle in stage 1 and forces
+them with the particles' in stage 2 (a single-phase tank runs stages 1, 2 and 4); they are the
+contacts' obstacle, and the torque on them is recorded in stages 2 and 5 (warpfib.impeller).
 """
 
 import dataclasses
@@ -23,13 +26,16 @@ import warp as wp
 from warpfib import units
 from warpfib.beam import BeamOperator, segment_transforms
 from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, quat_rotate, quat_rotate_inverse, sphere_inertia
-from warpfib.contacts import Contacts
+from warpfib.contacts import Contacts, skin_for
 from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
-from warpfib.immersed import ImmersedBoundary, InternalMomentum
+from warpfib.immersed import ImmersedBoundary, InternalMomentum, stencil_node_bound
+from warpfib.impeller import Impeller, compact
 from warpfib.kernels import coupling, health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
+from warpfib.scene.checks import MACH_LIMIT
+from warpfib.scene.model import TIP_SPEED
 
 # Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
 # surface lies about 0.3 cells outside the markers (Breugem 2012); with it a sphere's
@@ -52,12 +58,50 @@ VIRTUAL_MASS = 1.0
 # at once, and the explicit marker–fluid feedback grows from there.
 BENDING_RELAXATION = 0.05
 
-# Body sub-steps per lattice step while contacts act (see Simulation._advance_in_contact).
+# Body sub-steps per lattice step in a scene with contacts (see advance_in_contact).
 CONTACT_SUBSTEPS = 4
-# Cells added to the contact search reach, so that the sub-steps reuse the step's marker pairs:
-# enough while markers move less than 0.1 cells a step (two markers close in by at most 0.2),
-# which the lattice's own Mach limit on body speeds implies.
-CONTACT_SKIN = 0.2
+
+
+def contact_speed(scene) -> float:
+    """The fastest a body's marker may move, cells a step, for the contact skin: the scene's own
+    estimate of its particles' and liquid's speeds (Scene.speeds, an impeller's blade tip left to
+    `contact_skin`) or the speed of the lattice's Mach limit, whichever is larger (a body that
+    outruns the latter breaks the lattice first)."""
+    speeds = [v for k, v in scene.speeds().items() if k != TIP_SPEED]
+    return max([units.SOUND_SPEED * MACH_LIMIT, *speeds])
+
+
+def contact_skin(scene) -> float:
+    """Cells the contact search of `scene` reaches past the force reach (warpfib.contacts.skin_for):
+    its bodies at `contact_speed`, its impeller (the contacts' obstacle) at the blade-tip speed."""
+    tip = 0.0 if scene.impeller is None else scene.impeller.tip_speed
+    return skin_for(contact_speed(scene), tip)
+
+
+def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wall_velocity=None, impeller=None):
+    """The body update of a step in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
+
+    Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
+    fluid load: a light body (d = 6) integrated once a lattice step overshoots them. The load
+    (force, torque: per-body vec3d device arrays, the filtered fluid load and gravity) stays for
+    the whole step; the contacts (`Contacts`, computed for this step) follow the bodies, over
+    the pairs of the last search (its skin covers the step). Whether anything touches is known
+    on the device only, so every step sub-steps: where nothing is near, the contact kernels
+    return at once and the sub-steps integrate the same load in four parts. total: scratch
+    (force, torque) arrays; n_segments: contact ranges per body; place(flags) moves the markers
+    of the flagged bodies (per-body int32 device array); impeller: the `Impeller` that is the
+    contacts' obstacle, whose solids torque each sub-step adds to (weighted by its share)."""
+    for k in range(CONTACT_SUBSTEPS):
+        if k:
+            place(contacts.near)  # the contact forces read only these bodies' markers
+            contacts.forces(bodies.position32, bodies.quat32, wall_velocity)
+        if impeller is not None:
+            impeller.add_solids_torque(contacts.obstacle_total_torque, 1.0 / CONTACT_SUBSTEPS)
+        wp.launch(
+            coupling.add_segment_loads, bodies.n,
+            [*load, contacts.segment_force, contacts.segment_torque, n_segments, *total], device=bodies.device,
+        )  # fmt: skip
+        bodies.advance(*total, 1.0 / CONTACT_SUBSTEPS)
 
 
 def forcing_template(particles, marker_spacing: float):
@@ -88,8 +132,15 @@ class Simulation:
         if scene.flow is not None:
             self.flow = FlowRateControl(self.fluid, scene.flow.superficial_velocity, scene.flow.axis)
         self.particles = scene.particles
+        self.ib = self.internal = self.impeller = None
+        if scene.impeller is not None:
+            self.impeller = Impeller(scene.impeller, scene.forcing.marker_spacing, RETRACTION, self.device,
+                                     history=scene.output.interval)  # fmt: skip
         if self.particles is not None:
             self._build_bodies(scene)
+        elif self.impeller is not None:  # a single-phase tank: the impeller's markers alone
+            ranges = self.impeller.append_ranges(np.zeros(0), np.zeros(1, dtype=int), np.zeros(0, dtype=int))
+            self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations)
 
     @property
     def steps(self) -> int:
@@ -107,26 +158,32 @@ class Simulation:
         self.gravity_force = net_gravity(mass, np.full(n, p.volume), np.asarray(scene.gravity))
         self._gravity = wp.array(self.gravity_force, dtype=wp.vec3d, device=d)
         template = forcing_template(p, scene.forcing.marker_spacing)
-        self.markers = MarkerSet([(template, b) for b in range(n)], d)
+        # with an impeller, one immersed boundary forces the particles' markers and then its own
+        shared = None if self.impeller is None else self.impeller.share(n * template.count, n)
+        self.markers = MarkerSet([(template, b) for b in range(n)], d, out=shared)
         per_body = np.bincount(template.segment, minlength=template.n_segments)
         self.n_segments = template.n_segments
         counts = np.tile(per_body, n)
         segment_start = np.concatenate([[0], np.cumsum(counts)])
         segment_body = np.repeat(np.arange(n), template.n_segments)
-        self.ib = ImmersedBoundary(
-            self.fluid, np.tile(template.areas, n), segment_start, segment_body, scene.forcing.iterations
-        )
+        ranges = (np.tile(template.areas, n), segment_start, segment_body)
+        capacity = n * stencil_node_bound(template)
+        if self.impeller is not None:
+            ranges = self.impeller.append_ranges(*ranges)
+            capacity += self.impeller.node_bound()
+        self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations, node_capacity=capacity)
         self.contacts = None
         if scene.contacts.enabled:
+            obstacle = None if self.impeller is None else self.impeller.obstacle()
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
-                segment_start=segment_start, skin=CONTACT_SKIN,
+                obstacle=obstacle, segment_start=segment_start, skin=contact_skin(scene), deforming=not p.rigid,
             )  # fmt: skip
-        self.internal = None
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
-            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n)
+            segments = 1 if p.rigid else self.n_segments
+            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments)
             self._partials = (self.internal.linear, self.internal.angular)
         else:  # nothing to sum
             self._partials = (wp.zeros((n, 0), dtype=wp.vec3, device=d),) * 2
@@ -148,21 +205,25 @@ class Simulation:
         self._beta = VIRTUAL_MASS / p.gamma
 
     def step(self):
-        if self.particles is None:
+        if self.ib is None:
             self._control_flow()
             self.fluid.step()
             return
         self._force_fluid()
         self._control_flow()  # after the forcing: it measures the momentum this collision sees
         self.fluid.step()
+        if self.particles is None:
+            return
         if self.contacts is not None:
-            self.contacts.compute(self.bodies.position32, self.bodies.quat32, self.fluid.wall_velocity)
+            b = self.bodies
+            self.contacts.compute(b.position32, b.quat32, self.fluid.wall_velocity, body_velocity=b.velocity32,
+                                  body_omega=b.omega32)  # fmt: skip
         self._move_bodies()
 
     def advance(self, n: int):
         end = self.steps + n
         while self.steps < end:
-            if self.particles is not None:
+            if self.ib is not None:
                 self.step()
                 continue
             # the lattice alone runs in chunks between flow updates (CUDA graphs on a GPU)
@@ -185,21 +246,26 @@ class Simulation:
             self.markers.place(*pose, self._segment_offset, self._segment_quat, bodies=bodies)
 
     def _force_fluid(self):
-        b = self.bodies
-        self._place_markers()
-        self.ib.apply(self.markers.position, self.markers.velocity, b.position32)
+        if self.impeller is not None:
+            self.impeller.place(self.steps)
+        if self.particles is not None:
+            self._place_markers()
+        if self.impeller is None:
+            self.ib.apply(self.markers.position, self.markers.velocity, self.bodies.position32)
+        else:  # all markers at once, then the fluid's torque on the impeller's
+            self.impeller.force(self.ib, None if self.particles is None else self.bodies.position32)
         if self.internal is not None:
-            self.internal.measure(b.position32, b.quat32)
+            bent = () if self.beam is None else (self._segment_offset, self._segment_quat)
+            self.internal.measure(self.bodies.position32, self.bodies.quat32, *bent)
 
     def _per_segment(self, array) -> np.ndarray:
-        return array.numpy().astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
+        """The particles' rows of a per-segment array (an impeller's load ranges follow them)."""
+        rows = self.particles.count * self.n_segments
+        return array.numpy()[:rows].astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
 
     def hydrodynamic_loads(self):
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
         return self._per_segment(self.ib.segment_force).sum(axis=1), self._per_segment(self.ib.segment_torque).sum(axis=1)
-
-    def _touching(self) -> bool:
-        return self.contacts is not None and self.contacts.touching
 
     def _move_bodies(self):
         """The filtered load (kernels/coupling.py) and the body update, all on the device; the
@@ -215,33 +281,15 @@ class Simulation:
             device=d,
         )  # fmt: skip
         self._inside_known = measured
-        if self._touching():
-            self._advance_in_contact()
+        if self.contacts is not None:
+            advance_in_contact(b, self.contacts, self._load, self._total, self.n_segments, self._place_markers,
+                               self.fluid.wall_velocity, self.impeller)  # fmt: skip
         else:
             b.advance(*self._load)
         if self.beam is not None:
             if not np.isfinite(segment_force).all():
                 raise FloatingPointError(f"non-finite load on a particle at step {self.steps}")
             self._bend(pose, segment_force)
-
-    def _advance_in_contact(self):
-        """The body update in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
-
-        Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
-        fluid load: a light body (d = 6) integrated once a lattice step overshoots them. The
-        fluid load stays as filtered for the whole step; the contacts follow the bodies, over the
-        pairs the step's search found (CONTACT_SKIN)."""
-        b, c = self.bodies, self.contacts
-        for k in range(CONTACT_SUBSTEPS):
-            if k:
-                self._place_markers(c.near)  # the contact forces read only these bodies' markers
-                c.compute(b.position32, b.quat32, self.fluid.wall_velocity, search=False)
-            wp.launch(
-                coupling.add_segment_loads, self.particles.count,
-                [*self._load, c.segment_force, c.segment_torque, self.n_segments, *self._total],
-                device=self.device,
-            )  # fmt: skip
-            b.advance(*self._total, 1.0 / CONTACT_SUBSTEPS)
 
     def _bend(self, quat, fluid_force):
         """Deflect each cylinder under this step's segment loads (fluid_force: the fluid's, world
@@ -257,7 +305,7 @@ class Simulation:
         p, beam = self.particles, self.beam
         n, s = p.count, self.n_segments
         world = fluid_force
-        if self._touching():
+        if self.contacts is not None:
             world = world + self._per_segment(self.contacts.segment_force)
         force = quat_rotate_inverse(quat[:, None, :], world)
         gravity = quat_rotate_inverse(quat, self.gravity_force)
@@ -300,27 +348,26 @@ class Simulation:
         return np.concatenate([x[..., None], edges], axis=-1)
 
     def observables(self) -> dict:
-        """One output row: time, held flow (body force, measured superficial velocity), particle
-        state, settling Reynolds number -v.g^ d / nu, bending (tip deflection w(l/2)/l of clamped
-        cylinders, body-frame (x2, x3))."""
+        """One output row: time, held flow (body force, measured superficial velocity), impeller
+        (turn, torques and power numbers, warpfib.impeller), particle state, settling Reynolds
+        number -v.g^ d / nu (with gravity), bending (tip deflection w(l/2)/l of clamped cylinders,
+        body-frame (x2, x3)). With an impeller the particle arrays are float32 (impeller.compact)."""
         row = {"step": np.int64(self.steps), "time": np.float64(self.steps)}
         if self.flow is not None:
             row |= {
                 "body_force": np.float64(self.flow.force),
                 "superficial_velocity": np.float64(self.flow.superficial_velocity()),
             }
+        if self.impeller is not None:
+            row |= self.impeller.observables(self.steps)
         if self.particles is None:
             return row
         b = self.bodies.state()
+        row |= {"position": b["position"], "quaternion": b["quat"], "velocity": b["velocity"], "omega": b["omega"]}
         g = np.asarray(self.scene.gravity, dtype=np.float64)
-        down = g / np.linalg.norm(g) if np.any(g) else np.array([0.0, 0.0, -1.0])
-        row |= {
-            "position": b["position"],
-            "quaternion": b["quat"],
-            "velocity": b["velocity"],
-            "omega": b["omega"],
-            "settling_reynolds": units.settling_reynolds(b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity),
-        }
+        if np.any(g):  # without gravity nothing settles
+            down = g / np.linalg.norm(g)
+            row["settling_reynolds"] = units.settling_reynolds(b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity)
         if self.contacts is not None:
             diagnostics = self.contacts.diagnostics()
             row |= {
@@ -341,7 +388,7 @@ class Simulation:
             }
             if self.particles.clamp:
                 row["tip_deflection"] = self.beam.edge_deflections(self.deflection)[:, -1] / self.particles.length
-        return row
+        return row if self.impeller is None else compact(row)
 
     def state(self) -> dict:
         """Everything that evolves, as numpy arrays: a checkpoint from which `load_state` resumes
@@ -351,6 +398,8 @@ class Simulation:
         state = {"fluid/populations": self.fluid.populations.numpy()}
         if self.flow is not None:
             state |= self.flow.state()
+        if self.impeller is not None:
+            state |= self.impeller.state()
         if self.particles is not None:
             state |= {f"bodies/{k}": np.asarray(v) for k, v in self.bodies.state().items()}
             state |= {"coupling/load_force": _host(self._load[0]), "coupling/load_torque": _host(self._load[1])}
@@ -358,12 +407,16 @@ class Simulation:
                 state |= {"bending/deflection": self.deflection, "bending/large_steps": np.int64(self.large_deflection_steps)}
             if self._inside_known:
                 state |= {"coupling/inside_linear": _host(self._inside[0]), "coupling/inside_angular": _host(self._inside[1])}
+            if self.contacts is not None:  # extremes since the last output row, which the next row reports
+                state["contacts/extremes"] = _host(self.contacts.extremes)
         return state
 
     def load_state(self, step: int, state: dict):
         self.fluid.load_populations(state["fluid/populations"], step)
         if self.flow is not None:
             self.flow.load_state(state)
+        if self.impeller is not None:
+            self.impeller.load_state(state)
         if self.particles is not None:
             self.bodies.from_state({k.removeprefix("bodies/"): v for k, v in state.items() if k.startswith("bodies/")})
             for array, key in zip(self._load, ("coupling/load_force", "coupling/load_torque")):
@@ -372,6 +425,8 @@ class Simulation:
                 self.deflection = state["bending/deflection"]
                 self.large_deflection_steps = int(state["bending/large_steps"])
                 self._shape_markers()
+            if self.contacts is not None:
+                self.contacts.extremes.assign(state["contacts/extremes"])
             inside = ("coupling/inside_linear", "coupling/inside_angular")
             self._inside_known = inside[0] in state
             if self._inside_known:
@@ -392,6 +447,7 @@ class Simulation:
             raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.cells} cells at step {self.steps}")
 
     def _check_particles(self):
+        self.ib.check()
         b = self.bodies
         bad = int(self._bad_step.numpy()[0])
         if bad != coupling.NO_STEP:

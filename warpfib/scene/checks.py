@@ -12,6 +12,10 @@ from warpfib.scene.placement import proximity_warnings
 TAU_NEAR_HALF = 0.02
 TAU_HIGH = 2.0
 MACH_LIMIT = 0.1
+# The fastest closing speed (cells a step) the contact tests drive bodies into each other at
+# (tests/test_contacts.py -k impacts): a d = 6 cylinder end-on and rim-first onto a plate, and a
+# plate onto the cylinder, keep their true-surface points apart; at 0.3 the plate meets the rim.
+MAX_CLOSING_SPEED = 0.25
 
 
 def tau_near_half(scene) -> list:
@@ -60,10 +64,28 @@ def proximity(scene) -> list:
     return proximity_warnings(scene.particles, scene.domain)
 
 
+def closing_speed(scene) -> list:
+    """Two bodies head-on at the fastest speed the scene drives, against what contacts are tested at."""
+    speeds = scene.speeds()
+    if scene.particles is None or not scene.contacts.enabled or not speeds:
+        return []
+    fastest = max(speeds, key=speeds.get)
+    closing = 2.0 * speeds[fastest]
+    if closing <= MAX_CLOSING_SPEED:
+        return []
+    return [
+        (
+            f"particles may close in at {closing:.3g} cells a step (twice the {fastest} {speeds[fastest]:.3g}), above "
+            f"the {MAX_CLOSING_SPEED:g} that contacts are tested at: bodies may pass into each other; slow the scene "
+            "down as for the Mach limit"
+        )
+    ]
+
+
 def stability_margin(scene) -> list:
     """Limits of the measured stability map that the scene comes near (those it crosses are
     refused by warpfib.preflight)."""
     return [finding.message for finding in stability.assess(scene) if not finding.diverges]
 
 
-WARNINGS = (tau_near_half, tau_high, mach, marker_spacing, proximity, stability_margin)
+WARNINGS = (tau_near_half, tau_high, mach, marker_spacing, proximity, closing_speed, stability_margin)
