@@ -30,7 +30,7 @@ def test_preset_sets_the_knobs_left_open(name):
     assert scene.quality == name and scene.derived()["quality"] == name
     assert (scene.forcing.iterations, scene.fluid.storage) == (preset.iterations, preset.storage)
     assert scene.forcing.marker_spacing == 0.5  # given in settling.toml: the explicit key wins
-    assert scene.particles.segments == round(preset.segments_per_diameter * 4)  # l/d = 4
+    assert scene.particles.segments == min(round(preset.segments_per_diameter * 4), 48 // 2)  # l = 4d, 2-cell segments
 
 
 def test_explicit_keys_win_over_the_preset_and_segments_stay_allowed():

@@ -22,12 +22,14 @@ Problems (PROBLEMS):
             standard runs; beside it the tip against the exact cantilever under the run's own
             loads (tools/microchannel_study.py: the beam's share of the error) and the slope
             of log(w/l) against log(chi) (Fig. 7; 1 in the linear regime).
-  The single-phase tank's power number against the finest resolution belongs here once a scene
-  has an [impeller] section; its knob is the steps per impeller revolution.
+  tank      the single-phase tank of scenes/tank_single.toml scaled to D = 14.17 d (the paper's
+            D at d = 12): the power number against the finest standard run (`Tank`); its own
+            knob is the steps per impeller revolution (`revolution`, times the paper's).
 
 Runs, most needed first (past --budget seconds a problem starts no new run): the standard preset at
 every --d and --finest, the other presets (draft, paper) at every --d; at --vary-at (the
-smallest d by default), each knob of --vary changed alone from the standard preset (VARIES).
+smallest d by default), each knob of --vary that the problem has (KNOBS) changed alone from the
+standard preset (VARIES).
 A scene the readers refuse (e.g. 30 segments of fewer than 2 cells) is recorded as refused.
 Timing starts after the first step (kernel compilation left out) and stops at the answer.
 
@@ -42,8 +44,10 @@ import json
 import math
 import sys
 import time
+import tomllib
 from pathlib import Path
 
+import h5py
 import numpy as np
 import warp as wp
 
@@ -53,6 +57,7 @@ from warpfib.scene import MIN_SEGMENT_LENGTH, Scene, SceneError
 from warpfib.scene.quality import PRESETS
 from warpfib.simulation import Simulation
 
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import microchannel_study  # noqa: E402
 import settling_study  # noqa: E402
@@ -64,6 +69,7 @@ VARIES = {  # knob: the values tried alone at --vary-at, from the standard prese
     "spacing": [0.35, 0.7],
     "storage": ["fp16"],
     "segments": [10, 30],
+    "revolution": [0.5, 2.0],  # steps per impeller revolution, times the paper's (tank only)
 }
 KEYS = {  # knob: (section, key) in the scene
     "tau": ("fluid", "tau"),
@@ -71,7 +77,7 @@ KEYS = {  # knob: (section, key) in the scene
     "spacing": ("forcing", "marker_spacing"),
     "storage": ("fluid", "storage"),
     "segments": ("particles", "segments"),
-}
+}  # revolution: the tank sets steps_per_revolution itself
 PRESET_KEYS = ("iterations", "spacing", "storage", "segments")  # what a preset sets
 
 
@@ -79,7 +85,7 @@ def edit(text: str, section: str, key: str, value=None) -> str:
     """The TOML text with section.key set to `value` (a Python value) or removed (None)."""
     lines = text.splitlines()
     header = f"[{section}]"
-    start = next((i for i, line in enumerate(lines) if line.strip() == header), None)
+    start = next((i for i, line in enumerate(lines) if line.split("#")[0].strip() == header), None)
     if start is None:
         return text if value is None else text.rstrip("\n") + f"\n{header}\n{key} = {json.dumps(value)}\n"
     end = next((i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("[")), len(lines))
@@ -113,19 +119,19 @@ def drive(scene: Scene, device, path: Path, converged=None) -> dict:
     before = _used_memory(wp.get_device(device))
     sim = Simulation(scene, device)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with SeriesFile(path, scene.text, scene.derived()) as series:
+    series = SeriesFile(path, scene.text, scene.derived(), scene.units)
+    series.append(sim.observables())
+    sim.advance(1)  # compiles the kernels, outside the timing
+    wp.synchronize_device(sim.device)
+    start, first = time.perf_counter(), sim.steps
+    while sim.steps < scene.steps:
+        sim.advance(min(scene.output.interval - sim.steps % scene.output.interval, scene.steps - sim.steps))
+        sim.check_diverged()
         series.append(sim.observables())
-        sim.advance(1)  # compiles the kernels, outside the timing
-        wp.synchronize_device(sim.device)
-        start, first = time.perf_counter(), sim.steps
-        while sim.steps < scene.steps:
-            sim.advance(min(scene.output.interval - sim.steps % scene.output.interval, scene.steps - sim.steps))
-            sim.check_diverged()
-            series.append(sim.observables())
-            if converged is not None and converged(sim):
-                break
-        wp.synchronize_device(sim.device)
-        wall = time.perf_counter() - start
+        if converged is not None and converged(sim):
+            break
+    wp.synchronize_device(sim.device)
+    wall = time.perf_counter() - start
     device = sim.device
     return {
         "device": device.name, "steps": sim.steps, "cells": scene.domain.volume,
@@ -148,6 +154,7 @@ def sangani_acrivos(c: float) -> float:
 
 class Sphere:
     name, quantity = "sphere", "drag"
+    KNOBS = ("tau", "iterations", "spacing", "storage")
     REYNOLDS = 0.1
     TOLERANCE = 1e-4  # relative change of the drag over a chunk of outputs that counts as steady
 
@@ -198,6 +205,7 @@ steps = {args.max_steps or 2_000_000}
 
 class Settling:
     name, quantity = "settling", "Re_s"
+    KNOBS = ("tau", "iterations", "spacing", "storage", "segments")
     PLATEAU_TO = 6.0  # viscous times d^2/nu a run lasts; the plateau starts at settling_study.PLATEAU_FROM
     OUTPUTS = 60
 
@@ -228,6 +236,7 @@ class Settling:
 
 class Fiber:
     name, quantity = "fiber", "tip deflection"
+    KNOBS = ("tau", "iterations", "spacing", "storage", "segments")
     CHI = (1e-4, 1e-3)
 
     def scene(self, d: int, preset: str, knobs: dict, args, chi=CHI[-1]) -> Scene:
@@ -260,6 +269,57 @@ class Fiber:
 
     def references(self, runs: list) -> dict:
         return richardson(runs, ("value",)) | {"beam": "exact Euler-Bernoulli cantilever under the run's own loads", "slope": 1.0}
+
+
+class Tank:
+    """scenes/tank_single.toml (D = 170.07 cells at the paper's d = 12) with every length scaled
+    to D = d x prediction.TANK_D_PER_D, the hub, shaft and blades kept at least as thick as the impeller
+    reader allows, T steps a revolution (4000 d / 12: the paper's tip speed, times the knob
+    `revolution`) and nu = N D^2 / Re at its Re = 87; Po averaged over the second half of
+    REVOLUTIONS revolutions."""
+
+    name, quantity = "tank", "Po"
+    KNOBS = ("iterations", "spacing", "storage", "revolution")  # tau follows from Re and the revolution
+    REVOLUTIONS = 10
+    LENGTHS = ("diameter", "clearance", "blade_width", "blade_thickness", "hub_diameter", "hub_height", "shaft_diameter")
+    THINNEST = {"blade_width": 2.0, "blade_thickness": 2.0, "hub_diameter": 3.0, "hub_height": 3.0, "shaft_diameter": 3.0}
+    REYNOLDS = 87.0
+
+    def scene(self, d: int, preset: str, knobs: dict, args) -> Scene:
+        base = Scene.load(SCENES / "tank_single.toml")
+        scale = d * prediction.TANK_D_PER_D / base.impeller.diameter
+        steps = round(base.impeller.steps_per_revolution * scale * knobs.get("revolution", 1.0))
+        diameter = base.impeller.diameter * scale
+        nu = diameter**2 / (steps * self.REYNOLDS)
+        text = edit(base.text, "domain", "size", [max(8, round(n * scale)) for n in base.domain.shape])
+        impeller = tomllib.loads(base.text)["impeller"]
+        for key in self.LENGTHS:
+            text = edit(text, "impeller", key, round(max(self.THINNEST.get(key, 0.0), impeller[key] * scale), 3))
+        text = edit(text, "impeller", "steps_per_revolution", steps)
+        text = edit(text, "impeller", "ramp_steps", steps)
+        text = edit(text, "fluid", "tau", round(units.tau_for_viscosity(nu), 6))
+        text = edit(text, "output", "interval", steps)
+        text = edit(text, "run", "steps", min(self.REVOLUTIONS * steps, args.max_steps or self.REVOLUTIONS * steps))
+        return Scene.from_text(with_knobs(text, preset, {k: v for k, v in knobs.items() if k != "revolution"}), f"tank_d{d}")
+
+    def run(self, scene: Scene, args, path: Path) -> dict:
+        cost = drive(scene, args.device, path)
+        cost.pop("sim")
+        with h5py.File(path) as f:
+            po, turns = f["series/power_number"][:], f["series/impeller_revolutions"][:]
+        late = turns > 0.5 * turns[-1]
+        return cost | {"value": float(np.mean(po[late])), "steps_per_revolution": scene.impeller.steps_per_revolution}
+
+    def references(self, runs: list) -> dict:
+        """Po of the finest standard run; every run gets its error against it (that run 0)."""
+        base = [r for r in runs if _is_base(r) and "value" in r]
+        if not base:
+            return {}
+        finest = max(base, key=lambda r: r["d"])
+        for r in runs:
+            if "value" in r:
+                r["error"] = r["value"] / finest["value"] - 1.0
+        return {"Po": finest["value"], "from_d": finest["d"]}
 
 
 def richardson(runs: list, quantities: tuple) -> dict:
@@ -307,7 +367,7 @@ def order_from(points: list) -> float | None:
     return 0.5 * (low + high)
 
 
-PROBLEMS = {p.name: p for p in (Sphere(), Settling(), Fiber())}
+PROBLEMS = {p.name: p for p in (Sphere(), Settling(), Fiber(), Tank())}
 
 
 def _is_base(run: dict) -> bool:
@@ -427,7 +487,8 @@ def main():
 
     for problem in (PROBLEMS[name] for name in args.problems):
         mine, started = [], time.perf_counter()
-        for d, preset, knobs in plan(args.d, args.finest, args.presets, args.vary, args.vary_at or min(args.d)):
+        vary = [knob for knob in args.vary if knob in problem.KNOBS]
+        for d, preset, knobs in plan(args.d, args.finest, args.presets, vary, args.vary_at or min(args.d)):
             if args.budget is not None and time.perf_counter() - started > args.budget:
                 print(f"budget of {args.budget:g} s spent: {label({'problem': problem.name, 'd': d, 'preset': preset, 'knobs': knobs})} and later runs not started")
                 break
@@ -437,7 +498,7 @@ def main():
                 scene = problem.scene(d, preset, knobs, args)
                 run |= {"tau": scene.fluid.tau, "iterations": scene.forcing.iterations,
                         "spacing": scene.forcing.marker_spacing, "storage": scene.fluid.storage,
-                        "segments": scene.particles.segments}  # fmt: skip
+                        "segments": scene.particles and scene.particles.segments}  # fmt: skip
                 run |= problem.run(scene, args, out / f"{label(run).replace(' ', '_')}.h5")
             except SceneError as err:
                 run["refused"] = str(err)

@@ -1,9 +1,10 @@
 """Expected error and run time of a scene, read from the measured table of tools/tradeoff.py
 (warpfib/data/tradeoff.json): what `warpfib check` prints.
 
-A scene is matched to the reference problem it resembles: free particles under gravity to the
-settling cylinder (Re_s), a clamped fiber in a held flow to the micro channel (tip deflection),
-fixed particles in a held flow to the sphere in a periodic array (drag). Its error is read from
+A scene is matched to the reference problem it resembles: a tank to the single-phase tank (Po),
+free particles under gravity to the settling cylinder (Re_s), a clamped fiber in a held flow to
+the micro channel (tip deflection), fixed particles in a held flow to the sphere in a periodic
+array (drag). Its error is read from
 the measured runs of that problem with the scene's knobs (forcing iterations, marker spacing,
 storage; the nearest measured tau), interpolated in log d between the measured diameters
 that bracket the scene's (the nearest outside them); the band is the errors at those diameters.
@@ -22,6 +23,7 @@ import numpy as np
 from warpfib.preflight import estimated_markers
 
 TABLE_PATH = Path(__file__).resolve().parent / "data" / "tradeoff.json"
+TANK_D_PER_D = 170.07 / 12.0  # the paper's tank: D = 14.17 d (warpfib.units.tank_lattice)
 
 
 def run_key(run: dict) -> tuple:
@@ -35,6 +37,8 @@ def load_table(path=TABLE_PATH) -> list:
 
 def problem_of(scene) -> str | None:
     """The reference problem a scene resembles, or None."""
+    if scene.impeller is not None:
+        return "tank"
     p = scene.particles
     if p is None:
         return None
@@ -102,7 +106,7 @@ def expected_error(scene, runs: list) -> ErrorBand:
         if r["tau"] == tau:
             by_d.setdefault(r["d"], []).append(abs(r["error"]))
     errors = {d: float(np.mean(e)) for d, e in sorted(by_d.items())}
-    d = scene.particles.diameter
+    d = resolution(scene)
     below, above = [m for m in errors if m <= d], [m for m in errors if m >= d]
     low, high = (below[-1] if below else above[0]), (above[0] if above else below[-1])
     if low == high:
@@ -115,6 +119,14 @@ def expected_error(scene, runs: list) -> ErrorBand:
         problem, matching[0]["quantity"], d, value, min(pair), max(pair), tuple(sorted({low, high})), tau,
         matching[0]["device"],
     )  # fmt: skip
+
+
+def resolution(scene) -> float:
+    """The scene's d in cells: the particle diameter, or in a tank without particles the impeller
+    diameter over the paper's D/d."""
+    if scene.particles is None:
+        return scene.impeller.diameter / TANK_D_PER_D
+    return scene.particles.diameter
 
 
 def cost_model(runs: list, device: str) -> tuple:
