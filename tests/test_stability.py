@@ -2,6 +2,7 @@
 scenes do diverge), accepts and warns near the limits (and those scenes run), and the limits
 read from a map follow its points."""
 
+import sys
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,10 @@ from warpfib.cli import main
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+sys.path.insert(0, str(ROOT / "tools"))
+from stability_map import Point  # noqa: E402  (the map's own boxes)
 BASE = (SCENES / "ci_settling.toml").read_text()  # a d = 6 cylinder, gamma = 1.25, tau = 0.75, Ar = 4.15
 STEPS = 500  # every refused scene's map point diverged well before this; a short run of the accepted ones
 
@@ -71,11 +75,11 @@ def test_check_accepts_what_the_map_shows_stable_and_it_runs(name, tmp_path, mon
 
 
 def test_larger_spheres_stand_lower_tau():
-    """The tau window widens with d (the map's sphere series): tau = 0.54 is refused at d = 8 and
-    accepted at d = 12, where the map measured it stable."""
-    window = {d: stability.tau_window("sphere", 1.25, d, "fp32", "trt") for d in (8, 12)}
-    assert window[8][0].diverged >= 0.04  # tau - 1/2 of the first diverged point below the window
-    assert window[12][0].diverged < 0.04 <= window[12][0].stable * stability.NEAR
+    """The tau window widens with d (the map's sphere series): a settling sphere at tau = 0.54 is
+    refused at d = 8 and passes at d = 12, where the map measured it stable."""
+    findings = {d: stability.assess(Point(shape="sphere", d=d, tau=0.54).scene()) for d in (8, 12)}
+    assert [f.diverges for f in findings[8]] == [True] and findings[8][0].message.startswith("fluid.tau = 0.54 is not allowed")
+    assert findings[12] == []
 
 
 def point(outcome, **knobs) -> dict:
@@ -97,6 +101,10 @@ def test_tau_window_interpolates_between_measured_gammas_and_scales_with_d():
     assert (low.stable, low.diverged) == pytest.approx((0.03, 0.025))
     low, _ = stability.tau_window("cylinder", 1.25, 24, "fp32", "trt", points)
     assert not low.inside  # beyond the measured d: read at d = 12, warned, never refused
+    points += [point("diverged", tau=0.52, collision="bgk"), point("stable", tau=0.55, collision="bgk"), point("stable", tau=3.0, collision="bgk")]
+    low, high = stability.tau_window("cylinder", 1.25, 12, "fp32", "bgk", points)  # BGK's ratio to TRT at the base
+    assert (low.stable, low.diverged) == pytest.approx((0.03 * 0.5, 0.025 * 0.4))
+    assert high.diverged == 0.0  # BGK has no upper edge at the base: none anywhere
 
 
 def test_sigma_and_solids_limits_are_the_last_stable_and_first_diverged_points():

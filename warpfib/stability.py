@@ -31,7 +31,7 @@ from warpfib import units
 
 MAP_PATH = Path(__file__).resolve().parent / "data" / "stability_map.json"
 NEAR = 1.25  # a scene within this factor of a limit's stable side (in its own measure) is warned
-BASE = {"shape": "cylinder", "d": 6, "gamma": 1.25, "ar": 4.15, "storage": "fp32", "collision": "trt"}
+BASE = {"shape": "cylinder", "d": 6, "gamma": 1.25, "ar": 4.15, "tau": 0.75, "storage": "fp32", "collision": "trt"}
 
 
 def coordinates(scene) -> dict:
@@ -89,15 +89,22 @@ def edges(points, knob: str) -> list:
 
 
 def _tau_edges(points) -> tuple:
-    """Low and high edges of a tau series, as Edge in tau - 1/2 (low) and 1/(tau - 1/2) (high);
-    0 for an edge the series does not reach. None if no point of the series is stable."""
-    stable = [p["tau"] - 0.5 for p in points if p["outcome"] == "stable"]
+    """Low and high edges of a tau series, as Edge in tau - 1/2 (low) and 1/(tau - 1/2) (high),
+    around the run of stable points nearest the base tau (a stable point beyond a diverged one,
+    as fp16 at tau = 0.505, whose populations stall, does not widen the window); 0 for an edge
+    the series does not reach. None if no point of the series is stable."""
+    ordered = sorted(points, key=lambda p: p["tau"])
+    stable = [i for i, p in enumerate(ordered) if p["outcome"] == "stable"]
     if not stable:
         return None
-    below = [p["tau"] - 0.5 for p in points if p["outcome"] != "stable" and p["tau"] - 0.5 < min(stable)]
-    above = [p["tau"] - 0.5 for p in points if p["outcome"] != "stable" and p["tau"] - 0.5 > max(stable)]
-    low = Edge(min(stable), max(below, default=0.0))
-    high = Edge(1.0 / max(stable), 1.0 / min(above) if above else 0.0)
+    first = last = min(stable, key=lambda i: abs(math.log((ordered[i]["tau"] - 0.5) / (BASE["tau"] - 0.5))))
+    while first > 0 and ordered[first - 1]["outcome"] == "stable":
+        first -= 1
+    while last < len(ordered) - 1 and ordered[last + 1]["outcome"] == "stable":
+        last += 1
+    nu = [p["tau"] - 0.5 for p in ordered]
+    low = Edge(nu[first], nu[first - 1] if first > 0 else 0.0)
+    high = Edge(1.0 / nu[last], 1.0 / nu[last + 1] if last < len(ordered) - 1 else 0.0)
     return low, high
 
 
@@ -129,12 +136,13 @@ def tau_window(shape: str, gamma: float, d: float, storage: str, collision: str,
         at_gamma, gamma_inside = _interpolate(gamma, {g: _pair(e[side]) for g, e in by_gamma.items() if e})
         ratios = {m: _ratio(e[side], base[side]) for m, e in by_d.items() if e}
         at_d, d_inside = _interpolate(d, ratios)
-        scale = 1.0
+        scale = np.ones(2)
         for knob, value in (("storage", storage), ("collision", collision)):
             variant = series(d=BASE["d"], gamma=BASE["gamma"], **{knob: value})
             if value != BASE[knob] and variant is not None:
-                scale *= _ratio(variant[side], base[side])[0]
-        window.append(Edge(at_gamma[0] * at_d[0] * scale, at_gamma[1] * at_d[1] * scale, gamma_inside and d_inside))
+                scale *= _ratio(variant[side], base[side])
+        stable, diverged = np.array(at_gamma) * at_d * scale
+        window.append(Edge(float(stable), float(diverged), gamma_inside and d_inside))
     return tuple(window)
 
 
@@ -149,10 +157,11 @@ def _ratio(edge: Edge, base: Edge) -> tuple:
 
 def speed_limit(nu: float, storage: str, collision: str, points=None) -> Edge | None:
     """Stokes-bound settling speeds of the last stable and first diverged Ar at viscosity nu, from
-    the Ar series of that storage and collision (else of TRT/fp32), as an Edge in 1/speed."""
+    the Ar series of that storage and collision (else of TRT/fp32), as an Edge in 1/speed (the
+    map's settling points drive nothing else, so their fastest speed is that bound)."""
     points = load_map()["points"] if points is None else points
     rigid = [p for p in points if p["sigma"] is None and p["pitch"] is None]
-    fixed = {k: v for k, v in BASE.items() if k not in ("ar", "storage", "collision")}
+    fixed = {k: v for k, v in BASE.items() if k not in ("ar", "tau", "storage", "collision")}
     for variant in ({"storage": storage, "collision": collision}, {"storage": "fp32", "collision": "trt"}):
         series = _where(rigid, **fixed, **variant)
         table = {}
@@ -211,11 +220,12 @@ def assess(scene) -> list:
             1.0 / (c["tau"] - 0.5), high, "tau", lambda v: f"{0.5 + 1.0 / v:.4g}", tau, whom,
             "lower fluid.tau, or raise particles.diameter or particles.gamma", horizon, lower=False,
         )  # fmt: skip
-    limit = speed_limit(c["viscosity"], c["storage"], c["collision"]) if any(scene.gravity) and c["speed"] else None
+    settling = scene.settling_velocity()
+    limit = speed_limit(c["viscosity"], c["storage"], c["collision"]) if settling else None
     if limit is not None:
         found += _against(
-            1.0 / c["speed"], limit, "the settling speed", lambda v: f"{1.0 / v:.3g}",
-            f"the settling speed estimate {c['speed']:.3g} (Stokes bound)", f"settling particles at {tau} {variant}",
+            1.0 / settling, limit, "the settling speed", lambda v: f"{1.0 / v:.3g}",
+            f"the settling speed estimate {settling:.3g} (Stokes bound)", f"settling particles at {tau} {variant}",
             "slow it down: a smaller groups.Ar (gravity), a larger particles.diameter or a smaller fluid.tau",
             horizon, lower=False,
         )  # fmt: skip
