@@ -88,8 +88,10 @@ def test_settling_reference_is_a_richardson_extrapolation_of_the_measured_order(
 
 def test_cost_model_fits_cells_and_markers():
     runs = [{"device": "X", "cells": c, "markers": m, "ms_per_step": 2e-5 * c + 1e-3 * m} for c, m in ((1e4, 0), (1e5, 500), (3e4, 2000))]
-    (a, b), count = prediction.cost_model(runs, "X")
-    assert (a, b, count) == pytest.approx((2e-5, 1e-3, 3))
+    runs = [r | {"problem": "sphere"} for r in runs] + [{"device": "X", "cells": 1e4, "markers": 0, "ms_per_step": 9.0, "problem": "tank"}]
+    (a, b), fitted = prediction.cost_model(runs, "X", "sphere")
+    assert (a, b, len(fitted)) == pytest.approx((2e-5, 1e-3, 3))
+    assert len(prediction.cost_model(runs, "X", "tank")[1]) == 4  # too few tank runs: all of them
     with pytest.raises(LookupError, match="nothing measured on Y"):
         prediction.cost_model(runs, "Y")
 
@@ -97,8 +99,8 @@ def test_cost_model_fits_cells_and_markers():
 def test_check_prints_the_expected_error_and_run_time(capsys):
     assert main(["check", str(ROOT / "scenes" / "ci_settling.toml"), "--device", "cpu"]) == 0
     out = capsys.readouterr().out
-    assert "expected Re_s error ≈ " in out and "(settling runs at tau = 0.75" in out, out
-    assert "expected run time ≈ " in out and " on CPU (300 steps at ≈ " in out, out
+    assert "expected Re_s error ≈ " in out and " measured at d = 6; settling runs in the small box at tau = 0.75 " in out, out
+    assert "expected run time ≈ " in out and " on CPU (300 steps at ≈ " in out and "measured settling runs there)" in out, out
 
 
 @pytest.mark.parametrize("name", PRESETS)

@@ -4,13 +4,13 @@
 A scene is matched to the reference problem it resembles: a tank to the single-phase tank (Po),
 free particles under gravity to the settling cylinder (Re_s), a clamped fiber in a held flow to
 the micro channel (tip deflection), fixed particles in a held flow to the sphere in a periodic
-array (drag). Its error is read from
-the measured runs of that problem with the scene's knobs (forcing iterations, marker spacing,
-storage; the nearest measured tau), interpolated in log d between the measured diameters
-that bracket the scene's (the nearest outside them); the band is the errors at those diameters.
-Its run time is run.steps at the ms per step of the measured runs on the named device, scaled
-by cells and markers (a least-squares fit of ms/step = a cells + b markers over that device's
-runs).
+array (drag). Its error is read from the measured runs of that problem with the scene's knobs
+(forcing iterations, marker spacing, storage; the nearest measured tau; of the device and box
+that reach the finest d, so that all share one reference), interpolated in log d between the
+measured diameters that bracket the scene's (the nearest outside them); the band is the errors
+at those diameters. Its run time is run.steps at the ms per step of a least-squares fit
+ms/step = a cells + b markers to the runs of that problem on the named device (to all runs
+there if it has fewer than MIN_FITTED).
 """
 
 import json
@@ -24,6 +24,7 @@ from warpfib.preflight import estimated_markers
 
 TABLE_PATH = Path(__file__).resolve().parent / "data" / "tradeoff.json"
 TANK_D_PER_D = 170.07 / 12.0  # the paper's tank: D = 14.17 d (warpfib.units.tank_lattice)
+MIN_FITTED = 3  # runs of a problem its own cost model needs (two coefficients and a check)
 
 
 def run_key(run: dict) -> tuple:
@@ -73,15 +74,17 @@ class ErrorBand:
     measured_d: tuple
     tau: float
     device: str
+    box: str | None
 
     def line(self, scene) -> str:
         at = " and ".join(f"{m:g}" for m in self.measured_d)
         band = f"{100 * self.low:.2g} % measured at d = {at}" if self.low == self.high else (
             f"{100 * self.low:.2g}-{100 * self.high:.2g} % measured at d = {at}"
         )  # fmt: skip
+        runs = f"{self.problem} runs" + (f" in the {self.box} box" if self.box else "")
         return (
-            f"expected {self.quantity} error ≈ {100 * self.value:.2g} % at d = {self.d:g} ({band}; {self.problem} runs "
-            f"at tau = {self.tau:g} with {_knobs(scene)}, on {self.device})"
+            f"expected {self.quantity} error ≈ {100 * self.value:.2g} % at d = {self.d:.3g} ({band}; {runs} at tau = "
+            f"{self.tau:g} with {_knobs(scene)}, on {self.device})"
         )
 
 
@@ -100,6 +103,9 @@ def expected_error(scene, runs: list) -> ErrorBand:
     matching = [r for r in runs if r["problem"] == problem and "error" in r and _same_knobs(r, scene)]
     if not matching:
         raise LookupError(f"no {problem} run measured with {_knobs(scene)}")
+    # one device's runs in one box, scored against one reference: those that reach the finest d
+    finest = max(matching, key=lambda r: r["d"])
+    matching = [r for r in matching if (r["device"], r["box"]) == (finest["device"], finest["box"])]
     tau = min({r["tau"] for r in matching}, key=lambda t: abs(math.log((t - 0.5) / (scene.fluid.tau - 0.5))))
     by_d = {}
     for r in matching:
@@ -117,31 +123,34 @@ def expected_error(scene, runs: list) -> ErrorBand:
     pair = (errors[low], errors[high])
     return ErrorBand(
         problem, matching[0]["quantity"], d, value, min(pair), max(pair), tuple(sorted({low, high})), tau,
-        matching[0]["device"],
+        matching[0]["device"], matching[0]["box"],
     )  # fmt: skip
 
 
 def resolution(scene) -> float:
-    """The scene's d in cells: the particle diameter, or in a tank without particles the impeller
-    diameter over the paper's D/d."""
-    if scene.particles is None:
+    """The scene's d in cells: in a tank the impeller diameter over the paper's D/d (the tank runs
+    are scaled so), else the particle diameter."""
+    if scene.impeller is not None:
         return scene.impeller.diameter / TANK_D_PER_D
     return scene.particles.diameter
 
 
-def cost_model(runs: list, device: str) -> tuple:
-    """((a, b), count): ms/step = a cells + b markers fitted to the `count` runs on `device`;
-    LookupError if none ran there."""
+def cost_model(runs: list, device: str, problem=None) -> tuple:
+    """((a, b), runs fitted to): ms/step = a cells + b markers, fitted to the runs of `problem` on
+    `device` where there are at least MIN_FITTED, else to all runs there; LookupError if none
+    ran there."""
     mine = [r for r in runs if r["device"] == device and "ms_per_step" in r]
     if not mine:
         measured = sorted({r["device"] for r in runs})
         raise LookupError(f"nothing measured on {device} (measured on: {', '.join(measured) or 'none'})")
+    same = [r for r in mine if r["problem"] == problem]
+    mine = same if len(same) >= MIN_FITTED else mine
     design = np.array([[r["cells"], r["markers"]] for r in mine], dtype=np.float64)
     ms = np.array([r["ms_per_step"] for r in mine])
     coefficients, *_ = np.linalg.lstsq(design, ms, rcond=None)
     if coefficients[1] < 0.0:  # markers explain nothing here: cells alone
         coefficients = np.array([ms @ design[:, 0] / (design[:, 0] @ design[:, 0]), 0.0])
-    return tuple(coefficients), len(mine)
+    return tuple(coefficients), mine
 
 
 def lines(scene, device: str, runs=None) -> list:
@@ -154,11 +163,12 @@ def lines(scene, device: str, runs=None) -> list:
     except LookupError as why:
         error = f"expected error: {why} (tools/tradeoff.py)"
     try:
-        (a, b), count = cost_model(runs, device)
+        (a, b), fitted = cost_model(runs, device, problem_of(scene))
         ms = a * scene.domain.volume + b * markers
+        kinds = " and ".join(sorted({r["problem"] for r in fitted}))
         time = (
             f"expected run time ≈ {_duration(1e-3 * ms * scene.steps)} on {device} ({scene.steps} steps at ≈ {ms:.3g} ms "
-            f"a step, fitted to {count} measured runs there)"
+            f"a step, fitted to {len(fitted)} measured {kinds} runs there)"
         )  # fmt: skip
     except LookupError as why:
         time = f"expected run time: {why}"
