@@ -5,7 +5,7 @@ reference and its cost (device, ms per step, steps, wall time to the answer, dev
                              [--presets draft standard paper] [--vary tau iterations spacing
                              storage segments] [--vary-at D] [--box small|paper] [--max-steps N]
                              [--budget SECONDS] [--device cpu] [--out runs/tradeoff]
-    python tools/tradeoff.py --merge RECORD.json [...]   # into warpfib/data/tradeoff.json
+    python tools/tradeoff.py --merge RECORD.json [...] [--figure PNG]   # into warpfib/data/tradeoff.json
     python tools/tradeoff.py --rescore RECORD.json       # references and errors again, no runs
 
 Problems (PROBLEMS):
@@ -311,14 +311,16 @@ class Tank:
         return cost | {"value": float(np.mean(po[late])), "steps_per_revolution": scene.impeller.steps_per_revolution}
 
     def references(self, runs: list) -> dict:
-        """Po of the finest standard run; every run gets its error against it (that run 0)."""
+        """Po of the finest standard run; every other run gets its error against it (that one is
+        the reference, without an error of its own)."""
         base = [r for r in runs if _is_base(r) and "value" in r]
         if not base:
             return {}
         finest = max(base, key=lambda r: r["d"])
         for r in runs:
-            if "value" in r:
+            if "value" in r and r is not finest:
                 r["error"] = r["value"] / finest["value"] - 1.0
+        finest.pop("error", None)
         return {"Po": finest["value"], "from_d": finest["d"]}
 
 
@@ -439,9 +441,10 @@ def rescore(path: Path):
     report(record["runs"])
 
 
-def merge(records: list, table: Path):
+def merge(records: list, table: Path, figure: Path | None):
     """Add the records' measured runs to the table, replacing runs with the same key, and score
-    the table anew (a reference comes from all of a device's runs of a problem)."""
+    the table anew (a reference comes from all of a device's runs of a problem); `figure`: the
+    Pareto plot of the table's runs on the records' devices."""
     known = json.loads(table.read_text()) if table.is_file() else {"runs": []}
     runs = {prediction.run_key(r): r for r in known["runs"]}
     for record in records:
@@ -450,6 +453,10 @@ def merge(records: list, table: Path):
     known["references"] = score(known["runs"])
     table.write_text(json.dumps(known, indent=1) + "\n")
     print(f"{table}: {len(known['runs'])} runs")
+    if figure is not None:
+        devices = {r["device"] for record in records for r in json.loads(Path(record).read_text())["runs"]}
+        pareto_figure([r for r in known["runs"] if r["device"] in devices], figure)
+        print(f"wrote {figure}")
 
 
 def main():
@@ -468,9 +475,10 @@ def main():
     parser.add_argument("--merge", nargs="+", default=None, help="records to add to the table, then exit")
     parser.add_argument("--rescore", default=None, help="a record whose references and errors to recompute, then exit")
     parser.add_argument("--table", default=str(prediction.TABLE_PATH))
+    parser.add_argument("--figure", default=None, help="with --merge: where to draw the Pareto plot of the merged device(s)")
     args = parser.parse_args()
     if args.merge:
-        merge(args.merge, Path(args.table))
+        merge(args.merge, Path(args.table), args.figure and Path(args.figure))
         return
     if args.rescore:
         rescore(Path(args.rescore))

@@ -1,15 +1,19 @@
 #!/usr/bin/env bash
-# Speed against accuracy on the GPU: tools/tradeoff.py in one process, the fixed sphere, the
-# clamped fiber and the settling cylinder in the paper's 8d x 8d x 12d box; every preset at
-# d = 8, 12, 16 and the standard one at d = 24, each knob alone at d = 8. A problem starts no new
-# run after 210 s (most needed runs first; the sphere needs about one minute), so the whole job
-# stays within about 12 minutes of an H100: three budgets, the last run of each, and a minute of
-# kernel compilation. Needs CUDA, warp, numpy, h5py (no usd-core); writes $OUT/tradeoff.json
-# (the record), $OUT/tradeoff.png and the runs' series, and prints each run and a table.
-# Add its rows to the table `warpfib check` reads with:
-#   python tools/tradeoff.py --merge $OUT/tradeoff.json
+# Speed against accuracy on the GPU, tools/tradeoff.py in two processes: the fixed sphere, the
+# clamped fiber and the settling cylinder in the paper's 8d x 8d x 12d box (every preset at
+# d = 8, 12, 16, the standard one at d = 24, each knob alone at d = 8), then the single-phase
+# tank (every preset at d = 4, 6, 8, i.e. D = 57, 85, 113 cells, the standard one at the paper's
+# d = 12, D = 170; each knob alone at d = 6). A problem starts no new run after its budget
+# (180 s; 150 s the tank; most needed runs first; the sphere needs about a minute), so the
+# job stays within about 12 minutes of an H100: the budgets, the last run of each and a minute
+# of kernel compilation. Needs CUDA, warp, numpy, h5py (no usd-core); writes $OUT/tradeoff.json
+# and $OUT/tank/tradeoff.json (the records), tradeoff.png beside each and the runs' series,
+# and prints each run and a table. Add the rows to the table `warpfib check` reads with:
+#   python tools/tradeoff.py --merge $OUT/tradeoff.json $OUT/tank/tradeoff.json
 set -euo pipefail
 OUT="${OUT:-out}"
 mkdir -p "$OUT"
 python tools/tradeoff.py --device cuda:0 --problems sphere fiber settling --box paper \
-    --d 8 12 16 --finest 24 --vary-at 8 --budget 210 --out "$OUT"
+    --d 8 12 16 --finest 24 --vary-at 8 --budget 180 --out "$OUT"
+python tools/tradeoff.py --device cuda:0 --problems tank --d 4 6 8 --finest 12 --vary-at 6 \
+    --budget 150 --out "$OUT/tank"
