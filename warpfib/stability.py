@@ -253,13 +253,13 @@ def _against(value, edge: Edge, name, show, subject, whom, fix, horizon, lower=T
     diverged = f"{name} {relation} {show(edge.diverged)}" if edge.diverged else "none measured"
     if edge.diverged and value <= edge.diverged and edge.inside:
         return [Finding(True, (
-            f"{subject} is not allowed for {whom}: the stability map diverged at {diverged} within {horizon} steps "
-            f"and was stable at {show(edge.stable)} (tools/stability_map.py); {fix}"
+            f"{subject} is not allowed for {whom}: in the stability map they diverged at {diverged} within {horizon} "
+            f"steps and ran at {show(edge.stable)} (tools/stability_map.py); {fix}"
         ))]  # fmt: skip
     if value < NEAR * edge.stable:
         beyond = "" if edge.inside else ", read at the nearest measured gamma, d or tau (the map does not reach here)"
         return [Finding(False, (
-            f"{subject} is near the stability map's {kind} limit of {name} for {whom}: stable at {show(edge.stable)} "
-            f"over {horizon} steps, diverged at {diverged}{beyond}; a longer run may diverge; {fix}"
+            f"{subject} is near the stability map's {kind} limit of {name} for {whom}: they ran at {show(edge.stable)} "
+            f"over {horizon} steps and diverged at {diverged}{beyond}; a longer run may diverge; {fix}"
         ))]  # fmt: skip
     return []

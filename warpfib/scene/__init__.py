@@ -103,9 +103,10 @@ give exactly one of them:
                         forcing.iterations  forcing.marker_spacing  fluid.storage  segments per d
               draft     1                   0.7                     "fp16"         2.5
               standard  1                   0.5                     "fp32"         5
-              paper     3                   0.5                     "fp32"         5
+              paper     1                   0.5                     "fp32"         7.5
               (particles.segments = segments per d x particles.aspect, rounded, within the
               allowed 3 to l/2; without a preset the defaults are those of each key above)
+              `warpfib check` prints the error and run time the measured table expects.
 
 What a run needs beyond the scene (the device, its memory, the output folder) is checked by
 warpfib.preflight, for `warpfib check` and `warpfib run` alike.
