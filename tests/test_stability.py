@@ -48,6 +48,7 @@ def check(text, directory, monkeypatch, capsys) -> tuple:
 
 
 @pytest.mark.parametrize("name", REFUSED)
+@pytest.mark.filterwarnings("ignore:.*did not converge the mid-step angular velocity")  # on the way to diverging
 def test_check_refuses_what_the_map_shows_diverging_and_it_diverges(name, tmp_path, monkeypatch, capsys):
     text, fragment = REFUSED[name]
     status, _, err = check(text, tmp_path, monkeypatch, capsys)

@@ -217,8 +217,11 @@ class Settling:
         if args.max_steps:
             steps = min(steps, args.max_steps)
         if args.box == "small":
-            text = text.replace("size_d = [8, 8, 12]", "size_d = [6, 3, 7]")
-            text = text.replace(f"position = [{4.0 * d}, {4.0 * d}, {10.5 * d}]", f"position = [{3.0 * d}, {1.5 * d}, {5.5 * d}]")
+            for old, new in (("size_d = [8, 8, 12]", "size_d = [6, 3, 7]"),
+                             (f"position = [{4.0 * d}, {4.0 * d}, {10.5 * d}]", f"position = [{3.0 * d}, {1.5 * d}, {5.5 * d}]")):  # fmt: skip
+                if old not in text:
+                    raise RuntimeError(f"settling.toml no longer holds {old!r}; update this tool")
+                text = text.replace(old, new)
         text = edit(text, "run", "steps", steps)
         text = edit(text, "output", "interval", max(1, steps // self.OUTPUTS))
         knobs = knobs | {"tau": tau}
@@ -239,9 +242,10 @@ class Fiber:
     KNOBS = ("tau", "iterations", "spacing", "storage", "segments")
     CHI = (1e-4, 1e-3)
 
-    def scene(self, d: int, preset: str, knobs: dict, args, chi=CHI[-1]) -> Scene:
+    def scene(self, d: int, preset: str, knobs: dict, args) -> Scene:
+        """The channel at chi = CHI[-1]; run() makes the others from it."""
         tau = knobs.get("tau", 0.75)
-        text = microchannel_study.scene_for(d, chi, 2.0, 1.0).text
+        text = microchannel_study.scene_for(d, self.CHI[-1], 2.0, 1.0).text
         text = edit(text, "fluid", "tau", tau)
         base = Scene.from_text(text)  # the flow is held at Re_W = 0.1 for the scene's tau
         velocity = microchannel_study.REYNOLDS_W * base.fluid.viscosity / base.channel_depth()
@@ -251,7 +255,7 @@ class Fiber:
         text = edit(text, "flow", "superficial_velocity", float(f"{velocity:.6e}"))
         text = edit(text, "run", "steps", steps)
         text = edit(text, "output", "interval", max(1, steps // microchannel_study.OUTPUTS))
-        return Scene.from_text(with_knobs(text, preset, knobs), f"fiber_d{d}_chi{chi:g}")
+        return Scene.from_text(with_knobs(text, preset, knobs), f"fiber_d{d}")
 
     def run(self, scene: Scene, args, path: Path) -> dict:
         """Both chi; the cost is that of the pair (the slope needs both)."""
