@@ -109,7 +109,7 @@ def test_preset_error_on_the_tiny_case_is_within_the_band_it_claims(name, tmp_pa
     error for every preset, and a run now must land in the band `check` would print."""
     args = type("Args", (), {"max_steps": None, "device": "cpu"})
     scene = tradeoff.Sphere().scene(6, name, {}, args)
-    band = prediction.expected_error(scene, prediction.load_table())
+    band = prediction.expected_error(scene, [r for r in prediction.load_table() if r["device"] == "CPU"])
     assert band.device == "CPU" and band.measured_d == (6,)
     measured = tradeoff.Sphere().run(scene, args, tmp_path / "series.h5")
     assert measured["converged"]

@@ -5,12 +5,12 @@ A scene is matched to the reference problem it resembles: a tank to the single-p
 free particles under gravity to the settling cylinder (Re_s), a clamped fiber in a held flow to
 the micro channel (tip deflection), fixed particles in a held flow to the sphere in a periodic
 array (drag). Its error is read from the measured runs of that problem with the scene's knobs
-(forcing iterations, marker spacing, storage; the nearest measured tau; of the device and box
-that reach the finest d, so that all share one reference), interpolated in log d between the
-measured diameters that bracket the scene's (the nearest outside them); the band is the errors
-at those diameters. Its run time is run.steps at the ms per step of a least-squares fit
-ms/step = a cells + b markers to the runs of that problem on the named device (to all runs
-there if it has fewer than MIN_FITTED).
+(forcing iterations, marker spacing, storage; the nearest measured tau; of one device and box,
+so that all share one reference: those measured nearest the scene's d), interpolated in log d
+between the measured diameters that bracket the scene's (the nearest outside them); the band
+is the errors at those diameters. Its run time is run.steps at the ms per step of a
+least-squares fit ms/step = a cells + b markers to the runs of that problem on the named device
+(to all runs there if it has fewer than MIN_FITTED).
 """
 
 import json
@@ -103,16 +103,19 @@ def expected_error(scene, runs: list) -> ErrorBand:
     matching = [r for r in runs if r["problem"] == problem and "error" in r and _same_knobs(r, scene)]
     if not matching:
         raise LookupError(f"no {problem} run measured with {_knobs(scene)}")
-    # one device's runs in one box, scored against one reference: those that reach the finest d
-    finest = max(matching, key=lambda r: r["d"])
-    matching = [r for r in matching if (r["device"], r["box"]) == (finest["device"], finest["box"])]
+    # one device's runs in one box, scored against one reference: the group measured nearest the
+    # scene's d, and of those the one that reaches the finest d
+    d = resolution(scene)
+    groups = {}
+    for r in matching:
+        groups.setdefault((r["device"], r["box"]), []).append(r)
+    matching = min(groups.values(), key=lambda g: (min(abs(math.log(r["d"] / d)) for r in g), -max(r["d"] for r in g)))
     tau = min({r["tau"] for r in matching}, key=lambda t: abs(math.log((t - 0.5) / (scene.fluid.tau - 0.5))))
     by_d = {}
     for r in matching:
         if r["tau"] == tau:
             by_d.setdefault(r["d"], []).append(abs(r["error"]))
     errors = {d: float(np.mean(e)) for d, e in sorted(by_d.items())}
-    d = resolution(scene)
     below, above = [m for m in errors if m <= d], [m for m in errors if m >= d]
     low, high = (below[-1] if below else above[0]), (above[0] if above else below[-1])
     if low == high:
