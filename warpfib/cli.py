@@ -49,6 +49,10 @@ def _load_scene(path, device=None, out=None, steps=None, assignments=()):
 
 
 def _check(args) -> int:
+    import warp as wp
+
+    from warpfib import prediction
+
     scene, plan = _load_scene(args.scene, args.device, assignments=args.set)
     derived = scene.derived()
     marked = " (the keys ending in _m and _s are SI)" if scene.units is not None else ""
@@ -59,6 +63,8 @@ def _check(args) -> int:
     basis = ", ".join(f"{name} {speed:.3g}" for name, speed in scene.speeds().items()) or "nothing is driven"
     print(f"Mach estimate {scene.mach():.3g} (fastest of: {basis})")
     print(plan.summary())
+    for line in prediction.lines(scene, wp.get_device(plan.device).name):
+        print(line)
     warnings = scene.warnings()
     for warning in warnings:
         print(f"warning: {warning}")

@@ -6,6 +6,7 @@ Refusals are not here: a scene reader refuses what one key allows (warpfib.scene
 `warpfib.preflight` what a run needs beyond the scene.
 """
 
+from warpfib import stability
 from warpfib.scene.placement import proximity_warnings
 
 TAU_NEAR_HALF = 0.02
@@ -81,4 +82,10 @@ def closing_speed(scene) -> list:
     ]
 
 
-WARNINGS = (tau_near_half, tau_high, mach, marker_spacing, proximity, closing_speed)
+def stability_margin(scene) -> list:
+    """Limits of the measured stability map that the scene comes near (those it crosses are
+    refused by warpfib.preflight)."""
+    return [finding.message for finding in stability.assess(scene) if not finding.diverges]
+
+
+WARNINGS = (tau_near_half, tau_high, mach, marker_spacing, proximity, closing_speed, stability_margin)

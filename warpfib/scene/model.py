@@ -141,7 +141,7 @@ class Output:
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
 class Scene:
     """A validated scene. text: the TOML it came from; gravity: lattice units; units: the SI
-    scale, or None for a scene in lattice units only."""
+    scale, or None for a scene in lattice units only; quality: the [quality] preset, if any."""
 
     name: str
     text: str
@@ -156,6 +156,7 @@ class Scene:
     contacts: ContactSettings = dataclasses.field(default_factory=ContactSettings)
     flow: Flow | None = None
     impeller: ImpellerSettings | None = None
+    quality: str | None = None  # the [quality] preset the defaults came from
 
     @classmethod
     def load(cls, path, assignments=()) -> "Scene":
@@ -268,6 +269,8 @@ class Scene:
         if self.impeller is not None:
             out |= self.impeller.derived(nu, g, p)
         out["mach"] = self.mach()
+        if self.quality is not None:
+            out["quality"] = self.quality
         if self.units is not None:
             out |= {"dx_m": self.units.dx, "dt_s": self.units.dt}
         return out
