@@ -24,7 +24,7 @@ from warpfib.kernels.flow import make_total_momentum
 INTERVAL = 10  # steps between measurements: the reduction reads every population once (~half a step)
 RESPONSE_STEPS = 50.0  # T: several intervals, so that one interval's lag in the friction stays small
 BLOCK = 256
-CHUNK = 8192  # cells a block: one partial sum per block
+CHUNK = 8192  # cells of one z plane a block: one partial sum per block
 
 
 class FlowRateControl:
@@ -34,22 +34,29 @@ class FlowRateControl:
         self.fluid, self.target, self.axis = fluid, float(target), int(axis)
         cfg = fluid.config
         self._kernel = make_total_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
-        self._chunks = -(-fluid.cells // CHUNK)
-        self._partial = wp.zeros(self._chunks, dtype=wp.vec3, device=fluid.device)
+        nx, ny, _ = cfg.shape
+        self._chunks = -(-(nx * ny) // CHUNK)  # a plane's
+        block = fluid.block
+        self._partial = wp.zeros((block.last - block.first) * self._chunks, dtype=wp.vec3, device=fluid.device)
         self.force = 0.0  # body force along the axis, applied since the last update
         self.velocity = None  # superficial velocity measured at the last update
 
     def superficial_velocity(self) -> float:
-        """Mean momentum density along the axis, Q / A (fluid density 1), of the current populations."""
+        """Mean momentum density along the axis, Q / A (fluid density 1), of the current populations
+        (the own planes' partial sums of every slab of a decomposed lattice, in plane order)."""
         fl = self.fluid
         wp.launch_tiled(
             self._kernel,
-            dim=[self._chunks],
-            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, CHUNK, self._partial],
+            dim=[self._partial.shape[0]],
+            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, fl.block.first, self._chunks, CHUNK,
+                    self._partial],  # fmt: skip
             block_dim=BLOCK,
             device=fl.device,
         )
-        return float(self._partial.numpy()[:, self.axis].astype(np.float64).sum()) / fl.cells
+        partial = self._partial.numpy()[:, self.axis]
+        if fl.comm is not None:
+            partial = fl.comm.gather(partial)
+        return float(partial.astype(np.float64).sum()) / fl.block.cells
 
     def update(self):
         """Measure, then set the body force for the next INTERVAL steps."""

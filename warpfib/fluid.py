@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from warpfib.block import Block
 from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels, shell_cells
 
 COLLISIONS = ("bgk", "trt")
@@ -157,6 +158,8 @@ class Fluid:
         self._rho = self._u = None  # on-demand fields, allocated on first use: 16 B a cell
         self._graph = None
         self.steps = 0
+        # the planes held and the links to the other slabs of a decomposed run (warpfib.parallel)
+        self.block, self.comm = Block.whole(config.shape, config.periodic), None
 
     @property
     def populations(self) -> wp.array:
