@@ -1,0 +1,46 @@
+"""A Simulation over several processes: each steps one slab of the lattice, all step every body.
+
+Every process keeps every body and runs the same body update on the same loads, so the bodies
+stay identical everywhere; what each slab adds to a load (immersed boundary, internal momentum,
+contacts) is an integer fixed-point sum, added over all slabs by MPI, so the loads are the
+single-process loads bit for bit. The checkpoint holds the whole grid (gathered on rank 0),
+so a run can resume on any number of processes.
+"""
+
+import numpy as np
+import warp as wp
+
+from warpfib.kernels import health
+from warpfib.parallel.comm import SlabComm
+from warpfib.parallel.fluid import SlabFluid
+from warpfib.parallel.slab import neighbours, slab_block
+from warpfib.simulation import Simulation
+
+
+class SlabSimulation(Simulation):
+    """The Simulation of `scene` as rank `world.rank` of `world.size` holds it."""
+
+    def __init__(self, scene, device, world):
+        self.world = world
+        super().__init__(scene, device)
+
+    def _make_fluid(self, config, device) -> SlabFluid:
+        w = self.world
+        block = slab_block(config.shape, config.periodic, w.size, w.rank)
+        below, above = neighbours(w.rank, w.size, config.periodic[2])
+        return SlabFluid(config, block, SlabComm(w, below, above, device), device)
+
+    def state(self) -> dict:
+        """As Simulation.state, with the whole grid's populations on rank 0 (None elsewhere)."""
+        return super().state() | {"fluid/populations": self.fluid.gather_populations()}
+
+    def load_state(self, step: int, state: dict):
+        """As Simulation.load_state; the populations are read from rank 0's state."""
+        super().load_state(step, {"fluid/populations": None} | state)
+
+    def _nonfinite_cells(self) -> int:
+        fl = self.fluid
+        own = fl.populations[:, fl.block.first : fl.block.last]
+        bad = wp.zeros(1, dtype=int, device=self.device)
+        wp.launch(health.make_count_nonfinite(fl.config.storage), own.shape[1:], [own, bad], device=self.device)
+        return int(fl.comm.comm.allreduce(int(bad.numpy()[0])))

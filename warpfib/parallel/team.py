@@ -1,0 +1,29 @@
+"""The processes of a run under mpiexec, as warpfib.run and warpfib.cli use them (`team`).
+
+Rank 0 is the root: it sets up, reads and writes the run directory, prints, and shares what it
+read; every process steps its slab, makes every output row and checkpoint state with the others
+(their sums are over all slabs) and takes the root's chunk of steps, so that all reach the same
+steps together. A process that fails prints why and ends the job (`World.abort`): no process is
+left waiting for one that is gone.
+"""
+
+import sys
+
+from warpfib.parallel.comm import World
+from warpfib.parallel.simulation import SlabSimulation
+
+
+class Team(World):
+    def recorded(self, requested, device) -> str:
+        """The device a checkpoint names: the one asked for, else "cuda" (each process its GPU,
+        as a resume on another number of processes asks) or "cpu"."""
+        return str(requested) if requested else ("cuda" if device.is_cuda else "cpu")
+
+    def simulation(self, scene, device) -> SlabSimulation:
+        return SlabSimulation(scene, device, self)
+
+    def fail(self, status: int):
+        """Take the whole job down with this process's exit status (its message is printed)."""
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self.abort(status)
