@@ -8,6 +8,7 @@ or SIGTERM after writing a checkpoint.
 
 import argparse
 import sys
+import traceback
 
 from warpfib.stop import EXIT_STATUS as STOPPED
 from warpfib.stop import StopRequest
@@ -31,16 +32,17 @@ def _format(value) -> str:
     return str(value)
 
 
-def _load_scene(path, device=None, out=None, steps=None, assignments=()):
+def _load_scene(path, device=None, out=None, steps=None, assignments=(), processes=1):
     """The scene at `path`, with `--set table.key=value` assignments applied to its text, and its
-    pre-flight plan (warpfib.preflight); ValueError (one line naming the key) if it cannot be run."""
+    pre-flight plan (warpfib.preflight) for `processes` slabs; ValueError (one line naming the
+    key) if it cannot be run."""
     from warpfib.preflight import preflight
     from warpfib.scene import Scene
 
     try:
         scene = Scene.load(path, assignments or ())
         scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
-        plan = preflight(scene, device, out, steps)
+        plan = preflight(scene, device, out, steps, processes)
     except OSError as err:
         raise ValueError(f"{path}: cannot read the scene file ({err.strerror})") from None
     except ValueError as err:
@@ -49,7 +51,7 @@ def _load_scene(path, device=None, out=None, steps=None, assignments=()):
 
 
 def _check(args) -> int:
-    scene, plan = _load_scene(args.scene, args.device, assignments=args.set)
+    scene, plan = _load_scene(args.scene, args.device, assignments=args.set, processes=args.processes)
     derived = scene.derived()
     marked = " (the keys ending in _m and _s are SI)" if scene.units is not None else ""
     print(f"scene {scene.name} ({args.scene}), lattice units{marked}:")
@@ -68,14 +70,16 @@ def _check(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from warpfib.run import run
+    from warpfib.run import ALONE, run
 
-    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
+    team = args.team or ALONE
+    scene, _ = _load_scene(args.scene, team.device(args.device), args.out, args.steps, args.set, team.size)
     if args.from_bed:
         scene = _on_bed(scene, args.from_bed)
-    for warning in scene.warnings():
+    for warning in scene.warnings() if team.root else ():
         print(f"warning: {warning}")
-    run(scene, args.device, args.out, args.steps, progress=not args.quiet, overwrite=args.overwrite, stop=stop)
+    run(scene, args.device, args.out, args.steps, progress=not args.quiet, overwrite=args.overwrite, stop=stop,
+        team=team)  # fmt: skip
     return 0
 
 
@@ -102,9 +106,9 @@ def _bed(args, stop) -> int:
 
 
 def _resume(args, stop) -> int:
-    from warpfib.run import resume
+    from warpfib.run import ALONE, resume
 
-    resume(args.run_dir, args.device, args.steps, progress=not args.quiet, stop=stop)
+    resume(args.run_dir, args.device, args.steps, progress=not args.quiet, stop=stop, team=args.team or ALONE)
     return 0
 
 
@@ -167,6 +171,8 @@ def main(argv=None) -> int:
     check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
     check.add_argument("scene", help="scene file (TOML)")
     check.add_argument("--device", default=None, help="Warp device to estimate the memory for [Warp's preferred]")
+    check.add_argument("--processes", type=int, default=1, help="check the scene for a run of this many processes "
+                       "(mpiexec -n N warpfib run) [1]")  # fmt: skip
     _setting_option(check)
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
@@ -193,6 +199,24 @@ def main(argv=None) -> int:
     plot.set_defaults(func=_plot)
     args = parser.parse_args(argv)
     try:
+        args.team = _team(args.command)
+    except (ImportError, ValueError) as err:
+        print(f"warpfib: {err}", file=sys.stderr)
+        return BAD_INPUT
+    if args.team is None:
+        return _command(args)
+    try:  # one of several processes: one that fails ends them all
+        status = _command(args)
+    except BaseException:
+        traceback.print_exc()
+        status = FAILED
+    if status not in (0, STOPPED):
+        args.team.fail(status)
+    return status
+
+
+def _command(args) -> int:
+    try:
         return args.func(args)
     except ValueError as err:  # scene, options, run directory: one line, no traceback
         print(f"warpfib: {err}", file=sys.stderr)
@@ -203,6 +227,17 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:  # before a run took over the signals: nothing was written
         print("warpfib: interrupted", file=sys.stderr)
         return STOPPED
+
+
+def _team(command: str):
+    """The Team of processes that mpiexec started for a run or resume (warpfib.parallel), None
+    for one process; ValueError for another command under mpiexec."""
+    from warpfib.parallel import team
+
+    found = team()
+    if found is not None and command not in ("run", "resume"):
+        raise ValueError(f"{command} runs in one process; only run and resume run under mpiexec ({found.size} here)")
+    return found
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from warpfib.contacts import PAIRS_PER_MARKER
 from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, shell_node_bound
 from warpfib.impeller import impeller_markers
 from warpfib.kernels.lattice import STORAGE_DTYPES, Q
+from warpfib.parallel.slab import check_ranks
 from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
 from warpfib.scene.sections import MAX_STEPS
@@ -191,12 +192,17 @@ class Plan:
         return f"memory estimate {size(sum(self.memory.values()))} on {self.device} ({terms}); free there: {free}"
 
 
-def preflight(scene, device=None, out=None, steps=None) -> Plan:
+def preflight(scene, device=None, out=None, steps=None, processes=1) -> Plan:
     """Refuse, before anything is allocated or written, what a run of `scene` on `device` into
-    `out` (None: output.dir) for `steps` steps (None: run.steps) would fail on; SceneError."""
+    `out` (None: output.dir) for `steps` steps (None: run.steps) over `processes` slabs
+    (warpfib.parallel) would fail on; SceneError."""
     target = _device(device)
     if steps is not None and not (isinstance(steps, int) and 1 <= steps <= MAX_STEPS):
         raise SceneError(f"--steps = {show(steps)} is not allowed: must be a whole number from 1 to {MAX_STEPS}")
+    try:
+        check_ranks(scene.domain.shape[2], processes)
+    except ValueError as err:
+        raise SceneError(str(err)) from None
     for check in REFUSALS:
         check(scene)
     memory, free = memory_estimate(scene), free_memory(target)

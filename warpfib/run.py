@@ -48,51 +48,110 @@ class Interrupted(Exception):
     """Ctrl-C or SIGTERM stopped the run after a checkpoint was written."""
 
 
-def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, overwrite=False, stop=None) -> Path:
+class _Alone:
+    """The processes of a run when there is one: it is the root, which writes the run directory.
+    A run over several (warpfib.parallel.team.Team) has rank 0 write the directory and share what
+    it read, and all of them agree on each chunk of steps."""
+
+    root, size = True, 1
+
+    def device(self, requested):
+        """The device this process runs on, for the one asked for (None: Warp's preferred)."""
+        return requested
+
+    def recorded(self, requested, device) -> str:
+        """The device the checkpoint names, for a resume to ask for."""
+        return str(device)
+
+    def share(self, value):
+        """The root's value, on every process."""
+        return value
+
+    def agree(self, chunk: int, stop: bool) -> tuple:
+        """The root's chunk of steps, and whether some process was asked to stop."""
+        return chunk, stop
+
+    def simulation(self, scene, device) -> Simulation:
+        return Simulation(scene, device)
+
+
+ALONE = _Alone()
+
+
+def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, overwrite=False, stop=None,
+        team=ALONE) -> Path:  # fmt: skip
     """Run `scene` from the start into a new run directory (an existing one only with
     `overwrite`); returns the series path. RunError before anything is written if the device
-    or the directory cannot be used; SceneError if the impeller would start inside a particle."""
+    or the directory cannot be used; SceneError if the impeller would start inside a particle.
+    team: the processes of the run [this one alone]."""
     check_clear_of_particles(scene)
     out = Path(out_dir or scene.output.dir)
-    device = _device(device)
+    requested, device = device, _device(team.device(device))
     target = scene.steps if steps is None else _steps(steps, 0)
-    stage_writer = _stage_writer(scene)  # imported before the directory is set up: it takes a while
     with _stopping(stop) as stop:
-        _clear(out, overwrite)
-        write_text(out / SCENE_FILE, scene.text)
-        outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)}, stage_writer)
-        checkpoint = Checkpoint(scene.text, 0, target, str(device), 0, -1, outputs.files)
-        write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # last: it makes the directory resumable
-        sim = Simulation(scene, device)
-        return _advance(sim, out, checkpoint, outputs, stop, progress)
+        outputs = checkpoint = None
+        if team.root:
+            stage_writer = _stage_writer(scene)  # imported before the directory is set up: it takes a while
+            _clear(out, overwrite)
+            write_text(out / SCENE_FILE, scene.text)
+            outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)}, stage_writer)
+            checkpoint = Checkpoint(scene.text, 0, target, team.recorded(requested, device), 0, -1, outputs.files)
+            write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # last: it makes the directory resumable
+        checkpoint = team.share(checkpoint)
+        sim = team.simulation(scene, device)
+        return _advance(sim, out, checkpoint, outputs or _Outputs.elsewhere(checkpoint), stop, progress, team)
 
 
-def resume(run_dir, device=None, steps=None, progress=True, stop=None) -> Path:
+def resume(run_dir, device=None, steps=None, progress=True, stop=None, team=ALONE) -> Path:
     """Continue a run directory from its checkpoint to its target (or to `steps`); on the
     recorded device unless told another. RunError, every file as it was, unless checkpoint,
-    scene.toml, series and stage are all there and agree."""
+    scene.toml, series and stage are all there and agree. team: as for `run`; a checkpoint of
+    any number of processes continues on any number, bit-identically."""
     out = Path(run_dir)
-    checkpoint, scene = check_run_directory(out)
+    checkpoint, scene = _checked_by_root(out, team)
     target = checkpoint.target if steps is None else _steps(steps, checkpoint.step)
-    if device is not None and str(_device(device)) != checkpoint.device:
-        print(f"warning: the run was on {checkpoint.device}; on {device} it does not continue bit-identically")
-    device = _device(device or checkpoint.device)
+    asked = device or checkpoint.device
+    device = _device(team.device(asked))
+    recorded = team.recorded(asked, device)
+    if recorded != checkpoint.device and team.root:
+        print(f"warning: the run was on {checkpoint.device}; on {recorded} it does not continue bit-identically")
     if checkpoint.step == target:
-        print(f"{out} is at its target, step {target}; nothing to do (--steps N goes further)")
+        if team.root:
+            print(f"{out} is at its target, step {target}; nothing to do (--steps N goes further)")
         return out / SERIES_FILE
-    sim = Simulation(scene, device)
+    sim = team.simulation(scene, device)
     if checkpoint.step:
         try:
             sim.load_state(checkpoint.step, checkpoint.state)
         except (KeyError, ValueError) as err:
             raise RunError(f"{out / CHECKPOINT_FILE} does not fit its scene: {err}") from None
     with _stopping(stop) as stop:
-        remove_temporaries(out)  # left by a killed writer (the output folders clear their own)
-        outputs = _Outputs.reopen(out, scene, checkpoint)
-        if (target, str(device)) != (checkpoint.target, checkpoint.device):
-            checkpoint = replace(checkpoint, target=target, device=str(device))
-            write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # should the run stop before its next one
-        return _advance(sim, out, checkpoint, outputs, stop, progress)
+        outputs = _Outputs.elsewhere(checkpoint)
+        if team.root:
+            remove_temporaries(out)  # left by a killed writer (the output folders clear their own)
+            outputs = _Outputs.reopen(out, scene, checkpoint)
+        if (target, recorded) != (checkpoint.target, checkpoint.device):
+            checkpoint = replace(checkpoint, target=target, device=recorded)
+            if team.root:
+                write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # should the run stop before its next one
+        return _advance(sim, out, checkpoint, outputs, stop, progress, team)
+
+
+def _checked_by_root(out: Path, team) -> tuple:
+    """check_run_directory on the root; the other processes get its checkpoint without the
+    populations (which the root hands out a slab each) and the scene."""
+    if team is ALONE:
+        return check_run_directory(out)
+    checkpoint = scene = None
+    if team.root:
+        checkpoint, scene = check_run_directory(out)
+    shared = None if checkpoint is None else replace(checkpoint, state=_without_populations(checkpoint.state))
+    shared = team.share(shared)
+    return checkpoint or shared, scene or Scene.from_text(shared.scene, name=out.name)
+
+
+def _without_populations(state: dict) -> dict:
+    return {key: value for key, value in state.items() if key != "fluid/populations"}
 
 
 def check_run_directory(out: Path) -> tuple:
@@ -184,6 +243,11 @@ class _Outputs:
         return cls(series, playback, 0, -1)
 
     @classmethod
+    def elsewhere(cls, checkpoint: Checkpoint) -> "_Outputs":
+        """The outputs as a process other than the root keeps them: it counts and writes nothing."""
+        return cls(None, None, checkpoint.rows, checkpoint.last_output)
+
+    @classmethod
     def reopen(cls, out: Path, scene: Scene, checkpoint: Checkpoint) -> "_Outputs":
         """The outputs of a run resumed from `checkpoint`, cut to what it had seen."""
         series = SeriesFile.reopen(out / SERIES_FILE, checkpoint.rows, scene.units)
@@ -195,9 +259,11 @@ class _Outputs:
         return cls(series, playback, checkpoint.rows, checkpoint.last_output)
 
     def write(self, sim: Simulation):
-        """The output of the current step: its series row, then its frame."""
+        """The output of the current step: its series row, then its frame (a row is made on every
+        process of a run: its sums are over all)."""
         row = sim.observables()
-        self.series.append(row)
+        if self.series is not None:
+            self.series.append(row)
         if self.playback is not None:
             _write_frame(self.playback, sim, row)
         self.rows, self.last_output = self.rows + 1, sim.steps
@@ -232,26 +298,32 @@ def _stage_writer(scene: Scene):
     return usd.UsdWriter
 
 
-def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outputs, stop: StopRequest, progress: bool):
+def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outputs, stop: StopRequest, progress: bool,
+             team=ALONE):  # fmt: skip
     """Step from the checkpoint to its target, writing outputs and checkpoints; a stop request
     ends it between steps with a checkpoint (Interrupted)."""
     scene, target = sim.scene, checkpoint.target
     interval, every = scene.output.interval, scene.output.checkpoint
     saved = checkpoint.step
+    stopping = False
 
     def save():
         nonlocal saved
         state = sim.state() if sim.steps else {}
-        write_checkpoint(out / CHECKPOINT_FILE, replace(checkpoint, step=sim.steps, rows=outputs.rows,
-                                                         last_output=outputs.last_output, state=state))  # fmt: skip
+        if team.root:
+            write_checkpoint(out / CHECKPOINT_FILE, replace(checkpoint, step=sim.steps, rows=outputs.rows,
+                                                             last_output=outputs.last_output, state=state))  # fmt: skip
         saved = sim.steps
 
-    bar = _Progress(sim, target, progress)
+    bar = _Progress(sim, target, progress and team.root)
     try:
         if sim.steps % interval == 0 and outputs.last_output < sim.steps:
             outputs.write(sim)  # step 0, or a resumed step that is an output step
-        while sim.steps < target and not stop.requested:
-            chunk = min(bar.chunk(), interval - sim.steps % interval, target - sim.steps)
+        while sim.steps < target:
+            chunk, stopping = team.agree(min(bar.chunk(), interval - sim.steps % interval, target - sim.steps),
+                                         stop.requested)  # fmt: skip
+            if stopping:
+                break
             start = time.perf_counter()
             sim.advance(chunk)
             sim.check_diverged()
@@ -267,11 +339,15 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
         raise err.at(sim.steps, saved) from None
     finally:
         bar.close()
-    if stop.requested:
-        print(f"interrupted at step {sim.steps} of {target}: checkpoint {out / CHECKPOINT_FILE}; "
-              f"continue with: warpfib resume {out}")  # fmt: skip
+    _, stopping = team.agree(0, stopping or stop.requested)
+    if stopping:
+        if team.root:
+            print(f"interrupted at step {sim.steps} of {target}: checkpoint {out / CHECKPOINT_FILE}; "
+                  f"continue with: warpfib resume {out}")  # fmt: skip
         raise Interrupted
-    _report(sim, out, bar)
+    last = sim.observables()  # on every process: its sums are over all
+    if team.root:
+        _report(sim, last, out, bar)
     return out / SERIES_FILE
 
 
@@ -303,7 +379,7 @@ class _Progress:
         self.bar.update(steps)
 
     def mlups(self) -> float:
-        return self.sim.fluid.cells * self.steps / self.seconds / 1e6 if self.seconds else float("nan")
+        return self.sim.fluid.block.cells * self.steps / self.seconds / 1e6 if self.seconds else float("nan")
 
     def close(self):
         self.bar.close()
@@ -324,8 +400,7 @@ def _describe(values) -> str:
     return f"mean {values.mean():.4g}, {values.min():.4g} to {values.max():.4g} over {values.size} particles"
 
 
-def _report(sim: Simulation, out: Path, bar: _Progress):
-    last = sim.observables()
+def _report(sim: Simulation, last: dict, out: Path, bar: _Progress):
     if "settling_reynolds" in last and sim.scene.flow is None:
         print(f"step {sim.steps}: settling Reynolds number {_describe(last['settling_reynolds'])}")
     if "delta_w_magnitude" in last:

@@ -125,7 +125,7 @@ class Simulation:
 
     def __init__(self, scene, device=None):
         self.scene = scene
-        self.fluid = Fluid(scene.lattice_config(), device)
+        self.fluid = self._make_fluid(scene.lattice_config(), device)
         self.fluid.set_equilibrium()
         self.device = self.fluid.device
         self.flow = None
@@ -141,6 +141,10 @@ class Simulation:
         elif self.impeller is not None:  # a single-phase tank: the impeller's markers alone
             ranges = self.impeller.append_ranges(np.zeros(0), np.zeros(1, dtype=int), np.zeros(0, dtype=int))
             self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations)
+
+    def _make_fluid(self, config, device) -> Fluid:
+        """The lattice of the run (a decomposed run holds one slab of it: warpfib.parallel)."""
+        return Fluid(config, device)
 
     @property
     def steps(self) -> int:
@@ -439,12 +443,16 @@ class Simulation:
         whose non-finite cells one device pass counts."""
         if self.particles is not None:
             self._check_particles()
+        cells = self._nonfinite_cells()
+        if cells:
+            raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.block.cells} cells at step {self.steps}")
+
+    def _nonfinite_cells(self) -> int:
+        """Cells of the lattice with a non-finite population (one device pass)."""
         bad = wp.zeros(1, dtype=int, device=self.device)
         count_nonfinite = health.make_count_nonfinite(self.fluid.config.storage)
         wp.launch(count_nonfinite, self.fluid.grid, [self.fluid.populations, bad], device=self.device)
-        cells = int(bad.numpy()[0])
-        if cells:
-            raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.cells} cells at step {self.steps}")
+        return int(bad.numpy()[0])
 
     def _check_particles(self):
         self.ib.check()
