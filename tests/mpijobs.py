@@ -1,0 +1,41 @@
+"""Helpers of the tests of several processes: `mpiexec -n N warpfib ...` from the mpich wheel."""
+
+import importlib.metadata
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TIMEOUT = 120.0  # seconds a job of these tests may take at most (they take a few)
+
+
+def mpiexec() -> Path:
+    """The mpiexec of the installed mpich wheel; skips the test where mpi4py is not installed."""
+    if importlib.util.find_spec("mpi4py") is None:
+        pytest.skip("needs mpi4py (pip install -e '.[mpi]')")
+    try:
+        found = [f for f in importlib.metadata.distribution("mpich").files if f.name == "mpiexec"]
+    except importlib.metadata.PackageNotFoundError:
+        found = []
+    path = Path(found[0].locate()).resolve() if found else Path(sys.executable).parent / "mpiexec"
+    assert path.is_file(), f"no mpiexec at {path}: install the mpi extra"
+    return path
+
+
+def command(processes: int, *args) -> list:
+    return [str(mpiexec()), "-n", str(processes), sys.executable, "-m", "warpfib.cli", *map(str, args)]
+
+
+def environment() -> dict:
+    """The test's environment without the launcher variables a job inherits under mpiexec."""
+    return {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "OMPI_", "MPI_LOCALNRANKS"))}
+
+
+def warpfib_mpi(processes: int, *args, timeout=TIMEOUT) -> subprocess.CompletedProcess:
+    """`mpiexec -n processes warpfib ARGS`, which must succeed within `timeout` seconds."""
+    done = subprocess.run(command(processes, *args), capture_output=True, text=True, timeout=timeout, env=environment())
+    assert done.returncode == 0, f"exit {done.returncode}\n{done.stdout}\n{done.stderr}"
+    return done
