@@ -7,6 +7,8 @@ on scheduling.
 
 import warp as wp
 
+from warpfib.kernels import fixed_point
+
 NO_STEP = wp.constant(2147483647)  # bad_step until some load goes non-finite
 
 
@@ -18,14 +20,22 @@ def segment_sum(values: wp.array(dtype=wp.vec3), b: int, n_segments: int):
     return total
 
 
+@wp.func
+def fixed_vec3d(sums: wp.array2d(dtype=wp.int64), b: int):
+    """A fixed-point sum with its NONFINITE count (kernels/fixed_point.py), NaN if that is not 0."""
+    if sums[b, fixed_point.NONFINITE] != wp.int64(0):
+        return wp.vec3d(wp.float64(wp.nan))
+    return wp.vec3d(wp.float64(sums[b, 0]), wp.float64(sums[b, 1]), wp.float64(sums[b, 2])) * fixed_point.UNIT
+
+
 @wp.kernel(enable_backward=False)
 def filtered_loads(
     segment_force: wp.array(dtype=wp.vec3),
     segment_torque: wp.array(dtype=wp.vec3),
     n_segments: int,
     inside: int,
-    inside_linear: wp.array2d(dtype=wp.vec3),
-    inside_angular: wp.array2d(dtype=wp.vec3),
+    inside_linear: wp.array2d(dtype=wp.int64),
+    inside_angular: wp.array2d(dtype=wp.int64),
     previous: int,
     previous_linear: wp.array(dtype=wp.vec3d),
     previous_angular: wp.array(dtype=wp.vec3d),
@@ -41,18 +51,15 @@ def filtered_loads(
         F = sum_s F_s + (I_b - I_b,prev)     T = sum_s T_s + (J_b - J_b,prev)
         F_eff = (F + G + beta F_eff,prev) / (1 + beta)      T_eff = (T + beta T_eff,prev) / (1 + beta)
 
-    with I_b, J_b the fluid momentum inside the body (inside != 0; the difference only once a
-    previous value exists) and G gravity minus buoyancy. A non-finite F or T records the
+    with I_b, J_b the fluid momentum inside the body (inside != 0, fixed point, kernels/ibm.py;
+    the difference only once a previous value exists) and G gravity minus buoyancy. A non-finite F or T records the
     first step it happened in bad_step[0]."""
     b = wp.tid()
     f = segment_sum(segment_force, b, n_segments)
     t = segment_sum(segment_torque, b, n_segments)
     if inside != 0:
-        li = wp.vec3d()
-        la = wp.vec3d()
-        for c in range(inside_linear.shape[1]):  # the partial sums of kernels/ibm.internal_momentum
-            li += wp.vec3d(inside_linear[b, c])
-            la += wp.vec3d(inside_angular[b, c])
+        li = fixed_vec3d(inside_linear, b)
+        la = fixed_vec3d(inside_angular, b)
         if previous != 0:
             f += li - previous_linear[b]
             t += la - previous_angular[b]

@@ -13,15 +13,46 @@ RESOLUTION = 2.0**-40  # the value of one integer step (host side reads)
 SCALE = wp.constant(1.0 / RESOLUTION)  # x * SCALE is exact in float32 (a power of two)
 UNIT = wp.constant(wp.float64(RESOLUTION))
 
+vec3l = wp.types.vector(length=3, dtype=wp.int64)
+
+# Sums of vectors that may meet non-finite values keep a fourth column, their count: integers
+# have no NaN, so `read_checked` gives NaN where the float sum would have been non-finite.
+COUNTED = 4
+NONFINITE = wp.constant(3)
+
+
+@wp.func
+def fixed(v: wp.vec3):
+    """v as an integer multiple of RESOLUTION (rounded toward zero)."""
+    return vec3l(wp.int64(v[0] * SCALE), wp.int64(v[1] * SCALE), wp.int64(v[2] * SCALE))
+
+
+@wp.func
+def unfixed(v: vec3l):
+    return wp.vec3(float(wp.float64(v[0]) * UNIT), float(wp.float64(v[1]) * UNIT), float(wp.float64(v[2]) * UNIT))
+
+
+@wp.func
+def add_fixed(acc: wp.array2d(dtype=wp.int64), i: int, v: vec3l):
+    """acc[i] += v (three integer atomics)."""
+    for c in range(3):
+        wp.atomic_add(acc, i, c, v[c])
+
 
 @wp.func
 def add_vec3(acc: wp.array2d(dtype=wp.int64), i: int, v: wp.vec3):
     """acc[i] += v in fixed point (three integer atomics)."""
-    for c in range(3):
-        wp.atomic_add(acc, i, c, wp.int64(v[c] * SCALE))
+    add_fixed(acc, i, fixed(v))
 
 
 @wp.func
 def read_vec3(acc: wp.array2d(dtype=wp.int64), i: int):
-    return wp.vec3(float(wp.float64(acc[i, 0]) * UNIT), float(wp.float64(acc[i, 1]) * UNIT),
-                   float(wp.float64(acc[i, 2]) * UNIT))  # fmt: skip
+    return unfixed(vec3l(acc[i, 0], acc[i, 1], acc[i, 2]))
+
+
+@wp.func
+def read_checked(acc: wp.array2d(dtype=wp.int64), i: int):
+    """read_vec3 of a sum with a NONFINITE column: NaN if non-finite values were left out."""
+    if acc[i, NONFINITE] != wp.int64(0):
+        return wp.vec3(wp.nan)
+    return read_vec3(acc, i)

@@ -21,6 +21,12 @@ in, nor on the slot it got: the result is the same on every run.
 
 Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap;
 beyond a wall they are dropped (a body that close to a wall is the contact model's business).
+
+Loads are fixed-point sums too: each marker's share of its segment's force and torque is
+converted to integers before it is added, so a segment's load is the same whatever chunks, in
+whatever order, add it up. On one slab of a decomposed lattice (kernels/block.py) the stencil
+nodes are those the slab holds, and a marker's load is added by the slab that owns the plane of
+its height only: the slabs' integer sums add up to the load of the whole grid exactly.
 """
 
 import functools
@@ -28,6 +34,8 @@ import functools
 import warp as wp
 
 from warpfib.kernels import fixed_point
+from warpfib.kernels.block import BlockGrid, local_plane, own_plane, owns_height
+from warpfib.kernels.fixed_point import fixed, vec3l
 from warpfib.kernels.lattice import make_lattice_kernels
 
 FREE = wp.constant(-1)  # slot map: the cell is not a stencil node of this step
@@ -64,12 +72,17 @@ def corner_weight(frac: wp.vec3, c: int):
 
 
 @wp.func
-def corner_cell(base: wp.vec3i, c: int, dims: wp.vec3i, periodic: wp.vec3i):
-    """Cell index (x fastest, as in the lattice) of stencil corner c, or -1 beyond a wall."""
-    i = wrap(base[0] + (c & 1), dims[0], periodic[0])
-    j = wrap(base[1] + ((c >> 1) & 1), dims[1], periodic[1])
-    k = wrap(base[2] + ((c >> 2) & 1), dims[2], periodic[2])
+def corner_cell(base: wp.vec3i, c: int, block: BlockGrid):
+    """Local cell index (x fastest, as in the lattice) of stencil corner c, or -1 beyond a wall
+    or outside the planes the block holds."""
+    dims = block.dims
+    i = wrap(base[0] + (c & 1), dims[0], block.periodic[0])
+    j = wrap(base[1] + ((c >> 1) & 1), dims[1], block.periodic[1])
+    k = wrap(base[2] + ((c >> 2) & 1), dims[2], block.periodic[2])
     if i < 0 or j < 0 or k < 0:
+        return -1
+    k = local_plane(block, k)
+    if k < 0:
         return -1
     return (k * dims[1] + j) * dims[0] + i
 
@@ -96,8 +109,7 @@ def release_nodes(
 @wp.kernel(enable_backward=False)
 def claim_nodes(
     pos: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    periodic: wp.vec3i,
+    block: BlockGrid,
     capacity: int,
     slot: wp.array(dtype=int),
     node_cell: wp.array(dtype=int),
@@ -113,7 +125,7 @@ def claim_nodes(
     if m < pos.shape[0]:
         base, frac = stencil_base(pos[m])
         for c in range(8):
-            cell = corner_cell(base, c, dims, periodic)
+            cell = corner_cell(base, c, block)
             if cell >= 0:
                 if slot[cell] == FREE:
                     if wp.atomic_cas(slot, cell, FREE, CLAIMED) == FREE:
@@ -139,27 +151,29 @@ def claim_nodes(
 def force_markers(
     chunk_start: wp.array(dtype=int),
     chunk_body: wp.array(dtype=int),
+    chunk_segment: wp.array(dtype=int),
     pos: wp.array(dtype=wp.vec3),
     target: wp.array(dtype=wp.vec3),
     weight: wp.array(dtype=float),
     body_pos: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    periodic: wp.vec3i,
+    block: BlockGrid,
     slot: wp.array(dtype=int),
     node_state: wp.array(dtype=wp.vec4),
     field: wp.array(dtype=wp.vec3),
     first: int,
     acc: wp.array2d(dtype=wp.int64),
-    chunk_force: wp.array(dtype=wp.vec3),
-    chunk_torque: wp.array(dtype=wp.vec3),
+    load_force: wp.array2d(dtype=wp.int64),
+    load_torque: wp.array2d(dtype=wp.int64),
 ):
     """One forcing iteration over a chunk of one segment's markers (one block a chunk):
     dF_m = 2 rho_m (U_m - u_m), spread into the nodes' fixed-point sums at once, and the
-    chunk's load -sum dF_m dV_m (torque about the body centre) added to its partial sums."""
+    chunk's load -sum dF_m dV_m (torque about the body centre) over the markers whose height
+    the block owns, added in fixed point to its segment's (a non-finite one is counted instead)."""
     ch, t = wp.tid()
     centre = body_pos[chunk_body[ch]]
-    f = wp.vec3()
-    tq = wp.vec3()
+    f = vec3l()
+    tq = vec3l()
+    bad = int(0)
     m = chunk_start[ch] + t
     while m < chunk_start[ch + 1]:
         x = pos[m]
@@ -170,7 +184,7 @@ def force_markers(
         rho = float(0.0)
         known = float(0.0)
         for c in range(8):
-            cell = corner_cell(base, c, dims, periodic)
+            cell = corner_cell(base, c, block)
             s = int(FREE)
             if cell >= 0:
                 s = slot[cell]
@@ -189,18 +203,21 @@ def force_markers(
         for c in range(8):
             if slots[c] >= 0:
                 fixed_point.add_vec3(acc, slots[c], corner_weight(frac, c) * g)
-        f -= g
-        tq -= wp.cross(x - centre, g)
+        if owns_height(block, x[2]):
+            if wp.isfinite(g):
+                f -= fixed(g)
+                tq -= fixed(wp.cross(x - centre, g))
+            else:
+                bad += 1
         m += wp.block_dim()
     fs = wp.tile_sum(wp.tile(f, preserve_type=True))
     ts = wp.tile_sum(wp.tile(tq, preserve_type=True))
+    bs = wp.tile_sum(wp.tile(bad))
     if t == 0:
-        if first != 0:
-            chunk_force[ch] = fs[0]
-            chunk_torque[ch] = ts[0]
-        else:
-            chunk_force[ch] = chunk_force[ch] + fs[0]
-            chunk_torque[ch] = chunk_torque[ch] + ts[0]
+        fixed_point.add_fixed(load_force, chunk_segment[ch], fs[0])
+        fixed_point.add_fixed(load_torque, chunk_segment[ch], ts[0])
+        if bs[0] != 0:
+            wp.atomic_add(load_force, chunk_segment[ch], fixed_point.NONFINITE, wp.int64(bs[0]))
 
 
 @wp.kernel(enable_backward=False)
@@ -219,29 +236,55 @@ def settle_nodes(
 
 @wp.kernel(enable_backward=False)
 def segment_loads(
-    segment_chunk: wp.array(dtype=int),
-    chunk_force: wp.array(dtype=wp.vec3),
-    chunk_torque: wp.array(dtype=wp.vec3),
+    load_force: wp.array2d(dtype=wp.int64),
+    load_torque: wp.array2d(dtype=wp.int64),
     seg_force: wp.array(dtype=wp.vec3),
     seg_torque: wp.array(dtype=wp.vec3),
 ):
-    """Each segment's load: its chunks' partial sums added in order (no atomics)."""
+    """Each segment's load from its fixed-point sums (NaN where a marker's was not finite)."""
     s = wp.tid()
-    f = wp.vec3()
-    tq = wp.vec3()
-    for ch in range(segment_chunk[s], segment_chunk[s + 1]):
-        f += chunk_force[ch]
-        tq += chunk_torque[ch]
-    seg_force[s] = f
-    seg_torque[s] = tq
+    seg_force[s] = fixed_point.read_checked(load_force, s)
+    seg_torque[s] = fixed_point.read_vec3(load_torque, s)
+
+
+@wp.kernel(enable_backward=False)
+def adopt_ghost_states(
+    listed: wp.array(dtype=int),
+    capacity: int,
+    node_cell: wp.array(dtype=int),
+    block: BlockGrid,
+    planes: wp.array3d(dtype=wp.vec4),
+    node_state: wp.array(dtype=wp.vec4),
+):
+    """Listed nodes in a ghost plane take (u*, rho) from the neighbour that owns the plane:
+    planes[0] below the block's own planes, planes[3] above (kernels' node_state of them)."""
+    s = wp.tid()
+    if s >= wp.min(listed[0], capacity):
+        return
+    cell = node_cell[s]
+    nx = block.dims[0]
+    ny = block.dims[1]
+    k = cell // (nx * ny)
+    if own_plane(block, k):
+        return
+    side = wp.where(k < block.first, 0, 3)
+    node_state[s] = planes[side, (cell // nx) % ny, cell % nx]
 
 
 @functools.cache
 def make_prepare_nodes(storage: str, periodic: tuple, moving_walls: bool):
-    """Per listed node: zero its fixed-point sums and store (u*, rho) of the streamed
-    populations with the body force only."""
+    """(prepare_nodes, boundary_states): per listed node, zero its fixed-point sums and store
+    (u*, rho) of the streamed populations with the body force only; the same (u*, rho) of every
+    cell of a block's first and last own planes, into planes[1] and planes[2] (what the
+    neighbours' ghost nodes take, adopt_ghost_states)."""
     lat = make_lattice_kernels(storage, periodic, True, moving_walls)
     sdt = lat.dtype
+
+    @wp.func
+    def streamed_state(g: wp.array4d(dtype=sdt), body_force: wp.vec3, wall_velocity: wp.array(dtype=wp.vec3), k: int,
+                       j: int, i: int):  # fmt: skip
+        rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), body_force)
+        return wp.vec4(u[0], u[1], u[2], rho)
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
     def prepare_nodes(
@@ -260,15 +303,23 @@ def make_prepare_nodes(storage: str, periodic: tuple, moving_walls: bool):
         cell = node_cell[s]
         nx = g.shape[3]
         ny = g.shape[2]
-        i = cell % nx
-        j = (cell // nx) % ny
-        k = cell // (nx * ny)
-        rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), body_force[0])
-        node_state[s] = wp.vec4(u[0], u[1], u[2], rho)
+        node_state[s] = streamed_state(g, body_force[0], wall_velocity, cell // (nx * ny), (cell // nx) % ny, cell % nx)
         for a in range(3):
             acc[s, a] = wp.int64(0)
 
-    return prepare_nodes
+    @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
+    def boundary_states(
+        g: wp.array4d(dtype=sdt),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        block: BlockGrid,
+        planes: wp.array3d(dtype=wp.vec4),
+    ):
+        side, j, i = wp.tid()
+        k = wp.where(side == 0, block.first, block.last - 1)
+        planes[1 + side, j, i] = streamed_state(g, body_force[0], wall_velocity, k, j, i)
+
+    return prepare_nodes, boundary_states
 
 
 @wp.func
@@ -308,8 +359,10 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     segment transform (segment_offset / segment_quat, as for the markers); each piece sums over
     its own bounding box the cells it is the nearest piece to (among itself and its two
     neighbours), so every cell counts once. Otherwise the body is one cylinder (or sphere).
-    One block reduces chunk c of a piece's box into partial[b, s * chunks + c] (zero past the
-    box): the sum over the row, in order, is the body's, with no atomics (the same on every run).
+    One block reduces chunk c of a piece's box and adds it to the body's linear[b], angular[b]:
+    fixed-point sums of each cell's share (the same whatever order the blocks add in), over the
+    cells of the block's own planes (on one slab of a decomposed lattice, its share of the body);
+    a cell whose momentum is not finite is counted in linear's NONFINITE column instead.
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
     sdt = lat.dtype
@@ -322,7 +375,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         wall_velocity: wp.array(dtype=wp.vec3),
         chunk_size: int,
         chunks: int,
-        periodic_axes: wp.vec3i,
+        block: BlockGrid,
         body_pos: wp.array(dtype=wp.vec3),
         body_quat: wp.array(dtype=wp.quat),
         radius: wp.array(dtype=float),
@@ -331,8 +384,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         segments: int,
         segment_offset: wp.array(dtype=wp.vec3),
         segment_quat: wp.array(dtype=wp.quat),
-        linear: wp.array2d(dtype=wp.vec3),
-        angular: wp.array2d(dtype=wp.vec3),
+        linear: wp.array2d(dtype=wp.int64),
+        angular: wp.array2d(dtype=wp.int64),
     ):
         b, column, t = wp.tid()
         s = column // chunks
@@ -352,9 +405,10 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         lo, ext = body_box(piece_centre, piece_quat, r_b, piece_half, sphere[b])
         ex = ext[0]
         ey = ext[1]
-        dims = wp.vec3i(g.shape[3], g.shape[2], g.shape[1])
-        li = wp.vec3()
-        la = wp.vec3()
+        dims = block.dims
+        li = vec3l()
+        la = vec3l()
+        bad = int(0)
         cell = chunk * chunk_size + t
         end = wp.min((chunk + 1) * chunk_size, ex * ey * ext[2])
         while cell < end:
@@ -386,19 +440,27 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             else:
                 sdf = wp.max(wp.sqrt(y[1] * y[1] + y[2] * y[2]) - r_b, wp.abs(y[0]) - half)
             alpha = wp.clamp(0.5 - sdf, 0.0, 1.0)
-            i = wrap(gi, dims[0], periodic_axes[0])
-            j = wrap(gj, dims[1], periodic_axes[1])
-            k = wrap(gk, dims[2], periodic_axes[2])
-            if alpha > 0.0 and i >= 0 and j >= 0 and k >= 0:
+            i = wrap(gi, dims[0], block.periodic[0])
+            j = wrap(gj, dims[1], block.periodic[1])
+            k = wrap(gk, dims[2], block.periodic[2])
+            if k >= 0:
+                k = local_plane(block, k)
+            if alpha > 0.0 and i >= 0 and j >= 0 and own_plane(block, k):
                 pops = lat.pull(g, wall_velocity, k, j, i)
                 rho, u = lat.moments(pops, lat.cell_force(force, body_force, k, j, i))
-                li += alpha * rho * u
-                la += alpha * rho * wp.cross(r, u)
+                if wp.isfinite(rho * u):
+                    li += fixed(alpha * rho * u)
+                    la += fixed(alpha * rho * wp.cross(r, u))
+                else:
+                    bad += 1
             cell += wp.block_dim()
         si = wp.tile_sum(wp.tile(li, preserve_type=True))
         sa = wp.tile_sum(wp.tile(la, preserve_type=True))
+        bs = wp.tile_sum(wp.tile(bad))
         if t == 0:
-            linear[b, column] = si[0]
-            angular[b, column] = sa[0]
+            fixed_point.add_fixed(linear, b, si[0])
+            fixed_point.add_fixed(angular, b, sa[0])
+            if bs[0] != 0:
+                wp.atomic_add(linear, b, fixed_point.NONFINITE, wp.int64(bs[0]))
 
     return internal_momentum

@@ -3,12 +3,18 @@
 Markers are given as device arrays, sorted by body and by bending segment so that each
 segment's markers form one contiguous range (`segment_start`). Everything is allocated once;
 a step reads nothing back to the host.
+
+On one slab of a decomposed lattice (`fluid.comm` set, warpfib.parallel) every marker is given
+and the slab forces what its planes hold: the nodes in its ghost planes take (u*, rho) and,
+between iterations, the force field from the neighbour that owns them, so each marker touching
+the slab sees the whole grid's values; the loads, fixed-point sums of the markers whose height
+the slab owns, are added over all slabs.
 """
 
 import numpy as np
 import warp as wp
 
-from warpfib.kernels import ibm
+from warpfib.kernels import fixed_point, ibm
 
 CHUNK = 256  # markers a block forces (one segment's), with one partial load per chunk
 CLAIM_BLOCK = 256  # markers a block claims nodes for, with one atomic add for their slots
@@ -17,7 +23,7 @@ STENCIL_REACH = 1.5 * np.sqrt(3.0)  # a stencil node's cell lies within this of 
 
 SLOT_BYTES = 4  # a cell: the slot map
 NODE_BYTES = 44  # a listed node: its cell 4, (u*, rho) 16, fixed-point force sums 24
-CHUNK_BYTES = 36  # a chunk of markers: first marker, body, partial force and torque
+CHUNK_BYTES = 12  # a chunk of markers: first marker, body, segment
 
 
 def shell_node_bound(shape: str, radius: float, half_length: float, bent: bool) -> int:
@@ -78,23 +84,25 @@ class ImmersedBoundary:
         self.n_segments = len(segment_body)
         self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
+        # The segments' loads in fixed point (force, torque): the slabs' shares add up exactly.
+        self._loads = wp.zeros((2, self.n_segments, fixed_point.COUNTED), dtype=wp.int64, device=d)
+        self._load_sums = (self._loads[0], self._loads[1])
         # Chunks of at most CHUNK markers, none across a segment boundary.
         segment_start = np.asarray(segment_start, np.int64)
-        starts, bodies, per_segment = [], [], []
+        starts, segments = [], []
         for s in range(self.n_segments):
             first = list(range(segment_start[s], segment_start[s + 1], CHUNK))
             starts += first
-            bodies += [segment_body[s]] * len(first)
-            per_segment.append(len(first))
+            segments += [s] * len(first)
         self._chunk_start = wp.array(np.array(starts + [n], np.int32), dtype=int, device=d)
-        self._chunk_body = wp.array(np.array(bodies, np.int32), dtype=int, device=d)
-        self._segment_chunk = wp.array(np.concatenate([[0], np.cumsum(per_segment)]).astype(np.int32), dtype=int, device=d)
-        self._chunk_force = wp.zeros(len(starts), dtype=wp.vec3, device=d)
-        self._chunk_torque = wp.zeros(len(starts), dtype=wp.vec3, device=d)
+        self._chunk_segment = wp.array(np.array(segments, np.int32), dtype=int, device=d)
+        self._chunk_body = wp.array(np.asarray(segment_body, np.int32)[segments], dtype=int, device=d)
         cfg = fluid.config
-        self.dims = wp.vec3i(*cfg.shape)
-        self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
-        self._prepare_nodes = ibm.make_prepare_nodes(cfg.storage, cfg.periodic, fluid.moving_walls)
+        self.block = fluid.block.grid()
+        self._prepare_nodes, self._boundary_states = ibm.make_prepare_nodes(cfg.storage, cfg.periodic, fluid.moving_walls)
+        _, ny, nx = fluid.grid
+        # (u*, rho) of the planes next to the own ones: below, first own, last own, above
+        self._planes = None if fluid.comm is None else wp.zeros((4, ny, nx), dtype=wp.vec4, device=d)
         self._claim_block = CLAIM_BLOCK if d.is_cuda else 1  # Warp runs a CPU block as one thread
         self._chunk_block = CHUNK if d.is_cuda else 1
         # The node list. Per cell: the slot map; per node: its cell, (u*, rho) and the force
@@ -135,7 +143,7 @@ class ImmersedBoundary:
         self._listed.zero_()
         wp.launch_tiled(
             ibm.claim_nodes, dim=[-(-self.n_markers // self._claim_block)],
-            inputs=[pos, self.dims, self.periodic, cap, self._slot, self._node_cell, self._listed],
+            inputs=[pos, self.block, cap, self._slot, self._node_cell, self._listed],
             block_dim=self._claim_block, device=d,
         )  # fmt: skip
         wp.launch(
@@ -143,20 +151,31 @@ class ImmersedBoundary:
             [fl.populations, fl.body_force, fl.wall_velocity, *listing, self._node_state, self._acc],
             device=d,
         )  # fmt: skip
+        if fl.comm is not None:
+            self._adopt_ghost_states()
+        self._loads.zero_()
         for it in range(self.iterations):
+            if it and fl.comm is not None:
+                fl.comm.exchange_planes(fl.force, fl.block)  # the ghost nodes' sums are the neighbours'
             wp.launch_tiled(
                 ibm.force_markers, dim=[self._chunk_body.shape[0]],
-                inputs=[self._chunk_start, self._chunk_body, pos, target, self.weight, body_pos, self.dims,
-                        self.periodic, self._slot, self._node_state, field, int(it == 0), self._acc,
-                        self._chunk_force, self._chunk_torque],
+                inputs=[self._chunk_start, self._chunk_body, self._chunk_segment, pos, target, self.weight, body_pos,
+                        self.block, self._slot, self._node_state, field, int(it == 0), self._acc, *self._load_sums],
                 block_dim=self._chunk_block, device=d,
             )  # fmt: skip
             wp.launch(ibm.settle_nodes, cap, [*listing, self._acc, field], device=d)
-        wp.launch(
-            ibm.segment_loads, self.n_segments,
-            [self._segment_chunk, self._chunk_force, self._chunk_torque, self.segment_force, self.segment_torque],
-            device=d,
-        )  # fmt: skip
+        if fl.comm is not None:
+            fl.comm.sum(self._loads)
+        wp.launch(ibm.segment_loads, self.n_segments, [*self._load_sums, self.segment_force, self.segment_torque], device=d)
+
+    def _adopt_ghost_states(self):
+        """(u*, rho) of the nodes in ghost planes from the slabs that own those planes."""
+        fl, p = self.fluid, self._planes
+        wp.launch(self._boundary_states, (2, *p.shape[1:]), [fl.populations, fl.body_force, fl.wall_velocity,
+                                                              self.block, p], device=fl.device)  # fmt: skip
+        fl.comm.exchange(p[2], p[0], p[1], p[3])
+        wp.launch(ibm.adopt_ghost_states, self.node_capacity, [self._listed, self.node_capacity, self._node_cell,
+                                                                self.block, p, self._node_state], device=fl.device)  # fmt: skip
 
 
 class InternalMomentum:
@@ -164,10 +183,10 @@ class InternalMomentum:
 
     Bodies are cylinders (axis = body x) or spheres; cylinders of `segments` > 1 bending
     segments are measured over their bent shape (the segment transforms given to `measure`).
-    Each step `measure()` fills the per-chunk partial sums `linear` and `angular`
-    (n, columns), about the body centre, from the velocity the next collision sees;
-    `totals()` adds them up on the host (the body update adds them up on the device,
-    kernels/coupling.py).
+    Each step `measure()` fills `linear` and `angular` (n, 4), about the body centre, from the
+    velocity the next collision sees, in fixed point with a count of non-finite cells
+    (kernels/fixed_point.py: summed over the slabs of a decomposed lattice, the whole grid's);
+    `totals()` reads them as floats.
     """
 
     BLOCK = 256
@@ -186,10 +205,10 @@ class InternalMomentum:
         piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / self.segments)
         side = np.floor(2.0 * (np.hypot(piece, radius) + 1.0)) + 4
         self.chunks = int(-(-int(side.max()) ** 3 // self.CHUNK))
-        self.linear = wp.zeros((self.n, self.segments * self.chunks), dtype=wp.vec3, device=d)
-        self.angular = wp.zeros((self.n, self.segments * self.chunks), dtype=wp.vec3, device=d)
+        self._sums = wp.zeros((2, self.n, fixed_point.COUNTED), dtype=wp.int64, device=d)
+        self.linear, self.angular = self._sums[0], self._sums[1]
         cfg = fluid.config
-        self.periodic = wp.vec3i(*(int(p) for p in cfg.periodic))
+        self.block = fluid.block.grid()
         bent = self.segments > 1
         self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls, bent)
         self._straight = (wp.zeros(1, dtype=wp.vec3, device=d), wp.zeros(1, dtype=wp.quat, device=d))
@@ -201,16 +220,19 @@ class InternalMomentum:
             raise ValueError(f"segment_offset / segment_quat: give them exactly when segments > 1 (here {self.segments})")
         shape = self._straight if segment_offset is None else (segment_offset, segment_quat)
         fl = self.fluid
+        self._sums.zero_()
         wp.launch_tiled(
             self._kernel,
             dim=[self.n, self.segments * self.chunks],
-            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.CHUNK, self.chunks, self.periodic,
+            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.CHUNK, self.chunks, self.block,
                     body_pos, body_quat, self.radius, self.half_length, self.sphere, self.segments, *shape,
                     self.linear, self.angular],  # fmt: skip
             block_dim=self.BLOCK,
             device=fl.device,
         )
+        if fl.comm is not None:
+            fl.comm.sum(self._sums)
 
     def totals(self) -> tuple:
         """(linear, angular) momentum inside each body, (n, 3) float64 on the host."""
-        return tuple(a.numpy().astype(np.float64).sum(axis=1) for a in (self.linear, self.angular))
+        return tuple(a.numpy()[:, :3] * fixed_point.RESOLUTION for a in (self.linear, self.angular))

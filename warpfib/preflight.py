@@ -40,8 +40,9 @@ MARKER_BYTES = 76
 CONTACT_MARKER_BYTES = 124
 HASH_CELL_BYTES = 4  # a cell of the contact grid: the head of its list
 BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
-SEGMENT_BYTES = 96  # a bending segment: IB and contact loads 48, ranges 12, bending transform 28
-INTERNAL_CHUNK = 4096  # cells a partial sum of the internal momentum covers (warpfib.immersed)
+# a bending segment: IB and contact loads 48, their fixed-point sums 64 + 48, ranges 12, bending transform 28
+SEGMENT_BYTES = 200
+INTERNAL_BYTES = 64  # a free body: the fixed-point sums of the internal momentum (warpfib.immersed)
 FP16_HINT = ', or halve the populations with fluid.storage = "fp16"'
 
 
@@ -67,8 +68,7 @@ def memory_estimate(scene) -> dict:
       contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a grid cell (cells of the
                     contact reach); the partner list grows as contacts need, up to
                     PAIRS_PER_MARKER x M entries                                warpfib.contacts
-      bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + the internal-momentum
-                    partial sums, 24 B per INTERNAL_CHUNK cells of each body's box
+      bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + INTERNAL_BYTES a free body
       impeller      (MARKER_BYTES, + CONTACT_MARKER_BYTES with particles and contacts) x its
                     markers (counted exactly) + 8 B a step of its torque history   warpfib.impeller
 
@@ -91,16 +91,14 @@ def memory_estimate(scene) -> dict:
     if p is not None:
         markers = estimated_markers(p, scene.forcing.marker_spacing)
         half = 0.0 if p.length is None else 0.5 * p.length
-        pieces = 1 if p.rigid else p.segments  # a bending cylinder's internal momentum is summed per segment
-        box_side = math.floor(2.0 * (math.hypot(half / pieces, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
-        chunks = pieces * -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
+        internal = INTERNAL_BYTES if p.motion == "free" else 0
         segments = p.count * (p.segments or 1)
         nodes += min(8 * markers, p.count * shell_node_bound(p.shape, 0.5 * p.diameter - RETRACTION,
                                                              half - RETRACTION, not p.rigid))  # fmt: skip
         ranges += markers // 256 + segments
         terms |= {
             "markers": MARKER_BYTES * markers,
-            "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
+            "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + internal),
         }
     terms["IB fields"] = SLOT_BYTES * cells + NODE_BYTES * min(cells, nodes) + CHUNK_BYTES * ranges
     if p is None:

@@ -32,7 +32,7 @@ from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum, stencil_node_bound
 from warpfib.impeller import Impeller, compact
-from warpfib.kernels import coupling, health
+from warpfib.kernels import coupling, fixed_point, health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 from warpfib.scene.checks import MACH_LIMIT
 from warpfib.scene.model import TIP_SPEED
@@ -182,6 +182,7 @@ class Simulation:
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
                 obstacle=obstacle, segment_start=segment_start, skin=contact_skin(scene), deforming=not p.rigid,
+                block=self.fluid.block, comm=self.fluid.comm,
             )  # fmt: skip
         if p.motion == "free":
             sphere = p.shape == "sphere"
@@ -190,7 +191,7 @@ class Simulation:
             self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments)
             self._partials = (self.internal.linear, self.internal.angular)
         else:  # nothing to sum
-            self._partials = (wp.zeros((n, 0), dtype=wp.vec3, device=d),) * 2
+            self._partials = (wp.zeros((n, fixed_point.COUNTED), dtype=wp.int64, device=d),) * 2
         # momentum inside the bodies last step (valid once _inside_known), filtered load, and the
         # first step with a non-finite load: all on the device, read only by state() and checks
         self._inside = (wp.zeros(n, dtype=wp.vec3d, device=d), wp.zeros(n, dtype=wp.vec3d, device=d))

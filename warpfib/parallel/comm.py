@@ -95,6 +95,13 @@ class SlabComm:
         self._sendrecv(up_send, self.above, up_recv, self.below, "up")
         self._sendrecv(down_send, self.below, down_recv, self.above, "down")
 
+    def exchange_planes(self, array: wp.array, block):
+        """A local array indexed [plane, ...] (contiguous planes): its ghost planes take the
+        neighbours' own planes next to them (a Block's first and last)."""
+        below = array[block.first - 1] if block.first > 0 else None
+        above = array[block.last] if block.last < block.planes else None
+        self.exchange(array[block.last - 1], below, array[block.first], above)
+
     def _sendrecv(self, send, to, recv, source, way):
         sending, receiving = to != MPI.PROC_NULL, source != MPI.PROC_NULL
         if not (sending or receiving):
@@ -122,8 +129,11 @@ class SlabComm:
     def total(self, value: float) -> float:
         return float(self.comm.allreduce(float(value), op=MPI.SUM))
 
-    def extreme(self, values: np.ndarray, largest: bool) -> np.ndarray:
-        return np.asarray(self.comm.allreduce(np.asarray(values), op=MPI.MAX if largest else MPI.MIN))
+    def extreme(self, values, largest: bool) -> np.ndarray:
+        """The largest (or smallest) of every process's values, element by element."""
+        values = np.array(values, dtype=np.float64)
+        self.comm.Allreduce(MPI.IN_PLACE, values, op=MPI.MAX if largest else MPI.MIN)
+        return values
 
     def _held(self, array: wp.array, role: str) -> wp.array:
         """The pinned host array of one role for arrays like `array` (made once)."""
