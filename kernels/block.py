@@ -47,3 +47,25 @@ def owns_height(block: BlockGrid, z: float):
     else:
         k = wp.clamp(k, 0, n - 1)
     return own_plane(block, local_plane(block, k))
+
+
+@wp.func
+def near_height(block: BlockGrid, z: float, reach: float):
+    """Whether height z lies within `reach` of the heights the block owns (owns_height)."""
+    n = float(block.dims[2])
+    z0 = float(block.origin + block.first)
+    z1 = float(block.origin + block.last)
+    if block.periodic[2] != 0:
+        h = z - n * wp.floor(z / n)
+        if h >= z0 and h < z1:
+            return True
+        below = z0 - h
+        if below < 0.0:
+            below += n
+        above = h - z1
+        if above < 0.0:
+            above += n
+        return wp.min(below, above) < reach
+    if z0 > 0.0 and z <= z0 - reach:
+        return False
+    return not (z1 < n and z >= z1 + reach)

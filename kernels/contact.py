@@ -50,6 +50,7 @@ sides compute exactly opposite forces (negating d, n^ and du is exact in floatin
 import warp as wp
 
 from warpfib.kernels import fixed_point
+from warpfib.kernels.fixed_point import fixed, vec3l
 from warpfib.kernels.contact_points import (
     BIG,
     MAX_NEIGHBOURS,
@@ -77,6 +78,11 @@ NO_SHAPE = wp.constant(0)
 CYLINDER = wp.constant(1)
 SPHERE = wp.constant(2)
 
+# What a point is at the last search (Contacts.active): not listed, listed with its partners and
+# load (owned), listed as a partner only (a ghost: another slab of the lattice owns its height).
+OWNED = wp.constant(1)
+GHOST = wp.constant(2)
+
 # Slots of the diagnostic counters (cleared before each force evaluation).
 PAIR_ENTRIES = wp.constant(0)  # partner entries with a non-zero force: each pair counts twice
 WALL_CONTACTS = wp.constant(1)  # marker-wall contacts with a non-zero force
@@ -87,8 +93,6 @@ COUNTERS = 3
 SMALLEST_GAP = wp.constant(0)
 LARGEST_FORCE = wp.constant(1)
 CLOSEST = wp.constant(2)  # smallest distance between the two true-surface points of a contact
-
-vec3l = wp.types.vector(length=3, dtype=wp.int64)
 
 
 @wp.struct
@@ -188,19 +192,6 @@ def table2_force(d: wp.vec3, n_i: wp.vec3, n_j: wp.vec3, du: wp.vec3, law: Conta
     du_n = wp.dot(du, nh) * nh
     f += c * (law.kn * du_n + law.kt * (du - du_n))
     return f, delta, 1
-
-
-@wp.func
-def fixed(v: wp.vec3):
-    return vec3l(wp.int64(v[0] * fixed_point.SCALE), wp.int64(v[1] * fixed_point.SCALE), wp.int64(v[2] * fixed_point.SCALE))
-
-
-@wp.func
-def unfixed(v: vec3l):
-    return wp.vec3(
-        float(wp.float64(v[0]) * fixed_point.UNIT), float(wp.float64(v[1]) * fixed_point.UNIT),
-        float(wp.float64(v[2]) * fixed_point.UNIT),
-    )  # fmt: skip
 
 
 @wp.func
@@ -364,32 +355,33 @@ def contact_loads(
     wall_velocity: wp.array(dtype=wp.vec3),
     law: ContactLaw,
     dom: ContactDomain,
-    chunk_force: wp.array(dtype=wp.vec3),
-    chunk_torque: wp.array(dtype=wp.vec3),
+    chunk_force: wp.array2d(dtype=wp.int64),
+    chunk_torque: wp.array2d(dtype=wp.int64),
     reaction_force: wp.array2d(dtype=wp.int64),
     reaction_torque: wp.array2d(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
     extremes: wp.array(dtype=float),
 ):
-    """One block a chunk: each listed point sums its load from its partners, the walls and the
+    """One block a chunk: each OWNED point sums its load from its partners, the walls and the
     backstop against its neighbour bodies, and writes it; the block sums the chunk's force and
-    torque in a fixed order (the reactions on other bodies go to their ranges' reaction sums)."""
+    torque in fixed point (the reactions on other bodies go to their ranges' reaction sums)."""
     r, lane = wp.tid()
     if chunks.active[r] == 0:
         if lane == 0:
-            chunk_force[r] = wp.vec3()
-            chunk_torque[r] = wp.vec3()
+            for c in range(3):
+                chunk_force[r, c] = wp.int64(0)
+                chunk_torque[r, c] = wp.int64(0)
         return
     b = chunks.body[r]
     centre = body_centre(pts, body_pos, b)
     walls = b < pts.n_bodies and nb.near_wall[b] != 0
     n_neighbours = wp.min(nb.count[b], MAX_NEIGHBOURS)
     stats = fresh_tally()
-    f_sum = wp.vec3()
-    t_sum = wp.vec3()
+    f_sum = vec3l()
+    t_sum = vec3l()
     p = chunks.start[r] + lane
     while p < chunks.start[r + 1]:
-        if active[p] != 0:
+        if active[p] == OWNED:
             x, n, u, body = point_state(pts, p)
             lever = x - centre
             t = fresh_tally()
@@ -414,38 +406,52 @@ def contact_loads(
                     t = tally_backstop(t, x, lever, other, shapes, body_pos, body_quat, law, dom, reaction_force,
                                        reaction_torque)  # fmt: skip
             write_load(pts, p, t.force, t.torque)
-            f_sum += unfixed(t.force)
-            t_sum += unfixed(t.torque)
+            f_sum += t.force
+            t_sum += t.torque
             stats = merge(stats, t)
         p += wp.block_dim()
     fs = wp.tile_sum(wp.tile(f_sum, preserve_type=True))
     ts = wp.tile_sum(wp.tile(t_sum, preserve_type=True))
     if lane == 0:
-        chunk_force[r] = fs[0]
-        chunk_torque[r] = ts[0]
+        for c in range(3):
+            chunk_force[r, c] = fs[0][c]
+            chunk_torque[r, c] = ts[0][c]
     reduce_stats(stats, counts, extremes, lane)
 
 
 @wp.kernel(enable_backward=False)
 def sum_ranges(
     first: wp.array(dtype=wp.int32),
-    chunk_force: wp.array(dtype=wp.vec3),
-    chunk_torque: wp.array(dtype=wp.vec3),
+    chunk_force: wp.array2d(dtype=wp.int64),
+    chunk_torque: wp.array2d(dtype=wp.int64),
     reaction_force: wp.array2d(dtype=wp.int64),
     reaction_torque: wp.array2d(dtype=wp.int64),
+    range_force: wp.array2d(dtype=wp.int64),
+    range_torque: wp.array2d(dtype=wp.int64),
+):
+    """One thread a range: its chunks' fixed-point sums plus the backstop reactions it took
+    (then cleared)."""
+    r = wp.tid()
+    for k in range(3):
+        f = reaction_force[r, k]
+        t = reaction_torque[r, k]
+        for c in range(first[r], first[r + 1]):
+            f += chunk_force[c, k]
+            t += chunk_torque[c, k]
+        range_force[r, k] = f
+        range_torque[r, k] = t
+        reaction_force[r, k] = wp.int64(0)
+        reaction_torque[r, k] = wp.int64(0)
+
+
+@wp.kernel(enable_backward=False)
+def range_loads(
+    fixed_force: wp.array2d(dtype=wp.int64),
+    fixed_torque: wp.array2d(dtype=wp.int64),
     range_force: wp.array(dtype=wp.vec3),
     range_torque: wp.array(dtype=wp.vec3),
 ):
-    """One thread a range: its chunks' sums in order, plus the backstop reactions it took (then
-    cleared)."""
+    """Each range's load from its fixed-point sums."""
     r = wp.tid()
-    f = fixed_point.read_vec3(reaction_force, r)
-    t = fixed_point.read_vec3(reaction_torque, r)
-    for c in range(first[r], first[r + 1]):
-        f += chunk_force[c]
-        t += chunk_torque[c]
-    range_force[r] = f
-    range_torque[r] = t
-    for k in range(3):
-        reaction_force[r, k] = wp.int64(0)
-        reaction_torque[r, k] = wp.int64(0)
+    range_force[r] = fixed_point.read_vec3(fixed_force, r)
+    range_torque[r] = fixed_point.read_vec3(fixed_torque, r)

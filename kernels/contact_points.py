@@ -10,6 +10,8 @@ most CHUNK points, a block each, so that a few large bodies still fill the devic
 
 import warp as wp
 
+from warpfib.kernels.block import BlockGrid
+
 BIG = wp.constant(1.0e30)
 MAX_NEIGHBOURS = wp.constant(32)  # capsules listed per body (a body with more keeps all its markers)
 NEIGHBOUR_CELLS = wp.constant(27)
@@ -17,11 +19,13 @@ NEIGHBOUR_CELLS = wp.constant(27)
 
 @wp.struct
 class ContactDomain:
-    """Domain size (cells), periodic axes (1/0) and the pair search reach (force reach + skin)."""
+    """Domain size (cells), periodic axes (1/0), the pair search reach (force reach + skin) and
+    the lattice block whose heights the contacts own (the whole grid in one process)."""
 
     size: wp.vec3
     periodic: wp.vec3i
     reach: float
+    block: BlockGrid
 
 
 @wp.struct

@@ -13,11 +13,17 @@ are fixed and a step can be captured: capsule pairs within reach (find_neighbour
 within reach of a neighbour's capsule or a wall, one block a chunk (select_points), into the
 cells of the grid (insert_points), and each point's partners into its run of the partner list
 (find_partners).
+
+On one slab of a decomposed lattice (ContactDomain.block) a point is OWNED by the slab that owns
+its height at the search, until the next search: only owned points get partners and forces, so
+each pair's force is counted once over all slabs; the points within reach of the slab's heights
+are listed as GHOST points, partners of the owned ones.
 """
 
 import warp as wp
 
-from warpfib.kernels.contact import vec3l, write_load
+from warpfib.kernels.block import near_height, owns_height
+from warpfib.kernels.contact import GHOST, OWNED, vec3l, write_load
 from warpfib.kernels.contact_points import (
     MAX_NEIGHBOURS,
     NEIGHBOUR_CELLS,
@@ -202,8 +208,9 @@ def select_points(
     near: wp.array(dtype=wp.int32),
 ):
     """One block a chunk: clear the loads its points got from the previous search, list the
-    points near something (they alone can be in a pair or touch a wall) in the grid's slots in
-    arbitrary order, flag the chunk and the body; deforming: note every particle point."""
+    points near something (they alone can be in a pair or touch a wall) and near the block's
+    heights in the grid's slots in arbitrary order, OWNED or GHOST, flag the chunk and the body;
+    deforming: note every particle point."""
     r, lane = wp.tid()
     if search.flag[0] == 0:
         return
@@ -224,8 +231,8 @@ def select_points(
         if active[p] != 0:
             write_load(pts, p, vec3l(), vec3l())
         now = int(0)
-        if listed and near_something(x, b, walls, nb, count, caps, dom):
-            now = 1
+        if listed and near_height(dom.block, x[2], dom.reach) and near_something(x, b, walls, nb, count, caps, dom):
+            now = wp.where(owns_height(dom.block, x[2]), OWNED, GHOST)
         active[p] = now
         if now != 0:
             slot = wp.atomic_add(search.listed, 0, 1)
@@ -249,14 +256,20 @@ def insert_points(search: Search, grid: CellGrid):
 
 
 @wp.kernel(enable_backward=False)
-def find_partners(pts: Points, search: Search, grid: CellGrid, dom: ContactDomain, partners: PartnerList):
-    """One listed point a thread: count its partners (points of other bodies within reach at the
-    search), reserve a run of the list and fill it; a run past the list's end is not written
-    (start marks it; the count of entries still goes up, so the host sees how much is needed)."""
+def find_partners(pts: Points, search: Search, grid: CellGrid, dom: ContactDomain, active: wp.array(dtype=wp.int32),
+                  partners: PartnerList):  # fmt: skip
+    """One listed point a thread: an OWNED point counts its partners (points of other bodies
+    within reach at the search), reserves a run of the list and fills it; a run past the list's
+    end is not written (start marks it; the count of entries still goes up, so the host sees
+    how much is needed)."""
     s = wp.tid()
     if search.flag[0] == 0 or s >= search.listed[0]:
         return
     p = grid.ids[s]
+    if active[p] != OWNED:
+        partners.count[p] = 0
+        partners.start[p] = 0
+        return
     body = point_body(pts, p)
     x = grid.points[s]
     home = cell_of(grid, x)

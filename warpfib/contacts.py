@@ -31,7 +31,13 @@ Outputs (world frame, zero where nothing touches): per particle marker force and
 its body's centre; a pair's force acts at its midpoint), per obstacle marker force and torque
 (about `Obstacle.centre`), both in fixed point (`marker_loads()` reads them), their sums over
 the marker ranges (`segment_force`, `segment_torque`, which also hold the backstop's reactions
-on the bodies) and over the obstacle.
+on the bodies) and over the obstacle, added up in fixed point.
+
+On one slab of a decomposed lattice (`block`, `comm`: warpfib.parallel) every process has every
+point; each computes the points whose heights its slab owns at the search (with the points
+within reach of its heights as their partners), and the range sums and diagnostics are added
+over all slabs, which gives the single-process loads bit for bit. `marker_loads`, `n_pairs`
+and `pair_list` are then the slab's own points'.
 """
 
 import itertools
@@ -41,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpfib.block import Block
 from warpfib.kernels import contact, contact_points, contact_search, fixed_point
 from warpfib.kernels.lattice import FACES
 from warpfib.markers import MarkerSet
@@ -137,6 +144,8 @@ class Contacts:
     obstacle marker may move, cells a step (e.g. the impeller tip speed); skin: cells added to
     the search reach [skin_for(speed, obstacle_speed)]. deforming: whether markers move
     relative to their body (bending), which the search schedule then tracks point by point.
+    block, comm: the lattice block whose heights these contacts own and its links to the
+    other slabs (Fluid.block, Fluid.comm) [the whole grid, in one process].
     """
 
     def __init__(
@@ -155,6 +164,8 @@ class Contacts:
         speed: float = 0.0,
         obstacle_speed: float = 0.0,
         deforming: bool = False,
+        block: Block | None = None,
+        comm=None,
     ):
         for name, value in (("speed", speed), ("obstacle_speed", obstacle_speed)):
             if not (math.isfinite(value) and value >= 0.0):
@@ -186,6 +197,9 @@ class Contacts:
         self.domain.size = wp.vec3(*size)
         self.domain.periodic = wp.vec3i(*(int(p) for p in periodic))
         self.domain.reach = self.reach
+        whole = Block.whole([max(1, math.ceil(n)) for n in size], periodic)
+        self.domain.block = (block or whole).grid()
+        self.comm = comm
 
         self._build_bodies(retraction, capsule_margin)
         self._build_points(retraction)
@@ -297,10 +311,11 @@ class Contacts:
         chunks.body = wp.array(chunk_body.astype(np.int32), dtype=wp.int32, device=d)
         chunks.active = wp.zeros(len(chunk_body), dtype=wp.int32, device=d)
         self.chunks = chunks
-        self._chunk_force = wp.zeros(len(chunk_body), dtype=wp.vec3, device=d)
-        self._chunk_torque = wp.zeros(len(chunk_body), dtype=wp.vec3, device=d)
+        self._chunk_force = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)  # fixed point
+        self._chunk_torque = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)
         n_sums = len(bounds) - 1
         self._first_chunk = wp.array(np.cumsum([0] + [len(p) for p in pieces]).astype(np.int32), dtype=wp.int32, device=d)
+        self._range_sums = wp.zeros((2, n_sums, 3), dtype=wp.int64, device=d)  # fixed point: force, torque
         self._range_force = wp.zeros(n_sums, dtype=wp.vec3, device=d)
         self._range_torque = wp.zeros(n_sums, dtype=wp.vec3, device=d)
         self.segment_force, self.segment_torque = self._range_force[: self.n_ranges], self._range_torque[: self.n_ranges]
@@ -411,7 +426,8 @@ class Contacts:
             block_dim=BLOCK, device=d,
         )  # fmt: skip
         wp.launch(contact_search.insert_points, self.n_points, [s, g], device=d)
-        wp.launch(contact_search.find_partners, self.n_points, [self.points, s, g, self.domain, self.partners], device=d)
+        wp.launch(contact_search.find_partners, self.n_points, [self.points, s, g, self.domain, self.active, self.partners],
+                  device=d)  # fmt: skip
 
     def forces(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None):
         """Table 2 forces and the backstop on the points listed at the last search, at the
@@ -426,12 +442,15 @@ class Contacts:
                     self._reaction_force, self._reaction_torque, self.counts, self.extremes],
             block_dim=BLOCK, device=d,
         )  # fmt: skip
+        sums = (self._range_sums[0], self._range_sums[1])
         wp.launch(
             contact.sum_ranges, self._range_force.shape[0],
-            [self._first_chunk, self._chunk_force, self._chunk_torque, self._reaction_force, self._reaction_torque,
-             self._range_force, self._range_torque],
+            [self._first_chunk, self._chunk_force, self._chunk_torque, self._reaction_force, self._reaction_torque, *sums],
             device=d,
         )  # fmt: skip
+        if self.comm is not None:
+            self.comm.sum(self._range_sums)
+        wp.launch(contact.range_loads, self._range_force.shape[0], [*sums, self._range_force, self._range_torque], device=d)
 
     # --- host reads (outputs, tests) ----------------------------------------------------------
 
@@ -468,11 +487,16 @@ class Contacts:
     def diagnostics(self) -> ContactDiagnostics:
         """Read the diagnostics (one small copy each of counts, extremes and entries), restart
         the extremes, and grow the partner list if a search since the last read overflowed it."""
-        counts, (gap, largest, closest) = self.counts.numpy(), self.extremes.numpy()
+        counts, extremes = self.counts.numpy().copy(), self.extremes.numpy().copy()  # (views on the CPU)
         listed, needed = (int(n) for n in self.search.entries.numpy())
         self.extremes.assign(np.array([contact_points.BIG, 0.0, contact_points.BIG], dtype=np.float32))
         self.search.entries.assign(np.array([listed, 0], dtype=np.int32))
         self._grow(needed)
+        gap, largest, closest = (float(v) for v in extremes)
+        if self.comm is not None:  # over all slabs
+            counts, listed = self.comm.gather(counts[None]).sum(axis=0), int(self.comm.total(listed))
+            gap, closest = self.comm.extreme([gap, closest], largest=False)
+            (largest,) = self.comm.extreme([largest], largest=True)
         return ContactDiagnostics(
             pairs=listed // 2,
             active_pairs=int(counts[contact.PAIR_ENTRIES]) // 2,
