@@ -1,0 +1,44 @@
+"""The slab decomposition's geometry (no MPI needed): who owns which planes, which ghost planes
+copy whom, and the limit on the number of processes that `check` and `run` refuse past."""
+
+import pytest
+
+from warpfib.cli import main
+from warpfib.parallel.slab import neighbours, slab_block, split
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("nz, ranks", [(8, 2), (9, 4), (16, 3), (6, 3)])
+def test_slabs_own_every_plane_once_and_ghosts_copy_the_neighbours_planes(nz, ranks, periodic):
+    shape, faces = (5, 4, nz), (False, True, periodic)
+    blocks = [slab_block(shape, faces, ranks, r) for r in range(ranks)]
+    owned = [z for b in blocks for z in range(*b.own)]
+    assert owned == list(range(nz))  # every plane once, in rank order
+    for r, b in enumerate(blocks):
+        below, above = neighbours(r, ranks, periodic)
+        planes = b.global_planes()
+        assert planes[b.first : b.last] == list(range(*b.own))
+        if below is None:
+            assert b.first == 0 and b.own[0] == 0  # a wall face: no ghost plane
+        else:
+            assert b.first == 1 and planes[0] == blocks[below].own[1] - 1
+        if above is None:
+            assert b.last == b.planes and b.own[1] == nz
+        else:
+            assert b.last == b.planes - 1 and planes[-1] == blocks[above].own[0]
+        assert len(set(planes)) == len(planes)  # no plane held twice
+
+
+def test_split_is_as_even_as_the_planes_allow():
+    assert split(10, 4) == [(0, 2), (2, 5), (5, 7), (7, 10)]
+
+
+def test_check_refuses_more_processes_than_slabs_of_two_planes(tmp_path, capsys):
+    scene = tmp_path / "box.toml"
+    scene.write_text("[domain]\nsize = [4, 4, 9]\n[fluid]\ntau = 0.8\n[run]\nsteps = 10\n")
+    assert main(["check", str(scene), "--processes", "4"]) == 0
+    capsys.readouterr()
+    assert main(["check", str(scene), "--processes", "5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"warpfib: {scene}: processes = 5 is not allowed for nz = 9 planes: each slab needs at least 2 "
+                   "planes, so use 1..4 processes"]  # fmt: skip
