@@ -3,6 +3,7 @@
 import importlib.metadata
 import importlib.util
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,16 +14,16 @@ TIMEOUT = 120.0  # seconds a job of these tests may take at most (they take a fe
 
 
 def mpiexec() -> Path:
-    """The mpiexec of the installed mpich wheel; skips the test where mpi4py is not installed."""
+    """The mpiexec of the installed mpich wheel (else the one on PATH); skips the test where
+    mpi4py is not installed."""
     if importlib.util.find_spec("mpi4py") is None:
         pytest.skip("needs mpi4py (pip install -e '.[mpi]')")
     try:
-        found = [f for f in importlib.metadata.distribution("mpich").files if f.name == "mpiexec"]
+        found = [f.locate() for f in importlib.metadata.distribution("mpich").files if f.name == "mpiexec"]
     except importlib.metadata.PackageNotFoundError:
-        found = []
-    path = Path(found[0].locate()).resolve() if found else Path(sys.executable).parent / "mpiexec"
-    assert path.is_file(), f"no mpiexec at {path}: install the mpi extra"
-    return path
+        found = [shutil.which("mpiexec")] if shutil.which("mpiexec") else []
+    assert found, "no mpiexec: install the mpi extra"
+    return Path(found[0]).resolve()
 
 
 def command(processes: int, *args) -> list:

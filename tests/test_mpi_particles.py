@@ -3,11 +3,11 @@
 A settling cylinder whose markers straddle the slab face (z = 8 of 16), and a contact bed of
 three d = 6 cylinders stacked across the face (z = 12 of 24) with the lowest on the floor:
 hundreds of marker pairs and wall contacts from the first steps, pairs on both sides of the
-face. Each runs under `mpiexec -n 2 warpfib run` on the CPU against a run in this process; the
-bed's checkpoint at 2 processes resumes at 1, and one at 1 resumes at 2, to the same run.
+face. Each runs under `mpiexec -n 2 warpfib run` (on the CPU, or both processes on cuda:0)
+against a run in this process on the same device; the bed's checkpoint at 2 processes resumes at
+1, and one at 1 resumes at 2, to the same run.
 """
 
-import pytest
 from mpijobs import warpfib_mpi
 from rundirs import TINY, assert_same_run, series
 
@@ -50,39 +50,43 @@ def _scene_file(folder, text):
     return path
 
 
-@pytest.fixture(scope="module")
-def bed(tmp_path_factory):
-    """The bed's scene file and its run in this process."""
-    folder = tmp_path_factory.mktemp("bed")
-    path = _scene_file(folder, BED)
-    run(Scene.load(path), "cpu", folder / "one", progress=False)
-    return path, folder / "one"
+_BEDS = {}
 
 
-def test_settling_cylinder_across_the_slab_face_on_two_processes_is_bit_identical(tmp_path):
+def _bed(device, tmp_path_factory):
+    """The bed's scene file and its run in this process on `device` (made once a device)."""
+    if device not in _BEDS:
+        folder = tmp_path_factory.mktemp("bed")
+        path = _scene_file(folder, BED)
+        run(Scene.load(path), device, folder / "one", progress=False)
+        _BEDS[device] = path, folder / "one"
+    return _BEDS[device]
+
+
+def test_settling_cylinder_across_the_slab_face_on_two_processes_is_bit_identical(device, tmp_path):
     path = _scene_file(tmp_path, SETTLING)
-    run(Scene.load(path), "cpu", tmp_path / "one", progress=False)
-    warpfib_mpi(2, "run", path, "--out", tmp_path / "two", "--device", "cpu", "--quiet")
+    run(Scene.load(path), device, tmp_path / "one", progress=False)
+    warpfib_mpi(2, "run", path, "--out", tmp_path / "two", "--device", device, "--quiet")
     assert_same_run(tmp_path / "one", tmp_path / "two")
 
 
-def test_contact_bed_across_the_slab_face_on_two_processes_is_bit_identical(bed, tmp_path):
-    path, one = bed
-    warpfib_mpi(2, "run", path, "--out", tmp_path / "two", "--device", "cpu", "--quiet")
+def test_contact_bed_across_the_slab_face_on_two_processes_is_bit_identical(device, tmp_path, tmp_path_factory):
+    path, one = _bed(device, tmp_path_factory)
+    warpfib_mpi(2, "run", path, "--out", tmp_path / "two", "--device", device, "--quiet")
     assert_same_run(one, tmp_path / "two")
     rows = series(one)
     assert rows["contact_pairs"][1:].min() > 100 and rows["wall_contacts"][1:].min() > 100  # contacts did act
 
 
-def test_checkpoint_of_two_processes_resumes_on_one(bed, tmp_path):
-    path, one = bed
-    warpfib_mpi(2, "run", path, "--out", tmp_path / "split", "--device", "cpu", "--quiet", "--steps", 40)
+def test_checkpoint_of_two_processes_resumes_on_one(device, tmp_path, tmp_path_factory):
+    path, one = _bed(device, tmp_path_factory)
+    warpfib_mpi(2, "run", path, "--out", tmp_path / "split", "--device", device, "--quiet", "--steps", 40)
     resume(tmp_path / "split", steps=60, progress=False)
     assert_same_run(one, tmp_path / "split")
 
 
-def test_checkpoint_of_one_process_resumes_on_two(bed, tmp_path):
-    path, one = bed
-    run(Scene.load(path), "cpu", tmp_path / "split", steps=40, progress=False)
+def test_checkpoint_of_one_process_resumes_on_two(device, tmp_path, tmp_path_factory):
+    path, one = _bed(device, tmp_path_factory)
+    run(Scene.load(path), device, tmp_path / "split", steps=40, progress=False)
     warpfib_mpi(2, "resume", tmp_path / "split", "--quiet", "--steps", 60)
     assert_same_run(one, tmp_path / "split")

@@ -4,8 +4,9 @@ allocated or written, and checked the same way by `warpfib check` (one shared `p
 Each refusal is one `SceneError` line naming the key or option at fault:
   --device     a device Warp has here;
   --steps      a step count the device can count to;
+  processes    at most one a slab of MIN_PLANES z planes (warpfib.parallel.slab);
   REFUSALS     named checks of the scene against what a run builds (add one there);
-  memory       `memory_estimate()` against the device's free memory;
+  memory       `memory_estimate()` against the device's free memory (per process);
   output dir   the run directory can be created (only directories on its path) and written.
 """
 
@@ -54,9 +55,11 @@ def estimated_markers(particles, marker_spacing: float) -> int:
     return particles.count * math.ceil(area / s**2)
 
 
-def memory_estimate(scene) -> dict:
+def memory_estimate(scene, processes=1) -> dict:
     """Bytes of device memory a run of `scene` allocates, by term; terms the scene does not use
-    are left out. cells = nx ny nz; M = markers (`estimated_markers`); n = particles.
+    are left out. cells = nx ny nz, or over `processes` slabs (warpfib.parallel) the cells of
+    the largest slab with its two ghost planes (every process holds every marker and body);
+    M = markers (`estimated_markers`); n = particles.
 
       populations   2 buffers x 19 x cells x 4 B (fp32) or 2 B (fp16)              warpfib.fluid
       force field   FORCE_FIELD_BYTES a cell, scenes with particles or an impeller  warpfib.fluid
@@ -76,6 +79,9 @@ def memory_estimate(scene) -> dict:
     (16 B a cell, only when something asks for them), host copies of outputs and checkpoints.
     """
     cells = scene.domain.volume
+    if processes > 1:
+        nx, ny, nz = scene.domain.shape
+        cells = nx * ny * (-(-nz // processes) + 2)
     element = wp.types.type_size_in_bytes(STORAGE_DTYPES[scene.fluid.storage])
     terms = {"populations": 2 * Q * cells * element}
     p = scene.particles
@@ -203,7 +209,7 @@ def preflight(scene, device=None, out=None, steps=None, processes=1) -> Plan:
         raise SceneError(str(err)) from None
     for check in REFUSALS:
         check(scene)
-    memory, free = memory_estimate(scene), free_memory(target)
+    memory, free = memory_estimate(scene, processes), free_memory(target)
     if free is not None and sum(memory.values()) > free:
         terms = ", ".join(f"{name} {size(nbytes)}" for name, nbytes in memory.items())
         raise SceneError(
