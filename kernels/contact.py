@@ -442,16 +442,3 @@ def sum_ranges(
         range_torque[r, k] = t
         reaction_force[r, k] = wp.int64(0)
         reaction_torque[r, k] = wp.int64(0)
-
-
-@wp.kernel(enable_backward=False)
-def range_loads(
-    fixed_force: wp.array2d(dtype=wp.int64),
-    fixed_torque: wp.array2d(dtype=wp.int64),
-    range_force: wp.array(dtype=wp.vec3),
-    range_torque: wp.array(dtype=wp.vec3),
-):
-    """Each range's load from its fixed-point sums."""
-    r = wp.tid()
-    range_force[r] = fixed_point.read_vec3(fixed_force, r)
-    range_torque[r] = fixed_point.read_vec3(fixed_torque, r)

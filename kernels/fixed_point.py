@@ -56,3 +56,16 @@ def read_checked(acc: wp.array2d(dtype=wp.int64), i: int):
     if acc[i, NONFINITE] != wp.int64(0):
         return wp.vec3(wp.nan)
     return read_vec3(acc, i)
+
+
+@wp.kernel(enable_backward=False)
+def read_loads(
+    force_sums: wp.array2d(dtype=wp.int64),
+    torque_sums: wp.array2d(dtype=wp.int64),
+    force: wp.array(dtype=wp.vec3),
+    torque: wp.array(dtype=wp.vec3),
+):
+    """Loads (force with a NONFINITE column, torque) from their fixed-point sums, one a thread."""
+    i = wp.tid()
+    force[i] = read_checked(force_sums, i)
+    torque[i] = read_vec3(torque_sums, i)

@@ -235,19 +235,6 @@ def settle_nodes(
 
 
 @wp.kernel(enable_backward=False)
-def segment_loads(
-    load_force: wp.array2d(dtype=wp.int64),
-    load_torque: wp.array2d(dtype=wp.int64),
-    seg_force: wp.array(dtype=wp.vec3),
-    seg_torque: wp.array(dtype=wp.vec3),
-):
-    """Each segment's load from its fixed-point sums (NaN where a marker's was not finite)."""
-    s = wp.tid()
-    seg_force[s] = fixed_point.read_checked(load_force, s)
-    seg_torque[s] = fixed_point.read_vec3(load_torque, s)
-
-
-@wp.kernel(enable_backward=False)
 def adopt_ghost_states(
     listed: wp.array(dtype=int),
     capacity: int,

@@ -315,7 +315,7 @@ class Contacts:
         self._chunk_torque = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)
         n_sums = len(bounds) - 1
         self._first_chunk = wp.array(np.cumsum([0] + [len(p) for p in pieces]).astype(np.int32), dtype=wp.int32, device=d)
-        self._range_sums = wp.zeros((2, n_sums, 3), dtype=wp.int64, device=d)  # fixed point: force, torque
+        self._range_sums = wp.zeros((2, n_sums, fixed_point.COUNTED), dtype=wp.int64, device=d)  # force, torque
         self._range_force = wp.zeros(n_sums, dtype=wp.vec3, device=d)
         self._range_torque = wp.zeros(n_sums, dtype=wp.vec3, device=d)
         self.segment_force, self.segment_torque = self._range_force[: self.n_ranges], self._range_torque[: self.n_ranges]
@@ -450,7 +450,8 @@ class Contacts:
         )  # fmt: skip
         if self.comm is not None:
             self.comm.sum(self._range_sums)
-        wp.launch(contact.range_loads, self._range_force.shape[0], [*sums, self._range_force, self._range_torque], device=d)
+        wp.launch(fixed_point.read_loads, self._range_force.shape[0], [*sums, self._range_force, self._range_torque],
+                  device=d)  # fmt: skip
 
     # --- host reads (outputs, tests) ----------------------------------------------------------
 

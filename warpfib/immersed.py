@@ -166,7 +166,8 @@ class ImmersedBoundary:
             wp.launch(ibm.settle_nodes, cap, [*listing, self._acc, field], device=d)
         if fl.comm is not None:
             fl.comm.sum(self._loads)
-        wp.launch(ibm.segment_loads, self.n_segments, [*self._load_sums, self.segment_force, self.segment_torque], device=d)
+        wp.launch(fixed_point.read_loads, self.n_segments, [*self._load_sums, self.segment_force, self.segment_torque],
+                  device=d)  # fmt: skip
 
     def _adopt_ghost_states(self):
         """(u*, rho) of the nodes in ghost planes from the slabs that own those planes."""
