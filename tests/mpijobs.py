@@ -30,9 +30,16 @@ def command(processes: int, *args) -> list:
     return [str(mpiexec()), "-n", str(processes), sys.executable, "-m", "warpfib.cli", *map(str, args)]
 
 
+# MPICH's processes poll while they wait for each other; on the two shared cores of CI they
+# would take the CPU from the process they wait for (and from the other tests): sleep instead.
+QUIET_WAITING = {"MPIR_CVAR_CH4_PROGRESS_THROTTLE": "1", "MPIR_CVAR_CH4_PROGRESS_THROTTLE_NO_PROGRESS_COUNT": "64"}
+
+
 def environment() -> dict:
-    """The test's environment without the launcher variables a job inherits under mpiexec."""
-    return {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "OMPI_", "MPI_LOCALNRANKS"))}
+    """The test's environment without the launcher variables a job inherits under mpiexec,
+    with MPICH's waiting throttled."""
+    inherited = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "OMPI_", "MPI_LOCALNRANKS"))}
+    return inherited | QUIET_WAITING
 
 
 def warpfib_mpi(processes: int, *args, timeout=TIMEOUT) -> subprocess.CompletedProcess:

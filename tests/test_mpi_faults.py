@@ -2,6 +2,7 @@
 job within 30 s with a message, and one whose run stops on an error takes the others down."""
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -43,7 +44,8 @@ def test_a_process_killed_mid_run_ends_the_job_with_a_message(tmp_path):
     finally:
         job.kill()
     assert job.returncode != 0
-    assert "KILLED BY SIGNAL: 9" in output or "Killed" in output, output
+    # mpiexec's report of the killed process, or the survivor's when MPI told it first
+    assert re.search(r"signal 9|SIGNAL: 9|another process of the job has probably ended", output), output
 
 
 def test_a_run_that_fails_on_one_process_takes_the_job_down(tmp_path):

@@ -8,7 +8,6 @@ or SIGTERM after writing a checkpoint.
 
 import argparse
 import sys
-import traceback
 
 from warpfib.stop import EXIT_STATUS as STOPPED
 from warpfib.stop import StopRequest
@@ -207,8 +206,8 @@ def main(argv=None) -> int:
         return _command(args)
     try:  # one of several processes: one that fails ends them all
         status = _command(args)
-    except BaseException:
-        traceback.print_exc()
+    except BaseException as error:
+        args.team.explain(error)
         status = FAILED
     if status not in (0, STOPPED):
         args.team.fail(status)

@@ -8,6 +8,9 @@ left waiting for one that is gone.
 """
 
 import sys
+import traceback
+
+from mpi4py import MPI
 
 from warpfib.parallel.comm import World
 from warpfib.parallel.simulation import SlabSimulation
@@ -21,6 +24,15 @@ class Team(World):
 
     def simulation(self, scene, device) -> SlabSimulation:
         return SlabSimulation(scene, device, self)
+
+    def explain(self, error: BaseException):
+        """Print why this process stopped: one line for an MPI error (what a process meets when
+        another of the job is gone), the traceback of anything else."""
+        if isinstance(error, MPI.Exception):
+            print(f"warpfib: rank {self.rank} of {self.size}: MPI failed ({error.Get_error_string().strip()}); "
+                  "another process of the job has probably ended", file=sys.stderr)  # fmt: skip
+        else:
+            traceback.print_exception(error)
 
     def fail(self, status: int):
         """Take the whole job down with this process's exit status (its message is printed)."""
