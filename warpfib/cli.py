@@ -1,5 +1,8 @@
 """Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `bed SCENE`, `plot RUN_DIR`, `demo`.
 
+Under mpiexec, `run` and `resume` run over all the processes it started (warpfib.parallel); a
+process that fails prints why and ends the job with its exit status.
+
 Exit status: 0 done; 2 bad input (scene, options, run directory, device) or a file that cannot
 be written before the run starts, with one line saying what; 3 the run stopped on its way
 (diverged, or a file could not be written: the last checkpoint is kept); 130 stopped by Ctrl-C
