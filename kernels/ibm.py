@@ -87,6 +87,17 @@ def corner_cell(base: wp.vec3i, c: int, block: BlockGrid):
     return (k * dims[1] + j) * dims[0] + i
 
 
+@wp.func
+def stencil_in_block(base: wp.vec3i, block: BlockGrid):
+    """Whether a stencil with lower node `base` has a plane among those the block holds."""
+    for dz in range(2):
+        k = wrap(base[2] + dz, block.dims[2], block.periodic[2])
+        if k >= 0:
+            if local_plane(block, k) >= 0:
+                return True
+    return False
+
+
 @wp.kernel(enable_backward=False)
 def release_nodes(
     listed: wp.array(dtype=int),
@@ -178,6 +189,10 @@ def force_markers(
     while m < chunk_start[ch + 1]:
         x = pos[m]
         base, frac = stencil_base(x)
+        owned = owns_height(block, x[2])
+        if not (owned or stencil_in_block(base, block)):  # another slab's marker: nothing to do here
+            m += wp.block_dim()
+            continue
         slots = vec8i()
         u = wp.vec3()
         fi = wp.vec3()
@@ -203,7 +218,7 @@ def force_markers(
         for c in range(8):
             if slots[c] >= 0:
                 fixed_point.add_vec3(acc, slots[c], corner_weight(frac, c) * g)
-        if owns_height(block, x[2]):
+        if owned:
             if wp.isfinite(g):
                 f -= fixed(g)
                 tq -= fixed(wp.cross(x - centre, g))
