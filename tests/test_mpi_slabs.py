@@ -1,10 +1,16 @@
 """The slab decomposition's geometry (no MPI needed): who owns which planes, which ghost planes
-copy whom, and the limit on the number of processes that `check` and `run` refuse past."""
+copy whom, the limit on the number of processes that `check` and `run` refuse past; and one
+process needs no mpi4py."""
+
+import sys
 
 import pytest
 
 from warpfib.cli import main
+from warpfib.parallel import LAUNCHER_SIZE
 from warpfib.parallel.slab import neighbours, slab_block, split
+
+BOX = "[domain]\nsize = [4, 4, 9]\n[fluid]\ntau = 0.8\n[run]\nsteps = 10\n"
 
 
 @pytest.mark.parametrize("periodic", [False, True])
@@ -35,10 +41,30 @@ def test_split_is_as_even_as_the_planes_allow():
 
 def test_check_refuses_more_processes_than_slabs_of_two_planes(tmp_path, capsys):
     scene = tmp_path / "box.toml"
-    scene.write_text("[domain]\nsize = [4, 4, 9]\n[fluid]\ntau = 0.8\n[run]\nsteps = 10\n")
+    scene.write_text(BOX)
     assert main(["check", str(scene), "--processes", "4"]) == 0
     capsys.readouterr()
     assert main(["check", str(scene), "--processes", "5"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"warpfib: {scene}: processes = 5 is not allowed for nz = 9 planes: each slab needs at least 2 "
                    "planes, so use 1..4 processes"]  # fmt: skip
+
+
+def test_one_process_needs_no_mpi4py_and_a_launch_without_it_says_what_to_install(tmp_path, capsys, monkeypatch):
+    for name in [n for n in sys.modules if n.split(".")[0] == "mpi4py" or n.startswith("warpfib.parallel.")]:
+        if name != "warpfib.parallel.slab":
+            monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "mpi4py", None)  # importing it fails
+    for name in LAUNCHER_SIZE:
+        monkeypatch.delenv(name, raising=False)
+    scene = tmp_path / "box.toml"
+    scene.write_text(BOX)
+    assert main(["run", str(scene), "--out", str(tmp_path / "alone"), "--quiet", "--device", "cpu"]) == 0
+    assert "mpi4py" not in [n.split(".")[0] for n in sys.modules if sys.modules[n] is not None]
+    capsys.readouterr()
+    monkeypatch.setenv("PMI_SIZE", "2")  # as mpiexec -n 2 sets it
+    assert main(["run", str(scene), "--out", str(tmp_path / "launched"), "--quiet", "--device", "cpu"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warpfib: 2 processes were started, which needs mpi4py and an MPI: "
+                                               "pip install 'warpfib[mpi]' (")  # fmt: skip
+    assert not (tmp_path / "launched").exists()
