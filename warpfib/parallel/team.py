@@ -1,4 +1,5 @@
-"""The processes of a run under mpiexec, as warpfib.run and warpfib.cli use them (`team`).
+"""The processes of a run under mpiexec, as warpfib.run and warpfib.cli use them
+(warpfib.parallel.team() makes it; warpfib.run.ALONE is the one-process counterpart).
 
 Rank 0 is the root: it sets up, reads and writes the run directory, prints, and shares what it
 read; every process steps its slab, makes every output row and checkpoint state with the others
@@ -17,6 +18,9 @@ from warpfib.parallel.simulation import SlabSimulation
 
 
 class Team(World):
+    """What a run of several processes does differently: their device, the checkpoint's record
+    of it, the decomposed simulation, and how a failing process ends the job."""
+
     def recorded(self, requested, device) -> str:
         """The device a checkpoint names: the one asked for, else "cuda" (each process its GPU,
         as a resume on another number of processes asks) or "cpu"."""
