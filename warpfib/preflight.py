@@ -4,9 +4,10 @@ allocated or written, and checked the same way by `warpfib check` (one shared `p
 Each refusal is one `SceneError` line naming the key or option at fault:
   --device     a device Warp has here;
   --steps      a step count the device can count to;
+  processes    at most one a slab of MIN_PLANES z planes (warpfib.parallel.slab);
   REFUSALS     named checks of the scene against what a run builds and against the measured
                stability map (add one there);
-  memory       `memory_estimate()` against the device's free memory;
+  memory       `memory_estimate()` against the device's free memory (per process);
   output dir   the run directory can be created (only directories on its path) and written.
 """
 
@@ -24,6 +25,7 @@ from warpfib.contacts import PAIRS_PER_MARKER
 from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, shell_node_bound
 from warpfib.impeller import impeller_markers
 from warpfib.kernels.lattice import STORAGE_DTYPES, Q
+from warpfib.parallel.slab import check_ranks
 from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
 from warpfib.scene.sections import MAX_STEPS
@@ -41,13 +43,14 @@ MARKER_BYTES = 76
 CONTACT_MARKER_BYTES = 124
 HASH_CELL_BYTES = 4  # a cell of the contact grid: the head of its list
 BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
-SEGMENT_BYTES = 96  # a bending segment: IB and contact loads 48, ranges 12, bending transform 28
+# a bending segment: IB and contact loads 48, their fixed-point sums 64 + 48, ranges 12, bending transform 28
+SEGMENT_BYTES = 200
+INTERNAL_BYTES = 64  # a free body: the fixed-point sums of the internal momentum (warpfib.immersed)
 # a segment of the fiber model (warpfib.fiber, the rod; the linear beam holds less): body-frame
 # loads 24, shape (offset, quat, velocity, omega) 52, edge 24, angles, rates and filtered loads
 # 56, solver work 16; a fiber: its extra edge and work 40 and its flags and radius 4
 FIBER_SEGMENT_BYTES = 172
 FIBER_BODY_BYTES = 44
-INTERNAL_CHUNK = 4096  # cells a partial sum of the internal momentum covers (warpfib.immersed)
 FP16_HINT = ', or halve the populations with fluid.storage = "fp16"'
 
 
@@ -59,9 +62,11 @@ def estimated_markers(particles, marker_spacing: float) -> int:
     return particles.count * math.ceil(area / s**2)
 
 
-def memory_estimate(scene) -> dict:
+def memory_estimate(scene, processes=1) -> dict:
     """Bytes of device memory a run of `scene` allocates, by term; terms the scene does not use
-    are left out. cells = nx ny nz; M = markers (`estimated_markers`); n = particles.
+    are left out. cells = nx ny nz, or over `processes` slabs (warpfib.parallel) the cells of
+    the largest slab with its two ghost planes (every process holds every marker and body);
+    M = markers (`estimated_markers`); n = particles.
 
       populations   2 buffers x 19 x cells x 4 B (fp32) or 2 B (fp16)              warpfib.fluid
       force field   FORCE_FIELD_BYTES a cell, scenes with particles or an impeller  warpfib.fluid
@@ -73,8 +78,7 @@ def memory_estimate(scene) -> dict:
       contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a grid cell (cells of the
                     contact reach); the partner list grows as contacts need, up to
                     PAIRS_PER_MARKER x M entries                                warpfib.contacts
-      bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + the internal-momentum
-                    partial sums, 24 B per INTERNAL_CHUNK cells of each body's box
+      bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + INTERNAL_BYTES a free body
       fiber         FIBER_SEGMENT_BYTES a bending segment + FIBER_BODY_BYTES a fiber + two
                     n_s x n_s float64 operators                                  warpfib.fiber
       impeller      (MARKER_BYTES, + CONTACT_MARKER_BYTES with particles and contacts) x its
@@ -84,6 +88,9 @@ def memory_estimate(scene) -> dict:
     (16 B a cell, only when something asks for them), host copies of outputs and checkpoints.
     """
     cells = scene.domain.volume
+    if processes > 1:
+        nx, ny, nz = scene.domain.shape
+        cells = nx * ny * (-(-nz // processes) + 2)
     element = wp.types.type_size_in_bytes(STORAGE_DTYPES[scene.fluid.storage])
     terms = {"populations": 2 * Q * cells * element}
     p = scene.particles
@@ -99,16 +106,14 @@ def memory_estimate(scene) -> dict:
     if p is not None:
         markers = estimated_markers(p, scene.forcing.marker_spacing)
         half = 0.0 if p.length is None else 0.5 * p.length
-        pieces = 1 if p.rigid else p.segments  # a bending cylinder's internal momentum is summed per segment
-        box_side = math.floor(2.0 * (math.hypot(half / pieces, 0.5 * p.diameter) + 1.0)) + 4  # as InternalMomentum sizes it
-        chunks = pieces * -(-(box_side**3) // INTERNAL_CHUNK) if p.motion == "free" else 0
+        internal = INTERNAL_BYTES if p.motion == "free" else 0
         segments = p.count * (p.segments or 1)
         nodes += min(8 * markers, p.count * shell_node_bound(p.shape, 0.5 * p.diameter - RETRACTION,
                                                              half - RETRACTION, not p.rigid))  # fmt: skip
         ranges += markers // 256 + segments
         terms |= {
             "markers": MARKER_BYTES * markers,
-            "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + 24 * chunks),
+            "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + internal),
         }
         if not p.rigid:  # and two n_s x n_s float64 operators shared by all fibers
             terms["fiber"] = p.count * (FIBER_SEGMENT_BYTES * p.segments + FIBER_BODY_BYTES) + 16 * p.segments**2
@@ -210,15 +215,20 @@ class Plan:
         return f"memory estimate {size(sum(self.memory.values()))} on {self.device} ({terms}); free there: {free}"
 
 
-def preflight(scene, device=None, out=None, steps=None) -> Plan:
+def preflight(scene, device=None, out=None, steps=None, processes=1) -> Plan:
     """Refuse, before anything is allocated or written, what a run of `scene` on `device` into
-    `out` (None: output.dir) for `steps` steps (None: run.steps) would fail on; SceneError."""
+    `out` (None: output.dir) for `steps` steps (None: run.steps) over `processes` slabs
+    (warpfib.parallel) would fail on; SceneError."""
     target = _device(device)
     if steps is not None and not (isinstance(steps, int) and 1 <= steps <= MAX_STEPS):
         raise SceneError(f"--steps = {show(steps)} is not allowed: must be a whole number from 1 to {MAX_STEPS}")
+    try:
+        check_ranks(scene.domain.shape[2], processes)
+    except ValueError as err:
+        raise SceneError(str(err)) from None
     for check in REFUSALS:
         check(scene)
-    memory, free = memory_estimate(scene), free_memory(target)
+    memory, free = memory_estimate(scene, processes), free_memory(target)
     if free is not None and sum(memory.values()) > free:
         terms = ", ".join(f"{name} {size(nbytes)}" for name, nbytes in memory.items())
         raise SceneError(

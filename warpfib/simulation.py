@@ -33,7 +33,7 @@ from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum, stencil_node_bound
 from warpfib.impeller import Impeller, compact
-from warpfib.kernels import coupling, health
+from warpfib.kernels import coupling, fixed_point, health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 from warpfib.scene.checks import MACH_LIMIT
 from warpfib.scene.model import TIP_SPEED
@@ -119,7 +119,7 @@ class Simulation:
 
     def __init__(self, scene, device=None):
         self.scene = scene
-        self.fluid = Fluid(scene.lattice_config(), device)
+        self.fluid = self._make_fluid(scene.lattice_config(), device)
         self.fluid.set_equilibrium()
         self.device = self.fluid.device
         self.flow = None
@@ -135,6 +135,10 @@ class Simulation:
         elif self.impeller is not None:  # a single-phase tank: the impeller's markers alone
             ranges = self.impeller.append_ranges(np.zeros(0), np.zeros(1, dtype=int), np.zeros(0, dtype=int))
             self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations)
+
+    def _make_fluid(self, config, device) -> Fluid:
+        """The lattice of the run (a decomposed run holds one slab of it: warpfib.parallel)."""
+        return Fluid(config, device)
 
     @property
     def steps(self) -> int:
@@ -172,6 +176,7 @@ class Simulation:
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
                 obstacle=obstacle, segment_start=segment_start, skin=contact_skin(scene), deforming=not p.rigid,
+                block=self.fluid.block, comm=self.fluid.comm,
             )  # fmt: skip
         if p.motion == "free":
             sphere = p.shape == "sphere"
@@ -180,7 +185,7 @@ class Simulation:
             self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments)
             self._partials = (self.internal.linear, self.internal.angular)
         else:  # nothing to sum
-            self._partials = (wp.zeros((n, 0), dtype=wp.vec3, device=d),) * 2
+            self._partials = (wp.zeros((n, fixed_point.COUNTED), dtype=wp.int64, device=d),) * 2
         # momentum inside the bodies last step (valid once _inside_known), filtered load, and the
         # first step with a non-finite load: all on the device, read only by state() and checks
         self._inside = (wp.zeros(n, dtype=wp.vec3d, device=d), wp.zeros(n, dtype=wp.vec3d, device=d))
@@ -384,12 +389,16 @@ class Simulation:
         whose non-finite cells one device pass counts."""
         if self.particles is not None:
             self._check_particles()
+        cells = self._nonfinite_cells()
+        if cells:
+            raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.block.cells} cells at step {self.steps}")
+
+    def _nonfinite_cells(self) -> int:
+        """Cells of the lattice with a non-finite population (one device pass)."""
         bad = wp.zeros(1, dtype=int, device=self.device)
         count_nonfinite = health.make_count_nonfinite(self.fluid.config.storage)
         wp.launch(count_nonfinite, self.fluid.grid, [self.fluid.populations, bad], device=self.device)
-        cells = int(bad.numpy()[0])
-        if cells:
-            raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.cells} cells at step {self.steps}")
+        return int(bad.numpy()[0])
 
     def _check_particles(self):
         self.ib.check()
