@@ -41,7 +41,7 @@ def filtered_loads(
     previous_angular: wp.array(dtype=wp.vec3d),
     gravity: wp.array(dtype=wp.vec3d),
     beta: wp.float64,
-    step: int,
+    clock: wp.array(dtype=int),
     load_force: wp.array(dtype=wp.vec3d),
     load_torque: wp.array(dtype=wp.vec3d),
     bad_step: wp.array(dtype=int),
@@ -53,7 +53,7 @@ def filtered_loads(
 
     with I_b, J_b the fluid momentum inside the body (inside != 0, fixed point, kernels/ibm.py;
     the difference only once a previous value exists) and G gravity minus buoyancy. A non-finite F or T records the
-    first step it happened in bad_step[0]."""
+    first step it happened in (the clock's, kernels/clock.py) in bad_step[0]."""
     b = wp.tid()
     f = segment_sum(segment_force, b, n_segments)
     t = segment_sum(segment_torque, b, n_segments)
@@ -66,7 +66,7 @@ def filtered_loads(
         previous_linear[b] = li
         previous_angular[b] = la
     if not (wp.isfinite(f) and wp.isfinite(t)):
-        wp.atomic_min(bad_step, 0, step)
+        wp.atomic_min(bad_step, 0, clock[0])
     one = wp.float64(1.0)
     load_force[b] = (f + gravity[b] + beta * load_force[b]) / (one + beta)
     load_torque[b] = (t + beta * load_torque[b]) / (one + beta)

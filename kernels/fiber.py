@@ -246,7 +246,7 @@ def rod_step(
     loads: Loads,
     state: RodState,
     work: wp.array(dtype=wp.vec2d),
-    step: int,
+    clock: wp.array(dtype=int),
     flags: wp.array(dtype=int),
 ):
     """One linearly implicit Euler step of fiber b (formulas: warpfib/fiber.py, `RodModel`):
@@ -257,8 +257,10 @@ def rod_step(
 
     Q_s = h (dt_s/dpsi_s)^T [F~_s/2 + sum_{i>s} F~_i - ((n - s - 1/2)/n) sum_i F~_i (free)];
     M0 v = m_s h^2 A^T A v + J v with (A v)_i = sum_{j<i} v_j + v_i/2 (minus its mean: free), done
-    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber)."""
+    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber). The flags
+    record the clock's step (kernels/clock.py)."""
     b = wp.tid()
+    step = clock[0]
     body_loads(g, loads, b, step, flags)
     n = g.n
     base = b * n
@@ -401,12 +403,12 @@ def linear_step(
     beam: Linear,
     loads: Loads,
     deflection: wp.array(dtype=wp.vec2d),
-    step: int,
+    clock: wp.array(dtype=int),
     flags: wp.array(dtype=int),
 ):
     """w += r (w_qs - w), w_qs = response . lateral loads (paper Eqs. 3-4 through one matrix)."""
     b = wp.tid()
-    body_loads(g, loads, b, step, flags)
+    body_loads(g, loads, b, clock[0], flags)
     n = g.n
     base = b * n
     for s in range(n):
@@ -429,7 +431,7 @@ def linear_shape(
     beam: Linear,
     deflection: wp.array(dtype=wp.vec2d),
     shape: Shape,
-    step: int,
+    clock: wp.array(dtype=int),
     count: int,
     flags: wp.array(dtype=int),
 ):
@@ -438,8 +440,9 @@ def linear_shape(
     half-angle form; edges keep w_e and shift along x1 by the accumulated shortening
     h (1 - cos), counted from x1 = 0 (free: the centreline point there stays) or from the clamp.
     count != 0 (a step, not a set-up): flags a slope |sigma| >= 1 (clipped, the run is stopped
-    by the check) and counts the step where some |dw| exceeds the limit."""
+    by the check) and counts the step where some |dw| exceeds the limit (the clock's step)."""
     b = wp.tid()
+    step = clock[0]
     n = g.n
     base = b * n
     edges = b * (n + 1)

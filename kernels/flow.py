@@ -1,9 +1,13 @@
-"""Device code of flow-rate control: the fluid's total momentum, reduced on the device.
+"""Device code of flow-rate control: the fluid's total momentum, reduced on the device, and the
+controller that sets the body force from it (warpfib/flow.py).
 
 The momentum of a cell is rho u = sum_q f_q c_q + F/2 of the streamed populations with the
 cell's force F (Guo), i.e. the momentum the next collision sees. Its sum over the grid,
 divided by the cell count, is the mean mass flux: rho times the superficial velocity Q / A
 along a periodic axis (every cross-section carries the same Q in a steady flow).
+
+Both kernels are launched every step and return at once unless the device's step count
+(kernels/clock.py) is a multiple of their `interval`, so that every step launches the same.
 """
 
 import functools
@@ -12,16 +16,20 @@ import warp as wp
 
 from warpfib.kernels.lattice import make_lattice_kernels
 
+FORCE = wp.constant(0)  # entries of the controller's float64 state: the body force along the axis
+VELOCITY = wp.constant(1)  # and the superficial velocity measured at the last update (NaN before it)
+
 
 @functools.cache
 def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
     """Kernel writing each block's share of sum_cells rho u into partial[chunk].
 
     Launched tiled over [planes x chunks a plane]: one block reduces `chunk_size` consecutive
-    cells (x fastest) of one z plane, planes first .. first + planes - 1; the caller adds the
-    partial sums in order, so the total is the same on every run (float atomics would add them
-    in whatever order the blocks finish), and a chunk never spans two slabs of a decomposed
-    lattice, which therefore add the same partial sums.
+    cells (x fastest) of one z plane, planes first .. first + planes - 1; the partial sums are
+    added in order, so the total is the same on every run (float atomics would add them in
+    whatever order the blocks finish), and a chunk never spans two slabs of a decomposed
+    lattice, which therefore add the same partial sums. Only at steps that are multiples of
+    `interval`.
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
     sdt = lat.dtype
@@ -32,12 +40,16 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
         force: wp.array3d(dtype=wp.vec3),
         body_force: wp.array(dtype=wp.vec3),
         wall_velocity: wp.array(dtype=wp.vec3),
+        clock: wp.array(dtype=int),
+        interval: int,
         first: int,
         chunks: int,
         chunk_size: int,
         partial: wp.array(dtype=wp.vec3),
     ):
         column, t = wp.tid()
+        if clock[0] % interval != 0:
+            return
         nx = g.shape[3]
         plane = nx * g.shape[2]
         k = first + column // chunks
@@ -56,3 +68,39 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
             partial[column] = s[0]
 
     return total_momentum
+
+
+@wp.kernel(enable_backward=False)
+def hold_flow_rate(
+    clock: wp.array(dtype=int),
+    interval: int,
+    partial: wp.array(dtype=wp.vec3),
+    axis: int,
+    cells: wp.float64,
+    target: wp.float64,
+    response: wp.float64,
+    control: wp.array(dtype=wp.float64),
+    body_force: wp.array(dtype=wp.vec3),
+):
+    """One thread, at steps that are multiples of `interval` (h): the controller of warpfib/flow.py.
+
+        U = (sum of the partial sums along axis, in order) / cells
+        D = F_last - (U - U_last) / h  (0 at the first update),   F = D + (U* - U) / T
+
+    in float64; the body force becomes F along the axis (float32)."""
+    if clock[0] % interval != 0:
+        return
+    total = wp.float64(0.0)
+    for k in range(partial.shape[0]):
+        total += wp.float64(partial[k][axis])
+    velocity = total / cells
+    last = control[VELOCITY]
+    friction = wp.float64(0.0)
+    if not wp.isnan(last):
+        friction = control[FORCE] - (velocity - last) / wp.float64(interval)
+    control[VELOCITY] = velocity
+    force = friction + (target - velocity) / response
+    control[FORCE] = force
+    along = wp.vec3()
+    along[axis] = float(force)
+    body_force[0] = along

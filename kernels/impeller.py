@@ -1,18 +1,52 @@
 """Impeller device code: marker placement at a prescribed turn about z, and its torque history.
 
-The impeller turns about the vertical axis through `centre`; the host integrates the angle
-exactly (float64, from the speed ramp) and passes its cosine and sine, so nothing accumulates in
-float32 on the device. Marker velocities are the rigid rotation u = ω ẑ × r.
+The impeller turns about the vertical axis through `centre`. Its angle is integrated exactly
+from the speed ramp, in float64, from the device's step count (kernels/clock.py): `turned` and
+`angular_speed` repeat warpfib.impeller's host functions operation for operation, so the device
+gets the host's float64 angle and speed bit for bit; only the angle's cosine and sine (float64,
+then rounded to float32) may differ from the host's by the device's libm. Nothing accumulates in
+float32. Marker velocities are the rigid rotation u = ω ẑ × r.
 
 The torque history holds, per step of the current output interval, the z torque about the axis
 of the fluid (column FLUID, from the immersed boundary's load ranges) and of the contacts
-(column SOLIDS, a weighted sum over the contact sub-steps) on the impeller.
+(column SOLIDS, a weighted sum over the contact sub-steps) on the impeller. Its cursor, on the
+device, holds the row of the step under way (SLOT) and the steps recorded since the host last
+read the history (RECORDED).
 """
+
+import math
 
 import warp as wp
 
 FLUID = wp.constant(0)
 SOLIDS = wp.constant(1)
+SLOT = wp.constant(0)
+RECORDED = wp.constant(1)
+TURN = wp.constant(wp.float64(2.0 * math.pi))  # a float literal in a kernel would be float32
+
+
+@wp.func
+def turned(rate: wp.float64, ramp: int, step: int):
+    """Angle after `step` steps (radians, not wrapped), rate = 2πN: warpfib.impeller.turned."""
+    t = wp.float64(step)
+    if step >= ramp:
+        return rate * (t - wp.float64(0.5) * wp.float64(ramp))
+    return rate * t * t / (wp.float64(2.0) * wp.float64(ramp))
+
+
+@wp.func
+def angular_speed(rate: wp.float64, ramp: int, step: int):
+    """ω = 2πN min(t / t_r, 1), radians per step: warpfib.impeller.angular_speed."""
+    if step >= ramp:
+        return rate * wp.float64(1.0)
+    return rate * (wp.float64(step) / wp.float64(ramp))
+
+
+@wp.func
+def turn(rate: wp.float64, ramp: int, step: int):
+    """(cos θ, sin θ, ω) in float32 at `step`, θ wrapped to [0, 2π) in float64 first."""
+    angle = wp.mod(turned(rate, ramp, step), TURN)
+    return wp.vec3(float(wp.cos(angle)), float(wp.sin(angle)), float(angular_speed(rate, ramp, step)))
 
 
 @wp.kernel(enable_backward=False)
@@ -20,20 +54,22 @@ def place_impeller(
     template_pos: wp.array(dtype=wp.vec3),
     template_normal: wp.array(dtype=wp.vec3),
     centre: wp.vec3,
-    cos_turn: float,
-    sin_turn: float,
-    omega: float,
+    clock: wp.array(dtype=int),
+    rate: wp.float64,
+    ramp: int,
     out_pos: wp.array(dtype=wp.vec3),
     out_normal: wp.array(dtype=wp.vec3),
     out_vel: wp.array(dtype=wp.vec3),
 ):
-    """One marker a thread: r = R_z p, x = centre + r, n = R_z n_0, u = ω ẑ × r."""
+    """One marker a thread: r = R_z p, x = centre + r, n = R_z n_0, u = ω ẑ × r at the clock's step."""
     m = wp.tid()
+    t = turn(rate, ramp, clock[0])
+    c, s, omega = t[0], t[1], t[2]
     p = template_pos[m]
     n = template_normal[m]
-    r = wp.vec3(cos_turn * p[0] - sin_turn * p[1], sin_turn * p[0] + cos_turn * p[1], p[2])
+    r = wp.vec3(c * p[0] - s * p[1], s * p[0] + c * p[1], p[2])
     out_pos[m] = centre + r
-    out_normal[m] = wp.vec3(cos_turn * n[0] - sin_turn * n[1], sin_turn * n[0] + cos_turn * n[1], n[2])
+    out_normal[m] = wp.vec3(c * n[0] - s * n[1], s * n[0] + c * n[1], n[2])
     out_vel[m] = wp.vec3(-omega * r[1], omega * r[0], 0.0)
 
 
@@ -43,9 +79,13 @@ def record_fluid_torque(
     first: int,
     count: int,
     history: wp.array2d(dtype=float),
-    slot: int,
+    cursor: wp.array(dtype=int),
 ):
-    """Start a step's history row: the z torque summed over the impeller's load ranges, in a fixed order."""
+    """Start a step's history row, the next after those recorded since the last read (wrapping
+    around): the z torque summed over the impeller's load ranges, in a fixed order."""
+    slot = cursor[RECORDED] % history.shape[0]
+    cursor[SLOT] = slot
+    cursor[RECORDED] = cursor[RECORDED] + 1
     total = wp.float64(0.0)
     for k in range(count):
         total += wp.float64(segment_torque[first + k][2])
@@ -54,6 +94,8 @@ def record_fluid_torque(
 
 
 @wp.kernel(enable_backward=False)
-def add_solids_torque(total_torque: wp.array(dtype=wp.vec3), weight: float, history: wp.array2d(dtype=float), slot: int):
+def add_solids_torque(total_torque: wp.array(dtype=wp.vec3), weight: float, history: wp.array2d(dtype=float),
+                      cursor: wp.array(dtype=int)):  # fmt: skip
     """Add one contact sub-step's z torque on the impeller, weighted by its share of the step."""
+    slot = cursor[SLOT]
     history[slot, SOLIDS] = history[slot, SOLIDS] + weight * total_torque[0][2]

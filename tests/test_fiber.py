@@ -39,7 +39,8 @@ def drive(model, force, steps, quat=None):
     force = wp.array(np.asarray(force, np.float32).reshape(-1, 3), dtype=wp.vec3, device=d)
     quat = identity_quats(model.n_bodies, d) if quat is None else quat
     for k in range(steps):
-        model.step(force, None, quat, k)
+        model.clock.fill_(k)  # the step the flags record
+        model.step(force, None, quat)
 
 
 def set_state(model, **arrays):

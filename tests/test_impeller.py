@@ -54,7 +54,8 @@ def test_markers_follow_the_prescribed_angle_and_rigid_rotation(device):
     body = markers.positions - RETRACTION * markers.normals
     centre = np.asarray(s.centre)
     for step in (0, 120, 300, 1000, 1_000_037):
-        impeller.place(step)
+        impeller.clock.fill_(step)
+        impeller.place()
         angle, omega = turned(s, step), angular_speed(s, step)
         position = centre + turn_z(angle, body)
         assert np.abs(impeller.position.numpy() - position).max() < 5e-5

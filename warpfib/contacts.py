@@ -214,7 +214,6 @@ class Contacts:
         self.partners.start = wp.zeros(self.n_points, dtype=wp.int32, device=d)
         self.partners.count = wp.zeros(self.n_points, dtype=wp.int32, device=d)
         self.partners.ids = wp.zeros(self.capacity, dtype=wp.int32, device=d)
-        self._search_next = False  # a host request: search at the next compute (after the list grew)
 
         self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
         self.extremes = wp.array([contact_points.BIG, 0.0, contact_points.BIG], dtype=float, device=d)
@@ -386,8 +385,7 @@ class Contacts:
         """
         if search is not False:
             self._track_motion(body_pos, body_quat, body_velocity, body_omega)
-            self._search(body_pos, body_quat, bool(search) or self._search_next)
-            self._search_next = False
+            self._search(body_pos, body_quat, bool(search))
         self.forces(body_pos, body_quat, wall_velocity)
 
     def _track_motion(self, body_pos, body_quat, body_velocity, body_omega):
@@ -522,7 +520,7 @@ class Contacts:
         grown = wp.zeros(self.capacity, dtype=wp.int32, device=self.device)
         wp.copy(grown, self.partners.ids)  # the last search's runs stay valid until the next one
         self.partners.ids = grown
-        self._search_next = True
+        self.search.steps.fill_(-1)  # the device's schedule: search at the next evaluation
 
 
 def _surface_markers(position, normal, velocity, body, retraction, force, torque) -> contact_points.SurfaceMarkers:

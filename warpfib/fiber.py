@@ -100,15 +100,17 @@ class FiberModel:
     n_bodies fibers of n_segments segments, length, diameter and mass each; clamped: all are
     cantilevers clamped at body x1 = -l/2; gravity: (n_bodies,) vec3d device array of the net
     gravity; base_radius: (n_bodies,) straight contact capsule radii; capsule_radius: the device
-    array the bent capsule radii go to (the contacts'), or None.
+    array the bent capsule radii go to (the contacts'), or None; clock: the device's step count
+    (a one-int array, kernels/clock.py), the step the flags record [one of its own, at 0].
     """
 
     out_of_range: str = ""  # series key of the steps counted in kernels.fiber.OUT_OF_RANGE
     out_of_range_means: str = ""  # what such a step is, for the warning
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 capsule_radius=None, device=None):  # fmt: skip
+                 capsule_radius=None, device=None, clock=None):  # fmt: skip
         self.device = d = wp.get_device(device)
+        self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         self.n_bodies, self.n_segments = int(n_bodies), int(n_segments)
         self.length, self.diameter, self.clamped = float(length), float(diameter), bool(clamped)
         per_segment, per_edge = self.n_bodies * self.n_segments, self.n_bodies * (self.n_segments + 1)
@@ -138,7 +140,7 @@ class FiberModel:
         s = self.shape
         return {"segment_offset": s.offset, "segment_quat": s.quat, "segment_velocity": s.velocity, "segment_omega": s.omega}
 
-    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array, step: int):
+    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array):
         """Advance all fibers under this step's segment forces (world frame, fluid and, unless
         None, contacts) measured with the body quaternions `quat`, and shape them anew."""
         loads = self.loads
@@ -146,8 +148,8 @@ class FiberModel:
         loads.touching = int(contact_force is not None)
         if contact_force is not None:
             loads.contact = contact_force
-        self._advance(step)
-        self._shape(step, count=True)
+        self._advance()
+        self._shape(count=True)
 
     def edges(self) -> np.ndarray:
         """Body-frame centreline points at the segment edges (n, n_s + 1, 3), float64."""
@@ -182,7 +184,7 @@ class FiberModel:
         for key, array in self._state_arrays().items():
             array.assign(state[f"bending/{key}"])
         self.flags.assign(state["bending/flags"])
-        self._shape(0, count=False)
+        self._shape(count=False)
 
     def check(self):
         """Raise FloatingPointError naming the first step whose bending went wrong."""
@@ -203,8 +205,9 @@ class RodModel(FiberModel):
     out_of_range = "open_joint_steps"
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, beta, marker_spacing, capsule_radius=None, device=None):  # fmt: skip
-        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device)
+                 bending_stiffness, beta, marker_spacing, capsule_radius=None, device=None, clock=None):  # fmt: skip
+        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
+                         device, clock)  # fmt: skip
         d, n = self.device, self.n_segments
         h = self.length / n
         self.joint_limit = max(0.0, 2.0 * (1.0 - marker_spacing) / self.diameter)
@@ -226,17 +229,18 @@ class RodModel(FiberModel):
         self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
         self.out_of_range_means = (f"some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on "
                                    "its outer side were more than 1 cell apart")  # fmt: skip
-        self._shape(0, count=False)
+        self._shape(count=False)
 
     def _state_arrays(self) -> dict:
         s = self.rod_state
         return {"angle": s.angle, "rate": s.rate, "load": s.load}
 
-    def _advance(self, step: int):
+    def _advance(self):
         wp.launch(kernels.rod_step, self.n_bodies,
-                  [self.geometry, self.rod, self.loads, self.rod_state, self._work, step, self.flags], device=self.device)  # fmt: skip
+                  [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
+                  device=self.device)  # fmt: skip
 
-    def _shape(self, step: int, count: bool):
+    def _shape(self, count: bool):
         wp.launch(kernels.rod_shape, self.n_bodies, [self.geometry, self.rod_state, self.shape], device=self.device)
 
     def deflection(self) -> np.ndarray:
@@ -254,8 +258,9 @@ class LinearBeamModel(FiberModel):
                           "the linear beam model holds")  # fmt: skip
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, capsule_radius=None, device=None):  # fmt: skip
-        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device)
+                 bending_stiffness, capsule_radius=None, device=None, clock=None):  # fmt: skip
+        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
+                         device, clock)  # fmt: skip
         d, n = self.device, self.n_segments
         operator = BeamOperator(n, self.length, "clamped" if clamped else "free")
         beam = self.beam = kernels.Linear()
@@ -264,18 +269,19 @@ class LinearBeamModel(FiberModel):
         beam.relaxation = RELAXATION
         beam.deflection_limit = SMALL_DEFLECTION * self.diameter
         self._deflection = wp.zeros(self.n_bodies * n, dtype=wp.vec2d, device=d)
-        self._shape(0, count=False)
+        self._shape(count=False)
 
     def _state_arrays(self) -> dict:
         return {"deflection": self._deflection}
 
-    def _advance(self, step: int):
+    def _advance(self):
         wp.launch(kernels.linear_step, self.n_bodies,
-                  [self.geometry, self.beam, self.loads, self._deflection, step, self.flags], device=self.device)  # fmt: skip
+                  [self.geometry, self.beam, self.loads, self._deflection, self.clock, self.flags], device=self.device)  # fmt: skip
 
-    def _shape(self, step: int, count: bool):
+    def _shape(self, count: bool):
         wp.launch(kernels.linear_shape, self.n_bodies,
-                  [self.geometry, self.beam, self._deflection, self.shape, step, int(count), self.flags], device=self.device)  # fmt: skip
+                  [self.geometry, self.beam, self._deflection, self.shape, self.clock, int(count), self.flags],
+                  device=self.device)  # fmt: skip
 
     def deflection(self) -> np.ndarray:
         """Nodal deflections w (n, n_s, 2), the beam's unknowns."""

@@ -9,12 +9,13 @@ shaft a vertical cylinder from the hub centre up to the lid. Every part carries 
 `spacing` apart on all its faces, with outward normals and the areas they stand for; the markers
 of a part that lie inside another part are dropped, so the markers cover the surface of the
 union. The angle is integrated exactly from the ramp, θ(t) = 2πN t²/(2 t_r) for t ≤ t_r and
-2πN (t − t_r/2) after, in float64 on the host (`turned`).
+2πN (t − t_r/2) after, in float64: on the device from its step count when the markers are placed
+(kernels/impeller.py), on the host for the outputs (`turned`), in the same operations.
 
 Torque: the z torque about the axis of the fluid (the immersed boundary's loads on the impeller's
 markers) and of the contacts (the reactions of the particles on its markers, each contact sub-step
-weighted by its share of the step) is recorded on the device at every step and read only at
-outputs. The drive torque Γ that keeps the prescribed speed is minus that load; the power number
+weighted by its share of the step) is recorded on the device at every step, in the row a device
+cursor picks, and read only at outputs. The drive torque Γ that keeps the prescribed speed is minus that load; the power number
 is Po = 2π N Γ / (ρ N³ D⁵), N the steady speed.
 """
 
@@ -233,9 +234,11 @@ class Impeller:
     immersed boundary forces all at once; `append_ranges` (needed before the first torque
     record) adds its markers to the immersed boundary's. retraction: how far the markers sit
     inside the surface. history: steps of torque kept between reads (the output interval).
+    clock: the device's step count (a one-int array, kernels/clock.py), the step the markers
+    are placed at [one of its own, at 0].
     """
 
-    def __init__(self, settings, spacing: float, retraction: float, device, history: int):
+    def __init__(self, settings, spacing: float, retraction: float, device, history: int, clock=None):
         self.settings = s = settings
         self.device = d = wp.get_device(device)
         markers = impeller_markers(s, spacing)
@@ -251,9 +254,10 @@ class Impeller:
         low, high = markers.positions[:, 2].min() - CAPSULE_MARGIN, markers.positions[:, 2].max() + CAPSULE_MARGIN
         cx, cy, cz = self.centre
         self.capsule = ((cx, cy, cz + low), (cx, cy, cz + high), reach)
+        self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
+        self._rate = 2.0 * math.pi * s.speed  # 2πN, the factor `turned` starts with
         self.history = wp.zeros((int(history), 2), dtype=float, device=d)
-        self._recorded = 0  # steps recorded since the last read
-        self._slot = 0
+        self._cursor = wp.zeros(2, dtype=int, device=d)  # the row of this step, the rows since the last read
         self.retraction = retraction
         self.share(0, 0)
 
@@ -298,39 +302,43 @@ class Impeller:
         ib.apply(self._forcing_position, self._forcing_velocity, self.centres)
         self._record_fluid_torque(ib.segment_torque)
 
-    def place(self, step: int):
-        angle = math.fmod(turned(self.settings, step), 2.0 * math.pi)
+    def place(self):
+        """The markers at the angle and speed of the clock's step."""
         wp.launch(
             kernels.place_impeller, self.count,
-            [self._template_position, self._template_normal, wp.vec3(*self.centre), math.cos(angle), math.sin(angle),
-             angular_speed(self.settings, step), self.position, self.normal, self.velocity],
+            [self._template_position, self._template_normal, wp.vec3(*self.centre), self.clock, self._rate,
+             self.settings.ramp_steps, self.position, self.normal, self.velocity],
             device=self.device,
         )  # fmt: skip
 
     def _record_fluid_torque(self, segment_torque: wp.array):
         """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
-        self._slot = self._recorded % self.history.shape[0]
-        self._recorded += 1
         wp.launch(
-            kernels.record_fluid_torque, 1, [segment_torque, self.first_range, self.n_ranges, self.history, self._slot],
+            kernels.record_fluid_torque, 1, [segment_torque, self.first_range, self.n_ranges, self.history, self._cursor],
             device=self.device,
         )  # fmt: skip
 
     def add_solids_torque(self, total_torque: wp.array, weight: float):
         """Add a contact sub-step's torque on the impeller (Contacts.obstacle_total_torque)."""
-        wp.launch(kernels.add_solids_torque, 1, [total_torque, float(weight), self.history, self._slot], device=self.device)
+        wp.launch(kernels.add_solids_torque, 1, [total_torque, float(weight), self.history, self._cursor], device=self.device)
 
     def drive_torque(self) -> np.ndarray:
         """(k, 2) drive torque (fluid, solids) of each step recorded since the last read, oldest
         first (the last `history` steps if there were more); then forgets them."""
         rows = self.history.shape[0]
+        slot, recorded = self._read_cursor()
         history = self.history.numpy().astype(np.float64)
-        if self._recorded <= rows:
-            history = history[: self._recorded]
+        if recorded <= rows:
+            history = history[:recorded]
         else:
-            history = np.roll(history, -(self._slot + 1), axis=0)
-        self._recorded = 0
+            history = np.roll(history, -(slot + 1), axis=0)
+        self._cursor.assign(np.array([slot, 0], dtype=np.int32))
         return -history
+
+    def _read_cursor(self) -> tuple:
+        """(slot, recorded) from the device."""
+        slot, recorded = (int(v) for v in self._cursor.numpy())
+        return slot, recorded
 
     def observables(self, step: int) -> dict:
         """Series entries: revolutions turned, speed (revolutions per step), the drive torques and
@@ -354,9 +362,10 @@ class Impeller:
         }
 
     def state(self) -> dict:
-        return {"impeller/torque_history": self.history.numpy().copy(), "impeller/recorded": np.int64(self._recorded),
-                "impeller/slot": np.int64(self._slot)}  # fmt: skip
+        slot, recorded = self._read_cursor()
+        return {"impeller/torque_history": self.history.numpy().copy(), "impeller/recorded": np.int64(recorded),
+                "impeller/slot": np.int64(slot)}  # fmt: skip
 
     def load_state(self, state: dict):
         self.history.assign(state["impeller/torque_history"])
-        self._recorded, self._slot = int(state["impeller/recorded"]), int(state["impeller/slot"])
+        self._cursor.assign(np.array([state["impeller/slot"], state["impeller/recorded"]], dtype=np.int32))

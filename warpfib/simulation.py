@@ -15,6 +15,11 @@ flow.INTERVAL steps (after stage 2, whose force field is part of the momentum it
 A scene with an [impeller] places its markers at the prescribed angle in stage 1 and forces
 them with the particles' in stage 2 (a single-phase tank runs stages 1, 2 and 4); they are the
 contacts' obstacle, and the torque on them is recorded in stages 2 and 5 (warpfib.impeller).
+
+A step launches kernels and nothing else: it reads nothing back, allocates nothing, and
+everything its kernels need that changes from step to step is on the device, the step number
+included (`clock`, kernels/clock.py, advanced with the lattice step). So every pair of steps
+launches the same.
 """
 
 import dataclasses
@@ -28,11 +33,11 @@ from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_in
 from warpfib.contacts import Contacts, skin_for, template_capsule
 from warpfib.fiber import VIRTUAL_MASS as FIBER_VIRTUAL_MASS
 from warpfib.fiber import LinearBeamModel, RodModel
-from warpfib.flow import INTERVAL as FLOW_INTERVAL
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum, stencil_node_bound
 from warpfib.impeller import Impeller, compact
+from warpfib.kernels import clock as clock_kernels
 from warpfib.kernels import coupling, fixed_point, health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 from warpfib.scene.checks import MACH_LIMIT
@@ -122,14 +127,15 @@ class Simulation:
         self.fluid = self._make_fluid(scene.lattice_config(), device)
         self.fluid.set_equilibrium()
         self.device = self.fluid.device
+        self.clock = wp.zeros(1, dtype=int, device=self.device)  # the step count on the device, = steps
         self.flow = None
         if scene.flow is not None:
-            self.flow = FlowRateControl(self.fluid, scene.flow.superficial_velocity, scene.flow.axis)
+            self.flow = FlowRateControl(self.fluid, scene.flow.superficial_velocity, scene.flow.axis, self.clock)
         self.particles = scene.particles
         self.ib = self.internal = self.impeller = None
         if scene.impeller is not None:
             self.impeller = Impeller(scene.impeller, scene.forcing.marker_spacing, RETRACTION, self.device,
-                                     history=scene.output.interval)  # fmt: skip
+                                     history=scene.output.interval, clock=self.clock)  # fmt: skip
         if self.particles is not None:
             self._build_bodies(scene)
         elif self.impeller is not None:  # a single-phase tank: the impeller's markers alone
@@ -206,7 +212,7 @@ class Simulation:
         p = self.particles
         common = {
             "n_bodies": p.count, "n_segments": self.n_segments, "length": p.length, "diameter": p.diameter,
-            "mass": p.mass, "clamped": p.clamp, "gravity": self._gravity,
+            "mass": p.mass, "clamped": p.clamp, "gravity": self._gravity, "clock": self.clock,
             "base_radius": template_capsule(template, RETRACTION)[1],
             "capsule_radius": None if self.contacts is None else self.contacts.radius, "device": self.device,
         }  # fmt: skip
@@ -216,13 +222,13 @@ class Simulation:
                         marker_spacing=scene.forcing.marker_spacing)  # fmt: skip
 
     def step(self):
-        if self.ib is None:
-            self._control_flow()
-            self.fluid.step()
-            return
-        self._force_fluid()
-        self._control_flow()  # after the forcing: it measures the momentum this collision sees
+        """One step: its stages (module docstring) as kernel launches."""
+        if self.ib is not None:
+            self._force_fluid()
+        if self.flow is not None:
+            self.flow.update()  # after the forcing: it measures the momentum this collision sees
         self.fluid.step()
+        wp.launch(clock_kernels.tick, 1, [self.clock], device=self.device)  # with the lattice's count
         if self.particles is None:
             return
         if self.contacts is not None:
@@ -234,20 +240,8 @@ class Simulation:
         self._move_bodies()
 
     def advance(self, n: int):
-        end = self.steps + n
-        while self.steps < end:
-            if self.ib is not None:
-                self.step()
-                continue
-            # the lattice alone runs in chunks between flow updates (CUDA graphs on a GPU)
-            self._control_flow()
-            left = end - self.steps
-            chunk = left if self.flow is None else min(left, FLOW_INTERVAL - self.steps % FLOW_INTERVAL)
-            self.fluid.advance(chunk)
-
-    def _control_flow(self):
-        if self.flow is not None and self.steps % FLOW_INTERVAL == 0:
-            self.flow.update()
+        for _ in range(n):
+            self.step()
 
     def _place_markers(self, bodies=None):
         """All markers, or those of the bodies flagged in `bodies` (per-body int32, device)."""
@@ -260,7 +254,7 @@ class Simulation:
 
     def _force_fluid(self):
         if self.impeller is not None:
-            self.impeller.place(self.steps)
+            self.impeller.place()
         if self.particles is not None:
             self._place_markers()
         if self.impeller is None:
@@ -287,7 +281,7 @@ class Simulation:
         wp.launch(
             coupling.filtered_loads, n,
             [self.ib.segment_force, self.ib.segment_torque, self.n_segments, int(measured), *self._partials,
-             int(self._inside_known), *self._inside, self._gravity, self._beta, self.steps, *self._load, self._bad_step],
+             int(self._inside_known), *self._inside, self._gravity, self._beta, self.clock, *self._load, self._bad_step],
             device=d,
         )  # fmt: skip
         self._inside_known = measured
@@ -302,7 +296,7 @@ class Simulation:
         and contacts) in the frame they were measured in, before the bodies move, and shapes the
         markers of the next step (warpfib/fiber.py)."""
         contact = None if self.contacts is None else self.contacts.segment_force
-        self.fiber.step(self.ib.segment_force, contact, self.bodies.quat32, self.steps)
+        self.fiber.step(self.ib.segment_force, contact, self.bodies.quat32)
 
     def centerlines(self) -> np.ndarray:
         """Body-frame centreline points at the segment edges (n, n_s + 1, 3), for playback."""
@@ -365,6 +359,7 @@ class Simulation:
 
     def load_state(self, step: int, state: dict):
         self.fluid.load_populations(state["fluid/populations"], step)
+        self.clock.fill_(int(step))
         if self.flow is not None:
             self.flow.load_state(state)
         if self.impeller is not None:
