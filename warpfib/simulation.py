@@ -19,7 +19,7 @@ contacts' obstacle, and the torque on them is recorded in stages 2 and 5 (warpfi
 A step launches kernels and nothing else: it reads nothing back, allocates nothing, and
 everything its kernels need that changes from step to step is on the device, the step number
 included (`clock`, kernels/clock.py, advanced with the lattice step). So every pair of steps
-launches the same.
+launches the same, and `advance` replays a captured pair as a CUDA graph.
 """
 
 import dataclasses
@@ -120,7 +120,11 @@ def forcing_template(particles, marker_spacing: float):
 
 
 class Simulation:
-    """Fluid, bodies and their coupling for one scene on one device."""
+    """Fluid, bodies and their coupling for one scene on one device.
+
+    replay: whether `advance` replays captured pairs of steps (on by default on CUDA in one
+    process; Warp replays CPU captures too, which the tests use).
+    """
 
     def __init__(self, scene, device=None):
         self.scene = scene
@@ -128,6 +132,9 @@ class Simulation:
         self.fluid.set_equilibrium()
         self.device = self.fluid.device
         self.clock = wp.zeros(1, dtype=int, device=self.device)  # the step count on the device, = steps
+        self.replay = self.device.is_cuda and self.fluid.comm is None
+        self._graphs, self._graph_layout = {}, None  # captured pairs of steps by first buffer (see advance)
+        self._warm = False  # a step ran since the set-up or the last load_state
         self.flow = None
         if scene.flow is not None:
             self.flow = FlowRateControl(self.fluid, scene.flow.superficial_velocity, scene.flow.axis, self.clock)
@@ -229,6 +236,7 @@ class Simulation:
             self.flow.update()  # after the forcing: it measures the momentum this collision sees
         self.fluid.step()
         wp.launch(clock_kernels.tick, 1, [self.clock], device=self.device)  # with the lattice's count
+        self._warm = True
         if self.particles is None:
             return
         if self.contacts is not None:
@@ -240,8 +248,49 @@ class Simulation:
         self._move_bodies()
 
     def advance(self, n: int):
-        for _ in range(n):
-            self.step()
+        """n steps. With `replay` on, two consecutive steps (both buffer parities of the lattice)
+        are captured once as a graph, and the graph replays every pair. Eager steps: the first
+        after the set-up or a load_state (it loads the kernels and starts the internal-momentum
+        differences), an odd one left over, and all of them where nothing replays: over MPI
+        (`replay` is off: the halo exchange and the load sums call MPI between kernels) and for
+        bodies with a host `prescribed` callback (its velocities are copied in every step)."""
+        end = self.steps + n
+        while self.steps < end:
+            if end - self.steps < 2 or not self._replayable():
+                self.step()
+                continue
+            graph = self._pair_graph()
+            if graph is None:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self.step()  # the host's share of these two steps now, the device's at the launch below
+                    self.step()
+                graph = self._graphs[self.fluid.populations.ptr] = capture.graph
+                wp.capture_launch(graph)
+                continue
+            pairs = (end - self.steps) // 2
+            for _ in range(pairs):
+                wp.capture_launch(graph)
+            self._replayed(2 * pairs)
+
+    def _replayable(self) -> bool:
+        """Whether the next two steps launch what a captured pair launched (see advance)."""
+        return self.replay and self._warm and (self.particles is None or self.bodies.prescribed is None)
+
+    def _pair_graph(self):
+        """The captured pair that starts from the lattice's present buffer, or None. The arrays a
+        step launches with are made once, but for the contacts' partner list, which grows
+        between outputs: a new one drops the pairs captured with the old."""
+        layout = None if self.contacts is None else self.contacts.partners.ids.ptr
+        if layout != self._graph_layout:
+            self._graphs, self._graph_layout = {}, layout
+        return self._graphs.get(self.fluid.populations.ptr)
+
+    def _replayed(self, steps: int):
+        """The host's share of `steps` replayed steps (an even number: the lattice is back in
+        its buffer): the step count, and the bodies' time, one unit a step."""
+        self.fluid.steps += steps
+        if self.particles is not None:
+            self.bodies.time += steps
 
     def _place_markers(self, bodies=None):
         """All markers, or those of the bodies flagged in `bodies` (per-body int32, device)."""
@@ -360,6 +409,7 @@ class Simulation:
     def load_state(self, step: int, state: dict):
         self.fluid.load_populations(state["fluid/populations"], step)
         self.clock.fill_(int(step))
+        self._warm = False
         if self.flow is not None:
             self.flow.load_state(state)
         if self.impeller is not None:
