@@ -139,7 +139,7 @@ class Simulation:
         if scene.flow is not None:
             self.flow = FlowRateControl(self.fluid, scene.flow.superficial_velocity, scene.flow.axis, self.clock)
         self.particles = scene.particles
-        self.ib = self.internal = self.impeller = None
+        self.ib = self.internal = self.impeller = self.contacts = None
         if scene.impeller is not None:
             self.impeller = Impeller(scene.impeller, scene.forcing.marker_spacing, RETRACTION, self.device,
                                      history=scene.output.interval, clock=self.clock)  # fmt: skip
