@@ -6,14 +6,18 @@
 The paper's tank load: 411 flexible cylinders, l/d = 4, d = 12 cells, sigma = 50, contacts on,
 placed at random (solids fraction 0.148) in the 251 x 251 x 240 walled box, Ar = 4.15,
 gamma = 1.25, tau = 0.75. For each storage it times, with a device synchronisation around
-each call: the lattice step of the same fluid, each stage of a step (markers, immersed
-boundary, internal momentum, contacts, bodies and bending) and the whole step; per step it
-counts the kernel launches and the host time (how long step() takes to return: launches are
-asynchronous, the beam solve's read-back waits for the device); on a GPU it adds the device
-time of every kernel of a step (CUDA events). It also states the bytes a cell that the
-simulation's device arrays hold, and the immersed boundary's share of them.
+each call: the lattice step of the same fluid (launched alone, and replayed as its graph of
+two steps), each stage of a step (markers, immersed boundary, internal momentum, contacts,
+bodies and bending) and the whole step, eager (Simulation.step) and replayed (Simulation.advance
+with replay on: a captured pair of steps; on the CPU through Warp's CPU captures). Per step,
+eager and replayed, it counts the launches (kernels, graphs) and the host time (how long the
+call takes to return: launches are asynchronous, so on a GPU this is the host's own work); on
+a GPU it adds the device time of every kernel of a step (CUDA events). It also states the
+bytes a cell that the simulation's device arrays hold, and the immersed boundary's share of them.
 --small: a 40 x 40 x 36 box with 12 cylinders of d = 6 (a CPU smoke test).
---impeller: the tank with its impeller; refused until warpfib has an impeller scene.
+--impeller: with the paper's impeller (scenes/tank_l4.toml: D = 170 cells, its hub at
+mid-height; --small: D = 27), turning from rest; the cylinders of the random placement that it
+would cut are left out (warpfib.impeller.impeller_gaps), so fewer than 411 remain.
 """
 
 import argparse
@@ -26,6 +30,7 @@ import warp as wp
 from bench_ibm import kernel_breakdown, print_kernels  # same directory: run as python tools/bench_tank.py
 from bench_lattice import device_record, timed
 
+from warpfib.impeller import impeller_gaps
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 
@@ -51,8 +56,15 @@ enabled = true
 [run]
 steps = 1
 """
-FULL = {"nx": 251, "nz": 240, "d": 12, "count": 411}
-SMALL = {"nx": 40, "nz": 36, "d": 6, "count": 12}
+IMPELLER = """
+[impeller]
+diameter = {D}
+steps_per_revolution = 4000
+blade_thickness = {b}
+shaft_diameter = {shaft}
+"""
+FULL = {"nx": 251, "nz": 240, "d": 12, "count": 411, "D": 170.07, "b": 3.0, "shaft": 17.0}
+SMALL = {"nx": 40, "nz": 36, "d": 6, "count": 12, "D": 27.0, "b": 2.0, "shaft": 3.0}
 
 
 def held_bytes(root) -> dict:
@@ -92,55 +104,84 @@ def owners(held: dict, cells: int) -> dict:
     return dict(sorted(by.items(), key=lambda kv: -kv[1]))
 
 
-def launches_per_step(step) -> int:
-    """Kernel launches of one call of step (wp.launch and wp.launch_tiled counted)."""
-    count = [0]
-    originals = wp.launch, wp.launch_tiled
+def launches_per_step(call, steps: int) -> dict:
+    """Kernel launches (wp.launch, wp.launch_tiled) and graph launches (wp.capture_launch) of one
+    call of `call`, which takes `steps` steps, per step."""
+    counts = {"kernels": 0, "graphs": 0}
+    originals = wp.launch, wp.launch_tiled, wp.capture_launch
 
-    def counting(original):
+    def counting(original, kind):
         def launch(*args, **kwargs):
-            count[0] += 1
+            counts[kind] += 1
             return original(*args, **kwargs)
 
         return launch
 
-    wp.launch, wp.launch_tiled = (counting(f) for f in originals)
+    wp.launch, wp.launch_tiled, wp.capture_launch = (counting(f, kind) for f, kind in
+                                                      zip(originals, ("kernels", "kernels", "graphs")))  # fmt: skip
     try:
-        step()
+        call()
     finally:
-        wp.launch, wp.launch_tiled = originals
-    return count[0]
+        wp.launch, wp.launch_tiled, wp.capture_launch = originals
+    return {kind: n / steps for kind, n in counts.items()}
+
+
+def host_ms(device, call, repeats: int, steps: int) -> float:
+    """Median host time of one call of `call` (`steps` steps) until it returns, from an idle
+    device, per step, in ms."""
+    times = []
+    for _ in range(repeats):
+        wp.synchronize_device(device)
+        t = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t)
+    wp.synchronize_device(device)
+    return 1e3 * float(np.median(times)) / steps
+
+
+def tank_scene(sizes, storage, impeller: bool) -> Scene:
+    """The benchmark tank; with the impeller, the cylinders it would cut left out of the placement."""
+    text = TANK.format(storage=storage, **sizes)
+    if not impeller:
+        return Scene.from_text(text, name="tank_bench")
+    stirred = text + IMPELLER.format(**sizes)
+    p = Scene.from_text(stirred, name="tank_bench").particles
+    clear = impeller_gaps(Scene.from_text(stirred).impeller, p) >= 0.0
+    listed = "".join(f"[[particles.list]]\nposition = {x.tolist()}\naxis = {a.tolist()}\n"
+                     for x, a in zip(p.positions[clear], p.axes[clear]))  # fmt: skip
+    return Scene.from_text(stirred.replace(f"count = {sizes['count']}\nseed = 1\n", "") + listed, name="tank_bench")
 
 
 def bench_storage(args, sizes, storage) -> dict:
-    if args.impeller:
-        raise SystemExit("--impeller: warpfib has no impeller scene yet; run without it")
     t0 = time.perf_counter()
-    scene = Scene.from_text(TANK.format(storage=storage, **sizes), name="tank_bench")
+    scene = tank_scene(sizes, storage, args.impeller)
     sim = Simulation(scene, args.device)
     setup = time.perf_counter() - t0
     device = sim.device
     sim.advance(3)  # compile and warm up every stage
-    b, ib = sim.bodies, sim.ib
+    b, ib, impeller = sim.bodies, sim.ib, sim.impeller
     bent = (sim._segment_offset, sim._segment_quat)
+    if impeller is None:
+        markers, forcing = sim._place_markers, lambda: ib.apply(sim.markers.position, sim.markers.velocity, b.position32)
+    else:  # the particles' markers and the impeller's, forced at once (its torque recorded)
+        markers, forcing = lambda: (impeller.place(), sim._place_markers()), lambda: impeller.force(ib, b.position32)
     stages = {
-        "markers": sim._place_markers,
-        "immersed_boundary": lambda: ib.apply(sim.markers.position, sim.markers.velocity, b.position32),
+        "markers": markers,
+        "immersed_boundary": forcing,
         "internal_momentum": lambda: sim.internal.measure(b.position32, b.quat32, *bent),
         "contacts": lambda: sim.contacts.compute(b.position32, b.quat32, sim.fluid.wall_velocity),
-        "bodies_and_bending": sim._move_bodies,
+        "bodies_and_bending": lambda: (sim._bend(), sim._move_bodies()),
     }
-    ms = {"lattice_step": 1e3 * timed(device, sim.fluid.step, args.steps)}
+    ms = {"lattice_step": 1e3 * timed(device, sim.fluid.step, args.steps),
+          "lattice_step_replayed": 1e3 * timed(device, lambda: sim.fluid.advance(2), args.steps) / 2}  # fmt: skip
     ms |= {name: 1e3 * timed(device, fn, args.steps) for name, fn in stages.items()}
     ms["whole_step"] = 1e3 * timed(device, sim.step, args.steps)
-    wp.synchronize_device(device)
-    host = []
-    for _ in range(args.steps):
-        t = time.perf_counter()
-        sim.step()
-        host.append(time.perf_counter() - t)
-        wp.synchronize_device(device)
+    eager = {"launches_per_step": launches_per_step(sim.step, 1), "host_ms_per_step": host_ms(device, sim.step, args.steps, 1)}
     kernels = kernel_breakdown(device, sim.step, 5)
+    sim.replay = True  # also on the CPU: Warp replays CPU captures
+    pair = lambda: sim.advance(2)  # noqa: E731  (one replay of the captured pair, captured at the first call)
+    ms["whole_step_replayed"] = 1e3 * timed(device, pair, args.steps) / 2
+    replayed = {"launches_per_step": launches_per_step(pair, 2), "host_ms_per_step": host_ms(device, pair, args.steps, 2)}
     stage_device = {name: sum(kernel_breakdown(device, fn, 5).values()) for name, fn in stages.items()} if device.is_cuda else {}
     held = held_bytes(sim)
     cells = sim.fluid.cells
@@ -148,6 +189,7 @@ def bench_storage(args, sizes, storage) -> dict:
     sim.check_diverged()
     record = {
         "storage": storage,
+        "cylinders": sim.particles.count,
         "setup_s": setup,
         "markers": sim.markers.n_markers,
         "stencil_nodes": ib.nodes,
@@ -156,9 +198,10 @@ def bench_storage(args, sizes, storage) -> dict:
         "stage_device_ms": stage_device,
         "kernel_ms_per_step": kernels,
         "device_ms_per_step": sum(kernels.values()) if kernels else None,
-        "launches_per_step": launches_per_step(sim.step),
-        "host_ms_per_step": 1e3 * float(np.median(host)),
+        "eager": eager,
+        "replayed": replayed,
         "step_over_lattice": ms["whole_step"] / ms["lattice_step"],
+        "replayed_step_over_lattice": ms["whole_step_replayed"] / ms["lattice_step_replayed"],
         "ib_over_lattice": ms["immersed_boundary"] / ms["lattice_step"],
         "bytes_per_cell": sum(held.values()) / cells,
         "ib_bytes_per_cell": ib_bytes / cells,
@@ -175,7 +218,7 @@ def main():
     parser.add_argument("--storage", nargs="+", default=["fp32", "fp16"], choices=["fp32", "fp16"])
     parser.add_argument("--json", default="bench_tank.json")
     parser.add_argument("--small", action="store_true")
-    parser.add_argument("--impeller", action="store_true", help="with the impeller (not available yet)")
+    parser.add_argument("--impeller", action="store_true", help="with the paper's impeller")
     args = parser.parse_args()
     sizes = SMALL if args.small else FULL
     device = wp.get_device(args.device)
@@ -183,23 +226,30 @@ def main():
         "tool": "bench_tank",
         **device_record(device),
         "grid": [sizes["nx"], sizes["nx"], sizes["nz"]],
-        "cylinders": sizes["count"],
+        "impeller": args.impeller,
         "diameter": sizes["d"],
         "steps_per_timing": args.steps,
         "runs": [bench_storage(args, sizes, s) for s in args.storage],
     }
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
-    print(f"grid {'x'.join(map(str, record['grid']))}, {sizes['count']} flexible cylinders d={sizes['d']} l/d=4 sigma=50, contacts on")
+    stirred = f", the impeller D = {sizes['D']:g}" if args.impeller else ""
+    print(f"grid {'x'.join(map(str, record['grid']))}, flexible cylinders d={sizes['d']} l/d=4 sigma=50, contacts on{stirred}")
     for r in record["runs"]:
-        print(f"{r['storage']}: {r['markers']} markers, {r['stencil_nodes']} stencil nodes (capacity {r['node_capacity']}), "
+        print(f"{r['storage']}: {r['cylinders']} cylinders, {r['markers']} markers, {r['stencil_nodes']} stencil nodes (capacity {r['node_capacity']}), "
               f"{r['bytes_per_cell']:.1f} B/cell held: "
               + ", ".join(f"{k} {v:.1f}" for k, v in r["bytes_per_cell_by_owner"].items() if v >= 0.05))  # fmt: skip
         for name, v in r["ms"].items():
             device_ms = r["stage_device_ms"].get(name)
             extra = f"   device {device_ms:8.3f} ms" if device_ms is not None else ""
             print(f"  {name:20s} {v:8.3f} ms{extra}")
-        print(f"  launches per step {r['launches_per_step']}, host time per step {r['host_ms_per_step']:.3f} ms")
-        print(f"  whole step / lattice step {r['step_over_lattice']:.2f}, immersed boundary / lattice step "
+        for mode in ("eager", "replayed"):
+            launches, host = r[mode]["launches_per_step"], r[mode]["host_ms_per_step"]
+            print(f"  {mode:8s} per step: {launches['kernels']:g} kernel and {launches['graphs']:g} graph launches, "
+                  f"host time {host:.3f} ms")  # fmt: skip
+        if r["device_ms_per_step"] is not None:
+            print(f"  device time of an eager step (its kernels' events) {r['device_ms_per_step']:.3f} ms")
+        print(f"  whole step / lattice step {r['step_over_lattice']:.2f} eager, {r['replayed_step_over_lattice']:.2f} "
+              f"replayed (both lattice steps as run alone and replayed); immersed boundary / lattice step "
               f"{100 * r['ib_over_lattice']:.1f} % (target <= 50 %)")  # fmt: skip
         print_kernels(r["kernel_ms_per_step"], f"a whole {r['storage']} step")
     with open(args.json, "w") as fh:

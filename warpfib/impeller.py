@@ -199,17 +199,23 @@ def impeller_mesh(settings) -> tuple:
     return np.concatenate(points), np.array(counts), np.array(indices)
 
 
+def impeller_gaps(settings, particles) -> np.ndarray:
+    """Per particle: how close its axis (sampled OVERLAP_SAMPLING cells apart) comes to the
+    impeller's surface, less its radius; below 0 the impeller starts inside it or cuts through it."""
+    p = particles
+    half = 0.0 if p.length is None else 0.5 * p.length
+    along = np.linspace(-half, half, max(2, math.ceil(2.0 * half / OVERLAP_SAMPLING) + 1))
+    axis_points = p.positions[:, None, :] + along[None, :, None] * p.axes[:, None, :] - np.asarray(settings.centre)
+    return impeller_distance(settings, axis_points.reshape(-1, 3)).reshape(p.count, -1).min(axis=1) - 0.5 * p.diameter
+
+
 def check_clear_of_particles(scene):
     """SceneError naming the first particle that the impeller would start inside of or cut
-    through: its axis (sampled OVERLAP_SAMPLING cells apart) comes closer to the impeller's
-    surface than its radius."""
+    through (`impeller_gaps`)."""
     s, p = scene.impeller, scene.particles
     if s is None or p is None:
         return
-    half = 0.0 if p.length is None else 0.5 * p.length
-    along = np.linspace(-half, half, max(2, math.ceil(2.0 * half / OVERLAP_SAMPLING) + 1))
-    axis_points = p.positions[:, None, :] + along[None, :, None] * p.axes[:, None, :] - np.asarray(s.centre)
-    gap = impeller_distance(s, axis_points.reshape(-1, 3)).reshape(p.count, -1).min(axis=1) - 0.5 * p.diameter
+    gap = impeller_gaps(s, p)
     if (gap < 0.0).any():
         i = int(np.flatnonzero(gap < 0.0)[0])
         raise SceneError(
