@@ -259,12 +259,13 @@ class Simulation:
             if end - self.steps < 2 or not self._replayable():
                 self.step()
                 continue
-            graph = self._pair_graph()
+            start = self.fluid.populations.ptr  # the lattice's buffer, which a pair of steps returns to
+            graph = self._pair_graph(start)
             if graph is None:
                 with wp.ScopedCapture(device=self.device) as capture:
                     self.step()  # the host's share of these two steps now, the device's at the launch below
                     self.step()
-                graph = self._graphs[self.fluid.populations.ptr] = capture.graph
+                graph = self._graphs[start] = capture.graph
                 wp.capture_launch(graph)
                 continue
             pairs = (end - self.steps) // 2
@@ -276,14 +277,14 @@ class Simulation:
         """Whether the next two steps launch what a captured pair launched (see advance)."""
         return self.replay and self._warm and (self.particles is None or self.bodies.prescribed is None)
 
-    def _pair_graph(self):
-        """The captured pair that starts from the lattice's present buffer, or None. The arrays a
+    def _pair_graph(self, start: int):
+        """The captured pair that starts from the lattice buffer at `start`, or None. The arrays a
         step launches with are made once, but for the contacts' partner list, which grows
         between outputs: a new one drops the pairs captured with the old."""
         layout = None if self.contacts is None else self.contacts.partners.ids.ptr
         if layout != self._graph_layout:
             self._graphs, self._graph_layout = {}, layout
-        return self._graphs.get(self.fluid.populations.ptr)
+        return self._graphs.get(start)
 
     def _replayed(self, steps: int):
         """The host's share of `steps` replayed steps (an even number: the lattice is back in
