@@ -219,7 +219,7 @@ def preflight(scene, device=None, out=None, steps=None, processes=1) -> Plan:
     """Refuse, before anything is allocated or written, what a run of `scene` on `device` into
     `out` (None: output.dir) for `steps` steps (None: run.steps) over `processes` slabs
     (warpfib.parallel) would fail on; SceneError."""
-    target = _device(device)
+    target = device_named(device)
     if steps is not None and not (isinstance(steps, int) and 1 <= steps <= MAX_STEPS):
         raise SceneError(f"--steps = {show(steps)} is not allowed: must be a whole number from 1 to {MAX_STEPS}")
     try:
@@ -240,7 +240,8 @@ def preflight(scene, device=None, out=None, steps=None, processes=1) -> Plan:
     return Plan(str(target), memory, free, path)
 
 
-def _device(name):
+def device_named(name):
+    """The Warp device called `name` (None: Warp's preferred); SceneError naming those there are."""
     try:
         return wp.get_device(name)
     except (RuntimeError, ValueError):

@@ -31,6 +31,7 @@ from warpfib.impeller import check_clear_of_particles
 from warpfib.io.atomic import OutputError, parts_folder, reason, remove_temporaries, write_text
 from warpfib.io.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
 from warpfib.io.hdf5 import SeriesFile
+from warpfib.preflight import device_named
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 from warpfib.stop import StopRequest
@@ -86,7 +87,7 @@ def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, over
     team: the processes of the run [this one alone]."""
     check_clear_of_particles(scene)
     out = Path(out_dir or scene.output.dir)
-    requested, device = device, _device(team.device(device))
+    requested, device = device, device_named(team.device(device))
     target = scene.steps if steps is None else _steps(steps, 0)
     with _stopping(stop) as stop:
         outputs = checkpoint = None
@@ -111,7 +112,7 @@ def resume(run_dir, device=None, steps=None, progress=True, stop=None, team=ALON
     checkpoint, scene = _checked_by_root(out, team)
     target = checkpoint.target if steps is None else _steps(steps, checkpoint.step)
     asked = device or checkpoint.device
-    device = _device(team.device(asked))
+    device = device_named(team.device(asked))
     recorded = team.recorded(asked, device)
     if recorded != checkpoint.device and team.root:
         print(f"warning: the run was on {checkpoint.device}; on {recorded} it does not continue bit-identically")
@@ -190,14 +191,6 @@ def check_run_directory(out: Path) -> tuple:
 def _stopping(stop):
     """The caller's StopRequest (already entered), else one for the run's duration."""
     return StopRequest() if stop is None else nullcontext(stop)
-
-
-def _device(name):
-    try:
-        return wp.get_device(name)
-    except (ValueError, RuntimeError):
-        available = ", ".join(str(d) for d in wp.get_devices())
-        raise RunError(f"device {name!r} is not available here (Warp has: {available})") from None
 
 
 def _steps(steps, start: int) -> int:
