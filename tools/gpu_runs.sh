@@ -14,6 +14,8 @@ set -uo pipefail
 export PYTHONUNBUFFERED=1
 WORK="${WORK:-/tmp/gpu_runs}"
 mkdir -p "$OUT" "$WORK"
+# kernels/ is warpfib.kernels once installed; where the editable install failed, link it in place
+python -c "import warpfib.kernels" 2>/dev/null || ln -sfn ../kernels warpfib/kernels
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$OUT/card.txt"
 
 status=0

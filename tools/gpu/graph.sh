@@ -14,9 +14,6 @@ set -euo pipefail
 : "${OUT:?set OUT to the folder for the result files}"
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
-if ! python -c "import warpfib.kernels" 2>/dev/null; then  # kernels/ is warpfib.kernels once installed
-  python -m pip install -q --no-deps --no-build-isolation -e .
-fi
 status=0  # a failing test is reported at the end; the benchmarks still run
 python -m pytest -q -s -k cuda -p no:cacheprovider tests/test_graph.py >"$OUT/pytest_graph.txt" 2>&1 || status=$?
 cat "$OUT/pytest_graph.txt"
