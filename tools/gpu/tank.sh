@@ -30,9 +30,6 @@ OUT="${OUT:-out}"
 DEVICE="${DEVICE:-cuda:0}"
 BUDGET="${BUDGET:-540}"   # seconds a bed or case call runs before it checkpoints and stops
 mkdir -p "$OUT" runs
-if ! python -c "import warpfib.kernels" 2>/dev/null; then  # kernels/ is warpfib.kernels once installed
-  python -m pip install -q --no-deps --no-build-isolation -e .
-fi
 WARPFIB=(python -m warpfib.cli)
 
 scene_of() {  # l4|l6 d8|d12 -> scene file
