@@ -6,12 +6,14 @@ import time
 
 import numpy as np
 import pytest
-from pxr import Usd, UsdGeom
 
 from warpfib.bodies import quat_rotate_inverse
 from warpfib.io.tubes import straight_centerlines, tube_points, tube_topology
 from warpfib.io.usd import DEFORMATION_COLOR_TOP, StageError, UsdWriter, colormap_rgb
 from warpfib.scene import Scene
+
+Usd = pytest.importorskip("pxr.Usd", reason="needs usd-core (a dependency; absent on the GPU machine)")
+UsdGeom = pytest.importorskip("pxr.UsdGeom")
 
 DOMAIN = (40, 30, 50)
 D, L, SEGMENTS, RING = 6.0, 24.0, 20, 16
