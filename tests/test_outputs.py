@@ -8,6 +8,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 from rundirs import assert_same_run, digests, frames, rows, series, tiny_scene_file, wait_for, warpfib
 
 from warpfib.cli import main
@@ -15,6 +16,7 @@ from warpfib.io.checkpoint import read_checkpoint
 from warpfib.io.hdf5 import SERIES_UNITS
 from warpfib.run import resume, run
 from warpfib.scene import Scene
+from warpfib.scene.overrides import assign
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 SCENE = SCENES / "ci_settling.toml"
@@ -90,6 +92,25 @@ def test_every_series_dataset_has_its_units(tmp_path):
         assert data["velocity"].attrs["si_factor"] == scene.units.dx / scene.units.dt
         assert data["time"].attrs["si_factor"] == scene.units.dt
         assert "si_factor" not in data["settling_reynolds"].attrs
+
+
+@pytest.mark.parametrize(
+    "name, assignments",
+    [("ci_settling", ["particles.rigid=false", "groups.sigma=5"]),
+     ("ci_settling", ["particles.rigid=false", "groups.sigma=5", "particles.bending=\"linear\""]),
+     ("ci_microchannel", []), ("ci_tank", ["particles.rigid=false", "groups.sigma=50", "impeller.clearance=13"]), ("ci_tank_single", [])],
+    ids=["rod", "linear-beam", "clamped-flow", "tank", "tank-single"],
+)  # fmt: skip
+def test_every_series_of_every_kind_of_scene_has_its_units(tmp_path, name, assignments):
+    """Each model's series (bending, clamp and flow control, impeller and contacts) through `run`."""
+    text = (SCENES / f"{name}.toml").read_text()
+    for assignment in [*assignments, "output.interval=2", "output.checkpoint=0"]:
+        text = assign(text, assignment)
+    run(Scene.from_text(text, name=name), "cpu", tmp_path / "run", steps=4, progress=False)
+    with h5py.File(tmp_path / "run" / "series.h5") as f:
+        assert len(f["series"]["step"]) == 3
+        for data_name, data in f["series"].items():
+            assert data.attrs["units"] == SERIES_UNITS[data_name][0], data_name
 
 
 def test_a_run_being_written_opens_in_h5py_and_plots(tmp_path):
