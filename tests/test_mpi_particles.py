@@ -1,6 +1,6 @@
 """Particles over two processes: every body on both, the slabs' loads summed, bit for bit.
 
-A settling cylinder whose markers straddle the slab face (z = 8 of 16), and a contact bed of
+A settling cylinder whose markers straddle the slab face (z = 8 of 16), rigid and bending, and a contact bed of
 three d = 6 cylinders stacked across the face (z = 12 of 24) with the lowest on the floor:
 hundreds of marker pairs and wall contacts from the first steps, pairs on both sides of the
 face. Each runs under `mpiexec -n 2 warpfib run` (on the CPU, or both processes on cuda:0)
@@ -8,6 +8,7 @@ against a run in this process on the same device; the bed's checkpoint at 2 proc
 1, and one at 1 resumes at 2, to the same run.
 """
 
+import pytest
 from mpijobs import warpfib_mpi
 from rundirs import TINY, assert_same_run, series
 
@@ -15,6 +16,8 @@ from warpfib.run import resume, run
 from warpfib.scene import Scene
 
 SETTLING = TINY.replace("position = [8.0, 5.0, 10.0]", "position = [8.0, 5.0, 8.6]").replace("steps = 6000", "steps = 60")
+# the same cylinder bending (the rod model, on every process from the summed segment loads)
+FLEXIBLE = SETTLING.replace("Ar = 4.15", "Ar = 4.15\nsigma = 2").replace("gamma = 1.25", "gamma = 1.25\nrigid = false\nsegments = 6")
 
 BED = """
 [domain]
@@ -63,11 +66,14 @@ def _bed(device, tmp_path_factory):
     return _BEDS[device]
 
 
-def test_settling_cylinder_across_the_slab_face_on_two_processes_is_bit_identical(device, tmp_path):
-    path = _scene_file(tmp_path, SETTLING)
+@pytest.mark.parametrize("text", [SETTLING, FLEXIBLE], ids=["rigid", "flexible"])
+def test_settling_cylinder_across_the_slab_face_on_two_processes_is_bit_identical(device, tmp_path, text):
+    path = _scene_file(tmp_path, text)
     run(Scene.load(path), device, tmp_path / "one", progress=False)
     warpfib_mpi(2, "run", path, "--out", tmp_path / "two", "--device", device, "--quiet")
     assert_same_run(tmp_path / "one", tmp_path / "two")
+    if text is FLEXIBLE:
+        assert series(tmp_path / "one")["delta_w_magnitude"][-1].max() > 1e-3  # it did bend (0.012)
 
 
 def test_contact_bed_across_the_slab_face_on_two_processes_is_bit_identical(device, tmp_path, tmp_path_factory):
