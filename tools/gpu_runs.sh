@@ -8,7 +8,9 @@
 #
 # Each phase writes its files under a folder of its own and comes back as one archive,
 # "$OUT/<phase>.tgz" (the device machine returns at most 8 files), with its log inside and its
-# wall time printed; a failing phase is reported and the next one still runs.
+# wall time printed; a failing phase is reported and the next one still runs. A phase that runs
+# past PHASE_TIMEOUT seconds (default 560, under the device machine's 600 s a command) is
+# stopped and its files up to then still come back.
 set -uo pipefail
 : "${OUT:?set OUT to the folder for the result files}"
 export PYTHONUNBUFFERED=1
@@ -26,9 +28,10 @@ for phase in "$@"; do
   mkdir -p "$dir"
   start=$(date +%s)
   if [ "${words[0]}" = tests ]; then
-    python -m pytest -q -k cuda -n 8 -p no:cacheprovider tests "${words[@]:1}" >"$dir/log.txt" 2>&1
+    timeout "${PHASE_TIMEOUT:-560}" python -m pytest -q -k cuda -n 8 -p no:cacheprovider --durations=15 tests \
+      "${words[@]:1}" >"$dir/log.txt" 2>&1
   else
-    OUT="$dir" bash "tools/gpu/${words[0]}.sh" "${words[@]:1}" >"$dir/log.txt" 2>&1
+    OUT="$dir" timeout "${PHASE_TIMEOUT:-560}" bash "tools/gpu/${words[0]}.sh" "${words[@]:1}" >"$dir/log.txt" 2>&1
   fi
   code=$?
   [ $code -eq 0 ] || status=1
