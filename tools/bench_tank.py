@@ -68,30 +68,29 @@ SMALL = {"nx": 40, "nz": 36, "d": 6, "count": 12, "D": 27.0, "b": 2.0, "shaft": 
 
 
 def held_bytes(root) -> dict:
-    """Bytes of the distinct device arrays that warpfib objects reachable from root hold, by path
-    (views of one allocation counted once)."""
-    seen, sizes = set(), {}
-
-    def visit(obj, path, depth):
-        if isinstance(obj, wp.array):
-            key = (obj.ptr, obj.capacity)
-            if obj.ptr is not None and key not in seen:
-                seen.add(key)
-                sizes[path] = obj.capacity
-            return
-        if isinstance(obj, dict):
-            items = obj.items()
-        elif isinstance(obj, (list, tuple)):
-            items = enumerate(obj)
-        elif type(obj).__module__.startswith("warpfib") and hasattr(obj, "__dict__"):
-            items = vars(obj).items()
-        else:
-            return
-        if depth < 6:
-            for name, value in items:
-                visit(value, f"{path}.{name}", depth + 1)
-
-    visit(root, "sim", 0)
+    """Bytes of the distinct device arrays that warpfib objects reachable from root hold, by the
+    shortest path to them (views of one allocation counted once), the Warp structs they hold
+    included (their class is Warp's, its base the struct's warpfib class)."""
+    seen, sizes, level = set(), {}, [(root, "sim")]
+    for _ in range(6):  # breadth first: an array shared by two owners goes to the nearer one
+        deeper = []
+        for obj, path in level:
+            if isinstance(obj, wp.array):
+                key = (obj.ptr, obj.capacity)
+                if obj.ptr is not None and key not in seen:
+                    seen.add(key)
+                    sizes[path] = obj.capacity
+                continue
+            if isinstance(obj, dict):
+                items = obj.items()
+            elif isinstance(obj, (list, tuple)):
+                items = enumerate(obj)
+            elif any(c.__module__.startswith("warpfib") for c in type(obj).__mro__) and hasattr(obj, "__dict__"):
+                items = vars(obj).items()
+            else:
+                continue
+            deeper += [(value, f"{path}.{name}") for name, value in items]
+        level = deeper
     return sizes
 
 
