@@ -1,13 +1,19 @@
 """Marker placement: body-frame marker templates to world-frame positions, normals, velocities.
 
-Markers of all bodies are concatenated body-major; the template arrays are per marker (the
-host replicates each body's template). Rigid bodies use `place_markers`; bending cylinders use
+Markers of all bodies are concatenated body-major; the template arrays hold each distinct
+template once, and marker m of body b reads its row template_start[b] + m − offsets[b]. Rigid bodies use `place_markers`; bending cylinders use
 `place_deformed_markers`, which first moves each marker with its segment's body-frame rigid
 motion and adds that motion's velocity, so rigid scenes pay nothing for bending. Positions are not wrapped into a periodic
 domain; that is up to whoever reads them.
 """
 
 import warp as wp
+
+
+@wp.func
+def template_row(m: int, b: int, template_start: wp.array(dtype=wp.int32), offsets: wp.array(dtype=wp.int32)):
+    """The row of marker m (of body b) in the template arrays."""
+    return template_start[b] + m - offsets[b]
 
 
 @wp.func
@@ -38,6 +44,8 @@ def to_world(
 def place_markers(
     template_pos: wp.array(dtype=wp.vec3),
     template_normal: wp.array(dtype=wp.vec3),
+    template_start: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
     marker_body: wp.array(dtype=wp.int32),
     selected: int,
     body_selected: wp.array(dtype=wp.int32),
@@ -55,7 +63,8 @@ def place_markers(
     b = marker_body[m]
     if selected != 0 and body_selected[b] == 0:
         return
-    to_world(m, b, template_pos[m], template_normal[m], wp.vec3(),
+    row = template_row(m, b, template_start, offsets)
+    to_world(m, b, template_pos[row], template_normal[row], wp.vec3(),
              body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip
 
 
@@ -63,10 +72,13 @@ def place_markers(
 def place_deformed_markers(
     template_pos: wp.array(dtype=wp.vec3),
     template_normal: wp.array(dtype=wp.vec3),
+    template_start: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
     marker_body: wp.array(dtype=wp.int32),
     selected: int,
     body_selected: wp.array(dtype=wp.int32),
-    marker_segment: wp.array(dtype=wp.int32),
+    template_segment: wp.array(dtype=wp.int32),
+    n_segments: int,
     segment_offset: wp.array(dtype=wp.vec3),
     segment_quat: wp.array(dtype=wp.quat),
     segment_velocity: wp.array(dtype=wp.vec3),
@@ -79,16 +91,18 @@ def place_deformed_markers(
     out_normal: wp.array(dtype=wp.vec3),
     out_vel: wp.array(dtype=wp.vec3),
 ):
-    """As `place_markers`, after the marker's bending segment s (global index) moved it in the
-    body frame: p' = R_s p + t_s, n' = R_s n, with the velocity of that motion at p',
-    v_s + ω_s × p' (kernels/fiber.py, `Shape`), added to the rigid-body one."""
+    """As `place_markers`, after the marker's bending segment s (row b · n_segments + its
+    template segment) moved it in the body frame: p' = R_s p + t_s, n' = R_s n, with the
+    velocity of that motion at p', v_s + ω_s × p' (kernels/fiber.py, `Shape`), added to the
+    rigid-body one."""
     m = wp.tid()
     b = marker_body[m]
     if selected != 0 and body_selected[b] == 0:
         return
-    s = marker_segment[m]
+    row = template_row(m, b, template_start, offsets)
+    s = b * n_segments + template_segment[row]
     qs = segment_quat[s]
-    p = segment_offset[s] + wp.quat_rotate(qs, template_pos[m])
+    p = segment_offset[s] + wp.quat_rotate(qs, template_pos[row])
     v = segment_velocity[s] + wp.cross(segment_omega[s], p)
-    to_world(m, b, p, wp.quat_rotate(qs, template_normal[m]), v,
+    to_world(m, b, p, wp.quat_rotate(qs, template_normal[row]), v,
              body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip

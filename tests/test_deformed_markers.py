@@ -149,8 +149,8 @@ def test_deformed_kernel_matches_the_numpy_reference(device):
     # velocities u = V + ω × r + R (v_s + ω_s × p') with random segment velocities
     n_s = 10
     rng = np.random.default_rng(8)
-    templates = {0: cylinder_template(DIAMETER, LENGTH, n_segments=n_s), 1: sphere_template(3.0),
-                 2: cylinder_template(DIAMETER, LENGTH, n_segments=n_s)}  # fmt: skip
+    cylinder = cylinder_template(DIAMETER, LENGTH, n_segments=n_s)  # bodies 0 and 2 share its rows
+    templates = {0: cylinder, 1: sphere_template(3.0), 2: cylinder}
     markers = MarkerSet([(t, b) for b, t in templates.items()], device)
     assert markers.n_segments == n_s
     pose, arrays = upload_pose(rng, 3, device)
@@ -171,8 +171,6 @@ def test_deformed_kernel_matches_the_numpy_reference(device):
     assert np.allclose(markers.position.numpy(), np.concatenate(position), rtol=0, atol=2e-5)
     assert np.allclose(markers.normal.numpy(), np.concatenate(normal), rtol=0, atol=2e-6)
     assert np.allclose(markers.velocity.numpy(), np.concatenate(velocity), rtol=0, atol=2e-5)
-    segment = markers.segment.numpy()
-    assert np.array_equal(markers.global_segment.numpy(), markers.body.numpy() * n_s + segment)
 
 
 def test_place_rejects_half_or_short_segment_motions():

@@ -147,13 +147,32 @@ def test_place_markers_is_the_rigid_motion_of_each_template(device):
     assert np.array_equal(markers.body.numpy(), body)
     local = np.concatenate([templates[b].positions for b in sorted(templates)]).astype(np.float64)
     local_normal = np.concatenate([templates[b].normals for b in sorted(templates)]).astype(np.float64)
-    assert np.array_equal(markers.segment.numpy(), np.concatenate([templates[b].segment for b in sorted(templates)]))
+    row = markers.template_start.numpy()[body] + np.arange(len(body)) - markers.offsets.numpy()[body]
+    assert np.array_equal(markers.template_segment.numpy()[row],
+                          np.concatenate([templates[b].segment for b in sorted(templates)]))  # fmt: skip
 
     rotation = quat_to_matrix(quat)[body]
     r = np.einsum("mij,mj->mi", rotation, local)
     assert np.allclose(markers.position.numpy(), position[body] + r, atol=2e-5)
     assert np.allclose(markers.normal.numpy(), np.einsum("mij,mj->mi", rotation, local_normal), atol=2e-6)
     assert np.allclose(markers.velocity.numpy(), velocity[body] + np.cross(omega[body], r), atol=2e-5)
+
+
+def test_bodies_of_one_template_share_its_rows(device):
+    """The template is held once however many bodies use it; each body places its own markers."""
+    shared, other = cylinder_template(2.0, 8.0, n_segments=2), sphere_template(3.0)
+    markers = MarkerSet([(shared, 0), (other, 1), (shared, 2)], device=device)
+    assert markers.template_position.shape[0] == shared.count + other.count
+    assert markers.template_start.numpy().tolist() == [0, shared.count, 0]
+    n = 3
+    position = wp.array(np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [20.0, 0.0, 0.0]]), dtype=wp.vec3, device=device)
+    quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), dtype=wp.quat, device=device)
+    still = wp.zeros(n, dtype=wp.vec3, device=device)
+    markers.place(position, quat, still, still)
+    placed, first = markers.position.numpy(), markers.offsets.numpy()
+    np.testing.assert_array_equal(placed[first[0] : first[1]], shared.positions)
+    np.testing.assert_array_equal(placed[first[1] : first[2]], other.positions + np.float32([10.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(placed[first[2] :], shared.positions + np.float32([20.0, 0.0, 0.0]))
 
 
 def test_marker_set_rejects_bad_bodies():

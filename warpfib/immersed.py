@@ -79,7 +79,7 @@ class ImmersedBoundary:
         d = fluid.device
         n = len(weight)
         self.n_markers = n
-        # a float32 device array (the marker areas of a MarkerSet) is used as it is
+        # a float32 device array is used as it is
         self.weight = weight if isinstance(weight, wp.array) else wp.array(np.asarray(weight, np.float32), dtype=float, device=d)
         self.n_segments = len(segment_body)
         self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)

@@ -135,11 +135,13 @@ def sphere_template(diameter, spacing=0.5) -> MarkerTemplate:
 class MarkerSet:
     """The markers of many bodies on one device, concatenated body-major, allocated once.
 
-    bodies: (template, body index) pairs, one per body that has markers. Per marker on the
-    device: template_position, template_normal (body frame), area, segment, body and
-    global_segment = body · n_segments + segment, with n_segments the largest of the templates
-    (the row of the marker's segment in per-segment arrays of n_bodies · n_segments); per body
-    (0 … max index): offsets (first marker) and count (0 for a body without markers).
+    bodies: (template, body index) pairs, one per body that has markers. On the device, once
+    per distinct template (bodies given the same template object share it): template_position,
+    template_normal (body frame) and template_segment, its rows; per marker: body; per body
+    (0 … max index): offsets (first marker), count (0 for a body without markers) and
+    template_start (the first row of its template): marker m of body b reads row
+    template_start[b] + m − offsets[b]. n_segments is the largest of the templates; a marker's
+    segment s is row b · n_segments + s of per-segment arrays of n_bodies · n_segments.
     `place` writes the world-frame position, normal and velocity of every marker. out: arrays
     (position, normal, velocity) of at least n_markers to place into, e.g. shared with other
     markers that one immersed boundary forces together (their heads are used) [allocated here].
@@ -165,14 +167,17 @@ class MarkerSet:
 
         self.count = upload(counts, wp.int32)
         self.offsets = upload(np.cumsum(counts) - counts, wp.int32)
-        self.template_position = upload(np.concatenate([t.positions for t in templates]), wp.vec3)
-        self.template_normal = upload(np.concatenate([t.normals for t in templates]), wp.vec3)
-        self.area = upload(np.concatenate([t.areas for t in templates]), wp.float32)
-        segment = np.concatenate([t.segment for t in templates])
-        self.segment = upload(segment, wp.int32)
-        body = np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts)
-        self.body = upload(body, wp.int32)
-        self.global_segment = upload(body * self.n_segments + segment, wp.int32)
+        # one copy of each distinct template, not one a body: the markers of many bodies cost a
+        # body index each
+        distinct = list({id(t): t for t in templates}.values())
+        first_row = dict(zip(map(id, distinct), np.cumsum([0] + [t.count for t in distinct])))
+        start = np.zeros(self.n_bodies, dtype=np.int32)
+        start[list(self.templates)] = [first_row[id(t)] for t in templates]
+        self.template_start = upload(start, wp.int32)
+        self.template_position = upload(np.concatenate([t.positions for t in distinct]), wp.vec3)
+        self.template_normal = upload(np.concatenate([t.normals for t in distinct]), wp.vec3)
+        self.template_segment = upload(np.concatenate([t.segment for t in distinct]), wp.int32)
+        self.body = upload(np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts), wp.int32)
         if out is None:
             out = [wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device) for _ in range(3)]
         self.position, self.normal, self.velocity = (array[: self.n_markers] for array in out)
@@ -192,8 +197,8 @@ class MarkerSet:
     ):
         """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world).
 
-        With segment_offset (vec3) and segment_quat (quat), n_bodies · n_segments entries indexed
-        by global_segment (the bent shape, kernels/fiber.py `Shape`), each marker first moves in
+        With segment_offset (vec3) and segment_quat (quat), n_bodies · n_segments entries (row
+        body · n_segments + segment: the bent shape, kernels/fiber.py `Shape`), each marker first moves in
         the body frame to p' = R_s p + t_s; without them the bodies are rigid. segment_velocity
         and segment_omega (vec3, body frame, as many entries) add the segment's velocity field
         v_s + ω_s × p' to the marker velocities [none: the segments hold still in the body frame].
@@ -216,9 +221,10 @@ class MarkerSet:
         if segment_offset is None and segment_velocity is not None:
             raise ValueError("segment_velocity and segment_omega move bent segments: give segment_offset and segment_quat too")
         selection = [int(bodies is not None), self.body if bodies is None else bodies]
+        template = [self.template_position, self.template_normal, self.template_start, self.offsets, self.body]
         if segment_offset is None:
             kernel = place_markers
-            inputs = [self.template_position, self.template_normal, self.body, *selection]
+            inputs = [*template, *selection]
         else:
             needed = self.n_bodies * self.n_segments
             if segment_velocity is None:
@@ -229,8 +235,7 @@ class MarkerSet:
                 if array.shape[0] < needed:
                     raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {needed} (n_bodies · n_segments)")
             kernel = place_deformed_markers
-            inputs = [self.template_position, self.template_normal, self.body, *selection, self.global_segment,
-                      *segments.values()]  # fmt: skip
+            inputs = [*template, *selection, self.template_segment, self.n_segments, *segments.values()]
         wp.launch(
             kernel,
             dim=self.n_markers,

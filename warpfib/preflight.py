@@ -34,9 +34,10 @@ from warpfib.simulation import RETRACTION, contact_skin
 
 # Bytes a run allocates per item (see memory_estimate for what each holds).
 FORCE_FIELD_BYTES = 12  # a cell: one vec3
-# a marker: body-frame position and normal 24, area (also the forcing weight), segment, body and
-# global segment 16, world position, normal and velocity 36 (MarkerSet)
-MARKER_BYTES = 76
+# a marker: its body 4, world position, normal and velocity 36 (MarkerSet), forcing weight 4
+# (ImmersedBoundary)
+MARKER_BYTES = 44
+TEMPLATE_ROW_BYTES = 28  # a marker of the template, held once: body-frame position, normal, segment
 # a marker, with contacts: fixed-point force and torque 48, listed flag 4, partner run 8, grid
 # slot (next, point, id) 20, its share of the partner list 32 (8 entries to start) and the
 # anchor point of a bending marker 12 (counted for rigid ones too)
@@ -74,15 +75,17 @@ def memory_estimate(scene, processes=1) -> dict:
                     holds n x shell_node_bound nodes (at most 8 M, at most cells) and 8 a
                     marker of the impeller, + CHUNK_BYTES a chunk of up to 256 markers of one
                     segment (or load range of the impeller)                    warpfib.immersed
-      markers       MARKER_BYTES x M                            warpfib.markers, warpfib.immersed
+      markers       MARKER_BYTES x M + TEMPLATE_ROW_BYTES x M / n (one template)
+                                                                warpfib.markers, warpfib.immersed
       contacts      CONTACT_MARKER_BYTES x M + HASH_CELL_BYTES a grid cell (cells of the
                     contact reach); the partner list grows as contacts need, up to
                     PAIRS_PER_MARKER x M entries                                warpfib.contacts
       bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + INTERNAL_BYTES a free body
       fiber         FIBER_SEGMENT_BYTES a bending segment + FIBER_BODY_BYTES a fiber + two
                     n_s x n_s float64 operators                                  warpfib.fiber
-      impeller      (MARKER_BYTES, + CONTACT_MARKER_BYTES with particles and contacts) x its
-                    markers (counted exactly) + 8 B a step of its torque history   warpfib.impeller
+      impeller      (MARKER_BYTES + TEMPLATE_ROW_BYTES, + CONTACT_MARKER_BYTES with particles
+                    and contacts) x its markers (counted exactly) + 8 B a step of its torque
+                    history                                                     warpfib.impeller
 
     Not counted: Warp's own context and kernels, the density and velocity fields made on demand
     (16 B a cell, only when something asks for them), host copies of outputs and checkpoints.
@@ -101,7 +104,7 @@ def memory_estimate(scene, processes=1) -> dict:
     if scene.impeller is not None:
         count = impeller_markers(scene.impeller, scene.forcing.marker_spacing).count
         contact = CONTACT_MARKER_BYTES if p is not None and scene.contacts.enabled else 0
-        terms["impeller"] = (MARKER_BYTES + contact) * count + 8 * scene.output.interval
+        terms["impeller"] = (MARKER_BYTES + TEMPLATE_ROW_BYTES + contact) * count + 8 * scene.output.interval
         nodes, ranges = 8 * count, count // 256 + 1
     if p is not None:
         markers = estimated_markers(p, scene.forcing.marker_spacing)
@@ -112,7 +115,7 @@ def memory_estimate(scene, processes=1) -> dict:
                                                              half - RETRACTION, not p.rigid))  # fmt: skip
         ranges += markers // 256 + segments
         terms |= {
-            "markers": MARKER_BYTES * markers,
+            "markers": MARKER_BYTES * markers + TEMPLATE_ROW_BYTES * (markers // p.count),
             "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + internal),
         }
         if not p.rigid:  # and two n_s x n_s float64 operators shared by all fibers
