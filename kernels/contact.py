@@ -238,6 +238,8 @@ def write_load(pts: Points, p: int, force: vec3l, torque: vec3l):
     if p >= pts.n_particles:
         m = pts.obstacle
         i = p - pts.n_particles
+    if m.force.shape[0] == 0:  # per-marker loads not recorded (Contacts record_loads)
+        return
     for c in range(3):
         m.force[i, c] = force[c]
         m.torque[i, c] = torque[c]

@@ -154,6 +154,24 @@ def test_crossed_cylinders_push_apart_equal_and_opposite(device):
     assert scene.contacts.diagnostics().smallest_gap < 0.0  # the last step overlaps
 
 
+def test_loads_without_per_marker_records_are_the_same(device):
+    """record_loads off (as a Simulation runs them): the same range sums bit for bit, the
+    per-marker loads neither held nor readable."""
+    cyl = retracted(cylinder_template(4.0, 6.0, spacing=0.5))
+    turn = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
+    sums = []
+    for record in (True, False):
+        scene = Bodies([cyl, cyl], (24, 24, 24), device=device, record_loads=record)
+        scene.step([(12.0, 12.0, 8.0), (12.0, 12.0, 12.2)], quats=[IDENTITY, turn], velocities=[(0, 0, 0), (0, 0, -0.01)])
+        sums.append((scene.contacts.segment_force.numpy(), scene.contacts.segment_torque.numpy()))
+    assert np.any(sums[0][0] != 0.0)
+    for recorded, unrecorded in zip(*sums):
+        np.testing.assert_array_equal(recorded, unrecorded)
+    assert scene.contacts.force.shape[0] == 0
+    with pytest.raises(RuntimeError, match="record_loads"):
+        scene.contacts.marker_loads()
+
+
 def test_skin_pairs_serve_moved_markers(device):
     """Pairs searched with a skin, reused after the bodies move (search=False), give the loads
     of a fresh search there, as long as no two markers closed in by more than the skin."""

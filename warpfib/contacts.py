@@ -29,7 +29,8 @@ step; growth stops at `max_capacity`, where `ContactOverflowError` says so.
 
 Outputs (world frame, zero where nothing touches): per particle marker force and torque (about
 its body's centre; a pair's force acts at its midpoint), per obstacle marker force and torque
-(about `Obstacle.centre`), both in fixed point (`marker_loads()` reads them), their sums over
+(about `Obstacle.centre`), both in fixed point (`marker_loads()` reads them; kept only with
+record_loads, as nothing of a step reads them), their sums over
 the marker ranges (`segment_force`, `segment_torque`, which also hold the backstop's reactions
 on the bodies) and over the obstacle, added up in fixed point.
 
@@ -145,7 +146,8 @@ class Contacts:
     the search reach [skin_for(speed, obstacle_speed)]. deforming: whether markers move
     relative to their body (bending), which the search schedule then tracks point by point.
     block, comm: the lattice block whose heights these contacts own and its links to the
-    other slabs (Fluid.block, Fluid.comm) [the whole grid, in one process].
+    other slabs (Fluid.block, Fluid.comm) [the whole grid, in one process]. record_loads:
+    whether to keep each marker's load for `marker_loads()` (48 B a marker) [yes].
     """
 
     def __init__(
@@ -166,6 +168,7 @@ class Contacts:
         deforming: bool = False,
         block: Block | None = None,
         comm=None,
+        record_loads: bool = True,
     ):
         for name, value in (("speed", speed), ("obstacle_speed", obstacle_speed)):
             if not (math.isfinite(value) and value >= 0.0):
@@ -202,7 +205,7 @@ class Contacts:
         self.comm = comm
 
         self._build_bodies(retraction, capsule_margin)
-        self._build_points(retraction)
+        self._build_points(retraction, bool(record_loads))
         self._build_ranges(segment_start)
         self._build_schedule(obstacle_speed)
         self._build_grid(size)
@@ -257,12 +260,15 @@ class Contacts:
         self.neighbours.near_wall = wp.zeros(n, dtype=wp.int32, device=d)
         self.near = wp.zeros(n, dtype=wp.int32, device=d)  # per body: anything within reach at the last search
 
-    def _build_points(self, retraction):
-        """Particle and obstacle markers as one point set, their loads and per-point flags."""
+    def _build_points(self, retraction, record_loads):
+        """Particle and obstacle markers as one point set, their loads (empty unless recorded)
+        and per-point flags."""
         d, o = self.device, self.obstacle
-        m = 0 if o is None else o.count
-        self.force = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)  # fixed point: marker_loads()
-        self.torque = wp.zeros((self.n_markers, 3), dtype=wp.int64, device=d)
+        self.record_loads = record_loads
+        n = self.n_markers if record_loads else 0
+        m = 0 if o is None or not record_loads else o.count
+        self.force = wp.zeros((n, 3), dtype=wp.int64, device=d)  # fixed point: marker_loads()
+        self.torque = wp.zeros((n, 3), dtype=wp.int64, device=d)
         self.obstacle_force = wp.zeros((m, 3), dtype=wp.int64, device=d)
         self.obstacle_torque = wp.zeros((m, 3), dtype=wp.int64, device=d)
         obstacle_capsule = contact_points.Capsule()
@@ -456,6 +462,8 @@ class Contacts:
     def marker_loads(self, obstacle: bool = False) -> tuple:
         """(force, torque) on each particle (or obstacle) marker, (m, 3) float64 on the host.
         The backstop's reactions act on the bodies as a whole: they are in the range sums only."""
+        if not self.record_loads:
+            raise RuntimeError("marker_loads: these contacts keep no per-marker loads (record_loads is off)")
         arrays = (self.obstacle_force, self.obstacle_torque) if obstacle else (self.force, self.torque)
         return tuple(a.numpy() * fixed_point.RESOLUTION for a in arrays)
 

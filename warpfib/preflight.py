@@ -38,10 +38,10 @@ FORCE_FIELD_BYTES = 12  # a cell: one vec3
 # (ImmersedBoundary)
 MARKER_BYTES = 44
 TEMPLATE_ROW_BYTES = 28  # a marker of the template, held once: body-frame position, normal, segment
-# a marker, with contacts: fixed-point force and torque 48, listed flag 4, partner run 8, grid
-# slot (next, point, id) 20, its share of the partner list 32 (8 entries to start) and the
-# anchor point of a bending marker 12 (counted for rigid ones too)
-CONTACT_MARKER_BYTES = 124
+# a marker, with contacts: listed flag 4, partner run 8, grid slot (next, point, id) 20, its
+# share of the partner list 32 (8 entries to start) and the anchor point of a bending marker 12
+# (counted for rigid ones too); a run keeps no per-marker loads (Contacts record_loads)
+CONTACT_MARKER_BYTES = 76
 HASH_CELL_BYTES = 4  # a cell of the contact grid: the head of its list
 BODY_BYTES = 1024  # a body: float64 and float32 states, loads, filter state, neighbour list (~700 B)
 # a bending segment: IB and contact loads 48, their fixed-point sums 64 + 48, ranges 12, bending transform 28

@@ -189,7 +189,7 @@ class Simulation:
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
                 obstacle=obstacle, segment_start=segment_start, skin=contact_skin(scene), deforming=not p.rigid,
-                block=self.fluid.block, comm=self.fluid.comm,
+                block=self.fluid.block, comm=self.fluid.comm, record_loads=False,  # a run reads only the sums
             )  # fmt: skip
         if p.motion == "free":
             sphere = p.shape == "sphere"
