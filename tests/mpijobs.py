@@ -35,11 +35,15 @@ def command(processes: int, *args) -> list:
 QUIET_WAITING = {"MPIR_CVAR_CH4_PROGRESS_THROTTLE": "1", "MPIR_CVAR_CH4_PROGRESS_THROTTLE_NO_PROGRESS_COUNT": "64"}
 
 
+# Open MPI's launcher refuses to start as root (containers, the GPU machine) unless told twice.
+AS_ROOT = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+
+
 def environment() -> dict:
     """The test's environment without the launcher variables a job inherits under mpiexec,
-    with MPICH's waiting throttled."""
+    with MPICH's waiting throttled and Open MPI allowed to run as root."""
     inherited = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "OMPI_", "MPI_LOCALNRANKS"))}
-    return inherited | QUIET_WAITING
+    return inherited | QUIET_WAITING | AS_ROOT
 
 
 def warpfib_mpi(processes: int, *args, timeout=TIMEOUT) -> subprocess.CompletedProcess:

@@ -122,15 +122,20 @@ def upload_segments(rng, offset, quat, device):
 
 
 def test_zero_deflection_places_the_rigid_markers(device):
-    """The straight shape is offset 0 and quat (0, 0, 0, 1) exactly; its markers are those of
-    place_markers, bit-identical on the CPU. On a GPU the compiler contracts the two kernels'
+    """The straight shape is offset 0 and quat (0, 0, 0, 1) exactly on the CPU, and its markers
+    are those of place_markers, bit-identical there. On a GPU the compiler contracts the two kernels'
     multiply-adds differently, so there they agree to 4 float32 ulps of the largest coordinate
     (each output is a chain of ~10 float32 operations on values below it)."""
     n_s, n_bodies = 10, 3
     markers = MarkerSet([(cylinder_template(DIAMETER, LENGTH, n_segments=n_s), b) for b in range(n_bodies)], device)
     _, pose = upload_pose(np.random.default_rng(4), n_bodies, device)
     offset, quat, _ = linear_shape(np.zeros((n_bodies, n_s, 2)), device)
-    assert not offset.any() and np.array_equal(quat, np.tile([0.0, 0.0, 0.0, 1.0], (n_bodies, n_s, 1)))
+    straight = np.tile([0.0, 0.0, 0.0, 1.0], (n_bodies, n_s, 1))
+    if wp.get_device(device).is_cpu:
+        assert not offset.any() and np.array_equal(quat, straight)
+    else:  # 4e-16 cells measured on an H200: the segment centres summed along the chain with FMAs
+        assert np.abs(offset).max() <= 4.0 * np.finfo(np.float32).eps * LENGTH
+        assert np.abs(quat - straight).max() <= 4.0 * np.finfo(np.float32).eps
     markers.place(*pose)
     rigid = [a.numpy().copy() for a in (markers.position, markers.normal, markers.velocity)]
     segments, _, _ = upload_segments(np.random.default_rng(5), offset, quat, device)

@@ -393,7 +393,7 @@ def test_internal_momentum_follows_the_bent_shape(device):
     fluid = Fluid(LatticeConfig(shape, tau, force_field=True), device)
     x = np.stack(np.meshgrid(*(np.arange(n) + 0.5 for n in shape), indexing="ij"), axis=-1)
     fluid.set_equilibrium(1.0, np.cross(omega, x - centre))
-    offset, turn, _ = linear_shape(bow(d, length, n_s), length=length, diameter=d)
+    offset, turn, _ = linear_shape(bow(d, length, n_s), device, length=length, diameter=d)
     volume, moment = bent_body_moments(offset[0], turn[0], d / 2, length)
     nu = (tau - 0.5) / 3.0
     weight = 1.25 * volume * 4.15 * nu**2 / (0.25 * d**3)  # m g, g from Ar = (gamma - 1) g d^3 / nu^2

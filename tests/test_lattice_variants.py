@@ -1,8 +1,11 @@
 """Every stream–collide variant (kernel, row pitch, block size) gives the baseline's populations
-bit for bit: they differ in how they stream, not in what they compute."""
+bit for bit on the CPU: they differ in how they stream, not in what they compute. On a GPU the
+compiler contracts multiply-adds into FMAs per kernel, so there they agree to a few ulps (one
+population of 7182 differed by 1e-7 of itself after 7 steps on an H200)."""
 
 import numpy as np
 import pytest
+import warp as wp
 
 from warpfib.fluid import Fluid, LatticeConfig, LatticeVariant
 
@@ -31,11 +34,13 @@ def run(case, variant, device, steps=7):
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_variants_match_the_baseline_bit_for_bit(device, case):
+def test_variants_match_the_baseline(device, case):
     baseline = run(case, LatticeVariant(), device)
     assert np.abs(baseline).max() > 1e-3
+    ulps = 0 if wp.get_device(device).is_cpu else 4  # the GPU's FMA contraction (module docstring)
+    atol = ulps * np.finfo(baseline.dtype).eps * np.abs(baseline).max()
     for variant in VARIANTS + (COMPILED_AGAIN if case == next(iter(CASES)) else []):
-        np.testing.assert_array_equal(run(case, variant, device), baseline, err_msg=variant.name)
+        np.testing.assert_allclose(run(case, variant, device), baseline, rtol=0, atol=atol, err_msg=variant.name)
 
 
 def test_padded_rows_hold_the_same_populations_for_readers(device):

@@ -21,6 +21,8 @@ set -euo pipefail
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 PYTHON=python
+# Open MPI refuses to launch as root (as on the GPU machine) unless told twice
+export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
 
 echo "== mpi"
 if [ -n "${WHEELS:-}" ]; then
