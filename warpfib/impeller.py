@@ -15,8 +15,8 @@ union. The angle is integrated exactly from the ramp, θ(t) = 2πN t²/(2 t_r) f
 Torque: the z torque about the axis of the fluid (the immersed boundary's loads on the impeller's
 markers) and of the contacts (the reactions of the particles on its markers, each contact sub-step
 weighted by its share of the step) is recorded on the device at every step, in the row a device
-cursor picks, and read only at outputs. The drive torque Γ that keeps the prescribed speed is minus that load; the power number
-is Po = 2π N Γ / (ρ N³ D⁵), N the steady speed.
+cursor picks, and read only at outputs. The drive torque Γ that keeps the prescribed speed is
+minus that load; the power number is Po = 2π N Γ / (ρ N³ D⁵), N the steady speed.
 """
 
 import math
