@@ -26,7 +26,7 @@ import time
 import numpy as np
 import warp as wp
 from bench_lattice import device_record  # same directory: run as python tools/bench_lattice.py
-from bench_tank import FULL, SMALL, TANK
+from bench_tank import FULL, SMALL, tank_scene
 from mpi4py import MPI
 
 from warpfib.fluid import LatticeConfig
@@ -34,7 +34,6 @@ from warpfib.parallel.comm import SlabComm, World, cuda_aware
 from warpfib.parallel.fluid import SlabFluid
 from warpfib.parallel.simulation import SlabSimulation
 from warpfib.parallel.slab import neighbours, slab_block
-from warpfib.scene import Scene
 
 WALLS = {f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")}
 
@@ -61,9 +60,8 @@ def lattice_case(world, device, shape, storage, steps, direct) -> float:
 
 
 def tank_case(world, device, sizes, stacked, storage, steps) -> float:
-    text = TANK.format(storage=storage, nx=sizes["nx"], nz=sizes["nz"] * stacked, d=sizes["d"],
-                       count=sizes["count"] * stacked)  # fmt: skip
-    sim = SlabSimulation(Scene.from_text(text, name="tank_bench"), device, world)
+    scene = tank_scene(sizes | {"nz": sizes["nz"] * stacked, "count": sizes["count"] * stacked}, storage, impeller=False)
+    sim = SlabSimulation(scene, device, world)
     sim.advance(2)  # compile and warm up every stage
     return timed(world, device, sim.step, steps)
 

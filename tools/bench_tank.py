@@ -27,35 +27,16 @@ import time
 import numpy as np
 import warp as wp
 
-from bench_ibm import kernel_breakdown, print_kernels  # same directory: run as python tools/bench_tank.py
+from bench_ibm import RANDOM_PLACEMENT, TANK_HEAD, kernel_breakdown, print_kernels  # same directory: run as python tools/bench_tank.py
 from bench_lattice import device_record, timed
 
 from warpfib.impeller import impeller_gaps
 from warpfib.scene import Scene
+from warpfib.scene.overrides import assign
 from warpfib.simulation import Simulation
 
-TANK = """
-[domain]
-size = [{nx}, {nx}, {nz}]
-[fluid]
-tau = 0.75
-storage = "{storage}"
-[groups]
-Ar = 4.15
-sigma = 50
-[particles]
-shape = "cylinder"
-diameter = {d}
-aspect = 4
-gamma = 1.25
-rigid = false
-count = {count}
-seed = 1
-[contacts]
-enabled = true
-[run]
-steps = 1
-"""
+# the flexible load on bench_ibm's tank: sigma = 50, contacts on, the storage asked for
+FLEXIBLE = ("groups.sigma=50", "particles.rigid=false", "contacts.enabled=true")
 IMPELLER = """
 [impeller]
 diameter = {D}
@@ -140,7 +121,9 @@ def host_ms(device, call, repeats: int, steps: int) -> float:
 
 def tank_scene(sizes, storage, impeller: bool) -> Scene:
     """The benchmark tank; with the impeller, the cylinders it would cut left out of the placement."""
-    text = TANK.format(storage=storage, **sizes)
+    text = TANK_HEAD.format(**sizes) + RANDOM_PLACEMENT.format(**sizes)
+    for assignment in (f'fluid.storage="{storage}"', *FLEXIBLE):
+        text = assign(text, assignment)
     if not impeller:
         return Scene.from_text(text, name="tank_bench")
     stirred = text + IMPELLER.format(**sizes)
