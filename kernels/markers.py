@@ -1,10 +1,11 @@
 """Marker placement: body-frame marker templates to world-frame positions, normals, velocities.
 
 Markers of all bodies are concatenated body-major; the template arrays hold each distinct
-template once, and marker m of body b reads its row template_start[b] + m − offsets[b]. Rigid bodies use `place_markers`; bending cylinders use
-`place_deformed_markers`, which first moves each marker with its segment's body-frame rigid
-motion and adds that motion's velocity, so rigid scenes pay nothing for bending. Positions are not wrapped into a periodic
-domain; that is up to whoever reads them.
+template once, and marker m of body b reads its row template_start[b] + m − offsets[b]. Rigid
+bodies use `place_markers`; bending cylinders use `place_deformed_markers`, which first moves
+each marker with its segment's body-frame rigid motion and adds that motion's velocity, so
+rigid scenes pay nothing for bending. Positions are not wrapped into a periodic domain; that is
+up to whoever reads them.
 """
 
 import warp as wp

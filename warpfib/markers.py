@@ -198,10 +198,10 @@ class MarkerSet:
         """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world).
 
         With segment_offset (vec3) and segment_quat (quat), n_bodies · n_segments entries (row
-        body · n_segments + segment: the bent shape, kernels/fiber.py `Shape`), each marker first moves in
-        the body frame to p' = R_s p + t_s; without them the bodies are rigid. segment_velocity
-        and segment_omega (vec3, body frame, as many entries) add the segment's velocity field
-        v_s + ω_s × p' to the marker velocities [none: the segments hold still in the body frame].
+        body · n_segments + segment: the bent shape, kernels/fiber.py `Shape`), each marker first
+        moves in the body frame to p' = R_s p + t_s; without them the bodies are rigid.
+        segment_velocity and segment_omega (vec3, body frame, as many entries) add the segment's
+        velocity field v_s + ω_s × p' to the marker velocities [none: the segments hold still in the body frame].
         bodies: per-body int32 flags; only the markers of flagged bodies move (the others keep
         their places) [all].
         """
