@@ -4,9 +4,11 @@ scenes/ci_tank_single.toml scaled up by whole factors (same Re = 2 and shape, D 
 
     python tools/tank_energy.py --device cpu --scale 1
     python tools/tank_energy.py --device cuda:0 --scale 1 2 4 --json tank_energy.json
+    python tools/tank_energy.py --device cpu --scale 1 --revolutions 8   # periodic by then?
 
-Prints per scale the power, the force field's power sum F.u (below the impeller's by the
-immersed boundary's slip at the markers), the dissipation and their ratios.
+Runs --revolutions revolutions [2] and prints per scale, over the last one, the power, the force
+field's power sum F.u (below the impeller's by the immersed boundary's slip at the markers), the
+dissipation and their ratios.
 """
 
 import argparse
@@ -27,8 +29,9 @@ SCENE = Path(__file__).resolve().parents[1] / "scenes" / "ci_tank_single.toml"
 LENGTHS = ("diameter", "blade_width", "blade_thickness", "hub_diameter", "hub_height", "shaft_diameter")
 
 
-def scaled(scale: int) -> Scene:
-    """The tiny tank with every length times `scale` and the steps times scale^2 (fixed Re and nu)."""
+def scaled(scale: int, revolutions: int = 2) -> Scene:
+    """The tiny tank with every length times `scale` and the steps times scale^2 (fixed Re and nu),
+    run for `revolutions` revolutions."""
     text, base = SCENE.read_text(), Scene.load(SCENE)
     impeller = base.impeller
     for key in LENGTHS:
@@ -38,11 +41,11 @@ def scaled(scale: int) -> Scene:
         text = assign(text, f"impeller.{key}={round(getattr(impeller, key) * scale**2)}")
     revolution = round(impeller.steps_per_revolution * scale**2)
     text = assign(text, f"output.interval={revolution}")
-    return Scene.from_text(assign(text, f"run.steps={2 * revolution}"), name=f"ci_tank_single_x{scale}")
+    return Scene.from_text(assign(text, f"run.steps={revolutions * revolution}"), name=f"ci_tank_single_x{scale}")
 
 
 def balance(scene: Scene, device=None, samples: int = 90) -> dict:
-    """Run the scene's two revolutions; the last one's mean power, F.u and dissipation."""
+    """Run the scene's revolutions; the last one's mean power, F.u and dissipation."""
     sim = Simulation(scene, device)
     revolution = scene.output.interval
     sim.advance(scene.steps - revolution)
@@ -62,14 +65,17 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default=None)
     parser.add_argument("--scale", type=int, nargs="+", default=[1])
+    parser.add_argument("--revolutions", type=int, default=2, help="revolutions run; the last is measured (>= 2)")
     parser.add_argument("--json", default=None, help="write the results here")
     args = parser.parse_args(argv)
+    if args.revolutions < 2:
+        parser.error("--revolutions must be at least 2 (the first revolution is the start-up)")
     wp.config.quiet = True
     results = []
     print("   D      cells     power 2piNG    sum F.u   dissipation   F.u/power  diss/power   wall s")
     for scale in args.scale:
         start = time.perf_counter()
-        r = balance(scaled(scale), args.device)
+        r = balance(scaled(scale, args.revolutions), args.device)
         r["wall_s"] = time.perf_counter() - start
         results.append(r)
         print(f"{r['diameter']:5.0f} {r['cells']:10d} {r['power']:13.5e} {r['field_power']:11.5e} {r['dissipation']:12.5e} "
