@@ -73,14 +73,15 @@ def test_set_changes_one_key_and_keeps_the_comments():
 @pytest.fixture(scope="module")
 def bed(tmp_path_factory):
     out = tmp_path_factory.mktemp("bed")
-    fraction = settle(Scene.load(TINY), out, "cpu", max_steps=4000, progress=False)
-    return out, fraction
+    rest = settle(Scene.load(TINY), out, "cpu", budget=4000, progress=False)
+    return out, rest
 
 
 def test_tiny_bed_rests_without_overlaps_at_its_solids_fraction(bed):
     """warpfib bed: at rest (fastest body < 1 % of the Stokes bound), no particle overlapping
     another or a wall, all on the bottom half, and the solids fraction the scene asks for."""
-    out, fraction = bed
+    out, rest = bed
+    fraction = rest.fastest
     scene = Scene.load(TINY)
     saved = read_checkpoint(out / BED_FILE)
     text, step, state = saved.scene, saved.step, saved.state
@@ -92,7 +93,7 @@ def test_tiny_bed_rests_without_overlaps_at_its_solids_fraction(bed):
     walls = geometry.wall_gaps(position, body_x(quat))
     print(f"bed after {step} steps: fastest at {100 * fraction:.3f} % of the Stokes bound; closest pair gap "
           f"{min(gaps):.3f}, closest wall gap {walls.min():.3f}, highest centre {position[:, 2].max():.2f}")  # fmt: skip
-    assert fraction < REST and fastest_fraction(scene, state["bodies/velocity"]) == pytest.approx(fraction, rel=1e-5)
+    assert rest.holds and fraction < REST and fastest_fraction(scene, state["bodies/velocity"]) == pytest.approx(fraction, rel=1e-5)
     assert min(gaps) > -0.2 and walls.min() > -0.2  # capsule gaps: the contact springs let surfaces in by < 0.2
     assert position[:, 2].max() < 0.5 * scene.domain.shape[2]
     v_p = scene.particles.volume

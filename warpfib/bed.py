@@ -1,11 +1,19 @@
 """The settled bed a stirred tank starts from (Derksen 2020, §4 and Fig. 8).
 
 `settle` runs a tank scene without its [impeller] from the scene's random non-overlapping
-placement until the particles rest on the bottom: in chunks of REST_CHECK viscous times
-(`warpfib.run.run`, then `resume`), until the fastest body moves at less than REST of the
-Stokes settling bound (the scene's `settling_velocity`) or the step limit is reached. The run
-directory is an ordinary one; its BED_FILE holds only the bodies' state, in the checkpoint
-format, small enough to keep next to the scenes.
+placement until the particles rest on the bottom, in checks one window apart
+(`warpfib.run.run`, then `resume`: a call continues the bed directory where the last one
+stopped, bit-identically on the same device). A call runs at most its budget of steps. The bed
+is at rest (`Rest`) when all of these hold:
+  fallen      the bed has run at least the time the tallest start takes to fall to the floor
+              at the Stokes settling bound v_s (the scene's `settling_velocity`, which no body
+              outruns), (z_max(0) - d/2) / v_s;
+  stationary  over the last window (the time to fall WINDOW_FALL diameters at v_s, in whole
+              output intervals) the mean and the highest centre height each vary by less than
+              STILL d;
+  slow        the fastest body moves at less than REST v_s.
+Only a bed at rest gets its BED_FILE: the bodies' state, in the checkpoint format, small enough
+to keep next to the scenes.
 
 `on_bed` gives a tank scene the poses of a bed: any bed of the same particles in the same box,
 flexible or not (the bodies are the same; deflections start at zero), so one bed serves every
@@ -20,13 +28,15 @@ import h5py
 import numpy as np
 
 from warpfib.io.checkpoint import read_checkpoint, write_checkpoint
-from warpfib.run import CHECKPOINT_FILE, SERIES_FILE, resume, run
+from warpfib.run import CHECKPOINT_FILE, SERIES_FILE, RunError, resume, run
 from warpfib.scene import Scene, SceneError
 from warpfib.scene.overrides import without_table
 
 BED_FILE = "bed.h5"
-REST = 0.01  # the fastest body below this fraction of the Stokes settling bound: at rest
-REST_CHECK = 10.0  # viscous times d^2 / nu between rest checks
+REST = 0.01  # slow: the fastest body below this fraction of the Stokes settling bound
+STILL = 0.02  # stationary: mean and highest centre heights vary by less than this many d over the window
+WINDOW_FALL = 2.0  # the window: the time to fall this many diameters at the Stokes bound
+BUDGET = 10  # a call without a budget: this many times the least time to rest (the fall plus one window)
 
 
 def bed_scene(scene: Scene) -> Scene:
@@ -41,42 +51,158 @@ def fastest_fraction(scene: Scene, velocity) -> float:
     return float(np.linalg.norm(np.asarray(velocity), axis=-1).max() / scene.settling_velocity())
 
 
-def settle(scene: Scene, out, device=None, max_steps=None, progress=True, stop=None) -> float:
-    """Settle the particles of `scene` (its impeller left out) into a bed in run directory `out`,
-    or further if `out` holds a bed of this scene already; returns the fastest body's speed over
-    the Stokes bound at the end (< REST: at rest). `stop`: the run's StopRequest (warpfib.run)."""
+def start_drop(scene: Scene) -> float:
+    """How far the tallest start centre is above the lowest a body can rest at, d/2 over the floor."""
+    p = scene.particles
+    return max(float(np.max(p.positions[:, 2])) - 0.5 * p.diameter, 0.0)
+
+
+def window_steps(scene: Scene) -> int:
+    """The window over which a resting bed's heights stay put: the time to fall WINDOW_FALL
+    diameters at the Stokes bound, in whole output intervals."""
+    interval = scene.output.interval
+    return interval * math.ceil(WINDOW_FALL * scene.particles.diameter / scene.settling_velocity() / interval)
+
+
+def default_budget(scene: Scene) -> int:
+    return math.ceil(BUDGET * (start_drop(scene) / scene.settling_velocity() + window_steps(scene)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Rest:
+    """The rest criteria of a bed at `step`. Heights in diameters d, speeds in the Stokes bound;
+    mean_change and top_change are NaN while the series does not span the window."""
+
+    step: int
+    drop: float  # the tallest start centre's height over d/2, cells
+    bound: float  # the Stokes settling bound, cells a step
+    window: int  # steps
+    mean_change: float  # range of the mean centre height over the window
+    top_change: float  # range of the highest centre height over the window
+    fastest: float  # the fastest body now
+
+    @property
+    def fall(self) -> float:
+        """The least time to rest, steps: the drop at the Stokes bound."""
+        return self.drop / self.bound
+
+    @property
+    def fallen(self) -> bool:
+        return self.step >= self.fall
+
+    @property
+    def stationary(self) -> bool:
+        return bool(self.mean_change < STILL and self.top_change < STILL)  # NaN: not yet
+
+    @property
+    def slow(self) -> bool:
+        return self.fastest < REST
+
+    @property
+    def holds(self) -> bool:
+        return self.fallen and self.stationary and self.slow
+
+    def summary(self) -> str:
+        """Which criteria hold, in one line."""
+        return ", ".join(f"{name} {_verdict(getattr(self, name))}" for name in ("fallen", "stationary", "slow"))
+
+    def lines(self) -> list:
+        """One line a criterion: whether it holds, and its numbers."""
+        if math.isnan(self.mean_change):
+            heights = f"the series does not span the window of {self.window} steps yet"
+        else:
+            heights = (f"over the last {self.window} steps the mean centre height varied by {self.mean_change:.3g} d, "
+                       f"the highest by {self.top_change:.3g} d (each < {STILL:g} d)")  # fmt: skip
+        return [
+            f"  fallen {_verdict(self.fallen)}: step {self.step}, at least {math.ceil(self.fall)} needed for the "
+            f"tallest start centre to fall {self.drop:.4g} cells (to d/2 above the floor) at the Stokes settling "
+            f"bound {self.bound:.4g} cells a step",
+            f"  stationary {_verdict(self.stationary)}: {heights}",
+            f"  slow {_verdict(self.slow)}: the fastest body at {100 * self.fastest:.3g} % of the Stokes settling "
+            f"bound (< {100 * REST:g} %)",
+        ]  # fmt: skip
+
+
+def _verdict(ok: bool) -> str:
+    return "holds" if ok else "fails"
+
+
+def rest_of(scene: Scene, out) -> Rest:
+    """The rest criteria of the bed of `scene` (a bed scene) in run directory `out`, at its last
+    series row."""
+    with h5py.File(Path(out) / SERIES_FILE, "r") as f:
+        steps = f["series/step"][:]
+        heights = f["series/position"][:, :, 2]
+        velocity = f["series/velocity"][-1]
+    window, d = window_steps(scene), scene.particles.diameter
+    inside = steps >= steps[-1] - window
+    mean_change = top_change = math.nan
+    if steps[0] <= steps[-1] - window:
+        mean, top = heights[inside].mean(axis=1), heights[inside].max(axis=1)
+        mean_change, top_change = float(np.ptp(mean)) / d, float(np.ptp(top)) / d
+    bound = scene.settling_velocity()
+    return Rest(int(steps[-1]), start_drop(scene), bound, window, mean_change, top_change,
+                fastest_fraction(scene, velocity))  # fmt: skip
+
+
+def settle(scene: Scene, out, device=None, budget=None, progress=True, stop=None) -> Rest:
+    """Settle the particles of `scene` (its impeller left out) into a bed in run directory
+    `out`, continuing the bed there if `out` holds one of this scene, for at most `budget`
+    steps [default_budget]; returns the rest criteria at the end. A bed at rest already is
+    left as it is. `stop`: the run's StopRequest (warpfib.run)."""
     bed = bed_scene(scene)
     out = Path(out)
-    p, interval = bed.particles, bed.output.interval
-    check = interval * math.ceil(REST_CHECK * p.diameter**2 / bed.fluid.viscosity / interval)
-    limit = bed.steps if max_steps is None else int(max_steps)
-    started = (out / CHECKPOINT_FILE).is_file()
-    steps = read_checkpoint(out / CHECKPOINT_FILE).step if started else 0
+    step = _bed_step(bed, out)
+    if step:
+        rest = rest_of(bed, out)
+        if rest.holds:
+            _write_bed(out)
+            return rest
+    start = step or 0
+    end = start + (default_budget(bed) if budget is None else int(budget))
+    window = window_steps(bed)
     while True:
-        if steps < limit:
-            steps = min(steps + check, limit)
-            if started:
-                resume(out, device, steps=steps, progress=progress, stop=stop)
-            else:
-                run(bed, device, out, steps=steps, progress=progress, stop=stop)
-            started = True
-        with h5py.File(out / SERIES_FILE, "r") as f:
-            fraction = fastest_fraction(bed, f["series/velocity"][-1])
-        print(f"bed at step {steps}: fastest body at {100 * fraction:.3g} % of the Stokes settling bound")
-        if fraction < REST or steps >= limit:
+        target = min((start // window + 1) * window, end)  # checks on whole windows, and at the budget's end
+        if step is None:
+            run(bed, device, out, steps=target, progress=progress, stop=stop)
+        else:
+            resume(out, device, steps=target, progress=progress, stop=stop)
+        step = start = target
+        rest = rest_of(bed, out)
+        print(f"bed at step {step}: {rest.summary()}")
+        if rest.holds or step >= end:
             break
+    if rest.holds:
+        _write_bed(out)
+    return rest
+
+
+def _bed_step(bed: Scene, out: Path):
+    """The step of the bed in `out`, None if there is none yet; RunError if it is another scene's."""
+    if not (out / CHECKPOINT_FILE).is_file():
+        return None
+    checkpoint = read_checkpoint(out / CHECKPOINT_FILE)
+    if checkpoint.scene != bed.text:
+        raise RunError(f"{out} holds the bed of another scene (or other --set keys); choose another --out")
+    return checkpoint.step
+
+
+def _write_bed(out: Path):
     last = read_checkpoint(out / CHECKPOINT_FILE)
     bodies = {k: v for k, v in last.state.items() if k.startswith("bodies/")}
     write_checkpoint(out / BED_FILE, dataclasses.replace(last, state=bodies))
-    return fraction
 
 
 def on_bed(scene: Scene, path) -> Scene:
-    """`scene` with the particle poses of the bed at `path` (a bed directory, its BED_FILE, or any
-    checkpoint of the same particles); SceneError if the bed does not fit the scene."""
+    """`scene` with the particle poses of the bed at `path` (a bed directory at rest, its
+    BED_FILE, or any checkpoint of the same particles); SceneError if the bed does not fit the
+    scene or a bed directory has not come to rest."""
     path = Path(path)
     if path.is_dir():
-        path = path / BED_FILE if (path / BED_FILE).is_file() else path / CHECKPOINT_FILE
+        if not (path / BED_FILE).is_file():
+            raise SceneError(f"{path} holds no {BED_FILE}: the bed has not come to rest; settle it further with "
+                             f"warpfib bed SCENE --out {path}")  # fmt: skip
+        path = path / BED_FILE
     checkpoint = read_checkpoint(path)
     step, state = checkpoint.step, checkpoint.state
     bed, p = Scene.from_text(checkpoint.scene, name="bed"), scene.particles
@@ -91,6 +217,6 @@ def on_bed(scene: Scene, path) -> Scene:
     fraction = fastest_fraction(scene, state["bodies/velocity"])
     if fraction >= REST:
         print(f"warning: the bed in {path} is not at rest at step {step}: its fastest body moves at "
-              f"{100 * fraction:.3g} % of the Stokes settling bound; settle it longer (warpfib bed ... --steps)")  # fmt: skip
+              f"{100 * fraction:.3g} % of the Stokes settling bound; settle it further (warpfib bed)")  # fmt: skip
     placed = dataclasses.replace(p, positions=state["bodies/position"], quaternions=state["bodies/quat"])
     return dataclasses.replace(scene, particles=placed)

@@ -5,17 +5,19 @@ process that fails prints why and ends the job with its exit status.
 
 Exit status: 0 done; 2 bad input (scene, options, run directory, device) or a file that cannot
 be written before the run starts, with one line saying what; 3 the run stopped on its way
-(diverged, or a file could not be written: the last checkpoint is kept); 130 stopped by Ctrl-C
-or SIGTERM after writing a checkpoint.
+(diverged, or a file could not be written: the last checkpoint is kept); 4 `bed` ran its budget
+of steps and the bed is not at rest yet (call it again: it continues); 130 stopped by Ctrl-C or
+SIGTERM after writing a checkpoint.
 """
 
 import argparse
+import shlex
 import sys
 
 from warpfib.stop import EXIT_STATUS as STOPPED
 from warpfib.stop import StopRequest
 
-BAD_INPUT, FAILED = 2, 3
+BAD_INPUT, FAILED, NOT_SETTLED = 2, 3, 4
 
 
 def _demo(args) -> int:
@@ -102,15 +104,22 @@ def _on_bed(scene, bed):
 
 
 def _bed(args, stop) -> int:
-    """Exit status 1 if the bed did not come to rest within the steps (it can be settled further)."""
-    from warpfib.bed import REST, settle
+    """Exit status NOT_SETTLED if the bed has not come to rest within this call's budget (a call
+    again continues it)."""
+    from warpfib.bed import settle
 
     scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
-    fraction = settle(scene, args.out, args.device, args.steps, not args.quiet, stop)
-    if fraction >= REST and not stop.requested:
-        print(f"warpfib: {args.out}: the bed is not at rest yet; settle it further with a larger --steps", file=sys.stderr)
-        return 1
-    return 0
+    rest = settle(scene, args.out, args.device, args.steps, not args.quiet, stop)
+    state = "at rest" if rest.holds else "not at rest"
+    print(f"{args.out}: the bed is {state} at step {rest.step}:")
+    for line in rest.lines():
+        print(line)
+    if rest.holds:
+        return 0
+    again = shlex.join(["warpfib", "bed", args.scene, "--out", args.out, *(f"--set={a}" for a in args.set or ())])
+    print(f"warpfib: {args.out}: the bed is not at rest yet; call again to settle it further from step {rest.step}: "
+          f"{again}", file=sys.stderr)  # fmt: skip
+    return NOT_SETTLED
 
 
 def _resume(args, stop) -> int:
@@ -194,10 +203,12 @@ def main(argv=None) -> int:
     _setting_option(run)
     bed = sub.add_parser("bed", help="settle a tank scene's particles into a bed, without its impeller, until they rest")
     bed.add_argument("scene", help="scene file (TOML)")
-    bed.add_argument("--out", required=True, help="bed directory (a run directory plus bed.h5)")
+    bed.add_argument("--out", required=True, help="bed directory (a run directory, plus bed.h5 once at rest); "
+                     "called again, it continues the bed there")  # fmt: skip
     _setting_option(bed)
-    _stepping_options(bed, _bed, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
-                      "steps to settle at most [the scene's run.steps]")  # fmt: skip
+    _stepping_options(bed, _bed, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one; "
+                      "a continued bed: the one it ran on]", "steps this call runs at most [ten times the least "
+                      "time to rest: the tallest start's fall at the Stokes bound plus one window]")  # fmt: skip
     resume = sub.add_parser("resume", help="continue a run directory from its checkpoint")
     resume.add_argument("run_dir", help="run directory (holds checkpoint.h5)")
     _stepping_options(resume, _resume, "Warp device [the run's own; another does not continue bit-identically]",
