@@ -158,23 +158,21 @@ def settle(scene: Scene, out, device=None, budget=None, progress=True, stop=None
         if rest.holds:
             _write_bed(out)
             return rest
-    start = step or 0
-    end = start + (default_budget(bed) if budget is None else int(budget))
+    end = (step or 0) + (default_budget(bed) if budget is None else int(budget))
     window = window_steps(bed)
     while True:
-        target = min((start // window + 1) * window, end)  # checks on whole windows, and at the budget's end
+        target = min(((step or 0) // window + 1) * window, end)  # checks on whole windows, and at the budget's end
         if step is None:
             run(bed, device, out, steps=target, progress=progress, stop=stop)
         else:
             resume(out, device, steps=target, progress=progress, stop=stop)
-        step = start = target
+        step = target
         rest = rest_of(bed, out)
         print(f"bed at step {step}: {rest.summary()}")
+        if rest.holds:
+            _write_bed(out)
         if rest.holds or step >= end:
-            break
-    if rest.holds:
-        _write_bed(out)
-    return rest
+            return rest
 
 
 def _bed_step(bed: Scene, out: Path):
