@@ -107,16 +107,21 @@ def _bed(args, stop) -> int:
     """Exit status NOT_SETTLED if the bed has not come to rest within this call's budget (a call
     again continues it)."""
     from warpfib.bed import settle
+    from warpfib.run import Interrupted
 
     scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
-    rest = settle(scene, args.out, args.device, args.steps, not args.quiet, stop)
+    again = shlex.join(["warpfib", "bed", args.scene, "--out", args.out, *(f"--set={a}" for a in args.set or ())])
+    try:
+        rest = settle(scene, args.out, args.device, args.steps, not args.quiet, stop)
+    except Interrupted:
+        print(f"the bed goes on from its checkpoint with: {again}")
+        raise
     state = "at rest" if rest.holds else "not at rest"
     print(f"{args.out}: the bed is {state} at step {rest.step}:")
     for line in rest.lines():
         print(line)
     if rest.holds:
         return 0
-    again = shlex.join(["warpfib", "bed", args.scene, "--out", args.out, *(f"--set={a}" for a in args.set or ())])
     print(f"warpfib: {args.out}: the bed is not at rest yet; call again to settle it further from step {rest.step}: "
           f"{again}", file=sys.stderr)  # fmt: skip
     return NOT_SETTLED
