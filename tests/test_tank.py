@@ -81,7 +81,6 @@ def test_tiny_bed_rests_without_overlaps_at_its_solids_fraction(bed):
     """warpfib bed: at rest (fastest body < 1 % of the Stokes bound), no particle overlapping
     another or a wall, all on the bottom half, and the solids fraction the scene asks for."""
     out, rest = bed
-    fraction = rest.fastest
     scene = Scene.load(TINY)
     saved = read_checkpoint(out / BED_FILE)
     text, step, state = saved.scene, saved.step, saved.state
@@ -91,9 +90,10 @@ def test_tiny_bed_rests_without_overlaps_at_its_solids_fraction(bed):
     geometry = Geometry(scene.particles, scene.domain)
     gaps = [gap for _, _, gap in geometry.close_pairs(position, body_x(quat), 1.0)]  # pairs closer than a cell
     walls = geometry.wall_gaps(position, body_x(quat))
+    fraction = fastest_fraction(scene, state["bodies/velocity"])
     print(f"bed after {step} steps: fastest at {100 * fraction:.3f} % of the Stokes bound; closest pair gap "
           f"{min(gaps):.3f}, closest wall gap {walls.min():.3f}, highest centre {position[:, 2].max():.2f}")  # fmt: skip
-    assert rest.holds and fraction < REST and fastest_fraction(scene, state["bodies/velocity"]) == pytest.approx(fraction, rel=1e-5)
+    assert rest.holds and rest.step == step and fraction < REST
     assert min(gaps) > -0.2 and walls.min() > -0.2  # capsule gaps: the contact springs let surfaces in by < 0.2
     assert position[:, 2].max() < 0.5 * scene.domain.shape[2]
     v_p = scene.particles.volume

@@ -30,38 +30,46 @@ def _bed(out, *options) -> int:
     return main(["bed", str(TINY), "--out", str(out), "--device", "cpu", "--quiet", *options])
 
 
-def _heights(out) -> tuple:
+def _series(out) -> tuple:
+    """Steps, centres and speeds of a bed's series rows."""
     with h5py.File(Path(out) / SERIES_FILE, "r") as f:
-        return f["series/step"][:], f["series/position"][:, :, 2], np.linalg.norm(f["series/velocity"][:], axis=-1)
+        return f["series/step"][:], f["series/position"][:], np.linalg.norm(f["series/velocity"][:], axis=-1)
+
+
+def _window(steps, x, start, d) -> tuple:
+    """Over the rows from step `start` on: the ranges of the mean and the highest centre height
+    (in d), and the farthest any centre got from where it was at `start` (cells)."""
+    x = x[steps >= start]
+    z = x[:, :, 2]
+    return np.ptp(z.mean(axis=1)) / d, np.ptp(z.max(axis=1)) / d, np.linalg.norm(x - x[0], axis=-1).max()
 
 
 def test_tiny_bed_comes_to_rest_and_stays_there(tmp_path, capsys):
     """The bed is declared at rest only with every criterion met, recomputed here from the
-    series; the bodies lie in two layers on the floor; one more window of steps moves the
-    heights by less than STILL d; a call on the bed at rest runs nothing."""
+    series; the bodies lie in two layers on the floor; one more window of steps moves them by
+    less than the criteria allow; a call on the bed at rest runs nothing."""
     out = tmp_path / "bed"
     assert _bed(out) == 0
     printed = capsys.readouterr().out
     scene = bed_scene(Scene.load(TINY))
     d, bound, window = scene.particles.diameter, scene.settling_velocity(), window_steps(scene)
     assert window == 500 and start_drop(scene) == pytest.approx(9.0 - 0.5 * d)
-    steps, z, speed = _heights(out)
+    steps, x, speed = _series(out)
     end = steps[-1]
-    last = steps >= end - window
-    mean_range, top_range = np.ptp(z[last].mean(axis=1)) / d, np.ptp(z[last].max(axis=1)) / d
-    fastest = speed[-1].max() / bound
-    print(f"at rest at step {end}: mean height range {mean_range:.4f} d, top {top_range:.4f} d over {window} steps, "
-          f"fastest {100 * fastest:.3f} % of the bound {bound:.4g}; centres {np.round(z[-1], 3)}")  # fmt: skip
+    mean_range, top_range, farthest = _window(steps, x, end - window, d)
+    print(f"at rest at step {end}: mean height range {mean_range:.2e} d, top {top_range:.2e} d, farthest "
+          f"{farthest:.3g} cells over {window} steps ({100 * farthest / window / bound:.3g} % of the bound "
+          f"{bound:.4g}); speeds now up to {100 * speed[-1].max() / bound:.3g} %; centres {np.round(x[-1, :, 2], 3)}")  # fmt: skip
     assert end >= (9.0 - 0.5 * d) / bound and end > window
-    assert mean_range < STILL and top_range < STILL and fastest < REST
-    assert z[0].max() - z[-1].max() > 0.5  # the upper layer fell onto the lower one
-    assert np.all(z[-1] > 0.5 * d) and np.all(z[-1] < 2 * d)  # two layers of d = 4 on the floor
+    assert mean_range < STILL and top_range < STILL and farthest < REST * bound * window
+    assert x[0, :, 2].max() - x[-1, :, 2].max() > 0.5  # the upper layer fell onto the lower one
+    assert np.all(x[-1, :, 2] > 0.5 * d) and np.all(x[-1, :, 2] < 2 * d)  # two layers of d = 4 on the floor
     verdict = printed.split(f"the bed is at rest at step {end}:")[1]
     assert verdict.count(" holds:") == 3 and "fails" not in verdict
-    assert f"the fastest body at {100 * fastest:.3g} %" in verdict
     assert f"the mean centre height varied by {mean_range:.3g} d" in verdict
+    assert f"no centre got farther than {farthest:.3g} cells" in verdict
     bed = read_checkpoint(out / BED_FILE)
-    assert bed.step == end and np.array_equal(bed.state["bodies/position"][:, 2], z[-1])
+    assert bed.step == end and np.array_equal(bed.state["bodies/position"], x[-1])
 
     assert _bed(out) == 0  # at rest already: nothing runs
     assert read_checkpoint(out / CHECKPOINT_FILE).step == end
@@ -69,11 +77,11 @@ def test_tiny_bed_comes_to_rest_and_stays_there(tmp_path, capsys):
     later = tmp_path / "later"
     shutil.copytree(out, later)
     resume(later, "cpu", steps=end + window, progress=False)
-    steps, z, _ = _heights(later)
-    after = steps >= end
-    moved = np.ptp(z[after].mean(axis=1)) / d, np.ptp(z[after].max(axis=1)) / d
-    print(f"one window on: the mean height varies by {moved[0]:.2e} d, the top by {moved[1]:.2e} d")
-    assert max(moved) < STILL
+    steps, x, _ = _series(later)
+    moved = _window(steps, x, end, d)
+    print(f"one window on: the mean height varies by {moved[0]:.2e} d, the top by {moved[1]:.2e} d; "
+          f"no centre moves farther than {moved[2]:.3g} cells")  # fmt: skip
+    assert moved[0] < STILL and moved[1] < STILL and moved[2] < REST * bound * window
 
 
 def test_a_short_budget_is_not_rest_and_the_next_call_continues_bit_identically(tmp_path, capsys):
@@ -87,16 +95,16 @@ def test_a_short_budget_is_not_rest_and_the_next_call_continues_bit_identically(
     assert "fallen fails: step 300, at least 379 needed" in captured.out
     assert "call again" in captured.err and f"warpfib bed {TINY} --out {legs}" in captured.err
     assert not (legs / BED_FILE).exists() and not rest_of(bed_scene(Scene.load(TINY)), legs).holds
-    first = _heights(legs)
+    first = _series(legs)
     assert main(["run", str(TINY), "--from-bed", str(legs), "--device", "cpu", "--quiet", "--out", str(tmp_path / "r")]) == 2
     assert "has not come to rest" in capsys.readouterr().err
 
     assert _bed(legs, "--steps", "300") == NOT_SETTLED
     assert re.search(r"stationary fails: over the last 500 steps the mean centre height varied by 0\.\d+ d",
                      capsys.readouterr().out)  # fmt: skip
-    steps, z, _ = _heights(legs)
+    steps, x, _ = _series(legs)
     assert list(steps) == [0, 100, 200, 300, 400, 500, 600]
-    assert np.array_equal(z[:4], first[1])  # continued, not restarted
+    assert np.array_equal(x[:4], first[1])  # continued, not restarted
 
     assert _bed(whole, "--steps", "600") == NOT_SETTLED
     a, b = read_checkpoint(legs / CHECKPOINT_FILE), read_checkpoint(whole / CHECKPOINT_FILE)
@@ -106,13 +114,18 @@ def test_a_short_budget_is_not_rest_and_the_next_call_continues_bit_identically(
 
 
 def test_the_start_is_slow_but_not_rest_and_another_scene_is_not_continued(tmp_path, capsys):
-    """After one step at nu = 0.033 every body is slow (0.7 % of the Stokes bound: it has barely
-    started falling), yet the bed is not at rest; the bed directory of one scene is not
+    """After one step at nu = 0.033 every body is slow (under 1 % of the Stokes bound: it has
+    barely started falling), yet the bed is not at rest; the bed directory of one scene is not
     continued with another."""
     out, thinner = tmp_path / "bed", "fluid.tau=0.6"
     assert _bed(out, "--steps", "1", "--set", thinner) == NOT_SETTLED
-    rest = rest_of(bed_scene(Scene.load(TINY, [thinner])), out)
-    assert rest.slow and not rest.fallen and not rest.stationary and not rest.holds
+    scene = bed_scene(Scene.load(TINY, [thinner]))
+    _, _, speed = _series(out)
+    with capsys.disabled():
+        print(f"after one step: speeds up to {100 * speed[-1].max() / scene.settling_velocity():.3g} % of the bound")
+    assert speed[-1].max() < REST * scene.settling_velocity()
+    rest = rest_of(scene, out)
+    assert not rest.fallen and not rest.stationary and not rest.slow and not rest.holds
     assert f"--set={thinner}" in capsys.readouterr().err  # the command to call again
     assert _bed(out, "--steps", "1") == 2
     assert "holds the bed of another scene" in capsys.readouterr().err

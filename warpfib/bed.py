@@ -12,7 +12,10 @@ is at rest (`Rest`) when all of these hold:
   stationary  over the last window (the time to fall WINDOW_FALL diameters at v_s, in whole
               output intervals) the mean and the highest centre height each vary by less than
               STILL d;
-  slow        the fastest body moves at less than REST v_s.
+  slow        over that window no centre gets farther from where it was at its start than
+              REST v_s times the window: every body's mean speed is below REST v_s. (Speeds
+              at one instant do not tell: every body is slow at the start, and a body rattling
+              in a contact can read half of v_s without going anywhere.)
 Only a bed at rest gets its BED_FILE: the bodies' state, in the checkpoint format, small enough
 to keep next to the scenes.
 
@@ -34,8 +37,8 @@ from warpfib.scene import Scene, SceneError
 from warpfib.scene.overrides import without_table
 
 BED_FILE = "bed.h5"
-REST = 0.01  # slow: the fastest body below this fraction of the Stokes settling bound
-STILL = 0.02  # stationary: mean and highest centre heights vary by less than this many d over the window
+REST = 0.01  # slow: every body's mean speed over the window below this fraction of the Stokes bound
+STILL = 0.005  # stationary: mean and highest centre heights vary by less than this many d over the window
 WINDOW_FALL = 2.0  # the window: the time to fall this many diameters at the Stokes bound
 BUDGET = 10  # a call without a budget: this many times the least time to rest (the fall plus one window)
 
@@ -71,16 +74,16 @@ def default_budget(scene: Scene) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class Rest:
-    """The rest criteria of a bed at `step`. Heights in diameters d, speeds in the Stokes bound;
-    mean_change and top_change are NaN while the series does not span the window."""
+    """The rest criteria of a bed at `step`; the window's numbers are NaN while the series does
+    not span it."""
 
     step: int
     drop: float  # the tallest start centre's height over d/2, cells
     bound: float  # the Stokes settling bound, cells a step
     window: int  # steps
-    mean_change: float  # range of the mean centre height over the window
-    top_change: float  # range of the highest centre height over the window
-    fastest: float  # the fastest body now
+    mean_change: float  # range of the mean centre height over the window, d
+    top_change: float  # range of the highest centre height over the window, d
+    farthest: float  # the farthest any centre got from where it was at the window's start, cells
 
     @property
     def fall(self) -> float:
@@ -96,8 +99,13 @@ class Rest:
         return bool(self.mean_change < STILL and self.top_change < STILL)  # NaN: not yet
 
     @property
+    def mean_speed(self) -> float:
+        """The farthest-moving body's mean speed over the window, in the Stokes bound."""
+        return self.farthest / self.window / self.bound
+
+    @property
     def slow(self) -> bool:
-        return self.fastest < REST
+        return bool(self.mean_speed < REST)  # NaN: not yet
 
     @property
     def holds(self) -> bool:
@@ -110,17 +118,19 @@ class Rest:
     def lines(self) -> list:
         """One line a criterion: whether it holds, and its numbers."""
         if math.isnan(self.mean_change):
-            heights = f"the series does not span the window of {self.window} steps yet"
+            heights = speeds = f"the series does not span the window of {self.window} steps yet"
         else:
             heights = (f"over the last {self.window} steps the mean centre height varied by {self.mean_change:.3g} d, "
-                       f"the highest by {self.top_change:.3g} d (each < {STILL:g} d)")  # fmt: skip
+                       f"the highest by {self.top_change:.3g} d (each < {STILL:g} d)")
+            speeds = (f"over the last {self.window} steps no centre got farther than {self.farthest:.3g} cells from "
+                      f"where it was: a mean speed of {100 * self.mean_speed:.3g} % of the Stokes settling bound "
+                      f"at most (< {100 * REST:g} %)")  # fmt: skip
         return [
             f"  fallen {_verdict(self.fallen)}: step {self.step}, at least {math.ceil(self.fall)} needed for the "
             f"tallest start centre to fall {self.drop:.4g} cells (to d/2 above the floor) at the Stokes settling "
             f"bound {self.bound:.4g} cells a step",
             f"  stationary {_verdict(self.stationary)}: {heights}",
-            f"  slow {_verdict(self.slow)}: the fastest body at {100 * self.fastest:.3g} % of the Stokes settling "
-            f"bound (< {100 * REST:g} %)",
+            f"  slow {_verdict(self.slow)}: {speeds}",
         ]  # fmt: skip
 
 
@@ -131,19 +141,17 @@ def _verdict(ok: bool) -> str:
 def rest_of(scene: Scene, out) -> Rest:
     """The rest criteria of the bed of `scene` (a bed scene) in run directory `out`, at its last
     series row."""
+    window, d = window_steps(scene), scene.particles.diameter
     with h5py.File(Path(out) / SERIES_FILE, "r") as f:
         steps = f["series/step"][:]
-        heights = f["series/position"][:, :, 2]
-        velocity = f["series/velocity"][-1]
-    window, d = window_steps(scene), scene.particles.diameter
-    inside = steps >= steps[-1] - window
-    mean_change = top_change = math.nan
+        positions = f["series/position"][np.searchsorted(steps, steps[-1] - window):]  # the window's rows
+    changes = [math.nan] * 3
     if steps[0] <= steps[-1] - window:
-        mean, top = heights[inside].mean(axis=1), heights[inside].max(axis=1)
-        mean_change, top_change = float(np.ptp(mean)) / d, float(np.ptp(top)) / d
+        heights = positions[:, :, 2]
+        moved = np.linalg.norm(positions - positions[0], axis=-1)
+        changes = np.ptp(heights.mean(axis=1)) / d, np.ptp(heights.max(axis=1)) / d, moved.max()
     bound = scene.settling_velocity()
-    return Rest(int(steps[-1]), start_drop(scene), bound, window, mean_change, top_change,
-                fastest_fraction(scene, velocity))  # fmt: skip
+    return Rest(int(steps[-1]), start_drop(scene), bound, window, *map(float, changes))
 
 
 def settle(scene: Scene, out, device=None, budget=None, progress=True, stop=None) -> Rest:
@@ -214,8 +222,8 @@ def on_bed(scene: Scene, path) -> Scene:
         names = "box, shape, count, diameter, length, gamma"
         raise SceneError(f"--from-bed {path}: the bed's particles ({names}: {given}) are not the scene's ({have})")
     fraction = fastest_fraction(scene, state["bodies/velocity"])
-    if fraction >= REST:
-        print(f"warning: the bed in {path} is not at rest at step {step}: its fastest body moves at "
-              f"{100 * fraction:.3g} % of the Stokes settling bound; settle it further (warpfib bed)")  # fmt: skip
+    if path.name != BED_FILE and fraction >= REST:
+        print(f"warning: {path} is not a bed at rest: at step {step} its fastest body moves at "
+              f"{100 * fraction:.3g} % of the Stokes settling bound")  # fmt: skip
     placed = dataclasses.replace(p, positions=state["bodies/position"], quaternions=state["bodies/quat"])
     return dataclasses.replace(scene, particles=placed)
