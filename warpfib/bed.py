@@ -7,8 +7,7 @@ stopped, bit-identically on the same device). A call runs at most its budget of 
 is at rest (`Rest`) when all of these hold:
   fallen      the bed has run at least the time the tallest start centre takes to fall to d/2
               above the floor at the Stokes settling bound v_s (the scene's
-              `settling_velocity`, which a lone body does not outrun), (z_max(0) - d/2) / v_s:
-              at the start every body is slow, and this keeps the start from passing for rest;
+              `settling_velocity`, which a lone body does not outrun), (z_max(0) - d/2) / v_s;
   stationary  over the last window (the time to fall WINDOW_FALL diameters at v_s, in whole
               output intervals) the mean and the highest centre height each vary by less than
               STILL d;
