@@ -1,5 +1,5 @@
-"""`warpfib bed`: the rest criteria, the budget of a call and the continuation of the next, and
-the README's tiny tank path run as written.
+"""`warpfib bed`: the README's tiny tank path run as written, the rest criteria of its bed, the
+budget of a call and the continuation of the next.
 
 The tiny tank is scenes/ci_tank.toml (four d = 4 cylinders in two crossed layers, 16^3): the
 Stokes settling bound is 0.0185 cells a step, so the upper layer (centres at z = 9) needs at
@@ -7,6 +7,8 @@ least 379 steps to fall to d/2 above the floor, and the window is 500 steps (two
 the bound, in whole output intervals of 100).
 """
 
+import contextlib
+import io
 import re
 import shlex
 import shutil
@@ -44,13 +46,54 @@ def _window(steps, x, start, d) -> tuple:
     return np.ptp(z.mean(axis=1)) / d, np.ptp(z.max(axis=1)) / d, np.linalg.norm(x - x[0], axis=-1).max()
 
 
-def test_tiny_bed_comes_to_rest_and_stays_there(tmp_path, capsys):
-    """The bed is declared at rest only with every criterion met, recomputed here from the
-    series; the bodies lie in two layers on the floor; one more window of steps moves them by
-    less than the criteria allow; a call on the bed at rest runs nothing."""
-    out = tmp_path / "bed"
-    assert _bed(out) == 0
-    printed = capsys.readouterr().out
+def _readme_tiny_tank() -> list:
+    """The command lines of the README's tiny tank block (the one that settles ci_tank's bed)."""
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"^```\n(.*?)^```", readme, flags=re.M | re.S)
+    block = next(b for b in blocks if "warpfib bed scenes/ci_tank.toml" in b)
+    return [shlex.split(line, comments=True) for line in block.splitlines() if line.strip()]
+
+
+def _in(folder, command) -> tuple:
+    """(exit status, what it printed) of a `warpfib` command line run in `folder`."""
+    printed = io.StringIO()
+    with pytest.MonkeyPatch.context() as patch, contextlib.redirect_stdout(printed):
+        patch.chdir(folder)
+        status = main(command[1:])
+    return status, printed.getvalue()
+
+
+@pytest.fixture(scope="module")
+def readme_tank(tmp_path_factory) -> tuple:
+    """The README's tiny tank block run as written in a working directory holding the scenes:
+    (that directory, the command lines, their (exit status, what each printed))."""
+    commands = _readme_tiny_tank()
+    folder = tmp_path_factory.mktemp("readme")
+    (folder / "scenes").symlink_to(ROOT / "scenes")
+    return folder, commands, [_in(folder, command) for command in commands]
+
+
+def test_readme_tiny_tank_path_runs_as_written(readme_tank):
+    """bed, run from it (flexible), plot: each command exits 0, as the README's block has them."""
+    folder, commands, results = readme_tank
+    assert [c[:2] for c in commands] == [["warpfib", "bed"], ["warpfib", "run"], ["warpfib", "plot"]]
+    assert "particles.rigid=false" in commands[1]
+    assert [status for status, _ in results] == [0, 0, 0], results
+    bed, run = folder / commands[0][commands[0].index("--out") + 1], folder / commands[2][2]
+    assert (bed / BED_FILE).is_file()
+    assert {p.name for p in (run / "plots").iterdir()} >= {"tank_height_deflection.png", "tank_power_number.png"}
+    with h5py.File(run / SERIES_FILE, "r") as f:
+        assert "deflection" in f["series"] and np.isfinite(f["series/power_number"][1:]).all()
+
+
+def test_tiny_bed_comes_to_rest_and_stays_there(readme_tank, tmp_path):
+    """The README's bed is declared at rest only with every criterion met, recomputed here from
+    the series; the bodies lie in two layers on the floor; one more window of steps moves them
+    by less than the criteria allow; the same command on the bed at rest runs nothing."""
+    folder, commands, results = readme_tank
+    status, printed = results[0]
+    out = folder / commands[0][commands[0].index("--out") + 1]
+    assert status == 0
     scene = bed_scene(Scene.load(TINY))
     d, bound, window = scene.particles.diameter, scene.settling_velocity(), window_steps(scene)
     assert window == 500 and start_drop(scene) == pytest.approx(9.0 - 0.5 * d)
@@ -71,12 +114,12 @@ def test_tiny_bed_comes_to_rest_and_stays_there(tmp_path, capsys):
     bed = read_checkpoint(out / BED_FILE)
     assert bed.step == end and np.array_equal(bed.state["bodies/position"], x[-1])
 
-    assert _bed(out) == 0  # at rest already: nothing runs
+    assert _in(folder, commands[0])[0] == 0  # at rest already: nothing runs
     assert read_checkpoint(out / CHECKPOINT_FILE).step == end
 
     later = tmp_path / "later"
     shutil.copytree(out, later)
-    resume(later, "cpu", steps=end + window, progress=False)
+    resume(later, steps=end + window, progress=False)
     steps, x, _ = _series(later)
     moved = _window(steps, x, end, d)
     print(f"one window on: the mean height varies by {moved[0]:.2e} d, the top by {moved[1]:.2e} d; "
@@ -130,28 +173,3 @@ def test_the_start_is_slow_but_not_rest_and_another_scene_is_not_continued(tmp_p
     assert _bed(out, "--steps", "1") == 2
     assert "holds the bed of another scene" in capsys.readouterr().err
     assert read_checkpoint(out / CHECKPOINT_FILE).step == 1
-
-
-def _readme_tiny_tank() -> list:
-    """The command lines of the README's tiny tank block (the one that settles ci_tank's bed)."""
-    readme = (ROOT / "README.md").read_text()
-    blocks = re.findall(r"^```\n(.*?)^```", readme, flags=re.M | re.S)
-    block = next(b for b in blocks if "warpfib bed scenes/ci_tank.toml" in b)
-    return [shlex.split(line, comments=True) for line in block.splitlines() if line.strip()]
-
-
-def test_readme_tiny_tank_path_runs_as_written(tmp_path, monkeypatch):
-    """bed, run from it (flexible), plot: each command exits 0, in a working directory holding
-    the scenes, as the README's block has them."""
-    commands = _readme_tiny_tank()
-    assert [c[:2] for c in commands] == [["warpfib", "bed"], ["warpfib", "run"], ["warpfib", "plot"]]
-    assert "particles.rigid=false" in commands[1]
-    (tmp_path / "scenes").symlink_to(ROOT / "scenes")
-    monkeypatch.chdir(tmp_path)
-    for command in commands:
-        assert main(command[1:]) == 0, shlex.join(command)
-    bed, run = Path(commands[0][commands[0].index("--out") + 1]), Path(commands[2][2])
-    assert (bed / BED_FILE).is_file()
-    assert {p.name for p in (run / "plots").iterdir()} >= {"tank_height_deflection.png", "tank_power_number.png"}
-    with h5py.File(run / SERIES_FILE, "r") as f:
-        assert "deflection" in f["series"] and np.isfinite(f["series/power_number"][1:]).all()
