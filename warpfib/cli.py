@@ -204,7 +204,7 @@ def main(argv=None) -> int:
     _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
                       "total steps to reach [the scene's run.steps]")  # fmt: skip
     run.add_argument("--from-bed", default=None, metavar="BED", help="start from the particle poses of a settled bed "
-                     "(a `warpfib bed` directory or checkpoint) [the scene's placement]")  # fmt: skip
+                     "(a `warpfib bed` directory at rest, or a checkpoint) [the scene's placement]")  # fmt: skip
     _setting_option(run)
     bed = sub.add_parser("bed", help="settle a tank scene's particles into a bed, without its impeller, until they rest")
     bed.add_argument("scene", help="scene file (TOML)")
