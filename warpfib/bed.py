@@ -206,8 +206,11 @@ def on_bed(scene: Scene, path) -> Scene:
     path = Path(path)
     if path.is_dir():
         if not (path / BED_FILE).is_file():
-            raise SceneError(f"{path} holds no {BED_FILE}: the bed has not come to rest; settle it further with "
-                             f"warpfib bed SCENE --out {path}")  # fmt: skip
+            if not (path / CHECKPOINT_FILE).is_file():
+                raise SceneError(f"{path} is not a bed directory: it holds neither {BED_FILE} nor {CHECKPOINT_FILE}")
+            step = read_checkpoint(path / CHECKPOINT_FILE).step
+            raise SceneError(f"the bed in {path} has not come to rest (step {step}, no {BED_FILE}); settle it "
+                             f"further with warpfib bed SCENE --out {path}")  # fmt: skip
         path = path / BED_FILE
     checkpoint = read_checkpoint(path)
     step, state = checkpoint.step, checkpoint.state
