@@ -8,8 +8,11 @@ dV_m = A_m * 1 (marker area times one lattice spacing). One forcing iteration is
     f(x) += sum_m dF_m dV_m w(x - X_m)       (spreading with the same trilinear weights w)
 
 where u* is the velocity of the streamed populations without the immersed-boundary force
-and f the force field the next stream–collide adds. The force on a body is
--sum_m F_m dV_m over its markers (F_m the sum of its dF_m over iterations).
+and f the force field the next stream–collide adds. The load on a body is minus what its
+markers handed the fluid: force -sum_m sum_c w_c F_m dV_m and torque
+-sum_m sum_c (x_c - X_b) x w_c F_m dV_m over the stencil nodes x_c each marker spread into
+(F_m the sum of its dF_m over iterations, X_b the body centre), so the recorded load is the
+fluid's exactly, also where stencil nodes are dropped.
 
 Work per node, not per marker corner and not per cell: the markers claim their stencil nodes
 in a compact list (a per-cell slot map, FREE or the node's slot; slots handed out per block
@@ -19,8 +22,10 @@ spread sums into f. The spreading adds into fixed-point sums per node
 (kernels/fixed_point.py), so a node's sum does not depend on the order its markers arrive
 in, nor on the slot it got: the result is the same on every run.
 
-Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap;
-beyond a wall they are dropped (a body that close to a wall is the contact model's business).
+Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap
+(the torque takes the node's unwrapped position); beyond a wall they are dropped, and with them
+their share of the marker's load (an impeller shaft meeting the lid, a particle resting on the
+floor: the walls take the momentum the dropped share would have carried, through bounce-back).
 
 Loads are fixed-point sums too: each marker's share of its segment's force and torque is
 converted to integers before it is added, so a segment's load is the same whatever chunks, in
@@ -69,6 +74,12 @@ def corner_weight(frac: wp.vec3, c: int):
     wy = wp.where((c & 2) != 0, frac[1], 1.0 - frac[1])
     wz = wp.where((c & 4) != 0, frac[2], 1.0 - frac[2])
     return wx * wy * wz
+
+
+@wp.func
+def corner_offset(frac: wp.vec3, c: int):
+    """Stencil corner c's node less the marker (cells): its bits less the trilinear fractions."""
+    return wp.vec3(float(c & 1), float((c >> 1) & 1), float((c >> 2) & 1)) - frac
 
 
 @wp.func
@@ -178,8 +189,11 @@ def force_markers(
 ):
     """One forcing iteration over a chunk of one segment's markers (one block a chunk):
     dF_m = 2 rho_m (U_m - u_m), spread into the nodes' fixed-point sums at once, and the
-    chunk's load -sum dF_m dV_m (torque about the body centre) over the markers whose height
-    the block owns, added in fixed point to its segment's (a non-finite one is counted instead)."""
+    chunk's load, minus what was spread (sum_c w_c dF_m dV_m over the nodes that took a share,
+    torque about the body centre from each node's position), over the markers whose height the
+    block owns, added in fixed point to its segment's (a non-finite one is counted instead).
+    The owning block holds every stencil node of its markers (its ghost planes included), so
+    the nodes that took a share are the whole grid's."""
     ch, t = wp.tid()
     centre = body_pos[chunk_body[ch]]
     f = vec3l()
@@ -197,7 +211,8 @@ def force_markers(
         u = wp.vec3()
         fi = wp.vec3()
         rho = float(0.0)
-        known = float(0.0)
+        known = float(0.0)  # the weight of the nodes there are
+        lever = wp.vec3()  # sum of w_c (x_c - X_m) over them (0 for a whole stencil)
         for c in range(8):
             cell = corner_cell(base, c, block)
             s = int(FREE)
@@ -210,6 +225,7 @@ def force_markers(
                 u += w * wp.vec3(node[0], node[1], node[2])
                 rho += w * node[3]
                 known += w
+                lever += w * corner_offset(frac, c)
                 if first == 0:
                     fi += w * field[cell]
         rho_m = wp.where(known > 0.0, rho / known, 1.0)  # nodes beyond a wall carry no density
@@ -219,9 +235,9 @@ def force_markers(
             if slots[c] >= 0:
                 fixed_point.add_vec3(acc, slots[c], corner_weight(frac, c) * g)
         if owned:
-            if wp.isfinite(g):
-                f -= fixed(g)
-                tq -= fixed(wp.cross(x - centre, g))
+            if wp.isfinite(g):  # the load: what the nodes took, their share `known` of g
+                f -= fixed(known * g)
+                tq -= fixed(wp.cross(known * (x - centre) + lever, g))
             else:
                 bad += 1
         m += wp.block_dim()

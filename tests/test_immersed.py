@@ -196,10 +196,11 @@ def reference_forcing(fluid, pos, target, weight, segment_start, centre, iterati
     """The direct forcing written out over the whole grid in float64 (numpy): u* and rho in
     every cell, then per iteration rho_m = I[rho] / I[1], u_m = I[u*] + I[f] / (2 rho_m),
     dF = 2 rho_m (U - u_m) spread with the same weights. Returns the field [x, y, z] and the
-    segment loads."""
+    segment loads: minus what the markers spread, torque from the (unwrapped) node positions."""
     shape, periodic = fluid.config.shape, fluid.config.periodic
     ustar, rho = fluid.velocity().astype(np.float64), fluid.density().astype(np.float64)
     cells, w = corner_stencils(pos, shape, periodic)
+    nodes = np.floor(pos - 0.5)[:, None, :] + 0.5 + np.array([[c & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)])
     valid = cells[..., 0] >= 0
     w = np.where(valid, w, 0.0)
     ix = tuple(np.where(valid, cells[..., a], 0) for a in range(3))
@@ -213,9 +214,9 @@ def reference_forcing(fluid, pos, target, weight, segment_start, centre, iterati
         spread = np.zeros_like(field)
         np.add.at(spread, ix, w[..., None] * (weight[:, None] * df)[:, None, :])
         field += spread
-    load = -weight[:, None] * total
-    force = np.add.reduceat(load, segment_start[:-1], axis=0)
-    torque = np.add.reduceat(np.cross(pos - centre, load), segment_start[:-1], axis=0)
+    load = -w[..., None] * (weight[:, None] * total)[:, None, :]  # (marker, corner, 3)
+    force = np.add.reduceat(load.sum(1), segment_start[:-1], axis=0)
+    torque = np.add.reduceat(np.cross(nodes - centre, load).sum(1), segment_start[:-1], axis=0)
     return field, force, torque
 
 
@@ -252,6 +253,22 @@ def test_node_list_forcing_matches_the_full_grid_formula(device):
     np.testing.assert_allclose(got, field, rtol=0, atol=2e-6 * scale)
     np.testing.assert_allclose(ib.segment_force.numpy(), force, rtol=0, atol=2e-6 * np.abs(force).max())
     np.testing.assert_allclose(ib.segment_torque.numpy(), torque, rtol=0, atol=2e-6 * np.abs(torque).max())
+
+
+def test_the_load_is_what_the_fluid_receives_next_to_a_wall(device):
+    """Markers whose stencils lose nodes beyond a wall: the body's recorded force and torque are
+    minus the force field's sum and its torque about the body centre, to float32 round-off (a
+    load of each marker's whole dF would differ by the dropped share, 2 % here)."""
+    fluid, ib, (pos, target, centre), _ = cylinder_near_wall(device)
+    ib.apply(pos, target, centre)
+    field = fluid.force.numpy().transpose(2, 1, 0, 3).astype(np.float64)
+    shape = np.array(fluid.config.shape)
+    lever = np.stack(np.meshgrid(*(np.arange(n) + 0.5 for n in shape), indexing="ij"), axis=-1) - centre.numpy()[0]
+    lever[..., :2] -= shape[:2] * np.round(lever[..., :2] / shape[:2])  # x, y periodic: the nearest image
+    received = field.sum(axis=(0, 1, 2)), np.cross(lever, field).sum(axis=(0, 1, 2))
+    recorded = -ib.segment_force.numpy().astype(np.float64).sum(0), -ib.segment_torque.numpy().astype(np.float64).sum(0)
+    for got, want in zip(recorded, received):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5 * np.abs(want).max())
 
 
 def test_forcing_is_the_same_in_any_marker_order_and_after_moving(device):
