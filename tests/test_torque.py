@@ -1,9 +1,11 @@
-"""Torque of immersed boundaries against an analytic solution and the walls' momentum exchange.
+"""Torque of immersed boundaries against an analytic solution and the walls' momentum exchange,
+and the tank's power check split in its two errors.
 
 The runs print what they assert (python -m pytest -q -s tests/test_torque.py).
 """
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,11 @@ from warpfib.markers import cylinder_template
 from warpfib.scene import Scene
 from warpfib.simulation import RETRACTION, Simulation
 
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+sys.path.insert(0, str(ROOT / "tools"))
+from tank_energy import balance, order, scaled  # noqa: E402  (the power check's own runs)
+
 SIDE_WALLS = {face: "wall" for face in ("x-", "x+", "y-", "y+")}
 
 
@@ -96,3 +102,42 @@ def test_tank_drive_torque_leaves_through_the_walls(device):
     assert len(drive) == quarter
     print(f"drive torque {drive.mean():.6e}, walls {np.mean(taken):.6e} ({100 * (np.mean(taken) / drive.mean() - 1):+.4f} %)")
     assert np.mean(taken) == pytest.approx(drive.mean(), rel=1e-3)
+
+
+# The power check's errors 1 - ratio at D = 12 and their orders from D = 12 to 24, measured on the
+# CPU with `python tools/tank_energy.py --device cpu --scale 1 2`: slip = sum F.u / 2 pi N Gamma,
+# estimator = dissipation / sum F.u.
+POWER_ERRORS = {"slip": (0.0396, 0.52), "estimator": (0.0829, 0.94)}
+POWER_MARGIN = 1.15  # on the bound e_12 (12 / D)^p
+
+
+def power_bound(key: str, diameter: float) -> float:
+    error, p = POWER_ERRORS[key]
+    return POWER_MARGIN * error * (12.0 / diameter) ** p
+
+
+def check_power_split(result: dict):
+    for key in POWER_ERRORS:
+        error, bound = 1.0 - result[key], power_bound(key, result["diameter"])
+        print(f"D = {result['diameter']:g}: {key} {result[key]:.4f}, error {error:.4f} (bound {bound:.4f})")
+        assert 0.0 < error <= bound
+
+
+def test_power_check_splits_into_slip_and_estimator_errors(device):
+    """D = 12 (scenes/ci_tank_single.toml), the second revolution: the immersed boundary's slip
+    (the force field's power below the drive's) and the dissipation estimator's deficit (the strain
+    jumps across the blades) are each positive and within their bound e_12 (12 / D)^p."""
+    check_power_split(balance(scaled(1), device))
+
+
+def test_power_check_errors_converge_at_their_orders(cuda_device):
+    """D = 12, 24, 48: each error within its bound e_12 (12 / D)^p, its order from each scale to the
+    next at least p - 0.25 (the orders measured from 12 to 24 on the CPU)."""
+    results = [balance(scaled(scale), cuda_device) for scale in (1, 2, 4)]
+    for result in results:
+        check_power_split(result)
+    for coarse, fine in zip(results, results[1:]):
+        for key, (_, p) in POWER_ERRORS.items():
+            measured = order(coarse, fine, key)
+            print(f"{key} order from D = {coarse['diameter']:g} to {fine['diameter']:g}: {measured:.2f}")
+            assert measured >= p - 0.25

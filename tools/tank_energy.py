@@ -7,8 +7,13 @@ scenes/ci_tank_single.toml scaled up by whole factors (same Re = 2 and shape, D 
     python tools/tank_energy.py --device cpu --scale 1 --revolutions 8   # periodic by then?
 
 Runs --revolutions revolutions [2] and prints per scale, over the last one, the power, the force
-field's power sum F.u (below the impeller's by the immersed boundary's slip at the markers), the
-dissipation and their ratios.
+field's power sum F.u and the dissipation, and the balance split in its two errors, each with
+its convergence order p = log(e_coarse / e_fine) / log(D_fine / D_coarse) from the scale before:
+  slip       sum F.u / 2 pi N Gamma: the liquid at the markers lags the impeller (the immersed
+             boundary's slip), so the force field does less work than the drive;
+  estimator  dissipation / sum F.u: the strain rate read from the populations (warpfib.energy)
+             misses part of the dissipation where the strain jumps across the blades.
+Their product is dissipation / power.
 """
 
 import argparse
@@ -58,7 +63,13 @@ def balance(scene: Scene, device=None, samples: int = 90) -> dict:
     dissipation, field = np.mean(measured, axis=0)
     power = 2.0 * math.pi * scene.impeller.speed * sim.observables()["torque_fluid"]
     return {"diameter": scene.impeller.diameter, "cells": scene.domain.volume, "power": power, "field_power": field,
-            "dissipation": dissipation, "dissipation_over_power": dissipation / power}  # fmt: skip
+            "dissipation": dissipation, "slip": field / power, "estimator": dissipation / field,
+            "dissipation_over_power": dissipation / power}  # fmt: skip
+
+
+def order(coarse: dict, fine: dict, key: str) -> float:
+    """Convergence order of 1 - ratio `key` from the coarse to the fine result."""
+    return math.log((1.0 - coarse[key]) / (1.0 - fine[key])) / math.log(fine["diameter"] / coarse["diameter"])
 
 
 def main(argv=None):
@@ -72,14 +83,18 @@ def main(argv=None):
         parser.error("--revolutions must be at least 2 (the first revolution is the start-up)")
     wp.config.quiet = True
     results = []
-    print("   D      cells     power 2piNG    sum F.u   dissipation   F.u/power  diss/power   wall s")
+    print("   D      cells  power 2piNG     sum F.u  dissipation  slip F.u/P  order  estim D/F.u  order  diss/P  wall s")
     for scale in args.scale:
         start = time.perf_counter()
         r = balance(scaled(scale, args.revolutions), args.device)
         r["wall_s"] = time.perf_counter() - start
+        if results:
+            r["slip_order"], r["estimator_order"] = (order(results[-1], r, key) for key in ("slip", "estimator"))
         results.append(r)
-        print(f"{r['diameter']:5.0f} {r['cells']:10d} {r['power']:13.5e} {r['field_power']:11.5e} {r['dissipation']:12.5e} "
-              f"{r['field_power'] / r['power']:11.4f} {r['dissipation_over_power']:11.4f} {r['wall_s']:8.1f}", flush=True)  # fmt: skip
+        orders = [f"{r[key]:6.2f}" if key in r else " " * 6 for key in ("slip_order", "estimator_order")]
+        print(f"{r['diameter']:5.0f} {r['cells']:10d} {r['power']:12.5e} {r['field_power']:11.5e} {r['dissipation']:12.5e} "
+              f"{r['slip']:11.4f} {orders[0]} {r['estimator']:12.4f} {orders[1]} {r['dissipation_over_power']:7.4f} "
+              f"{r['wall_s']:7.1f}", flush=True)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
 
