@@ -96,7 +96,7 @@ def revolutions(scene, device, count):
 def test_single_phase_tank_pumps_down_and_its_power_is_dissipated(device):
     """Re = 2, second revolution: the flow through the swept disc goes down, the fluid's torque
     opposes the rotation at every step, the power is periodic (within 1 % of the revolution
-    before) and 2 pi N Gamma equals the dissipation within 15 % (measured 12.3 %; converging
+    before) and 2 pi N Gamma equals the dissipation within 15 % (measured 11.9 %; converging
     with resolution: tools/tank_energy.py)."""
     scene = single()
     s = scene.impeller
@@ -119,7 +119,7 @@ def test_single_phase_tank_pumps_down_and_its_power_is_dissipated(device):
 
 def test_creeping_flow_power_number_times_reynolds_is_constant(device):
     """Po Re = 2 pi Gamma / (rho N nu D^3) at fixed N and D: nu = 0.1 and 0.05 (Re = 0.5 and 1)
-    agree within 5 % (measured 3.5 %), averaged over a quarter revolution (the four blades' period)."""
+    agree within 5 % (measured 3.3 %), averaged over a quarter revolution (the four blades' period)."""
     po_re = []
     for tau in (0.8, 0.65):
         scene = single(f"fluid.tau={tau}", "impeller.steps_per_revolution=2880", "impeller.ramp_steps=200",
