@@ -11,8 +11,8 @@ where u* is the velocity of the streamed populations without the immersed-bounda
 and f the force field the next stream–collide adds. The load on a body is minus what its
 markers handed the fluid: force -sum_m sum_c w_c F_m dV_m and torque
 -sum_m sum_c (x_c - X_b) x w_c F_m dV_m over the stencil nodes x_c each marker spread into
-(F_m the sum of its dF_m over iterations, X_b the body centre), so the recorded load is the
-fluid's exactly, also where stencil nodes are dropped.
+(F_m the sum of its dF_m over iterations, X_b the body centre), so the recorded load is what
+the fluid receives, to float32 rounding, also where stencil nodes are dropped.
 
 Work per node, not per marker corner and not per cell: the markers claim their stencil nodes
 in a compact list (a per-cell slot map, FREE or the node's slot; slots handed out per block
@@ -24,8 +24,8 @@ in, nor on the slot it got: the result is the same on every run.
 
 Node (i, j, k) sits at (i + 1/2, j + 1/2, k + 1/2). Stencil nodes beyond a periodic face wrap
 (the torque takes the node's unwrapped position); beyond a wall they are dropped, and with them
-their share of the marker's load (an impeller shaft meeting the lid, a particle resting on the
-floor: the walls take the momentum the dropped share would have carried, through bounce-back).
+their share of the marker's load, which reaches no fluid (an impeller shaft meeting the lid, a
+particle resting on the floor).
 
 Loads are fixed-point sums too: each marker's share of its segment's force and torque is
 converted to integers before it is added, so a segment's load is the same whatever chunks, in

@@ -13,10 +13,11 @@ union. The angle is integrated exactly from the ramp, θ(t) = 2πN t²/(2 t_r) f
 (kernels/impeller.py), on the host for the outputs (`turned`), in the same operations.
 
 Torque: the z torque about the axis of the fluid (the immersed boundary's loads on the impeller's
-markers) and of the contacts (the reactions of the particles on its markers, each contact sub-step
-weighted by its share of the step) is recorded on the device at every step, in the row a device
-cursor picks, and read only at outputs. The drive torque Γ that keeps the prescribed speed is
-minus that load; the power number is Po = 2π N Γ / (ρ N³ D⁵), N the steady speed.
+markers: minus what they handed the liquid, kernels/ibm.py) and of the contacts (the reactions
+of the particles on its markers, each contact sub-step weighted by its share of the step) is
+recorded on the device at every step, in the row a device cursor picks, and read only at
+outputs. The drive torque Γ that keeps the prescribed speed is minus that load; the power
+number is Po = 2π N Γ / (ρ N³ D⁵), N the steady speed.
 """
 
 import math
