@@ -52,7 +52,8 @@ def taylor_couette(r1, r2, device, height=3, tip_speed=0.01, tau=1.0, spacing=0.
     ring, _, ring_areas = vertical_shell(r2, height, spacing, RETRACTION)  # its solid lies outside
     omega = tip_speed / r1
     velocity = np.concatenate([omega * np.stack([-rotor[:, 1], rotor[:, 0], np.zeros(len(rotor))], 1), 0.0 * ring])
-    ib = ImmersedBoundary(fluid, np.concatenate([rotor_areas, ring_areas]), [0, len(rotor), len(rotor) + len(ring)], [0, 1])
+    starts = [0, len(rotor), len(rotor) + len(ring)]
+    ib = ImmersedBoundary(fluid, np.concatenate([rotor_areas, ring_areas]), starts, [0, 1])
     d = fluid.device
     arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=d)
               for a in (np.concatenate([rotor, ring]) + centre, velocity, np.stack([centre, centre]))]  # fmt: skip
@@ -100,8 +101,9 @@ def test_tank_drive_torque_leaves_through_the_walls(device):
         sim.step()
     drive = sim.impeller.drive_torque()[:, 0]
     assert len(drive) == quarter
-    print(f"drive torque {drive.mean():.6e}, walls {np.mean(taken):.6e} ({100 * (np.mean(taken) / drive.mean() - 1):+.4f} %)")
-    assert np.mean(taken) == pytest.approx(drive.mean(), rel=1e-3)
+    taken = np.mean(taken)
+    print(f"drive torque {drive.mean():.6e}, walls {taken:.6e} ({100 * (taken / drive.mean() - 1):+.4f} %)")
+    assert taken == pytest.approx(drive.mean(), rel=1e-3)
 
 
 # The power check's errors 1 - ratio at D = 12 and their orders from D = 12 to 24, measured on the
