@@ -36,14 +36,16 @@ QUIET_WAITING = {"MPIR_CVAR_CH4_PROGRESS_THROTTLE": "1", "MPIR_CVAR_CH4_PROGRESS
 
 
 # Open MPI's launcher refuses to start as root (containers, the GPU machine) unless told twice.
-AS_ROOT = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+# Open MPI as root, on one host without ssh: its rsh launcher stops a local job where no ssh is
+# installed, so it is left out (processes on this host need none)
+OPEN_MPI_HERE = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1", "OMPI_MCA_plm": "^rsh"}
 
 
 def environment() -> dict:
     """The test's environment without the launcher variables a job inherits under mpiexec,
-    with MPICH's waiting throttled and Open MPI allowed to run as root."""
+    with MPICH's waiting throttled and Open MPI allowed to run as root on this host alone."""
     inherited = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "OMPI_", "MPI_LOCALNRANKS"))}
-    return inherited | QUIET_WAITING | AS_ROOT
+    return inherited | QUIET_WAITING | OPEN_MPI_HERE
 
 
 def warpfib_mpi(processes: int, *args, timeout=TIMEOUT) -> subprocess.CompletedProcess:

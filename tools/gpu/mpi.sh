@@ -21,8 +21,9 @@ set -euo pipefail
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 PYTHON=python
-# Open MPI refuses to launch as root (as on the GPU machine) unless told twice
-export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+# Open MPI refuses to launch as root (as on the GPU machine) unless told twice, and its rsh
+# launcher stops a one-host job where no ssh is installed
+export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_plm=^rsh
 
 echo "== mpi"
 if [ -n "${WHEELS:-}" ]; then
