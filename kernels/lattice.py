@@ -4,24 +4,19 @@ Populations are stored shifted, g_q = f_q - w_q, in an array of shape (19, nz, n
 that x is the fastest index (structure of arrays). The shift keeps the stored numbers small,
 which preserves round-off in fp32 and makes fp16 storage usable at all.
 
-One kernel variant is generated per (storage dtype, periodic axes, force field, moving walls):
+One module of kernels is generated per (storage dtype, periodic axes, force field, moving walls):
 what a scene does not use is left out of the generated code instead of being branched on
 per cell. BGK is the TRT kernel with omega_minus = omega_plus, so collision is a run-time
 parameter.
 
-Three stream–collide kernels do the same arithmetic and differ in how they stream (the
-candidates of the fp16 study, chosen per Fluid, see warpfib.fluid.LatticeVariant):
+Two stream–collide kernels do the same arithmetic and differ only in how they stream:
   stream_collide          each link checks its faces and branches to a neighbour's or its own
                           (bounced) population;
-  stream_collide_select   the same checks choose the address, and every link does one load;
-  stream_collide_interior + stream_collide_shell  the cells whose neighbours all lie inside
-                          the grid stream with no checks at all; the one-cell shell next to the
-                          faces takes the checked path, one thread per shell cell;
-  stream_collide_interior_pairs  the same interior, two cells along x a thread.
+  stream_collide_select   the same checks choose the address, and every link does one load.
+Which one a Fluid runs, and at what block size, is measured (warpfib.fluid.STREAMS).
 """
 
 import functools
-import inspect
 from types import SimpleNamespace
 
 import numpy as np
@@ -52,29 +47,6 @@ FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
 STORAGE_DTYPES = {"fp32": wp.float32, "fp16": wp.float16}
 
 vec19 = wp.types.vector(length=Q, dtype=wp.float32)
-
-
-def shell_cells(nz: int, ny: int, nx: int) -> int:
-    """Cells with an index 0 or n - 1 along some axis."""
-    return nx * ny * nz - max(nx - 2, 0) * max(ny - 2, 0) * max(nz - 2, 0)
-
-
-@wp.func
-def shell_cell(t: int, nz: int, ny: int, nx: int):
-    """(k, j, i) of shell cell t: the planes k = 0 and nz - 1, then for each inner k the rows
-    j = 0 and ny - 1, then the cells i = 0 and nx - 1 of its inner rows."""
-    plane = nx * ny
-    if t < 2 * plane:
-        r = t % plane
-        return (t // plane) * (nz - 1), r // nx, r % nx
-    t -= 2 * plane
-    ring = 2 * nx + 2 * (ny - 2)
-    k = 1 + t // ring
-    r = t % ring
-    if r < 2 * nx:
-        return k, (r // nx) * (ny - 1), r % nx
-    r -= 2 * nx
-    return k, 1 + r // 2, (r % 2) * (nx - 1)
 
 
 @functools.cache
@@ -211,14 +183,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         return out
 
     @wp.func
-    def pull_interior(g: wp.array4d(dtype=sdt), k: int, j: int, i: int):
-        """Stream at a cell whose 18 neighbours all lie inside the grid: no face checks."""
-        out = vec19()
-        for q in range(19):
-            out[q] = float(g[q, k - wp.static(CZ[q]), j - wp.static(CY[q]), i - wp.static(CX[q])])
-        return out
-
-    @wp.func
     def cell_force(force: wp.array3d(dtype=wp.vec3), body_force: wp.array(dtype=wp.vec3), k: int, j: int, i: int):
         fb = body_force[0]
         if wp.static(force_field):
@@ -275,6 +239,7 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
             )
             g_dst[q, k, j, i] = sdt(post)
 
+    @wp.kernel(module=name)
     def stream_collide(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -288,6 +253,7 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         g = pull(g_src, wall_velocity, k, j, i)
         collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
+    @wp.kernel(module=name)
     def stream_collide_select(
         g_src: wp.array4d(dtype=sdt),
         g_dst: wp.array4d(dtype=sdt),
@@ -299,61 +265,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
     ):
         k, j, i = wp.tid()
         g = pull_select(g_src, wall_velocity, k, j, i)
-        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
-
-    def stream_collide_interior(
-        g_src: wp.array4d(dtype=sdt),
-        g_dst: wp.array4d(dtype=sdt),
-        force: wp.array3d(dtype=wp.vec3),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
-        omega_plus: float,
-        omega_minus: float,
-    ):
-        """Cells 1 .. n - 2 along every axis (launched over n - 2 cells an axis)."""
-        k, j, i = wp.tid()
-        k += 1
-        j += 1
-        i += 1
-        g = pull_interior(g_src, k, j, i)
-        collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
-
-    def stream_collide_interior_pairs(
-        g_src: wp.array4d(dtype=sdt),
-        g_dst: wp.array4d(dtype=sdt),
-        force: wp.array3d(dtype=wp.vec3),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
-        omega_plus: float,
-        omega_minus: float,
-    ):
-        """As stream_collide_interior, two neighbouring cells along x a thread (launched over
-        ceil((nx - 2) / 2) threads along x): both cells' loads in flight at once."""
-        k, j, t = wp.tid()
-        k += 1
-        j += 1
-        i = 1 + 2 * t
-        second = i + 1 < g_src.shape[3] - 1
-        ga = pull_interior(g_src, k, j, i)
-        gb = ga
-        if second:
-            gb = pull_interior(g_src, k, j, i + 1)
-        collide_store(ga, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
-        if second:
-            collide_store(gb, cell_force(force, body_force, k, j, i + 1), omega_plus, omega_minus, g_dst, k, j, i + 1)
-
-    def stream_collide_shell(
-        g_src: wp.array4d(dtype=sdt),
-        g_dst: wp.array4d(dtype=sdt),
-        force: wp.array3d(dtype=wp.vec3),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
-        omega_plus: float,
-        omega_minus: float,
-    ):
-        """The cells with an index 0 or n - 1 along some axis, one thread each (shell_cell)."""
-        k, j, i = shell_cell(wp.tid(), g_src.shape[1], g_src.shape[2], g_src.shape[3])
-        g = pull(g_src, wall_velocity, k, j, i)
         collide_store(g, cell_force(force, body_force, k, j, i), omega_plus, omega_minus, g_dst, k, j, i)
 
     @wp.kernel(module=name)
@@ -396,25 +307,9 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         k, j, i = wp.tid()
         store_equilibrium(g_dst, k, j, i, rho, u)
 
-    streams = (stream_collide, stream_collide_select, stream_collide_interior, stream_collide_interior_pairs,
-               stream_collide_shell)  # fmt: skip
-
-    @functools.cache
-    def stream_kernels(min_blocks: int = 0, block_dim: int = 256):
-        """The stream–collide kernels by name. min_blocks > 0: compiled, in a module of their own,
-        with CUDA launch bounds (block_dim, min_blocks), i.e. few enough registers a thread for
-        min_blocks blocks a multiprocessor: more loads in flight, perhaps some spilled."""
-        module, bounds = name, {}
-        if min_blocks:
-            if "launch_bounds" not in inspect.signature(wp.kernel).parameters:
-                raise ValueError(f"min_blocks = {min_blocks} needs kernel launch bounds, which Warp {wp.__version__} lacks")
-            module, bounds = f"{name}_bounds{block_dim}x{min_blocks}", {"launch_bounds": (block_dim, min_blocks)}
-            wp.get_module(module).options.update({"enable_backward": False, "max_unroll": 64})
-        return SimpleNamespace(**{f.__name__: wp.kernel(f, module=module, **bounds) for f in streams})
-
     return SimpleNamespace(
-        **vars(stream_kernels()),
-        stream_kernels=stream_kernels,
+        stream_collide=stream_collide,
+        stream_collide_select=stream_collide_select,
         macroscopic=macroscopic,
         equilibrium=equilibrium,
         uniform_equilibrium=uniform_equilibrium,

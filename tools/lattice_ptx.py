@@ -1,11 +1,12 @@
 """Count what the stream–collide kernels compile to, without a GPU (NVRTC, PTX for sm_90).
 
-    python tools/lattice_ptx.py [--storage fp16] [--walls] [--min-blocks 0] [--arch 90] [--out ptx]
+    python tools/lattice_ptx.py [--storage fp16] [--walls] [--arch 90] [--out ptx]
 
-Per kernel of the lattice module: global loads and stores by width, conversions, local-memory
-instructions (spills of per-thread arrays), branches; where `ptxas` is on the PATH, also the
-registers and spill bytes of the machine code it assembles (a PTX newer than that ptxas reads
-gets its version line lowered, which these kernels do not depend on). The PTX stays in --out.
+Per stream–collide kernel of the lattice module (branch and select): global loads and stores
+by width, conversions, local-memory instructions (spills of per-thread arrays), branches; where
+`ptxas` is on the PATH, also the registers and spill bytes of the machine code it assembles (a
+PTX newer than that ptxas reads gets its version line lowered, which these kernels do not depend
+on). The PTX stays in --out.
 """
 
 import argparse
@@ -60,11 +61,10 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--storage", default="fp16", choices=["fp32", "fp16"])
     parser.add_argument("--walls", action="store_true", help="walls on every face (else periodic)")
-    parser.add_argument("--min-blocks", type=int, default=0, help="launch bounds (256, N) as LatticeVariant.min_blocks")
     parser.add_argument("--arch", type=int, default=90)
     parser.add_argument("--out", default="ptx")
     args = parser.parse_args()
-    kernels = make_lattice_kernels(args.storage, (not args.walls,) * 3, False, False).stream_kernels(args.min_blocks)
+    kernels = make_lattice_kernels(args.storage, (not args.walls,) * 3, False, False)
     paths = wp.compile_aot_module(kernels.stream_collide.module, arch=args.arch, module_dir=args.out, use_ptx=True)
     text = Path(paths[0]).read_text()
     machine = assembled(Path(paths[0]), args.arch)

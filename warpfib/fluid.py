@@ -11,7 +11,7 @@ import numpy as np
 import warp as wp
 
 from warpfib.block import Block
-from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels, shell_cells
+from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels
 
 COLLISIONS = ("bgk", "trt")
 FACE_KINDS = ("wall", "periodic")
@@ -95,60 +95,39 @@ class LatticeConfig:
         return omega_plus, 1.0 / (MAGIC_TRT / (self.tau - 0.5) + 0.5)
 
 
-KERNELS = ("branch", "select", "split", "split_pairs")
-
-
-@dataclass(frozen=True)
-class LatticeVariant:
-    """How the step runs, not what it computes (every variant gives the same populations).
-
-    kernel: "branch" (each link branches on its faces), "select" (the faces choose the load
-    address, one load a link), "split" (a check-free kernel for the cells away from the faces
-    and a checked one for the one-cell shell) or "split_pairs" (the same, two cells along x a
-    thread away from the faces): kernels/lattice.py.
-    pitch: each x row of the population arrays starts a multiple of `pitch` cells after the
-    last (1: rows packed; 32 puts every row of a 251-cell-wide grid on a 64-byte boundary in
-    fp16, 128 bytes in fp32; the cells past nx are never read).
-    block_dim: threads a block of the stream–collide launch.
-    min_blocks: 0, or compile the stream kernels for at least this many blocks a
-    multiprocessor (CUDA launch bounds: fewer registers a thread, more loads in flight).
-    """
-
-    kernel: str = "branch"
-    pitch: int = 1
-    block_dim: int = 256
-    min_blocks: int = 0
-
-    def __post_init__(self):
-        if self.kernel not in KERNELS:
-            raise ValueError(f"kernel = {self.kernel!r} is not allowed; choose one of {', '.join(KERNELS)}")
-        for name, lo in (("pitch", 1), ("block_dim", 1), ("min_blocks", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= 1024:
-                raise ValueError(f"{name} = {value!r} is not allowed; give a whole number {lo}..1024")
-
-    @property
-    def name(self) -> str:
-        return f"{self.kernel}/pitch{self.pitch}/block{self.block_dim}/min_blocks{self.min_blocks}"
+# The stream–collide kernels (kernels/lattice.py: the same populations, streamed differently),
+# each with the threads a block it runs at, and the kernel each storage runs: the fastest of
+# `python tools/bench_lattice.py --device cuda:0` on an H200 (Warp 1.20.1), in MLUPS
+# (branch at 256 threads a block / branch at 128 / select at 256):
+#   fp32  256^3 periodic 22507 / 22968 / 22404   251 x 251 x 240 walled tank 19232 / 20107 / 19098
+#   fp16  256^3 periodic 22314 / 23259 / 22191   251 x 251 x 240 walled tank 11138 / 11733 / 18597
+# In fp16 the walls slow `branch` to 0.58x of fp32 in the tank; `select` (one load a link, no
+# divergent branch) keeps 0.97x. fp16 periodic loses 5 % to branch at 128: one kernel per
+# storage keeps the rule plain. Two cells a thread, a check-free interior with a checked shell,
+# rows padded to 32 cells, launch bounds and 512 threads were slower on every case of that run.
+STREAMS = {"branch": 128, "select": 256}
+STORAGE_STREAM = {"fp32": "branch", "fp16": "select"}
 
 
 class Fluid:
     """D3Q19 populations on one device with on-demand density and velocity fields."""
 
-    def __init__(self, config: LatticeConfig, device=None, variant: LatticeVariant = LatticeVariant()):
+    def __init__(self, config: LatticeConfig, device=None, stream: str | None = None):
+        """stream: the stream–collide kernel, "branch" or "select" (STREAMS); None: the storage's."""
+        if stream is None:
+            stream = STORAGE_STREAM[config.storage]
+        if stream not in STREAMS:
+            raise ValueError(f"stream = {stream!r} is not allowed; choose one of {', '.join(STREAMS)}")
         self.config = config
-        self.variant = variant
+        self.stream = stream
         self.device = wp.get_device(device)
         nx, ny, nz = config.shape
         self.grid = (nz, ny, nx)  # launch and storage order: x fastest
         self.moving_walls = any(np.any(np.asarray(v) != 0.0) for v in config.wall_velocity.values())
         self.kernels = make_lattice_kernels(config.storage, config.periodic, config.force_field, self.moving_walls)
-        self._stream = self.kernels.stream_kernels(variant.min_blocks, variant.block_dim)
         dt = self.kernels.dtype
         d = self.device
-        pitch = -(-nx // variant.pitch) * variant.pitch
-        # (19, nz, ny, nx) views of (19, nz, ny, pitch) buffers: kernels index through the strides
-        self._buffers = [wp.zeros((Q, nz, ny, pitch), dtype=dt, device=d)[:, :, :, :nx] for _ in range(2)]
+        self._buffers = [wp.zeros((Q, nz, ny, nx), dtype=dt, device=d) for _ in range(2)]
         self._parity = 0
         # A force field of one cell stands in when the scene has none; the kernel never reads it.
         self.force = wp.zeros(self.grid if config.force_field else (1, 1, 1), dtype=wp.vec3, device=d)
@@ -203,19 +182,8 @@ class Fluid:
     def _launch_step(self, parity: int):
         args = [self._buffers[parity], self._buffers[1 - parity], self.force, self.body_force, self.wall_velocity,
                 *self.config.omegas]  # fmt: skip
-        block, kernels = self.variant.block_dim, self._stream
-        if self.variant.kernel.startswith("split"):
-            nz, ny, nx = self.grid
-            if min(self.grid) > 2:
-                if self.variant.kernel == "split_pairs":
-                    kernel, inner = kernels.stream_collide_interior_pairs, (nz - 2, ny - 2, (nx - 1) // 2)
-                else:
-                    kernel, inner = kernels.stream_collide_interior, (nz - 2, ny - 2, nx - 2)
-                wp.launch(kernel, inner, args, device=self.device, block_dim=block)
-            wp.launch(kernels.stream_collide_shell, shell_cells(*self.grid), args, device=self.device, block_dim=block)
-            return
-        kernel = kernels.stream_collide_select if self.variant.kernel == "select" else kernels.stream_collide
-        wp.launch(kernel, self.grid, args, device=self.device, block_dim=block)
+        kernel = self.kernels.stream_collide_select if self.stream == "select" else self.kernels.stream_collide
+        wp.launch(kernel, self.grid, args, device=self.device, block_dim=STREAMS[self.stream])
 
     def step(self):
         """One stream–collide step."""

@@ -3,8 +3,8 @@
 #
 #     OUT=/some/folder tools/gpu/perf.sh [part ...]      (default: all parts, in this order)
 #
-#   lattice  tools/bench_lattice.py: every stream-collide variant, 256^3 periodic and the
-#            251 x 251 x 240 walled tank, fp32 and fp16, beside the copy bandwidth
+#   lattice  tools/bench_lattice.py: both stream-collide kernels (branch, select), 256^3
+#            periodic and the 251 x 251 x 240 walled tank, fp32 and fp16, beside the copy bandwidth
 #   ibm      tools/bench_ibm.py: the immersed-boundary stage of 411 rigid d = 12 cylinders
 #            against the lattice step
 #   tank     tools/bench_tank.py --impeller: the paper's tank step (411 flexible d = 12
@@ -13,7 +13,7 @@
 #   sphere   tools/sphere_drag.py: a fixed sphere at d = 6 and 12, tau = 0.75, one forcing
 #            iteration, against Sangani-Acrivos
 #   pytest   the immersed-boundary and lattice tests on cuda:0
-# Expected on an H100 (estimates): lattice ~4 min (13 variants x 2 grids x 2 storages, ~3 s of
+# Expected on an H100 (estimates): lattice ~1 min (2 kernels x 2 grids x 2 storages, ~3 s of
 # NVRTC a module), ibm ~1 min, tank ~3 min, sphere ~1 min: lattice + ibm in one 10-minute
 # command, tank + sphere in another.
 set -euo pipefail

@@ -12,16 +12,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from warpfib.fluid import Fluid, LatticeVariant
+from warpfib.fluid import Fluid
 from warpfib.parallel.halo import LatticeHalo
 
 
 class SlabFluid(Fluid):
     """config: the whole lattice's; block: this slab's planes (warpfib.parallel.slab); comm: its SlabComm."""
 
-    def __init__(self, config, block, comm, device=None, variant: LatticeVariant = LatticeVariant()):
+    def __init__(self, config, block, comm, device=None, stream: str | None = None):
         nx, ny, _ = config.shape
-        super().__init__(replace(config, shape=(nx, ny, block.planes)), device, variant)
+        super().__init__(replace(config, shape=(nx, ny, block.planes)), device, stream)
         self.block, self.comm = block, comm
         self.halo = LatticeHalo(self, comm)
         self.halo.exchange()
