@@ -6,7 +6,7 @@ segment forces of the fluid (and contacts) and the frame the markers were placed
 them into body-frame loads without their rigid-body part (`body_loads`), and advances a model:
 
   rod_step     the geometrically exact inextensible rod (segment angles psi, linearly implicit)
-  linear_step  the paper's linear quasistatic beam with its relaxation
+  linear_step  the paper's linear quasistatic beam, relaxed ("linear") or not ("paper")
 
 A shape kernel then writes what the markers, the contacts and the outputs read (`Shape`):
 per segment the body-frame rigid motion p -> R_s p + offset_s and the velocity field of that
@@ -23,7 +23,9 @@ NONFINITE = wp.constant(0)  # first step with a non-finite load (NO_STEP while n
 STEEP = wp.constant(1)  # linear beam: first step with a segment slope >= 1 (NO_STEP while none)
 COUNTED = wp.constant(2)  # the last step counted in OUT_OF_RANGE (-1 before any)
 OUT_OF_RANGE = wp.constant(3)  # steps in which some fiber left its model's range (see warpfib/fiber.py)
-FLAGS = 4
+CLIP_COUNTED = wp.constant(4)  # linear beams: the last step counted in CLIPPED (-1 before any)
+CLIPPED = wp.constant(5)  # linear beams: steps in which some segment slope was clipped
+FLAGS = 6
 
 CAPSULE_SLACK = wp.constant(0.5)  # cells of capsule radius beyond the farthest edge point's lateral distance
 STEEPEST_SINE_SQUARED = wp.constant(wp.float64(0.999999))  # linear beam: slopes clipped here (and flagged)
@@ -100,7 +102,8 @@ class RodState:
 class Linear:
     """The linear beam: response (n, n) maps body-frame lateral segment forces to the quasistatic
     nodal deflection (BeamOperator.response / (EI h)); edge_map (n + 1, n) nodes to edges; the
-    relaxation toward the quasistatic deflection; |dw| beyond which a step counts."""
+    relaxation toward the quasistatic deflection (1: none, the deflection is the quasistatic
+    one, as in the paper); |dw| beyond which a step counts."""
 
     response: wp.array2d(dtype=wp.float64)
     edge_map: wp.array2d(dtype=wp.float64)
@@ -120,10 +123,10 @@ def lateral(v: wp.vec3d):
 
 
 @wp.func
-def count_step(flags: wp.array(dtype=int), step: int):
-    """Count `step` once in OUT_OF_RANGE, however many fibers flag it."""
-    if wp.atomic_max(flags, COUNTED, step) < step:
-        wp.atomic_add(flags, OUT_OF_RANGE, 1)
+def count_step(flags: wp.array(dtype=int), step: int, last: int, count: int):
+    """Count `step` once in flags[count], however many fibers flag it (flags[last]: the last counted)."""
+    if wp.atomic_max(flags, last, step) < step:
+        wp.atomic_add(flags, count, 1)
 
 
 @wp.func
@@ -322,7 +325,7 @@ def rod_step(
             open_joint = 1
         previous = psi
     if open_joint != 0:
-        count_step(flags, step)
+        count_step(flags, step, COUNTED, OUT_OF_RANGE)
 
 
 @wp.func
@@ -406,7 +409,8 @@ def linear_step(
     clock: wp.array(dtype=int),
     flags: wp.array(dtype=int),
 ):
-    """w += r (w_qs - w), w_qs = response . lateral loads (paper Eqs. 3-4 through one matrix)."""
+    """w += r (w_qs - w), w_qs = response . lateral loads (paper Eqs. 3-4 through one matrix);
+    r = 1 sets w = w_qs."""
     b = wp.tid()
     body_loads(g, loads, b, clock[0], flags)
     n = g.n
@@ -415,8 +419,10 @@ def linear_step(
         quasistatic = wp.vec2d()
         for j in range(n):
             quasistatic += beam.response[s, j] * lateral(loads.body[base + j])
-        w = deflection[base + s]
-        deflection[base + s] = w + beam.relaxation * (quasistatic - w)
+        w = quasistatic
+        if beam.relaxation < wp.float64(1.0):
+            w = deflection[base + s] + beam.relaxation * (quasistatic - deflection[base + s])
+        deflection[base + s] = w
 
 
 @wp.func
@@ -439,8 +445,9 @@ def linear_shape(
     sigma_s = (w_e,s+1 - w_e,s)/h, the shortest turn taking e1 to (sqrt(1 - |sigma|^2), sigma), in
     half-angle form; edges keep w_e and shift along x1 by the accumulated shortening
     h (1 - cos), counted from x1 = 0 (free: the centreline point there stays) or from the clamp.
-    count != 0 (a step, not a set-up): flags a slope |sigma| >= 1 (clipped, the run is stopped
-    by the check) and counts the step where some |dw| exceeds the limit (the clock's step)."""
+    count != 0 (a step, not a set-up): records the first step with a slope |sigma| >= 1 and counts
+    the steps with one (the slope is clipped; warpfib/fiber.py decides whether that stops the run)
+    and the steps where some |dw| exceeds the limit (the clock's step)."""
     b = wp.tid()
     step = clock[0]
     n = g.n
@@ -459,6 +466,7 @@ def linear_shape(
         if sine_squared >= STEEPEST_SINE_SQUARED:
             if count != 0:
                 wp.atomic_min(flags, STEEP, step)
+                count_step(flags, step, CLIP_COUNTED, CLIPPED)
             sine_squared = STEEPEST_SINE_SQUARED
         # 1 - cos as sin^2/(1 + cos): no cancellation, exactly 0 when straight
         shortening += h * sine_squared / (one + wp.sqrt(one - sine_squared))
@@ -485,4 +493,4 @@ def linear_shape(
         middle = wp.float64(0.5) * (lateral(shape.edge[edges + n // 2]) + lateral(shape.edge[edges + (n + 1) // 2]))
         ends = wp.float64(0.5) * (lateral(shape.edge[edges]) + lateral(shape.edge[edges + n]))
         if wp.length(middle - ends) > beam.deflection_limit:
-            count_step(flags, step)
+            count_step(flags, step, COUNTED, OUT_OF_RANGE)

@@ -272,6 +272,65 @@ def test_linear_beam_relaxes_toward_the_operators_deflection(device):
         np.testing.assert_allclose(model.deflection(), expected, rtol=0, atol=1e-12 * np.abs(expected).max())
 
 
+def test_paper_beam_is_each_steps_quasistatic_deflection(device):
+    """bending = "paper": no relaxation, no memory. Each step's nodal deflection is the
+    BeamOperator deflection of that step's loads per length (paper Eqs. 3-4) to 1e-12, the
+    first step as the tenth, after a change of loads too (free and clamped); a cantilever under
+    q = 1e-3 per length has its tip at q l^4/(8 EI) within 1 % at n_s = 20 (Euler-Bernoulli,
+    measured 0.25 % low, the operator's O(h^2)) and the segments turned by arcsin of the edge
+    slopes (Fig. 3) to 1e-6 (float32 quaternions); nothing clipped."""
+    n_s = 20
+    rng = np.random.default_rng(11)
+    first, second = 1e-4 * rng.normal(size=(2, 2, n_s, 3))
+    for clamped in (False, True):
+        beam = BeamOperator(n_s, LENGTH, "clamped" if clamped else "free")
+        model = fibers(2, n_s, clamped=clamped, mass=1.0, model=LinearBeamModel, paper=True, device=device)
+        for steps, force in ((1, first), (9, first), (1, second)):
+            drive(model, force, steps)
+            per_length = model.loads.body.numpy().reshape(2, n_s, 3)[..., 1:] / beam.segment_length
+            expected = beam.deflect(per_length, EI)
+            np.testing.assert_allclose(model.deflection(), expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+    q = 1e-3
+    model = fibers(1, n_s, clamped=True, mass=1.0, model=LinearBeamModel, paper=True, device=device)
+    force = np.zeros((1, n_s, 3))
+    force[..., 1] = q * LENGTH / n_s
+    drive(model, force, 1)
+    row = model.observables()
+    tip = row["tip_deflection"][0, 0] * LENGTH / (q * LENGTH**4 / (8.0 * EI))
+    print(f"paper beam cantilever tip at n_s = {n_s}: {tip:.5f} of q l^4/(8 EI)")
+    assert tip == pytest.approx(1.0, rel=0.01)
+    edges = model.edges()[0]
+    sine = np.diff(edges[:, 1]) / (LENGTH / n_s)
+    turn = 2.0 * np.arctan2(model.shape.quat.numpy()[:, 2], model.shape.quat.numpy()[:, 3])
+    np.testing.assert_allclose(turn, np.arcsin(sine), rtol=0, atol=1e-6)
+    assert row["clipped_slope_steps"] == 0
+
+
+def test_paper_beam_clips_slopes_past_one_and_runs_on(device):
+    """A free-free n_s = 20 beam bent far past a slope of 1 (edge slopes up to 1.26): "paper" clips the
+    slopes, counts every such step in clipped_slope_steps (here all 6), warns and runs on, its
+    segments turned by pi/2 at most; "linear" under the same loads stops at its first steep
+    step with an error naming the remedies."""
+    n_s = 20
+    x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    force = np.zeros((1, n_s, 3))
+    force[0, :, 1] = 100.0 * np.cos(2.0 * np.pi * x / LENGTH) * LENGTH / n_s  # balanced: no rigid-body part
+    paper = fibers(1, n_s, clamped=False, mass=1.0, model=LinearBeamModel, paper=True, device=device)
+    drive(paper, force, 6)
+    paper.check()
+    row = paper.observables()
+    steepest = np.abs(np.diff(paper.edges()[0, :, 1]) / (LENGTH / n_s)).max()
+    print(f"paper beam: steepest edge slope {steepest:.3g}, clipped steps {row['clipped_slope_steps']}")
+    assert steepest > 1.2
+    assert row["clipped_slope_steps"] == 6 and "clipped_slope_steps" in paper.warning()
+    turn = 2.0 * np.arccos(np.clip(paper.shape.quat.numpy()[:, 3], -1.0, 1.0))
+    assert turn.max() <= 0.5 * np.pi + 1e-3 and turn.max() > 0.49 * np.pi
+    linear = fibers(1, n_s, clamped=False, mass=1.0, model=LinearBeamModel, device=device)
+    drive(linear, force, 200)
+    with pytest.raises(FloatingPointError, match=r'slope \|dw_e\|/dx1 reached 1.*"paper"'):
+        linear.check()
+
+
 # --- kinematics -------------------------------------------------------------------------
 
 
@@ -432,13 +491,15 @@ def test_no_host_copy_in_the_bending_stage(device, monkeypatch):
 
 
 def test_bending_key_chooses_the_model_and_names_itself_when_wrong():
-    """particles.bending: "rod" by default, "linear" on request, anything else (or on a rigid
-    cylinder) one SceneError line naming the key."""
+    """particles.bending: "rod" by default, "linear" or "paper" on request, anything else (or on
+    a rigid cylinder) one SceneError line naming the key and the allowed values."""
     assert settling_scene(5.0, "rod").particles.bending == "rod"
     assert settling_scene(5.0, "linear").particles.bending == "linear"
+    paper = settling_scene(5.0, "paper")
+    assert paper.particles.bending == "paper" and Simulation(paper, "cpu").fiber.paper
     text = settling_scene(5.0, "rod").text
     assert Scene.from_text(text.replace('bending = "rod"\n', "")).particles.bending == "rod"
-    with pytest.raises(SceneError, match=r'particles.bending = "beam" is not allowed.*"rod", "linear"'):
+    with pytest.raises(SceneError, match=r'particles.bending = "beam" is not allowed.*"rod", "linear", "paper"'):
         Scene.from_text(text.replace('bending = "rod"', 'bending = "beam"'))
     rigid = (SCENES / "ci_settling.toml").read_text().replace("\ngamma = 1.25", "\ngamma = 1.25\nbending = \"rod\"")
     with pytest.raises(SceneError, match="particles.bending given but particles.rigid = true"):

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from warpfib.bodies import quat_rotate
+from warpfib.fiber import MODELS
 from warpfib.scene import DEFAULT_SEGMENTS, MIN_SEGMENT_LENGTH, Scene
 from warpfib.simulation import Simulation
 
@@ -268,7 +269,7 @@ def main():
     parser.add_argument("--d", type=int, nargs="+", default=[16, 24], help="cells per fiber diameter")
     parser.add_argument("--chi", type=float, nargs="+", default=DEFAULT_CHI)
     parser.add_argument("--length", type=float, nargs="+", default=[2.0], help="L / S (paper: 2; 3 as a check)")
-    parser.add_argument("--bending", default="rod", choices=["rod", "linear"])
+    parser.add_argument("--bending", default="rod", choices=MODELS)
     parser.add_argument("--linear-below", type=float, default=1e-3, help="largest chi of the linear fit")
     parser.add_argument("--tolerance", type=float, default=2e-3, help="steady when the tip has this much left to go")
     parser.add_argument("--min-viscous-times", type=float, default=3.0, help="each run at least this many W^2/nu")

@@ -1,7 +1,7 @@
 """Settling cylinder of Derksen (2020) §5.1: plateau Re_s and deflection against resolution and stiffness.
 
     python tools/settling_study.py [--device cuda:0] [--d 12 16] [--sigma 0.5 1 2 5 10 20 50]
-                                   [--bending rod linear] [--segments 20] [--steps-scale 1]
+                                   [--bending rod linear paper] [--segments 20] [--steps-scale 1]
                                    [--out runs/settling]
 
 Each run is scenes/settling.toml (flexible, --sigma given, each --bending model) or
@@ -26,6 +26,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from warpfib.fiber import MODELS
 from warpfib.run import run
 from warpfib.scene import Scene
 
@@ -149,7 +150,7 @@ def main():
     parser.add_argument("--device", default=None)
     parser.add_argument("--d", type=int, nargs="+", default=[12, 16])
     parser.add_argument("--sigma", type=float, nargs="*", default=None, help="stiffness values; none: rigid")
-    parser.add_argument("--bending", nargs="+", default=["rod", "linear"], choices=["rod", "linear"])
+    parser.add_argument("--bending", nargs="+", default=["rod", "linear"], choices=MODELS)
     parser.add_argument("--segments", type=int, nargs="+", default=[20])
     parser.add_argument("--out", default="runs/settling")
     parser.add_argument("--steps-scale", type=float, default=1.0, help="fraction of the full run length")

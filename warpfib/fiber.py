@@ -58,15 +58,18 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   end caps' couples bend a settling fiber further than the paper's loads do, a model change
   beyond the paper that would need its own validation.
 
-"linear" (`LinearBeamModel`): the paper's linear quasistatic Euler-Bernoulli beam (§3.2), its
-  small-deflection limit, under the same loads: load -> deflection through BeamOperator's fixed
-  n x n matrix, the
-  markers turned by arcsin of the edge slope (Fig. 3) and at rest in the body frame (§3.2, 3b).
-  The deflection relaxes toward each step's quasistatic solution, w += RELAXATION (w_qs - w):
-  without it the start-up spike of the forcing bent soft cylinders (sigma <= 2 at d = 12) past
-  any slope at once; a quasistatic beam has no time scale of its own, so it needs the filter.
-  A slope |dw_e/dx1| >= 1 stops the run (far outside the model); a step counts in
-  `large_deflection_steps` when some |dw| > 0.1 d, beyond Eq. 4's small deflections.
+"paper" and "linear" (`LinearBeamModel`): the paper's linear quasistatic Euler-Bernoulli beam
+  (§3.2), its small-deflection limit, under the same loads: load -> deflection through
+  BeamOperator's fixed n x n matrix (Eqs. 3-4), the markers turned by arcsin of the edge slope
+  (Fig. 3) and at rest in the body frame (§3.2, 3b). A step counts in `large_deflection_steps`
+  when some |dw| > 0.1 d, beyond Eq. 4's small deflections.
+  "paper" is the model as the paper ran it: every step's deflection is that step's quasistatic
+  one, and a segment slope |dw_e/dx1| >= 1, where arcsin has no value, is clipped at 1 (the
+  segment turned by pi/2 at most) and the step counted in `clipped_slope_steps`; the run goes on.
+  "linear" relaxes toward each step's quasistatic solution, w += RELAXATION (w_qs - w): without
+  it the start-up spike of the forcing bends soft cylinders (sigma <= 2 at d = 12) far at
+  once; a quasistatic beam has no time scale of its own, so the filter lends it one. A slope of
+  1 stops a "linear" run (far outside the model).
 
 Each step is two launches (the model's step, then its shape), one thread a fiber, and reads
 nothing back; `observables`, `state` and `check` read the device at output time only.
@@ -78,7 +81,7 @@ import warp as wp
 from warpfib.beam import BeamOperator
 from warpfib.kernels import fiber as kernels
 
-MODELS = ("rod", "linear")
+MODELS = ("rod", "linear", "paper")
 # The rod's virtual-mass coefficient C (beta = C/gamma, module docstring). The filter is stable
 # for any C and holds the explicit forcing below 2 m (1 + 2 beta); with C = 1, the body
 # update's, the d = 4 micro-channel fiber at chi = 0.1 jittered once its joints opened, with
@@ -87,11 +90,12 @@ MODELS = ("rod", "linear")
 VIRTUAL_MASS = 4.0
 RELAXATION = 0.05  # linear beam: the fraction of the way to the quasistatic deflection a step goes
 SMALL_DEFLECTION = 0.1  # linear beam: |dw| / d beyond which Eq. 4 does not hold
+CLIPPED_KEY = "clipped_slope_steps"  # linear beams: the series of steps with a slope clipped at 1
 
 
 def initial_flags() -> np.ndarray:
     """The flags of a fresh stage (kernels/fiber.py): no bad step, nothing counted."""
-    return np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32)
+    return np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0, -1, 0], dtype=np.int32)
 
 
 class FiberModel:
@@ -251,22 +255,25 @@ class RodModel(FiberModel):
 
 
 class LinearBeamModel(FiberModel):
-    """The paper's linear quasistatic beam of the module docstring, EI = bending_stiffness."""
+    """The linear quasistatic beam of the module docstring, EI = bending_stiffness: the paper's
+    as it ran it (paper = True: the quasistatic deflection of every step, slopes clipped and
+    counted) or relaxed and stopped at a slope of 1 (paper = False)."""
 
     out_of_range = "large_deflection_steps"
     out_of_range_means = (f"a cylinder bent beyond the small-deflection range (|dw| > {SMALL_DEFLECTION:g} d) where "
                           "the linear beam model holds")  # fmt: skip
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, capsule_radius=None, device=None, clock=None):  # fmt: skip
+                 bending_stiffness, paper=False, capsule_radius=None, device=None, clock=None):  # fmt: skip
         super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
                          device, clock)  # fmt: skip
         d, n = self.device, self.n_segments
+        self.paper = bool(paper)
         operator = BeamOperator(n, self.length, "clamped" if clamped else "free")
         beam = self.beam = kernels.Linear()
         beam.response = wp.array(operator.response / (bending_stiffness * operator.segment_length), dtype=wp.float64, device=d)
         beam.edge_map = wp.array(operator.edge_map, dtype=wp.float64, device=d)
-        beam.relaxation = RELAXATION
+        beam.relaxation = 1.0 if self.paper else RELAXATION
         beam.deflection_limit = SMALL_DEFLECTION * self.diameter
         self._deflection = wp.zeros(self.n_bodies * n, dtype=wp.vec2d, device=d)
         self._shape(count=False)
@@ -287,15 +294,29 @@ class LinearBeamModel(FiberModel):
         """Nodal deflections w (n, n_s, 2), the beam's unknowns."""
         return self._deflection.numpy().reshape(self.n_bodies, self.n_segments, 2).copy()
 
+    def observables(self) -> dict:
+        """FiberModel's, and the steps in which some segment slope was clipped at 1."""
+        return super().observables() | {CLIPPED_KEY: np.int64(self.flags.numpy()[kernels.CLIPPED])}
+
     def check(self):
+        """FiberModel's; the relaxed beam (paper = False) also stops at the first slope of 1."""
         super().check()
         steep = self.flags.numpy()[kernels.STEEP]
-        if steep != kernels.NO_STEP:
+        if not self.paper and steep != kernels.NO_STEP:
             raise FloatingPointError(
                 f"bending at step {steep}: a segment slope |dw_e|/dx1 reached 1, far beyond the linear beam's small "
-                'deflections; stiffen the cylinders (larger sigma) or use particles.bending = "rod"'
+                'deflections; stiffen the cylinders (larger sigma), use particles.bending = "paper" (slopes clipped '
+                'at 1) or "rod"'
             )
 
+    def warning(self) -> str | None:
+        """FiberModel's line and, if any, how many steps had a slope clipped at 1."""
+        lines = [super().warning()]
+        clipped = int(self.flags.numpy()[kernels.CLIPPED])
+        if clipped:
+            lines.append(f"in {clipped} steps a cylinder segment's slope |dw_e|/dx1 reached 1 and was clipped there "
+                         f"(series: {CLIPPED_KEY})")  # fmt: skip
+        return "; ".join(line for line in lines if line) or None
 
 
 def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: float, segment_inertia: float,

@@ -223,8 +223,8 @@ class Simulation:
             "base_radius": template_capsule(template, RETRACTION)[1],
             "capsule_radius": None if self.contacts is None else self.contacts.radius, "device": self.device,
         }  # fmt: skip
-        if p.bending == "linear":
-            return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness)
+        if p.bending in ("linear", "paper"):
+            return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness, paper=p.bending == "paper")
         return RodModel(**common, bending_stiffness=p.bending_stiffness, beta=FIBER_VIRTUAL_MASS / p.gamma,
                         marker_spacing=scene.forcing.marker_spacing)  # fmt: skip
 

@@ -44,9 +44,11 @@ give exactly one of them:
   bending_stiffness   EI in lattice units > 0 (flexible only)
   segments    n_s bending segments, whole number >= 3, each >= 2 cells long [20, the paper's for
               l/d = 4, or as many as are 2 cells long if fewer] (flexible only; so l >= 6)
-  bending     "rod" | "linear" ["rod"] (flexible only; warpfib/fiber.py): "rod" a dynamic,
-              geometrically exact, inextensible rod of the n_s segments; "linear" the paper's
-              linear quasistatic beam (§3.2), its small-deflection limit
+  bending     "rod" | "linear" | "paper" ["rod"] (flexible only; warpfib/fiber.py): "rod" a
+              dynamic, geometrically exact, inextensible rod of the n_s segments; "paper" the
+              paper's linear quasistatic beam (§3.2, its small-deflection limit) as the paper
+              ran it, segment slopes clipped at 1 (counted: clipped_slope_steps); "linear" that
+              beam relaxed toward each step's deflection, stopped at a slope of 1
   motion      "free" | "fixed" ["free"]
   clamp       true | false [false]: each cylinder's end at body x1 = -l/2 is clamped to the wall
               it touches (within 1 cell, the cylinder pointing away from it), as the fiber of the
