@@ -16,6 +16,7 @@ motion (v = velocity_s + omega_s x p), the edge points, and each body's contact 
 import warp as wp
 
 from warpfib.kernels.bodies import turn
+from warpfib.kernels.coupling import fixed_vec3d
 
 NO_STEP = wp.constant(2147483647)
 # Entries of the int flags array of a fiber stage.
@@ -46,7 +47,10 @@ class Geometry:
 @wp.struct
 class Loads:
     """A step's loads: world-frame segment forces of the fluid and (touching != 0) the contacts,
-    the body quaternions they were measured with, net gravity per body; body: the output."""
+    the body quaternions they were measured with, net gravity per body; body: the output.
+    measured != 0 (the rod in liquid): `inside` holds the fluid's linear momentum inside each
+    segment this step (fixed point, kernels/ibm.py), `inside_previous` the last one (world frame)
+    and `inside_step` per fiber the step it was measured in."""
 
     fluid: wp.array(dtype=wp.vec3)
     contact: wp.array(dtype=wp.vec3)
@@ -54,6 +58,10 @@ class Loads:
     quat: wp.array(dtype=wp.quat)
     gravity: wp.array(dtype=wp.vec3d)
     body: wp.array(dtype=wp.vec3d)
+    measured: int
+    inside: wp.array2d(dtype=wp.int64)
+    inside_previous: wp.array(dtype=wp.vec3d)
+    inside_step: wp.array(dtype=int)
 
 
 @wp.struct
@@ -139,10 +147,17 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
 
     with x_i the straight segment centres: the accelerations consistent with the instantaneous
     forces, so that sum_i F'_i = 0 and sum_i x_i F'_i,lateral = 0 (the lag of the damped body
-    update does not bend). Clamped fibers do not move: F'_i = R^T F_i + R^T G / n."""
+    update does not bend). Clamped fibers do not move: F'_i = R^T F_i + R^T G / n.
+    measured != 0: F_i includes the change of the fluid momentum inside segment i since the last
+    step, I_i - I_i,prev (Kempe & Froehlich, as the body update's), once a last step's exists."""
     n = g.n
     base = b * n
     q = wp.quatd(loads.quat[b])
+    known = int(0)
+    if loads.measured != 0:
+        if loads.inside_step[b] == step - 1:
+            known = 1
+        loads.inside_step[b] = step
     total = wp.vec3d()
     moment2 = wp.float64(0.0)
     moment3 = wp.float64(0.0)
@@ -150,6 +165,11 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
         f = wp.vec3d(loads.fluid[base + i])
         if loads.touching != 0:
             f += wp.vec3d(loads.contact[base + i])
+        if loads.measured != 0:
+            inside = fixed_vec3d(loads.inside, base + i)
+            if known != 0:
+                f += inside - loads.inside_previous[base + i]
+            loads.inside_previous[base + i] = inside
         f = wp.quat_rotate_inv(q, f)
         loads.body[base + i] = f
         total += f

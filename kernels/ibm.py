@@ -360,7 +360,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     bent: the body is the union of its n_s bending segments' cylinder pieces, each moved by its
     segment transform (segment_offset / segment_quat, as for the markers); each piece sums over
     its own bounding box the cells it is the nearest piece to (among itself and its two
-    neighbours), so every cell counts once. Otherwise the body is one cylinder (or sphere).
+    neighbours), so every cell counts once, and adds its linear momentum to its own row of
+    segment_linear (b n_s + s) too. Otherwise the body is one cylinder (or sphere).
     One block reduces chunk c of a piece's box and adds it to the body's linear[b], angular[b]:
     fixed-point sums of each cell's share (the same whatever order the blocks add in), over the
     cells of the block's own planes (on one slab of a decomposed lattice, its share of the body);
@@ -388,6 +389,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         segment_quat: wp.array(dtype=wp.quat),
         linear: wp.array2d(dtype=wp.int64),
         angular: wp.array2d(dtype=wp.int64),
+        segment_linear: wp.array2d(dtype=wp.int64),
     ):
         b, column, t = wp.tid()
         s = column // chunks
@@ -464,5 +466,9 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             fixed_point.add_fixed(angular, b, sa[0])
             if bs[0] != 0:
                 wp.atomic_add(linear, b, fixed_point.NONFINITE, wp.int64(bs[0]))
+            if wp.static(bent):
+                fixed_point.add_fixed(segment_linear, b * segments + s, si[0])
+                if bs[0] != 0:
+                    wp.atomic_add(segment_linear, b * segments + s, fixed_point.NONFINITE, wp.int64(bs[0]))
 
     return internal_momentum

@@ -220,6 +220,70 @@ def test_vacuum_modes_are_euler_bernoulli(device, clamped, mode, coefficient):
     assert omega / 0.02 == pytest.approx(1.0, rel=0.02)
 
 
+def liquid_fiber_scene(diameter, lateral, tau, gamma, bending_stiffness, segments):
+    """A free l/d = 4 rod, no gravity, along x in an all-periodic box 2 cells longer than it
+    (its ends and their images 2 cells apart: the fluid sees a nearly endless cylinder)."""
+    length = 4 * diameter
+    box = (length + 2, lateral, lateral)
+    text = f"""
+[domain]
+size = [{box[0]}, {box[1]}, {box[2]}]
+faces = {{ x = "periodic", y = "periodic", z = "periodic" }}
+[fluid]
+tau = {tau}
+[particles]
+shape = "cylinder"
+diameter = {diameter}
+aspect = 4
+gamma = {gamma}
+rigid = false
+segments = {segments}
+bending = "rod"
+bending_stiffness = {bending_stiffness}
+[[particles.list]]
+position = [{box[0] / 2}, {box[1] / 2}, {box[2] / 2}]
+axis = [1.0, 0.0, 0.0]
+[run]
+steps = 450
+"""
+    return Scene.from_text(text, name="liquid_fiber")
+
+
+def test_bending_frequency_in_liquid_is_the_added_mass_estimate(device):
+    """A free-free rod (d = 8, l = 32, n_s = 16, gamma = 1.25) released from a small first-mode
+    bend (dw = 0.05 d) in liquid at rest (tau = 0.6, 34 x 32 x 32 cells, 450 steps) vibrates at
+    omega = 22.373 sqrt(EI / ((m + m_a) l^3)), m the rod's mass and m_a = k rho pi a^2 l its
+    added mass: a cylinder's transverse added mass per length rho pi a^2 (a = d/2), times Stokes'
+    k = 1 + 2 sqrt(2)/M, M = a sqrt(omega/nu), for the oscillating boundary layer (here 1.58).
+    The fluid inside the rod, whose momentum the rod takes out segment by segment, must not add
+    to the inertia: within 5 % (measured 2.6 % low; the segments' turning inertia alone makes the
+    rod a little slower than Euler-Bernoulli). With the fluid inside counted the estimate would
+    be sqrt((gamma + k) / (gamma + 1 + k)) = 0.86 of this one (the same run with the rod's
+    takes_inside set False measured 0.834)."""
+    d, n_s, tau, gamma, omega = 8, 16, 0.6, 1.25, 0.05
+    length, area, nu = 4 * d, np.pi * (d / 2) ** 2, (tau - 0.5) / 3.0
+    k = 1.0 + 2.0 * np.sqrt(2.0) / (0.5 * d * np.sqrt(omega / nu))
+    stiffness = (omega / 22.373) ** 2 * (gamma + k) * area * length**4  # EI of the estimate omega
+    sim = Simulation(liquid_fiber_scene(d, 32, tau, gamma, stiffness, n_s), device)
+    x = length * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    frame = sim.fiber.rod.frame.numpy()
+    psi = x - frame * (frame @ x)
+    state = sim.state()
+    state["bending/angle"] = np.stack([np.zeros(n_s), 0.05 * d / (np.abs(psi).max() * length / 4) * psi], axis=-1)
+    sim.load_state(0, state)
+    dw = []
+    for _ in range(450):
+        sim.advance(1)
+        dw.append(sim.observables()["delta_w"][0, 1])
+    sim.check_diverged()
+    measured = 2.0 * np.pi / np.diff(zero_crossings(np.array(dw))).mean()
+    counted_inside = np.sqrt((gamma + k) / (gamma + 1.0 + k))
+    print(f"rod in liquid: omega {measured:.5f} = {measured / omega:.4f} of the added-mass estimate (k = {k:.3f}); "
+          f"with the fluid inside counted the estimate would be {counted_inside:.3f} of it")  # fmt: skip
+    assert measured / omega == pytest.approx(1.0, abs=0.05)
+    assert counted_inside < 0.95 - 0.05  # the tolerance tells the two apart
+
+
 # --- the loads and the linear beam ----------------------------------------------------------
 
 

@@ -411,4 +411,6 @@ def test_internal_momentum_follows_the_bent_shape(device):
         errors = [np.linalg.norm(np.cross(omega, m.totals()[0][0]) - exact) / weight for m in (bent, straight)]
         print(f"angle {angle}: internal-momentum force error / weight: bent {errors[0]:.1e}, straight {errors[1]:.1e}")
         assert errors[0] < 1e-4 < errors[1]
+        # the segments' rows split the body's linear momentum exactly (fixed point)
+        np.testing.assert_array_equal(bent.segment_linear.numpy().sum(axis=0), bent.linear.numpy()[0])
     assert np.linalg.norm(moment) / volume > 1.0

@@ -90,6 +90,7 @@ MODELS = ("rod", "linear", "paper")
 VIRTUAL_MASS = 4.0
 RELAXATION = 0.05  # linear beam: the fraction of the way to the quasistatic deflection a step goes
 SMALL_DEFLECTION = 0.1  # linear beam: |dw| / d beyond which Eq. 4 does not hold
+NEVER = -2  # rod: the step of a fiber's last internal momentum before any (never the last step)
 CLIPPED_KEY = "clipped_slope_steps"  # linear beams: the series of steps with a slope clipped at 1
 
 
@@ -110,6 +111,7 @@ class FiberModel:
 
     out_of_range: str = ""  # series key of the steps counted in kernels.fiber.OUT_OF_RANGE
     out_of_range_means: str = ""  # what such a step is, for the warning
+    takes_inside: bool = False  # whether `step` takes the fluid momentum inside the segments
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
                  capsule_radius=None, device=None, clock=None):  # fmt: skip
@@ -126,6 +128,10 @@ class FiberModel:
         loads.touching = 0
         loads.gravity = gravity
         loads.body = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
+        loads.measured = 0
+        loads.inside = wp.zeros((0, 4), dtype=wp.int64, device=d)
+        loads.inside_previous = wp.zeros(0, dtype=wp.vec3d, device=d)
+        loads.inside_step = wp.zeros(0, dtype=int, device=d)
         shape = self.shape = kernels.Shape()
         shape.offset = wp.zeros(per_segment, dtype=wp.vec3, device=d)
         shape.quat = wp.zeros(per_segment, dtype=wp.quat, device=d)
@@ -144,14 +150,20 @@ class FiberModel:
         s = self.shape
         return {"segment_offset": s.offset, "segment_quat": s.quat, "segment_velocity": s.velocity, "segment_omega": s.omega}
 
-    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array):
+    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array, inside: wp.array | None = None):
         """Advance all fibers under this step's segment forces (world frame, fluid and, unless
-        None, contacts) measured with the body quaternions `quat`, and shape them anew."""
+        None, contacts) measured with the body quaternions `quat`, and shape them anew. inside:
+        the fluid momentum in each segment (InternalMomentum.segment_linear), for models that
+        take it (`takes_inside`), or None."""
         loads = self.loads
         loads.fluid, loads.quat = fluid_force, quat
         loads.touching = int(contact_force is not None)
         if contact_force is not None:
             loads.contact = contact_force
+        if inside is not None:
+            if not self.takes_inside:
+                raise ValueError(f"{type(self).__name__} has no inertia: it takes no internal momentum")
+            loads.measured, loads.inside = 1, inside
         self._advance()
         self._shape(count=True)
 
@@ -207,6 +219,7 @@ class RodModel(FiberModel):
     marker_spacing s (for the joint limit 2 (1 - s)/d)."""
 
     out_of_range = "open_joint_steps"
+    takes_inside = True
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
                  bending_stiffness, beta, marker_spacing, capsule_radius=None, device=None, clock=None):  # fmt: skip
@@ -231,13 +244,16 @@ class RodModel(FiberModel):
         state.rate = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
         state.load = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
         self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
+        self.loads.inside_previous = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
+        self.loads.inside_step = wp.full(self.n_bodies, NEVER, dtype=int, device=d)
         self.out_of_range_means = (f"some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on "
                                    "its outer side were more than 1 cell apart")  # fmt: skip
         self._shape(count=False)
 
     def _state_arrays(self) -> dict:
-        s = self.rod_state
-        return {"angle": s.angle, "rate": s.rate, "load": s.load}
+        s, loads = self.rod_state, self.loads
+        return {"angle": s.angle, "rate": s.rate, "load": s.load, "inside": loads.inside_previous,
+                "inside_step": loads.inside_step}  # fmt: skip
 
     def _advance(self):
         wp.launch(kernels.rod_step, self.n_bodies,

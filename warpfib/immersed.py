@@ -187,7 +187,8 @@ class InternalMomentum:
     Each step `measure()` fills `linear` and `angular` (n, 4), about the body centre, from the
     velocity the next collision sees, in fixed point with a count of non-finite cells
     (kernels/fixed_point.py: summed over the slabs of a decomposed lattice, the whole grid's);
-    `totals()` reads them as floats.
+    `totals()` reads them as floats. Bent cylinders also fill `segment_linear` (n segments, 4),
+    the linear momentum inside each segment (the rod's, warpfib/fiber.py).
     """
 
     BLOCK = 256
@@ -206,11 +207,13 @@ class InternalMomentum:
         piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / self.segments)
         side = np.floor(2.0 * (np.hypot(piece, radius) + 1.0)) + 4
         self.chunks = int(-(-int(side.max()) ** 3 // self.CHUNK))
-        self._sums = wp.zeros((2, self.n, fixed_point.COUNTED), dtype=wp.int64, device=d)
-        self.linear, self.angular = self._sums[0], self._sums[1]
+        bent = self.segments > 1
+        rows = self.n * (2 + self.segments if bent else 2)  # linear, angular, then the segments' linear
+        self._sums = wp.zeros((rows, fixed_point.COUNTED), dtype=wp.int64, device=d)
+        self.linear, self.angular = self._sums[: self.n], self._sums[self.n : 2 * self.n]
+        self.segment_linear = self._sums[2 * self.n :] if bent else self._sums[:1]  # (a placeholder if not bent)
         cfg = fluid.config
         self.block = fluid.block.grid()
-        bent = self.segments > 1
         self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls, bent)
         self._straight = (wp.zeros(1, dtype=wp.vec3, device=d), wp.zeros(1, dtype=wp.quat, device=d))
 
@@ -227,7 +230,7 @@ class InternalMomentum:
             dim=[self.n, self.segments * self.chunks],
             inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.CHUNK, self.chunks, self.block,
                     body_pos, body_quat, self.radius, self.half_length, self.sphere, self.segments, *shape,
-                    self.linear, self.angular],  # fmt: skip
+                    self.linear, self.angular, self.segment_linear],  # fmt: skip
             block_dim=self.BLOCK,
             device=fl.device,
         )
