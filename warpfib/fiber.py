@@ -24,7 +24,16 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   (c = h A psi: (A psi)_i = sum_{j<i} psi_j + psi_i/2, minus its mean for free fibers), the same
   n x n matrix for both lateral components. Without J the zig-zag of a free chain would move no
   centre and have no mass; with it the modes are those of a Rayleigh beam (Euler-Bernoulli's for
-  slender fibers). The explicit marker forcing acts on the segments like a damper of about twice
+  slender fibers). In liquid the forcing that moves the markers also accelerates the fluid
+  inside the segments, and the segment loads carry the reaction: as the free bodies do (Kempe &
+  Froehlich 2012), a free rod adds to each segment's load the change of the fluid momentum
+  measured inside it since the last step (kernels/fiber.py, `body_loads`), so the internal
+  fluid does not add to the bending inertia: a free-free rod in liquid vibrates at the
+  added-mass estimate, its own mass plus rho pi a^2 per length (tests/test_fiber.py). Its
+  turning inertia about the segment centres is left in (J of the fluid inside: d^2/16 + h^2/12
+  per unit mass, small beside the lateral m_s h^2 A^T A). Clamped rods keep it all: taken out,
+  the d = 4 micro-channel fiber at chi = 0.1 (a 0.5-cell gap to the side walls) grew an
+  oscillation of about 20 steps across the channel and diverged at step 512. The explicit marker forcing acts on the segments like a damper of about twice
   their surface area (per step) which, for thin segments, outweighs them; as in the body update
   (Schwarz, Kempe & Froehlich 2015) the loads go through the virtual-mass filter
   F~ = (F' + beta F~_prev) / (1 + beta), beta = VIRTUAL_MASS/gamma: exact at rest, a lag of

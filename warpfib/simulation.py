@@ -3,8 +3,8 @@
 Order of a step with particles:
   1. markers to the world frame from the body state (positions, surface velocities);
   2. immersed-boundary forcing: the force field for this step and the fluid's load per segment;
-  3. fluid momentum inside each free body and each rod segment (Kempe & Froehlich), from the
-     forced velocity;
+  3. fluid momentum inside each free body and each segment of a free rod (Kempe & Froehlich),
+     from the forced velocity;
   4. fused stream–collide of the lattice; marker contacts (paper Table 2) while it runs;
   5. flexible cylinders only: the fiber model (warpfib/fiber.py) advances under this step's
      segment loads, in the frame they were measured in, and shapes the markers of the next step;
@@ -192,14 +192,11 @@ class Simulation:
                 obstacle=obstacle, segment_start=segment_start, skin=contact_skin(scene), deforming=not p.rigid,
                 block=self.fluid.block, comm=self.fluid.comm, record_loads=False,  # a run reads only the sums
             )  # fmt: skip
-        rod = not p.rigid and p.bending == "rod"  # it takes out the fluid inside each segment (warpfib/fiber.py)
-        if p.motion == "free" or rod:
+        if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
             segments = 1 if p.rigid else self.n_segments
             self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments)
-        self._body_inside = p.motion == "free"
-        if self._body_inside:
             self._partials = (self.internal.linear, self.internal.angular)
         else:  # nothing to sum
             self._partials = (wp.zeros((n, fixed_point.COUNTED), dtype=wp.int64, device=d),) * 2
@@ -331,7 +328,7 @@ class Simulation:
     def _move_bodies(self):
         """The filtered load (kernels/coupling.py) and the body update, all on the device."""
         b, n, d = self.bodies, self.particles.count, self.device
-        measured = self._body_inside
+        measured = self.internal is not None
         wp.launch(
             coupling.filtered_loads, n,
             [self.ib.segment_force, self.ib.segment_torque, self.n_segments, int(measured), *self._partials,
@@ -350,7 +347,8 @@ class Simulation:
         and contacts) in the frame they were measured in, before the bodies move, and shapes the
         markers of the next step (warpfib/fiber.py)."""
         contact = None if self.contacts is None else self.contacts.segment_force
-        inside = self.internal.segment_linear if self.fiber.takes_inside else None
+        # free rods take out the fluid momentum inside their segments, as the free bodies do
+        inside = self.internal.segment_linear if self.internal is not None and self.fiber.takes_inside else None
         self.fiber.step(self.ib.segment_force, contact, self.bodies.quat32, inside)
 
     def centerlines(self) -> np.ndarray:
