@@ -5,7 +5,9 @@ n_bodies * n entries, fiber-major, edge arrays n_bodies * (n + 1). A step reads 
 segment forces of the fluid (and contacts) and the frame the markers were placed in, turns
 them into body-frame loads without their rigid-body part (`body_loads`), and advances a model:
 
-  rod_step     the geometrically exact inextensible rod (segment angles psi, linearly implicit)
+  rod_step     the geometrically exact inextensible rod (segment angles psi, linearly implicit);
+               in a scene with contacts rod_load once a step, then rod_substep at each contact
+               sub-step
   linear_step  the paper's linear quasistatic beam, relaxed ("linear") or not ("paper")
 
 A shape kernel then writes what the markers, the contacts and the outputs read (`Shape`):
@@ -82,15 +84,17 @@ class Shape:
 @wp.struct
 class Rod:
     """The rod's constants: joint stiffness EI/h and clamp stiffness 2 EI/h, segment mass and turning
-    inertia (about its centre), the load filter's beta = C/gamma, the (n, n + 1) constrained
-    inverse `solve` of M0 + K and the frame condition `frame` (free fibers: frame . psi = 0),
-    the joint angle beyond which a step counts."""
+    inertia (about its centre), the load filter's beta = C/gamma, the time step dt (lattice
+    steps: 1, or a contact sub-step's share), the (n, n + 1) constrained inverse `solve` of
+    M0/dt^2 + K and the frame condition `frame` (free fibers: frame . psi = 0), the joint angle
+    beyond which a step counts."""
 
     stiffness: wp.float64
     clamp_stiffness: wp.float64
     segment_mass: wp.float64
     segment_inertia: wp.float64
     beta: wp.float64
+    dt: wp.float64
     solve: wp.array2d(dtype=wp.float64)
     frame: wp.array(dtype=wp.float64)
     joint_limit: wp.float64
@@ -159,8 +163,6 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
             known = 1
         loads.inside_step[b] = step
     total = wp.vec3d()
-    moment2 = wp.float64(0.0)
-    moment3 = wp.float64(0.0)
     for i in range(n):
         f = wp.vec3d(loads.fluid[base + i])
         if loads.touching != 0:
@@ -173,12 +175,37 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
         f = wp.quat_rotate_inv(q, f)
         loads.body[base + i] = f
         total += f
+    if not wp.isfinite(total):
+        wp.atomic_min(flags, NONFINITE, step)
+    remove_rigid_part(g, loads, b, wp.quat_rotate_inv(q, loads.gravity[b]))
+
+
+@wp.func
+def contact_loads(g: Geometry, loads: Loads, b: int):
+    """loads.body of fiber b: its contact forces alone (world frame, loads.contact) in the body
+    frame of loads.quat, minus their rigid-body part (`remove_rigid_part`, no gravity)."""
+    base = b * g.n
+    q = wp.quatd(loads.quat[b])
+    for i in range(g.n):
+        loads.body[base + i] = wp.quat_rotate_inv(q, wp.vec3d(loads.contact[base + i]))
+    remove_rigid_part(g, loads, b, wp.vec3d())
+
+
+@wp.func
+def remove_rigid_part(g: Geometry, loads: Loads, b: int, gravity: wp.vec3d):
+    """loads.body_i += G/n - (m/n)(du/dt + dw/dt x x_i e1) with the accelerations of the body-frame
+    loads and G (`body_loads`); clamped fibers add G/n only."""
+    n = g.n
+    base = b * n
+    total = wp.vec3d()
+    moment2 = wp.float64(0.0)
+    moment3 = wp.float64(0.0)
+    for i in range(n):
+        f = loads.body[base + i]
+        total += f
         x = straight_x(g, wp.float64(i) + wp.float64(0.5))
         moment2 -= x * f[2]
         moment3 += x * f[1]
-    gravity = wp.quat_rotate_inv(q, loads.gravity[b])
-    if not wp.isfinite(total):
-        wp.atomic_min(flags, NONFINITE, step)
     acceleration = wp.vec3d()
     turn2 = wp.float64(0.0)
     turn3 = wp.float64(0.0)
@@ -262,29 +289,27 @@ def spatial_rate(psi: wp.vec2d, rate: wp.vec2d):
     return v + c1 * across + c2 * wp.cross(phi, across)
 
 
-@wp.kernel(enable_backward=False)
-def rod_step(
-    g: Geometry,
-    rod: Rod,
-    loads: Loads,
-    state: RodState,
-    work: wp.array(dtype=wp.vec2d),
-    clock: wp.array(dtype=int),
-    flags: wp.array(dtype=int),
-):
-    """One linearly implicit Euler step of fiber b (formulas: warpfib/fiber.py, `RodModel`):
+@wp.func
+def filter_loads(rod: Rod, loads: Loads, state: RodState, b: int, n: int):
+    """state.load = (loads.body + beta state.load) / (1 + beta): the virtual-mass filter."""
+    for i in range(n):
+        k = b * n + i
+        state.load[k] = (loads.body[k] + rod.beta * state.load[k]) / (wp.float64(1.0) + rod.beta)
 
-        F~ = (F' + beta F~_prev) / (1 + beta)                 the loads, filtered (state.load)
-        (M0 + K) dpsi = Q(psi, F~) - K psi + M0 psi'            (+ frame . psi_new = 0)
-        psi' = dpsi,  psi += dpsi
 
-    Q_s = h (dt_s/dpsi_s)^T [F~_s/2 + sum_{i>s} F~_i - ((n - s - 1/2)/n) sum_i F~_i (free)];
+@wp.func
+def advance_rod(g: Geometry, rod: Rod, loads: Loads, state: RodState, work: wp.array(dtype=wp.vec2d), b: int,
+                unfiltered: int, step: int, flags: wp.array(dtype=int)):  # fmt: skip
+    """One linearly implicit Euler (sub-)step of fiber b, dt = rod.dt lattice steps, under the
+    filtered load state.load plus (unfiltered != 0) loads.body (formulas: warpfib/fiber.py):
+
+        (M0/dt^2 + K) dpsi = Q(psi, F) - K psi + M0 psi'/dt     (+ frame . psi_new = 0)
+        psi' = dpsi/dt,  psi += dpsi
+
+    Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i (free)];
     M0 v = m_s h^2 A^T A v + J v with (A v)_i = sum_{j<i} v_j + v_i/2 (minus its mean: free), done
-    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber). The flags
-    record the clock's step (kernels/clock.py)."""
-    b = wp.tid()
-    step = clock[0]
-    body_loads(g, loads, b, step, flags)
+    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber); rod.solve
+    is the inverse for this dt. The flags record `step` (kernels/clock.py)."""
     n = g.n
     base = b * n
     wbase = b * (n + 1)
@@ -304,21 +329,23 @@ def rod_step(
             work[wbase + i] = work[wbase + i] - mean
     total = wp.vec3d()
     for i in range(n):
-        f = (loads.body[base + i] + rod.beta * state.load[base + i]) / (wp.float64(1.0) + rod.beta)
-        state.load[base + i] = f
-        total += f
+        total += state.load[base + i]
+        if unfiltered != 0:
+            total += loads.body[base + i]
     beyond = wp.vec3d()  # sum of the loads on segments past s
     moved = wp.vec2d()  # sum of (A v)_i past s
     constraint = wp.vec2d()  # -frame . psi: what brings the frame back to frame . psi = 0
     for k in range(n):
         s = n - 1 - k
         f = state.load[base + s]
+        if unfiltered != 0:
+            f += loads.body[base + s]
         arm = beyond + half * f
         if g.clamped == 0:
             arm -= ((wp.float64(n - s) - half) / wp.float64(n)) * total
         beyond += f
         u = work[wbase + s]
-        inertia = rod.segment_mass * h * h * (moved + half * u) + rod.segment_inertia * state.rate[base + s]
+        inertia = (rod.segment_mass * h * h * (moved + half * u) + rod.segment_inertia * state.rate[base + s]) / rod.dt
         moved += u
         psi = state.angle[base + s]
         elastic = wp.vec2d()
@@ -338,7 +365,7 @@ def rod_step(
         for j in range(n):
             change += rod.solve[s, j] * work[wbase + j]
         change += rod.solve[s, n] * work[wbase + n]
-        state.rate[base + s] = change
+        state.rate[base + s] = change / rod.dt
         psi = state.angle[base + s] + change
         state.angle[base + s] = psi
         if s > 0 and wp.length(psi - previous) > rod.joint_limit:
@@ -346,6 +373,50 @@ def rod_step(
         previous = psi
     if open_joint != 0:
         count_step(flags, step, COUNTED, OUT_OF_RANGE)
+
+
+@wp.kernel(enable_backward=False)
+def rod_step(
+    g: Geometry,
+    rod: Rod,
+    loads: Loads,
+    state: RodState,
+    work: wp.array(dtype=wp.vec2d),
+    clock: wp.array(dtype=int),
+    flags: wp.array(dtype=int),
+):
+    """A whole step of fiber b (rod.dt = 1): its loads (`body_loads`, contacts included),
+    filtered, then `advance_rod`."""
+    b = wp.tid()
+    body_loads(g, loads, b, clock[0], flags)
+    filter_loads(rod, loads, state, b, g.n)
+    advance_rod(g, rod, loads, state, work, b, 0, clock[0], flags)
+
+
+@wp.kernel(enable_backward=False)
+def rod_load(g: Geometry, rod: Rod, loads: Loads, state: RodState, clock: wp.array(dtype=int),
+             flags: wp.array(dtype=int)):  # fmt: skip
+    """The step's filtered load of fiber b (`body_loads` without contacts) for its sub-steps."""
+    b = wp.tid()
+    body_loads(g, loads, b, clock[0], flags)
+    filter_loads(rod, loads, state, b, g.n)
+
+
+@wp.kernel(enable_backward=False)
+def rod_substep(
+    g: Geometry,
+    rod: Rod,
+    loads: Loads,
+    state: RodState,
+    work: wp.array(dtype=wp.vec2d),
+    clock: wp.array(dtype=int),
+    flags: wp.array(dtype=int),
+):
+    """One sub-step of fiber b (rod.dt < 1): the filtered load plus this sub-step's contact
+    loads (`contact_loads`), unfiltered as in the body update, then `advance_rod`."""
+    b = wp.tid()
+    contact_loads(g, loads, b)
+    advance_rod(g, rod, loads, state, work, b, 1, clock[0], flags)
 
 
 @wp.func

@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 import warp as wp
 
+from warpfib import simulation
 from warpfib.beam import BeamOperator
 from warpfib.bodies import quat_rotate, quat_rotate_inverse
 from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel, initial_flags
 from warpfib.markers import MarkerSet, cylinder_template
-from warpfib.scene import Scene, SceneError
+from warpfib.scene import ContactSettings, Scene, SceneError
+from warpfib.scene.overrides import assign
 from warpfib.simulation import Simulation
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
@@ -523,6 +525,50 @@ def test_micro_channel_at_the_largest_chi_runs_and_follows_the_flow(device):
     np.testing.assert_array_equal(edges[0], [-0.5 * sim.particles.length, 0.0, 0.0])
     h = sim.particles.length / sim.n_segments
     assert np.abs(np.linalg.norm(np.diff(edges, axis=0), axis=-1) - h).max() < 1e-12 * h
+
+
+def struck_fibers(sigma, device, steps=200):
+    """scenes/ci_tank.toml's four flexible cylinders (d = 4, l = 8, n_s = 4, touching each other
+    and the impeller) under an impeller whose blade tips turn at 0.134 cells a step (the
+    paper's tank, 234 steps a revolution, ramped up over 6 steps), `steps` steps: the largest
+    joint angle |psi_s - psi_s-1| of any fiber at any 4th step, the open-joint steps, the most
+    backstops and the smallest contact gap of any output."""
+    text = (SCENES / "ci_tank.toml").read_text()
+    for assignment in ("particles.rigid=false", f"groups.sigma={sigma}", "impeller.ramp_steps=6",
+                       "impeller.steps_per_revolution=234", "output.interval=4"):  # fmt: skip
+        text = assign(text, assignment)
+    sim = Simulation(Scene.from_text(text, name="struck_fibers"), device)
+    assert sim.scene.impeller.tip_speed == pytest.approx(0.134, abs=5e-4)
+    joint, backstops, gap = 0.0, 0, np.inf
+    for _ in range(steps // 4):
+        sim.advance(4)
+        row = sim.observables()
+        psi = sim.fiber.rod_state.angle.numpy().reshape(sim.particles.count, sim.n_segments, 2)
+        joint = max(joint, np.linalg.norm(np.diff(psi, axis=1), axis=-1).max())
+        backstops = max(backstops, sim.contacts.diagnostics().backstops)
+        gap = min(gap, float(row["smallest_gap"]))
+    sim.check_diverged()
+    return joint, int(row["open_joint_steps"]), backstops, gap, sim.fiber.joint_limit
+
+
+def test_fibers_struck_by_the_blade_bend_in_the_contact_substeps(device, monkeypatch):
+    """The contacts bend the rod in each of the body's CONTACT_SUBSTEPS sub-steps. Fibers struck
+    by the blade at the tank's tip speed 0.134: at sigma = 15 no joint opens (largest joint
+    0.197 rad, limit 0.25) and no point needs the backstop, the deepest overlap shallower than
+    the force reach (measured 0.62, the fibers' touching start); at sigma = 5 the strike
+    bends the d = 4 fibers past the joint limit (0.43 rad): physics at that resolution, not the
+    step, since twice the sub-steps bend them the same to 5 % (measured 2 %)."""
+    law = ContactSettings()
+    reach = float(np.hypot(law.delta_d, law.lam))
+    joint, open_steps, backstops, gap, limit = struck_fibers(15, device)
+    print(f"sigma = 15: largest joint {joint:.3f} rad (limit {limit:.3f}), open-joint steps {open_steps}, "
+          f"backstops {backstops}, smallest gap {gap:.3f} (reach {reach:.3f})")  # fmt: skip
+    assert open_steps == 0 and joint < limit and backstops == 0 and gap > -reach
+    soft = struck_fibers(5, device)[0]
+    monkeypatch.setattr(simulation, "CONTACT_SUBSTEPS", 2 * simulation.CONTACT_SUBSTEPS)
+    finer = struck_fibers(5, device)[0]
+    print(f"sigma = 5: largest joint {soft:.3f} rad, {finer:.3f} with twice the sub-steps")
+    assert soft > limit and soft == pytest.approx(finer, rel=0.05)
 
 
 def test_no_host_copy_in_the_bending_stage(device, monkeypatch):

@@ -121,6 +121,7 @@ class FiberModel:
     out_of_range: str = ""  # series key of the steps counted in kernels.fiber.OUT_OF_RANGE
     out_of_range_means: str = ""  # what such a step is, for the warning
     takes_inside: bool = False  # whether `step` takes the fluid momentum inside the segments
+    substeps: int = 1  # contact sub-steps a step bends in (RodModel.substep); 1: all in `step`
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
                  capsule_radius=None, device=None, clock=None):  # fmt: skip
@@ -225,17 +226,22 @@ class FiberModel:
 
 class RodModel(FiberModel):
     """The rod of the module docstring. bending_stiffness EI, beta = C/gamma (0 in vacuum),
-    marker_spacing s (for the joint limit 2 (1 - s)/d)."""
+    marker_spacing s (for the joint limit 2 (1 - s)/d); substeps: 1, the whole step in `step`,
+    or the contact sub-steps of a step (`load` once, then `substep` that many times)."""
 
     out_of_range = "open_joint_steps"
     takes_inside = True
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, beta, marker_spacing, capsule_radius=None, device=None, clock=None):  # fmt: skip
+                 bending_stiffness, beta, marker_spacing, substeps=1, capsule_radius=None, device=None,
+                 clock=None):  # fmt: skip
         super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
                          device, clock)  # fmt: skip
         d, n = self.device, self.n_segments
         h = self.length / n
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps = {substeps!r} is not allowed; give a whole number >= 1")
+        self.substeps = substeps
         self.joint_limit = max(0.0, 2.0 * (1.0 - marker_spacing) / self.diameter)
         rod = self.rod = kernels.Rod()
         rod.stiffness = bending_stiffness / h
@@ -243,8 +249,10 @@ class RodModel(FiberModel):
         rod.segment_mass = float(mass) / n
         rod.segment_inertia = float(mass) / n * (self.diameter**2 / 16.0 + h**2 / 12.0)
         rod.beta = float(beta)
+        rod.dt = 1.0 / substeps
         rod.joint_limit = self.joint_limit
-        solve, frame = rod_operator(n, self.length, bending_stiffness, rod.segment_mass, rod.segment_inertia, clamped)
+        solve, frame = rod_operator(n, self.length, bending_stiffness, rod.segment_mass * substeps**2,
+                                    rod.segment_inertia * substeps**2, clamped)  # fmt: skip
         rod.solve = wp.array(solve, dtype=wp.float64, device=d)
         rod.frame = wp.array(frame, dtype=wp.float64, device=d)
         state = self.rod_state = kernels.RodState()
@@ -265,9 +273,29 @@ class RodModel(FiberModel):
                 "inside_step": loads.inside_step}  # fmt: skip
 
     def _advance(self):
+        if self.substeps != 1:
+            raise ValueError(f"this rod takes its steps in {self.substeps} sub-steps: call load, then substep")
         wp.launch(kernels.rod_step, self.n_bodies,
                   [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
                   device=self.device)  # fmt: skip
+
+    def load(self, fluid_force: wp.array, quat: wp.array, inside: wp.array | None = None):
+        """The step's filtered load of the fluid (world-frame segment forces measured with the body
+        quaternions `quat`; inside as in `step`), which every sub-step of the step bends under."""
+        self.loads.fluid, self.loads.quat, self.loads.touching = fluid_force, quat, 0
+        if inside is not None:
+            self.loads.measured, self.loads.inside = 1, inside
+        wp.launch(kernels.rod_load, self.n_bodies, [self.geometry, self.rod, self.loads, self.rod_state, self.clock,
+                                                    self.flags], device=self.device)  # fmt: skip
+
+    def substep(self, contact_force: wp.array, quat: wp.array):
+        """One contact sub-step (1/substeps of a step): the step's filtered load plus the contacts'
+        segment forces now (world frame, with the bodies' quaternions now), and the shape anew."""
+        self.loads.contact, self.loads.quat = contact_force, quat
+        wp.launch(kernels.rod_substep, self.n_bodies,
+                  [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
+                  device=self.device)  # fmt: skip
+        self._shape(count=True)
 
     def _shape(self, count: bool):
         wp.launch(kernels.rod_shape, self.n_bodies, [self.geometry, self.rod_state, self.shape], device=self.device)
@@ -348,7 +376,8 @@ def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: 
                  clamped: bool):  # fmt: skip
     """(solve (n, n + 1), frame (n,)) of the rod update, float64: dpsi = solve . [rhs, -frame . psi].
 
-    The system matrix is M0 + K (module docstring); a free fiber adds the frame
+    The system matrix is M0 + K (module docstring; a sub-step of dt lattice steps passes the
+    masses times 1/dt^2, the system M0/dt^2 + K of kernels/fiber.py); a free fiber adds the frame
     condition frame . psi = 0 through a Lagrange multiplier (the last row and column of the
     inverted block matrix); a clamped one has no frame condition (last column and frame zero)."""
     h = length / n

@@ -7,9 +7,10 @@ Order of a step with particles:
      from the forced velocity;
   4. fused stream–collide of the lattice; marker contacts (paper Table 2) while it runs;
   5. flexible cylinders only: the fiber model (warpfib/fiber.py) advances under this step's
-     segment loads, in the frame they were measured in, and shapes the markers of the next step;
+     segment loads, in the frame they were measured in, and shapes the markers of the next step
+     (a rod in a scene with contacts: takes this step's filtered fluid load, and bends in 6);
   6. Newton–Euler update of the bodies from hydrodynamic force + net gravity and, in a scene
-     with contacts, their forces, in sub-steps that recompute them.
+     with contacts, their forces, in sub-steps that recompute them (and bend a rod under them).
 A scene without particles runs stage 4 alone; rigid particles skip stage 5 entirely. A scene
 with a [flow] sets the body force from the measured flow rate before stage 4, every
 flow.INTERVAL steps (after stage 2, whose force field is part of the momentum it measures).
@@ -78,7 +79,8 @@ def contact_skin(scene) -> float:
     return skin_for(contact_speed(scene), tip)
 
 
-def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wall_velocity=None, impeller=None):
+def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wall_velocity=None, impeller=None,
+                       fiber=None):  # fmt: skip
     """The body update of a step in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
 
     Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
@@ -90,11 +92,15 @@ def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wa
     return at once and the sub-steps integrate the same load in four parts. total: scratch
     (force, torque) arrays; n_segments: contact ranges per body; place(flags) moves the markers
     of the flagged bodies (per-body int32 device array); impeller: the `Impeller` that is the
-    contacts' obstacle, whose solids torque each sub-step adds to (weighted by its share)."""
+    contacts' obstacle, whose solids torque each sub-step adds to (weighted by its share);
+    fiber: the flexible cylinders' rod (warpfib/fiber.py, its `load` done for this step), which
+    each sub-step bends under the contacts of that sub-step, and place its markers."""
     for k in range(CONTACT_SUBSTEPS):
         if k:
             place(contacts.near)  # the contact forces read only these bodies' markers
             contacts.forces(bodies.position32, bodies.quat32, wall_velocity)
+        if fiber is not None:
+            fiber.substep(contacts.segment_force, bodies.quat32)
         if impeller is not None:
             impeller.add_solids_torque(contacts.obstacle_total_torque, 1.0 / CONTACT_SUBSTEPS)
         wp.launch(
@@ -226,8 +232,9 @@ class Simulation:
         }  # fmt: skip
         if p.bending in ("linear", "paper"):
             return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness, paper=p.bending == "paper")
+        substeps = 1 if self.contacts is None else CONTACT_SUBSTEPS  # contacts bend it in the body's sub-steps
         return RodModel(**common, bending_stiffness=p.bending_stiffness, beta=FIBER_VIRTUAL_MASS / p.gamma,
-                        marker_spacing=scene.forcing.marker_spacing)  # fmt: skip
+                        marker_spacing=scene.forcing.marker_spacing, substeps=substeps)  # fmt: skip
 
     def step(self):
         """One step: its stages (module docstring) as kernel launches."""
@@ -338,7 +345,7 @@ class Simulation:
         self._inside_known = measured
         if self.contacts is not None:
             advance_in_contact(b, self.contacts, self._load, self._total, self.n_segments, self._place_markers,
-                               self.fluid.wall_velocity, self.impeller)  # fmt: skip
+                               self.fluid.wall_velocity, self.impeller, self._substepped_fiber())  # fmt: skip
         else:
             b.advance(*self._load)
 
@@ -346,10 +353,17 @@ class Simulation:
         """Flexible cylinders: the fiber model advances under this step's segment forces (fluid
         and contacts) in the frame they were measured in, before the bodies move, and shapes the
         markers of the next step (warpfib/fiber.py)."""
-        contact = None if self.contacts is None else self.contacts.segment_force
         # free rods take out the fluid momentum inside their segments, as the free bodies do
         inside = self.internal.segment_linear if self.internal is not None and self.fiber.takes_inside else None
+        if self._substepped_fiber() is not None:  # the contacts bend it in the body's sub-steps
+            self.fiber.load(self.ib.segment_force, self.bodies.quat32, inside)
+            return
+        contact = None if self.contacts is None else self.contacts.segment_force
         self.fiber.step(self.ib.segment_force, contact, self.bodies.quat32, inside)
+
+    def _substepped_fiber(self):
+        """The fiber model, if it bends in the contact sub-steps (a rod in a scene with contacts)."""
+        return self.fiber if self.fiber is not None and self.fiber.substeps > 1 else None
 
     def centerlines(self) -> np.ndarray:
         """Body-frame centreline points at the segment edges (n, n_s + 1, 3), for playback."""

@@ -50,6 +50,7 @@ SERIES_UNITS = {
     "delta_w": ("1 (per diameter)", None, None),
     "delta_w_magnitude": ("1 (per diameter)", None, None),
     "large_deflection_steps": ("step", None, None),
+    "clipped_slope_steps": ("step", None, None),
     "open_joint_steps": ("step", None, None),
     "tip_deflection": ("1 (per length)", None, None),
     "impeller_revolutions": ("1 (revolutions)", None, None),
