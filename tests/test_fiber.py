@@ -465,7 +465,7 @@ def settling_scene(sigma, bending, diameter=6, steps=300):
 def test_settling_deflection_is_the_linear_models_at_small_deflection(device):
     """d = 4 (n_s = 8) after 600 steps (3.1 viscous times d^2/nu, the loads changing by ~1 % per
     100 steps, slower than either model responds): at sigma = 5 and 50 the rod's dw/d is within
-    1 % of the linear model's in the same scene (measured 0.02 % and 0.3 %); the rod's
+    1 % of the linear model's in the same scene (measured 0.04 % and 0.18 %); the rod's
     linearisation is the linear beam's for free fibers (test_small_loads_bend_the_rod_as_the_linear_beam)."""
     for sigma in (5.0, 50.0):
         dw = {}
@@ -483,7 +483,7 @@ def test_soft_fiber_settles_stably_without_relaxation(device):
     """sigma = 0.5, the paper's softest, at d = 6 over 5000 steps: no non-finite value; the fiber
     bends far (|dw| > 0.5 d at the end, measured 0.56: it approaches its shape over thousands
     of steps, its own time scale); the step-to-step change of dw falls from 40 steps after
-    step 100 to 40 after step 2500 and to the last 40 (measured 1.3e-4, 1.1e-4, 3.8e-5) and
+    step 100 to 40 after step 2500 and to the last 40 (measured 1.4e-4, 1.0e-4, 3.8e-5) and
     changes sign in no more than a quarter of the steps (a period-2 oscillation: in every step;
     measured: never)."""
     sim = Simulation(settling_scene(0.5, "rod"), device)

@@ -81,7 +81,10 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   1 stops a "linear" run (far outside the model).
 
 Each step is two launches (the model's step, then its shape), one thread a fiber, and reads
-nothing back; `observables`, `state` and `check` read the device at output time only.
+nothing back; a rod in a scene with contacts (`substeps` > 1) takes its filtered fluid load once
+a step (`load`) and bends under it plus the contacts of each contact sub-step (`substep`, the
+implicit step with dt = 1/substeps: M0/dt^2 + K; the contacts unfiltered, as the body update
+takes them); `observables`, `state` and `check` read the device at output time only.
 """
 
 import numpy as np
