@@ -49,9 +49,10 @@ SEGMENT_BYTES = 200
 INTERNAL_BYTES = 64  # a free body: the fixed-point sums of the internal momentum (warpfib.immersed)
 # a segment of the fiber model (warpfib.fiber, the rod; the linear beam holds less): body-frame
 # loads 24, shape (offset, quat, velocity, omega) 52, edge 24, angles, rates and filtered loads
-# 56, solver work 16; a fiber: its extra edge and work 40 and its flags and radius 4
-FIBER_SEGMENT_BYTES = 172
-FIBER_BODY_BYTES = 44
+# 56, solver work 16, the fluid momentum inside it (fixed-point sum 32, last value 24); a fiber:
+# its extra edge and work 40, its flags and radius 4 and the step of its last inside value 4
+FIBER_SEGMENT_BYTES = 228
+FIBER_BODY_BYTES = 48
 FP16_HINT = ', or halve the populations with fluid.storage = "fp16"'
 
 
