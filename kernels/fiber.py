@@ -181,13 +181,18 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
 
 
 @wp.func
-def contact_loads(g: Geometry, loads: Loads, b: int):
+def contact_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dtype=int)):
     """loads.body of fiber b: its contact forces alone (world frame, loads.contact) in the body
     frame of loads.quat, minus their rigid-body part (`remove_rigid_part`, no gravity)."""
     base = b * g.n
     q = wp.quatd(loads.quat[b])
+    total = wp.vec3d()
     for i in range(g.n):
-        loads.body[base + i] = wp.quat_rotate_inv(q, wp.vec3d(loads.contact[base + i]))
+        f = wp.quat_rotate_inv(q, wp.vec3d(loads.contact[base + i]))
+        loads.body[base + i] = f
+        total += f
+    if not wp.isfinite(total):
+        wp.atomic_min(flags, NONFINITE, step)
     remove_rigid_part(g, loads, b, wp.vec3d())
 
 
@@ -415,7 +420,7 @@ def rod_substep(
     """One sub-step of fiber b (rod.dt < 1): the filtered load plus this sub-step's contact
     loads (`contact_loads`), unfiltered as in the body update, then `advance_rod`."""
     b = wp.tid()
-    contact_loads(g, loads, b)
+    contact_loads(g, loads, b, clock[0], flags)
     advance_rod(g, rod, loads, state, work, b, 1, clock[0], flags)
 
 

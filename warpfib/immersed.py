@@ -208,7 +208,7 @@ class InternalMomentum:
         side = np.floor(2.0 * (np.hypot(piece, radius) + 1.0)) + 4
         self.chunks = int(-(-int(side.max()) ** 3 // self.CHUNK))
         bent = self.segments > 1
-        rows = self.n * (2 + self.segments if bent else 2)  # linear, angular, then the segments' linear
+        rows = self.n * (2 + (self.segments if bent else 0))  # linear, angular, then the segments' linear
         self._sums = wp.zeros((rows, fixed_point.COUNTED), dtype=wp.int64, device=d)
         self.linear, self.angular = self._sums[: self.n], self._sums[self.n : 2 * self.n]
         self.segment_linear = self._sums[2 * self.n :] if bent else self._sums[:1]  # (a placeholder if not bent)

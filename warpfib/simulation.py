@@ -94,7 +94,8 @@ def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wa
     of the flagged bodies (per-body int32 device array); impeller: the `Impeller` that is the
     contacts' obstacle, whose solids torque each sub-step adds to (weighted by its share);
     fiber: the flexible cylinders' rod (warpfib/fiber.py, its `load` done for this step), which
-    each sub-step bends under the contacts of that sub-step, and place its markers."""
+    each sub-step bends under that sub-step's contacts before the bodies move (the next
+    sub-step's `place` puts the markers on its new shape)."""
     for k in range(CONTACT_SUBSTEPS):
         if k:
             place(contacts.near)  # the contact forces read only these bodies' markers
