@@ -3,7 +3,7 @@
 Every flexible cylinder is n segments of length h = l/n along its body x1 axis, the segments
 the markers already use. The rigid body (warpfib/bodies.py) carries the frame; the bending lives
 in that body frame, under the segment loads without their rigid-body part (kernels/fiber.py,
-`body_loads`, the paper's Eqs. 1-2). Two models, chosen by `particles.bending`:
+`body_loads`, the paper's Eqs. 1-2). The models, chosen by `particles.bending`:
 
 "rod" (`RodModel`): a dynamic, geometrically exact, inextensible rod.
   Coordinates: per segment a lateral angle vector psi_s = (psi2, psi3); the segment tangent is
