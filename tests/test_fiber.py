@@ -507,19 +507,23 @@ def settling_scene(sigma, bending, diameter=6, steps=300):
 
 def test_settling_deflection_is_the_linear_models_at_small_deflection(device):
     """d = 4 (n_s = 8) after 600 steps (3.1 viscous times d^2/nu, the loads changing by ~1 % per
-    100 steps, slower than either model responds): at sigma = 5 and 50 the rod's dw/d is within
-    1 % of the linear model's in the same scene (measured 0.04 % and 0.18 %); the rod's
-    linearisation is the linear beam's for free fibers (test_small_loads_bend_the_rod_as_the_linear_beam)."""
+    100 steps, slower than either model responds): at sigma = 5 and 50 the rod's and the paper
+    beam's dw/d are within 1 % of the relaxed linear beam's in the same scene (measured rod 0.04 %
+    and 0.18 %, paper 0.18 % and 0.27 %; no slope clipped); the rod's linearisation is the linear
+    beam's for free fibers (test_small_loads_bend_the_rod_as_the_linear_beam)."""
     for sigma in (5.0, 50.0):
         dw = {}
-        for bending in ("rod", "linear"):
+        for bending in ("rod", "linear", "paper"):
             sim = Simulation(settling_scene(sigma, bending, diameter=4), device)
             sim.advance(600)
             sim.check_diverged()
-            dw[bending] = sim.observables()["delta_w"][0, 1]
-        print(f"sigma = {sigma:g}: dw/d rod {dw['rod']:.6f}, linear {dw['linear']:.6f}")
+            row = sim.observables()
+            dw[bending] = row["delta_w"][0, 1]
+            assert row.get("clipped_slope_steps", 0) == 0
+        print(f"sigma = {sigma:g}: dw/d rod {dw['rod']:.6f}, linear {dw['linear']:.6f}, paper {dw['paper']:.6f}")
         assert dw["linear"] < 0.0
         assert dw["rod"] / dw["linear"] == pytest.approx(1.0, rel=0.01)
+        assert dw["paper"] / dw["linear"] == pytest.approx(1.0, rel=0.01)
 
 
 def test_soft_fiber_settles_stably_without_relaxation(device):
