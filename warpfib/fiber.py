@@ -33,7 +33,8 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   turning inertia about the segment centres is left in (J of the fluid inside: d^2/16 + h^2/12
   per unit mass, small beside the lateral m_s h^2 A^T A). Clamped rods keep it all: taken out,
   the d = 4 micro-channel fiber at chi = 0.1 (a 0.5-cell gap to the side walls) grew an
-  oscillation of about 20 steps across the channel and diverged at step 512. The explicit marker forcing acts on the segments like a damper of about twice
+  oscillation across the channel and diverged.
+  The explicit marker forcing acts on the segments like a damper of about twice
   their surface area (per step) which, for thin segments, outweighs them; as in the body update
   (Schwarz, Kempe & Froehlich 2015) the loads go through the virtual-mass filter
   F~ = (F' + beta F~_prev) / (1 + beta), beta = VIRTUAL_MASS/gamma: exact at rest, a lag of
