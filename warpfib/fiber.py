@@ -164,7 +164,8 @@ class FiberModel:
         s = self.shape
         return {"segment_offset": s.offset, "segment_quat": s.quat, "segment_velocity": s.velocity, "segment_omega": s.omega}
 
-    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array, inside: wp.array | None = None):
+    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array,
+             inside: wp.array | None = None):  # fmt: skip
         """Advance all fibers under this step's segment forces (world frame, fluid and, unless
         None, contacts) measured with the body quaternions `quat`, and shape them anew. inside:
         the fluid momentum in each segment (InternalMomentum.segment_linear), for models that
