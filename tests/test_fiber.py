@@ -618,6 +618,29 @@ def test_fibers_struck_by_the_blade_bend_in_the_contact_substeps(device, monkeyp
     assert soft > limit and soft == pytest.approx(finer, rel=0.05)
 
 
+def test_rod_resumes_bit_identically_and_from_a_checkpoint_without_the_fluid_inside(device):
+    """A settling rod (sigma = 5, d = 6) resumed at step 20 runs on bit for bit; from a checkpoint
+    written before the rod measured the fluid inside and counted clips (no bending/inside*, four
+    flags) it resumes, the first step without the inside's change: 5 steps on, its angles
+    within 1 % of their largest (measured 0.15 %: 1.0e-6 against 6.9e-4 rad)."""
+    whole = Simulation(settling_scene(5.0, "rod"), device)
+    whole.advance(20)
+    state = whole.state()
+    older = {k: v for k, v in state.items() if not k.startswith("bending/inside")}
+    older["bending/flags"] = state["bending/flags"][:4]
+    resumed = {}
+    for name, checkpoint in (("new", state), ("older", older)):
+        resumed[name] = Simulation(settling_scene(5.0, "rod"), device)
+        resumed[name].load_state(20, checkpoint)
+        resumed[name].advance(5)
+    whole.advance(5)
+    angle = whole.fiber.rod_state.angle.numpy()
+    np.testing.assert_array_equal(resumed["new"].fiber.rod_state.angle.numpy(), angle)
+    difference = np.abs(resumed["older"].fiber.rod_state.angle.numpy() - angle).max()
+    print(f"resumed from an older checkpoint: angles off by {difference:.1e} of {np.abs(angle).max():.1e} rad")
+    assert 0.0 < difference < 0.01 * np.abs(angle).max()
+
+
 def test_no_host_copy_in_the_bending_stage(device, monkeypatch):
     """10 steps of a flexible settling scene (contacts on) between outputs: no wp.array.numpy and
     no wp.copy to the host is called from the bending stage (warpfib/fiber.py or Simulation._bend)."""

@@ -212,9 +212,15 @@ class FiberModel:
         return arrays | {"bending/flags": self.flags.numpy().copy()}
 
     def load_state(self, state: dict):
-        for key, array in self._state_arrays().items():
-            array.assign(state[f"bending/{key}"])
-        self.flags.assign(state["bending/flags"])
+        """Resume from `state`; a checkpoint written before the clip counters and the rod's
+        fluid inside existed resumes with those counted from zero and measured afresh."""
+        arrays = self._state_arrays()
+        fresh = {"inside": np.zeros((len(arrays["inside"]), 3)), "inside_step": np.full(self.n_bodies, NEVER)} \
+            if "inside" in arrays else {}  # fmt: skip
+        for key, array in arrays.items():
+            array.assign(state.get(f"bending/{key}", fresh.get(key)))
+        flags = np.asarray(state["bending/flags"])
+        self.flags.assign(np.concatenate([flags, initial_flags()[len(flags) :]]).astype(np.int32))
         self._shape(count=False)
 
     def check(self):
