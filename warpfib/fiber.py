@@ -218,7 +218,8 @@ class FiberModel:
         fresh = {"inside": np.zeros((len(arrays["inside"]), 3)), "inside_step": np.full(self.n_bodies, NEVER)} \
             if "inside" in arrays else {}  # fmt: skip
         for key, array in arrays.items():
-            array.assign(state.get(f"bending/{key}", fresh.get(key)))
+            name = f"bending/{key}"
+            array.assign(state[name] if name in state or key not in fresh else fresh[key])
         flags = np.asarray(state["bending/flags"])
         self.flags.assign(np.concatenate([flags, initial_flags()[len(flags) :]]).astype(np.int32))
         self._shape(count=False)
