@@ -5,8 +5,10 @@ n_bodies * n entries, fiber-major, edge arrays n_bodies * (n + 1). A step reads 
 segment forces of the fluid (and contacts) and the frame the markers were placed in, turns
 them into body-frame loads without their rigid-body part (`body_loads`), and advances a model:
 
-  rod_step     the geometrically exact inextensible rod (segment angles psi, linearly implicit)
-  linear_step  the paper's linear quasistatic beam with its relaxation
+  rod_step     the geometrically exact inextensible rod (segment angles psi, linearly implicit);
+               in a scene with contacts rod_load once a step, then rod_substep at each contact
+               sub-step
+  linear_step  the paper's linear quasistatic beam, relaxed ("linear") or not ("paper")
 
 A shape kernel then writes what the markers, the contacts and the outputs read (`Shape`):
 per segment the body-frame rigid motion p -> R_s p + offset_s and the velocity field of that
@@ -16,6 +18,7 @@ motion (v = velocity_s + omega_s x p), the edge points, and each body's contact 
 import warp as wp
 
 from warpfib.kernels.bodies import turn
+from warpfib.kernels.coupling import fixed_vec3d
 
 NO_STEP = wp.constant(2147483647)
 # Entries of the int flags array of a fiber stage.
@@ -23,7 +26,9 @@ NONFINITE = wp.constant(0)  # first step with a non-finite load (NO_STEP while n
 STEEP = wp.constant(1)  # linear beam: first step with a segment slope >= 1 (NO_STEP while none)
 COUNTED = wp.constant(2)  # the last step counted in OUT_OF_RANGE (-1 before any)
 OUT_OF_RANGE = wp.constant(3)  # steps in which some fiber left its model's range (see warpfib/fiber.py)
-FLAGS = 4
+CLIP_COUNTED = wp.constant(4)  # linear beams: the last step counted in CLIPPED (-1 before any)
+CLIPPED = wp.constant(5)  # linear beams: steps in which some segment slope was clipped
+FLAGS = 6
 
 CAPSULE_SLACK = wp.constant(0.5)  # cells of capsule radius beyond the farthest edge point's lateral distance
 STEEPEST_SINE_SQUARED = wp.constant(wp.float64(0.999999))  # linear beam: slopes clipped here (and flagged)
@@ -44,7 +49,10 @@ class Geometry:
 @wp.struct
 class Loads:
     """A step's loads: world-frame segment forces of the fluid and (touching != 0) the contacts,
-    the body quaternions they were measured with, net gravity per body; body: the output."""
+    the body quaternions they were measured with, net gravity per body; body: the output.
+    measured != 0 (the rod in liquid): `inside` holds the fluid's linear momentum inside each
+    segment this step (fixed point, kernels/ibm.py), `inside_previous` the last one (world frame)
+    and `inside_step` per fiber the step it was measured in."""
 
     fluid: wp.array(dtype=wp.vec3)
     contact: wp.array(dtype=wp.vec3)
@@ -52,6 +60,10 @@ class Loads:
     quat: wp.array(dtype=wp.quat)
     gravity: wp.array(dtype=wp.vec3d)
     body: wp.array(dtype=wp.vec3d)
+    measured: int
+    inside: wp.array2d(dtype=wp.int64)
+    inside_previous: wp.array(dtype=wp.vec3d)
+    inside_step: wp.array(dtype=int)
 
 
 @wp.struct
@@ -72,15 +84,17 @@ class Shape:
 @wp.struct
 class Rod:
     """The rod's constants: joint stiffness EI/h and clamp stiffness 2 EI/h, segment mass and turning
-    inertia (about its centre), the load filter's beta = C/gamma, the (n, n + 1) constrained
-    inverse `solve` of M0 + K and the frame condition `frame` (free fibers: frame . psi = 0),
-    the joint angle beyond which a step counts."""
+    inertia (about its centre), the load filter's beta = C/gamma, the time step dt (lattice
+    steps: 1, or a contact sub-step's share), the (n, n + 1) constrained inverse `solve` of
+    M0/dt^2 + K and the frame condition `frame` (free fibers: frame . psi = 0), the joint angle
+    beyond which a step counts."""
 
     stiffness: wp.float64
     clamp_stiffness: wp.float64
     segment_mass: wp.float64
     segment_inertia: wp.float64
     beta: wp.float64
+    dt: wp.float64
     solve: wp.array2d(dtype=wp.float64)
     frame: wp.array(dtype=wp.float64)
     joint_limit: wp.float64
@@ -100,7 +114,8 @@ class RodState:
 class Linear:
     """The linear beam: response (n, n) maps body-frame lateral segment forces to the quasistatic
     nodal deflection (BeamOperator.response / (EI h)); edge_map (n + 1, n) nodes to edges; the
-    relaxation toward the quasistatic deflection; |dw| beyond which a step counts."""
+    relaxation toward the quasistatic deflection (1: none, the deflection is the quasistatic
+    one, as in the paper); |dw| beyond which a step counts."""
 
     response: wp.array2d(dtype=wp.float64)
     edge_map: wp.array2d(dtype=wp.float64)
@@ -120,10 +135,10 @@ def lateral(v: wp.vec3d):
 
 
 @wp.func
-def count_step(flags: wp.array(dtype=int), step: int):
-    """Count `step` once in OUT_OF_RANGE, however many fibers flag it."""
-    if wp.atomic_max(flags, COUNTED, step) < step:
-        wp.atomic_add(flags, OUT_OF_RANGE, 1)
+def count_step(flags: wp.array(dtype=int), step: int, last: int, count: int):
+    """Count `step` once in flags[count], however many fibers flag it (flags[last]: the last counted)."""
+    if wp.atomic_max(flags, last, step) < step:
+        wp.atomic_add(flags, count, 1)
 
 
 @wp.func
@@ -136,26 +151,66 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
 
     with x_i the straight segment centres: the accelerations consistent with the instantaneous
     forces, so that sum_i F'_i = 0 and sum_i x_i F'_i,lateral = 0 (the lag of the damped body
-    update does not bend). Clamped fibers do not move: F'_i = R^T F_i + R^T G / n."""
+    update does not bend). Clamped fibers do not move: F'_i = R^T F_i + R^T G / n.
+    measured != 0: F_i includes the change of the fluid momentum inside segment i since the last
+    step, I_i - I_i,prev (Kempe & Froehlich, as the body update's), once a last step's exists."""
     n = g.n
     base = b * n
     q = wp.quatd(loads.quat[b])
+    known = int(0)
+    if loads.measured != 0:
+        if loads.inside_step[b] == step - 1:
+            known = 1
+        loads.inside_step[b] = step
     total = wp.vec3d()
-    moment2 = wp.float64(0.0)
-    moment3 = wp.float64(0.0)
     for i in range(n):
         f = wp.vec3d(loads.fluid[base + i])
         if loads.touching != 0:
             f += wp.vec3d(loads.contact[base + i])
+        if loads.measured != 0:
+            inside = fixed_vec3d(loads.inside, base + i)
+            if known != 0:
+                f += inside - loads.inside_previous[base + i]
+            loads.inside_previous[base + i] = inside
         f = wp.quat_rotate_inv(q, f)
         loads.body[base + i] = f
+        total += f
+    if not wp.isfinite(total):
+        wp.atomic_min(flags, NONFINITE, step)
+    remove_rigid_part(g, loads, b, wp.quat_rotate_inv(q, loads.gravity[b]))
+
+
+@wp.func
+def contact_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dtype=int)):
+    """loads.body of fiber b: its contact forces alone (world frame, loads.contact) in the body
+    frame of loads.quat, minus their rigid-body part (`remove_rigid_part`, no gravity)."""
+    base = b * g.n
+    q = wp.quatd(loads.quat[b])
+    total = wp.vec3d()
+    for i in range(g.n):
+        f = wp.quat_rotate_inv(q, wp.vec3d(loads.contact[base + i]))
+        loads.body[base + i] = f
+        total += f
+    if not wp.isfinite(total):
+        wp.atomic_min(flags, NONFINITE, step)
+    remove_rigid_part(g, loads, b, wp.vec3d())
+
+
+@wp.func
+def remove_rigid_part(g: Geometry, loads: Loads, b: int, gravity: wp.vec3d):
+    """loads.body_i += G/n - (m/n)(du/dt + dw/dt x x_i e1) with the accelerations of the body-frame
+    loads and G (`body_loads`); clamped fibers add G/n only."""
+    n = g.n
+    base = b * n
+    total = wp.vec3d()
+    moment2 = wp.float64(0.0)
+    moment3 = wp.float64(0.0)
+    for i in range(n):
+        f = loads.body[base + i]
         total += f
         x = straight_x(g, wp.float64(i) + wp.float64(0.5))
         moment2 -= x * f[2]
         moment3 += x * f[1]
-    gravity = wp.quat_rotate_inv(q, loads.gravity[b])
-    if not wp.isfinite(total):
-        wp.atomic_min(flags, NONFINITE, step)
     acceleration = wp.vec3d()
     turn2 = wp.float64(0.0)
     turn3 = wp.float64(0.0)
@@ -239,29 +294,27 @@ def spatial_rate(psi: wp.vec2d, rate: wp.vec2d):
     return v + c1 * across + c2 * wp.cross(phi, across)
 
 
-@wp.kernel(enable_backward=False)
-def rod_step(
-    g: Geometry,
-    rod: Rod,
-    loads: Loads,
-    state: RodState,
-    work: wp.array(dtype=wp.vec2d),
-    clock: wp.array(dtype=int),
-    flags: wp.array(dtype=int),
-):
-    """One linearly implicit Euler step of fiber b (formulas: warpfib/fiber.py, `RodModel`):
+@wp.func
+def filter_loads(rod: Rod, loads: Loads, state: RodState, b: int, n: int):
+    """state.load = (loads.body + beta state.load) / (1 + beta): the virtual-mass filter."""
+    for i in range(n):
+        k = b * n + i
+        state.load[k] = (loads.body[k] + rod.beta * state.load[k]) / (wp.float64(1.0) + rod.beta)
 
-        F~ = (F' + beta F~_prev) / (1 + beta)                 the loads, filtered (state.load)
-        (M0 + K) dpsi = Q(psi, F~) - K psi + M0 psi'            (+ frame . psi_new = 0)
-        psi' = dpsi,  psi += dpsi
 
-    Q_s = h (dt_s/dpsi_s)^T [F~_s/2 + sum_{i>s} F~_i - ((n - s - 1/2)/n) sum_i F~_i (free)];
+@wp.func
+def advance_rod(g: Geometry, rod: Rod, loads: Loads, state: RodState, work: wp.array(dtype=wp.vec2d), b: int,
+                unfiltered: int, step: int, flags: wp.array(dtype=int)):  # fmt: skip
+    """One linearly implicit Euler (sub-)step of fiber b, dt = rod.dt lattice steps, under the
+    filtered load state.load plus (unfiltered != 0) loads.body (formulas: warpfib/fiber.py):
+
+        (M0/dt^2 + K) dpsi = Q(psi, F) - K psi + M0 psi'/dt     (+ frame . psi_new = 0)
+        psi' = dpsi/dt,  psi += dpsi
+
+    Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i (free)];
     M0 v = m_s h^2 A^T A v + J v with (A v)_i = sum_{j<i} v_j + v_i/2 (minus its mean: free), done
-    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber). The flags
-    record the clock's step (kernels/clock.py)."""
-    b = wp.tid()
-    step = clock[0]
-    body_loads(g, loads, b, step, flags)
+    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber); rod.solve
+    is the inverse for this dt. The flags record `step` (kernels/clock.py)."""
     n = g.n
     base = b * n
     wbase = b * (n + 1)
@@ -281,21 +334,23 @@ def rod_step(
             work[wbase + i] = work[wbase + i] - mean
     total = wp.vec3d()
     for i in range(n):
-        f = (loads.body[base + i] + rod.beta * state.load[base + i]) / (wp.float64(1.0) + rod.beta)
-        state.load[base + i] = f
-        total += f
+        total += state.load[base + i]
+        if unfiltered != 0:
+            total += loads.body[base + i]
     beyond = wp.vec3d()  # sum of the loads on segments past s
     moved = wp.vec2d()  # sum of (A v)_i past s
     constraint = wp.vec2d()  # -frame . psi: what brings the frame back to frame . psi = 0
     for k in range(n):
         s = n - 1 - k
         f = state.load[base + s]
+        if unfiltered != 0:
+            f += loads.body[base + s]
         arm = beyond + half * f
         if g.clamped == 0:
             arm -= ((wp.float64(n - s) - half) / wp.float64(n)) * total
         beyond += f
         u = work[wbase + s]
-        inertia = rod.segment_mass * h * h * (moved + half * u) + rod.segment_inertia * state.rate[base + s]
+        inertia = (rod.segment_mass * h * h * (moved + half * u) + rod.segment_inertia * state.rate[base + s]) / rod.dt
         moved += u
         psi = state.angle[base + s]
         elastic = wp.vec2d()
@@ -315,14 +370,58 @@ def rod_step(
         for j in range(n):
             change += rod.solve[s, j] * work[wbase + j]
         change += rod.solve[s, n] * work[wbase + n]
-        state.rate[base + s] = change
+        state.rate[base + s] = change / rod.dt
         psi = state.angle[base + s] + change
         state.angle[base + s] = psi
         if s > 0 and wp.length(psi - previous) > rod.joint_limit:
             open_joint = 1
         previous = psi
     if open_joint != 0:
-        count_step(flags, step)
+        count_step(flags, step, COUNTED, OUT_OF_RANGE)
+
+
+@wp.kernel(enable_backward=False)
+def rod_step(
+    g: Geometry,
+    rod: Rod,
+    loads: Loads,
+    state: RodState,
+    work: wp.array(dtype=wp.vec2d),
+    clock: wp.array(dtype=int),
+    flags: wp.array(dtype=int),
+):
+    """A whole step of fiber b (rod.dt = 1): its loads (`body_loads`, contacts included),
+    filtered, then `advance_rod`."""
+    b = wp.tid()
+    body_loads(g, loads, b, clock[0], flags)
+    filter_loads(rod, loads, state, b, g.n)
+    advance_rod(g, rod, loads, state, work, b, 0, clock[0], flags)
+
+
+@wp.kernel(enable_backward=False)
+def rod_load(g: Geometry, rod: Rod, loads: Loads, state: RodState, clock: wp.array(dtype=int),
+             flags: wp.array(dtype=int)):  # fmt: skip
+    """The step's filtered load of fiber b (`body_loads` without contacts) for its sub-steps."""
+    b = wp.tid()
+    body_loads(g, loads, b, clock[0], flags)
+    filter_loads(rod, loads, state, b, g.n)
+
+
+@wp.kernel(enable_backward=False)
+def rod_substep(
+    g: Geometry,
+    rod: Rod,
+    loads: Loads,
+    state: RodState,
+    work: wp.array(dtype=wp.vec2d),
+    clock: wp.array(dtype=int),
+    flags: wp.array(dtype=int),
+):
+    """One sub-step of fiber b (rod.dt < 1): the filtered load plus this sub-step's contact
+    loads (`contact_loads`), unfiltered as in the body update, then `advance_rod`."""
+    b = wp.tid()
+    contact_loads(g, loads, b, clock[0], flags)
+    advance_rod(g, rod, loads, state, work, b, 1, clock[0], flags)
 
 
 @wp.func
@@ -406,7 +505,8 @@ def linear_step(
     clock: wp.array(dtype=int),
     flags: wp.array(dtype=int),
 ):
-    """w += r (w_qs - w), w_qs = response . lateral loads (paper Eqs. 3-4 through one matrix)."""
+    """w += r (w_qs - w), w_qs = response . lateral loads (paper Eqs. 3-4 through one matrix);
+    r = 1 sets w = w_qs."""
     b = wp.tid()
     body_loads(g, loads, b, clock[0], flags)
     n = g.n
@@ -415,8 +515,10 @@ def linear_step(
         quasistatic = wp.vec2d()
         for j in range(n):
             quasistatic += beam.response[s, j] * lateral(loads.body[base + j])
-        w = deflection[base + s]
-        deflection[base + s] = w + beam.relaxation * (quasistatic - w)
+        w = quasistatic
+        if beam.relaxation < wp.float64(1.0):
+            w = deflection[base + s] + beam.relaxation * (quasistatic - deflection[base + s])
+        deflection[base + s] = w
 
 
 @wp.func
@@ -439,8 +541,9 @@ def linear_shape(
     sigma_s = (w_e,s+1 - w_e,s)/h, the shortest turn taking e1 to (sqrt(1 - |sigma|^2), sigma), in
     half-angle form; edges keep w_e and shift along x1 by the accumulated shortening
     h (1 - cos), counted from x1 = 0 (free: the centreline point there stays) or from the clamp.
-    count != 0 (a step, not a set-up): flags a slope |sigma| >= 1 (clipped, the run is stopped
-    by the check) and counts the step where some |dw| exceeds the limit (the clock's step)."""
+    count != 0 (a step, not a set-up): records the first step with a slope |sigma| >= 1 and counts
+    the steps with one (the slope is clipped; warpfib/fiber.py decides whether that stops the run)
+    and the steps where some |dw| exceeds the limit (the clock's step)."""
     b = wp.tid()
     step = clock[0]
     n = g.n
@@ -459,6 +562,7 @@ def linear_shape(
         if sine_squared >= STEEPEST_SINE_SQUARED:
             if count != 0:
                 wp.atomic_min(flags, STEEP, step)
+                count_step(flags, step, CLIP_COUNTED, CLIPPED)
             sine_squared = STEEPEST_SINE_SQUARED
         # 1 - cos as sin^2/(1 + cos): no cancellation, exactly 0 when straight
         shortening += h * sine_squared / (one + wp.sqrt(one - sine_squared))
@@ -485,4 +589,4 @@ def linear_shape(
         middle = wp.float64(0.5) * (lateral(shape.edge[edges + n // 2]) + lateral(shape.edge[edges + (n + 1) // 2]))
         ends = wp.float64(0.5) * (lateral(shape.edge[edges]) + lateral(shape.edge[edges + n]))
         if wp.length(middle - ends) > beam.deflection_limit:
-            count_step(flags, step)
+            count_step(flags, step, COUNTED, OUT_OF_RANGE)

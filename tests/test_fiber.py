@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 import warp as wp
 
+from warpfib import simulation
 from warpfib.beam import BeamOperator
 from warpfib.bodies import quat_rotate, quat_rotate_inverse
 from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel, initial_flags
 from warpfib.markers import MarkerSet, cylinder_template
-from warpfib.scene import Scene, SceneError
+from warpfib.scene import ContactSettings, Scene, SceneError
+from warpfib.scene.overrides import assign
 from warpfib.simulation import Simulation
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
@@ -220,6 +222,113 @@ def test_vacuum_modes_are_euler_bernoulli(device, clamped, mode, coefficient):
     assert omega / 0.02 == pytest.approx(1.0, rel=0.02)
 
 
+def liquid_fiber_scene(diameter, lateral, tau, gamma, bending_stiffness, segments):
+    """A free l/d = 4 rod, no gravity, along x in an all-periodic box 2 cells longer than it
+    (its ends and their images 2 cells apart: the fluid sees a nearly endless cylinder)."""
+    length = 4 * diameter
+    box = (length + 2, lateral, lateral)
+    text = f"""
+[domain]
+size = [{box[0]}, {box[1]}, {box[2]}]
+faces = {{ x = "periodic", y = "periodic", z = "periodic" }}
+[fluid]
+tau = {tau}
+[particles]
+shape = "cylinder"
+diameter = {diameter}
+aspect = 4
+gamma = {gamma}
+rigid = false
+segments = {segments}
+bending = "rod"
+bending_stiffness = {bending_stiffness}
+[[particles.list]]
+position = [{box[0] / 2}, {box[1] / 2}, {box[2] / 2}]
+axis = [1.0, 0.0, 0.0]
+[run]
+steps = 450
+"""
+    return Scene.from_text(text, name="liquid_fiber")
+
+
+def test_bending_frequency_in_liquid_is_the_added_mass_estimate(device):
+    """A free-free rod (d = 8, l = 32, n_s = 16, gamma = 1.25) released from a small first-mode
+    bend (dw = 0.05 d) in liquid at rest (tau = 0.6, 34 x 32 x 32 cells, 450 steps) vibrates at
+    omega = 22.373 sqrt(EI / ((m + m_a) l^3)), m the rod's mass and m_a = k rho pi a^2 l its
+    added mass: a cylinder's transverse added mass per length rho pi a^2 (a = d/2), times Stokes'
+    k = 1 + 2 sqrt(2)/M, M = a sqrt(omega/nu), for the oscillating boundary layer (here 1.58).
+    The fluid inside the rod, whose momentum the rod takes out segment by segment, must not add
+    to the inertia: within 5 % (measured 2.6 % low; the segments' turning inertia alone makes the
+    rod a little slower than Euler-Bernoulli). With the fluid inside counted the estimate would
+    be sqrt((gamma + k) / (gamma + 1 + k)) = 0.86 of this one (the same run with the rod's
+    takes_inside set False measured 0.834)."""
+    d, n_s, tau, gamma, omega = 8, 16, 0.6, 1.25, 0.05
+    length, area, nu = 4 * d, np.pi * (d / 2) ** 2, (tau - 0.5) / 3.0
+    k = 1.0 + 2.0 * np.sqrt(2.0) / (0.5 * d * np.sqrt(omega / nu))
+    stiffness = (omega / 22.373) ** 2 * (gamma + k) * area * length**4  # EI of the estimate omega
+    sim = Simulation(liquid_fiber_scene(d, 32, tau, gamma, stiffness, n_s), device)
+    x = length * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    frame = sim.fiber.rod.frame.numpy()
+    psi = x - frame * (frame @ x)
+    state = sim.state()
+    state["bending/angle"] = np.stack([np.zeros(n_s), 0.05 * d / (np.abs(psi).max() * length / 4) * psi], axis=-1)
+    sim.load_state(0, state)
+    dw = []
+    for _ in range(450):
+        sim.advance(1)
+        dw.append(sim.observables()["delta_w"][0, 1])
+    sim.check_diverged()
+    measured = 2.0 * np.pi / np.diff(zero_crossings(np.array(dw))).mean()
+    counted_inside = np.sqrt((gamma + k) / (gamma + 1.0 + k))
+    print(f"rod in liquid: omega {measured:.5f} = {measured / omega:.4f} of the added-mass estimate (k = {k:.3f}); "
+          f"with the fluid inside counted the estimate would be {counted_inside:.3f} of it")  # fmt: skip
+    assert measured / omega == pytest.approx(1.0, abs=0.05)
+    assert counted_inside < 0.95 - 0.05  # the tolerance tells the two apart
+
+
+def test_substepped_rod_has_the_vacuum_modes_and_bends_under_its_contacts(device):
+    """A rod in 4 sub-steps a step (a scene with contacts): released from a bent rest, the free-
+    free first mode (n_s = 20, 0.02 rad a step) is Euler-Bernoulli's within 2 % (measured
+    0.4 % low), as in whole steps; a stiff clamped rod pushed at its tip by a contact force
+    through the sub-steps settles where `step` under the same force does, the elastica
+    K psi = Q(psi) that no dt changes, to 1e-9 after 300 steps (measured: equal to round-off)."""
+    n_s, coefficient = 20, 22.373
+    mass = (coefficient / 0.02) ** 2 * EI / LENGTH**4 * LENGTH
+    rod = fibers(1, n_s, clamped=False, mass=mass, substeps=4, device=device)
+    x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    frame = rod.rod.frame.numpy()
+    psi = x - frame * (frame @ x)
+    set_state(rod, angle=np.stack([1e-3 * psi / np.abs(psi).max(), np.zeros(n_s)], axis=-1))
+    zero = wp.zeros(n_s, dtype=wp.vec3, device=device)
+    quat = identity_quats(1, device)
+    values = []
+    for k in range(1600):
+        rod.clock.fill_(k)
+        rod.load(zero, quat)
+        for _ in range(4):
+            rod.substep(zero, quat)
+        w = rod.edges()[0, :, 1]
+        values.append(w[n_s // 2] - 0.5 * (w[0] + w[-1]))
+    omega = 2.0 * np.pi / np.diff(zero_crossings(np.array(values))[1:]).mean()
+    print(f"sub-stepped free mode 1: {omega / 0.02:.5f} of Euler-Bernoulli")
+    assert omega / 0.02 == pytest.approx(1.0, rel=0.02)
+    force = np.zeros((1, n_s, 3))
+    force[0, -1, 2] = 0.5  # at the tip
+    pushed = wp.array(force.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
+    whole = fibers(1, n_s, clamped=True, mass=1.0, device=device)
+    parts = fibers(1, n_s, clamped=True, mass=1.0, substeps=4, device=device)
+    for k in range(300):
+        whole.clock.fill_(k)
+        parts.clock.fill_(k)
+        whole.step(zero, pushed, quat)
+        parts.load(zero, quat)
+        for _ in range(4):
+            parts.substep(pushed, quat)
+    tips = [m.edges()[0, -1, 2] for m in (whole, parts)]
+    print(f"clamped tip under a contact force: whole steps {tips[0]:.6f}, sub-steps differ by {abs(tips[1] / tips[0] - 1):.1e}")
+    assert tips[1] > 0.05 and abs(tips[1] - tips[0]) < 1e-9 * tips[0]
+
+
 # --- the loads and the linear beam ----------------------------------------------------------
 
 
@@ -270,6 +379,65 @@ def test_linear_beam_relaxes_toward_the_operators_deflection(device):
         per_length = model.loads.body.numpy().reshape(2, n_s, 3)[..., 1:] / beam.segment_length
         expected = (1.0 - (1.0 - RELAXATION) ** 7) * beam.deflect(per_length, EI)
         np.testing.assert_allclose(model.deflection(), expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
+def test_paper_beam_is_each_steps_quasistatic_deflection(device):
+    """bending = "paper": no relaxation, no memory. Each step's nodal deflection is the
+    BeamOperator deflection of that step's loads per length (paper Eqs. 3-4) to 1e-12, the
+    first step as the tenth, after a change of loads too (free and clamped); a cantilever under
+    q = 1e-3 per length has its tip at q l^4/(8 EI) within 1 % at n_s = 20 (Euler-Bernoulli,
+    measured 0.25 % low, the operator's O(h^2)) and the segments turned by arcsin of the edge
+    slopes (Fig. 3) to 1e-6 (float32 quaternions); nothing clipped."""
+    n_s = 20
+    rng = np.random.default_rng(11)
+    first, second = 1e-4 * rng.normal(size=(2, 2, n_s, 3))
+    for clamped in (False, True):
+        beam = BeamOperator(n_s, LENGTH, "clamped" if clamped else "free")
+        model = fibers(2, n_s, clamped=clamped, mass=1.0, model=LinearBeamModel, paper=True, device=device)
+        for steps, force in ((1, first), (9, first), (1, second)):
+            drive(model, force, steps)
+            per_length = model.loads.body.numpy().reshape(2, n_s, 3)[..., 1:] / beam.segment_length
+            expected = beam.deflect(per_length, EI)
+            np.testing.assert_allclose(model.deflection(), expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+    q = 1e-3
+    model = fibers(1, n_s, clamped=True, mass=1.0, model=LinearBeamModel, paper=True, device=device)
+    force = np.zeros((1, n_s, 3))
+    force[..., 1] = q * LENGTH / n_s
+    drive(model, force, 1)
+    row = model.observables()
+    tip = row["tip_deflection"][0, 0] * LENGTH / (q * LENGTH**4 / (8.0 * EI))
+    print(f"paper beam cantilever tip at n_s = {n_s}: {tip:.5f} of q l^4/(8 EI)")
+    assert tip == pytest.approx(1.0, rel=0.01)
+    edges = model.edges()[0]
+    sine = np.diff(edges[:, 1]) / (LENGTH / n_s)
+    turn = 2.0 * np.arctan2(model.shape.quat.numpy()[:, 2], model.shape.quat.numpy()[:, 3])
+    np.testing.assert_allclose(turn, np.arcsin(sine), rtol=0, atol=1e-6)
+    assert row["clipped_slope_steps"] == 0
+
+
+def test_paper_beam_clips_slopes_past_one_and_runs_on(device):
+    """A free-free n_s = 20 beam bent far past a slope of 1 (edge slopes up to 1.26): "paper" clips the
+    slopes, counts every such step in clipped_slope_steps (here all 6), warns and runs on, its
+    segments turned by pi/2 at most; "linear" under the same loads stops at its first steep
+    step with an error naming the remedies."""
+    n_s = 20
+    x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
+    force = np.zeros((1, n_s, 3))
+    force[0, :, 1] = 100.0 * np.cos(2.0 * np.pi * x / LENGTH) * LENGTH / n_s  # balanced: no rigid-body part
+    paper = fibers(1, n_s, clamped=False, mass=1.0, model=LinearBeamModel, paper=True, device=device)
+    drive(paper, force, 6)
+    paper.check()
+    row = paper.observables()
+    steepest = np.abs(np.diff(paper.edges()[0, :, 1]) / (LENGTH / n_s)).max()
+    print(f"paper beam: steepest edge slope {steepest:.3g}, clipped steps {row['clipped_slope_steps']}")
+    assert steepest > 1.2
+    assert row["clipped_slope_steps"] == 6 and "clipped_slope_steps" in paper.warning()
+    turn = 2.0 * np.arccos(np.clip(paper.shape.quat.numpy()[:, 3], -1.0, 1.0))
+    assert turn.max() <= 0.5 * np.pi + 1e-3 and turn.max() > 0.49 * np.pi
+    linear = fibers(1, n_s, clamped=False, mass=1.0, model=LinearBeamModel, device=device)
+    drive(linear, force, 200)
+    with pytest.raises(FloatingPointError, match=r'slope \|dw_e\|/dx1 reached 1.*"paper"'):
+        linear.check()
 
 
 # --- kinematics -------------------------------------------------------------------------
@@ -339,26 +507,30 @@ def settling_scene(sigma, bending, diameter=6, steps=300):
 
 def test_settling_deflection_is_the_linear_models_at_small_deflection(device):
     """d = 4 (n_s = 8) after 600 steps (3.1 viscous times d^2/nu, the loads changing by ~1 % per
-    100 steps, slower than either model responds): at sigma = 5 and 50 the rod's dw/d is within
-    1 % of the linear model's in the same scene (measured 0.02 % and 0.3 %); the rod's
-    linearisation is the linear beam's for free fibers (test_small_loads_bend_the_rod_as_the_linear_beam)."""
+    100 steps, slower than either model responds): at sigma = 5 and 50 the rod's and the paper
+    beam's dw/d are within 1 % of the relaxed linear beam's in the same scene (measured rod 0.04 %
+    and 0.18 %, paper 0.18 % and 0.27 %; no slope clipped); the rod's linearisation is the linear
+    beam's for free fibers (test_small_loads_bend_the_rod_as_the_linear_beam)."""
     for sigma in (5.0, 50.0):
         dw = {}
-        for bending in ("rod", "linear"):
+        for bending in ("rod", "linear", "paper"):
             sim = Simulation(settling_scene(sigma, bending, diameter=4), device)
             sim.advance(600)
             sim.check_diverged()
-            dw[bending] = sim.observables()["delta_w"][0, 1]
-        print(f"sigma = {sigma:g}: dw/d rod {dw['rod']:.6f}, linear {dw['linear']:.6f}")
+            row = sim.observables()
+            dw[bending] = row["delta_w"][0, 1]
+            assert row.get("clipped_slope_steps", 0) == 0
+        print(f"sigma = {sigma:g}: dw/d rod {dw['rod']:.6f}, linear {dw['linear']:.6f}, paper {dw['paper']:.6f}")
         assert dw["linear"] < 0.0
         assert dw["rod"] / dw["linear"] == pytest.approx(1.0, rel=0.01)
+        assert dw["paper"] / dw["linear"] == pytest.approx(1.0, rel=0.01)
 
 
 def test_soft_fiber_settles_stably_without_relaxation(device):
     """sigma = 0.5, the paper's softest, at d = 6 over 5000 steps: no non-finite value; the fiber
     bends far (|dw| > 0.5 d at the end, measured 0.56: it approaches its shape over thousands
     of steps, its own time scale); the step-to-step change of dw falls from 40 steps after
-    step 100 to 40 after step 2500 and to the last 40 (measured 1.3e-4, 1.1e-4, 3.8e-5) and
+    step 100 to 40 after step 2500 and to the last 40 (measured 1.4e-4, 1.0e-4, 3.8e-5) and
     changes sign in no more than a quarter of the steps (a period-2 oscillation: in every step;
     measured: never)."""
     sim = Simulation(settling_scene(0.5, "rod"), device)
@@ -402,6 +574,73 @@ def test_micro_channel_at_the_largest_chi_runs_and_follows_the_flow(device):
     assert np.abs(np.linalg.norm(np.diff(edges, axis=0), axis=-1) - h).max() < 1e-12 * h
 
 
+def struck_fibers(sigma, device, steps=200):
+    """scenes/ci_tank.toml's four flexible cylinders (d = 4, l = 8, n_s = 4, touching each other
+    and the impeller) under an impeller whose blade tips turn at 0.134 cells a step (the
+    paper's tank, 234 steps a revolution, ramped up over 6 steps), `steps` steps: the largest
+    joint angle |psi_s - psi_s-1| of any fiber at any 4th step, the open-joint steps, the most
+    backstops and the smallest contact gap of any output."""
+    text = (SCENES / "ci_tank.toml").read_text()
+    for assignment in ("particles.rigid=false", f"groups.sigma={sigma}", "impeller.ramp_steps=6",
+                       "impeller.steps_per_revolution=234", "output.interval=4"):  # fmt: skip
+        text = assign(text, assignment)
+    sim = Simulation(Scene.from_text(text, name="struck_fibers"), device)
+    assert sim.scene.impeller.tip_speed == pytest.approx(0.134, abs=5e-4)
+    joint, backstops, gap = 0.0, 0, np.inf
+    for _ in range(steps // 4):
+        sim.advance(4)
+        row = sim.observables()
+        psi = sim.fiber.rod_state.angle.numpy().reshape(sim.particles.count, sim.n_segments, 2)
+        joint = max(joint, np.linalg.norm(np.diff(psi, axis=1), axis=-1).max())
+        backstops = max(backstops, sim.contacts.diagnostics().backstops)
+        gap = min(gap, float(row["smallest_gap"]))
+    sim.check_diverged()
+    return joint, int(row["open_joint_steps"]), backstops, gap, sim.fiber.joint_limit
+
+
+def test_fibers_struck_by_the_blade_bend_in_the_contact_substeps(device, monkeypatch):
+    """The contacts bend the rod in each of the body's CONTACT_SUBSTEPS sub-steps. Fibers struck
+    by the blade at the tank's tip speed 0.134: at sigma = 15 no joint opens (largest joint
+    0.197 rad, limit 0.25) and no point needs the backstop, the deepest overlap shallower than
+    the force reach (measured 0.62, the fibers' touching start); at sigma = 5 the strike
+    bends the d = 4 fibers past the joint limit (0.43 rad): physics at that resolution, not the
+    step, since twice the sub-steps bend them the same to 5 % (measured 2 %)."""
+    law = ContactSettings()
+    reach = float(np.hypot(law.delta_d, law.lam))
+    joint, open_steps, backstops, gap, limit = struck_fibers(15, device)
+    print(f"sigma = 15: largest joint {joint:.3f} rad (limit {limit:.3f}), open-joint steps {open_steps}, "
+          f"backstops {backstops}, smallest gap {gap:.3f} (reach {reach:.3f})")  # fmt: skip
+    assert open_steps == 0 and joint < limit and backstops == 0 and gap > -reach
+    soft = struck_fibers(5, device)[0]
+    monkeypatch.setattr(simulation, "CONTACT_SUBSTEPS", 2 * simulation.CONTACT_SUBSTEPS)
+    finer = struck_fibers(5, device)[0]
+    print(f"sigma = 5: largest joint {soft:.3f} rad, {finer:.3f} with twice the sub-steps")
+    assert soft > limit and soft == pytest.approx(finer, rel=0.05)
+
+
+def test_rod_resumes_bit_identically_and_from_a_checkpoint_without_the_fluid_inside(device):
+    """A settling rod (sigma = 5, d = 6) resumed at step 20 runs on bit for bit; from a checkpoint
+    written before the rod measured the fluid inside and counted clips (no bending/inside*, four
+    flags) it resumes, the first step without the inside's change: 5 steps on, its angles
+    within 1 % of their largest (measured 0.15 %: 1.0e-6 against 6.9e-4 rad)."""
+    whole = Simulation(settling_scene(5.0, "rod"), device)
+    whole.advance(20)
+    state = whole.state()
+    older = {k: v for k, v in state.items() if not k.startswith("bending/inside")}
+    older["bending/flags"] = state["bending/flags"][:4]
+    resumed = {}
+    for name, checkpoint in (("new", state), ("older", older)):
+        resumed[name] = Simulation(settling_scene(5.0, "rod"), device)
+        resumed[name].load_state(20, checkpoint)
+        resumed[name].advance(5)
+    whole.advance(5)
+    angle = whole.fiber.rod_state.angle.numpy()
+    np.testing.assert_array_equal(resumed["new"].fiber.rod_state.angle.numpy(), angle)
+    difference = np.abs(resumed["older"].fiber.rod_state.angle.numpy() - angle).max()
+    print(f"resumed from an older checkpoint: angles off by {difference:.1e} of {np.abs(angle).max():.1e} rad")
+    assert 0.0 < difference < 0.01 * np.abs(angle).max()
+
+
 def test_no_host_copy_in_the_bending_stage(device, monkeypatch):
     """10 steps of a flexible settling scene (contacts on) between outputs: no wp.array.numpy and
     no wp.copy to the host is called from the bending stage (warpfib/fiber.py or Simulation._bend)."""
@@ -432,13 +671,15 @@ def test_no_host_copy_in_the_bending_stage(device, monkeypatch):
 
 
 def test_bending_key_chooses_the_model_and_names_itself_when_wrong():
-    """particles.bending: "rod" by default, "linear" on request, anything else (or on a rigid
-    cylinder) one SceneError line naming the key."""
+    """particles.bending: "rod" by default, "linear" or "paper" on request, anything else (or on
+    a rigid cylinder) one SceneError line naming the key and the allowed values."""
     assert settling_scene(5.0, "rod").particles.bending == "rod"
     assert settling_scene(5.0, "linear").particles.bending == "linear"
+    paper = settling_scene(5.0, "paper")
+    assert paper.particles.bending == "paper" and Simulation(paper, "cpu").fiber.paper
     text = settling_scene(5.0, "rod").text
     assert Scene.from_text(text.replace('bending = "rod"\n', "")).particles.bending == "rod"
-    with pytest.raises(SceneError, match=r'particles.bending = "beam" is not allowed.*"rod", "linear"'):
+    with pytest.raises(SceneError, match=r'particles.bending = "beam" is not allowed.*"rod", "linear", "paper"'):
         Scene.from_text(text.replace('bending = "rod"', 'bending = "beam"'))
     rigid = (SCENES / "ci_settling.toml").read_text().replace("\ngamma = 1.25", "\ngamma = 1.25\nbending = \"rod\"")
     with pytest.raises(SceneError, match="particles.bending given but particles.rigid = true"):

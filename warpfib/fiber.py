@@ -3,7 +3,7 @@
 Every flexible cylinder is n segments of length h = l/n along its body x1 axis, the segments
 the markers already use. The rigid body (warpfib/bodies.py) carries the frame; the bending lives
 in that body frame, under the segment loads without their rigid-body part (kernels/fiber.py,
-`body_loads`, the paper's Eqs. 1-2). Two models, chosen by `particles.bending`:
+`body_loads`, the paper's Eqs. 1-2). The models, chosen by `particles.bending`:
 
 "rod" (`RodModel`): a dynamic, geometrically exact, inextensible rod.
   Coordinates: per segment a lateral angle vector psi_s = (psi2, psi3); the segment tangent is
@@ -24,7 +24,17 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   (c = h A psi: (A psi)_i = sum_{j<i} psi_j + psi_i/2, minus its mean for free fibers), the same
   n x n matrix for both lateral components. Without J the zig-zag of a free chain would move no
   centre and have no mass; with it the modes are those of a Rayleigh beam (Euler-Bernoulli's for
-  slender fibers). The explicit marker forcing acts on the segments like a damper of about twice
+  slender fibers). In liquid the forcing that moves the markers also accelerates the fluid
+  inside the segments, and the segment loads carry the reaction: as the free bodies do (Kempe &
+  Froehlich 2012), a free rod adds to each segment's load the change of the fluid momentum
+  measured inside it since the last step (kernels/fiber.py, `body_loads`), so the internal
+  fluid does not add to the bending inertia: a free-free rod in liquid vibrates at the
+  added-mass estimate, its own mass plus rho pi a^2 per length (tests/test_fiber.py). Its
+  turning inertia about the segment centres is left in (J of the fluid inside: d^2/16 + h^2/12
+  per unit mass, small beside the lateral m_s h^2 A^T A). Clamped rods keep it all: taken out,
+  the d = 4 micro-channel fiber at chi = 0.1 (a 0.5-cell gap to the side walls) grew an
+  oscillation across the channel and diverged.
+  The explicit marker forcing acts on the segments like a damper of about twice
   their surface area (per step) which, for thin segments, outweighs them; as in the body update
   (Schwarz, Kempe & Froehlich 2015) the loads go through the virtual-mass filter
   F~ = (F' + beta F~_prev) / (1 + beta), beta = VIRTUAL_MASS/gamma: exact at rest, a lag of
@@ -58,18 +68,24 @@ in that body frame, under the segment loads without their rigid-body part (kerne
   end caps' couples bend a settling fiber further than the paper's loads do, a model change
   beyond the paper that would need its own validation.
 
-"linear" (`LinearBeamModel`): the paper's linear quasistatic Euler-Bernoulli beam (§3.2), its
-  small-deflection limit, under the same loads: load -> deflection through BeamOperator's fixed
-  n x n matrix, the
-  markers turned by arcsin of the edge slope (Fig. 3) and at rest in the body frame (§3.2, 3b).
-  The deflection relaxes toward each step's quasistatic solution, w += RELAXATION (w_qs - w):
-  without it the start-up spike of the forcing bent soft cylinders (sigma <= 2 at d = 12) past
-  any slope at once; a quasistatic beam has no time scale of its own, so it needs the filter.
-  A slope |dw_e/dx1| >= 1 stops the run (far outside the model); a step counts in
-  `large_deflection_steps` when some |dw| > 0.1 d, beyond Eq. 4's small deflections.
+"paper" and "linear" (`LinearBeamModel`): the paper's linear quasistatic Euler-Bernoulli beam
+  (§3.2), its small-deflection limit, under the same loads: load -> deflection through
+  BeamOperator's fixed n x n matrix (Eqs. 3-4), the markers turned by arcsin of the edge slope
+  (Fig. 3) and at rest in the body frame (§3.2, 3b). A step counts in `large_deflection_steps`
+  when some |dw| > 0.1 d, beyond Eq. 4's small deflections.
+  "paper" is the model as the paper ran it: every step's deflection is that step's quasistatic
+  one, and a segment slope |dw_e/dx1| >= 1, where arcsin has no value, is clipped at 1 (the
+  segment turned by pi/2 at most) and the step counted in `clipped_slope_steps`; the run goes on.
+  "linear" relaxes toward each step's quasistatic solution, w += RELAXATION (w_qs - w): without
+  it the start-up spike of the forcing bends soft cylinders (sigma <= 2 at d = 12) far at
+  once; a quasistatic beam has no time scale of its own, so the filter lends it one. A slope of
+  1 stops a "linear" run (far outside the model).
 
 Each step is two launches (the model's step, then its shape), one thread a fiber, and reads
-nothing back; `observables`, `state` and `check` read the device at output time only.
+nothing back; a rod in a scene with contacts (`substeps` > 1) takes its filtered fluid load once
+a step (`load`) and bends under it plus the contacts of each contact sub-step (`substep`, the
+implicit step with dt = 1/substeps: M0/dt^2 + K; the contacts unfiltered, as the body update
+takes them); `observables`, `state` and `check` read the device at output time only.
 """
 
 import numpy as np
@@ -78,7 +94,7 @@ import warp as wp
 from warpfib.beam import BeamOperator
 from warpfib.kernels import fiber as kernels
 
-MODELS = ("rod", "linear")
+MODELS = ("rod", "linear", "paper")
 # The rod's virtual-mass coefficient C (beta = C/gamma, module docstring). The filter is stable
 # for any C and holds the explicit forcing below 2 m (1 + 2 beta); with C = 1, the body
 # update's, the d = 4 micro-channel fiber at chi = 0.1 jittered once its joints opened, with
@@ -87,11 +103,13 @@ MODELS = ("rod", "linear")
 VIRTUAL_MASS = 4.0
 RELAXATION = 0.05  # linear beam: the fraction of the way to the quasistatic deflection a step goes
 SMALL_DEFLECTION = 0.1  # linear beam: |dw| / d beyond which Eq. 4 does not hold
+NEVER = -2  # rod: the step of a fiber's last internal momentum before any (never the last step)
+CLIPPED_KEY = "clipped_slope_steps"  # linear beams: the series of steps with a slope clipped at 1
 
 
 def initial_flags() -> np.ndarray:
     """The flags of a fresh stage (kernels/fiber.py): no bad step, nothing counted."""
-    return np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0], dtype=np.int32)
+    return np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0, -1, 0], dtype=np.int32)
 
 
 class FiberModel:
@@ -106,6 +124,8 @@ class FiberModel:
 
     out_of_range: str = ""  # series key of the steps counted in kernels.fiber.OUT_OF_RANGE
     out_of_range_means: str = ""  # what such a step is, for the warning
+    takes_inside: bool = False  # whether `step` takes the fluid momentum inside the segments
+    substeps: int = 1  # contact sub-steps a step bends in (RodModel.substep); 1: all in `step`
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
                  capsule_radius=None, device=None, clock=None):  # fmt: skip
@@ -122,6 +142,10 @@ class FiberModel:
         loads.touching = 0
         loads.gravity = gravity
         loads.body = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
+        loads.measured = 0
+        loads.inside = wp.zeros((0, 4), dtype=wp.int64, device=d)
+        loads.inside_previous = wp.zeros(0, dtype=wp.vec3d, device=d)
+        loads.inside_step = wp.zeros(0, dtype=int, device=d)
         shape = self.shape = kernels.Shape()
         shape.offset = wp.zeros(per_segment, dtype=wp.vec3, device=d)
         shape.quat = wp.zeros(per_segment, dtype=wp.quat, device=d)
@@ -140,14 +164,21 @@ class FiberModel:
         s = self.shape
         return {"segment_offset": s.offset, "segment_quat": s.quat, "segment_velocity": s.velocity, "segment_omega": s.omega}
 
-    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array):
+    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array,
+             inside: wp.array | None = None):  # fmt: skip
         """Advance all fibers under this step's segment forces (world frame, fluid and, unless
-        None, contacts) measured with the body quaternions `quat`, and shape them anew."""
+        None, contacts) measured with the body quaternions `quat`, and shape them anew. inside:
+        the fluid momentum in each segment (InternalMomentum.segment_linear), for models that
+        take it (`takes_inside`), or None."""
         loads = self.loads
         loads.fluid, loads.quat = fluid_force, quat
         loads.touching = int(contact_force is not None)
         if contact_force is not None:
             loads.contact = contact_force
+        if inside is not None:
+            if not self.takes_inside:
+                raise ValueError(f"{type(self).__name__} has no inertia: it takes no internal momentum")
+            loads.measured, loads.inside = 1, inside
         self._advance()
         self._shape(count=True)
 
@@ -181,9 +212,16 @@ class FiberModel:
         return arrays | {"bending/flags": self.flags.numpy().copy()}
 
     def load_state(self, state: dict):
-        for key, array in self._state_arrays().items():
-            array.assign(state[f"bending/{key}"])
-        self.flags.assign(state["bending/flags"])
+        """Resume from `state`; a checkpoint written before the clip counters and the rod's
+        fluid inside existed resumes with those counted from zero and measured afresh."""
+        arrays = self._state_arrays()
+        fresh = {"inside": np.zeros((len(arrays["inside"]), 3)), "inside_step": np.full(self.n_bodies, NEVER)} \
+            if "inside" in arrays else {}  # fmt: skip
+        for key, array in arrays.items():
+            name = f"bending/{key}"
+            array.assign(state[name] if name in state or key not in fresh else fresh[key])
+        flags = np.asarray(state["bending/flags"])
+        self.flags.assign(np.concatenate([flags, initial_flags()[len(flags) :]]).astype(np.int32))
         self._shape(count=False)
 
     def check(self):
@@ -200,16 +238,22 @@ class FiberModel:
 
 class RodModel(FiberModel):
     """The rod of the module docstring. bending_stiffness EI, beta = C/gamma (0 in vacuum),
-    marker_spacing s (for the joint limit 2 (1 - s)/d)."""
+    marker_spacing s (for the joint limit 2 (1 - s)/d); substeps: 1, the whole step in `step`,
+    or the contact sub-steps of a step (`load` once, then `substep` that many times)."""
 
     out_of_range = "open_joint_steps"
+    takes_inside = True
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, beta, marker_spacing, capsule_radius=None, device=None, clock=None):  # fmt: skip
+                 bending_stiffness, beta, marker_spacing, substeps=1, capsule_radius=None, device=None,
+                 clock=None):  # fmt: skip
         super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
                          device, clock)  # fmt: skip
         d, n = self.device, self.n_segments
         h = self.length / n
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps = {substeps!r} is not allowed; give a whole number >= 1")
+        self.substeps = substeps
         self.joint_limit = max(0.0, 2.0 * (1.0 - marker_spacing) / self.diameter)
         rod = self.rod = kernels.Rod()
         rod.stiffness = bending_stiffness / h
@@ -217,8 +261,10 @@ class RodModel(FiberModel):
         rod.segment_mass = float(mass) / n
         rod.segment_inertia = float(mass) / n * (self.diameter**2 / 16.0 + h**2 / 12.0)
         rod.beta = float(beta)
+        rod.dt = 1.0 / substeps
         rod.joint_limit = self.joint_limit
-        solve, frame = rod_operator(n, self.length, bending_stiffness, rod.segment_mass, rod.segment_inertia, clamped)
+        solve, frame = rod_operator(n, self.length, bending_stiffness, rod.segment_mass * substeps**2,
+                                    rod.segment_inertia * substeps**2, clamped)  # fmt: skip
         rod.solve = wp.array(solve, dtype=wp.float64, device=d)
         rod.frame = wp.array(frame, dtype=wp.float64, device=d)
         state = self.rod_state = kernels.RodState()
@@ -227,18 +273,41 @@ class RodModel(FiberModel):
         state.rate = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
         state.load = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
         self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
+        self.loads.inside_previous = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
+        self.loads.inside_step = wp.full(self.n_bodies, NEVER, dtype=int, device=d)
         self.out_of_range_means = (f"some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on "
                                    "its outer side were more than 1 cell apart")  # fmt: skip
         self._shape(count=False)
 
     def _state_arrays(self) -> dict:
-        s = self.rod_state
-        return {"angle": s.angle, "rate": s.rate, "load": s.load}
+        s, loads = self.rod_state, self.loads
+        return {"angle": s.angle, "rate": s.rate, "load": s.load, "inside": loads.inside_previous,
+                "inside_step": loads.inside_step}  # fmt: skip
 
     def _advance(self):
+        if self.substeps != 1:
+            raise ValueError(f"this rod takes its steps in {self.substeps} sub-steps: call load, then substep")
         wp.launch(kernels.rod_step, self.n_bodies,
                   [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
                   device=self.device)  # fmt: skip
+
+    def load(self, fluid_force: wp.array, quat: wp.array, inside: wp.array | None = None):
+        """The step's filtered load of the fluid (world-frame segment forces measured with the body
+        quaternions `quat`; inside as in `step`), which every sub-step of the step bends under."""
+        self.loads.fluid, self.loads.quat, self.loads.touching = fluid_force, quat, 0
+        if inside is not None:
+            self.loads.measured, self.loads.inside = 1, inside
+        wp.launch(kernels.rod_load, self.n_bodies, [self.geometry, self.rod, self.loads, self.rod_state, self.clock,
+                                                    self.flags], device=self.device)  # fmt: skip
+
+    def substep(self, contact_force: wp.array, quat: wp.array):
+        """One contact sub-step (1/substeps of a step): the step's filtered load plus the contacts'
+        segment forces now (world frame, with the bodies' quaternions now), and the shape anew."""
+        self.loads.contact, self.loads.quat = contact_force, quat
+        wp.launch(kernels.rod_substep, self.n_bodies,
+                  [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
+                  device=self.device)  # fmt: skip
+        self._shape(count=True)
 
     def _shape(self, count: bool):
         wp.launch(kernels.rod_shape, self.n_bodies, [self.geometry, self.rod_state, self.shape], device=self.device)
@@ -251,22 +320,25 @@ class RodModel(FiberModel):
 
 
 class LinearBeamModel(FiberModel):
-    """The paper's linear quasistatic beam of the module docstring, EI = bending_stiffness."""
+    """The linear quasistatic beam of the module docstring, EI = bending_stiffness: the paper's
+    as it ran it (paper = True: the quasistatic deflection of every step, slopes clipped and
+    counted) or relaxed and stopped at a slope of 1 (paper = False)."""
 
     out_of_range = "large_deflection_steps"
     out_of_range_means = (f"a cylinder bent beyond the small-deflection range (|dw| > {SMALL_DEFLECTION:g} d) where "
                           "the linear beam model holds")  # fmt: skip
 
     def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, capsule_radius=None, device=None, clock=None):  # fmt: skip
+                 bending_stiffness, paper=False, capsule_radius=None, device=None, clock=None):  # fmt: skip
         super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
                          device, clock)  # fmt: skip
         d, n = self.device, self.n_segments
+        self.paper = bool(paper)
         operator = BeamOperator(n, self.length, "clamped" if clamped else "free")
         beam = self.beam = kernels.Linear()
         beam.response = wp.array(operator.response / (bending_stiffness * operator.segment_length), dtype=wp.float64, device=d)
         beam.edge_map = wp.array(operator.edge_map, dtype=wp.float64, device=d)
-        beam.relaxation = RELAXATION
+        beam.relaxation = 1.0 if self.paper else RELAXATION
         beam.deflection_limit = SMALL_DEFLECTION * self.diameter
         self._deflection = wp.zeros(self.n_bodies * n, dtype=wp.vec2d, device=d)
         self._shape(count=False)
@@ -287,22 +359,37 @@ class LinearBeamModel(FiberModel):
         """Nodal deflections w (n, n_s, 2), the beam's unknowns."""
         return self._deflection.numpy().reshape(self.n_bodies, self.n_segments, 2).copy()
 
+    def observables(self) -> dict:
+        """FiberModel's, and the steps in which some segment slope was clipped at 1."""
+        return super().observables() | {CLIPPED_KEY: np.int64(self.flags.numpy()[kernels.CLIPPED])}
+
     def check(self):
+        """FiberModel's; the relaxed beam (paper = False) also stops at the first slope of 1."""
         super().check()
         steep = self.flags.numpy()[kernels.STEEP]
-        if steep != kernels.NO_STEP:
+        if not self.paper and steep != kernels.NO_STEP:
             raise FloatingPointError(
                 f"bending at step {steep}: a segment slope |dw_e|/dx1 reached 1, far beyond the linear beam's small "
-                'deflections; stiffen the cylinders (larger sigma) or use particles.bending = "rod"'
+                'deflections; stiffen the cylinders (larger sigma), use particles.bending = "paper" (slopes clipped '
+                'at 1) or "rod"'
             )
 
+    def warning(self) -> str | None:
+        """FiberModel's line and, if any, how many steps had a slope clipped at 1."""
+        lines = [super().warning()]
+        clipped = int(self.flags.numpy()[kernels.CLIPPED])
+        if clipped:
+            lines.append(f"in {clipped} steps a cylinder segment's slope |dw_e|/dx1 reached 1 and was clipped there "
+                         f"(series: {CLIPPED_KEY})")  # fmt: skip
+        return "; ".join(line for line in lines if line) or None
 
 
 def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: float, segment_inertia: float,
                  clamped: bool):  # fmt: skip
     """(solve (n, n + 1), frame (n,)) of the rod update, float64: dpsi = solve . [rhs, -frame . psi].
 
-    The system matrix is M0 + K (module docstring); a free fiber adds the frame
+    The system matrix is M0 + K (module docstring; a sub-step of dt lattice steps passes the
+    masses times 1/dt^2, the system M0/dt^2 + K of kernels/fiber.py); a free fiber adds the frame
     condition frame . psi = 0 through a Lagrange multiplier (the last row and column of the
     inverted block matrix); a clamped one has no frame condition (last column and frame zero)."""
     h = length / n
