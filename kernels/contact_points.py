@@ -40,13 +40,14 @@ class Capsule:
 @wp.struct
 class Capsules:
     """Bounding capsules: per body its pose, half length and radius along body x (a segment of
-    the axis, swept by the radius, enclosing its true surface), then the obstacle's (index n)."""
+    the axis, swept by the radius, enclosing its true surface); then the obstacle's (body n),
+    world frame, whose union encloses its true surface (empty without an obstacle)."""
 
     position: wp.array(dtype=wp.vec3)
     quat: wp.array(dtype=wp.quat)
     half_length: wp.array(dtype=float)
     radius: wp.array(dtype=float)
-    obstacle: Capsule
+    obstacle: wp.array(dtype=Capsule)
 
 
 @wp.struct
@@ -217,9 +218,7 @@ def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
 
 @wp.func
 def body_capsule(b: int, caps: Capsules):
-    """Capsule of body b along its body x axis; b = n is the obstacle."""
-    if b == caps.half_length.shape[0]:
-        return caps.obstacle
+    """Capsule of body b < n along its body x axis."""
     axis = wp.quat_rotate(caps.quat[b], wp.vec3(caps.half_length[b], 0.0, 0.0))
     c = Capsule()
     c.a = caps.position[b] - axis
@@ -243,6 +242,18 @@ def capsule_gap(c1: Capsule, c2: Capsule, dom: ContactDomain):
                 shift = nearest + wp.cw_mul(wp.vec3(float(sx), float(sy), float(sz)), dom.size)
                 best = wp.min(best, segment_distance(c1.a, c1.b, c2.a + shift, c2.b + shift))
     return best - c1.radius - c2.radius
+
+
+@wp.func
+def gap_to_body(c: Capsule, b: int, caps: Capsules, dom: ContactDomain):
+    """Smallest gap between capsule c and those of body b: its own, or for b = n the nearest of
+    the obstacle's."""
+    if b < caps.half_length.shape[0]:
+        return capsule_gap(c, body_capsule(b, caps), dom)
+    gap = float(BIG)
+    for k in range(caps.obstacle.shape[0]):
+        gap = wp.min(gap, capsule_gap(c, caps.obstacle[k], dom))
+    return gap
 
 
 @wp.func

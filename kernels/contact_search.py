@@ -36,10 +36,10 @@ from warpfib.kernels.contact_points import (
     Points,
     SurfaceMarkers,
     body_capsule,
-    capsule_gap,
     capsule_wall_gap,
     cell_number,
     cell_of,
+    gap_to_body,
     next_candidate,
     partner_in_slot,
     point_body,
@@ -146,21 +146,21 @@ def find_neighbours(
     anchor_pos: wp.array(dtype=wp.vec3),
     anchor_quat: wp.array(dtype=wp.quat),
 ):
-    """One capsule pair (i, j) a thread (bodies, then the obstacle if n_capsules = n + 1): within
-    reach, each goes on the other's neighbour list; the list keeps MAX_NEIGHBOURS, the count
-    goes on. Thread (i, i) flags whether body i is near a wall and notes its pose."""
+    """One body pair (i, j) a thread (bodies, then the obstacle if n_capsules = n + 1): within
+    reach (the obstacle: of its nearest capsule), each goes on the other's neighbour list; the
+    list keeps MAX_NEIGHBOURS, the count goes on. Thread (i, i) flags whether body i is near a
+    wall and notes its pose."""
     i, j = wp.tid()
-    if search.flag[0] == 0 or j < i:  # the pair is thread (j, i)'s
-        return
     n = caps.half_length.shape[0]
+    if search.flag[0] == 0 or j < i or i == n:  # the pair is thread (j, i)'s; the obstacle is j's
+        return
     ci = body_capsule(i, caps)
     if j == i:
-        if i < n:
-            nb.near_wall[i] = wp.where(capsule_wall_gap(ci, dom) < dom.reach, 1, 0)
-            anchor_pos[i] = caps.position[i]
-            anchor_quat[i] = caps.quat[i]
+        nb.near_wall[i] = wp.where(capsule_wall_gap(ci, dom) < dom.reach, 1, 0)
+        anchor_pos[i] = caps.position[i]
+        anchor_quat[i] = caps.quat[i]
         return
-    if capsule_gap(ci, body_capsule(j, caps), dom) < dom.reach:
+    if gap_to_body(ci, j, caps, dom) < dom.reach:
         for k in range(2):
             a = wp.where(k == 0, i, j)
             slot = wp.atomic_add(nb.count, a, 1)
@@ -178,8 +178,9 @@ def near_something(
     caps: Capsules,
     dom: ContactDomain,
 ):
-    """Whether x lies within reach of a wall or of a neighbour's capsule (a partner's point lies
-    inside its own capsule); a body with more than MAX_NEIGHBOURS neighbours keeps all points."""
+    """Whether x lies within reach of a wall or of a neighbour's capsule (the obstacle's nearest;
+    a partner's point lies inside its body's capsules); a body with more than MAX_NEIGHBOURS
+    neighbours keeps all points."""
     if count > MAX_NEIGHBOURS:
         return True
     if walls:
@@ -187,8 +188,7 @@ def near_something(
             if dom.periodic[k] == 0 and (x[k] < dom.reach or x[k] > dom.size[k] - dom.reach):
                 return True
     for k in range(count):
-        cj = body_capsule(nb.ids[b, k], caps)
-        if capsule_gap(point_capsule(x), cj, dom) < dom.reach:
+        if gap_to_body(point_capsule(x), nb.ids[b, k], caps, dom) < dom.reach:
             return True
     return False
 

@@ -1,4 +1,5 @@
-"""Impeller device code: marker placement at a prescribed turn about z, and its torque history.
+"""Impeller device code: marker and bounding-capsule placement at a prescribed turn about z, and
+its torque history.
 
 The impeller turns about the vertical axis through `centre`. Its angle is integrated exactly
 from the speed ramp, in float64, from the device's step count (kernels/clock.py): `turned` and
@@ -17,6 +18,8 @@ read the history (RECORDED).
 import math
 
 import warp as wp
+
+from warpfib.kernels.contact_points import Capsule
 
 FLUID = wp.constant(0)
 SOLIDS = wp.constant(1)
@@ -49,6 +52,12 @@ def turn(rate: wp.float64, ramp: int, step: int):
     return wp.vec3(float(wp.cos(angle)), float(wp.sin(angle)), float(angular_speed(rate, ramp, step)))
 
 
+@wp.func
+def about_z(t: wp.vec3, p: wp.vec3):
+    """p turned about z by the angle whose (cos, sin) are t[0], t[1]."""
+    return wp.vec3(t[0] * p[0] - t[1] * p[1], t[1] * p[0] + t[0] * p[1], p[2])
+
+
 @wp.kernel(enable_backward=False)
 def place_impeller(
     template_pos: wp.array(dtype=wp.vec3),
@@ -64,13 +73,30 @@ def place_impeller(
     """One marker a thread: r = R_z p, x = centre + r, n = R_z n_0, u = ω ẑ × r at the clock's step."""
     m = wp.tid()
     t = turn(rate, ramp, clock[0])
-    c, s, omega = t[0], t[1], t[2]
-    p = template_pos[m]
-    n = template_normal[m]
-    r = wp.vec3(c * p[0] - s * p[1], s * p[0] + c * p[1], p[2])
+    r = about_z(t, template_pos[m])
     out_pos[m] = centre + r
-    out_normal[m] = wp.vec3(c * n[0] - s * n[1], s * n[0] + c * n[1], n[2])
-    out_vel[m] = wp.vec3(-omega * r[1], omega * r[0], 0.0)
+    out_normal[m] = about_z(t, template_normal[m])
+    out_vel[m] = wp.vec3(-t[2] * r[1], t[2] * r[0], 0.0)
+
+
+@wp.kernel(enable_backward=False)
+def place_capsules(
+    template_capsules: wp.array(dtype=Capsule),
+    centre: wp.vec3,
+    clock: wp.array(dtype=int),
+    rate: wp.float64,
+    ramp: int,
+    out: wp.array(dtype=Capsule),
+):
+    """One bounding capsule a thread, turned as the markers at the clock's step."""
+    k = wp.tid()
+    t = turn(rate, ramp, clock[0])
+    c = template_capsules[k]
+    placed = Capsule()
+    placed.a = centre + about_z(t, c.a)
+    placed.b = centre + about_z(t, c.b)
+    placed.radius = c.radius
+    out[k] = placed
 
 
 @wp.kernel(enable_backward=False)

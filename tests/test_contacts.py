@@ -253,7 +253,7 @@ def random_obstacle(rng, device, count, centre, radius):
     arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
               for a in (points - RETRACTION * normals, normals, 0.02 * rng.normal(size=(count, 3)))]  # fmt: skip
     capsule = (tuple(centre), tuple(centre), radius + 1e-3)
-    return Obstacle(*arrays, centre=tuple(centre), capsule=capsule, retraction=RETRACTION)
+    return Obstacle(*arrays, centre=tuple(centre), capsules=[capsule], retraction=RETRACTION)
 
 
 def test_dense_random_contacts_conserve_momentum(device):
@@ -324,7 +324,7 @@ def test_hash_grid_pairs_equal_brute_force(device):
     obstacle_points = rng.uniform(lo, hi, size=(300, 3)).astype(np.float32)
     arrays = [wp.array(a, dtype=wp.vec3, device=device) for a in (obstacle_points, np.zeros_like(obstacle_points))]
     obstacle = Obstacle(arrays[0], arrays[1], arrays[1], centre=(0.0, 0.0, 0.0),
-                        capsule=((5.0, 4.0, 5.0), (5.0, 4.0, 5.0), 20.0), retraction=0.0)  # fmt: skip
+                        capsules=[((5.0, 4.0, 5.0), (5.0, 4.0, 5.0), 20.0)], retraction=0.0)  # fmt: skip
     markers = MarkerSet([(t, b) for b, t in enumerate(templates)], device)
     contacts = Contacts(markers, size, periodic, 0.0, obstacle=obstacle)
     zeros = wp.zeros(5, dtype=wp.vec3, device=device)
@@ -513,7 +513,7 @@ def impact(device, tilt, speed, striker, d=6.0, length=12.0, gamma=1.25):
         arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
                   for a in (points, plate.normals @ turn.T, np.tile([0.0, 0.0, speed], (len(points), 1)))]  # fmt: skip
         capsule = ((middle - half, middle, plate_z), (middle + half, middle, plate_z), half + 0.01)
-        obstacle = Obstacle(*arrays, centre=(middle, middle, plate_z), capsule=capsule, retraction=RETRACTION)
+        obstacle = Obstacle(*arrays, centre=(middle, middle, plate_z), capsules=[capsule], retraction=RETRACTION)
         bodies = RigidBodies([centre], [quat], [mass], [cylinder_inertia(mass, d, length)], device=device)
         scene = Dynamics([cylinder], bodies, size, [(0.0, 0.0, 0.0)], device, speed=speed, obstacle=obstacle,
                          obstacle_speed=speed)  # fmt: skip
@@ -564,7 +564,7 @@ def test_adaptive_search_lists_every_pair_within_reach(device, deforming):
     markers = MarkerSet([(cylinder, b) for b in range(3)], device)
     contacts = Contacts(markers, size, periodic, RETRACTION, speed=speed, obstacle_speed=obstacle_speed,
                         deforming=deforming, capacity=200_000,  # prescribed bodies pass into each other
-                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), capsule=((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0),
+                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), capsules=[((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0)],
                                           retraction=RETRACTION))  # fmt: skip
 
     def place():

@@ -1,19 +1,24 @@
-"""The impeller: prescribed turn, its surface, pumping, torque and power, contact reactions, input.
+"""The impeller: prescribed turn, its surface and bounding capsules, pumping, torque and power,
+contact reactions, input.
 
 scenes/ci_tank_single.toml: D = 12 in a closed 24^3 box at Re = 2. The runs print what they
 assert (python -m pytest -q -s tests/test_impeller.py).
 """
 
+import dataclasses
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import warp as wp
 
 from warpfib import units
 from warpfib.cli import main
 from warpfib.energy import EnergyBudget
-from warpfib.impeller import Impeller, angular_speed, impeller_distance, impeller_markers, turned
+from warpfib.contacts import Contacts
+from warpfib.impeller import CAPSULE_MARGIN, Impeller, angular_speed, impeller_distance, impeller_markers, turned
+from warpfib.markers import MarkerSet, sphere_template
 from warpfib.scene import Scene
 from warpfib.scene.overrides import assign
 from warpfib.simulation import RETRACTION, Simulation
@@ -77,6 +82,123 @@ def test_markers_cover_the_surface_of_blades_hub_and_shaft():
     # blade 0 lies along +x: its front and back faces outside the hub, (D/2 - hub radius) x W each
     front = (frame[:, 0] > 0.5 * s.hub_diameter + 0.5) & (np.abs(m.normals - [0.0, math.sqrt(0.5), -math.sqrt(0.5)]) < 1e-9).all(axis=1)
     assert m.areas[front].sum() == pytest.approx((0.5 * s.diameter - 0.5 * s.hub_diameter - 0.5) * s.blade_width, rel=0.03)
+
+
+def segment_distance(points, a, b) -> np.ndarray:
+    """(m, k) distances of points (m, 3) from the segments a-b (k, 3)."""
+    ab = b - a
+    t = np.einsum("mkc,kc->mk", points[:, None, :] - a, ab) / np.maximum(np.einsum("kc,kc->k", ab, ab), 1e-30)
+    foot = a + np.clip(t, 0.0, 1.0)[..., None] * ab
+    return np.linalg.norm(points[:, None, :] - foot, axis=-1)
+
+
+@pytest.mark.parametrize("scene_file", ["ci_tank_single.toml", "tank_single.toml"])
+def test_the_bounding_capsules_enclose_every_marker_at_every_angle(scene_file, device):
+    """The capsules placed with the markers (hub, shaft, the blades' chord pieces) hold every
+    true-surface point at least CAPSULE_MARGIN / 2 inside their union, through the ramp and a
+    million steps on, at D = 12 and at the paper's D = 170."""
+    scene = Scene.from_text((SCENES / scene_file).read_text(), name="capsules")
+    impeller = Impeller(scene.impeller, scene.forcing.marker_spacing, RETRACTION, device, history=1)
+    worst = -np.inf
+    for step in (0, 37, scene.impeller.ramp_steps, 1001, 1_000_037):
+        impeller.clock.fill_(step)
+        impeller.place()
+        caps = impeller.capsules.numpy()
+        surface = impeller.position.numpy() + RETRACTION * impeller.normal.numpy()
+        depth = (segment_distance(surface.astype(np.float64), caps["a"], caps["b"]) - caps["radius"]).min(axis=1)
+        worst = max(worst, float(depth.max()))
+    print(f"{impeller.capsules.shape[0]} capsules, {impeller.count} markers: the outermost lies {-worst:.4f} cells inside")
+    assert worst <= -0.5 * CAPSULE_MARGIN
+
+
+def single_capsule(settings, spacing) -> list:
+    """One capsule about the axis enclosing the whole impeller (world frame): from its lowest to
+    its highest point, as wide as its farthest point from the axis."""
+    p = impeller_markers(settings, spacing).positions
+    cx, cy, cz = settings.centre
+    low, high = p[:, 2].min() - CAPSULE_MARGIN, p[:, 2].max() + CAPSULE_MARGIN
+    return [((cx, cy, cz + low), (cx, cy, cz + high), float(np.hypot(p[:, 0], p[:, 1]).max()) + CAPSULE_MARGIN)]
+
+
+class StirredSpheres:
+    """Fixed spheres (diameter 2) at `centres` around the turning impeller of `scene`, and two
+    Contacts on them: the impeller's own capsules (`parts`) and one enclosing capsule (`single`)."""
+
+    def __init__(self, scene, centres, device, stride=1):
+        s, spacing = scene.impeller, scene.forcing.marker_spacing
+        self.impeller = impeller = Impeller(s, spacing, RETRACTION, device, history=1)
+        template = sphere_template(2.0, spacing)
+        self.markers = MarkerSet([(template, b) for b in range(len(centres))], device)
+        n = len(centres)
+        self.pos = wp.array(np.asarray(centres, np.float32), dtype=wp.vec3, device=device)
+        self.quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)).astype(np.float32), dtype=wp.quat, device=device)
+        still = wp.zeros(n, dtype=wp.vec3, device=device)
+        self.markers.place(self.pos, self.quat, still, still)
+        tip = angular_speed(s, 10**9) * float(np.hypot(*impeller_markers(s, spacing).positions[:, :2].T).max())
+        obstacle = impeller.obstacle()
+        options = {"obstacle_speed": 1.01 * stride * tip, "segment_start": None}
+        self.parts = Contacts(self.markers, scene.domain.shape, (False,) * 3, RETRACTION, obstacle=obstacle, **options)
+        obstacle = dataclasses.replace(obstacle, capsules=single_capsule(s, spacing))
+        self.single = Contacts(self.markers, scene.domain.shape, (False,) * 3, RETRACTION, obstacle=obstacle, **options)
+
+    def evaluate(self, step):
+        self.impeller.clock.fill_(step)
+        self.impeller.place()
+        for contacts in (self.parts, self.single):
+            contacts.compute(self.pos, self.quat)
+
+
+def test_per_part_capsules_give_the_single_capsules_loads_and_pairs_bit_for_bit(device):
+    """Spheres just clear of the blade tips' path, under the hub, beside the shaft, and a pair
+    of spheres by themselves, over 40 evaluations two steps apart (the search schedule on): with
+    the impeller's own capsules or one about its axis, the loads on every marker, the range
+    sums, the pairs and the diagnostics are the same bits (the capsules only leave out points
+    that no impeller marker can reach; here the blade capsules' rounded ends, which reach past
+    the tips, list a few more of the spheres at the tips, and fewer of the one by the shaft)."""
+    scene = single("impeller.ramp_steps=0")
+    cx, cy, cz = scene.impeller.centre
+    tip = 0.5 * scene.impeller.diameter + 1.4  # the blade corners pass 0.14 cells from these spheres
+    around = [(cx + tip * math.cos(a), cy + tip * math.sin(a), cz) for a in np.radians([20.0, 115.0, 200.0, 290.0])]
+    others = [(cx, cy, cz - 0.5 * scene.impeller.hub_height - 1.5), (cx + 3.0, cy, cz + 5.0), (4.0, 4.0, 20.0),
+              (4.0, 6.3, 20.0)]  # fmt: skip
+    stirred = StirredSpheres(scene, around + others, device, stride=2)
+    listed, obstacle_pairs, force = np.zeros(2, np.int64), 0, 0.0
+    for step in range(0, 80, 2):
+        stirred.evaluate(step)
+        parts, one = stirred.parts, stirred.single
+        for obstacle in (False, True):
+            for a, b in zip(parts.marker_loads(obstacle), one.marker_loads(obstacle)):
+                np.testing.assert_array_equal(a, b)
+        for name in ("segment_force", "segment_torque", "obstacle_total_force", "obstacle_total_torque"):
+            np.testing.assert_array_equal(getattr(parts, name).numpy(), getattr(one, name).numpy())
+        pairs = [np.array(sorted(map(tuple, c.pair_list()))) for c in (parts, one)]
+        np.testing.assert_array_equal(*pairs)
+        assert parts.diagnostics() == one.diagnostics()
+        listed += [c.search.listed.numpy()[0] for c in (parts, one)]
+        obstacle_pairs += int((pairs[0][:, 1] < 0).sum()) if len(pairs[0]) else 0
+        force = max(force, float(np.abs(parts.marker_loads(obstacle=True)[0]).sum()))
+    print(f"points listed over the searches: {listed[0]} with the parts' capsules, {listed[1]} with one; "
+          f"{obstacle_pairs} sphere-impeller pairs, largest summed |F| on the impeller {force:.4g}")
+    assert obstacle_pairs > 0 and force > 0.0  # the impeller did touch the spheres
+
+
+def test_bodies_between_the_blades_are_not_near_the_impeller(device):
+    """Four spheres in the swept disc midway between the blades, 1.7 cells from the nearest
+    blade's capsule: one capsule about the axis holds them, so they are the impeller's
+    neighbours and all their points are listed; the impeller's own capsules list none."""
+    text = assign(SINGLE.read_text(), "domain.size=[32, 32, 32]")
+    for assignment in ("impeller.diameter=20", "impeller.blade_width=4", "impeller.ramp_steps=0"):
+        text = assign(text, assignment)
+    scene = Scene.from_text(text, name="between")
+    cx, cy, cz = scene.impeller.centre
+    centres = [(cx + 7.0 * math.cos(a), cy + 7.0 * math.sin(a), cz) for a in np.radians([45.0, 135.0, 225.0, 315.0])]
+    stirred = StirredSpheres(scene, centres, device)
+    stirred.evaluate(0)
+    counts = {name: (int(c.neighbours.count.numpy()[c.n_bodies]), int(c.search.listed.numpy()[0]))
+              for name, c in (("parts", stirred.parts), ("single", stirred.single))}  # fmt: skip
+    print(f"(bodies near the impeller, points listed): {counts}")
+    assert counts["single"] == (4, stirred.markers.n_markers)
+    assert counts["parts"] == (0, 0)
 
 
 def revolutions(scene, device, count):

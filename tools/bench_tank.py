@@ -169,6 +169,7 @@ def bench_storage(args, sizes, storage) -> dict:
     cells = sim.fluid.cells
     ib_bytes = sum(v for k, v in held.items() if k.startswith("sim.ib."))
     sim.check_diverged()
+    contacts = sim.contacts
     record = {
         "storage": storage,
         "cylinders": sim.particles.count,
@@ -176,6 +177,8 @@ def bench_storage(args, sizes, storage) -> dict:
         "markers": sim.markers.n_markers,
         "stencil_nodes": ib.nodes,
         "node_capacity": ib.node_capacity,
+        "contact_points_listed": int(contacts.search.listed.numpy()[0]),  # at the last search
+        "obstacle_neighbours": int(contacts.neighbours.count.numpy()[-1]) if contacts.obstacle is not None else 0,
         "ms": ms,
         "stage_device_ms": stage_device,
         "kernel_ms_per_step": kernels,
@@ -220,6 +223,8 @@ def main():
         print(f"{r['storage']}: {r['cylinders']} cylinders, {r['markers']} markers, {r['stencil_nodes']} stencil nodes (capacity {r['node_capacity']}), "
               f"{r['bytes_per_cell']:.1f} B/cell held: "
               + ", ".join(f"{k} {v:.1f}" for k, v in r["bytes_per_cell_by_owner"].items() if v >= 0.05))  # fmt: skip
+        print(f"  contacts: {r['contact_points_listed']} points listed at the last search, "
+              f"{r['obstacle_neighbours']} bodies near the obstacle")  # fmt: skip
         for name, v in r["ms"].items():
             device_ms = r["stage_device_ms"].get(name)
             extra = f"   device {device_ms:8.3f} ms" if device_ms is not None else ""

@@ -78,20 +78,36 @@ class Obstacle:
 
     position, normal, velocity: (M,) wp.vec3 world-frame device arrays that their owner updates
     in place before each `Contacts.compute`. centre: the point obstacle torques are about.
-    capsule: ((ax, ay, az), (bx, by, bz), radius), an axis segment and radius that enclose the
-    obstacle's true surface at all times. retraction: as for the particle markers.
+    capsules: bounding capsules whose union encloses the obstacle's true surface whenever the
+    contacts search: a (K,) `contact_points.Capsule` world-frame device array that the owner
+    updates in place with the markers (`capsule_array` makes one), or a sequence of
+    ((ax, ay, az), (bx, by, bz), radius), axis segments and radii that never move. The search
+    measures a body's gap to the obstacle to the nearest of them. retraction: as for the
+    particle markers.
     """
 
     position: wp.array
     normal: wp.array
     velocity: wp.array
     centre: tuple
-    capsule: tuple
+    capsules: object
     retraction: float
 
     @property
     def count(self) -> int:
         return self.position.shape[0]
+
+
+def capsule_array(capsules, device) -> wp.array:
+    """(K,) `contact_points.Capsule` device array of ((ax, ay, az), (bx, by, bz), radius) capsules."""
+    out = []
+    for a, b, radius in capsules:
+        if not (math.isfinite(radius) and radius >= 0.0):
+            raise ValueError(f"capsule radius = {radius} is not allowed; give cells >= 0")
+        c = contact_points.Capsule()
+        c.a, c.b, c.radius = wp.vec3(*a), wp.vec3(*b), float(radius)
+        out.append(c)
+    return wp.array(out, dtype=contact_points.Capsule, device=device)
 
 
 @dataclass(frozen=True)
@@ -271,7 +287,6 @@ class Contacts:
         self.torque = wp.zeros((n, 3), dtype=wp.int64, device=d)
         self.obstacle_force = wp.zeros((m, 3), dtype=wp.int64, device=d)
         self.obstacle_torque = wp.zeros((m, 3), dtype=wp.int64, device=d)
-        obstacle_capsule = contact_points.Capsule()
         pts = contact_points.Points()
         mk = self.markers
         pts.particles = _surface_markers(mk.position, mk.normal, mk.velocity, mk.body, retraction, self.force,
@@ -280,17 +295,18 @@ class Contacts:
             empty = wp.zeros(0, dtype=wp.vec3, device=d)
             pts.obstacle = _surface_markers(empty, empty, empty, wp.zeros(0, dtype=wp.int32, device=d), 0.0,
                                             self.obstacle_force, self.obstacle_torque)  # fmt: skip
+            capsules = wp.zeros(0, dtype=contact_points.Capsule, device=d)
         else:
-            a, b, radius = o.capsule
-            obstacle_capsule.a, obstacle_capsule.b = wp.vec3(*a), wp.vec3(*b)
-            obstacle_capsule.radius = float(radius)
+            capsules = o.capsules if isinstance(o.capsules, wp.array) else capsule_array(o.capsules, d)
+            if capsules.dtype is not contact_points.Capsule or capsules.ndim != 1 or capsules.shape[0] == 0:
+                raise ValueError("obstacle capsules: give one or more, as a Capsule device array or (a, b, radius)")
             body = wp.full(m, self.n_bodies, dtype=wp.int32, device=d)
             pts.obstacle = _surface_markers(o.position, o.normal, o.velocity, body, o.retraction, self.obstacle_force,
                                             self.obstacle_torque)  # fmt: skip
             pts.obstacle_centre = wp.vec3(*o.centre)
         pts.n_particles, pts.n_bodies = self.n_markers, self.n_bodies
         self.points = pts
-        self._capsules.obstacle = obstacle_capsule
+        self._capsules.obstacle = capsules
         self.active = wp.zeros(self.n_points, dtype=wp.int32, device=d)  # listed at the last search
 
     def _build_ranges(self, segment_start):

@@ -27,14 +27,15 @@ import numpy as np
 import warp as wp
 
 from warpfib import units
-from warpfib.contacts import Obstacle
+from warpfib.contacts import Obstacle, capsule_array
 from warpfib.kernels import impeller as kernels
 from warpfib.markers import cylinder_template
 from warpfib.scene import SceneError
 
 LOAD_RANGE = 2048  # impeller markers per immersed-boundary load range (one block reduces each)
 CULL = 1e-6  # cells: a marker deeper than this inside another part is dropped
-CAPSULE_MARGIN = 0.01  # cells added to the bounding capsule against float32 rounding
+CAPSULE_MARGIN = 0.01  # cells added to the bounding capsules' radii against float32 rounding
+BLADE_PIECE = 2.0  # a blade's bounding capsules: chord pieces at most this many thicknesses wide
 MESH_SIDES = 32  # polygon sides of the hub and shaft in the playback mesh
 OVERLAP_SAMPLING = 0.25  # cells between the points of a particle's axis checked against the impeller
 
@@ -55,12 +56,14 @@ def angular_speed(settings, step) -> float:
 
 @dataclass(frozen=True)
 class _Part:
-    """Markers on one solid's surface (impeller frame) and its signed distance function."""
+    """Markers on one solid's surface (impeller frame), its signed distance function and
+    capsules (a, b, radius) whose union encloses it."""
 
     positions: np.ndarray
     normals: np.ndarray
     areas: np.ndarray
     distance: object  # (m, 3) points -> (m,) signed distance, < 0 inside
+    capsules: list
 
 
 @dataclass(frozen=True)
@@ -122,7 +125,19 @@ def _blades(settings, spacing):
                 faces.append(_rectangle(centre + side * half[k] * axes[k], axes[i], 2 * half[i], axes[j], 2 * half[j],
                                         side * axes[k], spacing))  # fmt: skip
         positions, normals, areas = (np.concatenate(column) for column in zip(*faces))
-        yield _Part(positions, normals, areas, lambda p, c=centre, a=axes: _box_distance((p - c) @ a.T, half))
+        distance = lambda p, c=centre, a=axes: _box_distance((p - c) @ a.T, half)  # noqa: E731
+        yield _Part(positions, normals, areas, distance, _box_capsules(centre, axes, half))
+
+
+def _box_capsules(centre, axes, half) -> list:
+    """Capsules along a blade's radial axis, one a piece of its chord (at most BLADE_PIECE
+    thicknesses wide), each as wide as its piece's half diagonal: a thin plate's own capsule
+    would be as wide as half its chord."""
+    pieces = math.ceil(half[1] / (BLADE_PIECE * half[2]))
+    radius = math.hypot(half[1] / pieces, half[2])
+    along = half[0] * axes[0]
+    middles = centre + np.outer(((np.arange(pieces) + 0.5) / pieces * 2.0 - 1.0) * half[1], axes[1])
+    return [(m - along, m + along, radius) for m in middles]
 
 
 def _vertical_cylinder(diameter, bottom, top, spacing, caps=True) -> _Part:
@@ -139,7 +154,8 @@ def _vertical_cylinder(diameter, bottom, top, spacing, caps=True) -> _Part:
         q = np.stack([np.hypot(p[:, 0], p[:, 1]) - 0.5 * diameter, np.abs(p[:, 2] - middle) - half], axis=-1)
         return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
 
-    return _Part(positions, normals, t.areas[keep].astype(np.float64), distance)
+    capsule = ((0.0, 0.0, bottom), (0.0, 0.0, top), 0.5 * diameter)
+    return _Part(positions, normals, t.areas[keep].astype(np.float64), distance, [capsule])
 
 
 def _parts(settings, spacing) -> list:
@@ -163,6 +179,13 @@ def impeller_markers(settings, spacing: float) -> ImpellerMarkers:
         kept.append((part.positions[outside], part.normals[outside], part.areas[outside]))
     positions, normals, areas = (np.concatenate(column) for column in zip(*kept))
     return ImpellerMarkers(positions, normals, areas)
+
+
+def impeller_capsules(settings) -> list:
+    """Capsules (a, b, radius), impeller frame, whose union encloses the impeller: the hub's and
+    the shaft's about the axis, and each blade's chord pieces (`_box_capsules`); their radii
+    CAPSULE_MARGIN wider."""
+    return [(a, b, radius + CAPSULE_MARGIN) for part in _parts(settings, 1.0) for a, b, radius in part.capsules]
 
 
 def impeller_distance(settings, points) -> np.ndarray:
@@ -255,12 +278,9 @@ class Impeller:
         self._template_position = wp.array((markers.positions - retraction * markers.normals).astype(np.float32),
                                            dtype=wp.vec3, device=d)  # fmt: skip
         self._template_normal = wp.array(markers.normals.astype(np.float32), dtype=wp.vec3, device=d)
-        # bounding capsule of the true surface for the contact pre-check: the axis from the lowest
-        # to the highest point, as wide as the farthest point from the axis
-        reach = float(np.hypot(markers.positions[:, 0], markers.positions[:, 1]).max()) + CAPSULE_MARGIN
-        low, high = markers.positions[:, 2].min() - CAPSULE_MARGIN, markers.positions[:, 2].max() + CAPSULE_MARGIN
-        cx, cy, cz = self.centre
-        self.capsule = ((cx, cy, cz + low), (cx, cy, cz + high), reach)
+        # bounding capsules of the true surface for the contact search, placed with the markers
+        self._template_capsules = capsule_array(impeller_capsules(s), d)
+        self.capsules = wp.zeros_like(self._template_capsules)
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         self._rate = 2.0 * math.pi * s.speed  # 2πN, the factor `turned` starts with
         self.history = wp.zeros((int(history), 2), dtype=float, device=d)
@@ -299,7 +319,7 @@ class Impeller:
 
     def obstacle(self) -> Obstacle:
         """The impeller as the contacts' obstacle."""
-        return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsule, self.retraction)
+        return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsules, self.retraction)
 
     def force(self, ib, body_position: wp.array | None = None):
         """Force the shared markers with `ib` (the particles' centres `body_position` copied in
@@ -310,13 +330,16 @@ class Impeller:
         self._record_fluid_torque(ib.segment_torque)
 
     def place(self):
-        """The markers at the angle and speed of the clock's step."""
+        """The markers and bounding capsules at the angle and speed of the clock's step."""
+        centre, ramp = wp.vec3(*self.centre), self.settings.ramp_steps
         wp.launch(
             kernels.place_impeller, self.count,
-            [self._template_position, self._template_normal, wp.vec3(*self.centre), self.clock, self._rate,
-             self.settings.ramp_steps, self.position, self.normal, self.velocity],
+            [self._template_position, self._template_normal, centre, self.clock, self._rate, ramp, self.position,
+             self.normal, self.velocity],
             device=self.device,
         )  # fmt: skip
+        wp.launch(kernels.place_capsules, self.capsules.shape[0],
+                  [self._template_capsules, centre, self.clock, self._rate, ramp, self.capsules], device=self.device)  # fmt: skip
 
     def _record_fluid_torque(self, segment_torque: wp.array):
         """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
