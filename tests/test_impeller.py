@@ -260,7 +260,8 @@ def test_creeping_flow_power_number_times_reynolds_is_constant(device):
 
 def test_solids_torque_is_the_reaction_on_a_cylinder_in_a_blades_path(device):
     """A fixed cylinder that blade 1 sweeps into: the angular impulse about the axis that the
-    contacts give it equals minus the solids torque impulse the series records for the impeller."""
+    contacts give it equals minus the solids torque impulse the series records for the impeller;
+    the turning impeller alone brings the searches, at most skin / marker_speed + 1 steps apart."""
     text = assign(SINGLE.read_text(), "impeller.ramp_steps=0")
     text += """
 [gravity]
@@ -276,15 +277,22 @@ axis = [0.0, 0.0, 1.0]
 """
     scene = Scene.from_text(assign(text, "output.interval=120"), name="blade_hits")
     sim = Simulation(scene, device)
-    centre, impulse = np.asarray(scene.impeller.centre), 0.0
-    for _ in range(120):
+    centre, impulse, searched = np.asarray(scene.impeller.centre), 0.0, []
+    for step in range(120):
         sim.step()
         c = sim.contacts
+        if c.search.steps.numpy()[0] == 0:
+            searched.append(step)
         force, torque = c.segment_force.numpy()[0].astype(np.float64), c.segment_torque.numpy()[0].astype(np.float64)
         impulse += torque[2] + np.cross(sim.bodies.position[0] - centre, force)[2]
     row = sim.observables()
     solids = row["torque_solids"] * 120  # drive torque: minus the contacts' torque on the impeller
-    print(f"cylinder's angular impulse {impulse:.6e}, impeller's solids drive-torque impulse {solids:.6e}")
+    assert len(searched) > 2  # the impeller's motion alone brought searches
+    apart = np.diff(searched)
+    print(f"cylinder's angular impulse {impulse:.6e}, impeller's solids drive-torque impulse {solids:.6e}; "
+          f"{len(searched)} searches, {apart.min()} to {apart.max()} steps apart (skin {c.skin:.3g}, "
+          f"marker speed {sim.impeller.marker_speed:.4g})")  # fmt: skip
+    assert apart.max() <= c.skin / sim.impeller.marker_speed + 1.0
     assert abs(impulse) > 1.0  # the blade did hit it
     assert solids == pytest.approx(impulse, rel=1e-4)
 

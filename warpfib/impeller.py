@@ -264,6 +264,7 @@ class Impeller:
     immersed boundary forces all at once; `append_ranges` (needed before the first torque
     record) adds its markers to the immersed boundary's. retraction: how far the markers sit
     inside the surface. history: steps of torque kept between reads (the output interval).
+    marker_speed: the fastest a marker moves (cells a step), the contacts' obstacle_speed.
     clock: the device's step count (a one-int array, kernels/clock.py), the step the markers
     are placed at [one of its own, at 0].
     """
@@ -281,6 +282,8 @@ class Impeller:
         # bounding capsules of the true surface for the contact search, placed with the markers
         self._template_capsules = capsule_array(impeller_capsules(s), d)
         self.capsules = wp.zeros_like(self._template_capsules)
+        # the fastest a marker moves, cells a step: the steady speed at the farthest from the axis
+        self.marker_speed = angular_speed(s, s.ramp_steps) * float(np.hypot(*markers.positions[:, :2].T).max())
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         self._rate = 2.0 * math.pi * s.speed  # 2πN, the factor `turned` starts with
         self.history = wp.zeros((int(history), 2), dtype=float, device=d)

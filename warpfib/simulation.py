@@ -185,10 +185,12 @@ class Simulation:
         self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations, node_capacity=capacity)
         self.contacts = None
         if scene.contacts.enabled:
-            obstacle = None if self.impeller is None else self.impeller.obstacle()
+            stirred = self.impeller is not None
             self.contacts = Contacts(
                 self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
-                obstacle=obstacle, segment_start=segment_start, skin=contact_skin(scene), deforming=not p.rigid,
+                obstacle=self.impeller.obstacle() if stirred else None, segment_start=segment_start,
+                obstacle_speed=self.impeller.marker_speed if stirred else 0.0, skin=contact_skin(scene),
+                deforming=not p.rigid,
                 block=self.fluid.block, comm=self.fluid.comm, record_loads=False,  # a run reads only the sums
             )  # fmt: skip
         if p.motion == "free":
