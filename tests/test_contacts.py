@@ -564,8 +564,8 @@ def test_adaptive_search_lists_every_pair_within_reach(device, deforming):
     markers = MarkerSet([(cylinder, b) for b in range(3)], device)
     contacts = Contacts(markers, size, periodic, RETRACTION, speed=speed, obstacle_speed=obstacle_speed,
                         deforming=deforming, capacity=200_000,  # prescribed bodies pass into each other
-                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), capsules=[((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0)],
-                                          retraction=RETRACTION))  # fmt: skip
+                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), retraction=RETRACTION,
+                                          capsules=[((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0)]))  # fmt: skip
 
     def place():
         markers.place(bodies.position32, bodies.quat32, bodies.velocity32, bodies.omega32)

@@ -107,7 +107,8 @@ def test_the_bounding_capsules_enclose_every_marker_at_every_angle(scene_file, d
         surface = impeller.position.numpy() + RETRACTION * impeller.normal.numpy()
         depth = (segment_distance(surface.astype(np.float64), caps["a"], caps["b"]) - caps["radius"]).min(axis=1)
         worst = max(worst, float(depth.max()))
-    print(f"{impeller.capsules.shape[0]} capsules, {impeller.count} markers: the outermost lies {-worst:.4f} cells inside")
+    print(f"{impeller.capsules.shape[0]} capsules, {impeller.count} markers: the outermost lies {-worst:.4f} cells "
+          "inside")
     assert worst <= -0.5 * CAPSULE_MARGIN
 
 

@@ -13,7 +13,7 @@ captured as a CUDA graph. `compute()` once a step, after the markers are placed:
      reach + skin at a search then hold every pair within the force reach until the next one
      (a Verlet list), whatever the speeds, and a step where nothing moved far searches nothing.
   2. a search: bounding capsules within reach + skin of each other or of a wall give each body
-     its neighbours; the points within reach of a neighbour's capsule or a wall (only they can
+     its neighbours (the obstacle has several: its gap is to the nearest); the points within reach of a neighbour's capsule or a wall (only they can
      be in a pair) go into a cell grid (cells of at least the reach, a linked list a cell);
      each finds its partners there and writes them to its run of the partner list.
   3. forces, one block a chunk (at most CHUNK points of a marker range): each listed point sums

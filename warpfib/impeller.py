@@ -341,8 +341,10 @@ class Impeller:
              self.normal, self.velocity],
             device=self.device,
         )  # fmt: skip
-        wp.launch(kernels.place_capsules, self.capsules.shape[0],
-                  [self._template_capsules, centre, self.clock, self._rate, ramp, self.capsules], device=self.device)  # fmt: skip
+        wp.launch(
+            kernels.place_capsules, self.capsules.shape[0],
+            [self._template_capsules, centre, self.clock, self._rate, ramp, self.capsules], device=self.device,
+        )  # fmt: skip
 
     def _record_fluid_torque(self, segment_torque: wp.array):
         """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
