@@ -53,7 +53,6 @@ from warpfib.kernels import fixed_point
 from warpfib.kernels.fixed_point import fixed, vec3l
 from warpfib.kernels.contact_points import (
     BIG,
-    MAX_NEIGHBOURS,
     NEIGHBOUR_CELLS,
     CellGrid,
     Chunks,
@@ -64,6 +63,8 @@ from warpfib.kernels.contact_points import (
     body_centre,
     cell_of,
     nearest_image,
+    neighbour_room,
+    neighbour_slot,
     next_candidate,
     partner_in_slot,
     point_state,
@@ -377,7 +378,7 @@ def contact_loads(
     b = chunks.body[r]
     centre = body_centre(pts, body_pos, b)
     walls = b < pts.n_bodies and nb.near_wall[b] != 0
-    n_neighbours = wp.min(nb.count[b], MAX_NEIGHBOURS)
+    n_neighbours = wp.min(nb.count[b], neighbour_room(nb, b))
     stats = fresh_tally()
     f_sum = vec3l()
     t_sum = vec3l()
@@ -403,7 +404,7 @@ def contact_loads(
             if walls:
                 t = tally_walls(t, x, n, u, lever, wall_velocity, law, dom)
             for k in range(n_neighbours):
-                other = nb.ids[b, k]
+                other = nb.ids[neighbour_slot(b, k)]
                 if other < pts.n_bodies:
                     t = tally_backstop(t, x, lever, other, shapes, body_pos, body_quat, law, dom, reaction_force,
                                        reaction_torque)  # fmt: skip

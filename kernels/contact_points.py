@@ -13,7 +13,7 @@ import warp as wp
 from warpfib.kernels.block import BlockGrid
 
 BIG = wp.constant(1.0e30)
-MAX_NEIGHBOURS = wp.constant(32)  # capsules listed per body (a body with more keeps all its markers)
+MAX_NEIGHBOURS = wp.constant(32)  # bodies listed per body (a body with more keeps all its markers)
 NEIGHBOUR_CELLS = wp.constant(27)
 
 
@@ -52,12 +52,29 @@ class Capsules:
 
 @wp.struct
 class Neighbours:
-    """What the last search's capsule pre-check found: per capsule (bodies, then the obstacle) the
-    capsules within reach, ids[b, :min(count[b], MAX_NEIGHBOURS)], and per body whether a wall is."""
+    """What the last search's capsule pre-check found: per body (then the obstacle, b = n) the
+    bodies within reach, count[b] of them, the first neighbour_room(b) listed in ids from
+    neighbour_slot(b, 0); and per body whether a wall is. A body's row holds MAX_NEIGHBOURS, the
+    obstacle's every body: it may be near many, and its points are many."""
 
-    ids: wp.array2d(dtype=wp.int32)
+    ids: wp.array(dtype=wp.int32)
     count: wp.array(dtype=wp.int32)
     near_wall: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def neighbour_room(nb: Neighbours, b: int):
+    """How many neighbours body b's row lists: MAX_NEIGHBOURS, the obstacle's (b = n) n."""
+    n = nb.near_wall.shape[0]
+    if b < n:
+        return MAX_NEIGHBOURS
+    return n
+
+
+@wp.func
+def neighbour_slot(b: int, k: int):
+    """Where body b's k-th neighbour is in Neighbours.ids (the obstacle's row follows the bodies')."""
+    return b * MAX_NEIGHBOURS + k
 
 
 @wp.struct

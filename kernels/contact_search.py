@@ -25,7 +25,6 @@ import warp as wp
 from warpfib.kernels.block import near_height, owns_height
 from warpfib.kernels.contact import GHOST, OWNED, vec3l, write_load
 from warpfib.kernels.contact_points import (
-    MAX_NEIGHBOURS,
     NEIGHBOUR_CELLS,
     Capsules,
     CellGrid,
@@ -40,6 +39,8 @@ from warpfib.kernels.contact_points import (
     cell_number,
     cell_of,
     gap_to_body,
+    neighbour_room,
+    neighbour_slot,
     next_candidate,
     partner_in_slot,
     point_body,
@@ -148,7 +149,7 @@ def find_neighbours(
 ):
     """One body pair (i, j) a thread (bodies, then the obstacle if n_capsules = n + 1): within
     reach (the obstacle: of its nearest capsule), each goes on the other's neighbour list; the
-    list keeps MAX_NEIGHBOURS, the count goes on. Thread (i, i) flags whether body i is near a
+    list keeps what its row holds (neighbour_room), the count goes on. Thread (i, i) flags whether body i is near a
     wall and notes its pose."""
     i, j = wp.tid()
     n = caps.half_length.shape[0]
@@ -164,8 +165,8 @@ def find_neighbours(
         for k in range(2):
             a = wp.where(k == 0, i, j)
             slot = wp.atomic_add(nb.count, a, 1)
-            if slot < MAX_NEIGHBOURS:
-                nb.ids[a, slot] = wp.where(k == 0, j, i)
+            if slot < neighbour_room(nb, a):
+                nb.ids[neighbour_slot(a, slot)] = wp.where(k == 0, j, i)
 
 
 @wp.func
@@ -179,16 +180,16 @@ def near_something(
     dom: ContactDomain,
 ):
     """Whether x lies within reach of a wall or of a neighbour's capsule (the obstacle's nearest;
-    a partner's point lies inside its body's capsules); a body with more than MAX_NEIGHBOURS
-    neighbours keeps all points."""
-    if count > MAX_NEIGHBOURS:
+    a partner's point lies inside its body's capsules); a body with more neighbours than its row
+    lists (more than MAX_NEIGHBOURS) keeps all points."""
+    if count > neighbour_room(nb, b):
         return True
     if walls:
         for k in range(3):
             if dom.periodic[k] == 0 and (x[k] < dom.reach or x[k] > dom.size[k] - dom.reach):
                 return True
     for k in range(count):
-        if gap_to_body(point_capsule(x), nb.ids[b, k], caps, dom) < dom.reach:
+        if gap_to_body(point_capsule(x), nb.ids[neighbour_slot(b, k)], caps, dom) < dom.reach:
             return True
     return False
 

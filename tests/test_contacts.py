@@ -370,6 +370,34 @@ def test_pair_list_overflow_keeps_every_pair_then_grows(device):
 # Pre-check and capsules
 
 
+def test_an_obstacle_near_many_bodies_lists_them_all(device):
+    """A plate obstacle (z = 10) under 41 spheres (d = 2, 0.3 cells above it) and a 42nd (d = 4)
+    sunk to its centre: more neighbours than a body lists (MAX_NEIGHBOURS = 32). The plate lists
+    only its points near a sphere, and the backstop pushes exactly its points deeper than the
+    reach inside the last sphere (rho < 0.88 on a 0.5 grid about it: 12) out of it."""
+    g = (np.arange(60) - 29.5) * 0.5
+    y, x = np.meshgrid(g, g, indexing="ij")
+    plate = np.column_stack([x.ravel() + 20.0, y.ravel() + 20.0, np.full(x.size, 10.0)])  # true surface
+    up = np.tile([0.0, 0.0, 1.0], (len(plate), 1))
+    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+              for a in (plate - RETRACTION * up, up, np.zeros_like(up))]  # fmt: skip
+    capsule = ((5.0, 20.0, 10.0), (35.0, 20.0, 10.0), 15.0 * math.sqrt(2.0))
+    obstacle = Obstacle(*arrays, centre=(20.0, 20.0, 10.0), capsules=[capsule], retraction=RETRACTION)
+    small, large = retracted(sphere_template(2.0)), retracted(sphere_template(4.0))
+    scene = Bodies([small] * 41 + [large], (40, 40, 20), device=device, obstacle=obstacle)
+    grid = [(8.25 + 3.0 * i, 8.25 + 3.0 * j, 11.3) for i in range(7) for j in range(6)][:41]
+    sunk = (33.0, 33.0, 10.0)  # amid four plate points, clear of the small spheres
+    scene.step(grid + [sunk])
+    c = scene.contacts
+    assert c.neighbours.count.numpy()[c.n_bodies] == 42
+    listed = int((c.active.numpy()[c.n_markers:] != 0).sum())
+    deep = int((2.0 - np.linalg.norm(plate - sunk, axis=1) > REACH).sum())
+    backstops = c.diagnostics().backstops
+    print(f"plate points listed {listed} of {len(plate)}; backstops {backstops} (deep points {deep})")
+    assert deep == 12 and backstops == deep
+    assert listed < 0.5 * len(plate)
+
+
 def test_far_bodies_list_nothing_and_loads_clear(device):
     """Bodies far from each other and from walls: no point listed, no pairs, zero loads; after a
     contact the loads go back to zero once the bodies part; a body near a wall alone lists its

@@ -271,7 +271,7 @@ class Contacts:
         self.shapes.segments = wp.array(segments, dtype=wp.int32, device=d)
         self.shapes.max_segments = int(segments.max())
         self.neighbours = contact_points.Neighbours()
-        self.neighbours.ids = wp.zeros((n + 1, contact_points.MAX_NEIGHBOURS), dtype=wp.int32, device=d)
+        self.neighbours.ids = wp.zeros(n * contact_points.MAX_NEIGHBOURS + n, dtype=wp.int32, device=d)  # the obstacle's: n
         self.neighbours.count = wp.zeros(n + 1, dtype=wp.int32, device=d)
         self.neighbours.near_wall = wp.zeros(n, dtype=wp.int32, device=d)
         self.near = wp.zeros(n, dtype=wp.int32, device=d)  # per body: anything within reach at the last search
