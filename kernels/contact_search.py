@@ -149,8 +149,8 @@ def find_neighbours(
 ):
     """One body pair (i, j) a thread (bodies, then the obstacle if n_capsules = n + 1): within
     reach (the obstacle: of its nearest capsule), each goes on the other's neighbour list; the
-    list keeps what its row holds (neighbour_room), the count goes on. Thread (i, i) flags whether body i is near a
-    wall and notes its pose."""
+    list keeps what its row holds (neighbour_room), the count goes on. Thread (i, i) flags
+    whether body i is near a wall and notes its pose."""
     i, j = wp.tid()
     n = caps.half_length.shape[0]
     if search.flag[0] == 0 or j < i or i == n:  # the pair is thread (j, i)'s; the obstacle is j's

@@ -282,7 +282,6 @@ class Impeller:
         # bounding capsules of the true surface for the contact search, placed with the markers
         self._template_capsules = capsule_array(impeller_capsules(s), d)
         self.capsules = wp.zeros_like(self._template_capsules)
-        # the fastest a marker moves, cells a step: the steady speed at the farthest from the axis
         self.marker_speed = angular_speed(s, s.ramp_steps) * float(np.hypot(*markers.positions[:, :2].T).max())
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         self._rate = 2.0 * math.pi * s.speed  # 2πN, the factor `turned` starts with
