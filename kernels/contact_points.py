@@ -13,7 +13,7 @@ import warp as wp
 from warpfib.kernels.block import BlockGrid
 
 BIG = wp.constant(1.0e30)
-MAX_NEIGHBOURS = wp.constant(32)  # capsules listed per body (a body with more keeps all its markers)
+MAX_NEIGHBOURS = wp.constant(32)  # bodies listed per body (a body with more keeps all its markers)
 NEIGHBOUR_CELLS = wp.constant(27)
 
 
@@ -40,23 +40,41 @@ class Capsule:
 @wp.struct
 class Capsules:
     """Bounding capsules: per body its pose, half length and radius along body x (a segment of
-    the axis, swept by the radius, enclosing its true surface), then the obstacle's (index n)."""
+    the axis, swept by the radius, enclosing its true surface); then the obstacle's (body n),
+    world frame, whose union encloses its true surface (empty without an obstacle)."""
 
     position: wp.array(dtype=wp.vec3)
     quat: wp.array(dtype=wp.quat)
     half_length: wp.array(dtype=float)
     radius: wp.array(dtype=float)
-    obstacle: Capsule
+    obstacle: wp.array(dtype=Capsule)
 
 
 @wp.struct
 class Neighbours:
-    """What the last search's capsule pre-check found: per capsule (bodies, then the obstacle) the
-    capsules within reach, ids[b, :min(count[b], MAX_NEIGHBOURS)], and per body whether a wall is."""
+    """What the last search's capsule pre-check found: per body (then the obstacle, b = n) the
+    bodies within reach, count[b] of them, the first neighbour_room(b) listed in ids from
+    neighbour_slot(b, 0); and per body whether a wall is. A body's row holds MAX_NEIGHBOURS, the
+    obstacle's every body: it may be near many, and its points are many."""
 
-    ids: wp.array2d(dtype=wp.int32)
+    ids: wp.array(dtype=wp.int32)
     count: wp.array(dtype=wp.int32)
     near_wall: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def neighbour_room(nb: Neighbours, b: int):
+    """How many neighbours body b's row lists: MAX_NEIGHBOURS, the obstacle's (b = n) n."""
+    n = nb.near_wall.shape[0]
+    if b < n:
+        return MAX_NEIGHBOURS
+    return n
+
+
+@wp.func
+def neighbour_slot(b: int, k: int):
+    """Where body b's k-th neighbour is in Neighbours.ids (the obstacle's row follows the bodies')."""
+    return b * MAX_NEIGHBOURS + k
 
 
 @wp.struct
@@ -217,9 +235,7 @@ def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
 
 @wp.func
 def body_capsule(b: int, caps: Capsules):
-    """Capsule of body b along its body x axis; b = n is the obstacle."""
-    if b == caps.half_length.shape[0]:
-        return caps.obstacle
+    """Capsule of body b < n along its body x axis."""
     axis = wp.quat_rotate(caps.quat[b], wp.vec3(caps.half_length[b], 0.0, 0.0))
     c = Capsule()
     c.a = caps.position[b] - axis
@@ -243,6 +259,18 @@ def capsule_gap(c1: Capsule, c2: Capsule, dom: ContactDomain):
                 shift = nearest + wp.cw_mul(wp.vec3(float(sx), float(sy), float(sz)), dom.size)
                 best = wp.min(best, segment_distance(c1.a, c1.b, c2.a + shift, c2.b + shift))
     return best - c1.radius - c2.radius
+
+
+@wp.func
+def gap_to_body(c: Capsule, b: int, caps: Capsules, dom: ContactDomain):
+    """Smallest gap between capsule c and those of body b: its own, or for b = n the nearest of
+    the obstacle's."""
+    if b < caps.half_length.shape[0]:
+        return capsule_gap(c, body_capsule(b, caps), dom)
+    gap = float(BIG)
+    for k in range(caps.obstacle.shape[0]):
+        gap = wp.min(gap, capsule_gap(c, caps.obstacle[k], dom))
+    return gap
 
 
 @wp.func

@@ -253,7 +253,7 @@ def random_obstacle(rng, device, count, centre, radius):
     arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
               for a in (points - RETRACTION * normals, normals, 0.02 * rng.normal(size=(count, 3)))]  # fmt: skip
     capsule = (tuple(centre), tuple(centre), radius + 1e-3)
-    return Obstacle(*arrays, centre=tuple(centre), capsule=capsule, retraction=RETRACTION)
+    return Obstacle(*arrays, centre=tuple(centre), capsules=[capsule], retraction=RETRACTION)
 
 
 def test_dense_random_contacts_conserve_momentum(device):
@@ -324,7 +324,7 @@ def test_hash_grid_pairs_equal_brute_force(device):
     obstacle_points = rng.uniform(lo, hi, size=(300, 3)).astype(np.float32)
     arrays = [wp.array(a, dtype=wp.vec3, device=device) for a in (obstacle_points, np.zeros_like(obstacle_points))]
     obstacle = Obstacle(arrays[0], arrays[1], arrays[1], centre=(0.0, 0.0, 0.0),
-                        capsule=((5.0, 4.0, 5.0), (5.0, 4.0, 5.0), 20.0), retraction=0.0)  # fmt: skip
+                        capsules=[((5.0, 4.0, 5.0), (5.0, 4.0, 5.0), 20.0)], retraction=0.0)  # fmt: skip
     markers = MarkerSet([(t, b) for b, t in enumerate(templates)], device)
     contacts = Contacts(markers, size, periodic, 0.0, obstacle=obstacle)
     zeros = wp.zeros(5, dtype=wp.vec3, device=device)
@@ -368,6 +368,34 @@ def test_pair_list_overflow_keeps_every_pair_then_grows(device):
 
 # ---------------------------------------------------------------------------------------------
 # Pre-check and capsules
+
+
+def test_an_obstacle_near_many_bodies_lists_them_all(device):
+    """A plate obstacle (z = 10) under 41 spheres (d = 2, 0.3 cells above it) and a 42nd (d = 4)
+    sunk to its centre: more neighbours than a body lists (MAX_NEIGHBOURS = 32). The plate lists
+    only its points near a sphere, and the backstop pushes exactly its points deeper than the
+    reach inside the last sphere (rho < 0.88 on a 0.5 grid about it: 12) out of it."""
+    g = (np.arange(60) - 29.5) * 0.5
+    y, x = np.meshgrid(g, g, indexing="ij")
+    plate = np.column_stack([x.ravel() + 20.0, y.ravel() + 20.0, np.full(x.size, 10.0)])  # true surface
+    up = np.tile([0.0, 0.0, 1.0], (len(plate), 1))
+    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+              for a in (plate - RETRACTION * up, up, np.zeros_like(up))]  # fmt: skip
+    capsule = ((5.0, 20.0, 10.0), (35.0, 20.0, 10.0), 15.0 * math.sqrt(2.0))
+    obstacle = Obstacle(*arrays, centre=(20.0, 20.0, 10.0), capsules=[capsule], retraction=RETRACTION)
+    small, large = retracted(sphere_template(2.0)), retracted(sphere_template(4.0))
+    scene = Bodies([small] * 41 + [large], (40, 40, 20), device=device, obstacle=obstacle)
+    grid = [(8.25 + 3.0 * i, 8.25 + 3.0 * j, 11.3) for i in range(7) for j in range(6)][:41]
+    sunk = (33.0, 33.0, 10.0)  # amid four plate points, clear of the small spheres
+    scene.step(grid + [sunk])
+    c = scene.contacts
+    assert c.neighbours.count.numpy()[c.n_bodies] == 42
+    listed = int((c.active.numpy()[c.n_markers:] != 0).sum())
+    deep = int((2.0 - np.linalg.norm(plate - sunk, axis=1) > REACH).sum())
+    backstops = c.diagnostics().backstops
+    print(f"plate points listed {listed} of {len(plate)}; backstops {backstops} (deep points {deep})")
+    assert deep == 12 and backstops == deep
+    assert listed < 0.5 * len(plate)
 
 
 def test_far_bodies_list_nothing_and_loads_clear(device):
@@ -513,7 +541,7 @@ def impact(device, tilt, speed, striker, d=6.0, length=12.0, gamma=1.25):
         arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
                   for a in (points, plate.normals @ turn.T, np.tile([0.0, 0.0, speed], (len(points), 1)))]  # fmt: skip
         capsule = ((middle - half, middle, plate_z), (middle + half, middle, plate_z), half + 0.01)
-        obstacle = Obstacle(*arrays, centre=(middle, middle, plate_z), capsule=capsule, retraction=RETRACTION)
+        obstacle = Obstacle(*arrays, centre=(middle, middle, plate_z), capsules=[capsule], retraction=RETRACTION)
         bodies = RigidBodies([centre], [quat], [mass], [cylinder_inertia(mass, d, length)], device=device)
         scene = Dynamics([cylinder], bodies, size, [(0.0, 0.0, 0.0)], device, speed=speed, obstacle=obstacle,
                          obstacle_speed=speed)  # fmt: skip
@@ -564,8 +592,8 @@ def test_adaptive_search_lists_every_pair_within_reach(device, deforming):
     markers = MarkerSet([(cylinder, b) for b in range(3)], device)
     contacts = Contacts(markers, size, periodic, RETRACTION, speed=speed, obstacle_speed=obstacle_speed,
                         deforming=deforming, capacity=200_000,  # prescribed bodies pass into each other
-                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), capsule=((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0),
-                                          retraction=RETRACTION))  # fmt: skip
+                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), retraction=RETRACTION,
+                                          capsules=[((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0)]))  # fmt: skip
 
     def place():
         markers.place(bodies.position32, bodies.quat32, bodies.velocity32, bodies.omega32)
