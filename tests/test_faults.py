@@ -229,6 +229,11 @@ def _delete_dataset(name):
     return edit
 
 
+def _replace_checkpoint(out: Path, make):
+    (out / "checkpoint.h5").unlink()
+    make(out / "checkpoint.h5")
+
+
 def _other_scene_checkpoint(out: Path):
     """The checkpoint of the same scene with another density ratio, its scene.toml kept."""
     other = out.parent / "other"
@@ -248,10 +253,16 @@ TAMPERED = {
     "scene.toml edited": (lambda out: (out / "scene.toml").write_text((out / "scene.toml").read_text() + "# x\n"),
                           "differs from the scene in the checkpoint"),  # fmt: skip
     "scene.toml deleted": (lambda out: (out / "scene.toml").unlink(), "scene.toml is missing"),
-    "checkpoint deleted": (lambda out: (out / "checkpoint.h5").unlink(), "has no checkpoint"),
+    "checkpoint deleted": (lambda out: (out / "checkpoint.h5").unlink(), "checkpoint.h5 is missing, so"),
+    "checkpoint a folder": (lambda out: _replace_checkpoint(out, lambda path: path.mkdir()), "checkpoint.h5 is not a file"),
+    "checkpoint a broken link": (lambda out: _replace_checkpoint(out, lambda path: path.symlink_to(out / "gone.h5")),
+                                 "checkpoint.h5 is a broken link"),  # fmt: skip
+    "scene.toml not UTF-8": (lambda out: (out / "scene.toml").write_bytes(b"\xff" + (out / "scene.toml").read_bytes()),
+                             "scene.toml is not UTF-8 text (byte 0"),  # fmt: skip
     "series deleted": (lambda out: (out / "series.h5").unlink(), "series.h5 is missing"),
     "series truncated": (lambda out: _damage_tail(out / "series.h5"), "series.h5 cannot be read"),
     "series block deleted": (lambda out: (out / "series.d" / "000000.h5").unlink(), "000000.h5 is missing"),
+    "series block truncated": (lambda out: _damage_tail(out / "series.d" / "000000.h5"), "000000.h5 cannot be read"),
     "stage deleted": (lambda out: (out / "playback.usd").unlink(), "playback.usd is missing"),
     "stage truncated": (lambda out: _damage_tail(out / "playback.usd"), "playback.usd is missing or does not open"),
     "stage clip deleted": (lambda out: (out / "playback.d" / "000000.usd").unlink(), "000000.usd is missing"),
@@ -277,6 +288,7 @@ def test_a_tampered_run_directory_is_refused_and_left_as_it_is(case, finished_ru
     assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and message in err[0], err
+    assert "--overwrite" not in err[0], "advice that would delete the outputs"
     assert digests(out) == before
 
 

@@ -6,11 +6,16 @@ machine without a GPU, where the CPU device is what warpfib runs on. Warp's warn
 still print; set warp.config.log_level back to warp.LOG_INFO for its messages.
 """
 
-import os
-import sys
-import tempfile
+from warpfib import stop
 
-import warp as wp
+if stop.started_as_the_command():
+    stop.exit_at_once()  # first: the imports below take a while
+
+import os  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+
+import warp as wp  # noqa: E402
 
 __version__ = "0.1.0"
 

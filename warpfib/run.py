@@ -14,6 +14,11 @@ records how many rows it has seen; the first checkpoint (step 0) is written last
 directory is set up. So at any instant — a kill, a full disk — the directory holds complete
 files, the series and the stage hold every output up to the last one finished, and `resume`
 drops what came after the checkpoint and continues bit-identically on the same device.
+
+One process writes a run directory at a time: `run` and `resume` hold its lock (.lock,
+warpfib.io.lock) from before they look at it until they end. A refusal — a directory in use, a
+file that disagrees, a file that cannot be written — comes before the first write, so it leaves
+every byte as it was; `resume` checks that it can write every file it will write first.
 """
 
 import math
@@ -28,9 +33,10 @@ import warp as wp
 from tqdm import tqdm
 
 from warpfib.impeller import check_clear_of_particles
-from warpfib.io.atomic import OutputError, parts_folder, reason, remove_temporaries, write_text
+from warpfib.io.atomic import OutputError, is_temporary, parts_folder, reason, remove_temporaries, writable, write_text
 from warpfib.io.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
 from warpfib.io.hdf5 import SeriesFile
+from warpfib.io.lock import LOCK_FILE, RunLock
 from warpfib.preflight import device_named
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
@@ -82,14 +88,16 @@ ALONE = _Alone()
 def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, overwrite=False, stop=None,
         team=ALONE) -> Path:  # fmt: skip
     """Run `scene` from the start into a new run directory (an existing one only with
-    `overwrite`); returns the series path. RunError before anything is written if the device
-    or the directory cannot be used; SceneError if the impeller would start inside a particle.
-    team: the processes of the run [this one alone]."""
+    `overwrite`, and not while another process writes it); returns the series path. RunError
+    before anything is written if the device or the directory cannot be used; SceneError if the
+    impeller would start inside a particle. team: the processes of the run [this one alone]."""
     check_clear_of_particles(scene)
     out = Path(out_dir or scene.output.dir)
     requested, device = device, device_named(team.device(device))
     target = scene.steps if steps is None else _steps(steps, 0)
-    with _stopping(stop) as stop:
+    if team.root:
+        _check_target(out, overwrite)  # before the lock is made: a refusal leaves no trace
+    with _stopping(stop) as stop, _locked(out, team, new=True):
         outputs = checkpoint = None
         if team.root:
             stage_writer = _stage_writer(scene)  # imported before the directory is set up: it takes a while
@@ -105,10 +113,16 @@ def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, over
 
 def resume(run_dir, device=None, steps=None, progress=True, stop=None, team=ALONE) -> Path:
     """Continue a run directory from its checkpoint to its target (or to `steps`); on the
-    recorded device unless told another. RunError, every file as it was, unless checkpoint,
-    scene.toml, series and stage are all there and agree. team: as for `run`; a checkpoint of
+    recorded device unless told another. RunError or OutputError, every file as it was, unless
+    no other process writes the directory, checkpoint, scene.toml, series and stage are all there
+    and agree, and every file it will write can be written. team: as for `run`; a checkpoint of
     any number of processes continues on any number, bit-identically."""
     out = Path(run_dir)
+    with _locked(out, team):
+        return _resume(out, device, steps, progress, stop, team)
+
+
+def _resume(out: Path, device, steps, progress, stop, team) -> Path:
     checkpoint, scene = _checked_by_root(out, team)
     target = checkpoint.target if steps is None else _steps(steps, checkpoint.step)
     asked = device or checkpoint.device
@@ -120,6 +134,8 @@ def resume(run_dir, device=None, steps=None, progress=True, stop=None, team=ALON
         if team.root:
             print(f"{out} is at its target, step {target}; nothing to do (--steps N goes further)")
         return out / SERIES_FILE
+    if team.root:
+        _check_writable(out, checkpoint)
     sim = team.simulation(scene, device)
     if checkpoint.step:
         try:
@@ -136,6 +152,33 @@ def resume(run_dir, device=None, steps=None, progress=True, stop=None, team=ALON
             if team.root:
                 write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # should the run stop before its next one
         return _advance(sim, out, checkpoint, outputs, stop, progress, team)
+
+
+def _locked(out: Path, team, new=False):
+    """The lock of the run directory `out` on the root (warpfib.io.lock); `new`: made first if
+    it is not there."""
+    if not team.root:
+        return nullcontext()
+    if new:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise OutputError(out, reason(err)) from None
+    elif not out.is_dir():
+        raise RunError(f"no run directory at {out}")
+    return RunLock(out)
+
+
+def _check_writable(out: Path, checkpoint: Checkpoint):
+    """OutputError naming the first file that resuming would write or remove but cannot: the
+    folders, the checkpoint, the outputs and their parts, the temporary files left behind."""
+    paths = [out, out / CHECKPOINT_FILE]
+    for name in checkpoint.outputs:
+        folder = parts_folder(out / name)
+        paths += [out / name, folder, *(sorted(folder.iterdir()) if folder.is_dir() else ())]
+    paths += [path for path in sorted(out.iterdir()) if is_temporary(path)]
+    for path in paths:
+        writable(path)
 
 
 def _checked_by_root(out: Path, team) -> tuple:
@@ -161,16 +204,20 @@ def check_run_directory(out: Path) -> tuple:
     if not out.is_dir():
         raise RunError(f"no run directory at {out}")
     scene_file = out / SCENE_FILE
-    if not (out / CHECKPOINT_FILE).is_file() and scene_file.is_file():
-        raise RunError(f"{out} has no checkpoint: the run stopped before its first step; start it again with "
-                       f"warpfib run {scene_file} --out {out} --overwrite")  # fmt: skip
+    if not (out / CHECKPOINT_FILE).is_file():
+        raise RunError(_no_checkpoint(out))
     try:
         checkpoint = read_checkpoint(out / CHECKPOINT_FILE)
     except CheckpointError as err:
         raise RunError(str(err)) from None
     if not scene_file.is_file():
         raise RunError(f"{scene_file} is missing; the run directory must keep the scene it started from")
-    on_disk = scene_file.read_text(encoding="utf-8")
+    try:
+        on_disk = scene_file.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise RunError(f"{scene_file} is not UTF-8 text (byte {err.start}: {err.reason})") from None
+    except OSError as err:
+        raise RunError(f"{scene_file} cannot be read: {reason(err)}") from None
     if on_disk != checkpoint.scene:
         raise RunError(f"{scene_file} differs from the scene in the checkpoint: {_first_difference(checkpoint.scene, on_disk)}")
     scene = Scene.from_text(checkpoint.scene, name=out.name)
@@ -188,6 +235,20 @@ def check_run_directory(out: Path) -> tuple:
     return checkpoint, scene
 
 
+def _no_checkpoint(out: Path) -> str:
+    """Why a directory without a usable checkpoint cannot be resumed, and what to do: start
+    again over it only where it holds no output yet (a run stopped while it set up)."""
+    path, scene_file = out / CHECKPOINT_FILE, out / SCENE_FILE
+    what = "is a broken link" if path.is_symlink() and not path.exists() else "is not a file" if path.exists() else "is missing"
+    outputs = [folder for folder in (parts_folder(out / SERIES_FILE), parts_folder(out / PLAYBACK_FILE))
+               if folder.is_dir() and any(not p.name.startswith(("static", "manifest")) for p in folder.iterdir())]  # fmt: skip
+    if outputs or not scene_file.is_file():  # rows or frames (the set-up writes the stage's static layers)
+        return (f"{path} {what}, so {out} cannot be resumed; its outputs are left as they are "
+                f"(keep them, and start a new run with another --out)")  # fmt: skip
+    return (f"{path} {what}: the run stopped before its first output; start it again with "
+            f"warpfib run {scene_file} --out {out} --overwrite")  # fmt: skip
+
+
 def _stopping(stop):
     """The caller's StopRequest (already entered), else one for the run's duration."""
     return StopRequest() if stop is None else nullcontext(stop)
@@ -199,26 +260,29 @@ def _steps(steps, start: int) -> int:
     return int(steps)
 
 
-def _clear(out: Path, overwrite: bool):
-    """An empty run directory at `out`; a non-empty one only with `overwrite`, which removes the
-    files a run writes there (and nothing else)."""
+def _check_target(out: Path, overwrite: bool):
+    """RunError unless `out` can take a new run: absent, empty, or (with `overwrite`) a folder."""
     if out.exists() and not out.is_dir():
         raise RunError(f"{out} is a file, not a run directory")
-    if out.is_dir() and any(out.iterdir()):
-        if not overwrite:
-            raise RunError(f"{out} is not empty (an earlier run?); choose another --out or pass --overwrite")
-        series, playback = out / SERIES_FILE, out / PLAYBACK_FILE
-        for path in (out / SCENE_FILE, series, parts_folder(series), playback, parts_folder(playback),
-                     out / CHECKPOINT_FILE, out / PLOTS_FOLDER):  # fmt: skip
-            if path.is_dir():
-                shutil.rmtree(path)
-            else:
-                path.unlink(missing_ok=True)
-        remove_temporaries(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise OutputError(out, reason(err)) from None
+    if not overwrite and out.is_dir() and any(path.name != LOCK_FILE for path in out.iterdir()):
+        raise RunError(f"{out} is not empty (an earlier run?); choose another --out or pass --overwrite")
+
+
+def _clear(out: Path, overwrite: bool):
+    """The locked folder `out` emptied for a new run: with `overwrite`, the files a run writes
+    there are removed (and nothing else), once every one of them is known to be removable."""
+    _check_target(out, overwrite)
+    series, playback = out / SERIES_FILE, out / PLAYBACK_FILE
+    written = [out / SCENE_FILE, series, parts_folder(series), playback, parts_folder(playback), out / CHECKPOINT_FILE,
+               out / PLOTS_FOLDER, *(path for path in out.iterdir() if is_temporary(path))]  # fmt: skip
+    for path in [out, *written]:
+        for part in [path, *(sorted(path.rglob("*")) if path.is_dir() and path != out else ())]:
+            writable(part)
+    for path in written:
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
 
 
 class _Outputs:

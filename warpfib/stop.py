@@ -6,10 +6,15 @@ checkpoint write under way, then writes the checkpoint of that consistent step a
 signal is swallowed by code that happens to catch exceptions. A second signal stops at once,
 like a kill: every file of a run is complete at any instant (warpfib.io.atomic), so that loses
 the steps since the last checkpoint and nothing else.
+
+Outside a run, the `warpfib` command ends at once on either signal with EXIT_STATUS and one
+line: `exit_at_once` is set up by `import warpfib` in that process, before Warp's slow import, so
+that even a Ctrl-C in the first instant gives no traceback and SIGTERM no silent 143.
 """
 
 import os
 import signal
+import sys
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -43,3 +48,26 @@ class StopRequest:
             os._exit(EXIT_STATUS)
         self.signal = number
         os.write(2, b"warpfib: stopping after this step (again to stop at once)\n")
+
+
+def started_as_the_command() -> bool:
+    """This process runs the `warpfib` command: its console script, or python -m warpfib.cli."""
+    argv = list(getattr(sys, "orig_argv", sys.argv))
+    return os.path.basename(sys.argv[0]) == "warpfib" or any(
+        option == "-m" and module == "warpfib.cli" for option, module in zip(argv, argv[1:]))  # fmt: skip
+
+
+def exit_at_once():
+    """SIGINT and SIGTERM end the process with EXIT_STATUS and one line (a StopRequest takes them
+    over for a run, and hands them back)."""
+    for number in SIGNALS:
+        signal.signal(number, _exit)
+
+
+def _exit(number, frame):
+    os.write(2, f"warpfib: stopped by {signal.Signals(number).name}\n".encode())
+    try:
+        sys.stdout.flush()
+    except Exception:  # interrupted inside a write of its own: what it held is lost, like a kill's
+        pass
+    os._exit(EXIT_STATUS)

@@ -1,15 +1,23 @@
 """Files replaced whole: written beside their target, synced, then renamed over it.
 
 A rename within one folder is atomic, so a reader, a kill at any instant or a full disk only
-ever meets the old file or the new one, never half of one. A write that fails removes its
-temporary file and raises OutputError naming the target; the old file stays as it was.
+ever meets the old file or the new one, never half of one. A write that fails — OSError, or the
+RuntimeError that h5py raises for HDF5 — removes its temporary file and raises OutputError
+naming the target; the old file stays as it was. HDF5 files are written through a Python file
+object (`hdf5_file`), so that a full disk fails the write where it happens rather than in HDF5's
+own closing of the file, where h5py reports nothing and leaves a half-closed file behind that
+crashes the interpreter at exit.
 """
 
 import contextlib
+import errno
 import os
 from pathlib import Path
 
+import h5py
+
 TEMPORARY_MARK = ".tmp"
+WRITE_ERRORS = (OSError, RuntimeError)  # RuntimeError: HDF5's, through h5py
 
 
 class OutputError(Exception):
@@ -47,14 +55,15 @@ def is_temporary(path) -> bool:
 
 def replace(path, write):
     """Write `path` whole: write(temporary_path) fills the temporary file, which is then synced
-    to disk and renamed over `path`. OSError on the way -> OutputError; nothing is left behind."""
+    to disk and renamed over `path`. A write error on the way -> OutputError; nothing is left
+    behind."""
     path = Path(path)
     temporary = temporary_path(path)
     try:
         write(temporary)
         _sync(temporary)
         os.replace(temporary, path)
-    except OSError as err:
+    except WRITE_ERRORS as err:
         _discard(temporary)
         raise OutputError(path, reason(err)) from None
     except BaseException:
@@ -67,11 +76,37 @@ def _discard(temporary: Path):
         temporary.unlink(missing_ok=True)
 
 
-def reason(err: OSError) -> str:
-    """One line for an OSError: "No space left on device" rather than HDF5's error stack."""
-    if err.errno:
-        return os.strerror(err.errno)
+def reason(err: Exception) -> str:
+    """One line for a write error: "No space left on device" rather than HDF5's error stack."""
+    code = getattr(err, "errno", None) or next((c for c in _CODES if f"errno = {c}," in str(err)), None)
+    if code:
+        return os.strerror(code)
     return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
+_CODES = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO)  # as HDF5 quotes them
+
+
+@contextlib.contextmanager
+def hdf5_file(temporary):
+    """A new HDF5 file at `temporary` for `replace` to fill, written through a Python file
+    object: every write of HDF5's goes through Python's, so a full disk raises OSError there."""
+    with open(temporary, "wb") as raw, h5py.File(raw, "w") as f:
+        yield f
+
+
+def writable(path):
+    """OutputError unless the run can write `path`: a folder it creates files in, or a file it
+    replaces or removes (not made read-only or immutable). Changes nothing."""
+    path = Path(path)
+    try:
+        if path.is_dir():
+            if not os.access(path, os.W_OK | os.X_OK):
+                raise OSError(errno.EACCES, os.strerror(errno.EACCES))
+        elif path.exists():
+            os.close(os.open(path, os.O_WRONLY))  # no O_TRUNC, nothing written: refused if read-only or immutable
+    except OSError as err:
+        raise OutputError(path, reason(err)) from None
 
 
 def write_text(path, text: str):

@@ -71,7 +71,7 @@ def write_checkpoint(path, checkpoint: Checkpoint):
     described = {name: {"dtype": a.dtype.str, "shape": a.shape, "sha256": _digest(a)} for name, a in arrays.items()}
 
     def write(temporary):
-        with h5py.File(temporary, "w") as f:
+        with atomic.hdf5_file(temporary) as f:
             f.attrs.update(attributes)
             f.attrs["sha256"] = _manifest_digest(attributes, described)
             for name, value in arrays.items():

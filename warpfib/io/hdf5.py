@@ -185,7 +185,7 @@ class SeriesFile:
         self._write_index()
 
     def _write_block(self, temporary):
-        with h5py.File(temporary, "w") as f:
+        with atomic.hdf5_file(temporary) as f:
             for name, rows in self.current.items():
                 f.create_dataset(name, data=np.stack(rows))
 
@@ -194,7 +194,7 @@ class SeriesFile:
 
     def _index(self, temporary):
         folder = atomic.parts_folder(self.path).name
-        with h5py.File(temporary, "w") as f:
+        with atomic.hdf5_file(temporary) as f:
             f.attrs.update(self.attributes)
             f.attrs["rows"] = self.rows
             f.attrs["blocks"] = json.dumps(self.blocks)
@@ -216,7 +216,10 @@ class SeriesFile:
 def _check_block(path: Path, names, rows: int):
     if not path.is_file():
         raise SeriesError(f"{path} is missing")
-    with h5py.File(path, "r") as f:
-        for name in names:
-            if name not in f or f[name].shape[0] < rows:
-                raise SeriesError(f"{path} lacks rows of {name}")
+    try:
+        with h5py.File(path, "r") as f:
+            for name in names:
+                if name not in f or f[name].shape[0] < rows:
+                    raise SeriesError(f"{path} lacks rows of {name}")
+    except OSError as err:
+        raise SeriesError(f"{path} cannot be read (truncated or corrupted): {atomic.reason(err)}") from None
