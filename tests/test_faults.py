@@ -10,10 +10,12 @@ its series and stage must be prefixes of the uninterrupted run's; at the end the
 must equal the uninterrupted run bit for bit.
 """
 
+import contextlib
 import errno
 import os
 import shutil
 import signal
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -23,6 +25,7 @@ import numpy as np
 import pytest
 from rundirs import assert_prefix, assert_same_run, digests, frames, series, tiny_scene_file, warpfib
 
+import warpfib.run as run_module
 from warpfib.cli import main
 from warpfib.io.atomic import is_temporary
 from warpfib.io.checkpoint import read_checkpoint
@@ -31,6 +34,7 @@ from warpfib.scene import Scene
 from warpfib.stop import StopRequest
 
 STOPS = 20
+REAL_FSYNC = os.fsync
 CHECKPOINT_EVERY = 10  # steps, as in rundirs.TINY
 
 
@@ -298,3 +302,96 @@ def test_an_untouched_copy_of_that_run_resumes(finished_run, tmp_path):
     shutil.copytree(finished_run, out)
     assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 0
     assert read_checkpoint(out / "checkpoint.h5").step == 60
+
+
+def _hdf5_fails_at(call: int, monkeypatch):
+    """h5py's create_dataset raising, on its `call`-th use, the RuntimeError HDF5 gives for a
+    disk that fills up while it writes (the message h5py passes on, errno and all)."""
+    real, count = h5py.Group.create_dataset, [0]
+
+    def create_dataset(self, *args, **kwargs):
+        count[0] += 1
+        if count[0] == call:
+            raise RuntimeError("Can't decrement id ref count (file write failed: errno = 28, "
+                               "error message = 'No space left on device')")  # fmt: skip
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(h5py.Group, "create_dataset", create_dataset)
+
+
+def test_an_hdf5_runtime_error_stops_the_run_in_one_line(tmp_path, monkeypatch, capsys):
+    scene_file = tiny_scene_file(tmp_path, steps=40)
+    out = tmp_path / "run"
+    _hdf5_fails_at(30, monkeypatch)  # some series block or checkpoint mid-run
+    assert main(["run", str(scene_file), "--out", str(out), "--device", "cpu", "--quiet"]) == 3
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0] and "stopped at step" in err[0], err
+    assert str(out) in err[0]
+    check_run_directory(out)
+    monkeypatch.undo()
+    assert main(["resume", str(out), "--quiet"]) == 0
+
+
+def _mounted_tmpfs(folder: Path, size: str) -> bool:
+    folder.mkdir()
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+                          capture_output=True).returncode == 0  # fmt: skip
+
+
+def _fill(folder: Path):
+    """Take every free byte of the file system under `folder`."""
+    fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    try:
+        with contextlib.suppress(OSError):
+            while True:
+                os.write(fd, bytes(1 << 16))
+    finally:
+        os.close(fd)
+
+
+def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_for_space(tmp_path, monkeypatch,
+                                                                                          capsys):  # fmt: skip
+    """A real full disk where a tmpfs can be mounted (else the fsync injection): it fills right
+    after the first checkpoint past step 0, so the next write is a small HDF5 series block,
+    whose failure HDF5 meets only when it closes the file. The run stops with one line and exit
+    3; resume on the still-full disk, in a process of its own, with one line and exit 2 (no HDF5
+    error stack, no crash at exit); once there is room it finishes as if never stopped."""
+    scene_file = tiny_scene_file(tmp_path, steps=40)
+    reference = tmp_path / "reference"
+    run(Scene.from_text(scene_file.read_text(), name="tiny"), "cpu", reference, progress=False)
+    disk = tmp_path / "disk"
+    mounted = _mounted_tmpfs(disk, "4m")
+    out = disk / "run"
+    real_write = run_module.write_checkpoint
+
+    def filling(path, checkpoint):
+        real_write(path, checkpoint)
+        if checkpoint.step == 10:
+            if mounted:
+                _fill(disk)
+            else:
+                monkeypatch.setattr(os, "fsync", _no_space_at(1))
+
+    try:
+        monkeypatch.setattr(run_module, "write_checkpoint", filling)
+        assert main(["run", str(scene_file), "--out", str(out), "--device", "cpu", "--quiet"]) == 3
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 1 and "No space left on device" in err[0] and "last checkpoint is step 10" in err[0], err
+        monkeypatch.setattr(run_module, "write_checkpoint", real_write)
+        if mounted:
+            proc = warpfib("resume", out, "--quiet")
+            _, stderr = proc.communicate(timeout=120)
+            status = proc.returncode
+        else:
+            status, stderr = main(["resume", str(out), "--quiet"]), capsys.readouterr().err
+        assert status == 2, stderr
+        assert len(stderr.splitlines()) == 1 and "No space left on device" in stderr, stderr
+        check_run_directory(out)
+        if mounted:
+            (disk / "filler").unlink()
+        monkeypatch.setattr(os, "fsync", REAL_FSYNC)
+        assert main(["resume", str(out), "--quiet"]) == 0
+        assert_same_run(out, reference)
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(disk)], check=True)

@@ -90,9 +90,49 @@ _CODES = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, er
 @contextlib.contextmanager
 def hdf5_file(temporary):
     """A new HDF5 file at `temporary` for `replace` to fill, written through a Python file
-    object: every write of HDF5's goes through Python's, so a full disk raises OSError there."""
-    with open(temporary, "wb") as raw, h5py.File(raw, "w") as f:
-        yield f
+    object: the first write that fails (a full disk) is kept and raised once HDF5 has closed
+    the file, which it then does cleanly."""
+    with open(temporary, "wb", buffering=0) as raw:  # unbuffered: nothing left to fail when it closes
+        sink = _FirstError(raw)
+        with h5py.File(sink, "w") as f:
+            yield f
+    if sink.error is not None:
+        raise sink.error
+
+
+class _FirstError:
+    """A binary file for h5py that keeps its first write error and drops every write after it:
+    HDF5 never meets the error, so it never holds a half-closed file (which crashes the
+    interpreter when it exits), and the file is discarded anyway."""
+
+    def __init__(self, raw):
+        self._raw, self.error = raw, None
+
+    def __getattr__(self, name):  # seek, tell, read, readinto
+        return getattr(self._raw, name)
+
+    def _guarded(self, call, *args, dropped=None):
+        if self.error is None:
+            try:
+                return call(*args)
+            except OSError as err:
+                self.error = err
+        return dropped
+
+    def write(self, data):
+        data = memoryview(data).cast("B")
+        self._guarded(self._write_all, data)
+        return data.nbytes
+
+    def _write_all(self, data):
+        while data:
+            data = data[self._raw.write(data) :]
+
+    def truncate(self, size=None):
+        return self._guarded(self._raw.truncate, size, dropped=size)
+
+    def flush(self):
+        self._guarded(self._raw.flush)
 
 
 def writable(path):
