@@ -338,13 +338,14 @@ def _mounted_tmpfs(folder: Path, size: str) -> bool:
                           capture_output=True).returncode == 0  # fmt: skip
 
 
-def _fill(folder: Path):
-    """Take every free byte of the file system under `folder`."""
+def _fill(folder: Path, leave: int):
+    """Take all but `leave` bytes of the file system under `folder`."""
     fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT | os.O_APPEND)
     try:
         with contextlib.suppress(OSError):
             while True:
                 os.write(fd, bytes(1 << 16))
+        os.ftruncate(fd, max(0, os.fstat(fd).st_size - leave))
     finally:
         os.close(fd)
 
@@ -352,8 +353,8 @@ def _fill(folder: Path):
 def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_for_space(tmp_path, monkeypatch,
                                                                                           capsys):  # fmt: skip
     """A real full disk where a tmpfs can be mounted (else the fsync injection): it fills right
-    after the first checkpoint past step 0, so the next write is a small HDF5 series block,
-    whose failure HDF5 meets only when it closes the file. The run stops with one line and exit
+    after the first checkpoint past step 0 but for two pages, so the next write, a small HDF5
+    series block, fails where HDF5 writes what it had buffered, as it closes the file. The run stops with one line and exit
     3; resume on the still-full disk, in a process of its own, with one line and exit 2 (no HDF5
     error stack, no crash at exit); once there is room it finishes as if never stopped."""
     scene_file = tiny_scene_file(tmp_path, steps=40)
@@ -368,7 +369,7 @@ def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_
         real_write(path, checkpoint)
         if checkpoint.step == 10:
             if mounted:
-                _fill(disk)
+                _fill(disk, leave=8192)
             else:
                 monkeypatch.setattr(os, "fsync", _no_space_at(1))
 
