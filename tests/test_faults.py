@@ -396,3 +396,44 @@ def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_
     finally:
         if mounted:
             subprocess.run(["umount", str(disk)], check=True)
+
+
+@contextlib.contextmanager
+def _unwritable(path: Path):
+    """`path` made immutable (chattr +i, as root) or else read-only, for the block's duration."""
+    immutable = os.geteuid() == 0 and subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode == 0
+    mode = path.stat().st_mode
+    if not immutable:
+        path.chmod(0o444)
+    try:
+        yield
+    finally:
+        if immutable:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+        else:
+            path.chmod(mode)
+
+
+@pytest.mark.parametrize("name", ["checkpoint.h5", "series.h5", "series.d/000000.h5", "playback.usd",
+                                  "playback.d/static.usd"])  # fmt: skip
+def test_resume_refuses_a_file_it_cannot_write_before_it_writes_anything(name, finished_run, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    before = digests(out)
+    with _unwritable(out / name):
+        assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 2
+        assert digests(out) == before
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and f"cannot write {out / name}" in err[0] and "before it started" in err[0], err
+
+
+def test_overwrite_refuses_a_file_it_cannot_remove_before_it_removes_anything(finished_run, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    scene_file = tiny_scene_file(tmp_path, steps=20)
+    before = digests(out)
+    with _unwritable(out / "series.d" / "000000.h5"):
+        assert main(["run", str(scene_file), "--out", str(out), "--overwrite", "--device", "cpu", "--quiet"]) == 2
+        assert digests(out) == before
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "series.d/000000.h5" in err[0], err
