@@ -4,6 +4,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -187,3 +188,45 @@ def test_quiet_run_of_the_default_scene_prints_only_its_result_lines(tmp_path):
     assert len(lines) == len(RESULT_LINES)
     for line, pattern in zip(lines, RESULT_LINES):
         assert re.fullmatch(pattern, line), line
+
+
+def test_a_run_directory_has_one_writer_at_a_time(tmp_path, capsys):
+    """resume beside a live run, and run --overwrite over it, are refused in one line naming
+    the run's pid, and the live run goes on undisturbed; once it is gone its lock is free."""
+    scene = tiny_scene_file(tmp_path)
+    out = tmp_path / "run"
+    proc = warpfib("run", scene, "--out", out, "--device", "cpu", "--quiet")
+    try:
+        wait_for(lambda: rows(out) >= 3, what="3 rows")
+        capsys.readouterr()
+        assert main(["resume", str(out), "--quiet"]) == 2
+        assert main(["run", str(scene), "--out", str(out), "--overwrite", "--device", "cpu", "--quiet"]) == 2
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 2 and all(f"in use by another warpfib process (pid {proc.pid}" in line for line in err), err
+        seen = rows(out)
+        wait_for(lambda: rows(out) > seen, what="a row after the refusals")
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, stderr
+    steps = series(out)["step"]
+    np.testing.assert_array_equal(steps, 5 * np.arange(len(steps)))
+    assert main(["resume", str(out), "--steps", str(read_checkpoint(out / "checkpoint.h5").step + 5), "--quiet"]) == 0
+
+
+@pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_warpfib_starts_exits_130_in_one_line(number, tmp_path):
+    """Ctrl-C or SIGTERM while the command starts (it imports Warp for about a second on the
+    CPU here): exit 130 with one line, no traceback, whatever it was doing."""
+    for delay in (0.2, 0.35, 0.5):
+        out = tmp_path / f"run-{delay}"
+        proc = warpfib("run", SCENE, "--out", out, "--device", "cpu", "--quiet")
+        time.sleep(delay)
+        proc.send_signal(number)
+        _, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == 130, (delay, stderr)
+        lines = stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("warpfib: ") and "Traceback" not in stderr, (delay, stderr)
