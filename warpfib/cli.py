@@ -3,10 +3,11 @@
 Under mpiexec, `run` and `resume` run over all the processes it started (warpfib.parallel); a
 process that fails prints why and ends the job with its exit status.
 
-Exit status: 0 done; 2 bad input (scene, options, run directory, device) or a file that cannot
-be written before the run starts, with one line saying what; 3 the run stopped on its way
-(diverged, or a file could not be written: the last checkpoint is kept); 130 stopped by Ctrl-C
-or SIGTERM after writing a checkpoint.
+Exit status: 0 done; 2 bad input (scene, options, run directory, device), a run directory
+another run or resume is writing, or a file that cannot be written before the run starts, with
+one line saying what and nothing changed; 3 the run stopped on its way (diverged, or a file
+could not be written: the last checkpoint is kept); 130 stopped by Ctrl-C or SIGTERM (while a
+run steps, after writing a checkpoint).
 """
 
 import argparse
@@ -232,7 +233,7 @@ def _command(args) -> int:
     except OSError as err:
         print(f"warpfib: {err}", file=sys.stderr)
         return BAD_INPUT
-    except KeyboardInterrupt:  # before a run took over the signals: nothing was written
+    except KeyboardInterrupt:  # in a program calling main() (the command exits at once: warpfib.stop)
         print("warpfib: interrupted", file=sys.stderr)
         return STOPPED
 
