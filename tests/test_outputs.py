@@ -219,8 +219,9 @@ def test_a_run_directory_has_one_writer_at_a_time(tmp_path, capsys):
 
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_while_warpfib_starts_exits_130_in_one_line(number, tmp_path):
-    """Ctrl-C or SIGTERM while the command starts (it imports Warp for about a second on the
-    CPU here): exit 130 with one line, no traceback, whatever it was doing."""
+    """Ctrl-C or SIGTERM while the command starts (importing Warp, most of its start-up:
+    `python3 -X importtime -m warpfib.cli --help`): exit 130 with one line, no traceback,
+    whatever it was doing."""
     for delay in (0.2, 0.35, 0.5):
         out = tmp_path / f"run-{delay}"
         proc = warpfib("run", SCENE, "--out", out, "--device", "cpu", "--quiet")
