@@ -332,6 +332,10 @@ def test_an_hdf5_runtime_error_stops_the_run_in_one_line(tmp_path, monkeypatch, 
     assert main(["resume", str(out), "--quiet"]) == 0
 
 
+def _full(fd):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
 def _mounted_tmpfs(folder: Path, size: str) -> bool:
     folder.mkdir()
     return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
@@ -371,7 +375,7 @@ def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_
             if mounted:
                 _fill(disk, leave=8192)
             else:
-                monkeypatch.setattr(os, "fsync", _no_space_at(1))
+                monkeypatch.setattr(os, "fsync", _full)
 
     try:
         monkeypatch.setattr(run_module, "write_checkpoint", filling)

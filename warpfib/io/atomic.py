@@ -4,9 +4,9 @@ A rename within one folder is atomic, so a reader, a kill at any instant or a fu
 ever meets the old file or the new one, never half of one. A write that fails — OSError, or the
 RuntimeError that h5py raises for HDF5 — removes its temporary file and raises OutputError
 naming the target; the old file stays as it was. HDF5 files are written through a Python file
-object (`hdf5_file`), so that a full disk fails the write where it happens rather than in HDF5's
-own closing of the file, where h5py reports nothing and leaves a half-closed file behind that
-crashes the interpreter at exit.
+that keeps the first write error (`hdf5_file`): written directly, HDF5 meets a full disk as it
+closes the file, where h5py reports nothing or a RuntimeError and leaves a half-closed file
+behind that crashes the interpreter at exit.
 """
 
 import contextlib
