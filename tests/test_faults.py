@@ -27,7 +27,7 @@ from rundirs import assert_prefix, assert_same_run, digests, frames, series, tin
 
 import warpfib.run as run_module
 from warpfib.cli import main
-from warpfib.io.atomic import is_temporary
+from warpfib.io.atomic import OutputError, is_temporary
 from warpfib.io.checkpoint import read_checkpoint
 from warpfib.run import check_run_directory, run
 from warpfib.scene import Scene
@@ -258,7 +258,7 @@ TAMPERED = {
                           "differs from the scene in the checkpoint"),  # fmt: skip
     "scene.toml deleted": (lambda out: (out / "scene.toml").unlink(), "scene.toml is missing"),
     "checkpoint deleted": (lambda out: (out / "checkpoint.h5").unlink(), "checkpoint.h5 is missing, so"),
-    "checkpoint a folder": (lambda out: _replace_checkpoint(out, lambda path: path.mkdir()), "checkpoint.h5 is not a file"),
+    "checkpoint a folder": (lambda out: _replace_checkpoint(out, Path.mkdir), "checkpoint.h5 is not a file"),
     "checkpoint a broken link": (lambda out: _replace_checkpoint(out, lambda path: path.symlink_to(out / "gone.h5")),
                                  "checkpoint.h5 is a broken link"),  # fmt: skip
     "scene.toml not UTF-8": (lambda out: (out / "scene.toml").write_bytes(b"\xff" + (out / "scene.toml").read_bytes()),
@@ -358,9 +358,10 @@ def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_
                                                                                           capsys):  # fmt: skip
     """A real full disk where a tmpfs can be mounted (else the fsync injection): it fills right
     after the first checkpoint past step 0 but for two pages, so the next write, a small HDF5
-    series block, fails where HDF5 writes what it had buffered, as it closes the file. The run stops with one line and exit
-    3; resume on the still-full disk, in a process of its own, with one line and exit 2 (no HDF5
-    error stack, no crash at exit); once there is room it finishes as if never stopped."""
+    series block, fails where HDF5 writes what it had buffered, as it closes the file. The run
+    stops with one line and exit 3; resume on the still-full disk, in a process of its own, with
+    one line and exit 2 (no HDF5 error stack, no crash at exit); once there is room it finishes
+    as if never stopped."""
     scene_file = tiny_scene_file(tmp_path, steps=40)
     reference = tmp_path / "reference"
     run(Scene.from_text(scene_file.read_text(), name="tiny"), "cpu", reference, progress=False)
@@ -441,3 +442,24 @@ def test_overwrite_refuses_a_file_it_cannot_remove_before_it_removes_anything(fi
         assert digests(out) == before
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "series.d/000000.h5" in err[0], err
+
+
+def test_a_directory_stopped_while_it_set_up_is_the_only_one_resume_says_to_overwrite(tmp_path, monkeypatch, capsys):
+    """No checkpoint and no row: the advice to start again over it, which then works (the
+    tampering cases above, with rows, never get it)."""
+    scene_file = tiny_scene_file(tmp_path, steps=20)
+    out = tmp_path / "run"
+    args = ["run", str(scene_file), "--out", str(out), "--device", "cpu", "--quiet"]
+
+    def no_space(path, checkpoint):  # the set-up's last write
+        raise OutputError(path, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(run_module, "write_checkpoint", no_space)
+    assert main(args) == 2
+    monkeypatch.undo()
+    assert (out / "series.h5").is_file() and not (out / "checkpoint.h5").exists()
+    capsys.readouterr()
+    assert main(["resume", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "before its first output" in err[0] and err[0].endswith(f"--out {out} --overwrite"), err
+    assert main([*args, "--overwrite"]) == 0

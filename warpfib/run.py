@@ -239,9 +239,9 @@ def _no_checkpoint(out: Path) -> str:
     """Why a directory without a usable checkpoint cannot be resumed, and what to do: start
     again over it only where it holds no output yet (a run stopped while it set up)."""
     path, scene_file = out / CHECKPOINT_FILE, out / SCENE_FILE
-    what = "is a broken link" if path.is_symlink() and not path.exists() else "is not a file" if path.exists() else "is missing"
-    outputs = [folder for folder in (parts_folder(out / SERIES_FILE), parts_folder(out / PLAYBACK_FILE))
-               if folder.is_dir() and any(not p.name.startswith(("static", "manifest")) for p in folder.iterdir())]  # fmt: skip
+    what = "is not a file" if path.exists() else "is a broken link" if path.is_symlink() else "is missing"
+    parts = (parts_folder(out / SERIES_FILE), parts_folder(out / PLAYBACK_FILE))
+    outputs = [p for folder in parts if folder.is_dir() for p in folder.iterdir() if not p.name.startswith(("static", "manifest"))]
     if outputs or not scene_file.is_file():  # rows or frames (the set-up writes the stage's static layers)
         return (f"{path} {what}, so {out} cannot be resumed; its outputs are left as they are "
                 f"(keep them, and start a new run with another --out)")  # fmt: skip
