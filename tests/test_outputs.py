@@ -217,17 +217,27 @@ def test_a_run_directory_has_one_writer_at_a_time(tmp_path, capsys):
     assert main(["resume", str(out), "--steps", str(read_checkpoint(out / "checkpoint.h5").step + 5), "--quiet"]) == 0
 
 
+def _catches(pid: int, number: int) -> bool:
+    """Process `pid` has a handler for signal `number` (its SigCgt mask in /proc)."""
+    with open(f"/proc/{pid}/status") as status:
+        mask = next(line for line in status if line.startswith("SigCgt:")).split()[1]
+    return bool(int(mask, 16) >> (number - 1) & 1)
+
+
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_while_warpfib_starts_exits_130_in_one_line(number, tmp_path):
-    """Ctrl-C or SIGTERM while the command starts (importing Warp, most of its start-up:
-    `python3 -X importtime -m warpfib.cli --help`): exit 130 with one line, no traceback,
-    whatever it was doing."""
-    for delay in (0.2, 0.35, 0.5):
+    """Ctrl-C or SIGTERM from the instant the command takes the signals (its first line, before
+    it imports Warp, most of its start-up: `python3 -X importtime -m warpfib.cli --help`): exit
+    130 with one line, no traceback, nothing written. Struck on a clock from the process start
+    instead, a loaded machine can still be in Python's own start-up, before any line of warpfib."""
+    for delay in (0.0, 0.05, 0.1):
         out = tmp_path / f"run-{delay}"
         proc = warpfib("run", SCENE, "--out", out, "--device", "cpu", "--quiet")
+        wait_for(lambda: proc.poll() is not None or _catches(proc.pid, signal.SIGTERM), what="warpfib to take SIGTERM")
         time.sleep(delay)
         proc.send_signal(number)
         _, stderr = proc.communicate(timeout=120)
         assert proc.returncode == 130, (delay, stderr)
         lines = stderr.splitlines()
         assert len(lines) == 1 and lines[0].startswith("warpfib: ") and "Traceback" not in stderr, (delay, stderr)
+        assert not out.exists(), f"struck {delay} s after it took the signals, it went on to set up {out}"
