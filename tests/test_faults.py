@@ -10,10 +10,12 @@ its series and stage must be prefixes of the uninterrupted run's; at the end the
 must equal the uninterrupted run bit for bit.
 """
 
+import contextlib
 import errno
 import os
 import shutil
 import signal
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -23,14 +25,16 @@ import numpy as np
 import pytest
 from rundirs import assert_prefix, assert_same_run, digests, frames, series, tiny_scene_file, warpfib
 
+import warpfib.run as run_module
 from warpfib.cli import main
-from warpfib.io.atomic import is_temporary
+from warpfib.io.atomic import OutputError, is_temporary
 from warpfib.io.checkpoint import read_checkpoint
 from warpfib.run import check_run_directory, run
 from warpfib.scene import Scene
 from warpfib.stop import StopRequest
 
 STOPS = 20
+REAL_FSYNC = os.fsync
 CHECKPOINT_EVERY = 10  # steps, as in rundirs.TINY
 
 
@@ -229,6 +233,11 @@ def _delete_dataset(name):
     return edit
 
 
+def _replace_checkpoint(out: Path, make):
+    (out / "checkpoint.h5").unlink()
+    make(out / "checkpoint.h5")
+
+
 def _other_scene_checkpoint(out: Path):
     """The checkpoint of the same scene with another density ratio, its scene.toml kept."""
     other = out.parent / "other"
@@ -248,10 +257,16 @@ TAMPERED = {
     "scene.toml edited": (lambda out: (out / "scene.toml").write_text((out / "scene.toml").read_text() + "# x\n"),
                           "differs from the scene in the checkpoint"),  # fmt: skip
     "scene.toml deleted": (lambda out: (out / "scene.toml").unlink(), "scene.toml is missing"),
-    "checkpoint deleted": (lambda out: (out / "checkpoint.h5").unlink(), "has no checkpoint"),
+    "checkpoint deleted": (lambda out: (out / "checkpoint.h5").unlink(), "checkpoint.h5 is missing, so"),
+    "checkpoint a folder": (lambda out: _replace_checkpoint(out, Path.mkdir), "checkpoint.h5 is not a file"),
+    "checkpoint a broken link": (lambda out: _replace_checkpoint(out, lambda path: path.symlink_to(out / "gone.h5")),
+                                 "checkpoint.h5 is a broken link"),  # fmt: skip
+    "scene.toml not UTF-8": (lambda out: (out / "scene.toml").write_bytes(b"\xff" + (out / "scene.toml").read_bytes()),
+                             "scene.toml is not UTF-8 text (byte 0"),  # fmt: skip
     "series deleted": (lambda out: (out / "series.h5").unlink(), "series.h5 is missing"),
     "series truncated": (lambda out: _damage_tail(out / "series.h5"), "series.h5 cannot be read"),
     "series block deleted": (lambda out: (out / "series.d" / "000000.h5").unlink(), "000000.h5 is missing"),
+    "series block truncated": (lambda out: _damage_tail(out / "series.d" / "000000.h5"), "000000.h5 cannot be read"),
     "stage deleted": (lambda out: (out / "playback.usd").unlink(), "playback.usd is missing"),
     "stage truncated": (lambda out: _damage_tail(out / "playback.usd"), "playback.usd is missing or does not open"),
     "stage clip deleted": (lambda out: (out / "playback.d" / "000000.usd").unlink(), "000000.usd is missing"),
@@ -277,6 +292,7 @@ def test_a_tampered_run_directory_is_refused_and_left_as_it_is(case, finished_ru
     assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and message in err[0], err
+    assert "--overwrite" not in err[0], "advice that would delete the outputs"
     assert digests(out) == before
 
 
@@ -286,3 +302,164 @@ def test_an_untouched_copy_of_that_run_resumes(finished_run, tmp_path):
     shutil.copytree(finished_run, out)
     assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 0
     assert read_checkpoint(out / "checkpoint.h5").step == 60
+
+
+def _hdf5_fails_at(call: int, monkeypatch):
+    """h5py's create_dataset raising, on its `call`-th use, the RuntimeError HDF5 gives for a
+    disk that fills up while it writes (the message h5py passes on, errno and all)."""
+    real, count = h5py.Group.create_dataset, [0]
+
+    def create_dataset(self, *args, **kwargs):
+        count[0] += 1
+        if count[0] == call:
+            raise RuntimeError("Can't decrement id ref count (file write failed: errno = 28, "
+                               "error message = 'No space left on device')")  # fmt: skip
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(h5py.Group, "create_dataset", create_dataset)
+
+
+def test_an_hdf5_runtime_error_stops_the_run_in_one_line(tmp_path, monkeypatch, capsys):
+    scene_file = tiny_scene_file(tmp_path, steps=40)
+    out = tmp_path / "run"
+    _hdf5_fails_at(30, monkeypatch)  # some series block or checkpoint mid-run
+    assert main(["run", str(scene_file), "--out", str(out), "--device", "cpu", "--quiet"]) == 3
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0] and "stopped at step" in err[0], err
+    assert str(out) in err[0]
+    check_run_directory(out)
+    monkeypatch.undo()
+    assert main(["resume", str(out), "--quiet"]) == 0
+
+
+def _full(fd):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def _mounted_tmpfs(folder: Path, size: str) -> bool:
+    folder.mkdir()
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+                          capture_output=True).returncode == 0  # fmt: skip
+
+
+def _fill(folder: Path, leave: int):
+    """Take all but `leave` bytes of the file system under `folder`."""
+    fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    try:
+        with contextlib.suppress(OSError):
+            while True:
+                os.write(fd, bytes(1 << 16))
+        os.ftruncate(fd, max(0, os.fstat(fd).st_size - leave))
+    finally:
+        os.close(fd)
+
+
+def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_for_space(tmp_path, monkeypatch,
+                                                                                          capsys):  # fmt: skip
+    """A real full disk where a tmpfs can be mounted (else the fsync injection): it fills right
+    after the first checkpoint past step 0 but for two pages, so the next write, a small HDF5
+    series block, fails where HDF5 writes what it had buffered, as it closes the file. The run
+    stops with one line and exit 3; resume on the still-full disk, in a process of its own, with
+    one line and exit 2 (no HDF5 error stack, no crash at exit); once there is room it finishes
+    as if never stopped."""
+    scene_file = tiny_scene_file(tmp_path, steps=40)
+    reference = tmp_path / "reference"
+    run(Scene.from_text(scene_file.read_text(), name="tiny"), "cpu", reference, progress=False)
+    disk = tmp_path / "disk"
+    mounted = _mounted_tmpfs(disk, "4m")
+    out = disk / "run"
+    real_write = run_module.write_checkpoint
+
+    def filling(path, checkpoint):
+        real_write(path, checkpoint)
+        if checkpoint.step == 10:
+            if mounted:
+                _fill(disk, leave=8192)
+            else:
+                monkeypatch.setattr(os, "fsync", _full)
+
+    try:
+        monkeypatch.setattr(run_module, "write_checkpoint", filling)
+        assert main(["run", str(scene_file), "--out", str(out), "--device", "cpu", "--quiet"]) == 3
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 1 and "No space left on device" in err[0] and "last checkpoint is step 10" in err[0], err
+        monkeypatch.setattr(run_module, "write_checkpoint", real_write)
+        if mounted:
+            proc = warpfib("resume", out, "--quiet")
+            _, stderr = proc.communicate(timeout=120)
+            status = proc.returncode
+        else:
+            status, stderr = main(["resume", str(out), "--quiet"]), capsys.readouterr().err
+        assert status == 2, stderr
+        assert len(stderr.splitlines()) == 1 and "No space left on device" in stderr, stderr
+        check_run_directory(out)
+        if mounted:
+            (disk / "filler").unlink()
+        monkeypatch.setattr(os, "fsync", REAL_FSYNC)
+        assert main(["resume", str(out), "--quiet"]) == 0
+        assert_same_run(out, reference)
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(disk)], check=True)
+
+
+@contextlib.contextmanager
+def _unwritable(path: Path):
+    """`path` made immutable (chattr +i, as root) or else read-only, for the block's duration."""
+    immutable = os.geteuid() == 0 and subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode == 0
+    mode = path.stat().st_mode
+    if not immutable:
+        path.chmod(0o444)
+    try:
+        yield
+    finally:
+        if immutable:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+        else:
+            path.chmod(mode)
+
+
+@pytest.mark.parametrize("name", ["checkpoint.h5", "series.h5", "series.d/000000.h5", "playback.usd",
+                                  "playback.d/static.usd"])  # fmt: skip
+def test_resume_refuses_a_file_it_cannot_write_before_it_writes_anything(name, finished_run, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    before = digests(out)
+    with _unwritable(out / name):
+        assert main(["resume", str(out), "--steps", "60", "--quiet"]) == 2
+        assert digests(out) == before
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and f"cannot write {out / name}" in err[0] and "before it started" in err[0], err
+
+
+def test_overwrite_refuses_a_file_it_cannot_remove_before_it_removes_anything(finished_run, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    scene_file = tiny_scene_file(tmp_path, steps=20)
+    before = digests(out)
+    with _unwritable(out / "series.d" / "000000.h5"):
+        assert main(["run", str(scene_file), "--out", str(out), "--overwrite", "--device", "cpu", "--quiet"]) == 2
+        assert digests(out) == before
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "series.d/000000.h5" in err[0], err
+
+
+def test_a_directory_stopped_while_it_set_up_is_the_only_one_resume_says_to_overwrite(tmp_path, monkeypatch, capsys):
+    """No checkpoint and no row: the advice to start again over it, which then works (the
+    tampering cases above, with rows, never get it)."""
+    scene_file = tiny_scene_file(tmp_path, steps=20)
+    out = tmp_path / "run"
+    args = ["run", str(scene_file), "--out", str(out), "--device", "cpu", "--quiet"]
+
+    def no_space(path, checkpoint):  # the set-up's last write
+        raise OutputError(path, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(run_module, "write_checkpoint", no_space)
+    assert main(args) == 2
+    monkeypatch.undo()
+    assert (out / "series.h5").is_file() and not (out / "checkpoint.h5").exists()
+    capsys.readouterr()
+    assert main(["resume", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "before its first output" in err[0] and err[0].endswith(f"--out {out} --overwrite"), err
+    assert main([*args, "--overwrite"]) == 0
