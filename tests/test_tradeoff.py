@@ -86,14 +86,54 @@ def test_settling_reference_is_a_richardson_extrapolation_of_the_measured_order(
     assert reference["limit"]["value"] == pytest.approx(runs[2]["value"] + (runs[2]["value"] - 0.31) / (12 / 8 - 1))
 
 
-def test_cost_model_fits_cells_and_markers():
+def test_cost_model_fits_cells_and_markers_of_one_problem_and_never_extrapolates():
     runs = [{"device": "X", "cells": c, "markers": m, "ms_per_step": 2e-5 * c + 1e-3 * m} for c, m in ((1e4, 0), (1e5, 500), (3e4, 2000))]
     runs = [r | {"problem": "sphere"} for r in runs] + [{"device": "X", "cells": 1e4, "markers": 0, "ms_per_step": 9.0, "problem": "tank"}]
-    (a, b), fitted = prediction.cost_model(runs, "X", "sphere")
+    (a, b), fitted = prediction.cost_model(runs, "X", "sphere", 5e4, 1000)
     assert (a, b, len(fitted)) == pytest.approx((2e-5, 1e-3, 3))
-    assert len(prediction.cost_model(runs, "X", "tank")[1]) == 4  # too few tank runs: all of them
+    with pytest.raises(LookupError, match="1 tank runs measured on X; a speed estimate needs 3"):
+        prediction.cost_model(runs, "X", "tank", 1e4, 0)
     with pytest.raises(LookupError, match="nothing measured on Y"):
-        prediction.cost_model(runs, "Y")
+        prediction.cost_model(runs, "Y", "sphere", 5e4, 1000)
+    # 1.25 x past the largest measured cells is still near; 1.3 x is not, nor markers past 2500
+    prediction.cost_model(runs, "X", "sphere", 1.25e5, 0)
+    with pytest.raises(LookupError, match=r"no measured sphere runs on X near 1.3e\+05 cells and 0 markers"):
+        prediction.cost_model(runs, "X", "sphere", 1.3e5, 0)
+    with pytest.raises(LookupError, match="near 5e\\+04 cells and 2.6e\\+03 markers"):
+        prediction.cost_model(runs, "X", "sphere", 5e4, 2600)
+
+
+def _settling_runs(ds, errors, tau=0.75):
+    knobs = {"iterations": 1, "spacing": 0.5, "storage": "fp32"}
+    return [{"problem": "settling", "quantity": "Re_s", "box": "small", "d": d, "tau": tau, "device": "X", "error": e}
+            | knobs for d, e in zip(ds, errors)]  # fmt: skip
+
+
+def test_expected_error_interpolates_between_measured_diameters_only():
+    scene = Scene.load(ROOT / "scenes" / "ci_settling.toml")  # d = 6, tau = 0.75
+    band = prediction.expected_error(scene, _settling_runs([4, 9], [0.08, 0.02]))
+    # a power law through (4, 8 %) and (9, 2 %) at d = 6
+    assert band.value == pytest.approx(0.08 * (0.02 / 0.08) ** (math.log(6 / 4) / math.log(9 / 4)), rel=1e-12)
+    assert (band.low, band.high, band.measured_d) == (0.02, 0.08, (4, 9))
+    band = prediction.expected_error(scene, _settling_runs([5, 7], [0.05, 0.03]))  # d = 6 inside (5, 7)
+    assert band.measured_d == (5, 7)
+    for ds in ([8, 10], [2, 4]):  # 6 is more than 1.25 x outside both
+        with pytest.raises(LookupError, match="no measured settling runs near d = 6 "):
+            prediction.expected_error(scene, _settling_runs(ds, [0.05, 0.03]))
+    with pytest.raises(LookupError, match="no measured settling runs near tau = 0.75"):
+        prediction.expected_error(scene, _settling_runs([6], [0.05], tau=0.55))
+
+
+def test_check_names_the_impeller_diameter_and_prints_no_number_outside_the_measured_tanks(capsys):
+    """The tank runs measured so far are single-phase at D = 14.2 (d = 1) and 28 (no error, d = 2),
+    on the CPU: the paper's tank (D = 170) and the tiny suspension tank (D = 10, with particle
+    markers the measured tanks do not have) get no numbers."""
+    for name, diameter in (("tank_l4", "170"), ("ci_tank", "10")):
+        assert main(["check", str(ROOT / "scenes" / f"{name}.toml"), "--device", "cpu"]) == 0
+        out = capsys.readouterr().out
+        assert f"expected error: no measured tank runs near D = {diameter} (measured at D = 14.2)" in out, out
+        assert "expected run time: no measured tank runs on CPU near " in out and " 0 markers)" in out, out
+        assert "expected run time ≈" not in out and "at d = " not in out, out
 
 
 def test_check_prints_the_expected_error_and_run_time(capsys):

@@ -7,10 +7,13 @@ the micro channel (tip deflection), fixed particles in a held flow to the sphere
 array (drag). Its error is read from the measured runs of that problem with the scene's knobs
 (forcing iterations, marker spacing, storage; the nearest measured tau; of one device and box,
 so that all share one reference: those measured nearest the scene's d), interpolated in log d
-between the measured diameters that bracket the scene's (the nearest outside them); the band
-is the errors at those diameters. Its run time is run.steps at the ms per step of a
-least-squares fit ms/step = a cells + b markers to the runs of that problem on the named device
-(to all runs there if it has fewer than MIN_FITTED).
+between the measured diameters that bracket the scene's; the band is the errors at those
+diameters. Its run time is run.steps at the ms per step of a least-squares fit ms/step =
+a cells + b markers to at least MIN_FITTED runs of that problem on the named device.
+
+Nothing is extrapolated: a scene whose d (a tank's impeller diameter D), tau, cells or markers
+lie more than a factor NEAR outside the measured range gets "no measured runs near ..." instead
+of a number.
 """
 
 import json
@@ -25,6 +28,7 @@ from warpfib.preflight import estimated_markers
 TABLE_PATH = Path(__file__).resolve().parent / "data" / "tradeoff.json"
 TANK_D_PER_D = 170.07 / 12.0  # the paper's tank: D = 14.17 d (warpfib.units.tank_lattice)
 MIN_FITTED = 3  # runs of a problem its own cost model needs (two coefficients and a check)
+NEAR = 1.25  # how far past the measured range (a factor) a scene still counts as near it
 
 
 def run_key(run: dict) -> tuple:
@@ -60,6 +64,23 @@ def _same_knobs(run: dict, scene) -> bool:
     )
 
 
+def _near(value: float, measured) -> bool:
+    """Whether `value` lies within the measured range, widened by the factor NEAR."""
+    measured = list(measured)
+    return min(measured) / NEAR <= value <= max(measured) * NEAR
+
+
+def _scale_name(problem: str) -> tuple:
+    """(name, cells per d) of the length a problem's runs are told apart by: a tank's impeller
+    diameter D (its runs are single-phase: no particle d), else the particle diameter d."""
+    return ("D", TANK_D_PER_D) if problem == "tank" else ("d", 1.0)
+
+
+def _lengths(problem: str, ds) -> str:
+    name, per_d = _scale_name(problem)
+    return f"{name} = " + " and ".join(f"{per_d * m:.3g}" for m in sorted(ds))
+
+
 @dataclass(frozen=True)
 class ErrorBand:
     """The expected |error| of the scene's reference quantity at its d (interpolated) and the
@@ -77,14 +98,15 @@ class ErrorBand:
     box: str | None
 
     def line(self, scene) -> str:
-        at = " and ".join(f"{m:g}" for m in self.measured_d)
-        band = f"{100 * self.low:.2g} % measured at d = {at}" if self.low == self.high else (
-            f"{100 * self.low:.2g}-{100 * self.high:.2g} % measured at d = {at}"
+        at = _lengths(self.problem, self.measured_d)
+        band = f"{100 * self.low:.2g} % measured at {at}" if self.low == self.high else (
+            f"{100 * self.low:.2g}-{100 * self.high:.2g} % measured at {at}"
         )  # fmt: skip
         runs = f"{self.problem} runs" + (f" in the {self.box} box" if self.box else "")
+        name, per_d = _scale_name(self.problem)
         return (
-            f"expected {self.quantity} error ≈ {100 * self.value:.2g} % at d = {self.d:.3g} ({band}; {runs} at tau = "
-            f"{self.tau:g} with {_knobs(scene)}, on {self.device})"
+            f"expected {self.quantity} error ≈ {100 * self.value:.2g} % at {name} = {per_d * self.d:.3g} ({band}; {runs} "
+            f"at tau = {self.tau:g} with {_knobs(scene)}, on {self.device})"
         )
 
 
@@ -96,7 +118,8 @@ def _knobs(scene) -> str:
 
 
 def expected_error(scene, runs: list) -> ErrorBand:
-    """The error band of the scene from the measured runs; LookupError saying why there is none."""
+    """The error band of the scene from the measured runs; LookupError saying why there is none
+    (also where the scene's d or tau is not near the measured ones)."""
     problem = problem_of(scene)
     if problem is None:
         raise LookupError("no measured reference problem matches this scene")
@@ -110,12 +133,23 @@ def expected_error(scene, runs: list) -> ErrorBand:
     for r in matching:
         groups.setdefault((r["device"], r["box"]), []).append(r)
     matching = min(groups.values(), key=lambda g: (min(abs(math.log(r["d"] / d)) for r in g), -max(r["d"] for r in g)))
-    tau = min({r["tau"] for r in matching}, key=lambda t: abs(math.log((t - 0.5) / (scene.fluid.tau - 0.5))))
+    name, per_d = _scale_name(problem)
+    measured = {r["d"] for r in matching}
+    if not _near(d, measured):
+        raise LookupError(f"no measured {problem} runs near {name} = {per_d * d:.3g} (measured at {_lengths(problem, measured)})")
+    taus = {r["tau"] for r in matching}
+    if not _near(scene.fluid.tau - 0.5, [t - 0.5 for t in taus]):
+        listed = ", ".join(f"{t:g}" for t in sorted(taus))
+        raise LookupError(f"no measured {problem} runs near tau = {scene.fluid.tau:g} (measured at tau = {listed})")
+    tau = min(taus, key=lambda t: abs(math.log((t - 0.5) / (scene.fluid.tau - 0.5))))
     by_d = {}
     for r in matching:
         if r["tau"] == tau:
             by_d.setdefault(r["d"], []).append(abs(r["error"]))
     errors = {d: float(np.mean(e)) for d, e in sorted(by_d.items())}
+    if not _near(d, errors):
+        raise LookupError(f"no measured {problem} runs near {name} = {per_d * d:.3g} at tau = {tau:g} "
+                          f"(measured there at {_lengths(problem, errors)})")  # fmt: skip
     below, above = [m for m in errors if m <= d], [m for m in errors if m >= d]
     low, high = (below[-1] if below else above[0]), (above[0] if above else below[-1])
     if low == high:
@@ -138,16 +172,23 @@ def resolution(scene) -> float:
     return scene.particles.diameter
 
 
-def cost_model(runs: list, device: str, problem=None) -> tuple:
+def cost_model(runs: list, device: str, problem: str, cells: float, markers: float) -> tuple:
     """((a, b), runs fitted to): ms/step = a cells + b markers, fitted to the runs of `problem` on
-    `device` where there are at least MIN_FITTED, else to all runs there; LookupError if none
-    ran there."""
+    `device`; LookupError unless there are at least MIN_FITTED of them and `cells` and `markers`
+    lie near their measured ranges."""
     mine = [r for r in runs if r["device"] == device and "ms_per_step" in r]
     if not mine:
         measured = sorted({r["device"] for r in runs})
         raise LookupError(f"nothing measured on {device} (measured on: {', '.join(measured) or 'none'})")
-    same = [r for r in mine if r["problem"] == problem]
-    mine = same if len(same) >= MIN_FITTED else mine
+    mine = [r for r in mine if r["problem"] == problem]
+    if len(mine) < MIN_FITTED:
+        raise LookupError(f"{len(mine)} {problem} runs measured on {device}; a speed estimate needs {MIN_FITTED}")
+    measured_cells, measured_markers = [r["cells"] for r in mine], [r["markers"] for r in mine]
+    if not (_near(cells, measured_cells) and _near(markers, measured_markers)):
+        raise LookupError(
+            f"no measured {problem} runs on {device} near {cells:.3g} cells and {markers:.3g} markers (measured: "
+            f"{_span(measured_cells)} cells, {_span(measured_markers)} markers)"
+        )
     design = np.array([[r["cells"], r["markers"]] for r in mine], dtype=np.float64)
     ms = np.array([r["ms_per_step"] for r in mine])
     coefficients, *_ = np.linalg.lstsq(design, ms, rcond=None)
@@ -165,17 +206,24 @@ def lines(scene, device: str, runs=None) -> list:
         error = expected_error(scene, runs).line(scene)
     except LookupError as why:
         error = f"expected error: {why} (tools/tradeoff.py)"
+    problem = problem_of(scene)
     try:
-        (a, b), fitted = cost_model(runs, device, problem_of(scene))
+        if problem is None:
+            raise LookupError("no measured reference problem matches this scene")
+        (a, b), fitted = cost_model(runs, device, problem, scene.domain.volume, markers)
         ms = a * scene.domain.volume + b * markers
-        kinds = " and ".join(sorted({r["problem"] for r in fitted}))
         time = (
             f"expected run time ≈ {_duration(1e-3 * ms * scene.steps)} on {device} ({scene.steps} steps at ≈ {ms:.3g} ms "
-            f"a step, fitted to {len(fitted)} measured {kinds} runs there)"
+            f"a step, fitted to {len(fitted)} measured {problem} runs there)"
         )  # fmt: skip
     except LookupError as why:
         time = f"expected run time: {why}"
     return [error, time]
+
+
+def _span(values) -> str:
+    low, high = min(values), max(values)
+    return f"{low:.3g}" if low == high else f"{low:.3g}-{high:.3g}"
 
 
 def _duration(seconds: float) -> str:
