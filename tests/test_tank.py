@@ -19,6 +19,7 @@ from warpfib.io.checkpoint import read_checkpoint
 from warpfib.scene import Scene, SceneError
 from warpfib.scene.overrides import assign, without_table
 from warpfib.scene.placement import Geometry, body_x
+from warpfib.tank import TankRun
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 TINY = SCENES / "ci_tank.toml"
@@ -50,6 +51,19 @@ def test_tank_scenes_have_the_papers_groups(name):
     for key, value in PAPER.items():
         assert derived[key] == pytest.approx(value, rel=0.005), key
     assert derived["tip_mach"] == pytest.approx(0.231, abs=0.001)  # pi N D at one revolution in 4000 steps, d = 12
+
+
+@pytest.mark.parametrize("name", ["tank_l4", "tank_l6", "tank_l4_d8", "tank_l6_d8"])
+def test_tank_scenes_run_150_revolutions_with_a_row_every_tenth_of_one(name):
+    """Rows every 0.1/N to within one step (the paper's flow time scale, 400 steps at d = 12),
+    >= 150 revolutions (>= 100 to the steady state and 25 to average over), and the ramp of one
+    revolution that puts the turned revolutions 0.5 behind tN."""
+    scene = Scene.load(SCENES / f"{name}.toml")
+    revolution = scene.impeller.steps_per_revolution
+    assert abs(scene.output.interval - 0.1 * revolution) <= 1.0
+    assert scene.steps >= 150 * revolution
+    assert scene.output.checkpoint == pytest.approx(10 * revolution, rel=0.01)
+    assert 0.5 * scene.impeller.ramp_steps / revolution == pytest.approx(0.5)
 
 
 def test_single_phase_tank_scenes_match_the_suspension_ones():
@@ -121,6 +135,14 @@ def test_run_from_the_bed_records_power_plots_and_resumes_bit_identically(bed, t
         assert np.allclose(s["power_number"][1:], s["power_number_fluid"][1:] + s["power_number_solids"][1:])
         for name in ("torque_fluid", "torque_solids", "position", "torque_steps"):
             assert np.array_equal(s[name][:], t[name][:], equal_nan=True), name
+    # tN = steps N on every row, a row every output.interval; revolutions turned trail tN by half the ramp
+    scene, run = Scene.load(TINY), TankRun.load(whole)
+    n = 1.0 / scene.impeller.steps_per_revolution
+    assert np.array_equal(run.step, np.arange(0, scene.steps + 1, scene.output.interval))
+    assert np.allclose(run.time_n, run.step * n, rtol=1e-12)
+    past = run.step >= scene.impeller.ramp_steps
+    assert past.sum() == 2 and np.allclose(run.revolutions[past], run.time_n[past] - 0.5 * scene.impeller.ramp_steps * n)
+    assert run.steady() is None  # a third of a revolution: no window of 25 yet
     assert main(["plot", str(whole)]) == 0
     assert {p.name for p in (whole / "plots").iterdir()} >= {"tank_height_deflection.png", "tank_power_number.png"}
 

@@ -72,49 +72,72 @@ def plot_run(run_dir) -> list:
     return paths
 
 
-def plot_tank(runs, out, from_revolution=None) -> list:
-    """The paper's tank figures for one or more runs (warpfib.tank): ⟨z_p⟩/H and ⟨Δw⟩/d against
-    revolutions (Fig. 9), φ(z) (Fig. 11), the pdf of Δw/d and ⟨Δw⟩/d against z (Fig. 12), Po
-    per step (Fig. 13) and, for more than one run, the mean Po against σ (Fig. 14); averages
-    over `from_revolution` on [each run's second half]. Returns the PNG paths."""
+def plot_tank(runs, out, start=None, length=None) -> list:
+    """The paper's tank figures for one or more runs (warpfib.tank) against tN: ⟨z_p⟩/H and
+    ⟨Δw⟩/d (Fig. 9), and over each run's steady window (`TankRun.steady(length, start)`; runs
+    without one are left out there) φ(z) (Fig. 11), the pdf of z_p/H, the pdf of Δw/d and ⟨Δw⟩/d
+    against z (Fig. 12), Po per step (Fig. 13) and, for more than one run, the mean Po fluid,
+    solids and total against σ (Fig. 14); the paper's trends written beneath. Returns the PNG paths."""
+    import textwrap
+
     import matplotlib.pyplot as plt
 
     from warpfib import tank
 
     out, paths = Path(out), []
+    length = tank.WINDOW_REVOLUTIONS if length is None else length
+    windows = {id(r): r.steady(length, start) for r in runs}
     particles = [r for r in runs if r.position is not None]
     flexible = [r for r in particles if r.delta_w is not None]
+    steady = [r for r in runs if windows[id(r)] is not None]
 
-    def save(fig, name):
+    def save(fig, name, trend=None):
         fig.tight_layout()
+        if trend:
+            fig.subplots_adjust(bottom=fig.subplotpars.bottom + 0.12)
+            fig.text(0.02, 0.01, textwrap.fill(tank.PAPER_TRENDS[trend], 80), fontsize=6.5, va="bottom")
         path = out / f"{name}.png"
         fig.savefig(path, dpi=120)
         plt.close(fig)
         paths.append(path)
 
+    def label(r):
+        return r.label() + ("" if windows[id(r)] is not None else " (not stationary yet)")
+
+    def shade(ax, r, color):
+        window = windows[id(r)]
+        if window is not None:
+            ax.axvspan(window.start, window.end, color=color, alpha=0.12)
+
     if particles:
-        fig, axes = plt.subplots(2, 1, figsize=(5, 5), sharex=True)
+        fig, axes = plt.subplots(2, 1, figsize=(5, 5.6), sharex=True)
         for r in particles:
-            axes[0].plot(r.revolutions, tank.mean_height(r), label=r.label())
+            line = axes[0].plot(r.time_n, tank.mean_height(r), label=label(r))[0]
+            shade(axes[0], r, line.get_color())
         for r in flexible:
-            axes[1].plot(r.revolutions, tank.mean_deflection(r), label=r.label())
+            line = axes[1].plot(r.time_n, tank.mean_deflection(r), label=label(r))[0]
+            shade(axes[1], r, line.get_color())
         axes[0].set_ylabel(r"$\langle z_p \rangle / H$")
         axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
-        axes[1].set_xlabel("impeller revolutions")
-        axes[0].legend(fontsize="small")
-        save(fig, "tank_height_deflection")
-        fig, ax = plt.subplots(figsize=(4, 5))
-        for r in particles:
-            z, phi = tank.solids_fraction_profile(r, r.steady(from_revolution))
-            ax.plot(phi, z, label=r.label())
-        ax.set_xlabel(r"solids fraction $\phi$")
-        ax.set_ylabel("$z / H$")
-        ax.legend(fontsize="small")
-        save(fig, "tank_solids_fraction")
-    if flexible:
-        fig, axes = plt.subplots(2, 1, figsize=(5, 6))
-        for r in flexible:
-            rows = r.steady(from_revolution)
+        axes[1].set_xlabel("$tN$ (shaded: the steady window averaged over)")
+        axes[0].legend(fontsize="x-small")
+        save(fig, "tank_height_deflection", "height")
+    if any(r in steady for r in particles):
+        fig, axes = plt.subplots(1, 2, figsize=(7, 4.6))
+        for r in (r for r in particles if r in steady):
+            z, phi = tank.solids_fraction_profile(r, windows[id(r)].rows)
+            axes[0].plot(phi, z, label=r.label())
+            z, density = tank.height_pdf(r, windows[id(r)].rows)
+            axes[1].plot(density, z, label=r.label())
+        axes[0].set_xlabel(r"solids fraction $\phi$")
+        axes[1].set_xlabel("pdf of $z_p / H$")
+        axes[0].set_ylabel("$z / H$")
+        axes[0].legend(fontsize="x-small")
+        save(fig, "tank_solids_fraction", "height")
+    if any(r in steady for r in flexible):
+        fig, axes = plt.subplots(2, 1, figsize=(5, 6.4))
+        for r in (r for r in flexible if r in steady):
+            rows = windows[id(r)].rows
             axes[0].semilogy(*tank.deflection_pdf(r, rows), label=r.label())
             z, mean = tank.deflection_profile(r, rows)
             axes[1].plot(z, mean, "o-", label=r.label())
@@ -122,30 +145,30 @@ def plot_tank(runs, out, from_revolution=None) -> list:
         axes[0].set_ylabel("pdf")
         axes[1].set_xlabel("$z / H$")
         axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
-        axes[0].legend(fontsize="small")
-        save(fig, "tank_deflection")
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+        axes[0].legend(fontsize="x-small")
+        save(fig, "tank_deflection", "deflection")
+    fig, ax = plt.subplots(figsize=(6, 3.8))
     for r in runs:
-        revolutions, fluid, solids = tank.power_steps(r)
-        line = ax.plot(revolutions, fluid + solids, lw=0.8, label=f"{r.label()}: total")[0]
-        ax.plot(revolutions, fluid, lw=0.6, ls="--", color=line.get_color(), label="fluid")
-        ax.plot(revolutions, solids, lw=0.6, ls=":", color=line.get_color(), label="solids")
-    ax.set_xlabel("impeller revolutions")
+        time_n, fluid, solids = tank.power_steps(r)
+        line = ax.plot(time_n, fluid + solids, lw=0.8, label=f"{label(r)}: total")[0]
+        ax.plot(time_n, fluid, lw=0.6, ls="--", color=line.get_color(), label="fluid")
+        ax.plot(time_n, solids, lw=0.6, ls=":", color=line.get_color(), label="solids")
+    ax.set_xlabel("$tN$")
     ax.set_ylabel("Po")
     ax.legend(fontsize="x-small", ncol=2)
-    save(fig, "tank_power_number")
-    stiff = [r for r in flexible if r.sigma is not None]
+    save(fig, "tank_power_number", "power")
+    stiff = [r for r in flexible if r.sigma is not None and r in steady]
     if len(stiff) > 1:
-        fig, ax = plt.subplots(figsize=(5, 3.5))
+        fig, ax = plt.subplots(figsize=(5, 4))
         for aspect, fill in zip(sorted({r.aspect for r in stiff}), ("none", "full")):
             group = sorted((r for r in stiff if r.aspect == aspect), key=lambda r: r.sigma)
             sigma = [r.sigma for r in group]
-            means = [tank.mean_power_numbers(r, r.steady(from_revolution)) for r in group]
+            means = [tank.steady_means(r, windows[id(r)]) for r in group]
             for key, marker in (("total", "o"), ("fluid", "s"), ("solids", "^")):
-                ax.semilogx(sigma, [m[key] for m in means], marker=marker, fillstyle=fill,
+                ax.semilogx(sigma, [m[f"Po_{key}"] for m in means], marker=marker, fillstyle=fill,
                             label=f"ℓ/d = {aspect:.3g}, {key}")  # fmt: skip
         ax.set_xlabel(r"$\sigma$")
         ax.set_ylabel(r"time-averaged Po")
         ax.legend(fontsize="x-small")
-        save(fig, "tank_power_against_sigma")
+        save(fig, "tank_power_against_sigma", "power")
     return paths

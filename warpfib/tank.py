@@ -1,26 +1,35 @@
 """Analysis of stirred-tank runs (Derksen 2020, §5.3, Figs. 9 and 11-14) from their series.h5.
 
-Averages "after steady state" are over the output rows from `from_revolution` on (default: the
-second half of the revolutions turned). Per-particle series are the particle centres,
-orientations and Δw/d = |w(0) − w(ℓ/2)| / d (`delta_w_magnitude`, flexible cylinders); the
-power numbers are the interval means the series holds, and per step `torque_steps`.
+Time is the paper's tN: steps times N (revolutions per step), counted from the start of the run
+with the impeller's ramp; the revolutions turned (`impeller_revolutions`, θ/2π) trail it by half
+the ramp (0.5 after a ramp of one revolution). Averages "after steady state" are over a window of
+WINDOW_REVOLUTIONS in tN: by default the first over which ⟨z_p⟩/H and ⟨Δw⟩/d (Po in a
+single-phase tank) show no significant drift (warpfib.stationary), or from a given tN on.
+Per-particle series are the particle centres, orientations and Δw/d = |w(0) − w(ℓ/2)| / d
+(`delta_w_magnitude`, flexible cylinders); the power numbers are the interval means the series
+holds, and per step `torque_steps`.
 """
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 
 import h5py
 import numpy as np
 
-from warpfib import units
+from warpfib import stationary, units
 from warpfib.bodies import quat_rotate
-from warpfib.impeller import turned
 
 SAMPLES_ALONG, SAMPLES_ACROSS = 8, 12  # volume samples of a cylinder for the solids fraction profile
 POWER_NUMBERS = {"fluid": "_fluid", "solids": "_solids", "total": ""}  # suffixes of the series' power_number*
+WINDOW_REVOLUTIONS = 25.0  # the paper's averages over 25 revolutions after the steady state (§5.3)
+# What Derksen (2020) finds (§5.3), written beside the figures that show it.
+PAPER_TRENDS = {
+    "height": "paper (Fig. 9): <z_p> -> 0.36 H for every l/d = 4 case, l/d = 6 slightly higher; steady after >= 100 revolutions",
+    "deflection": "paper (Figs. 9, 12): <dw>/d grows as sigma falls; l/d = 4, sigma = 5 close to l/d = 6, sigma = 50",
+    "power": "paper (Figs. 13, 14): total Po falls with sigma below 50 and is flat from 50 on; solids Po small at "
+             "sigma = 5, large at sigma = 50; l/d = 6, sigma = 50 close to l/d = 4, sigma = 5",
+}  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -61,6 +70,11 @@ class TankRun:
             )
 
     @property
+    def time_n(self) -> np.ndarray:
+        """tN per row: steps times revolutions per step."""
+        return self.step * float(self.derived["impeller_speed"])
+
+    @property
     def height(self) -> float:
         return float(self.derived["cells"][2])
 
@@ -78,10 +92,22 @@ class TankRun:
         stiffness = "rigid" if self.sigma is None else f"σ = {self.sigma:.3g}"
         return f"ℓ/d = {self.aspect:.3g}, {stiffness}"
 
-    def steady(self, from_revolution: float | None = None) -> np.ndarray:
-        """Rows from `from_revolution` on [half the revolutions turned]."""
-        start = 0.5 * self.revolutions[-1] if from_revolution is None else from_revolution
-        return self.revolutions >= start
+    def indicators(self) -> dict:
+        """name -> per-row series whose drift tells the steady state: ⟨z_p⟩/H and ⟨Δw⟩/d, or Po
+        where there are no particles."""
+        found = {}
+        if self.position is not None:
+            found["<z_p>/H"] = mean_height(self)
+        if self.delta_w is not None:
+            found["<dw>/d"] = mean_deflection(self)
+        return found or {"Po": self.power_number["total"]}
+
+    def steady(self, length: float = WINDOW_REVOLUTIONS, start: float | None = None) -> stationary.Window | None:
+        """The window of `length` in tN the steady averages are over: from tN = `start` if given,
+        else the first without drift in `indicators`; None where the run has none yet."""
+        if start is not None:
+            return stationary.window_at(self.time_n, start, length)
+        return stationary.stationary_window(self.time_n, list(self.indicators().values()), length)
 
 
 def mean_height(run: TankRun) -> np.ndarray:
@@ -92,6 +118,21 @@ def mean_height(run: TankRun) -> np.ndarray:
 def mean_deflection(run: TankRun) -> np.ndarray:
     """⟨Δw⟩ / d per row (Fig. 9, bottom)."""
     return run.delta_w.mean(axis=1)
+
+
+def height_pdf(run: TankRun, rows, bins: int = 40) -> tuple:
+    """(z_p/H bin centres, pdf of the particle centres' heights) over all particles and the given rows."""
+    density, edges = np.histogram(run.position[rows][..., 2].ravel() / run.height, bins=bins, range=(0, 1), density=True)
+    return 0.5 * (edges[1:] + edges[:-1]), density
+
+
+def steady_means(run: TankRun, window: stationary.Window) -> dict:
+    """⟨z_p⟩/H, ⟨Δw⟩/d (NaN where the run has none) and Po fluid, solids and total over the window."""
+    rows = window.rows
+    means = {f"Po_{k}": v for k, v in mean_power_numbers(run, rows).items()}
+    means["<z_p>/H"] = float(mean_height(run)[rows].mean()) if run.position is not None else float("nan")
+    means["<dw>/d"] = float(mean_deflection(run)[rows].mean()) if run.delta_w is not None else float("nan")
+    return means
 
 
 def _volume_samples(diameter: float, length: float) -> np.ndarray:
@@ -143,16 +184,14 @@ def mean_power_numbers(run: TankRun, rows) -> dict:
 
 
 def power_steps(run: TankRun) -> tuple:
-    """(revolutions, Po fluid, Po solids) at every recorded step (Fig. 13)."""
+    """(tN, Po fluid, Po solids) at every recorded step (Fig. 13)."""
     d = run.derived
     n, diameter = d["impeller_speed"], d["impeller_diameter"]
-    settings = SimpleNamespace(speed=n, ramp_steps=d["ramp_steps"])
     steps, torque = [np.zeros(0, dtype=np.int64)], [np.zeros((0, 2))]
     for previous, step, rows in zip(run.step[:-1], run.step[1:], run.torque_steps[1:]):
         count = int(min(step - previous, len(rows)))
         steps.append(np.arange(step - count, step))
         torque.append(rows[:count])
     steps, torque = np.concatenate(steps), np.concatenate(torque)
-    revolutions = np.array([turned(settings, s) for s in steps]) / (2.0 * math.pi)
     po = units.power_number(torque, n, diameter)
-    return revolutions, po[:, 0], po[:, 1]
+    return steps * float(n), po[:, 0], po[:, 1]

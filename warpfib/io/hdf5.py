@@ -7,7 +7,9 @@ output adds its row to the last block, writes that block whole and then the inde
 beside itself and renamed over the old one (warpfib.io.atomic). So a reader — `h5py.File(path)`
 on a live run, or after a kill at any instant — always opens complete files, and every row the
 index maps is one its block already holds. A row costs one block and the small index, not the
-whole series.
+whole series. A block holds each quantity as one chunk, compressed (gzip with byte shuffle):
+particle rows of a stirred tank, every 0.1 revolutions over 150, fill a few MB, not tens.
+`export` writes a series as one self-contained file, for copying it elsewhere.
 
 Every series dataset has a `units` attribute, the unit of its numbers (lattice units: cell,
 step, and the mass unit rho_f cell^3, written "rho cell^3"), and where the scene has [units]
@@ -27,6 +29,7 @@ from warpfib.io import atomic
 
 FORMAT = "warpfib-series-2"
 BLOCK_BYTES = 4 << 20  # a block is rewritten at every output of its rows: keep that cheap
+COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}  # fast: a block is rewritten often
 
 # name: (unit of the stored numbers, SI unit, exponents of the lattice (mass, length, time)
 # units in it); None for numbers without a unit (counts, ratios).
@@ -187,7 +190,8 @@ class SeriesFile:
     def _write_block(self, temporary):
         with h5py.File(temporary, "w") as f:
             for name, rows in self.current.items():
-                f.create_dataset(name, data=np.stack(rows))
+                data = np.stack(rows)
+                f.create_dataset(name, data=data, **_compressed(data.shape))
 
     def _write_index(self):
         atomic.replace(self.path, self._index)
@@ -211,6 +215,24 @@ class SeriesFile:
         for path in atomic.parts_folder(self.path).iterdir():
             if path.name not in used:
                 path.unlink(missing_ok=True)
+
+
+def export(path, out):
+    """The series at `path` (also of a live run) as one file at `out` without block files: its
+    attributes and /series datasets with their units, each chunked by rows and compressed."""
+    with h5py.File(path, "r") as f, h5py.File(out, "w") as g:
+        g.attrs.update({key: value for key, value in f.attrs.items() if key != "blocks"})
+        group = g.create_group("series")
+        for name, data in f["series"].items():
+            values = data[:]
+            rows = max(1, min(len(values), BLOCK_BYTES // max(1, values[:1].nbytes)))
+            copy = group.create_dataset(name, data=values, **_compressed((rows, *values.shape[1:])))
+            copy.attrs.update(data.attrs)
+
+
+def _compressed(chunk: tuple) -> dict:
+    """Keywords of create_dataset for chunks of this shape, compressed; none for empty data."""
+    return {"chunks": chunk, **COMPRESSION} if all(chunk) else {}
 
 
 def _check_block(path: Path, names, rows: int):
