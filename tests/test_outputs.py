@@ -13,7 +13,7 @@ from rundirs import assert_same_run, digests, frames, rows, series, tiny_scene_f
 
 from warpfib.cli import main
 from warpfib.io.checkpoint import read_checkpoint
-from warpfib.io.hdf5 import SERIES_UNITS
+from warpfib.io.hdf5 import SERIES_UNITS, SeriesFile, export
 from warpfib.run import resume, run
 from warpfib.scene import Scene
 from warpfib.scene.overrides import assign
@@ -129,6 +129,32 @@ def test_a_run_being_written_opens_in_h5py_and_plots(tmp_path):
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
+
+
+def test_series_blocks_are_compressed_and_export_to_one_equal_file(tmp_path):
+    """Rows of 411 particles (a tank's) in gzip-compressed single-chunk blocks, smaller than the
+    raw numbers; `export` writes the same numbers and units into one file without blocks."""
+    rng = np.random.default_rng(0)
+    series = SeriesFile(tmp_path / "series.h5", "scene text", {"viscosity": 0.1})
+    for step in range(50):
+        series.append({"step": step * 267, "position": rng.uniform(0, 160, (411, 3)).astype(np.float32),
+                       "delta_w_magnitude": np.zeros(411)})  # fmt: skip
+    block = tmp_path / "series.d" / "000000.h5"
+    with h5py.File(block) as f:
+        assert f["position"].compression == "gzip" and f["position"].chunks == (50, 411, 3)
+    assert block.stat().st_size < 0.8 * 50 * 411 * (12 + 8)  # zeros and shuffled float32 compress
+    export(tmp_path / "series.h5", tmp_path / "one.h5")
+    (tmp_path / "series.h5").rename(tmp_path / "moved.h5")  # the export needs no blocks beside it
+    with h5py.File(tmp_path / "one.h5") as f, h5py.File(tmp_path / "moved.h5") as g:
+        assert "blocks" not in f.attrs and f.attrs["scene"] == "scene text"
+        for name in ("step", "position", "delta_w_magnitude"):
+            assert np.array_equal(f["series"][name][:], series_rows(tmp_path, name)) and f["series"][name].compression == "gzip"
+            assert f["series"][name].attrs["units"] == g["series"][name].attrs["units"]
+
+
+def series_rows(folder, name):
+    with h5py.File(folder / "series.d" / "000000.h5") as f:
+        return f[name][:]
 
 
 def test_plot_writes_pngs(tmp_path):

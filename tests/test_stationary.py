@@ -59,3 +59,74 @@ def test_a_run_shorter_than_its_plateau_plus_a_window_is_not_stationary_yet():
     assert stationary.window_at(T[short], 40.0, WINDOW) is None
     window = stationary.window_at(T, 40.0, WINDOW)
     assert (window.start, window.end) == (40.0, 65.0) and "tN = 40 to 65 (251 rows)" == window.describe()
+
+
+def synthetic_tank(folder, revolutions=150.0, plateau_from=100.0, sigma=50.0):
+    """A tank series in the layout a run's export has (warpfib.io.hdf5.export): 20 particles
+    whose mean height rises to 0.36 H at tN = plateau_from and stays, Δw/d steady at 0.2, Po fluid
+    2 and solids 0.5 with noise; rows every 400 steps, N = 1/4000."""
+    import json
+
+    import h5py
+
+    n, h, count = 1.0 / 4000, 240.0, 20
+    derived = {"cells": [251, 251, 240], "impeller_speed": n, "impeller_diameter": 170.07, "ramp_steps": 4000,
+               "diameter": 12.0, "length": 48.0, "sigma": sigma, "particle_volume": 5428.7}  # fmt: skip
+    rng = np.random.default_rng(3)
+    step = np.arange(0, int(revolutions * 4000) + 1, 400)
+    t, rows = step * n, len(step)
+    z = h * (0.1 + 0.26 * np.minimum(t / plateau_from, 1.0))[:, None] + 2.0 * rng.standard_normal((rows, count))
+    fluid, solids = 2.0 + 0.05 * rng.standard_normal(rows), 0.5 + 0.05 * rng.standard_normal(rows)
+    position = np.stack([np.full((rows, count), 125.0), np.full((rows, count), 125.0), z], axis=-1)
+    with h5py.File(folder / "series.h5", "w") as f:
+        f.attrs["derived"] = json.dumps(derived)
+        s = f.create_group("series")
+        for name, values in {
+            "step": step, "impeller_revolutions": t - 0.5, "position": position,
+            "quaternion": np.tile([0.0, 0.0, 0.0, 1.0], (rows, count, 1)),
+            "delta_w_magnitude": np.abs(0.2 + 0.01 * rng.standard_normal((rows, count))),
+            "power_number_fluid": fluid, "power_number_solids": solids, "power_number": fluid + solids,
+            "torque_steps": np.zeros((rows, 400, 2)),
+        }.items():  # fmt: skip
+            s.create_dataset(name, data=values)
+    return folder
+
+
+def test_tank_study_averages_the_25_revolutions_after_the_steady_state(tmp_path, capsys):
+    """tools/tank_study.py on a synthetic run flat from tN = 100: the window starts within 5
+    revolutions of 100 and spans 25, its means are the plateau's (<z_p>/H = 0.36, Po 2 + 0.5), and
+    a run that stops at tN = 110 is "not stationary yet"."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import tank_study
+
+    steady, short = tmp_path / "steady", tmp_path / "short"
+    steady.mkdir(), short.mkdir()
+    synthetic_tank(steady), synthetic_tank(short, revolutions=110.0, sigma=5.0)
+    rows = tank_study.main([str(steady), str(short), "--out", str(tmp_path / "figures")])
+    out = capsys.readouterr().out
+    start, end = rows[0]["window"]
+    assert 95.0 <= start <= 105.0 and end == pytest.approx(start + 25.0), (start, end)
+    assert rows[0]["<z_p>/H"] == pytest.approx(0.36, abs=0.01 if start < 100 else 0.002)
+    assert rows[0]["Po_total"] == pytest.approx(2.5, abs=0.01) and rows[0]["<dw>/d"] == pytest.approx(0.2, abs=0.002)
+    assert rows[1]["window"] is None and "not stationary yet" in out
+    assert "<z_p> -> 0.36 H" in out and "total Po falls with sigma below 50" in out
+    assert (tmp_path / "figures" / "tank_deflection.png").is_file()
+
+
+def test_tank_grid_recovers_the_order_and_limit_of_a_power_law():
+    """Po = 5 + 300 D^-1.5 at D = 113, 170, 227: order 1.5 and Po_inf = 5 to 1e-9; a sign change
+    of the differences gives no order."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import tank_grid
+
+    points = [(d, 5.0 + 300.0 * d**-1.5) for d in (113.38, 170.07, 226.76)]
+    result = tank_grid.richardson(points)
+    assert result["order"] == pytest.approx(1.5, abs=1e-9) and result["limit"] == pytest.approx(5.0, abs=1e-9)
+    assert tank_grid.richardson([(113.38, 5.2), (170.07, 5.1), (226.76, 5.15)])["order"] is None
+    assert tank_grid.richardson(points[:2])["why"] == "2 stationary runs; the order needs 3"

@@ -72,6 +72,17 @@ def test_single_phase_tank_scenes_match_the_suspension_ones():
         assert a["impeller"] == b["impeller"] and a["fluid"] == b["fluid"] and a["domain"] == b["domain"]
 
 
+def test_the_finest_single_phase_tank_is_the_paper_one_at_d_16():
+    """tank_single_d16: D = 16/12 of the paper's 170.07 cells, Re = 87 and the tip Mach number of
+    d = 12, so the three single-phase scenes differ only in resolution."""
+    fine, paper = (Scene.load(SCENES / f"{n}.toml") for n in ("tank_single_d16", "tank_single"))
+    assert fine.impeller.diameter == pytest.approx(16 / 12 * paper.impeller.diameter, rel=1e-3)
+    a, b = fine.derived(), paper.derived()
+    assert a["impeller_reynolds"] == pytest.approx(87.0, rel=0.005)
+    assert a["tip_mach"] == pytest.approx(b["tip_mach"], rel=0.005)
+    assert [n / f for n, f in zip(fine.domain.shape, paper.domain.shape)] == pytest.approx([16 / 12] * 3, rel=0.005)
+
+
 def test_set_changes_one_key_and_keeps_the_comments():
     text = (SCENES / "tank_l4.toml").read_text()
     changed = assign(text, "groups.sigma=15")

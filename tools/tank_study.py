@@ -21,7 +21,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-from warpfib import tank
+from warpfib import stationary, tank
 from warpfib.plot import plot_tank
 
 COLUMNS = ("<z_p>/H", "<dw>/d", "Po_fluid", "Po_solids", "Po_total")
@@ -30,8 +30,10 @@ COLUMNS = ("<z_p>/H", "<dw>/d", "Po_fluid", "Po_solids", "Po_total")
 def summary(run: tank.TankRun, length: float, start: float | None) -> dict:
     """One run's row: its case, how far it ran, its steady window (or None) and the means over it."""
     window = run.steady(length, start)
+    last = stationary.window_at(run.time_n, max(0.0, run.time_n[-1] - 1.0), min(1.0, run.time_n[-1]))
     row = {"run": run.name, "aspect": run.aspect, "sigma": run.sigma, "tN": float(run.time_n[-1]),
-           "window": None if window is None else [window.start, window.end]}  # fmt: skip
+           "window": None if window is None else [window.start, window.end],
+           "last_revolution": tank.steady_means(run, last)}  # fmt: skip
     return row | (tank.steady_means(run, window) if window is not None else {})
 
 
@@ -44,10 +46,14 @@ def table(rows, length: float) -> list:
         head = f"{r['run']:<24} {aspect:>4} {sigma:>6} {r['tN']:7.1f}  "
         if r["window"] is None:
             lines.append(head + f"not stationary yet (no {length:g}-revolution window without drift)")
-            continue
-        means = "".join(f"{r[c]:10.4f}" if not math.isnan(r[c]) else f"{'-':>10}" for c in COLUMNS)
-        lines.append(head + f"{r['window'][0]:7.1f} to {r['window'][1]:7.1f}  " + means)
+        else:
+            lines.append(head + f"{r['window'][0]:7.1f} to {r['window'][1]:7.1f}  " + _means(r))
+        lines.append(f"{'':<24} {'':>4} {'':>6} {'':>7}  {'the last revolution':<20}" + _means(r["last_revolution"]))
     return lines
+
+
+def _means(means: dict) -> str:
+    return "".join(f"{means[c]:10.4f}" if not math.isnan(means[c]) else f"{'-':>10}" for c in COLUMNS)
 
 
 def main(argv=None):

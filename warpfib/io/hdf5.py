@@ -28,7 +28,7 @@ import numpy as np
 from warpfib.io import atomic
 
 FORMAT = "warpfib-series-2"
-BLOCK_BYTES = 4 << 20  # a block is rewritten at every output of its rows: keep that cheap
+BLOCK_BYTES = 2 << 20  # a block is rewritten at every output of its rows: keep that cheap
 COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}  # fast: a block is rewritten often
 
 # name: (unit of the stored numbers, SI unit, exponents of the lattice (mass, length, time)
