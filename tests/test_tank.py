@@ -58,7 +58,7 @@ def test_tank_scenes_run_150_revolutions_with_a_row_every_tenth_of_one(name):
     """Rows every 0.1/N to within one step (the paper's flow time scale, 400 steps at d = 12),
     >= 150 revolutions (>= 100 to the steady state and 25 to average over), and the ramp of one
     revolution that puts the turned revolutions 0.5 behind tN."""
-    scene = Scene.load(SCENES / f"{name}.toml")
+    scene = Scene.from_text(assign((SCENES / f"{name}.toml").read_text(), "particles.count=1"))  # no placement of 411
     revolution = scene.impeller.steps_per_revolution
     assert abs(scene.output.interval - 0.1 * revolution) <= 1.0
     assert scene.steps >= 150 * revolution

@@ -120,7 +120,7 @@ def plot_tank(runs, out, start=None, length=None) -> list:
         axes[0].set_ylabel(r"$\langle z_p \rangle / H$")
         axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
         axes[1].set_xlabel("$tN$ (shaded: the steady window averaged over)")
-        axes[0].legend(fontsize="x-small")
+        axes[0].legend(fontsize="x-small", loc="lower right")  # "best" is slow over thousands of rows
         save(fig, "tank_height_deflection", "height")
     if any(r in steady for r in particles):
         fig, axes = plt.subplots(1, 2, figsize=(7, 4.6))
@@ -155,7 +155,7 @@ def plot_tank(runs, out, start=None, length=None) -> list:
         ax.plot(time_n, solids, lw=0.6, ls=":", color=line.get_color(), label="solids")
     ax.set_xlabel("$tN$")
     ax.set_ylabel("Po")
-    ax.legend(fontsize="x-small", ncol=2)
+    ax.legend(fontsize="x-small", ncol=2, loc="upper right")
     save(fig, "tank_power_number", "power")
     stiff = [r for r in flexible if r.sigma is not None and r in steady]
     if len(stiff) > 1:
