@@ -40,6 +40,15 @@ def test_the_steady_state_starts_where_the_ramp_ends(seed):
         assert y[rows].mean() == pytest.approx(0.36, abs=4 * 0.005 / np.sqrt(np.count_nonzero(rows)))
 
 
+def test_a_window_of_too_few_rows_is_never_steady():
+    """29 rows over a window: fewer than 3 a block, so no test, even of a constant."""
+    t = np.linspace(0.0, 25.0, 29)
+    assert stationary.drift(t, np.ones_like(t))[1] == np.inf and not stationary.is_flat(t, np.ones_like(t))
+    assert stationary.stationary_window(t, [np.ones_like(t)], 25.0) is None
+    t = np.linspace(0.0, 25.0, 30)
+    assert stationary.stationary_window(t, [np.ones_like(t)], 25.0).start == 0.0
+
+
 def test_every_series_must_be_steady():
     """The later of two series' plateaus decides: one flat from 40, one from 90."""
     window = stationary.stationary_window(T, [ramp_then_plateau(1), ramp_then_plateau(2, end=90.0)], WINDOW)

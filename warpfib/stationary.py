@@ -16,6 +16,7 @@ import numpy as np
 
 BLOCKS = 10  # block means a window is judged by
 K = 2.0  # standard errors of the slope a drift may reach and still count as none
+MIN_BLOCK_ROWS = 3  # rows a block mean needs: a single row's jump would pass for scatter
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -33,10 +34,10 @@ class Window:
 def drift(t: np.ndarray, y: np.ndarray, blocks: int = BLOCKS) -> tuple:
     """(slope, its standard error) of a line through the means of `blocks` consecutive blocks of
     the finite rows of (t, y), the scatter of a block mean taken from successive differences;
-    the error is inf where there are fewer than 3 blocks of rows."""
+    the error is inf where there are fewer than 3 blocks or fewer than MIN_BLOCK_ROWS rows a block."""
     finite = np.isfinite(y)
     t, y = t[finite], y[finite]
-    if blocks < 3 or len(t) < blocks:
+    if blocks < 3 or len(t) < MIN_BLOCK_ROWS * blocks:
         return float("nan"), float("inf")
     parts = np.array_split(np.arange(len(t)), blocks)
     tb = np.array([t[p].mean() for p in parts])

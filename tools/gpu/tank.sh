@@ -21,10 +21,11 @@
 #
 # TINY=1 runs every part end to end at a tiny size on DEVICE [cpu with TINY=1, else cuda:0]:
 # the cases on scenes/ci_tank.toml (four d = 4 cylinders, D = 10, 16^3; l/d = 2.5 for "l6", the
-# same box for "d12": the path, not the physics), REVS [2] revolutions a case, rows every 0.05
-# revolutions, steady windows of WINDOW [0.5] revolutions, legs of BUDGET [60] s; the grid on the
-# single-phase tank scaled to D = 14.2, 21.3, 28.3 (tools/tradeoff.py `Tank`), 4 revolutions,
-# windows of 1. `all` runs every part (beds, cases, grid, the d = 12 bed and case) until done:
+# same box for "d12": the path, not the physics), REVS [2] revolutions a case, rows every 1/60
+# revolution (a window needs 30 rows, 3 a block), steady windows of WINDOW [0.5] revolutions,
+# legs of BUDGET [60] s; the grid on the single-phase tank scaled to D = 14.2, 21.3, 28.3
+# (tools/tradeoff.py `Tank`), 4 revolutions, rows every 1/30 revolution, windows of 1. `all`
+# runs every part (beds, cases, grid, the d = 12 bed and case) until done:
 #   TINY=1 OUT=runs/tiny/out tools/gpu/tank.sh all
 set -euo pipefail
 
@@ -44,7 +45,7 @@ CASES=("l4 5" "l4 15" "l4 50" "l4 150" "l6 50")
 
 scene_args() {  # l4|l6 d8|d12 -> the scene file and its --set options
   if [ "$TINY" = 1 ]; then
-    echo "scenes/ci_tank.toml --set output.interval=30 --set output.checkpoint=120"
+    echo "scenes/ci_tank.toml --set output.interval=10 --set output.checkpoint=120"
     if [ "$1" = l6 ]; then echo "--set particles.aspect=2.5"; fi
   elif [ "$2" = d12 ]; then echo "scenes/tank_$1.toml"
   else echo "scenes/tank_$1_d8.toml"; fi
@@ -192,7 +193,7 @@ Path(sys.argv[2]).write_text(scene.text)
 EOF
     local n
     n=$(python -c "from warpfib.scene import Scene; print(round(Scene.load('$path').impeller.steps_per_revolution))")
-    echo "$path --set output.interval=$(( (n + 5) / 10 )) --set output.checkpoint=0 --set run.steps=$(( 4 * n ))"
+    echo "$path --set output.interval=$(( (n + 15) / 30 )) --set output.checkpoint=0 --set run.steps=$(( 4 * n ))"
   else
     case "$1" in D113) echo scenes/tank_single_d8.toml ;; D170) echo scenes/tank_single.toml ;; *) echo scenes/tank_single_d16.toml ;; esac
   fi
