@@ -18,9 +18,9 @@ def ramp_then_plateau(seed, end=40.0, noise=0.005):
 
 def test_drift_of_a_noiseless_line_is_its_slope_far_outside_its_error():
     slope, error = stationary.drift(T, 2.0 + 0.003 * T)
-    # ten blocks of 15 revolutions: successive means differ by 0.045, a scatter of 0.045 / sqrt(2)
+    # ten blocks of 15 revolutions: successive means differ by 0.045, a scatter of 0.045 / (0.6745 sqrt(2))
     assert slope == pytest.approx(0.003, rel=1e-9)
-    assert error == pytest.approx(0.045 / np.sqrt(2) / np.sqrt(15.0**2 * 82.5), rel=1e-3)
+    assert error == pytest.approx(0.045 / (0.6745 * np.sqrt(2)) / np.sqrt(15.0**2 * 82.5), rel=1e-3)
     assert not stationary.is_flat(T, 2.0 + 0.003 * T) and stationary.is_flat(T, np.full_like(T, 2.0))
 
 
@@ -47,6 +47,15 @@ def test_a_window_of_too_few_rows_is_never_steady():
     assert stationary.stationary_window(t, [np.ones_like(t)], 25.0) is None
     t = np.linspace(0.0, 25.0, 30)
     assert stationary.stationary_window(t, [np.ones_like(t)], 25.0).start == 0.0
+
+
+def test_a_single_jump_does_not_pass_for_scatter():
+    """A series at rest (0) in its first row, then a slow fall of 0.004 over a window (40 times
+    its noise): the jump must not inflate the scatter so much that the fall counts as no drift
+    (the mean square of successive block differences would: it passes this as flat)."""
+    t = np.arange(0.0, 30.0 + 1e-9, 0.1)
+    y = np.where(t > 0, 1.0 - 0.004 * t / 25.0, 0.0) + 1e-4 * np.random.default_rng(0).standard_normal(len(t))
+    assert not stationary.is_flat(t[t <= 25.0], y[t <= 25.0])
 
 
 def test_every_series_must_be_steady():

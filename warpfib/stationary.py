@@ -4,9 +4,9 @@ The criterion: over a window of `length` (in the units of t) the rows are cut in
 consecutive blocks of equal row count, and a least-squares line through the block means (t, y)
 has a slope within `k` of its standard errors of zero: no significant drift. Block means, not
 rows, so that rows correlated over less than a block do not shrink the standard error; the
-scatter of a block mean is estimated from the differences of successive block means (von
-Neumann), so that a bend in the window (the end of a ramp) does not pass for noise as the
-residuals of the line would. The steady state starts at the first row from which the window passes for every series; averages
+scatter of a block mean is estimated from the median difference of successive block means, so
+that neither a bend in the window (the end of a ramp: the residuals of the line would grow) nor
+a single jump (the first row of a run, taken at rest) passes for noise. The steady state starts at the first row from which the window passes for every series; averages
 are taken over that window (Derksen 2020 §5.3: 25 revolutions after the steady state is reached).
 """
 
@@ -16,6 +16,7 @@ import numpy as np
 
 BLOCKS = 10  # block means a window is judged by
 K = 2.0  # standard errors of the slope a drift may reach and still count as none
+MAD_PER_SIGMA = 0.6745  # median |x| of a standard normal x
 MIN_BLOCK_ROWS = 3  # rows a block mean needs: a single row's jump would pass for scatter
 
 
@@ -33,7 +34,7 @@ class Window:
 
 def drift(t: np.ndarray, y: np.ndarray, blocks: int = BLOCKS) -> tuple:
     """(slope, its standard error) of a line through the means of `blocks` consecutive blocks of
-    the finite rows of (t, y), the scatter of a block mean taken from successive differences;
+    the finite rows of (t, y), the scatter of a block mean from the median successive difference;
     the error is inf where there are fewer than 3 blocks or fewer than MIN_BLOCK_ROWS rows a block."""
     finite = np.isfinite(y)
     t, y = t[finite], y[finite]
@@ -44,8 +45,8 @@ def drift(t: np.ndarray, y: np.ndarray, blocks: int = BLOCKS) -> tuple:
     yb = np.array([y[p].mean() for p in parts])
     dt = tb - tb.mean()
     slope = float(dt @ (yb - yb.mean()) / (dt @ dt))
-    scatter = np.sum(np.diff(yb) ** 2) / (2.0 * (blocks - 1))
-    return slope, float(np.sqrt(scatter / (dt @ dt)))
+    scatter = np.median(np.abs(np.diff(yb))) / (MAD_PER_SIGMA * np.sqrt(2.0))
+    return slope, float(scatter / np.sqrt(dt @ dt))
 
 
 def is_flat(t: np.ndarray, y: np.ndarray, blocks: int = BLOCKS, k: float = K) -> bool:
@@ -61,11 +62,12 @@ def window_at(t: np.ndarray, start: float, length: float) -> Window | None:
     return Window(start, start + length, (t >= start) & (t <= start + length * (1.0 + 1e-12)))
 
 
-def stationary_window(t: np.ndarray, series, length: float, blocks: int = BLOCKS, k: float = K) -> Window | None:
-    """The first window of `length` over which every one of `series` (arrays along t) is flat
-    (`is_flat`); None where no window of the series is ("not stationary yet")."""
+def stationary_window(t: np.ndarray, series, length: float, blocks: int = BLOCKS, k: float = K,
+                      earliest: float = -np.inf) -> Window | None:  # fmt: skip
+    """The first window of `length`, starting at `earliest` or later, over which every one of
+    `series` (arrays along t) is flat (`is_flat`); None where there is none ("not stationary yet")."""
     t = np.asarray(t, dtype=np.float64)
-    for start in t:
+    for start in t[t >= earliest]:
         window = window_at(t, start, length)
         if window is None:
             return None

@@ -104,10 +104,12 @@ class TankRun:
 
     def steady(self, length: float = WINDOW_REVOLUTIONS, start: float | None = None) -> stationary.Window | None:
         """The window of `length` in tN the steady averages are over: from tN = `start` if given,
-        else the first without drift in `indicators`; None where the run has none yet."""
+        else the first without drift in `indicators` that starts after the impeller's ramp; None
+        where the run has none yet."""
         if start is not None:
             return stationary.window_at(self.time_n, start, length)
-        return stationary.stationary_window(self.time_n, list(self.indicators().values()), length)
+        ramp_end = self.derived["ramp_steps"] * float(self.derived["impeller_speed"])
+        return stationary.stationary_window(self.time_n, list(self.indicators().values()), length, earliest=ramp_end)
 
 
 def mean_height(run: TankRun) -> np.ndarray:
