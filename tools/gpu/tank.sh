@@ -2,8 +2,8 @@
 # Stirred-tank runs (Derksen 2020, §4-§5.3), one part per call. A run longer than one call goes
 # in legs: each leg runs at most BUDGET seconds [540], stops with a checkpoint (SIGTERM) and the
 # next call of the same part continues it; every leg prints what it measured. Runs live in
-# runs/ (kept while the machine stays up); what comes back goes under "$OUT": each series as one
-# self-contained file (warpfib.io.hdf5.export), beds' bed.h5, figures and JSON.
+# runs/ (kept while the machine stays up); what comes back goes under "$OUT": each series below
+# 16 MB as one self-contained file (warpfib.io.hdf5.export), beds' bed.h5, figures and JSON.
 #
 #   tools/gpu/tank.sh beds              settle the beds of the l/d = 4 and 6 scenes at d = 8, one leg
 #                                       of the first not at rest (bed l4 d12: the d = 12 bed)
@@ -91,8 +91,11 @@ behind() {  # NAME=DIR=TARGET ... -> the NAME whose DIR is the smallest fraction
   echo "$best"
 }
 
-keep() {  # a run's series as one file under $OUT
-  python -c "from warpfib.io.hdf5 import export; export('$1/series.h5', '$OUT/$2.h5')"
+keep() {  # a run's series as one file under $OUT if below 16 MB (else the figures and JSON carry it)
+  local size
+  python -c "from warpfib.io.hdf5 import export; export('$1/series.h5', '$RUNS/$2.export.h5')"
+  size=$(stat -c %s "$RUNS/$2.export.h5")
+  if [ "$size" -lt 16000000 ]; then mv "$RUNS/$2.export.h5" "$OUT/$2.h5"; else echo "not copied: $1's series is $size bytes"; fi
 }
 
 leg() {  # run dir, target steps, scene args...: start or continue the run for BUDGET seconds
