@@ -6,8 +6,9 @@ has a slope within `k` of its standard errors of zero: no significant drift. Blo
 rows, so that rows correlated over less than a block do not shrink the standard error; the
 scatter of a block mean is estimated from the median difference of successive block means, so
 that neither a bend in the window (the end of a ramp: the residuals of the line would grow) nor
-a single jump (the first row of a run, taken at rest) passes for noise. The steady state starts at the first row from which the window passes for every series; averages
-are taken over that window (Derksen 2020 §5.3: 25 revolutions after the steady state is reached).
+a single jump (the first row of a run, taken at rest) passes for noise. The steady state
+starts at the first row from which the window passes for every series; averages are taken over
+that window (Derksen 2020 §5.3: 25 revolutions after the steady state is reached).
 """
 
 from dataclasses import dataclass
