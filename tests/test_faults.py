@@ -463,3 +463,130 @@ def test_a_directory_stopped_while_it_set_up_is_the_only_one_resume_says_to_over
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "before its first output" in err[0] and err[0].endswith(f"--out {out} --overwrite"), err
     assert main([*args, "--overwrite"]) == 0
+
+
+TANK = Path(__file__).resolve().parents[1] / "scenes" / "ci_tank.toml"
+
+
+def _tank_bed(path: Path) -> Path:
+    """A bed file of the tiny tank made without settling it: the scene's bodies lowered onto the
+    floor in their two layers (clear of the impeller, which the scene's own placement is not)."""
+    from warpfib.bed import BED_FILE, bed_scene
+    from warpfib.io.checkpoint import Checkpoint, write_checkpoint
+    from warpfib.simulation import Simulation
+
+    bed = bed_scene(Scene.load(TANK))
+    bodies = {k: v for k, v in Simulation(bed, "cpu").state().items() if k.startswith("bodies/")}
+    bodies["bodies/position"] = bodies["bodies/position"] - np.array([0.0, 0.0, 1.0]) * [[1.0], [1.0], [2.5], [2.5]]
+    path.mkdir()
+    write_checkpoint(path / BED_FILE, Checkpoint(bed.text, 1, 1, "cpu", 0, -1, (), bodies))
+    return path
+
+
+def test_a_run_from_a_bed_stopped_at_step_0_resumes_from_the_bed_bit_identically(tmp_path, monkeypatch, capsys):
+    """The disk fills right after the step-0 checkpoint, so the run stops before its first row;
+    the resume starts from the bed's poses that the checkpoint keeps (the scene's own placement
+    is inside the impeller) and ends as the uninterrupted run, bit for bit."""
+    bed = _tank_bed(tmp_path / "bed")
+    run_args = ["run", str(TANK), "--from-bed", str(bed), "--device", "cpu", "--quiet", "--steps", "100", "--out"]
+    assert main([*run_args, str(tmp_path / "whole")]) == 0
+    real_write = run_module.write_checkpoint
+
+    def filling(path, checkpoint):
+        real_write(path, checkpoint)
+        monkeypatch.setattr(os, "fsync", _full)
+
+    monkeypatch.setattr(run_module, "write_checkpoint", filling)
+    legs = tmp_path / "legs"
+    assert main([*run_args, str(legs)]) == 3
+    monkeypatch.undo()
+    assert read_checkpoint(legs / "checkpoint.h5").step == 0 and not series(legs)
+    capsys.readouterr()
+    assert main(["resume", str(legs), "--quiet"]) == 0
+    assert_same_run(legs, tmp_path / "whole")
+    start = series(legs)["position"][0]
+    lowered = read_checkpoint(bed / "bed.h5").state["bodies/position"].astype(np.float32)
+    print(f"\nrow 0 of the resumed run: centre heights {start[:, 2]} (the bed's {lowered[:, 2]}; the scene's 3.5, 9)")
+    np.testing.assert_array_equal(start, lowered)
+
+
+def test_a_step_0_checkpoint_without_its_start_is_refused(finished_run, tmp_path, capsys):
+    """A checkpoint of step 0 without arrays (the scene text alone: a bed's poses would be lost)."""
+    from dataclasses import replace
+
+    from warpfib.io.checkpoint import write_checkpoint
+
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    checkpoint = read_checkpoint(out / "checkpoint.h5")
+    write_checkpoint(out / "checkpoint.h5", replace(checkpoint, step=0, rows=0, last_output=-1, state={}))
+    before = digests(out)
+    capsys.readouterr()
+    assert main(["resume", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "start" in err[0] and "cannot be rebuilt" in err[0], err
+    assert digests(out) == before
+
+
+class _Killed(BaseException):
+    """A stop injected between a series block's write and its index's (as kill -9 would strike)."""
+
+
+def _whole_reads(out: Path) -> dict:
+    """Every series dataset read whole in the three ways h5py offers; they must agree with slices."""
+    with h5py.File(out / "series.h5", "r") as f:
+        found = {}
+        for name, data in f["series"].items():
+            whole, direct = data[()], np.empty(data.shape, data.dtype)
+            data.read_direct(direct)
+            for other in (np.asarray(data), direct, data[: len(data)]):
+                np.testing.assert_array_equal(whole, other, err_msg=name)
+            found[name] = whole
+    return found
+
+
+@pytest.mark.parametrize("block_rows", [2, 100])
+def test_series_read_whole_after_a_stop_between_block_and_index_and_after_a_resume(block_rows, tmp_path,
+                                                                                   monkeypatch):  # fmt: skip
+    """For every output of a short run (5 rows; blocks of 2 rows, or one block): the run is
+    stopped after the block is renamed into place and before the index is; every dataset still
+    reads whole, as the rows of the index. A resume that stops before its first new row (cutting
+    the series back to its checkpoint) leaves it readable whole too, and the resumed run is
+    the uninterrupted one."""
+    import warpfib.io.hdf5 as hdf5
+
+    scene_file = tiny_scene_file(tmp_path, steps=20)
+    scene = Scene.from_text(scene_file.read_text(), name="tiny")
+    reference = tmp_path / "reference"
+    run(scene, "cpu", reference, progress=False)
+    row_bytes = sum(values[0].nbytes for values in series(reference).values())
+    monkeypatch.setattr(hdf5, "BLOCK_BYTES", block_rows * row_bytes)
+    real_index = hdf5.SeriesFile._write_index
+    for stop_at in range(1, 6):  # the index writes that follow block writes: rows 1 to 5
+        out, writes = tmp_path / f"stopped_{stop_at}", [0]
+
+        def index(self, stop_at=stop_at):
+            if self.rows and writes[0] + 1 == stop_at:
+                raise _Killed
+            writes[0] += bool(self.rows)
+            real_index(self)
+
+        monkeypatch.setattr(hdf5.SeriesFile, "_write_index", index)
+        with pytest.raises(_Killed):
+            run(scene, "cpu", out, progress=False)
+        monkeypatch.setattr(hdf5.SeriesFile, "_write_index", real_index)
+        held = _whole_reads(out)
+        assert len(held.get("step", ())) == stop_at - 1  # no datasets before the first row
+        if held:
+            assert_prefix(held, series(reference), "series after the stop")
+        if (out / "checkpoint.h5").is_file():
+            stop = StopRequest()
+            stop.signal = signal.SIGINT  # asked to stop before the resume writes a row
+            with pytest.raises(run_module.Interrupted):
+                run_module.resume(out, "cpu", progress=False, stop=stop)
+            checkpoint = read_checkpoint(out / "checkpoint.h5")
+            due = checkpoint.last_output < checkpoint.step  # step 0's row, written before the stop is looked at
+            assert len(_whole_reads(out).get("step", ())) == checkpoint.rows + due
+            run_module.resume(out, "cpu", progress=False)
+            assert_same_run(out, reference)
+            _whole_reads(out)

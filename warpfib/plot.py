@@ -2,10 +2,10 @@
 
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from warpfib.io.atomic import reason
+from warpfib.io.hdf5 import reading_series
 
 LABELS = {"settling_reynolds": "settling Reynolds number $Re_s$", "height": "centre height $z_p$ (cells)"}
 MAX_CURVES = 5  # more particles than this are plotted as their mean
@@ -32,13 +32,9 @@ def plot_run(run_dir) -> list:
     series_path = run_dir / "series.h5"
     if not series_path.is_file():
         raise ValueError(f"{run_dir}: no series.h5 here (is it a run directory?)")
-    try:
-        f = h5py.File(series_path, "r")
-    except OSError as err:
-        raise ValueError(f"{series_path} cannot be read: {err}") from None
     out = run_dir / "plots"
     paths = []
-    with f:
+    with reading_series(series_path) as f:
         if "series/step" not in f or not len(f["series/step"]):
             raise ValueError(f"{series_path} has no rows yet")
         try:

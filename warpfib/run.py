@@ -5,9 +5,10 @@ A run directory holds:
   series.h5       one row per output interval, with its blocks in series.d/ (warpfib.io.hdf5)
   playback.usd    one time sample per output frame, with its layers in playback.d/
                   (warpfib.io.usd; scenes with cylinders, where usd-core is installed)
-  checkpoint.h5   the full state every output.checkpoint steps, at the end and when stopped
-                  by Ctrl-C or SIGTERM, with the target step and the device
-                  (warpfib.io.checkpoint); `warpfib resume DIR` continues from it
+  checkpoint.h5   the full state at the start (step 0: the scene's placement or a bed's), every
+                  output.checkpoint steps, at the end and when stopped by Ctrl-C or SIGTERM,
+                  with the target step and the device (warpfib.io.checkpoint); `warpfib resume
+                  DIR` continues from it
 Every file is replaced whole (warpfib.io.atomic), in an order that keeps them consistent: an
 output writes its series row, then its frame; a checkpoint follows the outputs of its step and
 records how many rows it has seen; the first checkpoint (step 0) is written last when a run
@@ -99,15 +100,17 @@ def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, over
         _check_target(out, overwrite)  # before the lock is made: a refusal leaves no trace
     with _stopping(stop) as stop, _locked(out, team, new=True):
         outputs = checkpoint = None
+        sim = team.simulation(scene, device)
+        start = sim.state()  # the whole start, which the scene text alone may not give (a bed's poses)
         if team.root:
             stage_writer = _stage_writer(scene)  # imported before the directory is set up: it takes a while
             _clear(out, overwrite)
             write_text(out / SCENE_FILE, scene.text)
             outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)}, stage_writer)
-            checkpoint = Checkpoint(scene.text, 0, target, team.recorded(requested, device), 0, -1, outputs.files)
+            checkpoint = Checkpoint(scene.text, 0, target, team.recorded(requested, device), 0, -1, outputs.files,
+                                    start)  # fmt: skip
             write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # last: it makes the directory resumable
-        checkpoint = team.share(checkpoint)
-        sim = team.simulation(scene, device)
+        checkpoint = team.share(checkpoint and replace(checkpoint, state={}))  # the others need no arrays
         return _advance(sim, out, checkpoint, outputs or _Outputs.elsewhere(checkpoint), stop, progress, team)
 
 
@@ -137,11 +140,10 @@ def _resume(out: Path, device, steps, progress, stop, team) -> Path:
     if team.root:
         _check_writable(out, checkpoint)
     sim = team.simulation(scene, device)
-    if checkpoint.step:
-        try:
-            sim.load_state(checkpoint.step, checkpoint.state)
-        except (KeyError, ValueError) as err:
-            raise RunError(f"{out / CHECKPOINT_FILE} does not fit its scene: {err}") from None
+    try:
+        sim.load_state(checkpoint.step, checkpoint.state)  # at step 0 too: the start may be a bed's, not the scene's
+    except (KeyError, ValueError) as err:
+        raise RunError(f"{out / CHECKPOINT_FILE} does not fit its scene: {err}") from None
     with _stopping(stop) as stop:
         outputs = _Outputs.elsewhere(checkpoint)
         if team.root:
@@ -366,7 +368,7 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
 
     def save():
         nonlocal saved
-        state = sim.state() if sim.steps else {}
+        state = sim.state()
         if team.root:
             write_checkpoint(out / CHECKPOINT_FILE, replace(checkpoint, step=sim.steps, rows=outputs.rows,
                                                              last_output=outputs.last_output, state=state))  # fmt: skip

@@ -6,7 +6,8 @@ every evolving array (populations, body state, coupling memory) as datasets. Eac
 carries the SHA-256 of its bytes, and the file carries one SHA-256 over all of that — the
 attributes, the names, types and shapes of the datasets and their digests — so an edited step,
 a removed dataset or a damaged tail is refused with a message instead of resuming from
-garbage. The checkpoint of step 0 holds no arrays: the scene's initial state is the state.
+garbage. The checkpoint of step 0 holds the whole start too: the scene text does not give it
+where a run starts from a bed (`warpfib run --from-bed`), and a resume must rebuild it exactly.
 It is written beside the old one and renamed over it (warpfib.io.atomic), so a kill or a full
 disk during the write leaves the previous checkpoint as it was.
 """
@@ -34,7 +35,7 @@ class Checkpoint:
     """scene: the scene text; step: the step of `state`; target: the step the run is to reach;
     device: the Warp device it ran on; rows: series rows written up to this step, the last at
     step `last_output` (-1: none yet); outputs: the output files the run writes (names in the
-    run directory); state: name -> numpy array (names may hold '/' for groups), empty at step 0."""
+    run directory); state: name -> numpy array (names may hold '/' for groups)."""
 
     scene: str
     step: int
@@ -103,7 +104,9 @@ def read_checkpoint(path) -> Checkpoint:
         if _manifest_digest(checkpoint.attributes(), described) != f.attrs.get("sha256"):
             raise CheckpointError(f"{path} was altered after it was written (its attributes or its set of "
                                   "datasets do not match its checksum)")  # fmt: skip
-    if checkpoint.step < 0 or checkpoint.step > checkpoint.target or (checkpoint.step == 0) != (not state):
-        raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, target {checkpoint.target}, "
-                              f"{len(state)} arrays")  # fmt: skip
+    if checkpoint.step < 0 or checkpoint.step > checkpoint.target:
+        raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, target {checkpoint.target}")
+    if not state:
+        raise CheckpointError(f"{path} holds no state at step {checkpoint.step}, so the run's start (the "
+                              "scene's placement or a bed's) cannot be rebuilt; start the run again")  # fmt: skip
     return checkpoint

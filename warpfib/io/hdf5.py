@@ -4,18 +4,22 @@ series.h5 is an index: the scene text and derived parameters as attributes and, 
 /series, one virtual dataset per quantity, (rows, ...) in output order, whose rows live in
 block files beside it, series.d/000000.h5, ... (consecutive rows, about BLOCK_BYTES each). An
 output adds its row to the last block, writes that block whole and then the index whole, each
-beside itself and renamed over the old one (warpfib.io.atomic). So a reader — `h5py.File(path)`
-on a live run, or after a kill at any instant — always opens complete files, and every row the
-index maps is one its block already holds. A row costs one block and the small index, not the
-whole series. A block holds each quantity as one chunk, compressed (gzip with byte shuffle):
+beside itself and renamed over the old one (warpfib.io.atomic). The index maps each block's
+rows by count (a selection of its first rows, not the whole block), so a block that already
+holds the next row, or rows a resume has cut, still reads as the rows its index declares. So a
+reader — `h5py.File(path)` on a live run, or after a kill at any instant — always opens complete
+files, every row the index maps is one its block already holds, and whole-dataset reads
+(`ds[()]`, `np.asarray(ds)`, `read_direct`) work as slices do. A row costs one block and the
+small index, not the whole series. A block holds each quantity as one chunk, compressed (gzip with byte shuffle):
 particle rows of a stirred tank, every 0.1 revolutions over 150, fill a few MB, not tens.
 `export` writes a series as one self-contained file, for copying it elsewhere.
 
 Every series dataset has a `units` attribute, the unit of its numbers (lattice units: cell,
 step, and the mass unit rho_f cell^3, written "rho cell^3"), and where the scene has [units]
 also `si_units` and `si_factor` (value x si_factor = the SI value). Read it with plain h5py,
-f["series/position"][:]; keep series.d beside series.h5 (a virtual dataset whose block file is
-missing reads as its fill value, NaN or -1, and `check` reports it).
+f["series/position"][:]; keep series.d beside series.h5: a virtual dataset whose block file is
+missing reads as its fill value, NaN or -1, so the index names its block files in the `files`
+attribute, and `reading_series` (which `warpfib plot` uses) refuses a series that lacks one.
 """
 
 import json
@@ -28,6 +32,7 @@ import numpy as np
 from warpfib.io import atomic
 
 FORMAT = "warpfib-series-2"
+FILES = "files"  # attribute: the files beside series.h5 that its rows live in, paths relative to it
 BLOCK_BYTES = 2 << 20  # a block is rewritten at every output of its rows: keep that cheap
 COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}  # fast: a block is rewritten often
 
@@ -203,11 +208,14 @@ class SeriesFile:
             f.attrs.update(self.attributes)
             f.attrs["rows"] = self.rows
             f.attrs["blocks"] = json.dumps(self.blocks)
+            f.attrs[FILES] = json.dumps([f"{folder}/{block}" for block, _, _ in self.blocks])
             group = f.create_group("series")
             for name, (dtype, shape) in self.layout.items():
                 layout = h5py.VirtualLayout(shape=(self.rows, *shape), dtype=dtype)
                 for block, start, rows in self.blocks:
-                    layout[start : start + rows] = h5py.VirtualSource(f"{folder}/{block}", name, shape=(rows, *shape))
+                    # the first `rows` rows, selected by count: the block may already hold one more
+                    source = h5py.VirtualSource(f"{folder}/{block}", name, shape=(rows, *shape))
+                    layout[start : start + rows] = source[:rows]
                 data = group.create_virtual_dataset(name, layout, fillvalue=_fill(dtype))
                 data.attrs.update(units_attributes(name, self.scale))
 
@@ -218,11 +226,25 @@ class SeriesFile:
                 path.unlink(missing_ok=True)
 
 
+@contextmanager
+def reading_series(path):
+    """The series at `path` open for reading (h5py.File), once every block file it reads its
+    rows from is there beside it; SeriesError (one line) naming the missing ones."""
+    path = Path(path)
+    with reading(path, FORMAT, SeriesError, "series") as f:
+        missing = [name for name in json.loads(f.attrs.get(FILES, "[]")) if not (path.parent / name).is_file()]
+        if missing:
+            shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+            raise SeriesError(f"{path} reads its rows from files beside it that are missing: {shown} "
+                              f"(copy {atomic.parts_folder(path).name}/ with it)")  # fmt: skip
+        yield f
+
+
 def export(path, out):
     """The series at `path` (also of a live run) as one file at `out` without block files: its
     attributes and /series datasets with their units, each chunked by rows and compressed."""
-    with h5py.File(path, "r") as f, h5py.File(out, "w") as g:
-        g.attrs.update({key: value for key, value in f.attrs.items() if key != "blocks"})
+    with reading_series(path) as f, h5py.File(out, "w") as g:
+        g.attrs.update({key: value for key, value in f.attrs.items() if key not in ("blocks", FILES)})
         group = g.create_group("series")
         for name, data in f["series"].items():
             values = data[:]
