@@ -1,6 +1,8 @@
 """Run directories: bit-identical resume, targets, units, live reading, plots, refusals, quiet runs."""
 
+import json
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -14,7 +16,7 @@ from rundirs import assert_same_run, digests, frames, rows, series, tiny_scene_f
 
 from warpfib.cli import main
 from warpfib.io.checkpoint import read_checkpoint
-from warpfib.io.hdf5 import SERIES_UNITS, SeriesFile, export
+from warpfib.io.hdf5 import SERIES_UNITS, SeriesError, SeriesFile, export
 from warpfib.run import resume, run
 from warpfib.scene import Scene
 from warpfib.scene.overrides import assign
@@ -130,6 +132,54 @@ def test_a_run_being_written_opens_in_h5py_and_plots(tmp_path):
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
+
+
+def test_every_dataset_of_a_live_series_reads_whole_while_the_run_writes(tmp_path):
+    """A reader in this process reads every dataset whole, in each way h5py offers (ds[()],
+    np.asarray, read_direct), as fast as it can while a run in another process adds a row every
+    5 steps and grows its block: every read succeeds and agrees with the rows of its index."""
+    out = tmp_path / "run"
+    proc = warpfib("run", tiny_scene_file(tmp_path), "--out", out, "--device", "cpu", "--quiet")
+    wait_for(lambda: rows(out) >= 1, what="the first row")
+    reads, seen, start = 0, set(), time.monotonic()
+    try:
+        while (len(seen) < 30 or time.monotonic() - start < 3.0) and time.monotonic() - start < 120:
+            with h5py.File(out / "series.h5", "r") as f:
+                for name, data in f["series"].items():
+                    whole, direct = data[()], np.empty(data.shape, data.dtype)
+                    data.read_direct(direct)
+                    np.testing.assert_array_equal(np.asarray(data), whole, err_msg=name)
+                    np.testing.assert_array_equal(direct, whole, err_msg=name)
+                    reads += 3
+                    if name == "step":  # no fill value (-1): every row the index maps is in its block
+                        np.testing.assert_array_equal(whole, 5 * np.arange(len(whole)))
+                        seen.add(len(whole))
+        assert proc.poll() is None, "the run ended while it was read"
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=120)
+    print(f"\n{reads} whole-dataset reads over {len(seen)} index versions ({min(seen)} to {max(seen)} rows), none failed")
+    assert len(seen) >= 30
+
+
+def test_a_series_without_its_block_files_is_refused_by_name(tmp_path, capsys):
+    """series.h5 copied without series.d/: its `files` attribute names what must sit beside it,
+    and `warpfib plot` and `export` refuse in one line naming the missing block, writing nothing."""
+    out = tmp_path / "run"
+    run(short_scene(100), "cpu", out, progress=False)
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(out / "series.h5", alone / "series.h5")
+    with h5py.File(alone / "series.h5", "r") as f:
+        assert json.loads(f.attrs["files"]) == ["series.d/000000.h5"]
+    capsys.readouterr()
+    assert main(["plot", str(alone)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "missing: series.d/000000.h5" in err[0], err
+    assert sorted(p.name for p in alone.iterdir()) == ["series.h5"]  # no plots/ with empty figures
+    with pytest.raises(SeriesError, match="series.d/000000.h5"):
+        export(alone / "series.h5", tmp_path / "one.h5")
+    assert main(["plot", str(out)]) == 0  # the control: the same series with its blocks
 
 
 def test_series_blocks_are_compressed_and_export_to_one_equal_file(tmp_path):
