@@ -246,6 +246,53 @@ def _other_scene_checkpoint(out: Path):
     shutil.copy(other / "checkpoint.h5", out / "checkpoint.h5")
 
 
+def _edit_series_value(out: Path):
+    with h5py.File(out / "series.d" / "000000.h5", "r+") as f:
+        f["position"][3] += np.float32(0.5)
+
+
+def _frame_points(clip: Path, time: float) -> np.ndarray:
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(clip))
+    return np.asarray(layer.QueryTimeSample("/World/Particles/Cylinders.points", time))
+
+
+def _edit_frame(out: Path):
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(out / "playback.d" / "000000.usd"))
+    points = _frame_points(out / "playback.d" / "000000.usd", 20.0)
+    layer.SetTimeSample("/World/Particles/Cylinders.points", 20.0, _vec3f_array(points + np.float32(0.25)))
+    layer.Save()
+
+
+def _vec3f_array(points: np.ndarray):
+    from pxr import Vt
+
+    return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, dtype=np.float32))
+
+
+def _flip_a_frame_byte(out: Path):
+    """One byte of frame 20's mesh points flipped where the clip stores them (the clip still opens)."""
+    clip = out / "playback.d" / "000000.usd"
+    data = bytearray(clip.read_bytes())
+    at = data.find(_frame_points(clip, 20.0).astype(np.float32).tobytes())
+    assert at > 0, "frame 20's points stored as they are"
+    data[at + 4 * 3 * 7] ^= 0x01  # the lowest mantissa byte of a point's x
+    clip.write_bytes(bytes(data))
+
+
+def _other_run_playback(out: Path):
+    """The stage of the same scene with another density ratio copied over the run's."""
+    other = out.parent / "other"
+    text = (out / "scene.toml").read_text().replace("gamma = 1.25", "gamma = 1.5")
+    run(Scene.from_text(text, name="other"), "cpu", other, progress=False)
+    shutil.rmtree(out / "playback.d")
+    shutil.copytree(other / "playback.d", out / "playback.d")
+    shutil.copy(other / "playback.usd", out / "playback.usd")
+
+
 TAMPERED = {
     "step moved ahead": (_edit_attribute("step", 160), "altered"),
     "step negative": (_edit_attribute("step", -5), "altered"),
@@ -270,6 +317,10 @@ TAMPERED = {
     "stage deleted": (lambda out: (out / "playback.usd").unlink(), "playback.usd is missing"),
     "stage truncated": (lambda out: _damage_tail(out / "playback.usd"), "playback.usd is missing or does not open"),
     "stage clip deleted": (lambda out: (out / "playback.d" / "000000.usd").unlink(), "000000.usd is missing"),
+    "series value edited": (_edit_series_value, "series.d/000000.h5 differs from the rows the run wrote"),
+    "stage frame edited": (_edit_frame, "playback.d/000000.usd differs from the frames the run wrote"),
+    "stage byte flipped": (_flip_a_frame_byte, "playback.d/000000.usd differs from the frames the run wrote"),
+    "another run's stage": (_other_run_playback, "playback.d/000000.usd differs from the frames the run wrote"),
 }
 
 

@@ -225,16 +225,23 @@ def check_run_directory(out: Path) -> tuple:
     scene = Scene.from_text(checkpoint.scene, name=out.name)
     try:
         if SERIES_FILE in checkpoint.outputs:
-            SeriesFile.check(out / SERIES_FILE, checkpoint.scene, checkpoint.rows, checkpoint.last_output)
+            SeriesFile.check(out / SERIES_FILE, checkpoint.scene, checkpoint.rows, checkpoint.last_output,
+                             _digests_of(checkpoint, SERIES_FILE))  # fmt: skip
         if PLAYBACK_FILE in checkpoint.outputs:
             from warpfib.io.usd import UsdWriter
 
-            UsdWriter.check(out / PLAYBACK_FILE, checkpoint.last_output)
+            UsdWriter.check(out / PLAYBACK_FILE, checkpoint.last_output, _digests_of(checkpoint, PLAYBACK_FILE))
     except ImportError as err:
         raise RunError(f"{out / PLAYBACK_FILE} cannot be continued: {err}") from None
     except ValueError as err:  # SeriesError, StageError
         raise RunError(str(err)) from None
     return checkpoint, scene
+
+
+def _digests_of(checkpoint: Checkpoint, name: str) -> dict:
+    """The digests the checkpoint keeps of the part files of output `name` (those in its folder)."""
+    folder = parts_folder(Path(name)).name
+    return {path: digest for path, digest in checkpoint.digests.items() if path.startswith(f"{folder}/")}
 
 
 def _no_checkpoint(out: Path) -> str:
@@ -317,6 +324,13 @@ class _Outputs:
             playback = UsdWriter.reopen(out / PLAYBACK_FILE, checkpoint.last_output)
         return cls(series, playback, checkpoint.rows, checkpoint.last_output)
 
+    def digests(self) -> dict:
+        """Part file -> digest of the rows and frames it holds (warpfib.io.checkpoint.Checkpoint)."""
+        found = self.series.digests()
+        if self.playback is not None:
+            found |= self.playback.digests(self.last_output)
+        return found
+
     def write(self, sim: Simulation):
         """The output of the current step: its series row, then its frame (a row is made on every
         process of a run: its sums are over all)."""
@@ -371,7 +385,8 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
         state = sim.state()
         if team.root:
             write_checkpoint(out / CHECKPOINT_FILE, replace(checkpoint, step=sim.steps, rows=outputs.rows,
-                                                             last_output=outputs.last_output, state=state))  # fmt: skip
+                                                             last_output=outputs.last_output, state=state,
+                                                             digests=outputs.digests()))  # fmt: skip
         saved = sim.steps
 
     bar = _Progress(sim, target, progress and team.root)

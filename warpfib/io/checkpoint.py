@@ -1,7 +1,8 @@
 """Checkpoints: the full state of a run in one HDF5 file, written atomically, read with checks.
 
 A checkpoint holds the scene text, the step, where the run is headed (target step, device),
-what its outputs held when it was written (series rows, the step of the last output), and
+what its outputs held when it was written (series rows, the step of the last output, a digest
+of the rows and frames in each of their part files), and
 every evolving array (populations, body state, coupling memory) as datasets. Each dataset
 carries the SHA-256 of its bytes, and the file carries one SHA-256 over all of that — the
 attributes, the names, types and shapes of the datasets and their digests — so an edited step,
@@ -35,7 +36,9 @@ class Checkpoint:
     """scene: the scene text; step: the step of `state`; target: the step the run is to reach;
     device: the Warp device it ran on; rows: series rows written up to this step, the last at
     step `last_output` (-1: none yet); outputs: the output files the run writes (names in the
-    run directory); state: name -> numpy array (names may hold '/' for groups)."""
+    run directory); state: name -> numpy array (names may hold '/' for groups); digests: part
+    file of an output (path in the run directory, e.g. series.d/000000.h5) -> SHA-256 of what it
+    held up to this checkpoint, which a resume checks before it writes."""
 
     scene: str
     step: int
@@ -45,13 +48,17 @@ class Checkpoint:
     last_output: int
     outputs: tuple
     state: dict = field(default_factory=dict)
+    digests: dict = field(default_factory=dict)
 
     def attributes(self) -> dict:
-        return {
+        attributes = {
             "format": FORMAT, "scene": self.scene, "step": int(self.step), "target": int(self.target),
             "device": str(self.device), "rows": int(self.rows), "last_output": int(self.last_output),
             "outputs": json.dumps(list(self.outputs)),
         }  # fmt: skip
+        if self.digests:  # none in a bed file, or before the first output
+            attributes["digests"] = json.dumps(self.digests, sort_keys=True)
+        return attributes
 
 
 def _digest(array: np.ndarray) -> str:
@@ -99,7 +106,7 @@ def read_checkpoint(path) -> Checkpoint:
         checkpoint = Checkpoint(
             scene=str(f.attrs["scene"]), step=int(f.attrs["step"]), target=int(f.attrs["target"]),
             device=str(f.attrs["device"]), rows=int(f.attrs["rows"]), last_output=int(f.attrs["last_output"]),
-            outputs=tuple(json.loads(f.attrs["outputs"])), state=state,
+            outputs=tuple(json.loads(f.attrs["outputs"])), state=state, digests=json.loads(f.attrs.get("digests", "{}")),
         )  # fmt: skip
         if _manifest_digest(checkpoint.attributes(), described) != f.attrs.get("sha256"):
             raise CheckpointError(f"{path} was altered after it was written (its attributes or its set of "

@@ -22,6 +22,7 @@ missing reads as its fill value, NaN or -1, so the index names its block files i
 attribute, and `reading_series` (which `warpfib plot` uses) refuses a series that lacks one.
 """
 
+import hashlib
 import json
 from contextlib import contextmanager
 from pathlib import Path
@@ -126,6 +127,7 @@ class SeriesFile:
         self.layout = {}  # name -> (dtype, row shape), set by the first row
         self.blocks = []  # [file name, first row, rows], the last one open for more rows
         self.current = {}  # name -> rows of the last block
+        self.closed = {}  # file name -> digest of the rows of a block that takes no more
         self.rows = 0
         atomic.parts_folder(self.path).mkdir(exist_ok=True)
         self._write_index()
@@ -143,31 +145,50 @@ class SeriesFile:
             blocks = json.loads(f.attrs["blocks"])
         self.blocks = [[name, start, min(rows, keep_rows - start)] for name, start, rows in blocks if start < keep_rows]
         self.current = {name: [] for name in self.layout}
-        if self.blocks:
-            name, _, rows = self.blocks[-1]
-            with h5py.File(atomic.parts_folder(self.path) / name, "r") as f:
-                self.current = {key: list(f[key][:rows]) for key in self.layout}
+        self.closed = {}
+        for number, (name, _, rows) in enumerate(self.blocks):
+            held = _block_rows(atomic.parts_folder(self.path) / name, self.layout, rows)
+            if number + 1 < len(self.blocks):
+                self.closed[name] = _rows_digest(held)
+            else:
+                self.current = {key: list(values) for key, values in held.items()}
         self.rows = keep_rows
         self._write_index()
         self._remove_unused_blocks()
         return self
 
     @staticmethod
-    def check(path, scene_text: str, rows: int, last_step: int):
+    def check(path, scene_text: str, rows: int, last_step: int, digests: dict):
         """SeriesError unless `path` is a series of this scene whose first `rows` rows are all
-        there, the last of them at step `last_step`. Reads only."""
+        there, the last of them at step `last_step`, and are the rows the run wrote: `digests`
+        (block path in the run directory -> digest, as `digests` gave them). Reads only."""
         path = Path(path)
         with reading(path, FORMAT, SeriesError, "series") as f:
             if f.attrs["scene"] != scene_text:
                 raise SeriesError(f"{path} belongs to another scene than the checkpoint")
             if int(f.attrs["rows"]) < rows:
                 raise SeriesError(f"{path} holds {int(f.attrs['rows'])} rows; the checkpoint needs {rows}")
+            layout = {name: (data.dtype, data.shape[1:]) for name, data in f["series"].items()}
+            found = {}
             for name, start, count in json.loads(f.attrs["blocks"]):
                 needed = min(count, rows - start)
                 if needed > 0:
-                    _check_block(atomic.parts_folder(path) / name, f["series"].keys(), needed)
+                    block = atomic.parts_folder(path) / name
+                    found[_key(block)] = _rows_digest(_block_rows(block, layout, needed))
+            for name in sorted(found.keys() | digests.keys()):
+                if found.get(name) != digests.get(name):
+                    raise SeriesError(f"{path.parent / name} differs from the rows the run wrote up to its "
+                                      f"checkpoint (checksum mismatch)")  # fmt: skip
             if rows and int(f["series/step"][rows - 1]) != last_step:
                 raise SeriesError(f"{path}: row {rows - 1} is not step {last_step} where the checkpoint expects it")
+
+    def digests(self) -> dict:
+        """Block path in the run directory (series.d/000000.h5) -> digest of the rows it holds."""
+        folder = atomic.parts_folder(self.path)
+        found = {_key(folder / name): digest for name, digest in self.closed.items()}
+        if self.blocks:
+            found[_key(folder / self.blocks[-1][0])] = self._current_digest()
+        return found
 
     def append(self, row: dict):
         """Add one output row: name -> scalar or array (the first row sets names and shapes)."""
@@ -184,6 +205,8 @@ class SeriesFile:
                 raise ValueError(f"series {name} has shape {value.shape}; its rows are {self.layout[name][1]}")
         row_bytes = sum(value.nbytes for value in row.values())
         if not self.blocks or (self.blocks[-1][2] and (self.blocks[-1][2] + 1) * row_bytes > BLOCK_BYTES):
+            if self.blocks:
+                self.closed[self.blocks[-1][0]] = self._current_digest()
             self.blocks.append([f"{len(self.blocks):06d}.h5", self.rows, 0])
             self.current = {name: [] for name in self.layout}
         for name, value in row.items():
@@ -192,6 +215,9 @@ class SeriesFile:
         self.rows += 1
         atomic.replace(atomic.parts_folder(self.path) / self.blocks[-1][0], self._write_block)
         self._write_index()
+
+    def _current_digest(self) -> str:
+        return _rows_digest({name: np.stack(rows) for name, rows in self.current.items()})
 
     def _write_block(self, temporary):
         with atomic.hdf5_file(temporary) as f:
@@ -258,13 +284,32 @@ def _compressed(chunk: tuple) -> dict:
     return {"chunks": chunk, **COMPRESSION} if all(chunk) else {}
 
 
-def _check_block(path: Path, names, rows: int):
+def _rows_digest(rows: dict) -> str:
+    """SHA-256 over the names, types, shapes and bytes of a block's rows (name -> array)."""
+    digest = hashlib.sha256()
+    for name in sorted(rows):
+        values = np.ascontiguousarray(rows[name])
+        digest.update(f"{name} {values.dtype.str} {values.shape}\n".encode())
+        digest.update(values.tobytes())
+    return digest.hexdigest()
+
+
+def _key(block: Path) -> str:
+    """The path of a block file in the run directory: series.d/000000.h5."""
+    return f"{block.parent.name}/{block.name}"
+
+
+def _block_rows(path: Path, layout: dict, rows: int) -> dict:
+    """The first `rows` rows of each series in the block at `path`; SeriesError if it lacks them."""
     if not path.is_file():
         raise SeriesError(f"{path} is missing")
     try:
         with h5py.File(path, "r") as f:
-            for name in names:
-                if name not in f or f[name].shape[0] < rows:
+            held = {}
+            for name, (dtype, shape) in layout.items():
+                if name not in f or f[name].shape[0] < rows or (f[name].dtype, f[name].shape[1:]) != (dtype, shape):
                     raise SeriesError(f"{path} lacks rows of {name}")
+                held[name] = f[name][:rows]
+            return held
     except OSError as err:
         raise SeriesError(f"{path} cannot be read (truncated or corrupted): {atomic.reason(err)}") from None

@@ -37,6 +37,7 @@ One mesh for all cylinders writes a frame in a few array-sized calls, however ma
 
 import errno
 import functools
+import hashlib
 import math
 import os
 import types
@@ -176,6 +177,7 @@ class UsdWriter:
         self.manifest = pxr.Sdf.Layer.CreateAnonymous(f"manifest{path.suffix}")
         self._clips = []  # [file name, first time code]; the last one takes new samples
         self._clip, self._clip_bytes, self._clip_last = None, 0, None  # its layer, size, last step
+        self._closed = {}  # file name -> digest of the samples of a clip that takes no more
         self._steps = None  # (first, last) step written
         self._cylinders = None
         self._impeller_turn = None
@@ -199,15 +201,34 @@ class UsdWriter:
         return writer
 
     @staticmethod
-    def check(path, last_step: int):
-        """StageError unless the stage at `path` opens with every layer it names and its frames
-        reach `last_step` (-1: none needed). Reads only."""
+    def check(path, last_step: int, digests: dict):
+        """StageError unless the stage at `path` opens with every layer it names, its frames
+        reach `last_step` (-1: none needed) and are the frames the run wrote up to it: `digests`
+        (clip path in the run directory -> digest, as `digests` gave them). Reads only."""
         root = _open_layer(path)
         folder = atomic.parts_folder(path)
-        for name in ["static" + Path(path).suffix, "manifest" + Path(path).suffix] + [n for n, _ in _clips(root)]:
+        for name in ["static" + Path(path).suffix, "manifest" + Path(path).suffix]:
             _open_layer(folder / name)
+        found = {}
+        for name, first in _clips(root):
+            clip = _open_layer(folder / name)
+            if first <= last_step:
+                found[_key(folder / name)] = _samples_digest(clip, last_step)
+        for name in sorted(found.keys() | digests.keys()):
+            if found.get(name) != digests.get(name):
+                raise StageError(f"{Path(path).parent / name} differs from the frames the run wrote up to its "
+                                 "checkpoint (checksum mismatch)")  # fmt: skip
         if last_step >= 0 and not (root.HasEndTimeCode() and root.endTimeCode >= last_step):
             raise StageError(f"{path} ends before step {last_step}, the checkpoint's last frame")
+
+    def digests(self, last_step: int) -> dict:
+        """Clip path in the run directory (playback.d/000000.usd) -> digest of its samples up
+        to `last_step`."""
+        folder = atomic.parts_folder(self.path)
+        found = {_key(folder / name): digest for name, digest in self._closed.items()}
+        if self._clip is not None:
+            found[_key(folder / self._clips[-1][0])] = _samples_digest(self._clip, last_step)
+        return found
 
     @classmethod
     def reopen(cls, path, after_step: int) -> "UsdWriter":
@@ -223,6 +244,7 @@ class UsdWriter:
         self.manifest = _open_layer(folder / f"manifest{ext}")
         self._clips = [clip for clip in _clips(root) if clip[1] <= after_step]
         self._clip, self._clip_bytes, self._clip_last = None, 0, after_step
+        self._closed = {name: _samples_digest(_open_layer(folder / name), after_step) for name, _ in self._clips[:-1]}
         self._steps = None
         if self._clips:
             self._clip = _open_layer(folder / self._clips[-1][0])
@@ -278,6 +300,8 @@ class UsdWriter:
         clip past CLIP_BYTES is closed when a later step begins."""
         pxr = load_pxr()
         if self._clip is None or (self._clip_bytes >= CLIP_BYTES and step > self._clip_last):
+            if self._clip is not None:
+                self._closed[self._clips[-1][0]] = _samples_digest(self._clip, self._clip_last)
             self._clips.append([f"{len(self._clips):06d}{self.path.suffix}", float(step)])
             self._clip, self._clip_bytes = pxr.Sdf.Layer.CreateAnonymous(f"clip{self.path.suffix}"), 0
         self._clip_last = step
@@ -481,6 +505,25 @@ class UsdWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _key(part: Path) -> str:
+    """The path of a part file in the run directory: playback.d/000000.usd."""
+    return f"{part.parent.name}/{part.name}"
+
+
+def _samples_digest(layer, last_step: float) -> str:
+    """SHA-256 over the time samples of `layer` up to `last_step`: path, time, type, shape, bytes."""
+    paths = []
+    layer.Traverse(layer.pseudoRoot.path, lambda path: paths.append(path) if path.IsPropertyPath() else None)
+    digest = hashlib.sha256()
+    for path in sorted(paths, key=str):
+        for time in layer.ListTimeSamplesForPath(path):
+            if time <= last_step:
+                value = np.asarray(layer.QueryTimeSample(path, time))
+                digest.update(f"{path} {time} {value.dtype.str} {value.shape}\n".encode())
+                digest.update(np.ascontiguousarray(value).tobytes())
+    return digest.hexdigest()
 
 
 def _erase_samples_after(layer, step: int):
