@@ -201,10 +201,10 @@ class UsdWriter:
         return writer
 
     @staticmethod
-    def check(path, last_step: int, digests: dict):
+    def check(path, last_step: int, digests=None):
         """StageError unless the stage at `path` opens with every layer it names, its frames
-        reach `last_step` (-1: none needed) and are the frames the run wrote up to it: `digests`
-        (clip path in the run directory -> digest, as `digests` gave them). Reads only."""
+        reach `last_step` (-1: none needed) and, given `digests` (clip path in the run directory
+        -> digest, as `digests` gave them), are the frames the run wrote up to it. Reads only."""
         root = _open_layer(path)
         folder = atomic.parts_folder(path)
         for name in ["static" + Path(path).suffix, "manifest" + Path(path).suffix]:
@@ -214,7 +214,7 @@ class UsdWriter:
             clip = _open_layer(folder / name)
             if first <= last_step:
                 found[_key(folder / name)] = _samples_digest(clip, last_step)
-        for name in sorted(found.keys() | digests.keys()):
+        for name in sorted(found.keys() | digests.keys()) if digests is not None else ():
             if found.get(name) != digests.get(name):
                 raise StageError(f"{Path(path).parent / name} differs from the frames the run wrote up to its "
                                  "checkpoint (checksum mismatch)")  # fmt: skip
