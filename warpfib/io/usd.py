@@ -209,15 +209,13 @@ class UsdWriter:
         folder = atomic.parts_folder(path)
         for name in ["static" + Path(path).suffix, "manifest" + Path(path).suffix]:
             _open_layer(folder / name)
-        found = {}
-        for name, first in _clips(root):
-            clip = _open_layer(folder / name)
-            if first <= last_step:
-                found[_key(folder / name)] = _samples_digest(clip, last_step)
-        for name in sorted(found.keys() | digests.keys()) if digests is not None else ():
-            if found.get(name) != digests.get(name):
-                raise StageError(f"{Path(path).parent / name} differs from the frames the run wrote up to its "
-                                 "checkpoint (checksum mismatch)")  # fmt: skip
+        clips = {_key(folder / name): (_open_layer(folder / name), first) for name, first in _clips(root)}
+        if digests is not None:
+            found = {name: _samples_digest(clip, last_step) for name, (clip, first) in clips.items() if first <= last_step}
+            for name in sorted(found.keys() | digests.keys()):
+                if found.get(name) != digests.get(name):
+                    raise StageError(f"{Path(path).parent / name} differs from the frames the run wrote up to "
+                                     "its checkpoint (checksum mismatch)")  # fmt: skip
         if last_step >= 0 and not (root.HasEndTimeCode() and root.endTimeCode >= last_step):
             raise StageError(f"{path} ends before step {last_step}, the checkpoint's last frame")
 
