@@ -26,36 +26,35 @@ NODE_BYTES = 44  # a listed node: its cell 4, (u*, rho) 16, fixed-point force su
 CHUNK_BYTES = 12  # a chunk of markers: first marker, body, segment
 
 
-def shell_node_bound(shape: str, radius: float, half_length: float, bent: bool) -> int:
-    """At most this many stencil nodes for markers on the surface of a cylinder (axis x1, that
-    radius and half-length) or sphere, in any pose.
+def shell_node_bound(shape: str, diameter: float, length: float, segments: int, retraction: float) -> int:
+    """At most this many stencil nodes for the markers of one sphere or cylinder (axis x1, that
+    diameter and length, its markers retracted by `retraction` along their normals:
+    warpfib.markers), in any pose, and for a cylinder of `segments` > 1 pieces in any rigid pose
+    of each piece (the bending models move each segment's markers rigidly).
 
     Each node's unit cell lies within 1.5 cells of a marker in every axis, so within
     r = 1.5 sqrt(3) of the markers, and the cells do not overlap: the nodes are at most the
-    volume of the r-shell of the marker surface. For a cylinder that shell lies in the cylinder
-    of radius R + r, half-length H + r, outside that of radius R - r, half-length H - r; for a
-    sphere between R - r and R + r. A bending cylinder's pieces are rigid copies of the straight
-    one's, so its shell keeps about the same volume; 10 % is added for the segment joints (not
-    a proof: a test counts the nodes of a strongly bent cylinder, and `ImmersedBoundary.check`
-    catches a step beyond the capacity).
+    volume within r of the markers. A sphere's markers lie at R = d/2 - retraction, within the
+    shell R - r .. R + r. A cylinder's piece spans h = l / segments along x1 (its side markers at
+    radius d/2 - retraction inside that span, its cap's, the end pieces', at x1 = +-(l/2 -
+    retraction) inside the radius d/2): within r of them lies its cylinder of radius d/2 + r,
+    length h + 2r, less the hollow of radius d/2 - retraction - r, which runs the whole h + 2r for
+    a middle piece and stops r short of a cap. The pieces' volumes add up to the bound, whatever
+    the bending does to them: a straight cylinder's pieces share their ends, a bent one's turn
+    them apart (the joints of a coarse chain bent by about pi/2 keep every piece's own).
     """
     r = STENCIL_REACH
     if shape == "sphere":
-        volume = 4.0 / 3.0 * np.pi * ((radius + r) ** 3 - max(radius - r, 0.0) ** 3)
-    else:
-        inner = np.pi * max(radius - r, 0.0) ** 2 * 2.0 * max(half_length - r, 0.0)
-        volume = np.pi * (radius + r) ** 2 * 2.0 * (half_length + r) - inner
-        if bent:
-            volume *= 1.1
-    return int(np.ceil(volume))
-
-
-def stencil_node_bound(template) -> int:
-    """`shell_node_bound` of one body of a marker template (its markers' radius and half-length)."""
-    p = np.asarray(template.positions, np.float64)
-    if template.shape == "sphere":
-        return shell_node_bound("sphere", np.linalg.norm(p, axis=1).max(), 0.0, False)
-    return shell_node_bound("cylinder", np.hypot(p[:, 1], p[:, 2]).max(), np.abs(p[:, 0]).max(), template.n_segments > 1)
+        radius = 0.5 * diameter - retraction
+        return int(np.ceil(4.0 / 3.0 * np.pi * ((radius + r) ** 3 - max(radius - r, 0.0) ** 3)))
+    piece = length / segments
+    outer = np.pi * (0.5 * diameter + r) ** 2 * (piece + 2.0 * r)
+    hollow = np.pi * max(0.5 * diameter - retraction - r, 0.0) ** 2
+    if segments == 1:  # a cap at each end
+        return int(np.ceil(outer - hollow * max(length - 2.0 * (retraction + r), 0.0)))
+    end = outer - hollow * max(piece - retraction, 0.0)  # a cap at one end
+    middle = outer - hollow * (piece + 2.0 * r)
+    return int(np.ceil(2.0 * end + (segments - 2) * middle))
 
 
 class ImmersedBoundary:
@@ -64,8 +63,9 @@ class ImmersedBoundary:
     weight: per marker dV_m (numpy, or a float32 device array used without a copy).
 
     node_capacity: how many stencil nodes the step's list holds (default: every marker's 8,
-    or every cell, whichever is fewer; `stencil_node_bound` gives a tighter one per body).
-    A step that needs more leaves the extra nodes out; `check()` raises then.
+    or every cell, whichever is fewer; `shell_node_bound` gives a tighter one per body, which no
+    pose or bending exceeds). A step that needs more leaves the extra nodes out; `check()`
+    raises then.
     """
 
     def __init__(self, fluid, weight: np.ndarray, segment_start: np.ndarray, segment_body: np.ndarray, iterations=1,
@@ -123,7 +123,8 @@ class ImmersedBoundary:
 
     def check(self):
         """Raise FloatingPointError (a run stops as if diverged) if some step needed more nodes
-        than the list holds, which only markers far outside their bodies' bound do (reads the device)."""
+        than the list holds, which only a capacity given below `shell_node_bound` allows (reads
+        the device)."""
         needed = max(int(self._peak.numpy()[0]), self.nodes)
         if needed > self.node_capacity:
             raise FloatingPointError(f"immersed boundary: a step needed {needed} stencil nodes, more than the node "

@@ -109,11 +109,10 @@ def memory_estimate(scene, processes=1) -> dict:
         nodes, ranges = 8 * count, count // 256 + 1
     if p is not None:
         markers = estimated_markers(p, scene.forcing.marker_spacing)
-        half = 0.0 if p.length is None else 0.5 * p.length
         internal = INTERNAL_BYTES if p.motion == "free" else 0
         segments = p.count * (p.segments or 1)
-        nodes += min(8 * markers, p.count * shell_node_bound(p.shape, 0.5 * p.diameter - RETRACTION,
-                                                             half - RETRACTION, not p.rigid))  # fmt: skip
+        pieces = 1 if p.rigid else p.segments
+        nodes += min(8 * markers, p.count * shell_node_bound(p.shape, p.diameter, p.length, pieces, RETRACTION))
         ranges += markers // 256 + segments
         terms |= {
             "markers": MARKER_BYTES * markers + TEMPLATE_ROW_BYTES * (markers // p.count),
