@@ -579,7 +579,10 @@ def linear_shape(
     write_capsule(shape, b, reach)
     for s in range(n):
         sigma = slope(shape, edges + s, h)
-        sine_squared = wp.min(wp.length_sq(sigma), STEEPEST_SINE_SQUARED)
+        sine_squared = wp.length_sq(sigma)
+        if sine_squared > STEEPEST_SINE_SQUARED:  # the clipped turn, a unit quaternion: the segment stays rigid
+            sigma *= wp.sqrt(STEEPEST_SINE_SQUARED / sine_squared)
+            sine_squared = STEEPEST_SINE_SQUARED
         half_cos = wp.sqrt(wp.float64(0.5) * (one + wp.sqrt(one - sine_squared)))
         q = wp.quatd(wp.float64(0.0), -wp.float64(0.5) * sigma[1] / half_cos, wp.float64(0.5) * sigma[0] / half_cos, half_cos)
         moved = shape.edge[edges + s] - straight_point(g, wp.float64(s))

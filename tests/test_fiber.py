@@ -418,7 +418,7 @@ def test_paper_beam_is_each_steps_quasistatic_deflection(device):
 def test_paper_beam_clips_slopes_past_one_and_runs_on(device):
     """A free-free n_s = 20 beam bent far past a slope of 1 (edge slopes up to 1.26): "paper" clips the
     slopes, counts every such step in clipped_slope_steps (here all 6), warns and runs on, its
-    segments turned by pi/2 at most; "linear" under the same loads stops at its first steep
+    segments turned by pi/2 at most by unit quaternions (rigidly); "linear" under the same loads stops at its first steep
     step with an error naming the remedies."""
     n_s = 20
     x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
@@ -432,7 +432,9 @@ def test_paper_beam_clips_slopes_past_one_and_runs_on(device):
     print(f"paper beam: steepest edge slope {steepest:.3g}, clipped steps {row['clipped_slope_steps']}")
     assert steepest > 1.2
     assert row["clipped_slope_steps"] == 6 and "clipped_slope_steps" in paper.warning()
-    turn = 2.0 * np.arccos(np.clip(paper.shape.quat.numpy()[:, 3], -1.0, 1.0))
+    quat = paper.shape.quat.numpy()
+    np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-6)  # turned, not stretched
+    turn = 2.0 * np.arccos(np.clip(quat[:, 3], -1.0, 1.0))
     assert turn.max() <= 0.5 * np.pi + 1e-3 and turn.max() > 0.49 * np.pi
     linear = fibers(1, n_s, clamped=False, mass=1.0, model=LinearBeamModel, device=device)
     drive(linear, force, 200)
