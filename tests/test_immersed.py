@@ -1,6 +1,7 @@
 """Immersed-boundary coupling against analytic drag, no-slip and momentum balance."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from warpfib.immersed import ImmersedBoundary, InternalMomentum
 from warpfib.markers import cylinder_template, sphere_template
 
 RETRACTION = 0.3  # markers sit 0.3 cells inside the surface (Breugem 2012)
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
 def fixed_body(fluid, template, centre, iterations):
@@ -330,36 +332,108 @@ def test_node_capacity_overflow_is_reported(device):
         small.check()
 
 
-def test_stencil_node_bound_holds_in_any_pose_and_bent():
-    """stencil_node_bound against the nodes actually listed: a cylinder in random poses (off the
-    lattice), the same cylinder bent (delta w / d = 0.6), a sphere."""
+def random_turn(rng, count):
+    q = rng.normal(size=4)
+    return np.tile(q / np.linalg.norm(q), (count, 1))
+
+
+def test_shell_node_bound_holds_in_any_pose_and_any_bending():
+    """shell_node_bound against the nodes actually listed, four random poses each (off the
+    lattice): a straight cylinder (its bound as one piece), the same cylinder bent (delta w /
+    d = 0.6), its 8 pieces each turned at random about its own centre and set apart (what no
+    bending model exceeds: the bound of 8 pieces), a sphere. The bound holds, and where the
+    case is the one it bounds (not the mild bend) it is within 4 x the most listed (measured
+    2.3, 3.7, 2.3)."""
     from warpfib.bodies import quat_rotate
-    from warpfib.immersed import stencil_node_bound
+    from warpfib.immersed import shell_node_bound
 
     rng = np.random.default_rng(2)
     d, length, n_s = 6.0, 24.0, 8
     straight = cylinder_template(d, length, n_segments=n_s)
     offset, turn, _ = linear_shape(bow(d, length, n_s), length=length, diameter=d)
     segment_turn = turn[0][straight.segment]
-    bent = quat_rotate(segment_turn, straight.positions) + offset[0][straight.segment]
+    bent = quat_rotate(segment_turn, straight.positions - RETRACTION * straight.normals) + offset[0][straight.segment]
     sphere = sphere_template(d)
-    cases = [(straight, straight.positions, straight.normals), (straight, bent, quat_rotate(segment_turn, straight.normals)),
-             (sphere, sphere.positions, sphere.normals)]  # fmt: skip
+
+    def whole(body):
+        return lambda: quat_rotate(random_turn(rng, len(body)), body) + 20.0 + rng.random(3)
+
+    def scattered():  # each piece about its centre, the centres 12 cells apart on a 3 x 3 x 3 grid
+        body = straight.positions - RETRACTION * straight.normals
+        sites = 6.0 + 12.0 * np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        sites = sites[rng.permutation(len(sites))[:n_s]] + rng.random((n_s, 3))
+        out = np.empty_like(body)
+        for s in range(n_s):
+            piece = straight.segment == s
+            centre = np.array([(s + 0.5) * length / n_s - 0.5 * length, 0.0, 0.0])
+            out[piece] = quat_rotate(random_turn(rng, piece.sum()), body[piece] - centre) + sites[s]
+        return out
+
+    cases = [
+        ("straight", whole(straight.positions - RETRACTION * straight.normals), ("cylinder", d, length, 1), True),
+        ("bent", whole(bent), ("cylinder", d, length, n_s), False),
+        ("pieces apart", scattered, ("cylinder", d, length, n_s), True),
+        ("sphere", whole(sphere.positions - RETRACTION * sphere.normals), ("sphere", d, d, 1), True),
+    ]
     fluid = Fluid(LatticeConfig((40, 40, 40), 0.8, force_field=True), "cpu")
-    for template, body, normals in cases:
-        retracted = body - RETRACTION * normals
-        bound = stencil_node_bound(dataclasses.replace(template, positions=template.positions - RETRACTION * template.normals))
-        ib = ImmersedBoundary(fluid, np.ones(len(body)), [0, len(body)], [0])
+    for name, place, shape, worst in cases:
+        bound = shell_node_bound(*shape, RETRACTION)
         most = 0
         for _ in range(4):
-            q = rng.normal(size=4)
-            q /= np.linalg.norm(q)
-            pos = quat_rotate(np.tile(q, (len(body), 1)), retracted) + 20.0 + rng.random(3)
-            arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device="cpu") for a in (pos, np.zeros_like(pos), np.zeros((1, 3)))]
-            ib.apply(*arrays)
+            pos = place()
+            ib = ImmersedBoundary(fluid, np.ones(len(pos)), [0, len(pos)], [0])
+            ib.apply(*[wp.array(a.astype(np.float32), dtype=wp.vec3, device="cpu") for a in (pos, np.zeros_like(pos), np.zeros((1, 3)))])
             most = max(most, ib.nodes)
-        print(f"{template.shape}: at most {most} nodes listed, bound {bound}")
-        assert most <= bound < 2.5 * most
+        print(f"{name}: at most {most} nodes listed, bound {bound} ({bound / most:.1f} x)")
+        assert most <= bound
+        assert bound < 4.0 * most or not worst
+
+
+def test_a_beam_bent_past_a_slope_of_one_is_forced_as_with_ample_capacity(monkeypatch):
+    """The d = 6 settling cylinder (n_s = 12, the relaxed linear beam) bowed by hand to edge
+    slopes up to 1.7, five steps (two of them graph replays): its segments stay rigid copies of
+    the template (the clipped turn is a unit quaternion), the node list holds every stencil node,
+    and populations and segment loads equal, bit for bit, those of the same run given a node
+    list of 8 nodes a marker; the run then stops for the beam's slope, not for the node list."""
+    from warpfib import simulation
+    from warpfib.scene import Scene
+    from warpfib.simulation import Simulation, forcing_template
+
+    text = (SCENES / "ci_settling.toml").read_text()
+    text = text.replace("\nAr = 4.15 ", "\nAr = 4.15\nsigma = 0.5 ")
+    scene = Scene.from_text(text.replace("\ngamma = 1.25", '\ngamma = 1.25\nrigid = false\nsegments = 12\nbending = "linear"'),
+                            name="bowed_beam")  # fmt: skip
+    p = scene.particles
+    x = p.length * ((np.arange(p.segments) + 0.5) / p.segments - 0.5)
+    bowed = np.stack([np.zeros_like(x), -3.0 * p.diameter * (2.0 * x / p.length) ** 2], axis=-1)
+
+    def run():
+        sim = Simulation(scene, "cpu")
+        state = sim.state() | {"bending/deflection": bowed}
+        sim.load_state(0, state)
+        sim.advance(5)
+        return sim
+
+    sized = run()
+    monkeypatch.setattr(simulation, "shell_node_bound", lambda *args: 10**9)  # every marker's 8 nodes
+    ample = run()
+    steepest = np.abs(np.diff(sized.fiber.edges()[0, :, 2])).max() / (p.length / p.segments)
+    print(f"steepest edge slope {steepest:.2f}; {sized.ib.nodes} nodes, capacity {sized.ib.node_capacity} "
+          f"(ample {ample.ib.node_capacity})")  # fmt: skip
+    assert steepest > 1.5 and sized.ib.node_capacity < ample.ib.node_capacity
+    template = forcing_template(p, scene.forcing.marker_spacing)
+    placed = sized.markers.position.numpy()
+    for s in range(p.segments):
+        piece = template.segment == s
+        shape = np.linalg.norm(template.positions[piece] - template.positions[piece][0], axis=1)
+        np.testing.assert_allclose(np.linalg.norm(placed[piece] - placed[piece][0], axis=1), shape, atol=1e-4)
+    sized.ib.check()
+    assert sized.ib.nodes <= sized.ib.node_capacity
+    np.testing.assert_array_equal(sized.fluid.populations.numpy(), ample.fluid.populations.numpy())
+    for loads in ("segment_force", "segment_torque"):
+        np.testing.assert_array_equal(getattr(sized.ib, loads).numpy(), getattr(ample.ib, loads).numpy())
+    with pytest.raises(FloatingPointError, match=r"slope \|dw_e\|/dx1 reached 1"):
+        sized.check_diverged()
 
 
 def bow(d, length, n_s):
