@@ -40,8 +40,8 @@ def shell_node_bound(shape: str, diameter: float, length: float, segments: int, 
     retraction) inside the radius d/2): within r of them lies its cylinder of radius d/2 + r,
     length h + 2r, less the hollow of radius d/2 - retraction - r, which runs the whole h + 2r for
     a middle piece and stops r short of a cap. The pieces' volumes add up to the bound, whatever
-    the bending does to them: a straight cylinder's pieces share their ends, a bent one's turn
-    them apart (the joints of a coarse chain bent by about pi/2 keep every piece's own).
+    the bending does to them: a straight cylinder's pieces share their ends' reach, a bent
+    one's turn apart, and the linear beam's part past a slope of 1 (warpfib/fiber.py).
     """
     r = STENCIL_REACH
     if shape == "sphere":
