@@ -382,7 +382,8 @@ def test_shell_node_bound_holds_in_any_pose_and_any_bending():
         for _ in range(4):
             pos = place()
             ib = ImmersedBoundary(fluid, np.ones(len(pos)), [0, len(pos)], [0])
-            ib.apply(*[wp.array(a.astype(np.float32), dtype=wp.vec3, device="cpu") for a in (pos, np.zeros_like(pos), np.zeros((1, 3)))])
+            arrays = (pos, np.zeros_like(pos), np.zeros((1, 3)))
+            ib.apply(*[wp.array(a.astype(np.float32), dtype=wp.vec3, device="cpu") for a in arrays])
             most = max(most, ib.nodes)
         print(f"{name}: at most {most} nodes listed, bound {bound} ({bound / most:.1f} x)")
         assert most <= bound
