@@ -200,7 +200,8 @@ def test_an_unavailable_device_is_refused_before_anything_is_written(tmp_path, c
     assert not out.exists()
 
 
-RESULT_LINES = (r"step 300: settling Reynolds number [0-9.e-]+", r"speed: [0-9.e+]+ steps/s, [0-9.e+]+ MLUPS on \S+",
+RESULT_LINES = (r"step 300: settling Reynolds number, measured [0-9.e-]+",
+                r"speed: [0-9.e+]+ steps/s, [0-9.e+]+ MLUPS on \S+ \(after the first step\)",
                 r"wrote \S+")  # fmt: skip
 
 

@@ -126,10 +126,11 @@ def test_expected_error_interpolates_between_measured_diameters_only():
 
 def test_check_names_the_impeller_diameter_and_prints_no_number_outside_the_measured_tanks(capsys):
     """The tank runs measured so far are single-phase at D = 14.2 (d = 1) and 28 (no error, d = 2),
-    on the CPU: the paper's tank (D = 170) and the tiny suspension tank (D = 10, with particle
-    markers the measured tanks do not have) get no numbers."""
-    for name, diameter in (("tank_l4", "170"), ("ci_tank", "10")):
-        assert main(["check", str(ROOT / "scenes" / f"{name}.toml"), "--device", "cpu"]) == 0
+    on the CPU: the paper's single-phase tank (D = 170) and the tiny suspension tank (D = 10,
+    with particle markers the measured tanks do not have; its impeller raised clear of the
+    random start, which check refuses as run does) get no numbers."""
+    for name, diameter, changes in (("tank_single", "170", []), ("ci_tank", "10", ["--set", "impeller.clearance=13"])):
+        assert main(["check", str(ROOT / "scenes" / f"{name}.toml"), "--device", "cpu", *changes]) == 0
         out = capsys.readouterr().out
         assert f"expected error: no measured tank runs near D = {diameter} (measured at D = 14.2)" in out, out
         assert "expected run time: no measured tank runs on CPU near " in out and " 0 markers)" in out, out

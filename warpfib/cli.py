@@ -23,8 +23,9 @@ BAD_INPUT, FAILED, NOT_SETTLED = 2, 3, 4
 
 def _demo(args) -> int:
     from warpfib.demo import channel
+    from warpfib.preflight import device_named
 
-    steps, error = channel(args.device, args.tau, args.collision, args.storage, args.height)
+    steps, error = channel(device_named(args.device), args.tau, args.collision, args.storage, args.height)
     print(f"steady after {steps} steps: max error of the velocity profile {100 * error:.4f} % of u_max")
     return 0
 
@@ -37,22 +38,30 @@ def _format(value) -> str:
     return str(value)
 
 
-def _load_scene(path, device=None, out=None, steps=None, assignments=(), processes=1):
-    """The scene at `path`, with `--set table.key=value` assignments applied to its text, and its
-    pre-flight plan (warpfib.preflight) for `processes` slabs; ValueError (one line naming the
-    key) if it cannot be run."""
-    from warpfib.preflight import preflight
+def _load_scene(path, assignments=()):
+    """The scene at `path`, with `--set table.key=value` assignments applied to its text;
+    ValueError (one line naming the key) if it is not a valid scene."""
     from warpfib.scene import Scene
 
     try:
         scene = Scene.load(path, assignments or ())
         scene.lattice_config()  # the lattice's own checks, in case a scene slips past the scene's
-        plan = preflight(scene, device, out, steps, processes)
     except OSError as err:
         raise ValueError(f"{path}: cannot read the scene file ({err.strerror})") from None
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
-    return scene, plan
+    return scene
+
+
+def _preflight(path, scene, device=None, out=None, steps=None, processes=1):
+    """The pre-flight plan (warpfib.preflight) of a run of `scene`, read from `path`, over
+    `processes` slabs; ValueError (one line naming the key) if it cannot be run."""
+    from warpfib.preflight import preflight
+
+    try:
+        return preflight(scene, device, out, steps, processes)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
 
 
 def _check(args) -> int:
@@ -60,7 +69,10 @@ def _check(args) -> int:
 
     from warpfib import prediction
 
-    scene, plan = _load_scene(args.scene, args.device, assignments=args.set, processes=args.processes)
+    scene = _load_scene(args.scene, args.set)
+    if args.from_bed:
+        scene = _on_bed(scene, args.from_bed)
+    plan = _preflight(args.scene, scene, args.device, processes=args.processes)
     derived = scene.derived()
     marked = " (the keys ending in _m and _s are SI)" if scene.units is not None else ""
     print(f"scene {scene.name} ({args.scene}), lattice units{marked}:")
@@ -84,9 +96,10 @@ def _run(args, stop) -> int:
     from warpfib.run import ALONE, run
 
     team = args.team or ALONE
-    scene, _ = _load_scene(args.scene, team.device(args.device), args.out, args.steps, args.set, team.size)
+    scene = _load_scene(args.scene, args.set)
     if args.from_bed:
         scene = _on_bed(scene, args.from_bed)
+    _preflight(args.scene, scene, team.device(args.device), args.out, args.steps, team.size)
     for warning in scene.warnings() if team.root else ():
         print(f"warning: {warning}")
     run(scene, args.device, args.out, args.steps, progress=not args.quiet, overwrite=args.overwrite, stop=stop,
@@ -107,10 +120,11 @@ def _on_bed(scene, bed):
 def _bed(args, stop) -> int:
     """Exit status NOT_SETTLED if the bed has not come to rest within this call's budget (a call
     again continues it)."""
-    from warpfib.bed import settle
+    from warpfib.bed import bed_scene, settle
     from warpfib.run import Interrupted
 
-    scene, _ = _load_scene(args.scene, args.device, args.out, args.steps, args.set)
+    scene = _load_scene(args.scene, args.set)
+    _preflight(args.scene, bed_scene(scene), args.device, args.out, args.steps)  # the bed runs without the impeller
     again = shlex.join(["warpfib", "bed", args.scene, "--out", args.out, *(f"--set={a}" for a in args.set or ())])
     try:
         rest = settle(scene, args.out, args.device, args.steps, not args.quiet, stop)
@@ -164,7 +178,7 @@ def _stepping(job):
 def _plot(args) -> int:
     from warpfib.plot import plot_run
 
-    for path in plot_run(args.run_dir):
+    for path in plot_run(args.run_dir, args.start, args.window):
         print(f"wrote {path}")
     return 0
 
@@ -172,45 +186,58 @@ def _plot(args) -> int:
 def _stepping_options(parser, job, device_help, steps_help):
     parser.add_argument("--device", default=None, help=device_help)
     parser.add_argument("--steps", type=int, default=None, help=steps_help)
-    parser.add_argument("--quiet", action="store_true", help="no progress bar: only the result lines")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar: only the result lines [off]")
     parser.set_defaults(func=_stepping(job))
 
 
 def _setting_option(parser):
     parser.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
-                        help="set one scene key (TOML value), e.g. --set groups.sigma=15; repeatable")  # fmt: skip
+                        help="set one scene key (TOML value), e.g. --set groups.sigma=15; repeatable [none]")  # fmt: skip
 
 
-def main(argv=None) -> int:
+def _from_bed_option(parser, what):
+    parser.add_argument("--from-bed", default=None, metavar="BED", help=f"{what} from the particle poses of a settled "
+                        "bed (a `warpfib bed` directory at rest, or a checkpoint) [the scene's placement]")  # fmt: skip
+
+
+def _parser() -> tuple:
+    """The command line's parser and its subcommands' parsers by name. Every option's help ends
+    with its default in brackets."""
+    from importlib.metadata import version
+
+    from warpfib.tank import WINDOW_REVOLUTIONS
+
     parser = argparse.ArgumentParser(prog="warpfib", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version('warpfib')}")
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="body-force channel against the analytic parabola")
-    demo.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's preferred)")
-    demo.add_argument("--tau", type=float, default=0.8, help="relaxation time, > 0.5")
-    demo.add_argument("--collision", choices=("trt", "bgk"), default="trt")
-    demo.add_argument("--storage", choices=("fp32", "fp16"), default="fp32")
-    demo.add_argument("--height", type=int, default=16, help="cells between the walls, >= 3")
+    demo.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 [Warp's preferred]")
+    demo.add_argument("--tau", type=float, default=0.8, help="relaxation time, > 0.5 [%(default)s]")
+    demo.add_argument("--collision", choices=("trt", "bgk"), default="trt", help="collision operator [%(default)s]")
+    demo.add_argument("--storage", choices=("fp32", "fp16"), default="fp32", help="population storage [%(default)s]")
+    demo.add_argument("--height", type=int, default=16, help="cells between the walls, >= 3 [%(default)s]")
     demo.set_defaults(func=_demo)
-    check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings")
+    check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings; refuses "
+                           "(exit 2) what `warpfib run` refuses")  # fmt: skip
     check.add_argument("scene", help="scene file (TOML)")
     check.add_argument("--device", default=None, help="Warp device to estimate the memory for [Warp's preferred]")
     check.add_argument("--processes", type=int, default=1, help="check the scene for a run of this many processes "
-                       "(mpiexec -n N warpfib run) [1]")  # fmt: skip
+                       "(mpiexec -n N warpfib run) [%(default)s]")  # fmt: skip
+    _from_bed_option(check, "check a run started")
     _setting_option(check)
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
     run.add_argument("scene", help="scene file (TOML)")
     run.add_argument("--out", default=None, help="run directory [the scene's output.dir, relative to the working directory]")
-    run.add_argument("--overwrite", action="store_true", help="replace the run in a non-empty --out")
+    run.add_argument("--overwrite", action="store_true", help="replace the run in a non-empty --out [off]")
     _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
                       "total steps to reach [the scene's run.steps]")  # fmt: skip
-    run.add_argument("--from-bed", default=None, metavar="BED", help="start from the particle poses of a settled bed "
-                     "(a `warpfib bed` directory at rest, or a checkpoint) [the scene's placement]")  # fmt: skip
+    _from_bed_option(run, "start")
     _setting_option(run)
     bed = sub.add_parser("bed", help="settle a tank scene's particles into a bed, without its impeller, until they rest")
     bed.add_argument("scene", help="scene file (TOML)")
     bed.add_argument("--out", required=True, help="bed directory (a run directory, plus bed.h5 once at rest); "
-                     "called again, it continues the bed there")  # fmt: skip
+                     "called again, it continues the bed there [required]")  # fmt: skip
     _setting_option(bed)
     _stepping_options(bed, _bed, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one; "
                       "a continued bed: the one it ran on]", "steps this call runs at most [ten times the least "
@@ -221,8 +248,19 @@ def main(argv=None) -> int:
                       "total steps to reach [the target the run was started or last resumed with]")  # fmt: skip
     plot = sub.add_parser("plot", help="PNG plots of a run's series (also while it runs)")
     plot.add_argument("run_dir", help="run directory (holds series.h5)")
+    plot.add_argument("--start", type=float, default=None, help="tank runs: tN the steady window starts at [the first "
+                      "without drift of <z_p>/H and <dw>/d, Po without particles (warpfib.tank)]")  # fmt: skip
+    plot.add_argument("--window", type=float, default=WINDOW_REVOLUTIONS,
+                      help="tank runs: revolutions of tN the steady window spans [%(default)s]")  # fmt: skip
     plot.set_defaults(func=_plot)
-    args = parser.parse_args(argv)
+    return parser, sub.choices
+
+
+def main(argv=None) -> int:
+    parser, commands = _parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # the subcommand's usage, not the top level's
+        commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
         args.team = _team(args.command)
     except (ImportError, ValueError) as err:

@@ -20,9 +20,11 @@ def _curves(series) -> dict:
     return curves
 
 
-def plot_run(run_dir) -> list:
-    """One PNG per available series against simulated time, also of a run still writing;
-    returns the paths. ValueError (one line) where there is no series to plot."""
+def plot_run(run_dir, start=None, window=None) -> list:
+    """One PNG per available series against simulated time, also of a run still writing, and
+    a tank run's figures (`plot_tank`, over the steady window of `window` revolutions of tN
+    from tN = `start`, by default as warpfib.tank finds it); returns the paths. ValueError (one
+    line) where there is no series to plot."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -68,7 +70,7 @@ def plot_run(run_dir) -> list:
     if tank:
         from warpfib.tank import TankRun
 
-        paths += plot_tank([TankRun.load(run_dir)], out)
+        paths += plot_tank([TankRun.load(run_dir)], out, start, window)
     return paths
 
 

@@ -5,8 +5,9 @@ Each refusal is one `SceneError` line naming the key or option at fault:
   --device     a device Warp has here;
   --steps      a step count the device can count to;
   processes    at most one a slab of MIN_PLANES z planes (warpfib.parallel.slab);
-  REFUSALS     named checks of the scene against what a run builds and against the measured
-               stability map (add one there);
+  REFUSALS     named checks of the scene against what a run builds (particles clear of the
+               impeller at the start, contacts, indices) and against the measured stability
+               map (add one there);
   memory       `memory_estimate()` against the device's free memory (per process);
   output dir   the run directory can be created (only directories on its path) and written.
 """
@@ -23,7 +24,7 @@ import warp as wp
 from warpfib import stability
 from warpfib.contacts import PAIRS_PER_MARKER
 from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, shell_node_bound
-from warpfib.impeller import impeller_markers
+from warpfib.impeller import check_clear_of_particles, impeller_markers
 from warpfib.kernels.lattice import STORAGE_DTYPES, Q
 from warpfib.parallel.slab import check_ranks
 from warpfib.scene import SceneError
@@ -200,7 +201,7 @@ def stable_on_the_map(scene):
             raise SceneError(finding.message)
 
 
-REFUSALS = (contacts_fit_periodic_axes, markers_fit_32_bits, stable_on_the_map)
+REFUSALS = (check_clear_of_particles, contacts_fit_periodic_axes, markers_fit_32_bits, stable_on_the_map)
 
 
 @dataclass(frozen=True)
@@ -245,12 +246,17 @@ def preflight(scene, device=None, out=None, steps=None, processes=1) -> Plan:
 
 
 def device_named(name):
-    """The Warp device called `name` (None: Warp's preferred); SceneError naming those there are."""
-    try:
+    """The Warp device called `name` (None: Warp's preferred; a Device: itself); SceneError
+    naming those there are. The name is looked up among the devices here before Warp is asked
+    for it: Warp asked for "cuda" without a GPU prints CUDA driver errors before it fails."""
+    if name is None or isinstance(name, wp.Device):
         return wp.get_device(name)
-    except (RuntimeError, ValueError):
-        here = ", ".join(str(d) for d in wp.get_devices())
-        raise SceneError(f"--device = {show(str(name))} is not allowed: must be one of {here} (the devices here)") from None
+    devices = wp.get_devices()
+    names = {d.alias for d in devices} | ({"cuda"} if wp.is_cuda_available() else set())
+    if str(name) not in names:
+        here = ", ".join(d.alias for d in devices)
+        raise SceneError(f"--device = {show(str(name))} is not allowed: must be one of {here} (the devices here)")
+    return wp.get_device(name)
 
 
 def _largest_input(scene, memory) -> str:

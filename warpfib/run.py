@@ -410,12 +410,16 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
 
 class _Progress:
     """The progress bar of a run and its speed. The loop advances in chunks of about
-    TICK_SECONDS of work, so the bar moves even between distant outputs; speeds leave out the
-    first chunk (one step), which compiles the kernels."""
+    TICK_SECONDS of work, so the bar moves even between distant outputs. The rate, the ETA and
+    the final speed line all count the steps after the first chunk (one step, which compiles
+    the kernels), so tqdm's own rate, which would count that step, is left out of the bar."""
+
+    FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"
 
     def __init__(self, sim: Simulation, target: int, enabled: bool):
-        self.sim = sim
-        self.bar = tqdm(total=target, initial=sim.steps, unit="step", disable=not enabled, dynamic_ncols=True)
+        self.sim, self.target = sim, target
+        self.bar = tqdm(total=target, initial=sim.steps, unit="step", disable=not enabled, dynamic_ncols=True,
+                        bar_format=self.FORMAT)  # fmt: skip
         self.chunks = 0
         self.steps, self.seconds = 0, 0.0  # after the first chunk
         self.seconds_per_step = None
@@ -429,14 +433,30 @@ class _Progress:
         self.chunks += 1
         if self.chunks > 1:
             self.steps, self.seconds = self.steps + steps, self.seconds + seconds
-        postfix = {"MLUPS": f"{self.mlups():.1f}" if self.steps else "…"}
-        if self.dt is not None:
-            postfix["t"] = f"{self.sim.steps * self.dt:.4g} s"
-        self.bar.set_postfix(postfix, refresh=False)
+        self.bar.set_postfix_str(self.postfix(self.sim.steps), refresh=False)
         self.bar.update(steps)
 
+    def rate(self) -> float:
+        """Steps a second after the first chunk; NaN before."""
+        return self.steps / self.seconds if self.seconds else float("nan")
+
+    def postfix(self, step: int) -> str:
+        """What the bar shows after its count at `step`: the ETA, steps/s and MLUPS ("…" until
+        the first chunk is past), and the physical time where the scene has units."""
+        fields = ["ETA …, … step/s, … MLUPS"]
+        if self.steps:
+            fields = [f"ETA {tqdm.format_interval((self.target - step) / self.rate())}, {self.rate():.3g} step/s, "
+                      f"{self.mlups():.3g} MLUPS"]  # fmt: skip
+        if self.dt is not None:
+            fields.append(f"t {step * self.dt:.4g} s")
+        return ", ".join(fields)
+
+    def speed(self) -> str:
+        """The final speed line, from the same steps as the bar's rate."""
+        return f"speed: {self.rate():.4g} steps/s, {self.mlups():.4g} MLUPS on {self.sim.device} (after the first step)"
+
     def mlups(self) -> float:
-        return self.sim.fluid.block.cells * self.steps / self.seconds / 1e6 if self.seconds else float("nan")
+        return self.sim.fluid.block.cells * self.rate() / 1e6
 
     def close(self):
         self.bar.close()
@@ -457,9 +477,23 @@ def _describe(values) -> str:
     return f"mean {values.mean():.4g}, {values.min():.4g} to {values.max():.4g} over {values.size} particles"
 
 
+def _report_tank(out: Path, step: int):
+    """A tank run's result lines, from its series' last row (warpfib.tank): the power numbers
+    over the last output interval and the mean centre height."""
+    from warpfib.tank import TankRun, mean_height
+
+    tank = TankRun.load(out)
+    po = ", ".join(f"{name} {values[-1]:.4g}" for name, values in tank.power_number.items())
+    print(f"step {step}: power number Po over the last output interval: {po}")
+    if tank.position is not None:
+        print(f"step {step}: mean centre height <z_p>/H {mean_height(tank)[-1]:.4g}")
+
+
 def _report(sim: Simulation, last: dict, out: Path, bar: _Progress):
-    if "settling_reynolds" in last and sim.scene.flow is None:
-        print(f"step {sim.steps}: settling Reynolds number {_describe(last['settling_reynolds'])}")
+    if sim.scene.impeller is not None:
+        _report_tank(out, sim.steps)
+    elif "settling_reynolds" in last and sim.scene.flow is None:
+        print(f"step {sim.steps}: settling Reynolds number, measured {_describe(last['settling_reynolds'])}")
     if "delta_w_magnitude" in last:
         print(f"step {sim.steps}: deflection |dw|/d {_describe(last['delta_w_magnitude'])}")
         if "tip_deflection" in last:
@@ -469,5 +503,5 @@ def _report(sim: Simulation, last: dict, out: Path, bar: _Progress):
         if warning:
             print(f"warning: {warning}")
     if bar.steps:
-        print(f"speed: {bar.steps / bar.seconds:.4g} steps/s, {bar.mlups():.4g} MLUPS on {sim.device}")
+        print(bar.speed())
     print(f"wrote {out}")

@@ -2,11 +2,11 @@
 the domain box and optional velocity slices, one time sample per output frame.
 
 Time: a time code is one lattice step (the stage's documentation and its customLayerData
-"warpfib:timeCodeUnit" say so, and "warpfib:secondsPerTimeCode" gives dt where the scene has an
-SI scale). timeCodesPerSecond is then 1 / dt, so viewers that honour it play in simulated time;
-otherwise (`UsdWriter.for_scene`) it is 24 x the output interval: one output frame per viewer
-frame at 24 fps. Lengths are lattice cells; metersPerUnit is the SI cell size dx when known,
-else 1.
+"warpfib:timeCodeUnit" say so, "warpfib:secondsPerTimeCode" gives dt where the scene has an SI
+scale, "warpfib:stepsPerFrame" the output interval). A run's stage (`UsdWriter.for_scene`)
+plays one output frame per viewer frame at 24 fps: timeCodesPerSecond is 24 x the output
+interval, whatever dt is (1 / dt, real time, would play a 200-step run of a 0.03 ms step in
+6.6 ms). Lengths are lattice cells; metersPerUnit is the SI cell size dx when known, else 1.
 
 Files: the stage `playback.usd` is a small root layer; its geometry and its time samples live
 in the folder beside it, `playback.d/`:
@@ -147,12 +147,12 @@ class UsdWriter:
 
     def __init__(
         self, path, domain_shape, meters_per_unit=1.0, time_codes_per_second=DEFAULT_TIME_CODES_PER_SECOND,
-        up_axis="Z", seconds_per_step=None,
+        up_axis="Z", seconds_per_step=None, steps_per_frame=None,
     ):  # fmt: skip
         """path: .usd or .usdc (binary) or .usda (text); domain_shape (nx, ny, nz) cells;
-        meters_per_unit: the SI cell size; time_codes_per_second: steps per second of simulated
-        time (1 / dt), by default one viewer frame per 100 steps at 24 fps; seconds_per_step:
-        dt, recorded in the stage where known."""
+        meters_per_unit: the SI cell size; time_codes_per_second: steps a second of playback,
+        by default one viewer frame per 100 steps at 24 fps; seconds_per_step: dt, and
+        steps_per_frame: the steps between frames, recorded in the stage where known."""
         path = Path(path)
         if path.suffix not in STAGE_EXTENSIONS:
             raise ValueError(f"USD stage {path} must end in one of {', '.join(STAGE_EXTENSIONS)}")
@@ -165,6 +165,8 @@ class UsdWriter:
         info = {"warpfib:timeCodeUnit": "lattice step", "warpfib:lengthUnit": "cell"}
         if seconds_per_step is not None:
             info["warpfib:secondsPerTimeCode"] = float(seconds_per_step)
+        if steps_per_frame is not None:
+            info["warpfib:stepsPerFrame"] = int(steps_per_frame)
         layer.customLayerData = info
         pxr.UsdGeom.SetStageUpAxis(self.stage, up_axis)
         pxr.UsdGeom.SetStageMetersPerUnit(self.stage, meters_per_unit)
@@ -186,11 +188,11 @@ class UsdWriter:
 
     @classmethod
     def for_scene(cls, path, scene) -> "UsdWriter":
-        """The stage of a scene: its box, SI scale and time codes, and its cylinders if it has any."""
-        si = scene.units
-        time_codes = 1.0 / si.dt if si is not None else FRAMES_PER_SECOND * scene.output.interval
-        writer = cls(path, scene.domain.shape, si.dx if si is not None else 1.0, time_codes,
-                     seconds_per_step=si.dt if si is not None else None)  # fmt: skip
+        """The stage of a scene: its box, SI scale, one output frame per viewer frame, and its
+        cylinders and impeller if it has them."""
+        si, interval = scene.units, scene.output.interval
+        writer = cls(path, scene.domain.shape, si.dx if si is not None else 1.0, FRAMES_PER_SECOND * interval,
+                     seconds_per_step=si.dt if si is not None else None, steps_per_frame=interval)  # fmt: skip
         p = scene.particles
         if p is not None and p.shape == "cylinder":
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)

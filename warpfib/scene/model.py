@@ -258,7 +258,8 @@ class Scene:
                     out["sigma"] = units.sigma(p.bending_stiffness, p.gamma, g, p.diameter)
         u = self.settling_velocity()
         if u is not None:
-            out |= {"settling_velocity": u, "settling_reynolds": units.settling_reynolds(u, p.diameter, nu)}
+            # the Stokes bound (`settling_velocity`), not the measured settling Reynolds number of the series
+            out |= {"stokes_settling_velocity": u, "stokes_settling_reynolds": units.settling_reynolds(u, p.diameter, nu)}
         if self.flow is not None:
             speed = self.flow.superficial_velocity
             out |= {"flow_axis": AXES[self.flow.axis], "superficial_velocity": speed}
