@@ -70,6 +70,10 @@ RANDOM = {"particles.count": "4", "particles.seed": "1"}
 FLOW = {"domain.faces": '{ x = "periodic", y = "wall", z = "wall" }', "flow.superficial_velocity": "0.01"}
 BIG_BOX = {"domain.size": "[811, 811, 811]"}
 SPHERES = {"particles.shape": '"sphere"', "particles.aspect": None, "particles.diameter": "2"}
+# an impeller (D = 8) at the height of the lower cylinder, whose middle its hub cuts through
+IMPELLER = {"impeller.diameter": "8", "impeller.steps_per_revolution": "600", "impeller.clearance": "8",
+            "impeller.blade_width": "2.5", "impeller.blade_thickness": "2", "impeller.hub_diameter": "3",
+            "impeller.shaft_diameter": "3"}  # fmt: skip
 
 # case: (changes to BASE, poses, a fragment the one line must hold: the key it names)
 CASES = {
@@ -210,6 +214,7 @@ CASES = {
     "listed outside": ({}, [("[30.0, 6.0, 8.0]", "[1.0, 0.0, 0.0]")], "particles.list[0].position = [30, 6, 8]"),
     "count and list": (RANDOM, TWO_CYLINDERS, "exactly one of particles.count"),
     "diameter below a cell": ({"particles.diameter": "0.5"}, TWO_CYLINDERS, "particles.diameter = 0.5"),
+    "impeller through a particle": (IMPELLER, TWO_CYLINDERS, "particle 0 (centre [12.0, 6.0, 8.0]) overlaps the impeller"),
 }
 for special in ("/proc", "/sys"):  # file systems that take no new directories, where the system has them
     if Path(special).is_dir():

@@ -222,7 +222,8 @@ def test_stage_for_a_scene_takes_its_box_si_scale_and_time_step(tmp_path):
     writer.close()
     stage = Usd.Stage.Open(str(tmp_path / "scene.usd"))
     assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(scene.units.dx)
-    assert stage.GetTimeCodesPerSecond() == pytest.approx(1.0 / scene.units.dt)
+    # one output frame per viewer frame at 24 fps, not real time (1 / dt would play it in microseconds)
+    assert stage.GetTimeCodesPerSecond() == 24 * scene.output.interval
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Particles/Cylinders"))
     assert len(mesh.GetPointsAttr().Get(0)) == 2 * RING  # a rigid cylinder: one segment, two rings
     lattice_only = Scene.from_text(SCENE.replace("[units]\nviscosity = 1e-6\ndensity = 1000.0\ndiameter = 6e-4\n", ""))
@@ -258,7 +259,24 @@ def test_stage_says_which_unit_a_time_code_is(tmp_path):
     layer = stage.GetRootLayer()
     assert layer.customLayerData["warpfib:timeCodeUnit"] == "lattice step"
     assert layer.customLayerData["warpfib:secondsPerTimeCode"] == pytest.approx(scene.units.dt)
+    assert layer.customLayerData["warpfib:stepsPerFrame"] == scene.output.interval
     assert "a time code is one lattice step" in layer.documentation
+
+
+def test_a_run_of_200_steps_plays_for_its_frames_at_24_a_second(tmp_path):
+    """A scene with [units], an output every 10 steps: 21 frames over 200 steps play for
+    200 / (24 x 10) s, one output frame per viewer frame; the metadata give the simulated time."""
+    text = SCENE.replace("[run]\nsteps = 10", "[run]\nsteps = 200\n[output]\ninterval = 10")
+    scene = Scene.from_text(text)
+    writer = UsdWriter.for_scene(tmp_path / "run.usd", scene)
+    for step in range(0, 201, 10):
+        writer.write_frame(step, scene.particles.positions, scene.particles.quaternions)
+    writer.close()
+    stage = Usd.Stage.Open(str(tmp_path / "run.usd"))
+    seconds = (stage.GetEndTimeCode() - stage.GetStartTimeCode()) / stage.GetTimeCodesPerSecond()
+    assert seconds == pytest.approx(200 / 240) and stage.GetFramesPerSecond() == 24
+    simulated = stage.GetEndTimeCode() * stage.GetRootLayer().customLayerData["warpfib:secondsPerTimeCode"]
+    assert simulated == pytest.approx(200 * scene.units.dt)
 
 
 def test_frames_past_a_clip_go_to_the_next_and_compose_into_one_stage(tmp_path, monkeypatch):
