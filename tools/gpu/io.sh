@@ -16,7 +16,7 @@ python -m warpfib.cli run scenes/ci_settling.toml --device cuda:0 --quiet --out 
 cat "$OUT/quiet.txt"
 python - "$OUT/quiet.txt" <<'PY'
 import re, sys
-allowed = (r"step \d+: settling Reynolds number, measured \S+", r"speed: .* MLUPS on cuda:0", r"wrote \S+",
+allowed = (r"step \d+: settling Reynolds number, measured \S+", r"speed: .* MLUPS on cuda:0 \(after the first step\)", r"wrote \S+",
            r"warning: no playback\.usd: writing USD stages needs usd-core.*")
 other = [line for line in open(sys.argv[1]).read().splitlines() if not any(re.fullmatch(p, line) for p in allowed)]
 print("quiet: only result lines" if not other else f"quiet: {len(other)} other lines: {other}")
