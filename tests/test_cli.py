@@ -81,7 +81,8 @@ def test_a_device_that_is_not_here_is_one_line_and_exit_2(command, absent, capfd
     captured at the file descriptors) before it; the directory of a resume is left alone."""
     monkeypatch.chdir(tmp_path)
     if command[0] == "resume":
-        assert main(["run", str(SCENES / "ci_settling.toml"), "--steps", "1", "--out", "r", "--quiet", "--device", "cpu"]) == 0
+        settling = str(SCENES / "ci_settling.toml")
+        assert main(["run", settling, "--steps", "1", "--out", "r", "--quiet", "--device", "cpu"]) == 0
         capfd.readouterr()
     assert main([*command, "--device", absent]) == 2
     out, err = capfd.readouterr()
@@ -112,8 +113,8 @@ def test_check_names_the_stokes_bound_apart_from_the_measured_number(capsys):
 
 
 def _progress(target=1000, cells=1000):
-    sim = SimpleNamespace(steps=0, scene=SimpleNamespace(units=None), fluid=SimpleNamespace(block=SimpleNamespace(cells=cells)),
-                          device="cpu")  # fmt: skip
+    fluid = SimpleNamespace(block=SimpleNamespace(cells=cells))
+    sim = SimpleNamespace(steps=0, scene=SimpleNamespace(units=None), fluid=fluid, device="cpu")
     return sim, _Progress(sim, target, enabled=False)
 
 

@@ -86,6 +86,16 @@ def test_readme_tiny_tank_path_runs_as_written(readme_tank):
         assert "deflection" in f["series"] and np.isfinite(f["series/power_number"][1:]).all()
 
 
+def test_check_takes_the_bed_that_run_starts_from(readme_tank):
+    """check refuses the tank's random start, which puts a particle into the impeller, as run
+    does; from the README's bed, which lies clear of it, it goes ahead, as the README's run does."""
+    folder, commands, _ = readme_tank
+    bed = commands[0][commands[0].index("--out") + 1]
+    assert _in(folder, ["warpfib", "check", "scenes/ci_tank.toml"])[0] == 2
+    status, printed = _in(folder, ["warpfib", "check", "scenes/ci_tank.toml", "--from-bed", bed])
+    assert status == 0 and "memory estimate" in printed
+
+
 def test_tiny_bed_comes_to_rest_and_stays_there(readme_tank, tmp_path):
     """The README's bed is declared at rest only with every criterion met, recomputed here from
     the series; the bodies lie in two layers on the floor; one more window of steps moves them

@@ -259,7 +259,8 @@ class Scene:
         u = self.settling_velocity()
         if u is not None:
             # the Stokes bound (`settling_velocity`), not the measured settling Reynolds number of the series
-            out |= {"stokes_settling_velocity": u, "stokes_settling_reynolds": units.settling_reynolds(u, p.diameter, nu)}
+            out |= {"stokes_settling_velocity": u,
+                    "stokes_settling_reynolds": units.settling_reynolds(u, p.diameter, nu)}  # fmt: skip
         if self.flow is not None:
             speed = self.flow.superficial_velocity
             out |= {"flow_axis": AXES[self.flow.axis], "superficial_velocity": speed}
