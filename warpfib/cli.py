@@ -1,4 +1,6 @@
-"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `bed SCENE`, `plot RUN_DIR`, `demo`.
+"""Command line: `warpfib run SCENE`, `resume RUN_DIR`, `check SCENE`, `bed SCENE`, `plot RUN_DIR`, `demo`;
+`warpfib --version`. `check` runs the pre-flight `run` runs (warpfib.preflight): it refuses what
+`run` refuses, in the same line.
 
 Under mpiexec, `run` and `resume` run over all the processes it started (warpfib.parallel); a
 process that fails prints why and ends the job with its exit status.
