@@ -340,8 +340,9 @@ def random_turn(rng, count):
 def test_shell_node_bound_holds_in_any_pose_and_any_bending():
     """shell_node_bound against the nodes actually listed, four random poses each (off the
     lattice): a straight cylinder (its bound as one piece), the same cylinder bent (delta w /
-    d = 0.6), its 8 pieces each turned at random about its own centre and set apart (what no
-    bending model exceeds: the bound of 8 pieces), a sphere. The bound holds, and where the
+    d = 0.6; joined pieces, within the rigid bound, which `body_node_bound` gives them with a
+    margin), its 8 pieces each turned at random about its own centre and set apart (what the
+    parting paper beam may do: the bound of 8 pieces), a sphere. The bound holds, and where the
     case is the one it bounds (not the mild bend) it is within 4 x the most listed (measured
     2.3, 3.7, 2.3)."""
     from warpfib.bodies import quat_rotate
@@ -371,7 +372,7 @@ def test_shell_node_bound_holds_in_any_pose_and_any_bending():
 
     cases = [
         ("straight", whole(straight.positions - RETRACTION * straight.normals), ("cylinder", d, length, 1), True),
-        ("bent", whole(bent), ("cylinder", d, length, n_s), False),
+        ("bent", whole(bent), ("cylinder", d, length, 1), False),  # joined pieces: the rigid bound
         ("pieces apart", scattered, ("cylinder", d, length, n_s), True),
         ("sphere", whole(sphere.positions - RETRACTION * sphere.normals), ("sphere", d, d, 1), True),
     ]
@@ -416,7 +417,7 @@ def test_a_beam_bent_past_a_slope_of_one_is_forced_as_with_ample_capacity(monkey
         return sim
 
     sized = run()
-    monkeypatch.setattr(simulation, "shell_node_bound", lambda *args: 10**9)  # every marker's 8 nodes
+    monkeypatch.setattr(simulation, "body_node_bound", lambda *args: 10**9)  # every marker's 8 nodes
     ample = run()
     steepest = np.abs(np.diff(sized.fiber.edges()[0, :, 2])).max() / (p.length / p.segments)
     print(f"steepest edge slope {steepest:.2f}; {sized.ib.nodes} nodes, capacity {sized.ib.node_capacity} "

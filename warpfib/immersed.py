@@ -57,6 +57,28 @@ def shell_node_bound(shape: str, diameter: float, length: float, segments: int, 
     return int(np.ceil(2.0 * end + (segments - 2) * middle))
 
 
+# Joined bending pieces (the rod; the relaxed linear beam, which stops at a slope of 1) list
+# about the nodes of the rigid cylinder (`python3 -m pytest -q -s tests/test_immersed.py -k
+# shell_node_bound` prints a bent cylinder's), so they get the rigid bound with a margin. The
+# bound of parted pieces costs 23.6 B a cell more in the paper's tank (`python
+# tools/bench_tank.py --device cpu --steps 1 --storage fp32`), so only the clipping paper beam,
+# whose pieces part past a slope of 1, is given it. A step beyond the capacity stops the run
+# with its message (`ImmersedBoundary.check`).
+JOINED_BENDING_MARGIN = 1.1
+
+
+def body_node_bound(particles, retraction: float) -> int:
+    """Stencil nodes a body of the scene's `particles` settings lists at most: the rigid bound
+    (`shell_node_bound` as one piece) for rigid bodies, with JOINED_BENDING_MARGIN for pieces
+    that stay joined, and the sum of its pieces' bounds for the paper beam, whose pieces part."""
+    p = particles
+    if p.rigid or p.shape == "sphere":
+        return shell_node_bound(p.shape, p.diameter, p.length or p.diameter, 1, retraction)
+    if p.bending == "paper":
+        return shell_node_bound(p.shape, p.diameter, p.length, p.segments, retraction)
+    return int(np.ceil(JOINED_BENDING_MARGIN * shell_node_bound(p.shape, p.diameter, p.length, 1, retraction)))
+
+
 class ImmersedBoundary:
     """Direct forcing of marker velocities onto a Fluid (which must have a force field).
 

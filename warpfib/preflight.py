@@ -23,7 +23,7 @@ import warp as wp
 
 from warpfib import stability
 from warpfib.contacts import PAIRS_PER_MARKER
-from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, shell_node_bound
+from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, body_node_bound
 from warpfib.impeller import check_clear_of_particles, impeller_markers
 from warpfib.kernels.lattice import STORAGE_DTYPES, Q
 from warpfib.parallel.slab import check_ranks
@@ -74,7 +74,7 @@ def memory_estimate(scene, processes=1) -> dict:
       populations   2 buffers x 19 x cells x 4 B (fp32) or 2 B (fp16)              warpfib.fluid
       force field   FORCE_FIELD_BYTES a cell, scenes with particles or an impeller  warpfib.fluid
       IB fields     SLOT_BYTES a cell (slot map) + NODE_BYTES a node of the node list, which
-                    holds n x shell_node_bound nodes (at most 8 M, at most cells) and 8 a
+                    holds n x body_node_bound nodes (at most 8 M, at most cells) and 8 a
                     marker of the impeller, + CHUNK_BYTES a chunk of up to 256 markers of one
                     segment (or load range of the impeller)                    warpfib.immersed
       markers       MARKER_BYTES x M + TEMPLATE_ROW_BYTES x M / n (one template)
@@ -112,8 +112,7 @@ def memory_estimate(scene, processes=1) -> dict:
         markers = estimated_markers(p, scene.forcing.marker_spacing)
         internal = INTERNAL_BYTES if p.motion == "free" else 0
         segments = p.count * (p.segments or 1)
-        pieces = 1 if p.rigid else p.segments
-        nodes += min(8 * markers, p.count * shell_node_bound(p.shape, p.diameter, p.length, pieces, RETRACTION))
+        nodes += min(8 * markers, p.count * body_node_bound(p, RETRACTION))
         ranges += markers // 256 + segments
         terms |= {
             "markers": MARKER_BYTES * markers + TEMPLATE_ROW_BYTES * (markers // p.count),

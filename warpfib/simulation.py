@@ -37,7 +37,7 @@ from warpfib.fiber import VIRTUAL_MASS as FIBER_VIRTUAL_MASS
 from warpfib.fiber import LinearBeamModel, RodModel
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
-from warpfib.immersed import ImmersedBoundary, InternalMomentum, shell_node_bound
+from warpfib.immersed import ImmersedBoundary, InternalMomentum, body_node_bound
 from warpfib.impeller import Impeller, compact
 from warpfib.kernels import clock as clock_kernels
 from warpfib.kernels import coupling, fixed_point, health
@@ -186,8 +186,7 @@ class Simulation:
         segment_start = np.concatenate([[0], np.cumsum(counts)])
         segment_body = np.repeat(np.arange(n), template.n_segments)
         ranges = (np.tile(template.areas, n), segment_start, segment_body)
-        pieces = 1 if p.rigid else template.n_segments  # a bending cylinder's pieces move apart
-        capacity = n * shell_node_bound(p.shape, p.diameter, template.length, pieces, RETRACTION)
+        capacity = n * body_node_bound(p, RETRACTION)
         if self.impeller is not None:
             ranges = self.impeller.append_ranges(*ranges)
             capacity += self.impeller.node_bound()
