@@ -60,7 +60,7 @@ def shell_node_bound(shape: str, diameter: float, length: float, segments: int, 
 # Joined bending pieces (the rod; the relaxed linear beam, which stops at a slope of 1) list
 # about the nodes of the rigid cylinder (`python3 -m pytest -q -s tests/test_immersed.py -k
 # shell_node_bound` prints a bent cylinder's), so they get the rigid bound with a margin. The
-# bound of parted pieces costs 23.6 B a cell more in the paper's tank (`python
+# bound of parted pieces costs 22.5 B a cell more in the paper's tank (`python
 # tools/bench_tank.py --device cpu --steps 1 --storage fp32`), so only the clipping paper beam,
 # whose pieces part past a slope of 1, is given it. A step beyond the capacity stops the run
 # with its message (`ImmersedBoundary.check`).
