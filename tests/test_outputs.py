@@ -318,3 +318,20 @@ def test_a_signal_while_warpfib_starts_exits_130_in_one_line(number, tmp_path):
         lines = stderr.splitlines()
         assert len(lines) == 1 and lines[0].startswith("warpfib: ") and "Traceback" not in stderr, (delay, stderr)
         assert not out.exists(), f"struck {delay} s after it took the signals, it went on to set up {out}"
+
+
+@pytest.mark.parametrize("step, rows, last_output", [(10, 3, 20), (10, 0, 5), (10, 2, -1)])
+def test_a_checkpoint_forged_with_a_valid_checksum_but_impossible_outputs_is_refused(tmp_path, step, rows, last_output):
+    """A checkpoint written whole (its checksums valid) whose step comes before its last output,
+    or whose row count and last output disagree, is refused by name; a consistent one reads."""
+    from warpfib.io.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
+
+    def written(name, **counts):
+        path = tmp_path / name
+        write_checkpoint(path, Checkpoint(scene="", step=step, target=100, device="cpu", outputs=("series.h5",),
+                                          state={"x": np.zeros(3)}, **counts))  # fmt: skip
+        return path
+
+    assert read_checkpoint(written("good.h5", rows=3, last_output=step)).step == step
+    with pytest.raises(CheckpointError, match="forged.h5 is inconsistent"):
+        read_checkpoint(written("forged.h5", rows=rows, last_output=last_output))

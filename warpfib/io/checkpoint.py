@@ -113,6 +113,11 @@ def read_checkpoint(path) -> Checkpoint:
                                   "datasets do not match its checksum)")  # fmt: skip
     if checkpoint.step < 0 or checkpoint.step > checkpoint.target:
         raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, target {checkpoint.target}")
+    # a checkpoint follows the outputs it counts: rows only once an output was written, the last
+    # no later than the checkpoint's own step (so a forged one with a valid checksum is refused)
+    if checkpoint.last_output > checkpoint.step or (checkpoint.rows > 0) != (checkpoint.last_output >= 0):
+        raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, {checkpoint.rows} series rows, the "
+                              f"last at step {checkpoint.last_output}")  # fmt: skip
     if not state:
         raise CheckpointError(f"{path} holds no state at step {checkpoint.step}, so the run's start (the "
                               "scene's placement or a bed's) cannot be rebuilt; start the run again")  # fmt: skip
