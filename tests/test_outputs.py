@@ -1,5 +1,6 @@
 """Run directories: bit-identical resume, targets, units, live reading, plots, refusals, quiet runs."""
 
+import dataclasses
 import json
 import re
 import shutil
@@ -335,3 +336,20 @@ def test_a_checkpoint_forged_with_a_valid_checksum_but_impossible_outputs_is_ref
     assert read_checkpoint(written("good.h5", rows=3, last_output=step)).step == step
     with pytest.raises(CheckpointError, match="forged.h5 is inconsistent"):
         read_checkpoint(written("forged.h5", rows=rows, last_output=last_output))
+
+
+def test_a_checkpoint_without_output_digests_is_refused_by_name(tmp_path):
+    """A checkpoint that follows written rows but records no digests of them (as written before
+    the digests were) is refused with a line that says so, and nothing in the directory changes."""
+    from warpfib.io.checkpoint import write_checkpoint
+    from warpfib.run import RunError
+
+    out = tmp_path / "run"
+    run(short_scene(200), "cpu", out, steps=100, progress=False)
+    checkpoint = read_checkpoint(out / "checkpoint.h5")
+    assert checkpoint.rows > 0 and checkpoint.digests
+    write_checkpoint(out / "checkpoint.h5", dataclasses.replace(checkpoint, digests={}))
+    before = digests(out)
+    with pytest.raises(RunError, match="records no digests"):
+        resume(out, "cpu", steps=200, progress=False)
+    assert digests(out) == before

@@ -223,6 +223,10 @@ def check_run_directory(out: Path) -> tuple:
     if on_disk != checkpoint.scene:
         raise RunError(f"{scene_file} differs from the scene in the checkpoint: {_first_difference(checkpoint.scene, on_disk)}")
     scene = Scene.from_text(checkpoint.scene, name=out.name)
+    if checkpoint.rows > 0 and not checkpoint.digests:
+        raise RunError(f"{out / CHECKPOINT_FILE} records no digests of the outputs it follows (written before warpfib "
+                       "recorded them), so what it would carry forward cannot be checked; resume it with the "
+                       "warpfib that wrote it")  # fmt: skip
     try:
         if SERIES_FILE in checkpoint.outputs:
             SeriesFile.check(out / SERIES_FILE, checkpoint.scene, checkpoint.rows, checkpoint.last_output,
