@@ -7,16 +7,14 @@ least 379 steps to fall to d/2 above the floor, and the window is 500 steps (two
 the bound, in whole output intervals of 100).
 """
 
-import contextlib
-import io
 import re
-import shlex
 import shutil
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from readme import run_block, run_in
 
 from warpfib.bed import BED_FILE, REST, STILL, bed_scene, rest_of, start_drop, window_steps
 from warpfib.cli import NOT_SETTLED, main
@@ -46,31 +44,13 @@ def _window(steps, x, start, d) -> tuple:
     return np.ptp(z.mean(axis=1)) / d, np.ptp(z.max(axis=1)) / d, np.linalg.norm(x - x[0], axis=-1).max()
 
 
-def _readme_tiny_tank() -> list:
-    """The command lines of the README's tiny tank block (the one that settles ci_tank's bed)."""
-    readme = (ROOT / "README.md").read_text()
-    blocks = re.findall(r"^```\n(.*?)^```", readme, flags=re.M | re.S)
-    block = next(b for b in blocks if "warpfib bed scenes/ci_tank.toml" in b)
-    return [shlex.split(line, comments=True) for line in block.splitlines() if line.strip()]
-
-
-def _in(folder, command) -> tuple:
-    """(exit status, what it printed) of a `warpfib` command line run in `folder`."""
-    printed = io.StringIO()
-    with pytest.MonkeyPatch.context() as patch, contextlib.redirect_stdout(printed):
-        patch.chdir(folder)
-        status = main(command[1:])
-    return status, printed.getvalue()
-
-
 @pytest.fixture(scope="module")
 def readme_tank(tmp_path_factory) -> tuple:
     """The README's tiny tank block run as written in a working directory holding the scenes:
     (that directory, the command lines, their (exit status, what each printed))."""
-    commands = _readme_tiny_tank()
     folder = tmp_path_factory.mktemp("readme")
-    (folder / "scenes").symlink_to(ROOT / "scenes")
-    return folder, commands, [_in(folder, command) for command in commands]
+    commands, results = run_block(folder, "warpfib bed scenes/ci_tank.toml")
+    return folder, commands, results
 
 
 def test_readme_tiny_tank_path_runs_as_written(readme_tank):
@@ -91,8 +71,8 @@ def test_check_takes_the_bed_that_run_starts_from(readme_tank):
     does; from the README's bed, which lies clear of it, it goes ahead, as the README's run does."""
     folder, commands, _ = readme_tank
     bed = commands[0][commands[0].index("--out") + 1]
-    assert _in(folder, ["warpfib", "check", "scenes/ci_tank.toml"])[0] == 2
-    status, printed = _in(folder, ["warpfib", "check", "scenes/ci_tank.toml", "--from-bed", bed])
+    assert run_in(folder, ["warpfib", "check", "scenes/ci_tank.toml"])[0] == 2
+    status, printed = run_in(folder, ["warpfib", "check", "scenes/ci_tank.toml", "--from-bed", bed])
     assert status == 0 and "memory estimate" in printed
 
 
@@ -124,7 +104,7 @@ def test_tiny_bed_comes_to_rest_and_stays_there(readme_tank, tmp_path):
     bed = read_checkpoint(out / BED_FILE)
     assert bed.step == end and np.array_equal(bed.state["bodies/position"], x[-1])
 
-    assert _in(folder, commands[0])[0] == 0  # at rest already: nothing runs
+    assert run_in(folder, commands[0])[0] == 0  # at rest already: nothing runs
     assert read_checkpoint(out / CHECKPOINT_FILE).step == end
 
     later = tmp_path / "later"

@@ -11,11 +11,11 @@
 #                (first CUDA compile included)
 #   settling-12  d = 12, sigma 0.5 1 2 5 50, the rod and the linear beam side by side:
 #                10 runs of 50 000 steps; a rigid run of the same scene took 53 s on an
-#                H100 (README), so ~5-9 min
+#                H100 (docs/particles.md), so ~5-9 min
 #   settling-16  d = 16, sigma 0.5 1 2 5 50, the rod only: 5 runs of 88 889 steps, 104 s
-#                each for the rigid run (README), so ~6-9 min
+#                each for the rigid run (docs/particles.md), so ~6-9 min
 #   channel-16   the micro channel at d = 16, chi 1e-4 ... 1e-1 (10 values), each run until
-#                steady: the d = 4 CPU sweep took 286 W^2/nu in all (README), at d = 16
+#                steady: the d = 4 CPU sweep took 286 W^2/nu in all (docs/microchannel.md), at d = 16
 #                (W^2/nu = 4332 steps) ~1.2 M steps, ~4-8 min at 0.2-0.4 ms a step (502 550
 #                cells, launch-bound)
 #   channel-24   the same at d = 24 (W^2/nu = 9408 steps, 1.7 M cells): ~2.7 M steps,

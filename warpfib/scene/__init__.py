@@ -102,7 +102,7 @@ give exactly one of them:
 [run]         (required)
   steps       number of time steps, 1 to 2147483646
 [quality]     optional: a preset of the resolution-independent knobs (warpfib.scene.quality), chosen
-              from measured speed against accuracy (README, "Speed and accuracy"); a key given in
+              from measured speed against accuracy (docs/speed-accuracy.md); a key given in
               its own section wins over the preset. The diameter in cells and tau stay yours.
   preset      "draft" | "standard" | "paper"
                         forcing.iterations  forcing.marker_spacing  fluid.storage  segments per d

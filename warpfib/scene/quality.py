@@ -1,5 +1,5 @@
 """The [quality] section: a preset of the resolution-independent knobs, chosen from measured
-speed against accuracy (tools/tradeoff.py; README "Speed and accuracy").
+speed against accuracy (tools/tradeoff.py; docs/speed-accuracy.md).
 
 A preset only changes defaults: a key given in its own section (forcing.iterations,
 forcing.marker_spacing, fluid.storage, particles.segments) wins over it. The resolution (the
