@@ -138,14 +138,16 @@ def test_a_run_being_written_opens_in_h5py_and_plots(tmp_path):
 def test_every_dataset_of_a_live_series_reads_whole_while_the_run_writes(tmp_path):
     """A reader in this process reads every dataset whole, in each way h5py offers (ds[()],
     np.asarray, read_direct), as fast as it can while a run in another process adds a row every
-    5 steps and grows its block: every read succeeds and agrees with the rows of its index."""
+    5 steps and grows its block: every read succeeds and agrees with the rows of its index, and
+    from the moment series.h5 exists every read finds the same datasets."""
     out = tmp_path / "run"
     proc = warpfib("run", tiny_scene_file(tmp_path), "--out", out, "--device", "cpu", "--quiet")
-    wait_for(lambda: rows(out) >= 1, what="the first row")
-    reads, seen, start = 0, set(), time.monotonic()
+    wait_for(lambda: (out / "series.h5").is_file(), what="series.h5")
+    reads, seen, names, start = 0, set(), [], time.monotonic()
     try:
         while (len(seen) < 30 or time.monotonic() - start < 3.0) and time.monotonic() - start < 120:
-            with h5py.File(out / "series.h5", "r") as f:
+            with h5py.File(out / "series.h5", "r") as f:  # reopened for each read: the file is replaced whole
+                names.append(sorted(f["series"]))
                 for name, data in f["series"].items():
                     whole, direct = data[()], np.empty(data.shape, data.dtype)
                     data.read_direct(direct)
@@ -161,6 +163,8 @@ def test_every_dataset_of_a_live_series_reads_whole_while_the_run_writes(tmp_pat
         proc.communicate(timeout=120)
     print(f"\n{reads} whole-dataset reads over {len(seen)} index versions ({min(seen)} to {max(seen)} rows), none failed")
     assert len(seen) >= 30
+    assert {"step", "position", "velocity"} <= set(names[-1]), names[-1]
+    assert all(found == names[-1] for found in names), f"{len(names)} reads; the first found {names[0]}"
 
 
 def test_a_series_without_its_block_files_is_refused_by_name(tmp_path, capsys):
@@ -187,10 +191,13 @@ def test_series_blocks_are_compressed_and_export_to_one_equal_file(tmp_path):
     """Rows of 411 particles (a tank's) in gzip-compressed single-chunk blocks, smaller than the
     raw numbers; `export` writes the same numbers and units into one file without blocks."""
     rng = np.random.default_rng(0)
-    series = SeriesFile(tmp_path / "series.h5", "scene text", {"viscosity": 0.1})
+    def row(step):
+        return {"step": step * 267, "position": rng.uniform(0, 160, (411, 3)).astype(np.float32),
+                "delta_w_magnitude": np.zeros(411)}  # fmt: skip
+
+    series = SeriesFile(tmp_path / "series.h5", "scene text", {"viscosity": 0.1}, row(0))
     for step in range(50):
-        series.append({"step": step * 267, "position": rng.uniform(0, 160, (411, 3)).astype(np.float32),
-                       "delta_w_magnitude": np.zeros(411)})  # fmt: skip
+        series.append(row(step))
     block = tmp_path / "series.d" / "000000.h5"
     with h5py.File(block) as f:
         assert f["position"].compression == "gzip" and f["position"].chunks == (50, 411, 3)

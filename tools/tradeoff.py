@@ -119,8 +119,9 @@ def drive(scene: Scene, device, path: Path, converged=None) -> dict:
     before = _used_memory(wp.get_device(device))
     sim = Simulation(scene, device)
     path.parent.mkdir(parents=True, exist_ok=True)
-    series = SeriesFile(path, scene.text, scene.derived(), scene.units)
-    series.append(sim.observables())
+    first = sim.observables()
+    series = SeriesFile(path, scene.text, scene.derived(), first, scene.units)
+    series.append(first)
     sim.advance(1)  # compiles the kernels, outside the timing
     wp.synchronize_device(sim.device)
     start, first = time.perf_counter(), sim.steps

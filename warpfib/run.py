@@ -102,16 +102,17 @@ def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, over
         outputs = checkpoint = None
         sim = team.simulation(scene, device)
         start = sim.state()  # the whole start, which the scene text alone may not give (a bed's poses)
+        first = sim.observables()  # the step-0 row, on every process (its sums are over all)
         if team.root:
             stage_writer = _stage_writer(scene)  # imported before the directory is set up: it takes a while
             _clear(out, overwrite)
             write_text(out / SCENE_FILE, scene.text)
-            outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)}, stage_writer)
+            outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)}, stage_writer, first)
             checkpoint = Checkpoint(scene.text, 0, target, team.recorded(requested, device), 0, -1, outputs.files,
                                     start)  # fmt: skip
             write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # last: it makes the directory resumable
         checkpoint = team.share(checkpoint and replace(checkpoint, state={}))  # the others need no arrays
-        return _advance(sim, out, checkpoint, outputs or _Outputs.elsewhere(checkpoint), stop, progress, team)
+        return _advance(sim, out, checkpoint, outputs or _Outputs.elsewhere(checkpoint), stop, progress, team, first)
 
 
 def resume(run_dir, device=None, steps=None, progress=True, stop=None, team=ALONE) -> Path:
@@ -307,8 +308,9 @@ class _Outputs:
         self.files = (SERIES_FILE,) + ((PLAYBACK_FILE,) if playback is not None else ())
 
     @classmethod
-    def create(cls, out: Path, scene: Scene, derived: dict, stage_writer) -> "_Outputs":
-        series = SeriesFile(out / SERIES_FILE, scene.text, derived, scene.units)
+    def create(cls, out: Path, scene: Scene, derived: dict, stage_writer, first: dict) -> "_Outputs":
+        """The outputs of a new run; `first`: its first row, which sets the series' datasets."""
+        series = SeriesFile(out / SERIES_FILE, scene.text, derived, first, scene.units)
         playback = None if stage_writer is None else stage_writer.for_scene(out / PLAYBACK_FILE, scene)
         return cls(series, playback, 0, -1)
 
@@ -335,10 +337,10 @@ class _Outputs:
             found |= self.playback.digests(self.last_output)
         return found
 
-    def write(self, sim: Simulation):
-        """The output of the current step: its series row, then its frame (a row is made on every
-        process of a run: its sums are over all)."""
-        row = sim.observables()
+    def write(self, sim: Simulation, row=None):
+        """The output of the current step: its series row (`row`, else made now), then its frame
+        (a row is made on every process of a run: its sums are over all)."""
+        row = sim.observables() if row is None else row
         if self.series is not None:
             self.series.append(row)
         if self.playback is not None:
@@ -376,9 +378,10 @@ def _stage_writer(scene: Scene):
 
 
 def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outputs, stop: StopRequest, progress: bool,
-             team=ALONE):  # fmt: skip
+             team=ALONE, first=None):  # fmt: skip
     """Step from the checkpoint to its target, writing outputs and checkpoints; a stop request
-    ends it between steps with a checkpoint (Interrupted)."""
+    ends it between steps with a checkpoint (Interrupted). first: the row of the checkpoint's
+    step where it is already made."""
     scene, target = sim.scene, checkpoint.target
     interval, every = scene.output.interval, scene.output.checkpoint
     saved = checkpoint.step
@@ -396,7 +399,7 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
     bar = _Progress(sim, target, progress and team.root)
     try:
         if sim.steps % interval == 0 and outputs.last_output < sim.steps:
-            outputs.write(sim)  # step 0, or a resumed step that is an output step
+            outputs.write(sim, first)  # step 0, or a resumed step that is an output step
         while sim.steps < target:
             chunk, stopping = team.agree(min(bar.chunk(), interval - sim.steps % interval, target - sim.steps),
                                          stop.requested)  # fmt: skip

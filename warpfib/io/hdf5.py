@@ -8,7 +8,8 @@ beside itself and renamed over the old one (warpfib.io.atomic). The index maps e
 rows by count (a selection of its first rows, not the whole block), so a block that already
 holds the next row, or rows a resume has cut, still reads as the rows its index declares. So a
 reader — `h5py.File(path)` on a live run, or after a kill at any instant — always opens complete
-files, every row the index maps is one its block already holds, and whole-dataset reads
+files with every dataset there (the index has them all, with zero rows, before the first row),
+every row the index maps is one its block already holds, and whole-dataset reads
 (`ds[()]`, `np.asarray(ds)`, `read_direct`) work as slices do. A row costs one block and the
 small index, not the whole series. A block holds each quantity as one chunk, compressed (gzip with byte shuffle):
 particle rows of a stirred tank, every 0.1 revolutions over 150, fill a few MB, not tens.
@@ -116,17 +117,20 @@ def _fill(dtype) -> object:
 class SeriesFile:
     """The series of one run; `append` adds a row and leaves both files complete on disk."""
 
-    def __init__(self, path, scene_text: str, derived: dict, scale=None):
-        """A new series without rows (replacing any at `path`)."""
+    def __init__(self, path, scene_text: str, derived: dict, template: dict, scale=None):
+        """A new series without rows (replacing any at `path`) whose rows have the names, types
+        and shapes of `template` (a row, e.g. the first; its values are not written)."""
         self.path = Path(path)
         self.scale = scale
         self.attributes = {"format": FORMAT, "scene": scene_text, "derived": json.dumps(derived, default=float)}
         for key, value in derived.items():
             if isinstance(value, (int, float, str, bool, np.integer, np.floating)):
                 self.attributes[key] = value
-        self.layout = {}  # name -> (dtype, row shape), set by the first row
+        self.layout = {name: (value.dtype, value.shape) for name, value in _arrays(template).items()}
+        for name in self.layout:
+            units_attributes(name)  # every series has its units before it is written
         self.blocks = []  # [file name, first row, rows], the last one open for more rows
-        self.current = {}  # name -> rows of the last block
+        self.current = {name: [] for name in self.layout}  # name -> rows of the last block
         self.closed = {}  # file name -> digest of the rows of a block that takes no more
         self.rows = 0
         atomic.parts_folder(self.path).mkdir(exist_ok=True)
@@ -191,13 +195,8 @@ class SeriesFile:
         return found
 
     def append(self, row: dict):
-        """Add one output row: name -> scalar or array (the first row sets names and shapes)."""
-        row = {name: np.asarray(value) for name, value in row.items()}
-        if not self.layout:
-            self.layout = {name: (value.dtype, value.shape) for name, value in row.items()}
-            for name in self.layout:
-                units_attributes(name)  # every series has its units before it is written
-            self.current = {name: [] for name in self.layout}
+        """Add one output row: name -> scalar or array, with the names and shapes of the template."""
+        row = _arrays(row)
         if row.keys() != self.layout.keys():
             raise ValueError(f"series row has {sorted(row)}; the series holds {sorted(self.layout)}")
         for name, value in row.items():
@@ -277,6 +276,10 @@ def export(path, out):
             rows = max(1, min(len(values), BLOCK_BYTES // max(1, values[:1].nbytes)))
             copy = group.create_dataset(name, data=values, **_compressed((rows, *values.shape[1:])))
             copy.attrs.update(data.attrs)
+
+
+def _arrays(row: dict) -> dict:
+    return {name: np.asarray(value) for name, value in row.items()}
 
 
 def _compressed(chunk: tuple) -> dict:
