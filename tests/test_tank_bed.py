@@ -8,6 +8,7 @@ the bound, in whole output intervals of 100).
 """
 
 import contextlib
+import dataclasses
 import io
 import re
 import shlex
@@ -94,6 +95,24 @@ def test_check_takes_the_bed_that_run_starts_from(readme_tank):
     assert _in(folder, ["warpfib", "check", "scenes/ci_tank.toml"])[0] == 2
     status, printed = _in(folder, ["warpfib", "check", "scenes/ci_tank.toml", "--from-bed", bed])
     assert status == 0 and "memory estimate" in printed
+
+
+def test_a_run_from_a_bed_says_so_in_place_of_contact_warnings(readme_tank):
+    """The README's run from its bed prints one line naming the settled bed and no warning of
+    particles closer than a cell to each other or a wall; the same poses as a plain start (not
+    marked as a bed) do draw those warnings, so the bed's particles are in contact."""
+    from warpfib.bed import on_bed
+
+    folder, commands, results = readme_tank
+    bed = commands[0][commands[0].index("--out") + 1]
+    printed = results[1][1].splitlines()
+    assert [line for line in printed if line.startswith("start: the settled bed")] == [
+        f"start: the settled bed {bed} (4 particles, touching each other and the walls at rest)"], printed
+    assert not [line for line in printed if "closer than" in line], printed
+    placed = on_bed(Scene.from_text(TINY.read_text()), folder / bed)
+    assert placed.particles.settled and not [w for w in placed.warnings() if "closer than" in w]
+    plain = dataclasses.replace(placed, particles=dataclasses.replace(placed.particles, settled=False))
+    assert [w for w in plain.warnings() if "closer than" in w], plain.warnings()
 
 
 def test_tiny_bed_comes_to_rest_and_stays_there(readme_tank, tmp_path):

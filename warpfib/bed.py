@@ -227,5 +227,5 @@ def on_bed(scene: Scene, path) -> Scene:
     if path.name != BED_FILE and fraction >= REST:
         print(f"warning: {path} is not a bed at rest: at step {step} its fastest body moves at "
               f"{100 * fraction:.3g} % of the Stokes settling bound")  # fmt: skip
-    placed = dataclasses.replace(p, positions=state["bodies/position"], quaternions=state["bodies/quat"])
+    placed = dataclasses.replace(p, positions=state["bodies/position"], quaternions=state["bodies/quat"], settled=True)
     return dataclasses.replace(scene, particles=placed)

@@ -100,7 +100,7 @@ def _run(args, stop) -> int:
     team = args.team or ALONE
     scene = _load_scene(args.scene, args.set)
     if args.from_bed:
-        scene = _on_bed(scene, args.from_bed)
+        scene = _on_bed(scene, args.from_bed, say=team.root)
     _preflight(args.scene, scene, team.device(args.device), args.out, args.steps, team.size)
     for warning in scene.warnings() if team.root else ():
         print(f"warning: {warning}")
@@ -109,14 +109,18 @@ def _run(args, stop) -> int:
     return 0
 
 
-def _on_bed(scene, bed):
-    """The scene with the poses of a settled bed (warpfib.bed); a bed that does not fit is a bad scene."""
+def _on_bed(scene, bed, say=True):
+    """The scene with the poses of a settled bed (warpfib.bed), said in one line (in place of the
+    warnings of particles in contact, which a bed is at rest); a bed that does not fit is a bad scene."""
     from warpfib.bed import on_bed
 
     try:
-        return on_bed(scene, bed)
+        placed = on_bed(scene, bed)
     except ValueError as err:  # CheckpointError and SceneError alike
         raise ValueError(f"--from-bed {bed}: {err}") from None
+    if say:
+        print(f"start: the settled bed {bed} ({placed.particles.count} particles, touching each other and the walls at rest)")
+    return placed
 
 
 def _bed(args, stop) -> int:

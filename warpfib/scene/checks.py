@@ -59,7 +59,8 @@ def marker_spacing(scene) -> list:
 
 
 def proximity(scene) -> list:
-    if scene.particles is None or not scene.contacts.enabled:
+    """Particles that start in contact; none for a settled bed, which is in contact at rest."""
+    if scene.particles is None or not scene.contacts.enabled or scene.particles.settled:
         return []
     return proximity_warnings(scene.particles, scene.domain)
 

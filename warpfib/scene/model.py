@@ -60,7 +60,8 @@ class Particles:
     (n, 4) (x, y, z, w), body -> world, the body x axis being the cylinder axis. length is
     None for spheres; segments, bending_stiffness (EI, lattice units) and bending (the model,
     warpfib/fiber.py) None for rigid ones. clamp: each cylinder is a cantilever clamped to a wall
-    at its body x1 = -l/2 end (fixed)."""
+    at its body x1 = -l/2 end (fixed). settled: the poses are those of a bed at rest
+    (warpfib.bed.on_bed), whose particles touch each other and the walls by construction."""
 
     shape: str
     diameter: float
@@ -74,6 +75,7 @@ class Particles:
     bending: str | None = None
     positions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     quaternions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))
+    settled: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "positions", _readonly(self.positions))
