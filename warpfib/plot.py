@@ -9,6 +9,13 @@ from warpfib.io.hdf5 import reading_series
 
 LABELS = {"settling_reynolds": "settling Reynolds number $Re_s$", "height": "centre height $z_p$ (cells)"}
 MAX_CURVES = 5  # more particles than this are plotted as their mean
+# one per curve of a figure, so that curves lying on each other still show (and match their legend entries)
+LINE_STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1, 1, 1)))
+RIGID_NOTE = "rigid particles: no deflection"
+
+
+def _style(k: int):
+    return LINE_STYLES[k % len(LINE_STYLES)]
 
 
 def _curves(series) -> dict:
@@ -51,7 +58,7 @@ def plot_run(run_dir, start=None, window=None) -> list:
             fig, ax = plt.subplots(figsize=(5, 3.2))
             if values.shape[1] <= MAX_CURVES:
                 for i in range(values.shape[1]):
-                    ax.plot(t * scale, values[:, i], label=f"particle {i}")
+                    ax.plot(t * scale, values[:, i], ls=_style(i), label=f"particle {i}")
                 ax.legend(fontsize="small")
             else:
                 ax.plot(t * scale, np.mean(values, axis=1), label="mean over particles")
@@ -71,33 +78,45 @@ def plot_run(run_dir, start=None, window=None) -> list:
 
 
 def plot_tank(runs, out, start=None, length=None) -> list:
+    """The tank figures of `tank_figures` as PNGs in `out`; returns their paths."""
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for name, fig in tank_figures(runs, start, length).items():
+        path = Path(out) / f"{name}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def tank_figures(runs, start=None, length=None) -> dict:
     """The paper's tank figures for one or more runs (warpfib.tank) against tN: ⟨z_p⟩/H and
     ⟨Δw⟩/d (Fig. 9), and over each run's steady window (`TankRun.steady(length, start)`; runs
     without one are left out there) φ(z) (Fig. 11), the pdf of z_p/H, the pdf of Δw/d and ⟨Δw⟩/d
     against z (Fig. 12), Po per step (Fig. 13) and, for more than one run, the mean Po fluid,
-    solids and total against σ (Fig. 14); the paper's trends written beneath. Returns the PNG paths."""
+    solids and total against σ (Fig. 14); the paper's trends written beneath. Each run has its
+    own line style. Returns name -> matplotlib Figure."""
     import textwrap
 
     import matplotlib.pyplot as plt
 
     from warpfib import tank
 
-    out, paths = Path(out), []
+    figures = {}
     length = tank.WINDOW_REVOLUTIONS if length is None else length
+    styles = {id(r): _style(k) for k, r in enumerate(runs)}
     windows = {id(r): r.steady(length, start) for r in runs}
     particles = [r for r in runs if r.position is not None]
     flexible = [r for r in particles if r.delta_w is not None]
     steady = [r for r in runs if windows[id(r)] is not None]
 
-    def save(fig, name, trend=None):
+    def keep(fig, name, trend=None):
         fig.tight_layout()
         if trend:
             fig.subplots_adjust(bottom=fig.subplotpars.bottom + 0.12)
             fig.text(0.02, 0.01, textwrap.fill(tank.PAPER_TRENDS[trend], 80), fontsize=6.5, va="bottom")
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        paths.append(path)
+        figures[name] = fig
 
     def label(r):
         return r.label() + ("" if windows[id(r)] is not None else " (not stationary yet)")
@@ -110,51 +129,59 @@ def plot_tank(runs, out, start=None, length=None) -> list:
     if particles:
         fig, axes = plt.subplots(2, 1, figsize=(5, 5.6), sharex=True)
         for r in particles:
-            line = axes[0].plot(r.time_n, tank.mean_height(r), label=label(r))[0]
+            line = axes[0].plot(r.time_n, tank.mean_height(r), ls=styles[id(r)], label=label(r))[0]
             shade(axes[0], r, line.get_color())
         for r in flexible:
-            line = axes[1].plot(r.time_n, tank.mean_deflection(r), label=label(r))[0]
+            line = axes[1].plot(r.time_n, tank.mean_deflection(r), ls=styles[id(r)], label=label(r))[0]
             shade(axes[1], r, line.get_color())
+        if len(flexible) < len(particles):  # a rigid run has no line here: say why
+            axes[1].text(0.5, 0.5 if not flexible else 0.9, RIGID_NOTE, transform=axes[1].transAxes, ha="center",
+                         va="center", fontsize="small", color="0.4")  # fmt: skip
         axes[0].set_ylabel(r"$\langle z_p \rangle / H$")
         axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
         axes[1].set_xlabel("$tN$ (shaded: the steady window averaged over)")
         axes[0].legend(fontsize="x-small", loc="lower right")  # "best" is slow over thousands of rows
-        save(fig, "tank_height_deflection", "height")
+        keep(fig, "tank_height_deflection", "height")
     if any(r in steady for r in particles):
         fig, axes = plt.subplots(1, 2, figsize=(7, 4.6))
         for r in (r for r in particles if r in steady):
             z, phi = tank.solids_fraction_profile(r, windows[id(r)].rows)
-            axes[0].plot(phi, z, label=r.label())
+            axes[0].plot(phi, z, ls=styles[id(r)], label=r.label())
             z, density = tank.height_pdf(r, windows[id(r)].rows)
-            axes[1].plot(density, z, label=r.label())
+            axes[1].plot(density, z, ls=styles[id(r)], label=r.label())
         axes[0].set_xlabel(r"solids fraction $\phi$")
         axes[1].set_xlabel("pdf of $z_p / H$")
         axes[0].set_ylabel("$z / H$")
         axes[0].legend(fontsize="x-small")
-        save(fig, "tank_solids_fraction", "height")
+        keep(fig, "tank_solids_fraction", "height")
     if any(r in steady for r in flexible):
         fig, axes = plt.subplots(2, 1, figsize=(5, 6.4))
+        smallest = np.inf  # the lowest bar, which the log axis must show
         for r in (r for r in flexible if r in steady):
             rows = windows[id(r)].rows
-            axes[0].semilogy(*tank.deflection_pdf(r, rows), label=r.label())
+            centres, density = tank.deflection_pdf(r, rows)
+            axes[0].semilogy(centres, density, ls=styles[id(r)], label=r.label())
+            smallest = min(smallest, density[density > 0].min(initial=np.inf))
             z, mean = tank.deflection_profile(r, rows)
-            axes[1].plot(z, mean, "o-", label=r.label())
+            axes[1].plot(z, mean, marker="o", ls=styles[id(r)], label=r.label())
+        if np.isfinite(smallest):
+            axes[0].set_ylim(bottom=smallest / 2)
         axes[0].set_xlabel(r"$\Delta w / d$")
         axes[0].set_ylabel("pdf")
         axes[1].set_xlabel("$z / H$")
         axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
         axes[0].legend(fontsize="x-small")
-        save(fig, "tank_deflection", "deflection")
+        keep(fig, "tank_deflection", "deflection")
     fig, ax = plt.subplots(figsize=(6, 3.8))
     for r in runs:
         time_n, fluid, solids = tank.power_steps(r)
-        line = ax.plot(time_n, fluid + solids, lw=0.8, label=f"{label(r)}: total")[0]
+        line = ax.plot(time_n, fluid + solids, lw=0.8, ls=styles[id(r)], label=f"{label(r)}: total")[0]
         ax.plot(time_n, fluid, lw=0.6, ls="--", color=line.get_color(), label="fluid")
         ax.plot(time_n, solids, lw=0.6, ls=":", color=line.get_color(), label="solids")
     ax.set_xlabel("$tN$")
     ax.set_ylabel("Po")
     ax.legend(fontsize="x-small", ncol=2, loc="upper right")
-    save(fig, "tank_power_number", "power")
+    keep(fig, "tank_power_number", "power")
     stiff = [r for r in flexible if r.sigma is not None and r in steady]
     if len(stiff) > 1:
         fig, ax = plt.subplots(figsize=(5, 4))
@@ -168,5 +195,5 @@ def plot_tank(runs, out, start=None, length=None) -> list:
         ax.set_xlabel(r"$\sigma$")
         ax.set_ylabel(r"time-averaged Po")
         ax.legend(fontsize="x-small")
-        save(fig, "tank_power_against_sigma", "power")
-    return paths
+        keep(fig, "tank_power_against_sigma", "power")
+    return figures
