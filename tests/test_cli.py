@@ -114,7 +114,8 @@ def test_check_names_the_stokes_bound_apart_from_the_measured_number(capsys):
 
 def _progress(target=1000, cells=1000):
     fluid = SimpleNamespace(block=SimpleNamespace(cells=cells))
-    sim = SimpleNamespace(steps=0, scene=SimpleNamespace(units=None), fluid=fluid, device="cpu")
+    scene = SimpleNamespace(units=None, domain=SimpleNamespace(shape=(16, 16, 40)))
+    sim = SimpleNamespace(steps=0, scene=scene, fluid=fluid, device="cpu")
     return sim, _Progress(sim, target, enabled=False)
 
 
@@ -133,28 +134,54 @@ def test_rate_eta_and_speed_leave_out_the_compiling_first_step():
     assert bar.speed() == "speed: 100 steps/s, 0.1 MLUPS on cpu (after the first step)"
 
 
+def test_a_tank_bar_shows_the_power_number_and_height_of_the_last_row_written():
+    """From the row the run has just written, not from the device (this run has none): Po
+    (total) and <z_p>/H of centres at z = 4 and 8 in a tank 40 cells tall, 0.15; row 0's Po
+    is NaN (no step turned the impeller), shown as "…"."""
+    sim, bar = _progress()
+    assert bar.postfix(sim.steps) == "ETA …, … step/s, … MLUPS"
+    row = {"power_number": np.float64(np.nan), "position": np.array([[8.0, 8.0, 4.0], [8.0, 8.0, 8.0]], np.float32)}
+    bar.observed(row)
+    assert bar.postfix(sim.steps) == "ETA …, … step/s, … MLUPS, Po …, <z_p>/H 0.15"
+    bar.observed(row | {"power_number": np.float64(4.2349)})
+    assert bar.postfix(sim.steps).endswith(", Po 4.23, <z_p>/H 0.15")
+    bar.observed({"step": np.int64(10)})  # not a tank's row: nothing changes
+    assert bar.postfix(sim.steps).endswith(", Po 4.23, <z_p>/H 0.15")
+
+
 @pytest.fixture(scope="module")
 def tank_runs(tmp_path_factory) -> tuple:
     """Two identical 20-step runs of ci_tank (impeller clear of the start, outputs every 10):
-    their directories and what the first printed."""
+    their directories, what the first printed and its progress bar (the second is quiet)."""
     folder = tmp_path_factory.mktemp("tank")
-    printed = []
-    for name in ("a", "b"):
+    printed, bars = [], []
+    for name, quiet in (("a", []), ("b", ["--quiet"])):
         with pytest.MonkeyPatch.context() as patch:
             patch.chdir(folder)
-            text = io.StringIO()
-            with contextlib.redirect_stdout(text):
-                status = main(["run", str(TANK), "--steps", "20", "--set", "output.interval=10", *CLEAR, "--quiet",
+            text, bar = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(text), contextlib.redirect_stderr(bar):
+                status = main(["run", str(TANK), "--steps", "20", "--set", "output.interval=10", *CLEAR, *quiet,
                                "--device", "cpu", "--out", name])  # fmt: skip
             assert status == 0
             printed.append(text.getvalue())
-    return folder / "a", folder / "b", printed[0]
+            bars.append(bar.getvalue())
+    return folder / "a", folder / "b", printed[0], bars[0]
+
+
+def test_a_tank_run_bar_ends_on_its_last_row(tank_runs):
+    """The bar's last line shows the Po (total) and <z_p>/H of the series' last row, as the
+    result lines do."""
+    a, _, _, bar = tank_runs
+    tank = TankRun.load(a)
+    last = bar.replace("\r", "\n").strip().splitlines()[-1]
+    assert f"Po {tank.power_number['total'][-1]:.3g}, <z_p>/H {mean_height(tank)[-1]:.3g}]" in last, bar
+    assert "20/20" in last
 
 
 def test_tank_run_prints_its_power_numbers_and_mean_height(tank_runs):
     """Po fluid, solids and total of the last interval and <z_p>/H: the series' last row, and
     no settling Reynolds number (the bodies are stirred, not settling)."""
-    a, _, printed = tank_runs
+    a, _, printed, _ = tank_runs
     tank = TankRun.load(a)
     po = {name: values[-1] for name, values in tank.power_number.items()}
     assert np.isfinite(list(po.values())).all()
@@ -170,7 +197,7 @@ def test_row_0_of_torque_and_power_is_nan_and_identical_runs_compare_equal(tank_
     """Row 0 is the start: no step has turned the impeller, so its interval means are NaN (no
     torque measured), and the README says so; later rows are finite. Two identical runs hold
     the same series, compared with NaN equal to NaN."""
-    a, b, _ = tank_runs
+    a, b, _, _ = tank_runs
     names = ("torque_fluid", "torque_solids", "power_number_fluid", "power_number_solids", "power_number")
     with h5py.File(a / "series.h5", "r") as fa, h5py.File(b / "series.h5", "r") as fb:
         for name in names:

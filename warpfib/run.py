@@ -42,6 +42,7 @@ from warpfib.preflight import device_named
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 from warpfib.stop import StopRequest
+from warpfib.tank import centre_height
 
 SCENE_FILE, SERIES_FILE, PLAYBACK_FILE, CHECKPOINT_FILE = "scene.toml", "series.h5", "playback.usd", "checkpoint.h5"
 PLOTS_FOLDER = "plots"
@@ -337,15 +338,16 @@ class _Outputs:
             found |= self.playback.digests(self.last_output)
         return found
 
-    def write(self, sim: Simulation, row=None):
+    def write(self, sim: Simulation, row=None) -> dict:
         """The output of the current step: its series row (`row`, else made now), then its frame
-        (a row is made on every process of a run: its sums are over all)."""
+        (a row is made on every process of a run: its sums are over all); returns the row."""
         row = sim.observables() if row is None else row
         if self.series is not None:
             self.series.append(row)
         if self.playback is not None:
             _write_frame(self.playback, sim, row)
         self.rows, self.last_output = self.rows + 1, sim.steps
+        return row
 
 
 def _write_frame(playback, sim: Simulation, row: dict):
@@ -399,7 +401,7 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
     bar = _Progress(sim, target, progress and team.root)
     try:
         if sim.steps % interval == 0 and outputs.last_output < sim.steps:
-            outputs.write(sim, first)  # step 0, or a resumed step that is an output step
+            bar.observed(outputs.write(sim, first))  # step 0, or a resumed step that is an output step
         while sim.steps < target:
             chunk, stopping = team.agree(min(bar.chunk(), interval - sim.steps % interval, target - sim.steps),
                                          stop.requested)  # fmt: skip
@@ -411,7 +413,7 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
             wp.synchronize_device(sim.device)
             bar.advanced(chunk, time.perf_counter() - start)
             if sim.steps % interval == 0 or sim.steps == target:
-                outputs.write(sim)
+                bar.observed(outputs.write(sim))
             if every and sim.steps % every == 0:
                 save()
         if saved != sim.steps:
@@ -436,7 +438,9 @@ class _Progress:
     """The progress bar of a run and its speed. The loop advances in chunks of about
     TICK_SECONDS of work, so the bar moves even between distant outputs. The rate, the ETA and
     the final speed line all count the steps after the first chunk (one step, which compiles
-    the kernels), so tqdm's own rate, which would count that step, is left out of the bar."""
+    the kernels), so tqdm's own rate, which would count that step, is left out of the bar. A
+    tank run's bar also shows the power number and <z_p>/H of the last row written, read from
+    that row (the device is read no more often than the rows are written)."""
 
     FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"
 
@@ -448,6 +452,7 @@ class _Progress:
         self.steps, self.seconds = 0, 0.0  # after the first chunk
         self.seconds_per_step = None
         self.dt = sim.scene.units.dt if sim.scene.units is not None else None
+        self.measured = ""  # of the last row written
 
     def chunk(self) -> int:
         return 1 if self.seconds_per_step is None else max(1, int(TICK_SECONDS / self.seconds_per_step))
@@ -460,19 +465,33 @@ class _Progress:
         self.bar.set_postfix_str(self.postfix(self.sim.steps), refresh=False)
         self.bar.update(steps)
 
+    def observed(self, row: dict):
+        """The last row written: a tank's Po (total; NaN at step 0, "…") and <z_p>/H, as its
+        result lines give them (`_report_tank`)."""
+        if "power_number" not in row:
+            return
+        po = float(row["power_number"])
+        fields = [f"Po {po:.3g}" if math.isfinite(po) else "Po …"]
+        if "position" in row:
+            fields.append(f"<z_p>/H {centre_height(row['position'], self.sim.scene.domain.shape[2]):.3g}")
+        self.measured = ", ".join(fields)
+        self.bar.set_postfix_str(self.postfix(self.sim.steps), refresh=False)
+
     def rate(self) -> float:
         """Steps a second after the first chunk; NaN before."""
         return self.steps / self.seconds if self.seconds else float("nan")
 
     def postfix(self, step: int) -> str:
         """What the bar shows after its count at `step`: the ETA, steps/s and MLUPS ("…" until
-        the first chunk is past), and the physical time where the scene has units."""
+        the first chunk is past), the physical time where the scene has units, and a tank's last row."""
         fields = ["ETA …, … step/s, … MLUPS"]
         if self.steps:
             fields = [f"ETA {tqdm.format_interval((self.target - step) / self.rate())}, {self.rate():.3g} step/s, "
                       f"{self.mlups():.3g} MLUPS"]  # fmt: skip
         if self.dt is not None:
             fields.append(f"t {step * self.dt:.4g} s")
+        if self.measured:
+            fields.append(self.measured)
         return ", ".join(fields)
 
     def speed(self) -> str:

@@ -114,7 +114,12 @@ class TankRun:
 
 def mean_height(run: TankRun) -> np.ndarray:
     """⟨z_p⟩ / H per row (Fig. 9, top)."""
-    return run.position[..., 2].mean(axis=1) / run.height
+    return centre_height(run.position, run.height)
+
+
+def centre_height(position, height: float):
+    """⟨z_p⟩ / H of the particle centres `position` (..., n, 3) in a tank `height` cells tall."""
+    return np.asarray(position)[..., 2].mean(axis=-1) / height
 
 
 def mean_deflection(run: TankRun) -> np.ndarray:
