@@ -551,7 +551,8 @@ def test_a_run_from_a_bed_stopped_at_step_0_resumes_from_the_bed_bit_identically
     legs = tmp_path / "legs"
     assert main([*run_args, str(legs)]) == 3
     monkeypatch.undo()
-    assert read_checkpoint(legs / "checkpoint.h5").step == 0 and not series(legs)
+    stopped = series(legs)  # every dataset, without rows
+    assert read_checkpoint(legs / "checkpoint.h5").step == 0 and "position" in stopped and not len(stopped["step"])
     capsys.readouterr()
     assert main(["resume", str(legs), "--quiet"]) == 0
     assert_same_run(legs, tmp_path / "whole")
