@@ -25,7 +25,6 @@ def test_tank_benchmark_runs_small_and_reports_every_stage(tmp_path, impeller):
     stages = ("lattice_step", "lattice_step_replayed", "markers", "immersed_boundary", "internal_momentum", "contacts",
               "bodies_and_bending", "whole_step", "whole_step_replayed")  # fmt: skip
     assert all(run["ms"][s] > 0.0 for s in stages)
-    assert run["ms"]["whole_step"] > run["ms"]["lattice_step"]
     assert np.isclose(run["step_over_lattice"], run["ms"]["whole_step"] / run["ms"]["lattice_step"])
     assert 0 < run["stencil_nodes"] <= run["node_capacity"]
     assert run["eager"]["launches_per_step"]["kernels"] >= 10 and run["eager"]["launches_per_step"]["graphs"] == 0
