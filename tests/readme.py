@@ -16,7 +16,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def readme_block(holding: str) -> list:
     """The command lines (split as a shell would) of the README's code block holding `holding`."""
     blocks = re.findall(r"^```\n(.*?)^```", (ROOT / "README.md").read_text(), flags=re.M | re.S)
-    block = next(b for b in blocks if holding in b)
+    holders = [b for b in blocks if holding in b]
+    assert len(holders) == 1, f"the README has {len(holders)} code blocks holding {holding!r}, not one"
+    block = holders[0]
     return [shlex.split(line, comments=True) for line in block.splitlines() if line.strip()]
 
 
