@@ -37,7 +37,9 @@ def angular_velocity(q: wp.quatd, inertia: wp.vec3d, momentum: wp.vec3d):
 
 
 @wp.func
-def midpoint_omega(q: wp.quatd, inertia: wp.vec3d, momentum: wp.vec3d, dt: wp.float64, unconverged: wp.array(dtype=int)):
+def midpoint_omega(
+    q: wp.quatd, inertia: wp.vec3d, momentum: wp.vec3d, dt: wp.float64, unconverged: wp.array(dtype=int)
+):
     """ω* = ω(q*, L) at the half-way orientation q* = e(½Δt ω*) ∘ q, by fixed-point iteration.
 
     In q's body frame Ω* = Rᵀ ω* satisfies diag(I) Ω* = e(½Δt Ω*)ᵀ L_b. The iteration starts

@@ -406,8 +406,9 @@ def contact_loads(
             for k in range(n_neighbours):
                 other = nb.ids[neighbour_slot(b, k)]
                 if other < pts.n_bodies:
-                    t = tally_backstop(t, x, lever, other, shapes, body_pos, body_quat, law, dom, reaction_force,
-                                       reaction_torque)  # fmt: skip
+                    t = tally_backstop(
+                        t, x, lever, other, shapes, body_pos, body_quat, law, dom, reaction_force, reaction_torque
+                    )
             write_load(pts, p, t.force, t.torque)
             f_sum += t.force
             t_sum += t.torque

@@ -257,8 +257,14 @@ def insert_points(search: Search, grid: CellGrid):
 
 
 @wp.kernel(enable_backward=False)
-def find_partners(pts: Points, search: Search, grid: CellGrid, dom: ContactDomain, active: wp.array(dtype=wp.int32),
-                  partners: PartnerList):  # fmt: skip
+def find_partners(
+    pts: Points,
+    search: Search,
+    grid: CellGrid,
+    dom: ContactDomain,
+    active: wp.array(dtype=wp.int32),
+    partners: PartnerList,
+):
     """One listed point a thread: an OWNED point counts its partners (points of other bodies
     within reach at the search), reserves a run of the list and fills it; a run past the list's
     end is not written (start marks it; the count of entries still goes up, so the host sees

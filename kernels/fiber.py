@@ -303,8 +303,17 @@ def filter_loads(rod: Rod, loads: Loads, state: RodState, b: int, n: int):
 
 
 @wp.func
-def advance_rod(g: Geometry, rod: Rod, loads: Loads, state: RodState, work: wp.array(dtype=wp.vec2d), b: int,
-                unfiltered: int, step: int, flags: wp.array(dtype=int)):  # fmt: skip
+def advance_rod(
+    g: Geometry,
+    rod: Rod,
+    loads: Loads,
+    state: RodState,
+    work: wp.array(dtype=wp.vec2d),
+    b: int,
+    unfiltered: int,
+    step: int,
+    flags: wp.array(dtype=int),
+):
     """One linearly implicit Euler (sub-)step of fiber b, dt = rod.dt lattice steps, under the
     filtered load state.load plus (unfiltered != 0) loads.body (formulas: warpfib/fiber.py):
 
@@ -399,8 +408,9 @@ def rod_step(
 
 
 @wp.kernel(enable_backward=False)
-def rod_load(g: Geometry, rod: Rod, loads: Loads, state: RodState, clock: wp.array(dtype=int),
-             flags: wp.array(dtype=int)):  # fmt: skip
+def rod_load(
+    g: Geometry, rod: Rod, loads: Loads, state: RodState, clock: wp.array(dtype=int), flags: wp.array(dtype=int)
+):
     """The step's filtered load of fiber b (`body_loads` without contacts) for its sub-steps."""
     b = wp.tid()
     body_loads(g, loads, b, clock[0], flags)
@@ -584,7 +594,9 @@ def linear_shape(
             sigma *= wp.sqrt(STEEPEST_SINE_SQUARED / sine_squared)
             sine_squared = STEEPEST_SINE_SQUARED
         half_cos = wp.sqrt(wp.float64(0.5) * (one + wp.sqrt(one - sine_squared)))
-        q = wp.quatd(wp.float64(0.0), -wp.float64(0.5) * sigma[1] / half_cos, wp.float64(0.5) * sigma[0] / half_cos, half_cos)
+        q = wp.quatd(
+            wp.float64(0.0), -wp.float64(0.5) * sigma[1] / half_cos, wp.float64(0.5) * sigma[0] / half_cos, half_cos
+        )
         moved = shape.edge[edges + s] - straight_point(g, wp.float64(s))
         moved += shape.edge[edges + s + 1] - straight_point(g, wp.float64(s + 1))
         write_segment(g, shape, b, s, wp.float64(0.5) * moved, q)

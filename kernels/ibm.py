@@ -299,8 +299,9 @@ def make_prepare_nodes(storage: str, periodic: tuple, moving_walls: bool):
     sdt = lat.dtype
 
     @wp.func
-    def streamed_state(g: wp.array4d(dtype=sdt), body_force: wp.vec3, wall_velocity: wp.array(dtype=wp.vec3), k: int,
-                       j: int, i: int):  # fmt: skip
+    def streamed_state(
+        g: wp.array4d(dtype=sdt), body_force: wp.vec3, wall_velocity: wp.array(dtype=wp.vec3), k: int, j: int, i: int
+    ):
         rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), body_force)
         return wp.vec4(u[0], u[1], u[2], rho)
 
@@ -420,7 +421,9 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         piece_quat = q
         if wp.static(bent):
             row = b * segments + s
-            piece_centre = centre + wp.quat_rotate(q, segment_offset[row] + wp.quat_rotate(segment_quat[row], wp.vec3(x_mid, 0.0, 0.0)))
+            piece_centre = centre + wp.quat_rotate(
+                q, segment_offset[row] + wp.quat_rotate(segment_quat[row], wp.vec3(x_mid, 0.0, 0.0))
+            )
             piece_quat = q * segment_quat[row]
         lo, ext = body_box(piece_centre, piece_quat, r_b, piece_half, sphere[b])
         ex = ext[0]
@@ -453,8 +456,13 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
                 for n in range(2):
                     o = s - 1 + 2 * n
                     if sdf < 0.5 and o >= 0 and o < segments:  # (beyond 0.5 the cell is outside anyway)
-                        other = axial_excess(y, segment_offset[row - s + o], segment_quat[row - s + o],
-                                             x_mid + float(o - s) * 2.0 * piece_half, piece_half)  # fmt: skip
+                        other = axial_excess(
+                            y,
+                            segment_offset[row - s + o],
+                            segment_quat[row - s + o],
+                            x_mid + float(o - s) * 2.0 * piece_half,
+                            piece_half,
+                        )
                         if other < excess or (other == excess and o < s):
                             sdf = 1.0e6
             else:

@@ -120,8 +120,9 @@ def record_fluid_torque(
 
 
 @wp.kernel(enable_backward=False)
-def add_solids_torque(total_torque: wp.array(dtype=wp.vec3), weight: float, history: wp.array2d(dtype=float),
-                      cursor: wp.array(dtype=int)):  # fmt: skip
+def add_solids_torque(
+    total_torque: wp.array(dtype=wp.vec3), weight: float, history: wp.array2d(dtype=float), cursor: wp.array(dtype=int)
+):
     """Add one contact sub-step's z torque on the impeller, weighted by its share of the step."""
     slot = cursor[SLOT]
     history[slot, SOLIDS] = history[slot, SOLIDS] + weight * total_torque[0][2]

@@ -26,13 +26,27 @@ import warp as wp
 C = np.array(
     [
         [0, 0, 0],
-        [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
-        [1, 1, 0], [-1, -1, 0], [1, -1, 0], [-1, 1, 0],
-        [1, 0, 1], [-1, 0, -1], [1, 0, -1], [-1, 0, 1],
-        [0, 1, 1], [0, -1, -1], [0, 1, -1], [0, -1, 1],
+        [1, 0, 0],
+        [-1, 0, 0],
+        [0, 1, 0],
+        [0, -1, 0],
+        [0, 0, 1],
+        [0, 0, -1],
+        [1, 1, 0],
+        [-1, -1, 0],
+        [1, -1, 0],
+        [-1, 1, 0],
+        [1, 0, 1],
+        [-1, 0, -1],
+        [1, 0, -1],
+        [-1, 0, 1],
+        [0, 1, 1],
+        [0, -1, -1],
+        [0, 1, -1],
+        [0, -1, 1],
     ],
     dtype=np.int32,
-)  # fmt: skip
+)
 W = np.array([1.0 / 3.0] + [1.0 / 18.0] * 6 + [1.0 / 36.0] * 12)
 OPP = np.array([int(np.flatnonzero((C == -c).all(axis=1))[0]) for c in C], dtype=np.int32)
 Q = len(C)
@@ -173,8 +187,14 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
                 else:
                     wall = wp.where(sk < 0, 4, wp.where(sk >= nz, 5, wall))
             bounced = wall >= 0
-            v = float(g[wp.where(bounced, wp.static(OQ[q]), q), wp.where(bounced, k, sk), wp.where(bounced, j, sj),
-                        wp.where(bounced, i, si)])  # fmt: skip
+            v = float(
+                g[
+                    wp.where(bounced, wp.static(OQ[q]), q),
+                    wp.where(bounced, k, sk),
+                    wp.where(bounced, j, sj),
+                    wp.where(bounced, i, si),
+                ]
+            )
             if wp.static(moving_walls):
                 if bounced:  # the same expression as in pull (the same rounding on every compiler)
                     cq = wp.vec3(float(wp.static(CX[q])), float(wp.static(CY[q])), float(wp.static(CZ[q])))

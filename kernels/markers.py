@@ -65,8 +65,20 @@ def place_markers(
     if selected != 0 and body_selected[b] == 0:
         return
     row = template_row(m, b, template_start, offsets)
-    to_world(m, b, template_pos[row], template_normal[row], wp.vec3(),
-             body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip
+    to_world(
+        m,
+        b,
+        template_pos[row],
+        template_normal[row],
+        wp.vec3(),
+        body_pos,
+        body_quat,
+        body_vel,
+        body_omega,
+        out_pos,
+        out_normal,
+        out_vel,
+    )
 
 
 @wp.kernel(enable_backward=False)
@@ -105,5 +117,17 @@ def place_deformed_markers(
     qs = segment_quat[s]
     p = segment_offset[s] + wp.quat_rotate(qs, template_pos[row])
     v = segment_velocity[s] + wp.cross(segment_omega[s], p)
-    to_world(m, b, p, wp.quat_rotate(qs, template_normal[row]), v,
-             body_pos, body_quat, body_vel, body_omega, out_pos, out_normal, out_vel)  # fmt: skip
+    to_world(
+        m,
+        b,
+        p,
+        wp.quat_rotate(qs, template_normal[row]),
+        v,
+        body_pos,
+        body_quat,
+        body_vel,
+        body_omega,
+        out_pos,
+        out_normal,
+        out_vel,
+    )

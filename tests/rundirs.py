@@ -76,8 +76,11 @@ def rows(out: Path) -> int:
 
 def digests(folder: Path) -> dict:
     """SHA-256 of every file under `folder`, by relative path."""
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def series(out: Path) -> dict:
@@ -105,7 +108,12 @@ def assert_prefix(part: dict, whole: dict, what: str):
 def assert_same_run(a: Path, b: Path):
     """Checkpoint, series and stage of two run directories agree bit for bit."""
     first, second = read_checkpoint(a / "checkpoint.h5"), read_checkpoint(b / "checkpoint.h5")
-    assert (first.step, first.rows, first.last_output, first.target) == (second.step, second.rows, second.last_output, second.target)
+    assert (first.step, first.rows, first.last_output, first.target) == (
+        second.step,
+        second.rows,
+        second.last_output,
+        second.target,
+    )
     assert first.state.keys() == second.state.keys()
     for name in first.state:
         np.testing.assert_array_equal(first.state[name], second.state[name], err_msg=name)

@@ -13,6 +13,7 @@ K = 2.0 * np.pi / LENGTH
 
 def cosine(x):
     """a = cos(2πx/ℓ): no net force or first moment. M = −(cos kx + 1)/k², w = ∫∫M/EI, ∫w = 0."""
+
     def shape(s):
         return -(-np.cos(K * s) / K**2 + 0.5 * s**2) / K**2 / EI
 

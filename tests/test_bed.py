@@ -30,7 +30,9 @@ def test_twenty_cylinders_settle_into_a_resting_bed(device):
         fastest.append(np.linalg.norm(row["velocity"], axis=1).max())
         top[sim.steps] = row["position"][:, 2].max()
     fall = max(fastest)
-    print(f"closest {min(closest):.3f}, fastest fall {fall:.2e}, at the end {fastest[-1]:.2e}, top {top[sim.steps]:.2f}")
+    print(
+        f"closest {min(closest):.3f}, fastest fall {fall:.2e}, at the end {fastest[-1]:.2e}, top {top[sim.steps]:.2f}"
+    )
     assert min(closest) > 0.1
     assert fall > 5e-3  # they did fall
     assert fastest[-1] < 0.05 * fall and fastest[-1] < fastest[-11]

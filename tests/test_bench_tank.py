@@ -15,15 +15,35 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_tank_benchmark_runs_small_and_reports_every_stage(tmp_path, impeller):
     """Eager and replayed; with the impeller, the cylinders it would cut are left out (some remain)."""
     out = tmp_path / "bench_tank.json"
-    cmd = [sys.executable, str(ROOT / "tools" / "bench_tank.py"), "--small", "--steps", "1", "--storage", "fp32",
-           "--device", "cpu", "--json", str(out)] + ["--impeller"] * impeller  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(ROOT / "tools" / "bench_tank.py"),
+        "--small",
+        "--steps",
+        "1",
+        "--storage",
+        "fp32",
+        "--device",
+        "cpu",
+        "--json",
+        str(out),
+    ] + ["--impeller"] * impeller
     subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path)
     record = json.loads(out.read_text())
     run = record["runs"][0]
     assert record["impeller"] == impeller and run["storage"] == "fp32"
     assert 0 < run["cylinders"] < 12 if impeller else run["cylinders"] == 12
-    stages = ("lattice_step", "lattice_step_replayed", "markers", "immersed_boundary", "internal_momentum", "contacts",
-              "bodies_and_bending", "whole_step", "whole_step_replayed")  # fmt: skip
+    stages = (
+        "lattice_step",
+        "lattice_step_replayed",
+        "markers",
+        "immersed_boundary",
+        "internal_momentum",
+        "contacts",
+        "bodies_and_bending",
+        "whole_step",
+        "whole_step_replayed",
+    )
     assert all(run["ms"][s] > 0.0 for s in stages)
     assert np.isclose(run["step_over_lattice"], run["ms"]["whole_step"] / run["ms"]["lattice_step"])
     assert 0 < run["stencil_nodes"] <= run["node_capacity"]

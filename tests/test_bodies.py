@@ -59,7 +59,9 @@ def test_constant_omega_turns_exactly(device):
     # body 1 spins about its stable principal axis x3 (unequal inertia): ω stays constant too
     omega[1] = 1e-2 * rotation_matrix(q0)[1][:, 2]
     inertia = [[2.0, 2.0, 2.0], [1.0, 2.0, 3.0], [1.0, 2.0, 3.0]]
-    bodies = RigidBodies(np.zeros((3, 3)), q0, 1.0, inertia, omega=omega, motion=["free", "free", "prescribed"], device=device)
+    bodies = RigidBodies(
+        np.zeros((3, 3)), q0, 1.0, inertia, omega=omega, motion=["free", "free", "prescribed"], device=device
+    )
     steps = 10_000
     zero = np.zeros((3, 3))
     for _ in range(steps):
@@ -122,7 +124,9 @@ def test_fixed_bodies_never_move(device):
     rng = np.random.default_rng(3)
     x0, q0 = rng.normal(size=(3, 3)), random_quats(rng, 3)
     moving = np.full((3, 3), 1e-2)
-    bodies = RigidBodies(x0, q0, 1.0, [1.0, 2.0, 3.0], velocity=moving, omega=moving, motion=["fixed", "free", "fixed"], device=device)
+    bodies = RigidBodies(
+        x0, q0, 1.0, [1.0, 2.0, 3.0], velocity=moving, omega=moving, motion=["fixed", "free", "fixed"], device=device
+    )
     for _ in range(100):
         bodies.advance(1e-3 * rng.normal(size=(3, 3)), 1e-3 * rng.normal(size=(3, 3)))
     fixed = [0, 2]
@@ -139,7 +143,9 @@ def test_prescribed_ramp_is_integrated_exactly(device):
         return np.array([[a * t, 0.0, 0.0]]), np.array([[0.0, 0.0, alpha * t]])
 
     identity = [[0.0, 0.0, 0.0, 1.0]]
-    bodies = RigidBodies(np.zeros((1, 3)), identity, 1.0, [1.0, 1.0, 1.0], motion="prescribed", prescribed=ramp, device=device)
+    bodies = RigidBodies(
+        np.zeros((1, 3)), identity, 1.0, [1.0, 1.0, 1.0], motion="prescribed", prescribed=ramp, device=device
+    )
     for _ in range(steps):
         bodies.advance(np.ones((1, 3)), np.ones((1, 3)))  # loads do not move prescribed bodies
     t = float(steps)

@@ -38,8 +38,10 @@ def test_licence_is_mit_and_named_in_the_package():
     assert tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["license"] == {"file": "LICENSE"}
 
 
-@pytest.mark.parametrize("command", [["demo"], ["check", "s.toml"], ["run", "s.toml"], ["bed", "s.toml", "--out", "b"],
-                                     ["resume", "r"], ["plot", "r"]])  # fmt: skip
+@pytest.mark.parametrize(
+    "command",
+    [["demo"], ["check", "s.toml"], ["run", "s.toml"], ["bed", "s.toml", "--out", "b"], ["resume", "r"], ["plot", "r"]],
+)
 def test_an_unknown_option_shows_the_subcommands_usage(command, capsys):
     with pytest.raises(SystemExit) as done:
         main([*command, "--no-such-option"])
@@ -74,8 +76,16 @@ ABSENT = ["cuda:99"] + ([] if wp.is_cuda_available() else ["cuda"])  # "cuda" is
 
 
 @pytest.mark.parametrize("absent", ABSENT)
-@pytest.mark.parametrize("command", [["demo"], ["check", str(TANK), *CLEAR], ["run", str(TANK), "--out", "r", *CLEAR],
-                                     ["bed", str(TANK), "--out", "b"], ["resume", "r"]])  # fmt: skip
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["demo"],
+        ["check", str(TANK), *CLEAR],
+        ["run", str(TANK), "--out", "r", *CLEAR],
+        ["bed", str(TANK), "--out", "b"],
+        ["resume", "r"],
+    ],
+)
 def test_a_device_that_is_not_here_is_one_line_and_exit_2(command, absent, capfd, tmp_path, monkeypatch):
     """Not a traceback, and not Warp's CUDA error lines (printed by its native library, so
     captured at the file descriptors) before it; the directory of a resume is left alone."""
@@ -160,8 +170,22 @@ def tank_runs(tmp_path_factory) -> tuple:
             patch.chdir(folder)
             text, bar = io.StringIO(), io.StringIO()
             with contextlib.redirect_stdout(text), contextlib.redirect_stderr(bar):
-                status = main(["run", str(TANK), "--steps", "20", "--set", "output.interval=10", *CLEAR, *quiet,
-                               "--device", "cpu", "--out", name])  # fmt: skip
+                status = main(
+                    [
+                        "run",
+                        str(TANK),
+                        "--steps",
+                        "20",
+                        "--set",
+                        "output.interval=10",
+                        *CLEAR,
+                        *quiet,
+                        "--device",
+                        "cpu",
+                        "--out",
+                        name,
+                    ]
+                )
             assert status == 0
             printed.append(text.getvalue())
             bars.append(bar.getvalue())
@@ -186,8 +210,10 @@ def test_tank_run_prints_its_power_numbers_and_mean_height(tank_runs):
     po = {name: values[-1] for name, values in tank.power_number.items()}
     assert np.isfinite(list(po.values())).all()
     assert po["total"] == pytest.approx(po["fluid"] + po["solids"], rel=1e-6)
-    assert f"step 20: power number Po over the last output interval: fluid {po['fluid']:.4g}, solids " \
-           f"{po['solids']:.4g}, total {po['total']:.4g}" in printed  # fmt: skip
+    assert (
+        f"step 20: power number Po over the last output interval: fluid {po['fluid']:.4g}, solids "
+        f"{po['solids']:.4g}, total {po['total']:.4g}" in printed
+    )
     height = mean_height(tank)[-1]
     assert 0.0 < height < 1.0 and f"step 20: mean centre height <z_p>/H {height:.4g}" in printed
     assert "Reynolds" not in printed

@@ -139,8 +139,9 @@ def test_crossed_cylinders_push_apart_equal_and_opposite(device):
     turn = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))  # body x onto world y
     pushes = []
     for gap in (1.5, 1.2, 0.9, 0.7, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0, -0.1):
-        scene.step([(12.0, 12.0, 8.0), (12.0, 12.0, 12.0 + gap)], quats=[IDENTITY, turn],
-                   velocities=[(0, 0, 0), (0, 0, -0.01)])  # fmt: skip
+        scene.step(
+            [(12.0, 12.0, 8.0), (12.0, 12.0, 12.0 + gap)], quats=[IDENTITY, turn], velocities=[(0, 0, 0), (0, 0, -0.01)]
+        )
         f = scene.body_forces()
         scale = 1e-6 * (1.0 + np.abs(f).max())
         np.testing.assert_allclose(f[0] + f[1], 0.0, atol=scale)
@@ -162,7 +163,9 @@ def test_loads_without_per_marker_records_are_the_same(device):
     sums = []
     for record in (True, False):
         scene = Bodies([cyl, cyl], (24, 24, 24), device=device, record_loads=record)
-        scene.step([(12.0, 12.0, 8.0), (12.0, 12.0, 12.2)], quats=[IDENTITY, turn], velocities=[(0, 0, 0), (0, 0, -0.01)])
+        scene.step(
+            [(12.0, 12.0, 8.0), (12.0, 12.0, 12.2)], quats=[IDENTITY, turn], velocities=[(0, 0, 0), (0, 0, -0.01)]
+        )
         sums.append((scene.contacts.segment_force.numpy(), scene.contacts.segment_torque.numpy()))
     assert np.any(sums[0][0] != 0.0)
     for recorded, unrecorded in zip(*sums):
@@ -250,8 +253,10 @@ def random_markers(rng, count, radius):
 def random_obstacle(rng, device, count, centre, radius):
     points, normals = random_markers(rng, count, radius)
     points += centre
-    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
-              for a in (points - RETRACTION * normals, normals, 0.02 * rng.normal(size=(count, 3)))]  # fmt: skip
+    arrays = [
+        wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+        for a in (points - RETRACTION * normals, normals, 0.02 * rng.normal(size=(count, 3)))
+    ]
     capsule = (tuple(centre), tuple(centre), radius + 1e-3)
     return Obstacle(*arrays, centre=tuple(centre), capsules=[capsule], retraction=RETRACTION)
 
@@ -267,8 +272,12 @@ def test_dense_random_contacts_conserve_momentum(device):
     scene = Bodies(templates, (30, 30, 30), device=device, obstacle=obstacle)
     positions = 15.0 + rng.uniform(-2.5, 2.5, size=(6, 3))
     quats = rng.normal(size=(6, 4))
-    pose = (positions, quats / np.linalg.norm(quats, axis=1, keepdims=True),
-            0.02 * rng.normal(size=(6, 3)), 0.01 * rng.normal(size=(6, 3)))  # fmt: skip
+    pose = (
+        positions,
+        quats / np.linalg.norm(quats, axis=1, keepdims=True),
+        0.02 * rng.normal(size=(6, 3)),
+        0.01 * rng.normal(size=(6, 3)),
+    )
     scene.step(*pose)
     c = scene.contacts
     f, fo = c.marker_loads()[0], c.marker_loads(obstacle=True)[0]
@@ -314,17 +323,34 @@ def test_hash_grid_pairs_equal_brute_force(device):
     size, periodic = (11.0, 9.0, 10.0), (True, True, False)
     lo, hi = -1.5, np.array(size) + 1.5
     bodies = [rng.uniform(lo, hi, size=(400, 3)) for _ in range(5)]
-    edges = np.array([[0.0, 4.0, 5.0], [11.0, 4.3, 5.0], [0.2, 0.0, 3.0], [10.9, 9.0, 3.1],
-                      [-0.4, 8.8, 0.0], [11.3, -0.3, 10.0], [5.0, 0.05, -0.5], [5.2, 8.9, 10.4],
-                      [0.0, 0.0, 0.0], [11.0, 9.0, 0.6]])  # fmt: skip
+    edges = np.array(
+        [
+            [0.0, 4.0, 5.0],
+            [11.0, 4.3, 5.0],
+            [0.2, 0.0, 3.0],
+            [10.9, 9.0, 3.1],
+            [-0.4, 8.8, 0.0],
+            [11.3, -0.3, 10.0],
+            [5.0, 0.05, -0.5],
+            [5.2, 8.9, 10.4],
+            [0.0, 0.0, 0.0],
+            [11.0, 9.0, 0.6],
+        ]
+    )
     bodies[0] = np.concatenate([bodies[0], edges[::2]])
     bodies[1] = np.concatenate([bodies[1], edges[1::2]])
     normals = [rng.normal(size=p.shape) for p in bodies]
     templates = [template_from(p, n / np.linalg.norm(n, axis=1, keepdims=True), 0.0) for p, n in zip(bodies, normals)]
     obstacle_points = rng.uniform(lo, hi, size=(300, 3)).astype(np.float32)
     arrays = [wp.array(a, dtype=wp.vec3, device=device) for a in (obstacle_points, np.zeros_like(obstacle_points))]
-    obstacle = Obstacle(arrays[0], arrays[1], arrays[1], centre=(0.0, 0.0, 0.0),
-                        capsules=[((5.0, 4.0, 5.0), (5.0, 4.0, 5.0), 20.0)], retraction=0.0)  # fmt: skip
+    obstacle = Obstacle(
+        arrays[0],
+        arrays[1],
+        arrays[1],
+        centre=(0.0, 0.0, 0.0),
+        capsules=[((5.0, 4.0, 5.0), (5.0, 4.0, 5.0), 20.0)],
+        retraction=0.0,
+    )
     markers = MarkerSet([(t, b) for b, t in enumerate(templates)], device)
     contacts = Contacts(markers, size, periodic, 0.0, obstacle=obstacle)
     zeros = wp.zeros(5, dtype=wp.vec3, device=device)
@@ -335,8 +361,13 @@ def test_hash_grid_pairs_equal_brute_force(device):
     contacts.compute(zeros, quats)
     found = contacts.pair_list()
     found = {(int(i), int(j)) if j < 0 else (int(min(i, j)), int(max(i, j))) for i, j in found}
-    expected, unsure = brute_force_pairs(markers.position.numpy().astype(np.float64), markers.body.numpy(),
-                                         obstacle_points.astype(np.float64), size, periodic)  # fmt: skip
+    expected, unsure = brute_force_pairs(
+        markers.position.numpy().astype(np.float64),
+        markers.body.numpy(),
+        obstacle_points.astype(np.float64),
+        size,
+        periodic,
+    )
     assert contacts.n_pairs == len(found)  # no pair recorded twice
     assert len(expected) > 1000 and any(j < 0 for _, j in expected)
     assert found - unsure == expected - unsure
@@ -355,7 +386,9 @@ def test_pair_list_overflow_keeps_every_pair_then_grows(device):
     small.step(positions)
     np.testing.assert_array_equal(small.contacts.marker_loads()[0], ample.contacts.marker_loads()[0])
     small.contacts.diagnostics()
-    assert small.contacts.capacity >= 2 * small.contacts.n_pairs and small.contacts.n_pairs == ample.contacts.n_pairs > 8
+    assert (
+        small.contacts.capacity >= 2 * small.contacts.n_pairs and small.contacts.n_pairs == ample.contacts.n_pairs > 8
+    )
     small.step(positions)
     assert len(small.contacts.pair_list()) == ample.contacts.n_pairs  # every run in the list now
     np.testing.assert_array_equal(small.contacts.marker_loads()[0], ample.contacts.marker_loads()[0])
@@ -379,8 +412,10 @@ def test_an_obstacle_near_many_bodies_lists_them_all(device):
     y, x = np.meshgrid(g, g, indexing="ij")
     plate = np.column_stack([x.ravel() + 20.0, y.ravel() + 20.0, np.full(x.size, 10.0)])  # true surface
     up = np.tile([0.0, 0.0, 1.0], (len(plate), 1))
-    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
-              for a in (plate - RETRACTION * up, up, np.zeros_like(up))]  # fmt: skip
+    arrays = [
+        wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+        for a in (plate - RETRACTION * up, up, np.zeros_like(up))
+    ]
     capsule = ((5.0, 20.0, 10.0), (35.0, 20.0, 10.0), 15.0 * math.sqrt(2.0))
     obstacle = Obstacle(*arrays, centre=(20.0, 20.0, 10.0), capsules=[capsule], retraction=RETRACTION)
     small, large = retracted(sphere_template(2.0)), retracted(sphere_template(4.0))
@@ -390,7 +425,7 @@ def test_an_obstacle_near_many_bodies_lists_them_all(device):
     scene.step(grid + [sunk])
     c = scene.contacts
     assert c.neighbours.count.numpy()[c.n_bodies] == 42
-    listed = int((c.active.numpy()[c.n_markers:] != 0).sum())
+    listed = int((c.active.numpy()[c.n_markers :] != 0).sum())
     deep = int((2.0 - np.linalg.norm(plate - sunk, axis=1) > REACH).sum())
     backstops = c.diagnostics().backstops
     print(f"plate points listed {listed} of {len(plate)}; backstops {backstops} (deep points {deep})")
@@ -435,8 +470,11 @@ def test_precheck_looks_past_the_nearest_image_of_centres(device):
     assert scene.contacts.n_pairs > 0 and scene.contacts.diagnostics().active_pairs > 0
 
 
-@pytest.mark.parametrize("template", [cylinder_template(4.0, 10.0, spacing=0.5), sphere_template(6.0, spacing=0.5)],
-                         ids=["cylinder", "sphere"])  # fmt: skip
+@pytest.mark.parametrize(
+    "template",
+    [cylinder_template(4.0, 10.0, spacing=0.5), sphere_template(6.0, spacing=0.5)],
+    ids=["cylinder", "sphere"],
+)
 def test_template_capsules_are_tight_around_the_true_surface_points(template):
     """Every true-surface point lies within the capsule (1e-9) and some touch its boundary (1e-6);
     the radius is d/2 (rel. 1e-5), a sphere's axis segment nearly a point."""
@@ -479,7 +517,9 @@ BODY_X_UP = about_y(-0.5 * math.pi)  # turns body x onto world z
 def true_surface(markers, body) -> np.ndarray:
     """World true-surface points of one body's markers where they are now (float64)."""
     first, count = int(markers.offsets.numpy()[body]), markers.templates[body].count
-    points = markers.position.numpy()[first : first + count] + RETRACTION * markers.normal.numpy()[first : first + count]
+    points = (
+        markers.position.numpy()[first : first + count] + RETRACTION * markers.normal.numpy()[first : first + count]
+    )
     return points.astype(np.float64)
 
 
@@ -493,8 +533,10 @@ class Dynamics:
         self.bodies = bodies
         self.contacts = Contacts(self.markers, size, (False, False, False), RETRACTION, **options)
         n = len(templates)
-        self.load = (wp.array(np.asarray(drive, np.float64), dtype=wp.vec3d, device=device),
-                     wp.zeros(n, dtype=wp.vec3d, device=device))  # fmt: skip
+        self.load = (
+            wp.array(np.asarray(drive, np.float64), dtype=wp.vec3d, device=device),
+            wp.zeros(n, dtype=wp.vec3d, device=device),
+        )
         self.total = tuple(wp.zeros(n, dtype=wp.vec3d, device=device) for _ in range(2))
         self.searches = 0
 
@@ -528,23 +570,38 @@ def impact(device, tilt, speed, striker, d=6.0, length=12.0, gamma=1.25):
     cylinder = retracted(cylinder_template(d, length, 0.5))
     width = max(4.0 * d, length + 2.0 * d)
     half, middle, plate_z = 0.5 * width - 4.0, 0.5 * width, 6.0
-    plate, centre, size = patch(+1.0, n=int(4 * half) + 1), (middle, middle, plate_z + IMPACT_GAP + low), (width, width, 8.0 * d)
+    plate, centre, size = (
+        patch(+1.0, n=int(4 * half) + 1),
+        (middle, middle, plate_z + IMPACT_GAP + low),
+        (width, width, 8.0 * d),
+    )
     if striker == "cylinder":
-        bodies = RigidBodies([centre, (middle, middle, plate_z)], [quat, BODY_X_UP], [mass, 1.0],
-                             [cylinder_inertia(mass, d, length), (1.0, 1.0, 1.0)], velocity=[(0, 0, -speed), (0, 0, 0)],
-                             motion=["free", "fixed"], device=device)  # fmt: skip
-        scene = Dynamics([cylinder, plate], bodies, size, [(0.0, 0.0, -2e-3 * mass), (0.0, 0.0, 0.0)], device, speed=speed)
+        bodies = RigidBodies(
+            [centre, (middle, middle, plate_z)],
+            [quat, BODY_X_UP],
+            [mass, 1.0],
+            [cylinder_inertia(mass, d, length), (1.0, 1.0, 1.0)],
+            velocity=[(0, 0, -speed), (0, 0, 0)],
+            motion=["free", "fixed"],
+            device=device,
+        )
+        scene = Dynamics(
+            [cylinder, plate], bodies, size, [(0.0, 0.0, -2e-3 * mass), (0.0, 0.0, 0.0)], device, speed=speed
+        )
         moved = 0.0
     else:
         turn = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # BODY_X_UP as a matrix
         points = plate.positions.astype(np.float64) @ turn.T + (middle, middle, plate_z)
-        arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
-                  for a in (points, plate.normals @ turn.T, np.tile([0.0, 0.0, speed], (len(points), 1)))]  # fmt: skip
+        arrays = [
+            wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+            for a in (points, plate.normals @ turn.T, np.tile([0.0, 0.0, speed], (len(points), 1)))
+        ]
         capsule = ((middle - half, middle, plate_z), (middle + half, middle, plate_z), half + 0.01)
         obstacle = Obstacle(*arrays, centre=(middle, middle, plate_z), capsules=[capsule], retraction=RETRACTION)
         bodies = RigidBodies([centre], [quat], [mass], [cylinder_inertia(mass, d, length)], device=device)
-        scene = Dynamics([cylinder], bodies, size, [(0.0, 0.0, 0.0)], device, speed=speed, obstacle=obstacle,
-                         obstacle_speed=speed)  # fmt: skip
+        scene = Dynamics(
+            [cylinder], bodies, size, [(0.0, 0.0, 0.0)], device, speed=speed, obstacle=obstacle, obstacle_speed=speed
+        )
         moved = speed
     distances = []
     for step in range(int((IMPACT_GAP + 1.0) / speed) + 30):
@@ -582,18 +639,33 @@ def test_adaptive_search_lists_every_pair_within_reach(device, deforming):
     velocity = [(0.05, 0.0, 0.0), (-0.05, 0.0, 0.0), (0.0, 0.04, 0.01)]
     omega = [(0.0, 0.0, 0.01), (0.01, 0.0, 0.0), (0.0, 0.008, 0.0)]
     quats = [IDENTITY, (0.0, 0.0, math.sin(math.pi / 8), math.cos(math.pi / 8)), BODY_X_UP]
-    bodies = RigidBodies(centres, quats, 1.0, (1.0, 1.0, 1.0), velocity=velocity, omega=omega, motion="prescribed",
-                         device=device)  # fmt: skip
+    bodies = RigidBodies(
+        centres, quats, 1.0, (1.0, 1.0, 1.0), velocity=velocity, omega=omega, motion="prescribed", device=device
+    )
     points, normals = random_markers(rng, 150, 1.5)
     points += (10.0, 10.0, 12.5)
     obstacle_velocity = np.array([0.0, 0.0, -obstacle_speed])
-    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
-              for a in (points - RETRACTION * normals, normals, np.tile(obstacle_velocity, (150, 1)))]  # fmt: skip
+    arrays = [
+        wp.array(a.astype(np.float32), dtype=wp.vec3, device=device)
+        for a in (points - RETRACTION * normals, normals, np.tile(obstacle_velocity, (150, 1)))
+    ]
     markers = MarkerSet([(cylinder, b) for b in range(3)], device)
-    contacts = Contacts(markers, size, periodic, RETRACTION, speed=speed, obstacle_speed=obstacle_speed,
-                        deforming=deforming, capacity=200_000,  # prescribed bodies pass into each other
-                        obstacle=Obstacle(*arrays, centre=(10.0, 10.0, 8.0), retraction=RETRACTION,
-                                          capsules=[((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0)]))  # fmt: skip
+    contacts = Contacts(
+        markers,
+        size,
+        periodic,
+        RETRACTION,
+        speed=speed,
+        obstacle_speed=obstacle_speed,
+        deforming=deforming,
+        capacity=200_000,  # prescribed bodies pass into each other
+        obstacle=Obstacle(
+            *arrays,
+            centre=(10.0, 10.0, 8.0),
+            retraction=RETRACTION,
+            capsules=[((10.0, 10.0, 4.0), (10.0, 10.0, 15.0), 2.0)],
+        ),
+    )
 
     def place():
         markers.place(bodies.position32, bodies.quat32, bodies.velocity32, bodies.omega32)
@@ -669,9 +741,15 @@ def test_a_heavy_cylinder_past_the_force_reach_is_pushed_back(device):
     cyl = retracted(cylinder_template(d, length, 0.5))
     turn = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
     mass = 300.0 * math.pi * d * d / 4.0 * length
-    bodies = RigidBodies([(12.0, 12.0, 10.0), (12.0, 12.0, 10.0 + d + 2.5)], [IDENTITY, turn], mass,
-                         cylinder_inertia(mass, d, length), velocity=[(0, 0, 0), (0, 0, -0.25)], motion=["fixed", "free"],
-                         device=device)  # fmt: skip
+    bodies = RigidBodies(
+        [(12.0, 12.0, 10.0), (12.0, 12.0, 10.0 + d + 2.5)],
+        [IDENTITY, turn],
+        mass,
+        cylinder_inertia(mass, d, length),
+        velocity=[(0, 0, 0), (0, 0, -0.25)],
+        motion=["fixed", "free"],
+        device=device,
+    )
     scene = Dynamics([cyl, cyl], bodies, (24.0, 24.0, 28.0), np.zeros((2, 3)), device, speed=0.25)
     separation, backstops = [], 0
     for _ in range(80):

@@ -115,8 +115,12 @@ def upload_transforms(offset, quat, device):
 def upload_segments(rng, offset, quat, device):
     """The segment motions on the device, with random segment velocities (vec3, body frame)."""
     velocity, omega = rng.normal(size=offset.shape), rng.normal(size=offset.shape)
-    arrays = {"segment_offset": (offset, wp.vec3), "segment_quat": (quat, wp.quat),
-              "segment_velocity": (velocity, wp.vec3), "segment_omega": (omega, wp.vec3)}  # fmt: skip
+    arrays = {
+        "segment_offset": (offset, wp.vec3),
+        "segment_quat": (quat, wp.quat),
+        "segment_velocity": (velocity, wp.vec3),
+        "segment_omega": (omega, wp.vec3),
+    }
     uploaded = {k: wp.array(v.reshape(-1, v.shape[-1]), dtype=dtype, device=device) for k, (v, dtype) in arrays.items()}
     return uploaded, velocity, omega
 
@@ -181,7 +185,9 @@ def test_deformed_kernel_matches_the_numpy_reference(device):
 def test_place_rejects_half_or_short_segment_motions():
     markers = MarkerSet([(cylinder_template(2.0, 8.0, n_segments=4), 0)], "cpu")
     _, pose = upload_pose(np.random.default_rng(0), 1, "cpu")
-    segments, _, _ = upload_segments(np.random.default_rng(1), np.zeros((1, 4, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (1, 4, 1)), "cpu")
+    segments, _, _ = upload_segments(
+        np.random.default_rng(1), np.zeros((1, 4, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (1, 4, 1)), "cpu"
+    )
     offset, quat = segments["segment_offset"], segments["segment_quat"]
     with pytest.raises(ValueError, match="segment_quat"):
         markers.place(*pose, segment_offset=offset)

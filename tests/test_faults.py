@@ -301,15 +301,21 @@ TAMPERED = {
     "populations deleted": (_delete_dataset("fluid/populations"), "altered"),
     "damaged tail": (lambda out: _damage_tail(out / "checkpoint.h5"), "cannot be read as a checkpoint"),
     "checkpoint of another scene": (_other_scene_checkpoint, "differs from the scene in the checkpoint"),
-    "scene.toml edited": (lambda out: (out / "scene.toml").write_text((out / "scene.toml").read_text() + "# x\n"),
-                          "differs from the scene in the checkpoint"),  # fmt: skip
+    "scene.toml edited": (
+        lambda out: (out / "scene.toml").write_text((out / "scene.toml").read_text() + "# x\n"),
+        "differs from the scene in the checkpoint",
+    ),
     "scene.toml deleted": (lambda out: (out / "scene.toml").unlink(), "scene.toml is missing"),
     "checkpoint deleted": (lambda out: (out / "checkpoint.h5").unlink(), "checkpoint.h5 is missing, so"),
     "checkpoint a folder": (lambda out: _replace_checkpoint(out, Path.mkdir), "checkpoint.h5 is not a file"),
-    "checkpoint a broken link": (lambda out: _replace_checkpoint(out, lambda path: path.symlink_to(out / "gone.h5")),
-                                 "checkpoint.h5 is a broken link"),  # fmt: skip
-    "scene.toml not UTF-8": (lambda out: (out / "scene.toml").write_bytes(b"\xff" + (out / "scene.toml").read_bytes()),
-                             "scene.toml is not UTF-8 text (byte 0"),  # fmt: skip
+    "checkpoint a broken link": (
+        lambda out: _replace_checkpoint(out, lambda path: path.symlink_to(out / "gone.h5")),
+        "checkpoint.h5 is a broken link",
+    ),
+    "scene.toml not UTF-8": (
+        lambda out: (out / "scene.toml").write_bytes(b"\xff" + (out / "scene.toml").read_bytes()),
+        "scene.toml is not UTF-8 text (byte 0",
+    ),
     "series deleted": (lambda out: (out / "series.h5").unlink(), "series.h5 is missing"),
     "series truncated": (lambda out: _damage_tail(out / "series.h5"), "series.h5 cannot be read"),
     "series block deleted": (lambda out: (out / "series.d" / "000000.h5").unlink(), "000000.h5 is missing"),
@@ -363,8 +369,10 @@ def _hdf5_fails_at(call: int, monkeypatch):
     def create_dataset(self, *args, **kwargs):
         count[0] += 1
         if count[0] == call:
-            raise RuntimeError("Can't decrement id ref count (file write failed: errno = 28, "
-                               "error message = 'No space left on device')")  # fmt: skip
+            raise RuntimeError(
+                "Can't decrement id ref count (file write failed: errno = 28, "
+                "error message = 'No space left on device')"
+            )
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(h5py.Group, "create_dataset", create_dataset)
@@ -389,8 +397,12 @@ def _full(fd):
 
 def _mounted_tmpfs(folder: Path, size: str) -> bool:
     folder.mkdir()
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
-                          capture_output=True).returncode == 0  # fmt: skip
+    return (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)], capture_output=True
+        ).returncode
+        == 0
+    )
 
 
 def _fill(folder: Path, leave: int):
@@ -405,8 +417,9 @@ def _fill(folder: Path, leave: int):
         os.close(fd)
 
 
-def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_for_space(tmp_path, monkeypatch,
-                                                                                          capsys):  # fmt: skip
+def test_a_file_system_that_fills_mid_run_stops_it_in_one_line_and_resume_waits_for_space(
+    tmp_path, monkeypatch, capsys
+):
     """A real full disk where a tmpfs can be mounted (else the fsync injection): it fills right
     after the first checkpoint past step 0 but for two pages, so the next write, a small HDF5
     series block, fails where HDF5 writes what it had buffered, as it closes the file. The run
@@ -470,8 +483,9 @@ def _unwritable(path: Path):
             path.chmod(mode)
 
 
-@pytest.mark.parametrize("name", ["checkpoint.h5", "series.h5", "series.d/000000.h5", "playback.usd",
-                                  "playback.d/static.usd"])  # fmt: skip
+@pytest.mark.parametrize(
+    "name", ["checkpoint.h5", "series.h5", "series.d/000000.h5", "playback.usd", "playback.d/static.usd"]
+)
 def test_resume_refuses_a_file_it_cannot_write_before_it_writes_anything(name, finished_run, tmp_path, capsys):
     out = tmp_path / "run"
     shutil.copytree(finished_run, out)
@@ -598,8 +612,7 @@ def _whole_reads(out: Path) -> dict:
 
 
 @pytest.mark.parametrize("block_rows", [2, 100])
-def test_series_read_whole_after_a_stop_between_block_and_index_and_after_a_resume(block_rows, tmp_path,
-                                                                                   monkeypatch):  # fmt: skip
+def test_series_read_whole_after_a_stop_between_block_and_index_and_after_a_resume(block_rows, tmp_path, monkeypatch):
     """For every output of a short run (5 rows; blocks of 2 rows, or one block): the run is
     stopped after the block is renamed into place and before the index is; every dataset still
     reads whole, as the rows of the index. A resume that stops before its first new row (cutting
@@ -617,7 +630,7 @@ def test_series_read_whole_after_a_stop_between_block_and_index_and_after_a_resu
     for stop_at in range(1, 6):  # the index writes that follow block writes: rows 1 to 5
         out, writes = tmp_path / f"stopped_{stop_at}", [0]
 
-        def index(self, stop_at=stop_at):
+        def index(self, stop_at=stop_at, writes=writes):
             if self.rows and writes[0] + 1 == stop_at:
                 raise _Killed
             writes[0] += bool(self.rows)

@@ -28,7 +28,9 @@ def fibers(n_bodies, n_s, *, clamped, mass, model=RodModel, diameter=0.05, devic
     gravity = wp.zeros(n_bodies, dtype=wp.vec3d, device=device)
     if model is RodModel:
         kwargs = {"beta": 0.0, "marker_spacing": 0.5} | kwargs
-    return model(n_bodies, n_s, LENGTH, diameter, mass, clamped, gravity, 0.0, bending_stiffness=EI, device=device, **kwargs)
+    return model(
+        n_bodies, n_s, LENGTH, diameter, mass, clamped, gravity, 0.0, bending_stiffness=EI, device=device, **kwargs
+    )
 
 
 def identity_quats(n_bodies, device):
@@ -118,7 +120,10 @@ def cantilever_tips(n_s, device):
     edges = rod.edges()
     assert np.abs(edges - before).max() < 1e-10  # at rest
     tips = edges[:, -1, :2] + [0.5 * LENGTH, 0.0]
-    exact = [elastica_tip(q=load) if kind == "uniform" else elastica_tip(point=load, at=LENGTH - h / 2) for kind, load in CASES]
+    exact = [
+        elastica_tip(q=load) if kind == "uniform" else elastica_tip(point=load, at=LENGTH - h / 2)
+        for kind, load in CASES
+    ]
     return tips, np.array(exact), np.linalg.norm(np.diff(edges, axis=1), axis=-1)
 
 
@@ -169,7 +174,9 @@ def test_small_loads_bend_the_rod_as_the_linear_beam(device):
         tip = clamped_beam.edge_deflections(clamped_beam.deflect(uniform[None], EI))[0, -1]
         clamped_difference.append(np.abs(rods[True][-1] - tip).max() / np.abs(tip).max())
     ratio = np.array(clamped_difference[:-1]) / np.array(clamped_difference[1:])
-    print(f"clamped rod tip vs linear beam at n_s = 10, 20, 40: {np.array2string(np.array(clamped_difference), precision=5)}")
+    print(
+        f"clamped rod tip vs linear beam at n_s = 10, 20, 40: {np.array2string(np.array(clamped_difference), precision=5)}"
+    )
     assert np.all((ratio > 3.5) & (ratio < 4.5)), (clamped_difference, ratio)
 
 
@@ -280,8 +287,10 @@ def test_bending_frequency_in_liquid_is_the_added_mass_estimate(device):
     sim.check_diverged()
     measured = 2.0 * np.pi / np.diff(zero_crossings(np.array(dw))).mean()
     counted_inside = np.sqrt((gamma + k) / (gamma + 1.0 + k))
-    print(f"rod in liquid: omega {measured:.5f} = {measured / omega:.4f} of the added-mass estimate (k = {k:.3f}); "
-          f"with the fluid inside counted the estimate would be {counted_inside:.3f} of it")  # fmt: skip
+    print(
+        f"rod in liquid: omega {measured:.5f} = {measured / omega:.4f} of the added-mass estimate (k = {k:.3f}); "
+        f"with the fluid inside counted the estimate would be {counted_inside:.3f} of it"
+    )
     assert measured / omega == pytest.approx(1.0, abs=0.05)
     assert counted_inside < 0.95 - 0.05  # the tolerance tells the two apart
 
@@ -325,7 +334,9 @@ def test_substepped_rod_has_the_vacuum_modes_and_bends_under_its_contacts(device
         for _ in range(4):
             parts.substep(pushed, quat)
     tips = [m.edges()[0, -1, 2] for m in (whole, parts)]
-    print(f"clamped tip under a contact force: whole steps {tips[0]:.6f}, sub-steps differ by {abs(tips[1] / tips[0] - 1):.1e}")
+    print(
+        f"clamped tip under a contact force: whole steps {tips[0]:.6f}, sub-steps differ by {abs(tips[1] / tips[0] - 1):.1e}"
+    )
     assert tips[1] > 0.05 and abs(tips[1] - tips[0]) < 1e-9 * tips[0]
 
 
@@ -500,10 +511,14 @@ def settling_scene(sigma, bending, diameter=6, steps=300):
     text = (SCENES / "ci_settling.toml").read_text()
     segments = 2 * diameter
     text = text.replace("\nAr = 4.15 ", f"\nAr = 4.15\nsigma = {sigma} ")
-    text = text.replace("\ngamma = 1.25", f'\ngamma = 1.25\nrigid = false\nsegments = {segments}\nbending = "{bending}"')
+    text = text.replace(
+        "\ngamma = 1.25", f'\ngamma = 1.25\nrigid = false\nsegments = {segments}\nbending = "{bending}"'
+    )
     if diameter != 6:
         text = text.replace("diameter = 6\n", f"diameter = {diameter}\n")
-        text = text.replace("position = [18.0, 9.0, 27.0]", f"position = [{3 * diameter}.0, {1.5 * diameter}, {4.5 * diameter}]")
+        text = text.replace(
+            "position = [18.0, 9.0, 27.0]", f"position = [{3 * diameter}.0, {1.5 * diameter}, {4.5 * diameter}]"
+        )
     return Scene.from_text(text.replace("steps = 300 ", f"steps = {steps} "), name=f"settling_{bending}_sigma{sigma:g}")
 
 
@@ -547,8 +562,10 @@ def test_soft_fiber_settles_stably_without_relaxation(device):
     sim.check_diverged()
     largest = [np.abs(change).max() for change in windows]
     alternating = [np.mean(np.sign(change[1:]) != np.sign(change[:-1])) for change in windows]
-    print(f"sigma = 0.5: dw/d {dw[-1]:.4f} at step 5000; largest change per step {np.array2string(np.array(largest), precision=3)};"
-          f" sign changes {alternating}")  # fmt: skip
+    print(
+        f"sigma = 0.5: dw/d {dw[-1]:.4f} at step 5000; largest change per step {np.array2string(np.array(largest), precision=3)};"
+        f" sign changes {alternating}"
+    )
     assert sim.steps == 5000 and abs(dw[-1]) > 0.5
     assert largest[0] > largest[1] > largest[2], largest
     assert max(alternating) <= 0.25, windows
@@ -583,8 +600,13 @@ def struck_fibers(sigma, device, steps=200):
     joint angle |psi_s - psi_s-1| of any fiber at any 4th step, the open-joint steps, the most
     backstops and the smallest contact gap of any output."""
     text = (SCENES / "ci_tank.toml").read_text()
-    for assignment in ("particles.rigid=false", f"groups.sigma={sigma}", "impeller.ramp_steps=6",
-                       "impeller.steps_per_revolution=234", "output.interval=4"):  # fmt: skip
+    for assignment in (
+        "particles.rigid=false",
+        f"groups.sigma={sigma}",
+        "impeller.ramp_steps=6",
+        "impeller.steps_per_revolution=234",
+        "output.interval=4",
+    ):
         text = assign(text, assignment)
     sim = Simulation(Scene.from_text(text, name="struck_fibers"), device)
     assert sim.scene.impeller.tip_speed == pytest.approx(0.134, abs=5e-4)
@@ -610,8 +632,10 @@ def test_fibers_struck_by_the_blade_bend_in_the_contact_substeps(device, monkeyp
     law = ContactSettings()
     reach = float(np.hypot(law.delta_d, law.lam))
     joint, open_steps, backstops, gap, limit = struck_fibers(15, device)
-    print(f"sigma = 15: largest joint {joint:.3f} rad (limit {limit:.3f}), open-joint steps {open_steps}, "
-          f"backstops {backstops}, smallest gap {gap:.3f} (reach {reach:.3f})")  # fmt: skip
+    print(
+        f"sigma = 15: largest joint {joint:.3f} rad (limit {limit:.3f}), open-joint steps {open_steps}, "
+        f"backstops {backstops}, smallest gap {gap:.3f} (reach {reach:.3f})"
+    )
     assert open_steps == 0 and joint < limit and backstops == 0 and gap > -reach
     soft = struck_fibers(5, device)[0]
     monkeypatch.setattr(simulation, "CONTACT_SUBSTEPS", 2 * simulation.CONTACT_SUBSTEPS)
@@ -683,7 +707,7 @@ def test_bending_key_chooses_the_model_and_names_itself_when_wrong():
     assert Scene.from_text(text.replace('bending = "rod"\n', "")).particles.bending == "rod"
     with pytest.raises(SceneError, match=r'particles.bending = "beam" is not allowed.*"rod", "linear", "paper"'):
         Scene.from_text(text.replace('bending = "rod"', 'bending = "beam"'))
-    rigid = (SCENES / "ci_settling.toml").read_text().replace("\ngamma = 1.25", "\ngamma = 1.25\nbending = \"rod\"")
+    rigid = (SCENES / "ci_settling.toml").read_text().replace("\ngamma = 1.25", '\ngamma = 1.25\nbending = "rod"')
     with pytest.raises(SceneError, match="particles.bending given but particles.rigid = true"):
         Scene.from_text(rigid)
     assert Scene.load(SCENES / "ci_settling.toml").particles.bending is None

@@ -47,8 +47,10 @@ def test_immersed_boundary_is_graph_capturable_and_allocates_nothing(cuda_device
     t = sphere_template(8.0)
     pos = (t.positions + np.float32([10.2, 9.1, 8.3])).astype(np.float32)
     ib = ImmersedBoundary(fluid, t.areas, [0, t.count], [0], iterations=2)
-    arrays = [wp.array(a, dtype=wp.vec3, device=cuda_device) for a in
-              (pos, rng.normal(scale=0.01, size=pos.shape).astype(np.float32), np.float32([[10.2, 9.1, 8.3]]))]  # fmt: skip
+    arrays = [
+        wp.array(a, dtype=wp.vec3, device=cuda_device)
+        for a in (pos, rng.normal(scale=0.01, size=pos.shape).astype(np.float32), np.float32([[10.2, 9.1, 8.3]]))
+    ]
     ib.apply(*arrays)
     eager = fluid.force.numpy().copy(), ib.segment_force.numpy().copy(), ib.segment_torque.numpy().copy()
     wp.synchronize_device(cuda_device)

@@ -82,8 +82,14 @@ def describe(value):
 
 
 @wp.kernel(enable_backward=False)
-def impeller_turns(rate: wp.float64, ramp: int, steps: wp.array(dtype=int), angle: wp.array(dtype=wp.float64),
-                   speed: wp.array(dtype=wp.float64), turn: wp.array(dtype=wp.vec3)):  # fmt: skip
+def impeller_turns(
+    rate: wp.float64,
+    ramp: int,
+    steps: wp.array(dtype=int),
+    angle: wp.array(dtype=wp.float64),
+    speed: wp.array(dtype=wp.float64),
+    turn: wp.array(dtype=wp.vec3),
+):
     i = wp.tid()
     angle[i] = impeller_kernels.turned(rate, ramp, steps[i])
     speed[i] = impeller_kernels.angular_speed(rate, ramp, steps[i])
@@ -120,14 +126,22 @@ class StepRecorder:
 
     def _note(self, log, what):
         if self._recording:
-            log.append((what, [f"{f.filename.rsplit('/', 1)[-1]}:{f.lineno} {f.function}" for f in inspect.stack()[2:6]]))
+            log.append(
+                (what, [f"{f.filename.rsplit('/', 1)[-1]}:{f.lineno} {f.function}" for f in inspect.stack()[2:6]])
+            )
 
     def _launch(self, original):
         def launch(*args, **kwargs):
             if self._recording:
                 a = LAUNCH.bind(*args, **kwargs).arguments
-                self.steps[-1].append((a["kernel"].key, describe(a["dim"]), a.get("block_dim"),
-                                       tuple(describe(v) for v in a.get("inputs", ()))))  # fmt: skip
+                self.steps[-1].append(
+                    (
+                        a["kernel"].key,
+                        describe(a["dim"]),
+                        a.get("block_dim"),
+                        tuple(describe(v) for v in a.get("inputs", ())),
+                    )
+                )
             return original(*args, **kwargs)
 
         return launch
@@ -222,10 +236,17 @@ def test_device_impeller_angle_and_speed_are_the_hosts(device, ramp):
     s = scene("ci_tank_single", f"impeller.ramp_steps={ramp}").impeller
     steps = np.unique(np.concatenate([np.arange(0, 2 * ramp + 3), [4001, 123_457, 10_000_019]])).astype(np.int32)
     d = device
-    out = (wp.zeros(len(steps), dtype=wp.float64, device=d), wp.zeros(len(steps), dtype=wp.float64, device=d),
-           wp.zeros(len(steps), dtype=wp.vec3, device=d))  # fmt: skip
-    wp.launch(impeller_turns, len(steps), [2.0 * math.pi * s.speed, s.ramp_steps, wp.array(steps, dtype=int, device=d), *out],
-              device=d)  # fmt: skip
+    out = (
+        wp.zeros(len(steps), dtype=wp.float64, device=d),
+        wp.zeros(len(steps), dtype=wp.float64, device=d),
+        wp.zeros(len(steps), dtype=wp.vec3, device=d),
+    )
+    wp.launch(
+        impeller_turns,
+        len(steps),
+        [2.0 * math.pi * s.speed, s.ramp_steps, wp.array(steps, dtype=int, device=d), *out],
+        device=d,
+    )
     angle, speed, turn = (a.numpy() for a in out)
     host_angle = np.array([turned(s, int(k)) for k in steps])
     host_speed = np.array([angular_speed(s, int(k)) for k in steps])

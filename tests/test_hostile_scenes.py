@@ -71,9 +71,15 @@ FLOW = {"domain.faces": '{ x = "periodic", y = "wall", z = "wall" }', "flow.supe
 BIG_BOX = {"domain.size": "[811, 811, 811]"}
 SPHERES = {"particles.shape": '"sphere"', "particles.aspect": None, "particles.diameter": "2"}
 # an impeller (D = 8) at the height of the lower cylinder, whose middle its hub cuts through
-IMPELLER = {"impeller.diameter": "8", "impeller.steps_per_revolution": "600", "impeller.clearance": "8",
-            "impeller.blade_width": "2.5", "impeller.blade_thickness": "2", "impeller.hub_diameter": "3",
-            "impeller.shaft_diameter": "3"}  # fmt: skip
+IMPELLER = {
+    "impeller.diameter": "8",
+    "impeller.steps_per_revolution": "600",
+    "impeller.clearance": "8",
+    "impeller.blade_width": "2.5",
+    "impeller.blade_thickness": "2",
+    "impeller.hub_diameter": "3",
+    "impeller.shaft_diameter": "3",
+}
 
 # case: (changes to BASE, poses, a fragment the one line must hold: the key it names)
 CASES = {
@@ -96,20 +102,32 @@ CASES = {
     "Ar inf": ({"groups.Ar": "inf"}, TWO_CYLINDERS, "groups.Ar = inf"),
     "Ar 1e-300": ({"groups.Ar": "1e-300"}, TWO_CYLINDERS, "groups.Ar = 1e-300"),
     "Ar 1e29 light": ({"groups.Ar": "1e29", "particles.gamma": "1.0000000001"}, TWO_CYLINDERS, "groups.Ar = 1e+29"),
-    "sigma 1e300": (FLEXIBLE | {"particles.bending_stiffness": None, "groups.sigma": "1e300"}, TWO_CYLINDERS,
-                    "groups.sigma = 1e+300"),  # fmt: skip
-    "sigma 1e-300": (FLEXIBLE | {"particles.bending_stiffness": None, "groups.sigma": "1e-300"}, TWO_CYLINDERS,
-                     "groups.sigma = 1e-300"),  # fmt: skip
+    "sigma 1e300": (
+        FLEXIBLE | {"particles.bending_stiffness": None, "groups.sigma": "1e300"},
+        TWO_CYLINDERS,
+        "groups.sigma = 1e+300",
+    ),
+    "sigma 1e-300": (
+        FLEXIBLE | {"particles.bending_stiffness": None, "groups.sigma": "1e-300"},
+        TWO_CYLINDERS,
+        "groups.sigma = 1e-300",
+    ),
     "EI inf": (FLEXIBLE | {"particles.bending_stiffness": "inf"}, TWO_CYLINDERS, "particles.bending_stiffness = inf"),
     "EI 1e300": (FLEXIBLE | {"particles.bending_stiffness": "1e300"}, TWO_CYLINDERS, "particles.bending_stiffness"),
-    "chi 1e-300": (FLOW | FLEXIBLE | {"groups.Ar": None, "particles.bending_stiffness": None, "groups.chi": "1e-300"},
-                   [("[12.0, 6.0, 12.0]", "[1.0, 0.0, 0.0]")], "groups.chi = 1e-300"),  # fmt: skip
+    "chi 1e-300": (
+        FLOW | FLEXIBLE | {"groups.Ar": None, "particles.bending_stiffness": None, "groups.chi": "1e-300"},
+        [("[12.0, 6.0, 12.0]", "[1.0, 0.0, 0.0]")],
+        "groups.chi = 1e-300",
+    ),
     "g 1e300": ({"groups.Ar": None, "gravity.g": "[0.0, 0.0, 1e300]"}, TWO_CYLINDERS, "gravity.g = [0, 0, 1e+300]"),
     "g nan": ({"groups.Ar": None, "gravity.g": "[nan, 0.0, 0.0]"}, TWO_CYLINDERS, "gravity.g = [nan, 0, 0]"),
     "g_si overflow": (UNITS | G_SI | {"gravity.g_si": "[0.0, 0.0, -1e300]"}, TWO_CYLINDERS, "gravity.g_si"),
     "g_si inf": (UNITS | G_SI | {"gravity.g_si": "[0.0, 0.0, -inf]"}, TWO_CYLINDERS, "gravity.g_si"),
-    "g_si beyond float32": (UNITS | G_SI | {"units.viscosity": "1e-12", "gravity.g_si": "[0.0, 0.0, -1e30]"},
-                            TWO_CYLINDERS, "gravity.g_si = [0, 0, -1e+30]"),  # fmt: skip
+    "g_si beyond float32": (
+        UNITS | G_SI | {"units.viscosity": "1e-12", "gravity.g_si": "[0.0, 0.0, -1e30]"},
+        TWO_CYLINDERS,
+        "gravity.g_si = [0, 0, -1e+30]",
+    ),
     "units.diameter 1e-300": (UNITS | G_SI | {"units.diameter": "1e-300"}, TWO_CYLINDERS, "units.diameter = 1e-300"),
     "units.diameter 1e300": (UNITS | G_SI | {"units.diameter": "1e300"}, TWO_CYLINDERS, "units.diameter = 1e+300"),
     "units.diameter 1e29": (UNITS | G_SI | {"units.diameter": "1e29"}, TWO_CYLINDERS, "units.diameter = 1e+29"),
@@ -162,39 +180,73 @@ CASES = {
     "segments 2": (FLEXIBLE | {"particles.segments": "2"}, TWO_CYLINDERS, "particles.segments = 2"),
     # arithmetic on inputs that leaves nothing to build
     "flexible aspect 0.01": (FLEXIBLE | {"particles.aspect": "0.01"}, TWO_CYLINDERS, "particles.rigid = false"),
-    "flexible default segments < 3": (FLEXIBLE | {"particles.aspect": "1.25"}, TWO_CYLINDERS, "particles.rigid = false"),
+    "flexible default segments < 3": (
+        FLEXIBLE | {"particles.aspect": "1.25"},
+        TWO_CYLINDERS,
+        "particles.rigid = false",
+    ),
     "flexible 1 segment long": (FLEXIBLE | {"particles.aspect": "0.5"}, TWO_CYLINDERS, "l = 2 cells"),
     # speeds the lattice cannot carry
-    "wall at the sound speed": ({"domain.wall_velocity": '{ "z+" = [0.58, 0.0, 0.0] }'}, TWO_CYLINDERS,
-                                'domain.wall_velocity.z+ = [0.58, 0, 0]'),  # fmt: skip
+    "wall at the sound speed": (
+        {"domain.wall_velocity": '{ "z+" = [0.58, 0.0, 0.0] }'},
+        TWO_CYLINDERS,
+        "domain.wall_velocity.z+ = [0.58, 0, 0]",
+    ),
     "wall 1e300": ({"domain.wall_velocity": '{ "z+" = [1e300, 0.0, 0.0] }'}, TWO_CYLINDERS, "domain.wall_velocity.z+"),
     "wall nan": ({"domain.wall_velocity": '{ "z+" = [nan, 0.0, 0.0] }'}, TWO_CYLINDERS, "domain.wall_velocity.z+"),
-    "fluid wall past sound": (fluid_only(domain__wall_velocity='{ "z+" = [0.5, 0.5, 0.0] }'), [],
-                              "domain.wall_velocity.z+ = [0.5, 0.5, 0]"),  # fmt: skip
+    "fluid wall past sound": (
+        fluid_only(domain__wall_velocity='{ "z+" = [0.5, 0.5, 0.0] }'),
+        [],
+        "domain.wall_velocity.z+ = [0.5, 0.5, 0]",
+    ),
     # grids past 32-bit indexing or past the memory of this machine
     "grid past 32-bit fp32": (fluid_only(domain__size="[1000, 1000, 1000]"), [], "domain.size = [1000, 1000, 1000]"),
-    "grid past 32-bit fp16": (fluid_only(domain__size="[1100, 1000, 1000]", fluid__storage='"fp16"'), [],
-                              "domain.size = [1100, 1000, 1000]"),  # fmt: skip
-    "grid past 32-bit by size_d": ({"domain.size": None, "domain.size_d": "[250, 250, 250]"}, TWO_CYLINDERS,
-                                   "domain.size_d = [250, 250, 250]"),  # fmt: skip
-    "grid past memory": (BIG_BOX, TWO_CYLINDERS, "domain.size = [811, 811, 811] (811 x 811 x 811 cells) is not allowed on"),
-    "grid past memory fp16": (fluid_only(domain__size="[1000, 1000, 1000]", fluid__storage='"fp16"'), [],
-                              "domain.size = [1000, 1000, 1000]"),  # fmt: skip
-    "markers past 32-bit": (SPHERES | {"domain.size": "[2500, 401, 401]", "particles.diameter": "400",
-                                       "forcing.marker_spacing": "0.2"},
-                            [(f"[{200 + 410 * i}.0, 200.5, 200.5]", "[1.0, 0.0, 0.0]") for i in range(6)],
-                            "particles: about"),  # fmt: skip
-    "contacts reach past a periodic axis": (SPHERES | {"domain.size": "[4, 12, 24]", "contacts.delta_d": "2.0",
-                                                       "domain.faces": '{ x = "periodic", y = "wall", z = "wall" }'},
-                                            [("[2.0, 6.0, 8.0]", "[1.0, 0.0, 0.0]")], "the periodic x axis of 4 cells"),  # fmt: skip
+    "grid past 32-bit fp16": (
+        fluid_only(domain__size="[1100, 1000, 1000]", fluid__storage='"fp16"'),
+        [],
+        "domain.size = [1100, 1000, 1000]",
+    ),
+    "grid past 32-bit by size_d": (
+        {"domain.size": None, "domain.size_d": "[250, 250, 250]"},
+        TWO_CYLINDERS,
+        "domain.size_d = [250, 250, 250]",
+    ),
+    "grid past memory": (
+        BIG_BOX,
+        TWO_CYLINDERS,
+        "domain.size = [811, 811, 811] (811 x 811 x 811 cells) is not allowed on",
+    ),
+    "grid past memory fp16": (
+        fluid_only(domain__size="[1000, 1000, 1000]", fluid__storage='"fp16"'),
+        [],
+        "domain.size = [1000, 1000, 1000]",
+    ),
+    "markers past 32-bit": (
+        SPHERES | {"domain.size": "[2500, 401, 401]", "particles.diameter": "400", "forcing.marker_spacing": "0.2"},
+        [(f"[{200 + 410 * i}.0, 200.5, 200.5]", "[1.0, 0.0, 0.0]") for i in range(6)],
+        "particles: about",
+    ),
+    "contacts reach past a periodic axis": (
+        SPHERES
+        | {
+            "domain.size": "[4, 12, 24]",
+            "contacts.delta_d": "2.0",
+            "domain.faces": '{ x = "periodic", y = "wall", z = "wall" }',
+        },
+        [("[2.0, 6.0, 8.0]", "[1.0, 0.0, 0.0]")],
+        "the periodic x axis of 4 cells",
+    ),
     # strings: NUL bytes, control characters, wrong types
     "dir with NUL": ({"output.dir": '"out\\u0000put"'}, TWO_CYLINDERS, 'output.dir = "out\\u0000put"'),
     "dir empty": ({"output.dir": '""'}, TWO_CYLINDERS, 'output.dir = ""'),
     "dir a number": ({"output.dir": "3"}, TWO_CYLINDERS, "output.dir = 3"),
     "collision with NUL": ({"fluid.collision": '"trt\\u0000"'}, TWO_CYLINDERS, 'fluid.collision = "trt\\u0000"'),
     "shape with newline": ({"particles.shape": '"cylinder\\n"'}, TWO_CYLINDERS, 'particles.shape = "cylinder\\n"'),
-    "face with NUL": ({"domain.faces": '{ x = "wall\\u0000", y = "wall", z = "wall" }'}, TWO_CYLINDERS,
-                      'domain.faces.x = "wall\\u0000"'),  # fmt: skip
+    "face with NUL": (
+        {"domain.faces": '{ x = "wall\\u0000", y = "wall", z = "wall" }'},
+        TWO_CYLINDERS,
+        'domain.faces.x = "wall\\u0000"',
+    ),
     "key with newline": ({'run."steps\\nsteps"': "1"}, TWO_CYLINDERS, 'unknown key run."steps\\nsteps"'),
     "section with NUL": ({'"run\\u0000".steps': "1"}, TWO_CYLINDERS, 'unknown section ["run\\u0000"]'),
     "storage long string": ({"fluid.storage": '"' + "x" * 5000 + '"'}, TWO_CYLINDERS, 'fluid.storage = "xxx'),
@@ -205,24 +257,42 @@ CASES = {
     "size too short": ({"domain.size": "[24, 12]"}, TWO_CYLINDERS, "domain.size = [24, 12]"),
     "run not a table": ({"fluid.run": "1"}, TWO_CYLINDERS, "unknown key fluid.run"),
     # output directories that cannot be made or written
-    "dir is a file": ({"output.dir": '"a_file"'}, TWO_CYLINDERS, 'output.dir = "a_file" is not allowed: a_file is not a directory'),
+    "dir is a file": (
+        {"output.dir": '"a_file"'},
+        TWO_CYLINDERS,
+        'output.dir = "a_file" is not allowed: a_file is not a directory',
+    ),
     "dir below a file": ({"output.dir": '"a_file/run"'}, TWO_CYLINDERS, 'output.dir = "a_file/run"'),
     "dir name too long": ({"output.dir": '"' + "n" * 300 + '"'}, TWO_CYLINDERS, "is longer than"),
     "dir holds a directory series.h5": ({"output.dir": '"busy"'}, TWO_CYLINDERS, "busy/series.h5 is in the way"),
     # placement and structure
-    "listed overlap": ({}, [("[12.0, 6.0, 8.0]", "[1.0, 0.0, 0.0]")] * 2, "particles.list[0] and particles.list[1] overlap"),
+    "listed overlap": (
+        {},
+        [("[12.0, 6.0, 8.0]", "[1.0, 0.0, 0.0]")] * 2,
+        "particles.list[0] and particles.list[1] overlap",
+    ),
     "listed outside": ({}, [("[30.0, 6.0, 8.0]", "[1.0, 0.0, 0.0]")], "particles.list[0].position = [30, 6, 8]"),
     "count and list": (RANDOM, TWO_CYLINDERS, "exactly one of particles.count"),
     "diameter below a cell": ({"particles.diameter": "0.5"}, TWO_CYLINDERS, "particles.diameter = 0.5"),
-    "impeller through a particle": (IMPELLER, TWO_CYLINDERS, "particle 0 (centre [12.0, 6.0, 8.0]) overlaps the impeller"),
+    "impeller through a particle": (
+        IMPELLER,
+        TWO_CYLINDERS,
+        "particle 0 (centre [12.0, 6.0, 8.0]) overlaps the impeller",
+    ),
 }
 for special in ("/proc", "/sys"):  # file systems that take no new directories, where the system has them
     if Path(special).is_dir():
-        CASES[f"dir in {special}"] = ({"output.dir": f'"{special}/warpfib-run"'}, TWO_CYLINDERS,
-                                      f'output.dir = "{special}/warpfib-run" is not allowed: cannot make a directory')  # fmt: skip
+        CASES[f"dir in {special}"] = (
+            {"output.dir": f'"{special}/warpfib-run"'},
+            TWO_CYLINDERS,
+            f'output.dir = "{special}/warpfib-run" is not allowed: cannot make a directory',
+        )
 TEXT_CASES = {  # scene files that are not TOML tables at all
     "5000-digit integer": ("[run]\nsteps = 1" + "0" * 5000 + "\n", "not valid TOML: a whole number has more than"),
-    "nested too deeply": ("a = " + "[" * 5000 + "]" * 5000 + "\n", "not valid TOML: arrays or tables nested too deeply"),
+    "nested too deeply": (
+        "a = " + "[" * 5000 + "]" * 5000 + "\n",
+        "not valid TOML: arrays or tables nested too deeply",
+    ),
     "raw NUL": ('[output]\ndir = "a\0b"\n', "not valid TOML"),
     "not UTF-8": (b"\xff\xfe[run]\n", "not UTF-8 text: byte 0xff at offset 0"),
 }
@@ -314,7 +384,10 @@ def test_the_base_scene_passes_check_and_its_variants_are_valid_where_they_shoul
     [
         (["check", "{scene}"], "fluid.tau = inf"),
         (["run", "{scene}", "--quiet"], "fluid.tau = inf"),
-        (["run", str(SCENES / "ci_settling.toml"), "--quiet", "--out", "{workdir}/a_file"], "a_file is not a directory"),
+        (
+            ["run", str(SCENES / "ci_settling.toml"), "--quiet", "--out", "{workdir}/a_file"],
+            "a_file is not a directory",
+        ),
     ],
 )
 def test_no_traceback_reaches_the_terminal(args, fragment, workdir):
@@ -323,9 +396,13 @@ def test_no_traceback_reaches_the_terminal(args, fragment, workdir):
     scene.write_text(toml({"fluid.tau": "inf"}), encoding="utf-8")
     command = [a.format(scene=scene, workdir=workdir) for a in args]
     done = subprocess.run(
-        [sys.executable, "-m", "warpfib.cli", *command], capture_output=True, text=True, timeout=60, cwd=workdir,
+        [sys.executable, "-m", "warpfib.cli", *command],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=workdir,
         check=False,
-    )  # fmt: skip
+    )
     assert done.returncode == 2
     assert "Traceback" not in done.stderr + done.stdout
     ours = [line for line in done.stderr.splitlines() if line.startswith("warpfib:")]
@@ -339,7 +416,9 @@ def test_memory_beyond_the_device_is_refused_by_check_and_run_before_allocating(
     scene = SCENES / "ci_settling.toml"
     for command in (["check", str(scene)], ["run", str(scene), "--quiet", "--out", "run"]):
         err = refused(command, capsys, "domain.size_d = [6, 3, 6] (36 x 18 x 36 cells) is not allowed on cpu")
-        assert re.search(r"a run needs about 4\.\d+ MB there \(populations 3\.55 MB, .*\), more than the 1 MB free", err)
+        assert re.search(
+            r"a run needs about 4\.\d+ MB there \(populations 3\.55 MB, .*\), more than the 1 MB free", err
+        )
     assert built == [] and not (workdir / "run").exists()
 
 
@@ -366,12 +445,22 @@ def test_memory_estimate_holds_the_arrays_a_run_allocates():
         assert actual <= estimate <= 1.1 * actual, (name, actual, estimate)
 
 
-@pytest.mark.parametrize("shape, diameter, aspect, spacing", [("cylinder", 6, 4, 0.5), ("cylinder", 12, 4, 0.3),
-                                                               ("cylinder", 4, 0.5, 1.0), ("sphere", 8, None, 0.5)])  # fmt: skip
+@pytest.mark.parametrize(
+    "shape, diameter, aspect, spacing",
+    [("cylinder", 6, 4, 0.5), ("cylinder", 12, 4, 0.3), ("cylinder", 4, 0.5, 1.0), ("sphere", 8, None, 0.5)],
+)
 def test_marker_estimate_is_within_ten_percent_of_the_templates(shape, diameter, aspect, spacing):
     length = None if aspect is None else diameter * aspect
-    p = Particles(shape=shape, diameter=diameter, length=length, gamma=1.0, rigid=True, motion="free",
-                  positions=np.zeros((3, 3)), quaternions=np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))  # fmt: skip
+    p = Particles(
+        shape=shape,
+        diameter=diameter,
+        length=length,
+        gamma=1.0,
+        rigid=True,
+        motion="free",
+        positions=np.zeros((3, 3)),
+        quaternions=np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)),
+    )
     template = sphere_template(diameter, spacing) if length is None else cylinder_template(diameter, length, spacing)
     assert preflight.estimated_markers(p, spacing) == pytest.approx(3 * template.count, rel=0.1)
 
@@ -396,8 +485,9 @@ def test_diverging_fluid_only_run_exits_3_naming_the_step(workdir, capsys):
     path.write_text(CAVITY.format(lid=0.4, tau=0.501))
     assert main(["run", str(path), "--quiet", "--device", "cpu"]) == 3
     err = capsys.readouterr().err
-    found = re.fullmatch(r"warpfib: the run diverged: non-finite fluid populations in (\d+) of 192 cells at step (\d+)\n",
-                         err)  # fmt: skip
+    found = re.fullmatch(
+        r"warpfib: the run diverged: non-finite fluid populations in (\d+) of 192 cells at step (\d+)\n", err
+    )
     assert found, err
     assert int(found[1]) > 0 and int(found[2]) % 50 == 0 and int(found[2]) < 300
 
@@ -412,7 +502,9 @@ def test_stable_fluid_only_run_exits_0(workdir, capsys):
 
 @pytest.mark.parametrize("storage", ["fp32", "fp16"])
 def test_divergence_check_counts_the_non_finite_cells(device, storage):
-    sim = Simulation(Scene.from_text(CAVITY.format(lid=0.05, tau=0.8).replace("[fluid]", f'[fluid]\nstorage = "{storage}"')), device)
+    sim = Simulation(
+        Scene.from_text(CAVITY.format(lid=0.05, tau=0.8).replace("[fluid]", f'[fluid]\nstorage = "{storage}"')), device
+    )
     sim.check_diverged()  # a fresh lattice is finite
     g = sim.fluid.populations.numpy().copy()
     g[3, 1, 2, 4] = np.inf

@@ -127,7 +127,9 @@ def test_fluid_momentum_change_equals_ib_force(device):
     change = raw_momentum(fluid) - before
     ib_force = -ib.segment_force.numpy().astype(np.float64).sum(axis=0)  # force on the fluid
     expected = ib_force + np.array([1e-5, 0.0, 0.0]) * fluid.cells
-    np.testing.assert_allclose(fluid.force.numpy().astype(np.float64).sum(axis=(0, 1, 2)), ib_force, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(
+        fluid.force.numpy().astype(np.float64).sum(axis=(0, 1, 2)), ib_force, rtol=1e-4, atol=1e-7
+    )
     np.testing.assert_allclose(change, expected, rtol=1e-4, atol=1e-6)
 
 
@@ -226,8 +228,10 @@ def cylinder_near_wall(device):
     """A turned 3-segment cylinder whose lowest markers come within half a cell of a z wall (their
     stencils lose nodes there), in a compressed, moving fluid with a body force."""
     shape = (14, 12, 10)
-    fluid = Fluid(LatticeConfig(shape, 0.8, faces={"z-": "wall", "z+": "wall"}, force_field=True,
-                                body_force=(1e-5, 0.0, -2e-6)), device)  # fmt: skip
+    fluid = Fluid(
+        LatticeConfig(shape, 0.8, faces={"z-": "wall", "z+": "wall"}, force_field=True, body_force=(1e-5, 0.0, -2e-6)),
+        device,
+    )
     rng = np.random.default_rng(7)
     fluid.set_equilibrium(1.2 + 0.05 * rng.standard_normal(shape), 0.01 * rng.standard_normal((*shape, 3)))
     cyl = cylinder_template(5.0, 9.0, n_segments=3)
@@ -245,8 +249,9 @@ def test_node_list_forcing_matches_the_full_grid_formula(device):
     iterations, stencil nodes beyond a wall dropped."""
     fluid, ib, (pos, target, centre), segment_start = cylinder_near_wall(device)
     p = pos.numpy().astype(np.float64)
-    field, force, torque = reference_forcing(fluid, p, target.numpy().astype(np.float64), ib.weight.numpy(),
-                                             segment_start, centre.numpy()[0], iterations=2)  # fmt: skip
+    field, force, torque = reference_forcing(
+        fluid, p, target.numpy().astype(np.float64), ib.weight.numpy(), segment_start, centre.numpy()[0], iterations=2
+    )
     assert (p[:, 2] < 0.5).any()  # some stencils reach beyond the wall
     ib.apply(pos, target, centre)
     got = fluid.force.numpy().transpose(2, 1, 0, 3)
@@ -311,8 +316,11 @@ def test_forcing_reaches_the_target_in_a_compressed_fluid(device, rho):
     target = np.float32([0.02, -0.01, 0.0])
     ib = ImmersedBoundary(fluid, np.ones(36), [0, 36], [0])
     d = fluid.device
-    ib.apply(wp.array(pos, dtype=wp.vec3, device=d), wp.array(np.tile(target, (36, 1)), dtype=wp.vec3, device=d),
-             wp.zeros(1, dtype=wp.vec3, device=d))  # fmt: skip
+    ib.apply(
+        wp.array(pos, dtype=wp.vec3, device=d),
+        wp.array(np.tile(target, (36, 1)), dtype=wp.vec3, device=d),
+        wp.zeros(1, dtype=wp.vec3, device=d),
+    )
     u = fluid.velocity()[:, :, 3]
     np.testing.assert_allclose(u, np.broadcast_to(target, u.shape), atol=1e-6 * np.abs(target).max() + 1e-9)
     assert fluid.density()[:, :, 3] == pytest.approx(rho, rel=1e-5)
@@ -403,8 +411,10 @@ def test_a_beam_bent_past_a_slope_of_one_is_forced_as_with_ample_capacity(monkey
 
     text = (SCENES / "ci_settling.toml").read_text()
     text = text.replace("\nAr = 4.15 ", "\nAr = 4.15\nsigma = 0.5 ")
-    scene = Scene.from_text(text.replace("\ngamma = 1.25", '\ngamma = 1.25\nrigid = false\nsegments = 12\nbending = "linear"'),
-                            name="bowed_beam")  # fmt: skip
+    scene = Scene.from_text(
+        text.replace("\ngamma = 1.25", '\ngamma = 1.25\nrigid = false\nsegments = 12\nbending = "linear"'),
+        name="bowed_beam",
+    )
     p = scene.particles
     x = p.length * ((np.arange(p.segments) + 0.5) / p.segments - 0.5)
     bowed = np.stack([np.zeros_like(x), -3.0 * p.diameter * (2.0 * x / p.length) ** 2], axis=-1)
@@ -420,8 +430,10 @@ def test_a_beam_bent_past_a_slope_of_one_is_forced_as_with_ample_capacity(monkey
     monkeypatch.setattr(simulation, "body_node_bound", lambda *args: 10**9)  # every marker's 8 nodes
     ample = run()
     steepest = np.abs(np.diff(sized.fiber.edges()[0, :, 2])).max() / (p.length / p.segments)
-    print(f"steepest edge slope {steepest:.2f}; {sized.ib.nodes} nodes, capacity {sized.ib.node_capacity} "
-          f"(ample {ample.ib.node_capacity})")  # fmt: skip
+    print(
+        f"steepest edge slope {steepest:.2f}; {sized.ib.nodes} nodes, capacity {sized.ib.node_capacity} "
+        f"(ample {ample.ib.node_capacity})"
+    )
     assert steepest > 1.5 and sized.ib.node_capacity < ample.ib.node_capacity
     template = forcing_template(p, scene.forcing.marker_spacing)
     placed = sized.markers.position.numpy()
@@ -453,7 +465,9 @@ def bent_body_moments(offset, turn, radius, length, step=0.2):
     n_s = len(offset)
     h = length / n_s
     reach = 0.5 * length + radius + np.abs(offset).max() + 1.0
-    axes = [np.arange(-reach, reach, step) + 0.5 * step] + [np.arange(-radius - 5.0, radius + 5.0, step) + 0.5 * step] * 2
+    axes = [np.arange(-reach, reach, step) + 0.5 * step] + [
+        np.arange(-radius - 5.0, radius + 5.0, step) + 0.5 * step
+    ] * 2
     y = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     best, inside = np.full(len(y), np.inf), np.zeros(len(y), bool)
     for s in range(n_s):
@@ -491,8 +505,10 @@ def test_internal_momentum_follows_the_bent_shape(device):
     nu = (tau - 0.5) / 3.0
     weight = 1.25 * volume * 4.15 * nu**2 / (0.25 * d**3)  # m g, g from Ar = (gamma - 1) g d^3 / nu^2
     dev = fluid.device
-    transforms = (wp.array(offset[0].astype(np.float32), dtype=wp.vec3, device=dev),
-                  wp.array(turn[0].astype(np.float32), dtype=wp.quat, device=dev))  # fmt: skip
+    transforms = (
+        wp.array(offset[0].astype(np.float32), dtype=wp.vec3, device=dev),
+        wp.array(turn[0].astype(np.float32), dtype=wp.quat, device=dev),
+    )
     bent = InternalMomentum(fluid, [d / 2], [length / 2], [0], segments=n_s)
     straight = InternalMomentum(fluid, [d / 2], [length / 2], [0])
     for angle in (0.3, 0.7):

@@ -36,7 +36,9 @@ def single(*assignments) -> Scene:
 
 def turn_z(angle, vectors):
     c, s = math.cos(angle), math.sin(angle)
-    return np.stack([c * vectors[:, 0] - s * vectors[:, 1], s * vectors[:, 0] + c * vectors[:, 1], vectors[:, 2]], axis=1)
+    return np.stack(
+        [c * vectors[:, 0] - s * vectors[:, 1], s * vectors[:, 0] + c * vectors[:, 1], vectors[:, 2]], axis=1
+    )
 
 
 def test_the_angle_is_the_integral_of_the_ramped_speed():
@@ -80,8 +82,12 @@ def test_markers_cover_the_surface_of_blades_hub_and_shaft():
     assert (impeller_distance(s, frame + 1e-3 * m.normals) > 0.0).all()
     assert np.allclose(np.linalg.norm(m.normals, axis=1), 1.0)
     # blade 0 lies along +x: its front and back faces outside the hub, (D/2 - hub radius) x W each
-    front = (frame[:, 0] > 0.5 * s.hub_diameter + 0.5) & (np.abs(m.normals - [0.0, math.sqrt(0.5), -math.sqrt(0.5)]) < 1e-9).all(axis=1)
-    assert m.areas[front].sum() == pytest.approx((0.5 * s.diameter - 0.5 * s.hub_diameter - 0.5) * s.blade_width, rel=0.03)
+    front = (frame[:, 0] > 0.5 * s.hub_diameter + 0.5) & (
+        np.abs(m.normals - [0.0, math.sqrt(0.5), -math.sqrt(0.5)]) < 1e-9
+    ).all(axis=1)
+    assert m.areas[front].sum() == pytest.approx(
+        (0.5 * s.diameter - 0.5 * s.hub_diameter - 0.5) * s.blade_width, rel=0.03
+    )
 
 
 def segment_distance(points, a, b) -> np.ndarray:
@@ -107,8 +113,9 @@ def test_the_bounding_capsules_enclose_every_marker_at_every_angle(scene_file, d
         surface = impeller.position.numpy() + RETRACTION * impeller.normal.numpy()
         depth = (segment_distance(surface.astype(np.float64), caps["a"], caps["b"]) - caps["radius"]).min(axis=1)
         worst = max(worst, float(depth.max()))
-    print(f"{impeller.capsules.shape[0]} capsules, {impeller.count} markers: the outermost lies {-worst:.4f} cells "
-          "inside")
+    print(
+        f"{impeller.capsules.shape[0]} capsules, {impeller.count} markers: the outermost lies {-worst:.4f} cells inside"
+    )
     assert worst <= -0.5 * CAPSULE_MARGIN
 
 
@@ -160,8 +167,12 @@ def test_per_part_capsules_give_the_single_capsules_loads_and_pairs_bit_for_bit(
     cx, cy, cz = scene.impeller.centre
     tip = 0.5 * scene.impeller.diameter + 1.4  # the blade corners pass 0.14 cells from these spheres
     around = [(cx + tip * math.cos(a), cy + tip * math.sin(a), cz) for a in np.radians([20.0, 115.0, 200.0, 290.0])]
-    others = [(cx, cy, cz - 0.5 * scene.impeller.hub_height - 1.5), (cx + 3.0, cy, cz + 5.0), (4.0, 4.0, 20.0),
-              (4.0, 6.3, 20.0)]  # fmt: skip
+    others = [
+        (cx, cy, cz - 0.5 * scene.impeller.hub_height - 1.5),
+        (cx + 3.0, cy, cz + 5.0),
+        (4.0, 4.0, 20.0),
+        (4.0, 6.3, 20.0),
+    ]
     stirred = StirredSpheres(scene, around + others, device, stride=2)
     listed, obstacle_pairs, force = np.zeros(2, np.int64), 0, 0.0
     for step in range(0, 80, 2):
@@ -178,8 +189,10 @@ def test_per_part_capsules_give_the_single_capsules_loads_and_pairs_bit_for_bit(
         listed += [c.search.listed.numpy()[0] for c in (parts, one)]
         obstacle_pairs += int((pairs[0][:, 1] < 0).sum()) if len(pairs[0]) else 0
         force = max(force, float(np.abs(parts.marker_loads(obstacle=True)[0]).sum()))
-    print(f"points listed over the searches: {listed[0]} with the parts' capsules, {listed[1]} with one; "
-          f"{obstacle_pairs} sphere-impeller pairs, largest summed |F| on the impeller {force:.4g}")
+    print(
+        f"points listed over the searches: {listed[0]} with the parts' capsules, {listed[1]} with one; "
+        f"{obstacle_pairs} sphere-impeller pairs, largest summed |F| on the impeller {force:.4g}"
+    )
     assert obstacle_pairs > 0 and force > 0.0  # the impeller did touch the spheres
 
 
@@ -195,8 +208,10 @@ def test_bodies_between_the_blades_are_not_near_the_impeller(device):
     centres = [(cx + 7.0 * math.cos(a), cy + 7.0 * math.sin(a), cz) for a in np.radians([45.0, 135.0, 225.0, 315.0])]
     stirred = StirredSpheres(scene, centres, device)
     stirred.evaluate(0)
-    counts = {name: (int(c.neighbours.count.numpy()[c.n_bodies]), int(c.search.listed.numpy()[0]))
-              for name, c in (("parts", stirred.parts), ("single", stirred.single))}  # fmt: skip
+    counts = {
+        name: (int(c.neighbours.count.numpy()[c.n_bodies]), int(c.search.listed.numpy()[0]))
+        for name, c in (("parts", stirred.parts), ("single", stirred.single))
+    }
     print(f"(bodies near the impeller, points listed): {counts}")
     assert counts["single"] == (4, stirred.markers.n_markers)
     assert counts["parts"] == (0, 0)
@@ -231,9 +246,11 @@ def test_single_phase_tank_pumps_down_and_its_power_is_dissipated(device):
     disc = (r < 0.5 * s.diameter) & (np.abs(x[None, None, :] - cz) < s.blade_half_height)
     down = float(u[..., 2][disc].mean())
     power = 2.0 * math.pi * s.speed * row["torque_fluid"]
-    print(f"mean axial velocity in the swept disc {down:.3e} (tip speed {s.tip_speed:.3g}); power {power:.5e}, "
-          f"dissipation {dissipation:.5e}, ratio {dissipation / power:.4f}; revolution before {previous:.5e} -> "
-          f"{row['torque_fluid']:.5e}")  # fmt: skip
+    print(
+        f"mean axial velocity in the swept disc {down:.3e} (tip speed {s.tip_speed:.3g}); power {power:.5e}, "
+        f"dissipation {dissipation:.5e}, ratio {dissipation / power:.4f}; revolution before {previous:.5e} -> "
+        f"{row['torque_fluid']:.5e}"
+    )
     assert down < -1e-3 * s.tip_speed
     assert (row["torque_steps"][:, 0] > 0.0).all()  # the drive torque: the fluid's load turns against the rotation
     assert row["torque_fluid"] == pytest.approx(previous, rel=0.01)
@@ -245,8 +262,9 @@ def test_creeping_flow_power_number_times_reynolds_is_constant(device):
     agree within 5 % (measured 3.3 %), averaged over a quarter revolution (the four blades' period)."""
     po_re = []
     for tau in (0.8, 0.65):
-        scene = single(f"fluid.tau={tau}", "impeller.steps_per_revolution=2880", "impeller.ramp_steps=200",
-                       "output.interval=720")  # fmt: skip
+        scene = single(
+            f"fluid.tau={tau}", "impeller.steps_per_revolution=2880", "impeller.ramp_steps=200", "output.interval=720"
+        )
         sim = Simulation(scene, device)
         sim.advance(680)
         sim.observables()
@@ -290,9 +308,11 @@ axis = [0.0, 0.0, 1.0]
     solids = row["torque_solids"] * 120  # drive torque: minus the contacts' torque on the impeller
     assert len(searched) > 2  # the impeller's motion alone brought searches
     apart = np.diff(searched)
-    print(f"cylinder's angular impulse {impulse:.6e}, impeller's solids drive-torque impulse {solids:.6e}; "
-          f"{len(searched)} searches, {apart.min()} to {apart.max()} steps apart (skin {c.skin:.3g}, "
-          f"marker speed {sim.impeller.marker_speed:.4g})")  # fmt: skip
+    print(
+        f"cylinder's angular impulse {impulse:.6e}, impeller's solids drive-torque impulse {solids:.6e}; "
+        f"{len(searched)} searches, {apart.min()} to {apart.max()} steps apart (skin {c.skin:.3g}, "
+        f"marker speed {sim.impeller.marker_speed:.4g})"
+    )
     assert apart.max() <= c.skin / sim.impeller.marker_speed + 1.0
     assert abs(impulse) > 1.0  # the blade did hit it
     assert solids == pytest.approx(impulse, rel=1e-4)
@@ -324,7 +344,13 @@ def test_check_reports_the_impeller_numbers(capsys):
     assert main(["check", str(SCENES / "tank_single.toml")]) == 0
     out = capsys.readouterr().out
     lines = {" ".join(line.split()) for line in out.splitlines()}  # columns aligned to the longest key
-    for entry in ("impeller_diameter 170.07", "impeller_speed 0.00025", "steps_per_revolution 4000",
-                  "tip_speed 0.1335", "tip_mach 0.2313", "impeller_reynolds 86.99",
-                  "Mach estimate 0.231 (fastest of: blade-tip speed 0.134)"):  # fmt: skip
+    for entry in (
+        "impeller_diameter 170.07",
+        "impeller_speed 0.00025",
+        "steps_per_revolution 4000",
+        "tip_speed 0.1335",
+        "tip_mach 0.2313",
+        "impeller_reynolds 86.99",
+        "Mach estimate 0.231 (fastest of: blade-tip speed 0.134)",
+    ):
         assert any(line.startswith(entry) for line in lines), entry

@@ -97,8 +97,9 @@ def test_taylor_green_decay_rate_is_viscous(device, tau):
 
 
 def test_mass_conserved_in_closed_box(device):
-    cfg = LatticeConfig((8, 8, 8), 0.7, faces={f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")},
-                        body_force=(0.0, 1e-5, -2e-5))  # fmt: skip
+    cfg = LatticeConfig(
+        (8, 8, 8), 0.7, faces={f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")}, body_force=(0.0, 1e-5, -2e-5)
+    )
     fluid = Fluid(cfg, device)
     rng = np.random.default_rng(1)
     fluid.set_equilibrium(1.0 + 0.01 * rng.standard_normal((8, 8, 8)), 0.01 * rng.standard_normal((8, 8, 8, 3)))

@@ -10,8 +10,11 @@ import warp as wp
 from warpfib.fluid import STREAMS, Fluid, LatticeConfig
 
 CASES = {
-    "walls, moving, fp16": dict(storage="fp16", faces={f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")},
-                                wall_velocity={"z+": (0.03, -0.01, 0.0), "x-": (0.0, 0.02, 0.0)}),  # fmt: skip
+    "walls, moving, fp16": dict(
+        storage="fp16",
+        faces={f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")},
+        wall_velocity={"z+": (0.03, -0.01, 0.0), "x-": (0.0, 0.02, 0.0)},
+    ),
     "mixed faces, force field": dict(faces={"y-": "wall", "y+": "wall"}, force_field=True),
     "periodic, bgk": dict(collision="bgk"),
 }

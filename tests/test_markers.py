@@ -148,8 +148,9 @@ def test_place_markers_is_the_rigid_motion_of_each_template(device):
     local = np.concatenate([templates[b].positions for b in sorted(templates)]).astype(np.float64)
     local_normal = np.concatenate([templates[b].normals for b in sorted(templates)]).astype(np.float64)
     row = markers.template_start.numpy()[body] + np.arange(len(body)) - markers.offsets.numpy()[body]
-    assert np.array_equal(markers.template_segment.numpy()[row],
-                          np.concatenate([templates[b].segment for b in sorted(templates)]))  # fmt: skip
+    assert np.array_equal(
+        markers.template_segment.numpy()[row], np.concatenate([templates[b].segment for b in sorted(templates)])
+    )
 
     rotation = quat_to_matrix(quat)[body]
     r = np.einsum("mij,mj->mi", rotation, local)

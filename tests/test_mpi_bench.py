@@ -12,8 +12,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_scaling_benchmark_measures_one_and_two_processes_in_one_job(tmp_path):
     out = tmp_path / "bench_mpi.json"
-    cmd = [str(mpiexec()), "-n", "2", sys.executable, str(ROOT / "tools" / "bench_mpi.py"), "--small", "--lattice-only",
-           "--steps", "2", "--device", "cpu", "--json", str(out)]  # fmt: skip
+    cmd = [
+        str(mpiexec()),
+        "-n",
+        "2",
+        sys.executable,
+        str(ROOT / "tools" / "bench_mpi.py"),
+        "--small",
+        "--lattice-only",
+        "--steps",
+        "2",
+        "--device",
+        "cpu",
+        "--json",
+        str(out),
+    ]
     subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path, timeout=TIMEOUT, env=environment())
     records = json.loads(out.read_text())["records"]
     found = {(r["scaling"], r["processes"]): r for r in records}

@@ -33,8 +33,13 @@ def test_a_process_killed_mid_run_ends_the_job_with_a_message(tmp_path):
     scene = tmp_path / "tiny.toml"
     scene.write_text(TINY)
     out = tmp_path / "killed"
-    job = subprocess.Popen(command(2, "run", scene, "--out", out, "--device", "cpu", "--quiet"), stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True, env=environment())  # fmt: skip
+    job = subprocess.Popen(
+        command(2, "run", scene, "--out", out, "--device", "cpu", "--quiet"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=environment(),
+    )
     try:
         wait_for(lambda: rows(out) >= 3, timeout=120.0, what="the run to write its rows")
         os.kill(_rank_process(1, str(out)), signal.SIGKILL)
@@ -57,8 +62,13 @@ def test_a_run_that_fails_on_one_process_takes_the_job_down(tmp_path):
     out.mkdir()
     (out / "notes.txt").write_text("not a run")
     start = time.monotonic()
-    done = subprocess.run(command(2, "run", scene, "--out", out, "--device", "cpu", "--quiet"), capture_output=True,
-                          text=True, timeout=120.0, env=environment())  # fmt: skip
+    done = subprocess.run(
+        command(2, "run", scene, "--out", out, "--device", "cpu", "--quiet"),
+        capture_output=True,
+        text=True,
+        timeout=120.0,
+        env=environment(),
+    )
     assert time.monotonic() - start < 120.0
     assert done.returncode == 2, done.stdout + done.stderr
     assert f"warpfib: {out} is not empty" in done.stderr

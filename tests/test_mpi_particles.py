@@ -15,9 +15,13 @@ from rundirs import TINY, assert_same_run, series
 from warpfib.run import resume, run
 from warpfib.scene import Scene
 
-SETTLING = TINY.replace("position = [8.0, 5.0, 10.0]", "position = [8.0, 5.0, 8.6]").replace("steps = 6000", "steps = 60")
+SETTLING = TINY.replace("position = [8.0, 5.0, 10.0]", "position = [8.0, 5.0, 8.6]").replace(
+    "steps = 6000", "steps = 60"
+)
 # the same cylinder bending (the rod model, on every process from the summed segment loads)
-FLEXIBLE = SETTLING.replace("Ar = 4.15", "Ar = 4.15\nsigma = 2").replace("gamma = 1.25", "gamma = 1.25\nrigid = false\nsegments = 6")
+FLEXIBLE = SETTLING.replace("Ar = 4.15", "Ar = 4.15\nsigma = 2").replace(
+    "gamma = 1.25", "gamma = 1.25\nrigid = false\nsegments = 6"
+)
 
 BED = """
 [domain]

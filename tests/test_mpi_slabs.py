@@ -46,8 +46,10 @@ def test_check_refuses_more_processes_than_slabs_of_two_planes(tmp_path, capsys)
     capsys.readouterr()
     assert main(["check", str(scene), "--processes", "5"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"warpfib: {scene}: processes = 5 is not allowed for nz = 9 planes: each slab needs at least 2 "
-                   "planes, so use 1..4 processes"]  # fmt: skip
+    assert err == [
+        f"warpfib: {scene}: processes = 5 is not allowed for nz = 9 planes: each slab needs at least 2 "
+        "planes, so use 1..4 processes"
+    ]
 
 
 def test_one_process_needs_no_mpi4py_and_a_launch_without_it_says_what_to_install(tmp_path, capsys, monkeypatch):
@@ -65,6 +67,7 @@ def test_one_process_needs_no_mpi4py_and_a_launch_without_it_says_what_to_instal
     monkeypatch.setenv("PMI_SIZE", "2")  # as mpiexec -n 2 sets it
     assert main(["run", str(scene), "--out", str(tmp_path / "launched"), "--quiet", "--device", "cpu"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("warpfib: 2 processes were started, which needs mpi4py and an MPI: "
-                                               "pip install 'warpfib[mpi]' (")  # fmt: skip
+    assert len(err) == 1 and err[0].startswith(
+        "warpfib: 2 processes were started, which needs mpi4py and an MPI: pip install 'warpfib[mpi]' ("
+    )
     assert not (tmp_path / "launched").exists()

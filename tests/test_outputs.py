@@ -27,7 +27,9 @@ SCENE = SCENES / "ci_settling.toml"
 
 
 def short_scene(steps, interval=50, extra=""):
-    text = SCENE.read_text().replace("interval = 100", f"interval = {interval}").replace("steps = 300", f"steps = {steps}")
+    text = (
+        SCENE.read_text().replace("interval = 100", f"interval = {interval}").replace("steps = 300", f"steps = {steps}")
+    )
     return Scene.from_text(text + extra, name="short")
 
 
@@ -100,11 +102,15 @@ def test_every_series_dataset_has_its_units(tmp_path):
 
 @pytest.mark.parametrize(
     "name, assignments",
-    [("ci_settling", ["particles.rigid=false", "groups.sigma=5"]),
-     ("ci_settling", ["particles.rigid=false", "groups.sigma=5", "particles.bending=\"linear\""]),
-     ("ci_microchannel", []), ("ci_tank", ["particles.rigid=false", "groups.sigma=50", "impeller.clearance=13"]), ("ci_tank_single", [])],
+    [
+        ("ci_settling", ["particles.rigid=false", "groups.sigma=5"]),
+        ("ci_settling", ["particles.rigid=false", "groups.sigma=5", 'particles.bending="linear"']),
+        ("ci_microchannel", []),
+        ("ci_tank", ["particles.rigid=false", "groups.sigma=50", "impeller.clearance=13"]),
+        ("ci_tank_single", []),
+    ],
     ids=["rod", "linear-beam", "clamped-flow", "tank", "tank-single"],
-)  # fmt: skip
+)
 def test_every_series_of_every_kind_of_scene_has_its_units(tmp_path, name, assignments):
     """Each model's series (bending, clamp and flow control, impeller and contacts) through `run`."""
     text = (SCENES / f"{name}.toml").read_text()
@@ -161,7 +167,9 @@ def test_every_dataset_of_a_live_series_reads_whole_while_the_run_writes(tmp_pat
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=120)
-    print(f"\n{reads} whole-dataset reads over {len(seen)} index versions ({min(seen)} to {max(seen)} rows), none failed")
+    print(
+        f"\n{reads} whole-dataset reads over {len(seen)} index versions ({min(seen)} to {max(seen)} rows), none failed"
+    )
     assert len(seen) >= 30
     assert {"step", "position", "velocity"} <= set(names[-1]), names[-1]
     assert all(found == names[-1] for found in names), f"{len(names)} reads; the first found {names[0]}"
@@ -191,9 +199,13 @@ def test_series_blocks_are_compressed_and_export_to_one_equal_file(tmp_path):
     """Rows of 411 particles (a tank's) in gzip-compressed single-chunk blocks, smaller than the
     raw numbers; `export` writes the same numbers and units into one file without blocks."""
     rng = np.random.default_rng(0)
+
     def row(step):
-        return {"step": step * 267, "position": rng.uniform(0, 160, (411, 3)).astype(np.float32),
-                "delta_w_magnitude": np.zeros(411)}  # fmt: skip
+        return {
+            "step": step * 267,
+            "position": rng.uniform(0, 160, (411, 3)).astype(np.float32),
+            "delta_w_magnitude": np.zeros(411),
+        }
 
     series = SeriesFile(tmp_path / "series.h5", "scene text", {"viscosity": 0.1}, row(0))
     for step in range(50):
@@ -207,7 +219,10 @@ def test_series_blocks_are_compressed_and_export_to_one_equal_file(tmp_path):
     with h5py.File(tmp_path / "one.h5") as f, h5py.File(tmp_path / "moved.h5") as g:
         assert "blocks" not in f.attrs and f.attrs["scene"] == "scene text"
         for name in ("step", "position", "delta_w_magnitude"):
-            assert np.array_equal(f["series"][name][:], series_rows(tmp_path, name)) and f["series"][name].compression == "gzip"
+            assert (
+                np.array_equal(f["series"][name][:], series_rows(tmp_path, name))
+                and f["series"][name].compression == "gzip"
+            )
             assert f["series"][name].attrs["units"] == g["series"][name].attrs["units"]
 
 
@@ -258,9 +273,11 @@ def test_an_unavailable_device_is_refused_before_anything_is_written(tmp_path, c
     assert not out.exists()
 
 
-RESULT_LINES = (r"step 300: settling Reynolds number, measured [0-9.e-]+",
-                r"speed: [0-9.e+]+ steps/s, [0-9.e+]+ MLUPS on \S+ \(after the first step\)",
-                r"wrote \S+")  # fmt: skip
+RESULT_LINES = (
+    r"step 300: settling Reynolds number, measured [0-9.e-]+",
+    r"speed: [0-9.e+]+ steps/s, [0-9.e+]+ MLUPS on \S+ \(after the first step\)",
+    r"wrote \S+",
+)
 
 
 def test_quiet_run_of_the_default_scene_prints_only_its_result_lines(tmp_path):
@@ -318,7 +335,10 @@ def test_a_signal_while_warpfib_starts_exits_130_in_one_line(number, tmp_path):
     for delay in (0.0, 0.05, 0.1):
         out = tmp_path / f"run-{delay}"
         proc = warpfib("run", SCENE, "--out", out, "--device", "cpu", "--quiet")
-        wait_for(lambda: proc.poll() is not None or _catches(proc.pid, signal.SIGTERM), what="warpfib to take SIGTERM")
+        wait_for(
+            lambda proc=proc: proc.poll() is not None or _catches(proc.pid, signal.SIGTERM),
+            what="warpfib to take SIGTERM",
+        )
         time.sleep(delay)
         proc.send_signal(number)
         _, stderr = proc.communicate(timeout=120)
@@ -336,8 +356,18 @@ def test_a_checkpoint_forged_with_a_valid_checksum_but_impossible_outputs_is_ref
 
     def written(name, **counts):
         path = tmp_path / name
-        write_checkpoint(path, Checkpoint(scene="", step=step, target=100, device="cpu", outputs=("series.h5",),
-                                          state={"x": np.zeros(3)}, **counts))  # fmt: skip
+        write_checkpoint(
+            path,
+            Checkpoint(
+                scene="",
+                step=step,
+                target=100,
+                device="cpu",
+                outputs=("series.h5",),
+                state={"x": np.zeros(3)},
+                **counts,
+            ),
+        )
         return path
 
     assert read_checkpoint(written("good.h5", rows=3, last_output=step)).step == step

@@ -49,9 +49,13 @@ def test_every_module_the_package_imports_is_installed_by_pyproject():
     """A fresh `pip install -e .` brings every third-party module warpfib and its kernels import;
     warpfib.parallel (several processes) may also import what the `mpi` extra installs."""
     parallel = ROOT / "warpfib" / "parallel"
-    core = [p for p in [*(ROOT / "warpfib").rglob("*.py"), *(ROOT / "kernels").rglob("*.py")] if parallel not in p.parents]
+    core = [
+        p for p in [*(ROOT / "warpfib").rglob("*.py"), *(ROOT / "kernels").rglob("*.py")] if parallel not in p.parents
+    ]
     _assert_installed(_imported(core), PROJECT["dependencies"])
-    _assert_installed(_imported(parallel.rglob("*.py")), PROJECT["dependencies"] + PROJECT["optional-dependencies"]["mpi"])
+    _assert_installed(
+        _imported(parallel.rglob("*.py")), PROJECT["dependencies"] + PROJECT["optional-dependencies"]["mpi"]
+    )
 
 
 def test_installed_warp_is_in_the_pinned_range():

@@ -20,8 +20,15 @@ def made_up_run(name, sigma=None, seed=0) -> TankRun:
     """Four d = 4, l = 8 cylinders in a 16^3 tank; flexible (|Δw|/d per row) where sigma is given,
     mostly near 0.01 with one particle far out, so that the pdf has one low bar."""
     rng = np.random.default_rng(seed)
-    derived = {"impeller_speed": 0.001, "cells": [16, 16, 16], "ramp_steps": 0, "diameter": 4.0, "length": 8.0,
-               "impeller_diameter": 8.0, "particle_volume": math.pi * 4.0**2 / 4 * 8.0}  # fmt: skip
+    derived = {
+        "impeller_speed": 0.001,
+        "cells": [16, 16, 16],
+        "ramp_steps": 0,
+        "diameter": 4.0,
+        "length": 8.0,
+        "impeller_diameter": 8.0,
+        "particle_volume": math.pi * 4.0**2 / 4 * 8.0,
+    }
     delta_w = None
     if sigma is not None:
         derived["sigma"] = sigma
@@ -29,10 +36,17 @@ def made_up_run(name, sigma=None, seed=0) -> TankRun:
         delta_w[5, 0] = 1.0  # the one far out (tN 0.5): one value in the top bin
     position = np.column_stack([np.full(4, 8.0), np.full(4, 8.0), [3.0, 3.0, 7.0, 7.0]])
     torque = rng.normal(1.0, 0.1, (ROWS, INTERVAL, 2))
-    return TankRun(name=name, derived=derived, step=INTERVAL * np.arange(ROWS), revolutions=0.1 * np.arange(ROWS),
-                   position=np.repeat(position[None], ROWS, axis=0), quaternion=np.tile([0.0, 0.0, 0.0, 1.0], (ROWS, 4, 1)),
-                   delta_w=delta_w, power_number={k: np.full(ROWS, 3.0) for k in ("fluid", "solids", "total")},
-                   torque_steps=torque)  # fmt: skip
+    return TankRun(
+        name=name,
+        derived=derived,
+        step=INTERVAL * np.arange(ROWS),
+        revolutions=0.1 * np.arange(ROWS),
+        position=np.repeat(position[None], ROWS, axis=0),
+        quaternion=np.tile([0.0, 0.0, 0.0, 1.0], (ROWS, 4, 1)),
+        delta_w=delta_w,
+        power_number={k: np.full(ROWS, 3.0) for k in ("fluid", "solids", "total")},
+        torque_steps=torque,
+    )
 
 
 @pytest.fixture

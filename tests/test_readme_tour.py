@@ -26,10 +26,23 @@ def _printed(pattern, printed) -> float:
 
 @pytest.mark.parametrize(
     "holding, words, result, series, plot",
-    [("warpfib run scenes/ci_settling.toml --out", ["check", "run", "plot"],
-      r"settling Reynolds number, measured ([\d.e+-]+)", "settling_reynolds", "settling_reynolds.png"),
-     ("warpfib run scenes/ci_microchannel.toml --out", ["run", "plot"],
-      r"tip deflection \|w\(l/2\)\|/l ([\d.e+-]+)", "tip_deflection", "height.png")])  # fmt: skip
+    [
+        (
+            "warpfib run scenes/ci_settling.toml --out",
+            ["check", "run", "plot"],
+            r"settling Reynolds number, measured ([\d.e+-]+)",
+            "settling_reynolds",
+            "settling_reynolds.png",
+        ),
+        (
+            "warpfib run scenes/ci_microchannel.toml --out",
+            ["run", "plot"],
+            r"tip deflection \|w\(l/2\)\|/l ([\d.e+-]+)",
+            "tip_deflection",
+            "height.png",
+        ),
+    ],
+)
 def test_readme_tour_block_runs_as_written(tmp_path, holding, words, result, series, plot):
     commands, results = run_block(tmp_path, holding)
     assert [c[1] for c in commands] == words and [c[0] for c in commands] == ["warpfib"] * len(words)

@@ -326,16 +326,25 @@ def test_pairs_through_the_cell_list_are_the_brute_force_pairs():
     for _ in range(60):
         shape = str(rng.choice(["sphere", "cylinder"]))
         d = rng.uniform(1.0, 4.0)
-        body = Particles(shape=shape, diameter=d, length=None if shape == "sphere" else d * rng.uniform(0.5, 5.0),
-                         gamma=1.0, rigid=True, motion="free")  # fmt: skip
+        body = Particles(
+            shape=shape,
+            diameter=d,
+            length=None if shape == "sphere" else d * rng.uniform(0.5, 5.0),
+            gamma=1.0,
+            rigid=True,
+            motion="free",
+        )
         box = tuple(int(n) for n in rng.integers(3, 30, 3))
         geometry = Geometry(body, Domain(box, tuple(rng.choice(["wall", "periodic"], 3))))
         n = int(rng.integers(2, 50))
         centres, axes = rng.random((n, 3)) * box, body_x(random_quaternions(rng, n))
         gap = rng.uniform(0.0, 3.0)
-        brute = [(i, j, float(g)) for i in range(n - 1)
-                 for j, g in enumerate(geometry.gaps(centres[i], axes[i], centres[i + 1 :], axes[i + 1 :]), start=i + 1)
-                 if g < gap]  # fmt: skip
+        brute = [
+            (i, j, float(g))
+            for i in range(n - 1)
+            for j, g in enumerate(geometry.gaps(centres[i], axes[i], centres[i + 1 :], axes[i + 1 :]), start=i + 1)
+            if g < gap
+        ]
         found = geometry.close_pairs(centres, axes, gap)
         assert [pair[:2] for pair in found] == [pair[:2] for pair in brute]
         np.testing.assert_allclose([pair[2] for pair in found], [pair[2] for pair in brute])

@@ -73,8 +73,22 @@ def test_neutrally_buoyant_cylinder_in_shear_stays_bounded(device):
 
 
 def test_run_writes_a_flushed_series(device, tmp_path):
-    assert main(["run", str(SCENES / "ci_settling.toml"), "--device", device, "--out", str(tmp_path),
-                 "--steps", "200", "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "run",
+                str(SCENES / "ci_settling.toml"),
+                "--device",
+                device,
+                "--out",
+                str(tmp_path),
+                "--steps",
+                "200",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     with h5py.File(tmp_path / "series.h5") as f:
         assert f.attrs["scene"] == (SCENES / "ci_settling.toml").read_text()
         assert list(f["series/step"][:]) == [0, 100, 200]
@@ -83,7 +97,7 @@ def test_run_writes_a_flushed_series(device, tmp_path):
 
 
 def test_scene_without_particles_runs_the_lattice_alone(device):
-    scene = Scene.from_text('[domain]\nsize = [8, 8, 8]\n[fluid]\ntau = 0.8\n[run]\nsteps = 3\n')
+    scene = Scene.from_text("[domain]\nsize = [8, 8, 8]\n[fluid]\ntau = 0.8\n[run]\nsteps = 3\n")
     sim = Simulation(scene, device)
     assert not sim.fluid.config.force_field and sim.ib is None
     sim.advance(3)
@@ -125,7 +139,9 @@ def test_cylinder_lands_on_the_bottom_wall_and_rests_on_contacts(device):
     """Started 3 cells above the floor with Ar = 40: lubrication slows it, the elastic spring
     holds it near delta0 = 0.5 (never touching: gap > 0.1) and it comes to rest."""
     text = (SCENES / "ci_settling.toml").read_text()
-    text = text.replace("position = [18.0, 9.0, 27.0]", "position = [18.0, 9.0, 6.0]").replace("Ar = 4.15 ", "Ar = 40.0 ")
+    text = text.replace("position = [18.0, 9.0, 27.0]", "position = [18.0, 9.0, 6.0]").replace(
+        "Ar = 4.15 ", "Ar = 40.0 "
+    )
     sim = Simulation(Scene.from_text(text), device)
     rows = []
     for _ in range(16):

@@ -88,8 +88,16 @@ def synthetic_tank(folder, revolutions=150.0, plateau_from=100.0, sigma=50.0):
     import h5py
 
     n, h, count = 1.0 / 4000, 240.0, 20
-    derived = {"cells": [251, 251, 240], "impeller_speed": n, "impeller_diameter": 170.07, "ramp_steps": 4000,
-               "diameter": 12.0, "length": 48.0, "sigma": sigma, "particle_volume": 5428.7}  # fmt: skip
+    derived = {
+        "cells": [251, 251, 240],
+        "impeller_speed": n,
+        "impeller_diameter": 170.07,
+        "ramp_steps": 4000,
+        "diameter": 12.0,
+        "length": 48.0,
+        "sigma": sigma,
+        "particle_volume": 5428.7,
+    }
     rng = np.random.default_rng(3)
     step = np.arange(0, int(revolutions * 4000) + 1, 400)
     t, rows = step * n, len(step)
@@ -100,12 +108,16 @@ def synthetic_tank(folder, revolutions=150.0, plateau_from=100.0, sigma=50.0):
         f.attrs["derived"] = json.dumps(derived)
         s = f.create_group("series")
         for name, values in {
-            "step": step, "impeller_revolutions": t - 0.5, "position": position,
+            "step": step,
+            "impeller_revolutions": t - 0.5,
+            "position": position,
             "quaternion": np.tile([0.0, 0.0, 0.0, 1.0], (rows, count, 1)),
             "delta_w_magnitude": np.abs(0.2 + 0.01 * rng.standard_normal((rows, count))),
-            "power_number_fluid": fluid, "power_number_solids": solids, "power_number": fluid + solids,
+            "power_number_fluid": fluid,
+            "power_number_solids": solids,
+            "power_number": fluid + solids,
             "torque_steps": np.zeros((rows, 400, 2)),
-        }.items():  # fmt: skip
+        }.items():
             s.create_dataset(name, data=values)
     return folder
 

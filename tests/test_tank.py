@@ -88,7 +88,7 @@ def test_set_changes_one_key_and_keeps_the_comments():
     changed = assign(text, "groups.sigma=15")
     assert tomllib.loads(changed) == tomllib.loads(text) | {"groups": tomllib.loads(text)["groups"] | {"sigma": 15}}
     assert "# Left open by the paper" in changed
-    assert tomllib.loads(assign(text, "flow.axis=\"x\""))["flow"] == {"axis": "x"}  # a new table
+    assert tomllib.loads(assign(text, 'flow.axis="x"'))["flow"] == {"axis": "x"}  # a new table
     assert "impeller" not in tomllib.loads(without_table(text, "impeller"))
     for bad in ("groups.sigma", "sigma=15", "groups.sigma=fifteen", "groups.sigma=", "groups.sigma.x=1"):
         with pytest.raises(SceneError):
@@ -116,8 +116,10 @@ def test_tiny_bed_rests_without_overlaps_at_its_solids_fraction(bed):
     gaps = [gap for _, _, gap in geometry.close_pairs(position, body_x(quat), 1.0)]  # pairs closer than a cell
     walls = geometry.wall_gaps(position, body_x(quat))
     fraction = fastest_fraction(scene, state["bodies/velocity"])
-    print(f"bed after {step} steps: fastest at {100 * fraction:.3f} % of the Stokes bound; closest pair gap "
-          f"{min(gaps):.3f}, closest wall gap {walls.min():.3f}, highest centre {position[:, 2].max():.2f}")  # fmt: skip
+    print(
+        f"bed after {step} steps: fastest at {100 * fraction:.3f} % of the Stokes bound; closest pair gap "
+        f"{min(gaps):.3f}, closest wall gap {walls.min():.3f}, highest centre {position[:, 2].max():.2f}"
+    )
     assert rest.holds and rest.step == step and fraction < REST
     assert min(gaps) > -0.2 and walls.min() > -0.2  # capsule gaps: the contact springs let surfaces in by < 0.2
     assert position[:, 2].max() < 0.5 * scene.domain.shape[2]
@@ -134,7 +136,10 @@ def test_run_from_the_bed_records_power_plots_and_resumes_bit_identically(bed, t
     assert "particle 2" in capsys.readouterr().err  # the upper layer: inside the impeller's hub
     whole, legs = tmp_path / "whole", tmp_path / "legs"
     assert main(["run", tiny, "--from-bed", str(out), "--device", "cpu", "--quiet", "--out", str(whole)]) == 0
-    assert main(["run", tiny, "--from-bed", str(out), "--device", "cpu", "--quiet", "--out", str(legs), "--steps", "100"]) == 0
+    assert (
+        main(["run", tiny, "--from-bed", str(out), "--device", "cpu", "--quiet", "--out", str(legs), "--steps", "100"])
+        == 0
+    )
     steps = str(Scene.load(TINY).steps)  # the legs' run recorded a target of 100
     assert main(["resume", str(legs), "--device", "cpu", "--quiet", "--steps", steps]) == 0
     with h5py.File(whole / "series.h5") as a, h5py.File(legs / "series.h5") as b:
@@ -153,7 +158,9 @@ def test_run_from_the_bed_records_power_plots_and_resumes_bit_identically(bed, t
     assert np.array_equal(run.step, np.arange(0, scene.steps + 1, scene.output.interval))
     assert np.allclose(run.time_n, run.step * n, rtol=1e-12)
     past = run.step >= scene.impeller.ramp_steps
-    assert past.sum() == 2 and np.allclose(run.revolutions[past], run.time_n[past] - 0.5 * scene.impeller.ramp_steps * n)
+    assert past.sum() == 2 and np.allclose(
+        run.revolutions[past], run.time_n[past] - 0.5 * scene.impeller.ramp_steps * n
+    )
     assert run.steady() is None  # a third of a revolution: no window of 25 yet
     assert main(["plot", str(whole)]) == 0
     assert {p.name for p in (whole / "plots").iterdir()} >= {"tank_height_deflection.png", "tank_power_number.png"}
@@ -182,5 +189,8 @@ def test_a_bed_of_other_particles_is_refused(bed, tmp_path, capsys):
     out, _ = bed
     other = tmp_path / "other.toml"
     other.write_text(assign(TINY.read_text(), "particles.aspect=1.5"))
-    assert main(["run", str(other), "--from-bed", str(out), "--device", "cpu", "--quiet", "--out", str(tmp_path / "r")]) == 2
+    assert (
+        main(["run", str(other), "--from-bed", str(out), "--device", "cpu", "--quiet", "--out", str(tmp_path / "r")])
+        == 2
+    )
     assert "the bed's particles" in capsys.readouterr().err

@@ -87,7 +87,8 @@ def test_a_run_from_a_bed_says_so_in_place_of_contact_warnings(readme_tank):
     bed = commands[0][commands[0].index("--out") + 1]
     printed = results[1][1].splitlines()
     assert [line for line in printed if line.startswith("start: the settled bed")] == [
-        f"start: the settled bed {bed} (4 particles, touching each other and the walls at rest)"], printed
+        f"start: the settled bed {bed} (4 particles, touching each other and the walls at rest)"
+    ], printed
     assert not [line for line in printed if "closer than" in line], printed
     placed = on_bed(Scene.from_text(TINY.read_text()), folder / bed)
     assert placed.particles.settled and not [w for w in placed.warnings() if "closer than" in w]
@@ -109,9 +110,11 @@ def test_tiny_bed_comes_to_rest_and_stays_there(readme_tank, tmp_path):
     steps, x, speed = _series(out)
     end = steps[-1]
     mean_range, top_range, farthest = _window(steps, x, end - window, d)
-    print(f"at rest at step {end}: mean height range {mean_range:.2e} d, top {top_range:.2e} d, farthest "
-          f"{farthest:.3g} cells over {window} steps ({100 * farthest / window / bound:.3g} % of the bound "
-          f"{bound:.4g}); speeds now up to {100 * speed[-1].max() / bound:.3g} %; centres {np.round(x[-1, :, 2], 3)}")  # fmt: skip
+    print(
+        f"at rest at step {end}: mean height range {mean_range:.2e} d, top {top_range:.2e} d, farthest "
+        f"{farthest:.3g} cells over {window} steps ({100 * farthest / window / bound:.3g} % of the bound "
+        f"{bound:.4g}); speeds now up to {100 * speed[-1].max() / bound:.3g} %; centres {np.round(x[-1, :, 2], 3)}"
+    )
     assert end >= (9.0 - 0.5 * d) / bound and end > window
     assert mean_range < STILL and top_range < STILL and farthest < REST * bound * window
     assert x[0, :, 2].max() - x[-1, :, 2].max() > 0.5  # the upper layer fell onto the lower one
@@ -131,8 +134,10 @@ def test_tiny_bed_comes_to_rest_and_stays_there(readme_tank, tmp_path):
     resume(later, steps=end + window, progress=False)
     steps, x, _ = _series(later)
     moved = _window(steps, x, end, d)
-    print(f"one window on: the mean height varies by {moved[0]:.2e} d, the top by {moved[1]:.2e} d; "
-          f"no centre moves farther than {moved[2]:.3g} cells")  # fmt: skip
+    print(
+        f"one window on: the mean height varies by {moved[0]:.2e} d, the top by {moved[1]:.2e} d; "
+        f"no centre moves farther than {moved[2]:.3g} cells"
+    )
     assert moved[0] < STILL and moved[1] < STILL and moved[2] < REST * bound * window
 
 
@@ -148,12 +153,16 @@ def test_a_short_budget_is_not_rest_and_the_next_call_continues_bit_identically(
     assert "call again" in captured.err and f"warpfib bed {TINY} --out {legs}" in captured.err
     assert not (legs / BED_FILE).exists() and not rest_of(bed_scene(Scene.load(TINY)), legs).holds
     first = _series(legs)
-    assert main(["run", str(TINY), "--from-bed", str(legs), "--device", "cpu", "--quiet", "--out", str(tmp_path / "r")]) == 2
+    assert (
+        main(["run", str(TINY), "--from-bed", str(legs), "--device", "cpu", "--quiet", "--out", str(tmp_path / "r")])
+        == 2
+    )
     assert "has not come to rest" in capsys.readouterr().err
 
     assert _bed(legs, "--steps", "300") == NOT_SETTLED
-    assert re.search(r"stationary fails: over the last 500 steps the mean centre height varied by 0\.\d+ d",
-                     capsys.readouterr().out)  # fmt: skip
+    assert re.search(
+        r"stationary fails: over the last 500 steps the mean centre height varied by 0\.\d+ d", capsys.readouterr().out
+    )
     steps, x, _ = _series(legs)
     assert list(steps) == [0, 100, 200, 300, 400, 500, 600]
     assert np.array_equal(x[:4], first[1])  # continued, not restarted

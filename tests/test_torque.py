@@ -55,8 +55,10 @@ def taylor_couette(r1, r2, device, height=3, tip_speed=0.01, tau=1.0, spacing=0.
     starts = [0, len(rotor), len(rotor) + len(ring)]
     ib = ImmersedBoundary(fluid, np.concatenate([rotor_areas, ring_areas]), starts, [0, 1])
     d = fluid.device
-    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=d)
-              for a in (np.concatenate([rotor, ring]) + centre, velocity, np.stack([centre, centre]))]  # fmt: skip
+    arrays = [
+        wp.array(a.astype(np.float32), dtype=wp.vec3, device=d)
+        for a in (np.concatenate([rotor, ring]) + centre, velocity, np.stack([centre, centre]))
+    ]
     nu = fluid.config.viscosity
     for _ in range(int(6 * (r2 - r1) ** 2 / nu)):
         ib.apply(*arrays)
@@ -77,8 +79,10 @@ def test_rotor_torque_in_a_taylor_couette_gap_approaches_the_analytic_torque(dev
     for r1, tolerance in ((4, 0.06), (8, 0.03)):
         rotor, ring, walls, exact = taylor_couette(r1, 2 * r1, device)
         errors.append(rotor / exact - 1.0)
-        print(f"r1 = {r1}, r2 = {2 * r1}: rotor {rotor:.5e}, ring {ring:.5e}, walls {walls:.5e}, analytic {exact:.5e} "
-              f"({100 * errors[-1]:+.2f} %)")  # fmt: skip
+        print(
+            f"r1 = {r1}, r2 = {2 * r1}: rotor {rotor:.5e}, ring {ring:.5e}, walls {walls:.5e}, analytic {exact:.5e} "
+            f"({100 * errors[-1]:+.2f} %)"
+        )
         assert abs(errors[-1]) < tolerance
         assert rotor + ring == pytest.approx(walls, abs=1e-5 * rotor)
     assert abs(errors[1]) < abs(errors[0]) * 2.0 / 3.0

@@ -34,25 +34,48 @@ def test_preset_sets_the_knobs_left_open(name):
 
 
 def test_explicit_keys_win_over_the_preset_and_segments_stay_allowed():
-    text = OPEN.replace("[forcing]", '[forcing]\niterations = 2').replace("rigid = false", "rigid = false\nsegments = 7")
+    text = OPEN.replace("[forcing]", "[forcing]\niterations = 2").replace(
+        "rigid = false", "rigid = false\nsegments = 7"
+    )
     scene = Scene.from_text(text + '\n[quality]\npreset = "draft"\n')
     assert (scene.forcing.iterations, scene.particles.segments, scene.fluid.storage) == (2, 7, "fp16")
     short = OPEN.replace("diameter = 12 ", "diameter = 3 ").replace("size_d = [8, 8, 12]", "size = [24, 24, 36]")
     short = short.replace("position = [48.0, 48.0, 126.0]", "position = [12.0, 12.0, 30.0]")
     scene = Scene.from_text(short + '\n[quality]\npreset = "paper"\n')
     assert scene.particles.segments == 6  # 5 per d would be 2-cell segments of a 12-cell cylinder: l / 2 at most
-    with pytest.raises(SceneError, match=r'quality.preset = "best" is not allowed: must be one of "draft", "standard", "paper"'):
+    with pytest.raises(
+        SceneError, match=r'quality.preset = "best" is not allowed: must be one of "draft", "standard", "paper"'
+    ):
         Scene.from_text(OPEN + '\n[quality]\npreset = "best"\n')
 
 
 def test_tradeoff_tool_runs_a_two_point_sweep_and_writes_its_record(tmp_path, monkeypatch, capsys):
     out = tmp_path / "sweep"
-    argv = ["tradeoff.py", "--problems", "sphere", "--d", "4", "5", "--finest", "--presets", "standard", "--vary",
-            "--device", "cpu", "--out", str(out), "--max-steps", "2000"]  # fmt: skip
+    argv = [
+        "tradeoff.py",
+        "--problems",
+        "sphere",
+        "--d",
+        "4",
+        "5",
+        "--finest",
+        "--presets",
+        "standard",
+        "--vary",
+        "--device",
+        "cpu",
+        "--out",
+        str(out),
+        "--max-steps",
+        "2000",
+    ]
     monkeypatch.setattr(sys, "argv", argv)
     tradeoff.main()
     record = json.loads((out / "tradeoff.json").read_text())
-    assert [(r["problem"], r["d"], r["preset"]) for r in record["runs"]] == [("sphere", 4, "standard"), ("sphere", 5, "standard")]
+    assert [(r["problem"], r["d"], r["preset"]) for r in record["runs"]] == [
+        ("sphere", 4, "standard"),
+        ("sphere", 5, "standard"),
+    ]
     for r in record["runs"]:
         assert r["converged"] and r["device"] == "CPU" and r["steps"] < 2000
         assert 0.0 < abs(r["error"]) < 0.15  # drag against Sangani & Acrivos, coarse spheres
@@ -69,8 +92,10 @@ def test_tradeoff_tool_runs_a_two_point_sweep_and_writes_its_record(tmp_path, mo
 
 
 def test_settling_reference_is_a_richardson_extrapolation_of_the_measured_order():
-    runs = [{"box": "small", "d": d, "preset": "standard", "knobs": {}, "value": 0.3 - 0.6 / d**2, "dw": -0.1 + 0.2 / d}
-            for d in (6, 8, 12)]  # fmt: skip
+    runs = [
+        {"box": "small", "d": d, "preset": "standard", "knobs": {}, "value": 0.3 - 0.6 / d**2, "dw": -0.1 + 0.2 / d}
+        for d in (6, 8, 12)
+    ]
     runs.append({"box": "small", "d": 8, "preset": "draft", "knobs": {}, "value": 0.2, "dw": -0.05})
     reference = tradeoff.Settling().references(runs)["small"]
     assert (reference["limit"]["value"], reference["limit"]["dw"]) == pytest.approx((0.3, -0.1))
@@ -87,8 +112,13 @@ def test_settling_reference_is_a_richardson_extrapolation_of_the_measured_order(
 
 
 def test_cost_model_fits_cells_and_markers_of_one_problem_and_never_extrapolates():
-    runs = [{"device": "X", "cells": c, "markers": m, "ms_per_step": 2e-5 * c + 1e-3 * m} for c, m in ((1e4, 0), (1e5, 500), (3e4, 2000))]
-    runs = [r | {"problem": "sphere"} for r in runs] + [{"device": "X", "cells": 1e4, "markers": 0, "ms_per_step": 9.0, "problem": "tank"}]
+    runs = [
+        {"device": "X", "cells": c, "markers": m, "ms_per_step": 2e-5 * c + 1e-3 * m}
+        for c, m in ((1e4, 0), (1e5, 500), (3e4, 2000))
+    ]
+    runs = [r | {"problem": "sphere"} for r in runs] + [
+        {"device": "X", "cells": 1e4, "markers": 0, "ms_per_step": 9.0, "problem": "tank"}
+    ]
     (a, b), fitted = prediction.cost_model(runs, "X", "sphere", 5e4, 1000)
     assert (a, b, len(fitted)) == pytest.approx((2e-5, 1e-3, 3))
     with pytest.raises(LookupError, match="1 tank runs measured on X; a speed estimate needs 3"):
@@ -105,8 +135,11 @@ def test_cost_model_fits_cells_and_markers_of_one_problem_and_never_extrapolates
 
 def _settling_runs(ds, errors, tau=0.75):
     knobs = {"iterations": 1, "spacing": 0.5, "storage": "fp32"}
-    return [{"problem": "settling", "quantity": "Re_s", "box": "small", "d": d, "tau": tau, "device": "X", "error": e}
-            | knobs for d, e in zip(ds, errors)]  # fmt: skip
+    return [
+        {"problem": "settling", "quantity": "Re_s", "box": "small", "d": d, "tau": tau, "device": "X", "error": e}
+        | knobs
+        for d, e in zip(ds, errors)
+    ]
 
 
 def test_expected_error_interpolates_between_measured_diameters_only():
@@ -140,8 +173,12 @@ def test_check_names_the_impeller_diameter_and_prints_no_number_outside_the_meas
 def test_check_prints_the_expected_error_and_run_time(capsys):
     assert main(["check", str(ROOT / "scenes" / "ci_settling.toml"), "--device", "cpu"]) == 0
     out = capsys.readouterr().out
-    assert "expected Re_s error ≈ " in out and " measured at d = 6; settling runs in the small box at tau = 0.75 " in out, out
-    assert "expected run time ≈ " in out and " on CPU (300 steps at ≈ " in out and "measured settling runs there)" in out, out
+    assert (
+        "expected Re_s error ≈ " in out and " measured at d = 6; settling runs in the small box at tau = 0.75 " in out
+    ), out
+    assert (
+        "expected run time ≈ " in out and " on CPU (300 steps at ≈ " in out and "measured settling runs there)" in out
+    ), out
 
 
 @pytest.mark.parametrize("name", PRESETS)

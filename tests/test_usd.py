@@ -31,11 +31,15 @@ def write_run(path, frames=3):
     """Two cylinders (the second bending more each frame), an impeller and a slice, `frames` outputs."""
     with UsdWriter(path, DOMAIN, meters_per_unit=1e-4, time_codes_per_second=1000.0) as writer:
         writer.add_cylinders(D, L, SEGMENTS, 2, RING)
-        writer.add_impeller([[0, 0, 0], [5, 0, 0], [0, 5, 0], [0, 0, 5]], [3, 3], [0, 1, 2, 0, 2, 3], center=(20, 15, 10))
+        writer.add_impeller(
+            [[0, 0, 0], [5, 0, 0], [0, 5, 0], [0, 0, 5]], [3, 3], [0, 1, 2, 0, 2, 3], center=(20, 15, 10)
+        )
         for frame in range(frames):
             step = 100 * frame
             centerlines = np.concatenate([bent(0.0), bent(0.5 * frame)])
-            writer.write_frame(step, [[10, 15, 25], [30, 15, 25]], [TURN, [0, 0, 0, 1]], centerlines, [0.0, 0.05 * frame])
+            writer.write_frame(
+                step, [[10, 15, 25], [30, 15, 25]], [TURN, [0, 0, 0, 1]], centerlines, [0.0, 0.05 * frame]
+            )
             writer.write_impeller(step, 0.5 * frame)
             writer.write_slice(step, ("y", 15.5), np.full((DOMAIN[2], DOMAIN[0]), 0.01 * frame))
     return [100 * frame for frame in range(frames)]
@@ -242,13 +246,18 @@ def test_frame_write_time_for_411_bending_fibers(tmp_path):
     with UsdWriter(tmp_path / "load.usd", (200, 200, 200)) as writer:
         writer.add_cylinders(D, L, SEGMENTS, count, RING)
         times = {}
-        for label, shapes in (("straight", [None] * frames), ("bending", [bent(0.1 * f, count) for f in range(frames)])):
+        for label, shapes in (
+            ("straight", [None] * frames),
+            ("bending", [bent(0.1 * f, count) for f in range(frames)]),
+        ):
             start = time.perf_counter()
             for frame, shape in enumerate(shapes):
                 writer.write_frame(frame, positions, quats, shape, np.full(count, 0.01 * frame))
             times[label] = (time.perf_counter() - start) / frames
-    print(f"\nUSD frame write, 411 cylinders x 20 segments x 16 around (incl. save): "
-          f"straight {1e3 * times['straight']:.1f} ms, bending {1e3 * times['bending']:.1f} ms")  # fmt: skip
+    print(
+        f"\nUSD frame write, 411 cylinders x 20 segments x 16 around (incl. save): "
+        f"straight {1e3 * times['straight']:.1f} ms, bending {1e3 * times['bending']:.1f} ms"
+    )
     assert times["bending"] < 1.0
 
 
@@ -286,12 +295,20 @@ def test_frames_past_a_clip_go_to_the_next_and_compose_into_one_stage(tmp_path, 
     path = tmp_path / "clips.usd"
     steps = write_run(path, frames=4)
     assert sorted(p.name for p in (tmp_path / "clips.d").iterdir()) == [
-        "000000.usd", "000001.usd", "000002.usd", "000003.usd", "manifest.usd", "static.usd"]  # fmt: skip
+        "000000.usd",
+        "000001.usd",
+        "000002.usd",
+        "000003.usd",
+        "manifest.usd",
+        "static.usd",
+    ]
     stage = Usd.Stage.Open(str(path))
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Particles/Cylinders"))
     assert mesh.GetPointsAttr().GetTimeSamples() == steps
     between = np.array(mesh.GetPointsAttr().Get(150))  # interpolated across the clips of 100 and 200
-    assert np.allclose(between, 0.5 * (cylinder_points(stage, 100) + cylinder_points(stage, 200)).reshape(-1, 3), atol=1e-4)
+    assert np.allclose(
+        between, 0.5 * (cylinder_points(stage, 100) + cylinder_points(stage, 200)).reshape(-1, 3), atol=1e-4
+    )
     turn = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Impeller")).GetOrderedXformOps()[1]
     assert turn.Get(300) == pytest.approx(np.degrees(1.5))
 
@@ -301,7 +318,9 @@ def test_reopened_stage_drops_the_frames_after_its_step_and_writes_on(tmp_path):
     write_run(path, frames=4)  # frames 0, 100, 200, 300
     UsdWriter.check(path, 300)
     writer = UsdWriter.reopen(path, 150)
-    writer.write_frame(200, [[11, 15, 25], [30, 15, 25]], [TURN, [0, 0, 0, 1]], np.concatenate([bent(0.0), bent(1.0)]), [0.0, 0.02])
+    writer.write_frame(
+        200, [[11, 15, 25], [30, 15, 25]], [TURN, [0, 0, 0, 1]], np.concatenate([bent(0.0), bent(1.0)]), [0.0, 0.02]
+    )
     writer.write_impeller(200, 3.0)
     writer.write_slice(200, ("y", 15.5), np.full((DOMAIN[2], DOMAIN[0]), 0.5))
     writer.close()

@@ -26,7 +26,12 @@ import time
 
 import warp as wp
 
-from bench_ibm import RANDOM_PLACEMENT, TANK_HEAD, kernel_breakdown, print_kernels  # same directory: run as python tools/bench_contacts.py
+from bench_ibm import (
+    RANDOM_PLACEMENT,
+    TANK_HEAD,
+    kernel_breakdown,
+    print_kernels,
+)  # same directory: run as python tools/bench_contacts.py
 from bench_lattice import device_record, timed
 
 from warpfib.scene import Scene
@@ -140,15 +145,21 @@ def main():
     args = parser.parse_args()
     wp.config.quiet = True
     device = wp.get_device(args.device)
-    nx, nz, d, counts = (63, 60, 6, {"suspended": 6, "bed": 12}) if args.small else (251, 240, 12, {"suspended": 411, "bed": 411})
+    nx, nz, d, counts = (
+        (63, 60, 6, {"suspended": 6, "bed": 12}) if args.small else (251, 240, 12, {"suspended": 411, "bed": 411})
+    )
     print(f"device: {device_record(device)['device']} ({device}), warp {wp.__version__}")
     cases = {}
     for case, count in counts.items():
         r = cases[case] = bench_case(case, scene_text(case, nx, nz, d, count, args.gap), device, args.steps)
-        print(f"{case}: grid {nx}x{nx}x{nz}, {count} cylinders d={d} l/d=4, {r['markers']} markers, "
-              f"skin {r['skin']:.3f}, search reach {r['search_reach']:.3f}")  # fmt: skip
-        print(f"  pairs listed {r['pairs']}, with force {r['active_pairs']}, wall contacts {r['wall_contacts']}, "
-              f"partner list {r['partner_list_entries']} entries")  # fmt: skip
+        print(
+            f"{case}: grid {nx}x{nx}x{nz}, {count} cylinders d={d} l/d=4, {r['markers']} markers, "
+            f"skin {r['skin']:.3f}, search reach {r['search_reach']:.3f}"
+        )
+        print(
+            f"  pairs listed {r['pairs']}, with force {r['active_pairs']}, wall contacts {r['wall_contacts']}, "
+            f"partner list {r['partner_list_entries']} entries"
+        )
         for k, v in r["ms"].items():
             print(f"  {k:22s} {v:8.3f} ms")
         print_kernels(r["kernel_ms_per_stage"], f"the {case} contact stage with a search")

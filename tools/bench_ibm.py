@@ -73,7 +73,9 @@ def main():
     args = parser.parse_args()
     nx, nz, count = (63, 60, 6) if args.small else (251, 240, 411)
     t0 = time.perf_counter()
-    scene = Scene.from_text(TANK_HEAD.format(nx=nx, nz=nz, d=12) + RANDOM_PLACEMENT.format(count=count), name="tank_bench")
+    scene = Scene.from_text(
+        TANK_HEAD.format(nx=nx, nz=nz, d=12) + RANDOM_PLACEMENT.format(count=count), name="tank_bench"
+    )
     sim = Simulation(scene, args.device)
     setup = time.perf_counter() - t0
     device = sim.device
@@ -88,7 +90,9 @@ def main():
         "lattice_step": per_call(device, sim.fluid.step, args.steps),
         "ib_stage": per_call(device, sim._force_fluid, args.steps),
         "  marker_placement": per_call(device, sim._place_markers, args.steps),
-        "  forcing": per_call(device, lambda: sim.ib.apply(sim.markers.position, sim.markers.velocity, b.position32), args.steps),
+        "  forcing": per_call(
+            device, lambda: sim.ib.apply(sim.markers.position, sim.markers.velocity, b.position32), args.steps
+        ),
         "  internal_momentum": per_call(device, lambda: sim.internal.measure(*pose), args.steps),
         "contacts": per_call(device, lambda: sim.contacts.compute(*pose, sim.fluid.wall_velocity), args.steps),
         "body_update": per_call(device, sim._move_bodies, args.steps),

@@ -26,6 +26,7 @@ from warpfib.fluid import STORAGE_STREAM, STREAMS, Fluid, LatticeConfig
 WALLS = {f: "wall" for f in ("x-", "x+", "y-", "y+", "z-", "z+")}
 BYTES_PER_CELL_UPDATE = {"fp32": 2 * 19 * 4, "fp16": 2 * 19 * 2}
 
+
 def timed(device, fn, repeats):
     """Seconds per call of fn, timed on the device's stream."""
     fn()  # warm-up (compilation, graph capture)
@@ -94,8 +95,13 @@ def main():
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--json", default="bench_lattice.json")
     parser.add_argument("--small", action="store_true", help="tiny grids, for a smoke test on the CPU")
-    parser.add_argument("--streams", nargs="+", default=list(STREAMS), choices=list(STREAMS),
-                        help="stream–collide kernels to time [all]")
+    parser.add_argument(
+        "--streams",
+        nargs="+",
+        default=list(STREAMS),
+        choices=list(STREAMS),
+        help="stream–collide kernels to time [all]",
+    )
     args = parser.parse_args()
     device = wp.get_device(args.device)
     scale = 8 if args.small else 1
@@ -106,7 +112,9 @@ def main():
     copy_bw = copy_bandwidth(device, (1 << 30) // scale**3)
     reference = STORAGE_STREAM["fp32"]
     streams = list(dict.fromkeys([reference, *args.streams]))  # fp32's default first: the reference
-    rows = [bench_case(device, n, s, f, st, args.steps, k) for n, s, f in cases for st in ("fp32", "fp16") for k in streams]
+    rows = [
+        bench_case(device, n, s, f, st, args.steps, k) for n, s, f in cases for st in ("fp32", "fp16") for k in streams
+    ]
     by = {(r["case"], r["storage"], r["stream"]): r for r in rows}
     for r in rows:
         r["fraction_of_copy_bandwidth"] = r["effective_bandwidth_GBs"] * 1e9 / copy_bw
@@ -122,8 +130,15 @@ def main():
         "steps_per_case": args.steps,
         "copy_bandwidth_GBs": copy_bw / 1e9,
         "cases": rows,
-        "fastest": {k: {"stream": r["stream"], "mlups": r["mlups"], "speedup_vs_fp32": r["speedup_vs_fp32"],
-                        "default": STORAGE_STREAM[r["storage"]]} for k, r in best.items()},  # fmt: skip
+        "fastest": {
+            k: {
+                "stream": r["stream"],
+                "mlups": r["mlups"],
+                "speedup_vs_fp32": r["speedup_vs_fp32"],
+                "default": STORAGE_STREAM[r["storage"]],
+            }
+            for k, r in best.items()
+        },
     }
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
     print(f"device-to-device copy bandwidth: {copy_bw / 1e9:.0f} GB/s")
@@ -139,7 +154,9 @@ def main():
     print(f"fastest kernel per case (speed-up over {reference} in fp32 on the same grid; the storage's default):")
     for key, r in best.items():
         default = STORAGE_STREAM[r["storage"]]
-        print(f"  {key:14s} {r['stream']:6s} {r['mlups']:7.0f} MLUPS  {r['speedup_vs_fp32']:5.2f}x  (default {default})")
+        print(
+            f"  {key:14s} {r['stream']:6s} {r['mlups']:7.0f} MLUPS  {r['speedup_vs_fp32']:5.2f}x  (default {default})"
+        )
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)
     print(f"wrote {args.json}")

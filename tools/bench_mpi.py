@@ -60,7 +60,9 @@ def lattice_case(world, device, shape, storage, steps, direct) -> float:
 
 
 def tank_case(world, device, sizes, stacked, storage, steps) -> float:
-    scene = tank_scene(sizes | {"nz": sizes["nz"] * stacked, "count": sizes["count"] * stacked}, storage, impeller=False)
+    scene = tank_scene(
+        sizes | {"nz": sizes["nz"] * stacked, "count": sizes["count"] * stacked}, storage, impeller=False
+    )
     sim = SlabSimulation(scene, device, world)
     sim.advance(2)  # compile and warm up every stage
     return timed(world, device, sim.step, steps)
@@ -79,12 +81,28 @@ def measure(world, device, args, sizes) -> list:
         for scaling, grid in (("strong", shape), ("weak", (*shape[:2], shape[2] * p))):
             for transfer, direct in transfers.items():
                 seconds = lattice_case(world, device, grid, storage, args.steps, direct)
-                records.append({"case": "lattice", "scaling": scaling, "storage": storage, "transfer": transfer,
-                                "grid": list(grid), "seconds": seconds})  # fmt: skip
+                records.append(
+                    {
+                        "case": "lattice",
+                        "scaling": scaling,
+                        "storage": storage,
+                        "transfer": transfer,
+                        "grid": list(grid),
+                        "seconds": seconds,
+                    }
+                )
             if not args.lattice_only:
                 seconds = tank_case(world, device, sizes, 1 if scaling == "strong" else p, storage, args.steps)
-                records.append({"case": "tank", "scaling": scaling, "storage": storage, "transfer": "host" if device.is_cuda else "cpu",
-                                "grid": list(grid), "seconds": seconds})  # fmt: skip
+                records.append(
+                    {
+                        "case": "tank",
+                        "scaling": scaling,
+                        "storage": storage,
+                        "transfer": "host" if device.is_cuda else "cpu",
+                        "grid": list(grid),
+                        "seconds": seconds,
+                    }
+                )
     for r in records:
         r["processes"] = p
         r["ms_per_step"] = 1e3 * r["seconds"]
@@ -112,9 +130,13 @@ def main():
     parser.add_argument("--lattice-only", action="store_true", help="leave out the tank step")
     args = parser.parse_args()
     everyone = MPI.COMM_WORLD
-    counts = args.processes or sorted({*(2**k for k in range(everyone.size.bit_length()) if 2**k <= everyone.size), everyone.size})
+    counts = args.processes or sorted(
+        {*(2**k for k in range(everyone.size.bit_length()) if 2**k <= everyone.size), everyone.size}
+    )
     if max(counts) > everyone.size:
-        raise SystemExit(f"--processes {max(counts)}: this job has {everyone.size}; start it with mpiexec -n {max(counts)}")
+        raise SystemExit(
+            f"--processes {max(counts)}: this job has {everyone.size}; start it with mpiexec -n {max(counts)}"
+        )
     sizes = SMALL if args.small else FULL
     records = []
     for p in counts:
@@ -130,17 +152,30 @@ def main():
     if everyone.rank:
         return
     efficiencies(records)
-    record = {"tool": "bench_mpi", **device_record(device), "world": everyone.size, "mpi": MPI.Get_library_version().splitlines()[0],
-              "cuda_aware": cuda_aware(), "steps_per_timing": args.steps, "records": records}  # fmt: skip
-    print(f"device: {record['device']} ({args.device or 'per rank'}), warp {wp.__version__}, {record['mpi']}, "
-          f"CUDA-aware: {record['cuda_aware']}")  # fmt: skip
-    print(f"{'case':8s} {'scaling':7s} {'storage':7s} {'halo':6s} {'P':>3s} {'grid':>15s} {'ms/step':>9s} {'MLUPS':>9s} "
-          f"{'per proc':>9s} {'efficiency':>10s}")  # fmt: skip
+    record = {
+        "tool": "bench_mpi",
+        **device_record(device),
+        "world": everyone.size,
+        "mpi": MPI.Get_library_version().splitlines()[0],
+        "cuda_aware": cuda_aware(),
+        "steps_per_timing": args.steps,
+        "records": records,
+    }
+    print(
+        f"device: {record['device']} ({args.device or 'per rank'}), warp {wp.__version__}, {record['mpi']}, "
+        f"CUDA-aware: {record['cuda_aware']}"
+    )
+    print(
+        f"{'case':8s} {'scaling':7s} {'storage':7s} {'halo':6s} {'P':>3s} {'grid':>15s} {'ms/step':>9s} {'MLUPS':>9s} "
+        f"{'per proc':>9s} {'efficiency':>10s}"
+    )
     for r in records:
         eff = "" if r["efficiency"] is None else f"{100 * r['efficiency']:.1f} %"
-        print(f"{r['case']:8s} {r['scaling']:7s} {r['storage']:7s} {r['transfer']:6s} {r['processes']:3d} "
-              f"{'x'.join(map(str, r['grid'])):>15s} {r['ms_per_step']:9.3f} {r['mlups']:9.1f} {r['mlups_per_process']:9.1f} "
-              f"{eff:>10s}")  # fmt: skip
+        print(
+            f"{r['case']:8s} {r['scaling']:7s} {r['storage']:7s} {r['transfer']:6s} {r['processes']:3d} "
+            f"{'x'.join(map(str, r['grid'])):>15s} {r['ms_per_step']:9.3f} {r['mlups']:9.1f} {r['mlups_per_process']:9.1f} "
+            f"{eff:>10s}"
+        )
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)
     print(f"wrote {args.json}")

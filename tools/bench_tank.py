@@ -27,7 +27,12 @@ import time
 import numpy as np
 import warp as wp
 
-from bench_ibm import RANDOM_PLACEMENT, TANK_HEAD, kernel_breakdown, print_kernels  # same directory: run as python tools/bench_tank.py
+from bench_ibm import (
+    RANDOM_PLACEMENT,
+    TANK_HEAD,
+    kernel_breakdown,
+    print_kernels,
+)  # same directory: run as python tools/bench_tank.py
 from bench_lattice import device_record, timed
 
 from warpfib.impeller import impeller_gaps
@@ -97,8 +102,9 @@ def launches_per_step(call, steps: int) -> dict:
 
         return launch
 
-    wp.launch, wp.launch_tiled, wp.capture_launch = (counting(f, kind) for f, kind in
-                                                      zip(originals, ("kernels", "kernels", "graphs")))  # fmt: skip
+    wp.launch, wp.launch_tiled, wp.capture_launch = (
+        counting(f, kind) for f, kind in zip(originals, ("kernels", "kernels", "graphs"))
+    )
     try:
         call()
     finally:
@@ -129,8 +135,10 @@ def tank_scene(sizes, storage, impeller: bool) -> Scene:
     stirred = text + IMPELLER.format(**sizes)
     p = Scene.from_text(stirred, name="tank_bench").particles
     clear = impeller_gaps(Scene.from_text(stirred).impeller, p) >= 0.0
-    listed = "".join(f"[[particles.list]]\nposition = {x.tolist()}\naxis = {a.tolist()}\n"
-                     for x, a in zip(p.positions[clear], p.axes[clear]))  # fmt: skip
+    listed = "".join(
+        f"[[particles.list]]\nposition = {x.tolist()}\naxis = {a.tolist()}\n"
+        for x, a in zip(p.positions[clear], p.axes[clear])
+    )
     return Scene.from_text(stirred.replace(f"count = {sizes['count']}\nseed = 1\n", "") + listed, name="tank_bench")
 
 
@@ -144,7 +152,10 @@ def bench_storage(args, sizes, storage) -> dict:
     b, ib, impeller = sim.bodies, sim.ib, sim.impeller
     bent = (sim._segment_offset, sim._segment_quat)
     if impeller is None:
-        markers, forcing = sim._place_markers, lambda: ib.apply(sim.markers.position, sim.markers.velocity, b.position32)
+        markers, forcing = (
+            sim._place_markers,
+            lambda: ib.apply(sim.markers.position, sim.markers.velocity, b.position32),
+        )
     else:  # the particles' markers and the impeller's, forced at once (its torque recorded)
         markers, forcing = lambda: (impeller.place(), sim._place_markers()), lambda: impeller.force(ib, b.position32)
     stages = {
@@ -154,17 +165,27 @@ def bench_storage(args, sizes, storage) -> dict:
         "contacts": lambda: sim.contacts.compute(b.position32, b.quat32, sim.fluid.wall_velocity),
         "bodies_and_bending": lambda: (sim._bend(), sim._move_bodies()),
     }
-    ms = {"lattice_step": 1e3 * timed(device, sim.fluid.step, args.steps),
-          "lattice_step_replayed": 1e3 * timed(device, lambda: sim.fluid.advance(2), args.steps) / 2}  # fmt: skip
+    ms = {
+        "lattice_step": 1e3 * timed(device, sim.fluid.step, args.steps),
+        "lattice_step_replayed": 1e3 * timed(device, lambda: sim.fluid.advance(2), args.steps) / 2,
+    }
     ms |= {name: 1e3 * timed(device, fn, args.steps) for name, fn in stages.items()}
     ms["whole_step"] = 1e3 * timed(device, sim.step, args.steps)
-    eager = {"launches_per_step": launches_per_step(sim.step, 1), "host_ms_per_step": host_ms(device, sim.step, args.steps, 1)}
+    eager = {
+        "launches_per_step": launches_per_step(sim.step, 1),
+        "host_ms_per_step": host_ms(device, sim.step, args.steps, 1),
+    }
     kernels = kernel_breakdown(device, sim.step, 5)
     sim.replay = True  # also on the CPU: Warp replays CPU captures
     pair = lambda: sim.advance(2)  # noqa: E731  (one replay of the captured pair, captured at the first call)
     ms["whole_step_replayed"] = 1e3 * timed(device, pair, args.steps) / 2
-    replayed = {"launches_per_step": launches_per_step(pair, 2), "host_ms_per_step": host_ms(device, pair, args.steps, 2)}
-    stage_device = {name: sum(kernel_breakdown(device, fn, 5).values()) for name, fn in stages.items()} if device.is_cuda else {}
+    replayed = {
+        "launches_per_step": launches_per_step(pair, 2),
+        "host_ms_per_step": host_ms(device, pair, args.steps, 2),
+    }
+    stage_device = (
+        {name: sum(kernel_breakdown(device, fn, 5).values()) for name, fn in stages.items()} if device.is_cuda else {}
+    )
     held = held_bytes(sim)
     cells = sim.fluid.cells
     ib_bytes = sum(v for k, v in held.items() if k.startswith("sim.ib."))
@@ -218,26 +239,36 @@ def main():
     }
     print(f"device: {record['device']} ({device}), warp {wp.__version__}")
     stirred = f", the impeller D = {sizes['D']:g}" if args.impeller else ""
-    print(f"grid {'x'.join(map(str, record['grid']))}, flexible cylinders d={sizes['d']} l/d=4 sigma=50, contacts on{stirred}")
+    print(
+        f"grid {'x'.join(map(str, record['grid']))}, flexible cylinders d={sizes['d']} l/d=4 sigma=50, contacts on{stirred}"
+    )
     for r in record["runs"]:
-        print(f"{r['storage']}: {r['cylinders']} cylinders, {r['markers']} markers, {r['stencil_nodes']} stencil nodes (capacity {r['node_capacity']}), "
-              f"{r['bytes_per_cell']:.1f} B/cell held: "
-              + ", ".join(f"{k} {v:.1f}" for k, v in r["bytes_per_cell_by_owner"].items() if v >= 0.05))  # fmt: skip
-        print(f"  contacts: {r['contact_points_listed']} points listed at the last search, "
-              f"{r['obstacle_neighbours']} bodies near the obstacle")  # fmt: skip
+        print(
+            f"{r['storage']}: {r['cylinders']} cylinders, {r['markers']} markers, {r['stencil_nodes']} stencil nodes (capacity {r['node_capacity']}), "
+            f"{r['bytes_per_cell']:.1f} B/cell held: "
+            + ", ".join(f"{k} {v:.1f}" for k, v in r["bytes_per_cell_by_owner"].items() if v >= 0.05)
+        )
+        print(
+            f"  contacts: {r['contact_points_listed']} points listed at the last search, "
+            f"{r['obstacle_neighbours']} bodies near the obstacle"
+        )
         for name, v in r["ms"].items():
             device_ms = r["stage_device_ms"].get(name)
             extra = f"   device {device_ms:8.3f} ms" if device_ms is not None else ""
             print(f"  {name:20s} {v:8.3f} ms{extra}")
         for mode in ("eager", "replayed"):
             launches, host = r[mode]["launches_per_step"], r[mode]["host_ms_per_step"]
-            print(f"  {mode:8s} per step: {launches['kernels']:g} kernel and {launches['graphs']:g} graph launches, "
-                  f"host time {host:.3f} ms")  # fmt: skip
+            print(
+                f"  {mode:8s} per step: {launches['kernels']:g} kernel and {launches['graphs']:g} graph launches, "
+                f"host time {host:.3f} ms"
+            )
         if r["device_ms_per_step"] is not None:
             print(f"  device time of an eager step (its kernels' events) {r['device_ms_per_step']:.3f} ms")
-        print(f"  whole step / lattice step {r['step_over_lattice']:.2f} eager, {r['replayed_step_over_lattice']:.2f} "
-              f"replayed (both lattice steps as run alone and replayed); immersed boundary / lattice step "
-              f"{100 * r['ib_over_lattice']:.1f} % (target <= 50 %)")  # fmt: skip
+        print(
+            f"  whole step / lattice step {r['step_over_lattice']:.2f} eager, {r['replayed_step_over_lattice']:.2f} "
+            f"replayed (both lattice steps as run alone and replayed); immersed boundary / lattice step "
+            f"{100 * r['ib_over_lattice']:.1f} % (target <= 50 %)"
+        )
         print_kernels(r["kernel_ms_per_step"], f"a whole {r['storage']} step")
     with open(args.json, "w") as fh:
         json.dump(record, fh, indent=2)

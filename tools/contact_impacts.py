@@ -38,13 +38,25 @@ def main():
         for speed in args.speeds:
             for name, tilt in (("end-on", 0.0), ("rim-first", 0.25 * math.pi)):
                 for striker in ("cylinder", "plate"):
-                    distances, scene = impact(args.device, tilt, speed, striker, d=d, length=aspect * d, gamma=args.gamma)
-                    row = {"d": d, "aspect": aspect, "gamma": args.gamma, "speed": speed, "impact": name,
-                           "striker": striker, "smallest_distance": float(distances.min()),
-                           "searches": scene.searches, "steps": len(distances)}  # fmt: skip
+                    distances, scene = impact(
+                        args.device, tilt, speed, striker, d=d, length=aspect * d, gamma=args.gamma
+                    )
+                    row = {
+                        "d": d,
+                        "aspect": aspect,
+                        "gamma": args.gamma,
+                        "speed": speed,
+                        "impact": name,
+                        "striker": striker,
+                        "smallest_distance": float(distances.min()),
+                        "searches": scene.searches,
+                        "steps": len(distances),
+                    }
                     rows.append(row)
-                    print(f"{d:4g} {aspect:4g} {speed:6.3f} {name:>9s} {striker:>8s} {row['smallest_distance']:9.3f} "
-                          f"{scene.searches:4d}/{len(distances):<4d}")  # fmt: skip
+                    print(
+                        f"{d:4g} {aspect:4g} {speed:6.3f} {name:>9s} {striker:>8s} {row['smallest_distance']:9.3f} "
+                        f"{scene.searches:4d}/{len(distances):<4d}"
+                    )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"tool": "contact_impacts", "device": args.device, "rows": rows}, fh, indent=2)

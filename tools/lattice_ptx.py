@@ -35,7 +35,9 @@ def assembled(ptx: Path, arch: int) -> dict:
         return {}
 
     def run(path):
-        return subprocess.run(["ptxas", f"-arch=sm_{arch}", "-v", str(path), "-o", "/dev/null"], capture_output=True, text=True)
+        return subprocess.run(
+            ["ptxas", f"-arch=sm_{arch}", "-v", str(path), "-o", "/dev/null"], capture_output=True, text=True
+        )
 
     result = run(ptx)
     newest = re.search(r"current version is '([\d.]+)'", result.stderr)

@@ -76,9 +76,14 @@ class Channel:
         fiber = ASPECT * d
         width = round(fiber / L_OVER_S)
         return cls(
-            d=d, depth=depth, width=width, length=round(length_in_s * width), fiber=fiber,
-            segments=min(DEFAULT_SEGMENTS, int(fiber // MIN_SEGMENT_LENGTH)), velocity=REYNOLDS_W * nu / depth,
-        )  # fmt: skip
+            d=d,
+            depth=depth,
+            width=width,
+            length=round(length_in_s * width),
+            fiber=fiber,
+            segments=min(DEFAULT_SEGMENTS, int(fiber // MIN_SEGMENT_LENGTH)),
+            velocity=REYNOLDS_W * nu / depth,
+        )
 
     def lines(self) -> dict:
         """The scene lines that carry this geometry, keyed by what they set."""
@@ -246,21 +251,27 @@ def series_label(d: int, length_in_s: float) -> str:
 
 
 def report(rows: list, fits: dict):
-    print(f"{'run':34s} {'w/l':>9s} {'left':>7s} {'W2/nu':>6s} {'downstr':>8s} {'lin/run':>8s} {'U err':>7s} {'wall s':>6s}")
+    print(
+        f"{'run':34s} {'w/l':>9s} {'left':>7s} {'W2/nu':>6s} {'downstr':>8s} {'lin/run':>8s} {'U err':>7s} {'wall s':>6s}"
+    )
     for r in rows:
         if "tip" not in r:
             print(f"{r['label']:34s} failed: {r['failed']}")
             continue
-        print(f"{r['label']:34s} {r['tip']:9.3e} {100 * r['tip_correction']:+6.2f}% {r['viscous_times']:6.0f} "
-              f"{r['downstream']:+8.1e} {100 * r['linear_beam_vs_run']:+7.2f}% {100 * r['velocity_error']:+6.2f}% "
-              f"{r['wall_s']:6.0f}")  # fmt: skip
+        print(
+            f"{r['label']:34s} {r['tip']:9.3e} {100 * r['tip_correction']:+6.2f}% {r['viscous_times']:6.0f} "
+            f"{r['downstream']:+8.1e} {100 * r['linear_beam_vs_run']:+7.2f}% {100 * r['velocity_error']:+6.2f}% "
+            f"{r['wall_s']:6.0f}"
+        )
     for label, f in fits.items():
         if "slope" not in f:
             print(f"{label}: {f['note']}")
             continue
         onset = "none in range" if f["onset_chi"] is None else f"{f['onset_chi']:.3g}"
-        print(f"{label}: linear-regime slope {f['slope']:.4f} over {f['linear_points']} points, w/l = "
-              f"{f['coefficient']:.4g} chi; nonlinear (> {100 * NONLINEAR:g} % off) from chi = {onset}")  # fmt: skip
+        print(
+            f"{label}: linear-regime slope {f['slope']:.4f} over {f['linear_points']} points, w/l = "
+            f"{f['coefficient']:.4g} chi; nonlinear (> {100 * NONLINEAR:g} % off) from chi = {onset}"
+        )
 
 
 def main():
@@ -288,8 +299,14 @@ def main():
         for chi in sorted(args.chi):
             scene = scene_for(d, chi, length, args.bending)
             viscous = scene.channel_depth() ** 2 / scene.fluid.viscosity
-            row = {"d": d, "length_s": length, "chi": chi, "label": f"{series_label(d, length)}, chi = {chi:g}",
-                   "cells": scene.domain.volume, "bending_stiffness": scene.particles.bending_stiffness}  # fmt: skip
+            row = {
+                "d": d,
+                "length_s": length,
+                "chi": chi,
+                "label": f"{series_label(d, length)}, chi = {chi:g}",
+                "cells": scene.domain.volume,
+                "bending_stiffness": scene.particles.bending_stiffness,
+            }
             t0 = time.perf_counter()
             sim = Simulation(scene, args.device)
             if previous is not None:

@@ -48,8 +48,11 @@ def scene_for(d: int, sigma, segments: int, bending: str, steps_scale: float) ->
         f"interval = {base.output.interval}": f"interval = {int(INTERVAL_AT_12 * scale)}\ncheckpoint = 0",
     }
     if sigma is not None:
-        replacements |= {"sigma = 5.0 ": f"sigma = {sigma} ", "segments = 20 ": f"segments = {segments} ",
-                         'bending = "rod"': f'bending = "{bending}"'}  # fmt: skip
+        replacements |= {
+            "sigma = 5.0 ": f"sigma = {sigma} ",
+            "segments = 20 ": f"segments = {segments} ",
+            'bending = "rod"': f'bending = "{bending}"',
+        }
     text = base.text
     for old, new in replacements.items():
         if old not in text:
@@ -107,7 +110,10 @@ def figures(rows, out: Path):
     if len({r["sigma"] for r in flexible}) < 2:
         return
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(5, 5), sharex=True)
-    key = lambda r: (r["d"], r["segments"], r["bending"])
+
+    def key(r):
+        return r["d"], r["segments"], r["bending"]
+
     for (d, ns, bending), group in itertools.groupby(sorted(flexible, key=lambda r: (*key(r), r["sigma"])), key=key):
         group = list(group)
         inv = [1.0 / r["sigma"] for r in group]
@@ -129,12 +135,16 @@ def report(rows):
         if "re_plateau" not in r:
             print(f"{r['label']:38s} failed: {r['failed']}")
             continue
-        print(f"{r['label']:38s} {r['cells']:9d} {r['steps']:7d} {r['re_plateau']:8.4f} {r['dw_plateau']:8.4f} "
-              f"{100 * r['dw_drift']:+6.2f}% {r['wall_s']:7.0f}")  # fmt: skip
+        print(
+            f"{r['label']:38s} {r['cells']:9d} {r['steps']:7d} {r['re_plateau']:8.4f} {r['dw_plateau']:8.4f} "
+            f"{100 * r['dw_drift']:+6.2f}% {r['wall_s']:7.0f}"
+        )
     flexible = [r for r in rows if r["sigma"] is not None]
     if {r["bending"] for r in flexible} != {"rod", "linear"}:
         return
-    print(f"{'d':>3s} {'n_s':>4s} {'sigma':>6s} {'Re_s rod':>9s} {'Re_s lin':>9s} {'dw/d rod':>9s} {'dw/d lin':>9s} {'rod/lin':>8s}")
+    print(
+        f"{'d':>3s} {'n_s':>4s} {'sigma':>6s} {'Re_s rod':>9s} {'Re_s lin':>9s} {'dw/d rod':>9s} {'dw/d lin':>9s} {'rod/lin':>8s}"
+    )
     pairs = {}
     for r in flexible:
         pairs.setdefault((r["d"], r["segments"], r["sigma"]), {})[r["bending"]] = r
@@ -162,8 +172,15 @@ def main():
     for d, sigma, segments, bending in itertools.product(args.d, args.sigma or [None], args.segments, models):
         scene = scene_for(d, sigma, segments, bending, args.steps_scale)
         label = f"d={d} " + ("rigid" if sigma is None else f"sigma={sigma:g} n_s={segments} {bending}")
-        row = {"d": d, "sigma": sigma, "segments": segments, "bending": bending, "label": label,
-               "cells": scene.domain.volume, "steps": scene.steps}  # fmt: skip
+        row = {
+            "d": d,
+            "sigma": sigma,
+            "segments": segments,
+            "bending": bending,
+            "label": label,
+            "cells": scene.domain.volume,
+            "steps": scene.steps,
+        }
         t0 = time.perf_counter()
         try:
             row |= plateau(run(scene, args.device, out / scene.name, progress=False), d)

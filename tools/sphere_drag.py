@@ -34,7 +34,10 @@ def drag_ratio(device, d, tau, iterations, tol=1e-5, chunk=250, max_steps=200_00
     fluid.set_equilibrium()
     t = sphere_template(d)
     pos = t.positions - RETRACTION * t.normals + n / 2
-    arrays = [wp.array(a.astype(np.float32), dtype=wp.vec3, device=fluid.device) for a in (pos, np.zeros_like(pos), np.full((1, 3), n / 2))]
+    arrays = [
+        wp.array(a.astype(np.float32), dtype=wp.vec3, device=fluid.device)
+        for a in (pos, np.zeros_like(pos), np.full((1, 3), n / 2))
+    ]
     ib = ImmersedBoundary(fluid, t.areas, [0, t.count], [0], iterations)
     start, prev, U = time.perf_counter(), 0.0, None
     while fluid.steps < max_steps:
@@ -52,10 +55,16 @@ def drag_ratio(device, d, tau, iterations, tol=1e-5, chunk=250, max_steps=200_00
     K = 1.0 / (1 - 1.7601 * c ** (1 / 3) + c - 1.5593 * c**2 + 3.9799 * c ** (8 / 3) - 3.0734 * c ** (10 / 3))
     nu = (tau - 0.5) / 3.0
     return {
-        "d": d, "box": n, "tau": tau, "iterations": iterations, "volume_fraction": c, "steps": fluid.steps,
-        "superficial_velocity": U, "ratio": G * n**3 / (6 * np.pi * nu * (d / 2) * U * K),
+        "d": d,
+        "box": n,
+        "tau": tau,
+        "iterations": iterations,
+        "volume_fraction": c,
+        "steps": fluid.steps,
+        "superficial_velocity": U,
+        "ratio": G * n**3 / (6 * np.pi * nu * (d / 2) * U * K),
         "wall_s": time.perf_counter() - start,
-    }  # fmt: skip
+    }
 
 
 def main():
@@ -69,8 +78,10 @@ def main():
     device = wp.get_device(args.device)
     rows = [drag_ratio(device, d, args.tau, args.iterations) for d in args.d]
     for r in rows:
-        print(f"d = {r['d']:g} in {r['box']}^3, tau = {r['tau']}, {r['iterations']} iteration(s): "
-              f"drag / Sangani-Acrivos = {r['ratio']:.4f} ({r['steps']} steps, {r['wall_s']:.0f} s)")  # fmt: skip
+        print(
+            f"d = {r['d']:g} in {r['box']}^3, tau = {r['tau']}, {r['iterations']} iteration(s): "
+            f"drag / Sangani-Acrivos = {r['ratio']:.4f} ({r['steps']} steps, {r['wall_s']:.0f} s)"
+        )
     with open(args.json, "w") as fh:
         json.dump({"tool": "sphere_drag", **device_record(device), "runs": rows}, fh, indent=2)
     print(f"wrote {args.json}")

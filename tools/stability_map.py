@@ -92,14 +92,30 @@ class Point:
         else:
             box = (6 * d, 3 * d, 6 * d) if cylinder else (3 * d, 3 * d, 5 * d)
             centres = [(0.5 * box[0], 0.5 * box[1], box[2] - 1.5 * d)]
-        poses = "".join(f"[[particles.list]]\nposition = [{x:.4f}, {y:.4f}, {z:.4f}]\naxis = [1.0, 0.0, 0.0]\n" for x, y, z in centres)
-        return "\n".join([
-            "[domain]", f"size = [{box[0]}, {box[1]}, {box[2]}]", f"faces = {faces}", walls,
-            "[fluid]", f"tau = {self.tau}", f'collision = "{self.collision}"', f'storage = "{self.storage}"',
-            "[groups]" if groups else "", *groups,
-            "[particles]", *particle, poses,
-            "[run]", "steps = 1", "",
-        ])  # fmt: skip
+        poses = "".join(
+            f"[[particles.list]]\nposition = [{x:.4f}, {y:.4f}, {z:.4f}]\naxis = [1.0, 0.0, 0.0]\n"
+            for x, y, z in centres
+        )
+        return "\n".join(
+            [
+                "[domain]",
+                f"size = [{box[0]}, {box[1]}, {box[2]}]",
+                f"faces = {faces}",
+                walls,
+                "[fluid]",
+                f"tau = {self.tau}",
+                f'collision = "{self.collision}"',
+                f'storage = "{self.storage}"',
+                "[groups]" if groups else "",
+                *groups,
+                "[particles]",
+                *particle,
+                poses,
+                "[run]",
+                "steps = 1",
+                "",
+            ]
+        )
 
 
 def probe(point: Point, horizon: int, device=None) -> dict:
@@ -117,12 +133,21 @@ def probe(point: Point, horizon: int, device=None) -> dict:
                 sim.check_diverged()
                 fastest = float(np.linalg.norm(sim.fluid.velocity(), axis=-1).max())
                 if fastest > units.SOUND_SPEED:
-                    raise FloatingPointError(f"fluid speed {fastest:.3g} above the lattice sound speed at step {sim.steps}")
+                    raise FloatingPointError(
+                        f"fluid speed {fastest:.3g} above the lattice sound speed at step {sim.steps}"
+                    )
         except FloatingPointError as err:
             outcome, step, why = "diverged", sim.steps, str(err)
-    return stability.coordinates(scene) | dataclasses.asdict(point) | {
-        "outcome": outcome, "step": step, "why": why, "cpu_s": round(time.process_time() - start, 2),
-    }  # fmt: skip
+    return (
+        stability.coordinates(scene)
+        | dataclasses.asdict(point)
+        | {
+            "outcome": outcome,
+            "step": step,
+            "why": why,
+            "cpu_s": round(time.process_time() - start, 2),
+        }
+    )
 
 
 def tau_line(**fixed) -> list:
@@ -171,8 +196,16 @@ def refine(rows: list, steps: int, run) -> list:
 
 def _base(**knobs):
     """A filter: points at the base but for the given knobs (callables of the point)."""
-    fixed = {"shape": "cylinder", "d": 6, "ar": 4.15, "gamma": 1.25, "sigma": None, "pitch": None,
-             "storage": "fp32", "collision": "trt"}  # fmt: skip
+    fixed = {
+        "shape": "cylinder",
+        "d": 6,
+        "ar": 4.15,
+        "gamma": 1.25,
+        "sigma": None,
+        "pitch": None,
+        "storage": "fp32",
+        "collision": "trt",
+    }
     return lambda r: all(knobs[k](r[k]) if k in knobs else r[k] == v for k, v in fixed.items())
 
 
@@ -180,22 +213,79 @@ ANY = lambda value: True  # noqa: E731
 NU = r"$\tau - 1/2$"
 # title, which points, x and y of a point, axis labels, log axes
 PANELS = (
-    ("cylinder d = 6, gamma = 1.25", _base(ar=ANY), lambda r: r["tau"] - 0.5, lambda r: r["ar"], NU, "Ar", (True, True)),
-    ("cylinder d = 6 (gamma = 1: in shear)", _base(gamma=ANY), lambda r: r["tau"] - 0.5, lambda r: r["gamma"], NU,
-     r"$\gamma$", (True, True)),
-    ("gamma = 1.25: cylinders (o) and spheres (s)", _base(d=ANY, shape=ANY), lambda r: r["tau"] - 0.5, lambda r: r["d"], NU,
-     "d [cells]", (True, False)),
-    ("sphere d = 6", _base(gamma=ANY, shape=lambda v: v == "sphere"), lambda r: r["tau"] - 0.5, lambda r: r["gamma"], NU,
-     r"$\gamma$", (True, True)),
-    ("flexible cylinder, tau = 0.75", _base(sigma=lambda v: v is not None, d=ANY), lambda r: r["sigma"], lambda r: r["d"],
-     r"$\sigma$", "d [cells]", (True, False)),
-    ("3 x 3 cylinder array, d = 6", _base(pitch=lambda v: v is not None), lambda r: r["solids_fraction"], lambda r: 1.0,
-     r"solids fraction $\phi$", "", (False, False)),
-    ("fp16 storage, TRT", _base(ar=ANY, storage=lambda v: v == "fp16"), lambda r: r["tau"] - 0.5, lambda r: r["ar"], NU,
-     "Ar", (True, True)),
-    ("BGK collision, fp32", _base(ar=ANY, collision=lambda v: v == "bgk"), lambda r: r["tau"] - 0.5, lambda r: r["ar"], NU,
-     "Ar", (True, True)),
-)  # fmt: skip
+    (
+        "cylinder d = 6, gamma = 1.25",
+        _base(ar=ANY),
+        lambda r: r["tau"] - 0.5,
+        lambda r: r["ar"],
+        NU,
+        "Ar",
+        (True, True),
+    ),
+    (
+        "cylinder d = 6 (gamma = 1: in shear)",
+        _base(gamma=ANY),
+        lambda r: r["tau"] - 0.5,
+        lambda r: r["gamma"],
+        NU,
+        r"$\gamma$",
+        (True, True),
+    ),
+    (
+        "gamma = 1.25: cylinders (o) and spheres (s)",
+        _base(d=ANY, shape=ANY),
+        lambda r: r["tau"] - 0.5,
+        lambda r: r["d"],
+        NU,
+        "d [cells]",
+        (True, False),
+    ),
+    (
+        "sphere d = 6",
+        _base(gamma=ANY, shape=lambda v: v == "sphere"),
+        lambda r: r["tau"] - 0.5,
+        lambda r: r["gamma"],
+        NU,
+        r"$\gamma$",
+        (True, True),
+    ),
+    (
+        "flexible cylinder, tau = 0.75",
+        _base(sigma=lambda v: v is not None, d=ANY),
+        lambda r: r["sigma"],
+        lambda r: r["d"],
+        r"$\sigma$",
+        "d [cells]",
+        (True, False),
+    ),
+    (
+        "3 x 3 cylinder array, d = 6",
+        _base(pitch=lambda v: v is not None),
+        lambda r: r["solids_fraction"],
+        lambda r: 1.0,
+        r"solids fraction $\phi$",
+        "",
+        (False, False),
+    ),
+    (
+        "fp16 storage, TRT",
+        _base(ar=ANY, storage=lambda v: v == "fp16"),
+        lambda r: r["tau"] - 0.5,
+        lambda r: r["ar"],
+        NU,
+        "Ar",
+        (True, True),
+    ),
+    (
+        "BGK collision, fp32",
+        _base(ar=ANY, collision=lambda v: v == "bgk"),
+        lambda r: r["tau"] - 0.5,
+        lambda r: r["ar"],
+        NU,
+        "Ar",
+        (True, True),
+    ),
+)
 
 
 def figure(rows: list, horizon: int, path: Path):
@@ -207,10 +297,15 @@ def figure(rows: list, horizon: int, path: Path):
     fig, axes = plt.subplots(2, 4, figsize=(15, 7))
     for ax, (title, chosen, x, y, xlabel, ylabel, log) in zip(axes.flat, PANELS):
         for outcome, colour in (("stable", "tab:green"), ("diverged", "tab:red")):
-            for shape, marker in (("cylinder", "o" if outcome == "stable" else "x"), ("sphere", "s" if outcome == "stable" else "+")):
+            for shape, marker in (
+                ("cylinder", "o" if outcome == "stable" else "x"),
+                ("sphere", "s" if outcome == "stable" else "+"),
+            ):
                 points = [r for r in rows if chosen(r) and r["outcome"] == outcome and r["shape"] == shape]
                 if points:
-                    ax.scatter([x(r) for r in points], [y(r) for r in points], marker=marker, c=colour, s=22, label=outcome)
+                    ax.scatter(
+                        [x(r) for r in points], [y(r) for r in points], marker=marker, c=colour, s=22, label=outcome
+                    )
         ax.set_xscale("log" if log[0] else "linear")
         ax.set_yscale("log" if log[1] else "linear")
         ax.set_title(title, fontsize="small")
@@ -241,12 +336,18 @@ def main():
     started = time.process_time()
 
     def save():
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False)
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
+        )
         record = {
             "command": "nice -n 19 python tools/stability_map.py " + f"--horizon {args.horizon} --refine {args.refine}",
-            "commit": commit.stdout.strip(), "device": args.device, "horizon": args.horizon, "check_every": CHECK_EVERY,
-            "boxes": BOXES, "points": rows,
-        }  # fmt: skip
+            "commit": commit.stdout.strip(),
+            "device": args.device,
+            "horizon": args.horizon,
+            "check_every": CHECK_EVERY,
+            "boxes": BOXES,
+            "points": rows,
+        }
         path.write_text(json.dumps(record, indent=1) + "\n")
 
     for name, make in SWEEPS.items():

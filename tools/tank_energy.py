@@ -62,9 +62,16 @@ def balance(scene: Scene, device=None, samples: int = 90) -> dict:
         measured.append(budget.measure())
     dissipation, field = np.mean(measured, axis=0)
     power = 2.0 * math.pi * scene.impeller.speed * sim.observables()["torque_fluid"]
-    return {"diameter": scene.impeller.diameter, "cells": scene.domain.volume, "power": power, "field_power": field,
-            "dissipation": dissipation, "slip": field / power, "estimator": dissipation / field,
-            "dissipation_over_power": dissipation / power}  # fmt: skip
+    return {
+        "diameter": scene.impeller.diameter,
+        "cells": scene.domain.volume,
+        "power": power,
+        "field_power": field,
+        "dissipation": dissipation,
+        "slip": field / power,
+        "estimator": dissipation / field,
+        "dissipation_over_power": dissipation / power,
+    }
 
 
 def order(coarse: dict, fine: dict, key: str) -> float:
@@ -83,8 +90,9 @@ def main(argv=None):
         parser.error("--revolutions must be at least 2 (the first revolution is the start-up)")
     wp.config.quiet = True
     results = []
-    print("   D      cells  power 2piNG     sum F.u  dissipation  slip F.u/P  order  estim D/F.u  order  diss/P  "
-          "wall s")
+    print(
+        "   D      cells  power 2piNG     sum F.u  dissipation  slip F.u/P  order  estim D/F.u  order  diss/P  wall s"
+    )
     for scale in args.scale:
         start = time.perf_counter()
         r = balance(scaled(scale, args.revolutions), args.device)
@@ -93,9 +101,12 @@ def main(argv=None):
             r["slip_order"], r["estimator_order"] = (order(results[-1], r, key) for key in ("slip", "estimator"))
         results.append(r)
         orders = [f"{r[key]:6.2f}" if key in r else " " * 6 for key in ("slip_order", "estimator_order")]
-        print(f"{r['diameter']:5.0f} {r['cells']:10d} {r['power']:12.5e} {r['field_power']:11.5e} "
-              f"{r['dissipation']:12.5e} {r['slip']:11.4f} {orders[0]} {r['estimator']:12.4f} {orders[1]} "
-              f"{r['dissipation_over_power']:7.4f} {r['wall_s']:7.1f}", flush=True)  # fmt: skip
+        print(
+            f"{r['diameter']:5.0f} {r['cells']:10d} {r['power']:12.5e} {r['field_power']:11.5e} "
+            f"{r['dissipation']:12.5e} {r['slip']:11.4f} {orders[0]} {r['estimator']:12.4f} {orders[1]} "
+            f"{r['dissipation_over_power']:7.4f} {r['wall_s']:7.1f}",
+            flush=True,
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
 

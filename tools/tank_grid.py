@@ -59,8 +59,10 @@ def main(argv=None):
         print(f"Richardson: {result['why']}")
     else:
         finest = max(points)[1]
-        print(f"Richardson: observed order {result['order']:.3g}, grid-converged Po ≈ {result['limit']:.4f} "
-              f"(finest grid {100 * (finest / result['limit'] - 1):+.2g} % from it)")  # fmt: skip
+        print(
+            f"Richardson: observed order {result['order']:.3g}, grid-converged Po ≈ {result['limit']:.4f} "
+            f"(finest grid {100 * (finest / result['limit'] - 1):+.2g} % from it)"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps({"runs": rows, "richardson": result}, indent=1))
         print(f"wrote {args.json}")

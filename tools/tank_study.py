@@ -31,15 +31,23 @@ def summary(run: tank.TankRun, length: float, start: float | None) -> dict:
     """One run's row: its case, how far it ran, its steady window (or None) and the means over it."""
     window = run.steady(length, start)
     last = stationary.window_at(run.time_n, max(0.0, run.time_n[-1] - 1.0), min(1.0, run.time_n[-1]))
-    row = {"run": run.name, "aspect": run.aspect, "sigma": run.sigma, "tN": float(run.time_n[-1]),
-           "window": None if window is None else [window.start, window.end],
-           "last_revolution": tank.steady_means(run, last)}  # fmt: skip
+    row = {
+        "run": run.name,
+        "aspect": run.aspect,
+        "sigma": run.sigma,
+        "tN": float(run.time_n[-1]),
+        "window": None if window is None else [window.start, window.end],
+        "last_revolution": tank.steady_means(run, last),
+    }
     return row | (tank.steady_means(run, window) if window is not None else {})
 
 
 def table(rows, length: float) -> list:
     """The table's lines, one a run."""
-    lines = [f"{'run':<24} {'l/d':>4} {'sigma':>6} {'tN':>7}  {'steady window (tN)':<20}" + "".join(f"{c:>10}" for c in COLUMNS)]
+    lines = [
+        f"{'run':<24} {'l/d':>4} {'sigma':>6} {'tN':>7}  {'steady window (tN)':<20}"
+        + "".join(f"{c:>10}" for c in COLUMNS)
+    ]
     for r in rows:
         aspect = f"{r['aspect']:.3g}" if r["aspect"] else "-"
         sigma = f"{r['sigma']:.3g}" if r["sigma"] else "-"

@@ -135,13 +135,16 @@ def drive(scene: Scene, device, path: Path, converged=None) -> dict:
     wall = time.perf_counter() - start
     device = sim.device
     return {
-        "device": device.name, "steps": sim.steps, "cells": scene.domain.volume,
+        "device": device.name,
+        "steps": sim.steps,
+        "cells": scene.domain.volume,
         "markers": sim.markers.n_markers if scene.particles is not None else 0,
-        "ms_per_step": 1e3 * wall / (sim.steps - first), "wall_s": wall * sim.steps / (sim.steps - first),
+        "ms_per_step": 1e3 * wall / (sim.steps - first),
+        "wall_s": wall * sim.steps / (sim.steps - first),
         "memory_bytes": _used_memory(device) - before if device.is_cuda else None,
         "memory_estimate_bytes": sum(preflight.memory_estimate(scene).values()),
         "sim": sim,
-    }  # fmt: skip
+    }
 
 
 def _used_memory(device) -> int:
@@ -218,8 +221,10 @@ class Settling:
         if args.max_steps:
             steps = min(steps, args.max_steps)
         if args.box == "small":
-            for old, new in (("size_d = [8, 8, 12]", "size_d = [6, 3, 7]"),
-                             (f"position = [{4.0 * d}, {4.0 * d}, {10.5 * d}]", f"position = [{3.0 * d}, {1.5 * d}, {5.5 * d}]")):  # fmt: skip
+            for old, new in (
+                ("size_d = [8, 8, 12]", "size_d = [6, 3, 7]"),
+                (f"position = [{4.0 * d}, {4.0 * d}, {10.5 * d}]", f"position = [{3.0 * d}, {1.5 * d}, {5.5 * d}]"),
+            ):
                 if old not in text:
                     raise RuntimeError(f"settling.toml no longer holds {old!r}; update this tool")
                 text = text.replace(old, new)
@@ -235,7 +240,9 @@ class Settling:
         return cost | {"value": found["re_plateau"], "dw": found["dw_plateau"]}
 
     def references(self, runs: list) -> dict:
-        return {box: richardson([r for r in runs if r["box"] == box], ("value", "dw")) for box in {r["box"] for r in runs}}
+        return {
+            box: richardson([r for r in runs if r["box"] == box], ("value", "dw")) for box in {r["box"] for r in runs}
+        }
 
 
 class Fiber:
@@ -269,11 +276,19 @@ class Fiber:
             found.append(microchannel_study.steady(path.with_name(f"{path.stem}_chi{chi:g}.h5"), each))
             total = cost if total is None else total | {k: total[k] + cost[k] for k in ("steps", "wall_s")}
         slope = math.log(found[1]["tip"] / found[0]["tip"]) / math.log(self.CHI[1] / self.CHI[0])
-        return total | {"value": found[-1]["tip"], "beam_error": found[-1]["cantilever_vs_run"], "slope": slope,
-                        "slope_error": slope - 1.0, "tip_drift": found[-1]["tip_drift"]}  # fmt: skip
+        return total | {
+            "value": found[-1]["tip"],
+            "beam_error": found[-1]["cantilever_vs_run"],
+            "slope": slope,
+            "slope_error": slope - 1.0,
+            "tip_drift": found[-1]["tip_drift"],
+        }
 
     def references(self, runs: list) -> dict:
-        return richardson(runs, ("value",)) | {"beam": "exact Euler-Bernoulli cantilever under the run's own loads", "slope": 1.0}
+        return richardson(runs, ("value",)) | {
+            "beam": "exact Euler-Bernoulli cantilever under the run's own loads",
+            "slope": 1.0,
+        }
 
 
 class Tank:
@@ -286,8 +301,22 @@ class Tank:
     name, quantity = "tank", "Po"
     KNOBS = ("iterations", "spacing", "storage", "revolution")  # tau follows from Re and the revolution
     REVOLUTIONS = 10
-    LENGTHS = ("diameter", "clearance", "blade_width", "blade_thickness", "hub_diameter", "hub_height", "shaft_diameter")
-    THINNEST = {"blade_width": 2.0, "blade_thickness": 2.0, "hub_diameter": 3.0, "hub_height": 3.0, "shaft_diameter": 3.0}
+    LENGTHS = (
+        "diameter",
+        "clearance",
+        "blade_width",
+        "blade_thickness",
+        "hub_diameter",
+        "hub_height",
+        "shaft_diameter",
+    )
+    THINNEST = {
+        "blade_width": 2.0,
+        "blade_thickness": 2.0,
+        "hub_diameter": 3.0,
+        "hub_height": 3.0,
+        "shaft_diameter": 3.0,
+    }
     REYNOLDS = 87.0
 
     def scene(self, d: int, preset: str, knobs: dict, args) -> Scene:
@@ -305,7 +334,9 @@ class Tank:
         text = edit(text, "fluid", "tau", round(units.tau_for_viscosity(nu), 6))
         text = edit(text, "output", "interval", steps)
         text = edit(text, "run", "steps", min(self.REVOLUTIONS * steps, args.max_steps or self.REVOLUTIONS * steps))
-        return Scene.from_text(with_knobs(text, preset, {k: v for k, v in knobs.items() if k != "revolution"}), f"tank_d{d}")
+        return Scene.from_text(
+            with_knobs(text, preset, {k: v for k, v in knobs.items() if k != "revolution"}), f"tank_d{d}"
+        )
 
     def run(self, scene: Scene, args, path: Path) -> dict:
         cost = drive(scene, args.device, path)
@@ -401,8 +432,10 @@ def report(runs: list):
             print(f"{label(r):40s} {r.get('refused') or r.get('failed')}")
             continue
         error = f"{100 * r['error']:+7.2f}%" if "error" in r else "    -   "
-        print(f"{label(r):40s} {r['value']:9.4g} {error} {r['steps']:8d} {r['ms_per_step']:8.3f} {r['wall_s']:8.1f} "
-              f"{preflight.size(r['memory_bytes'] or r['memory_estimate_bytes']):>9s}")  # fmt: skip
+        print(
+            f"{label(r):40s} {r['value']:9.4g} {error} {r['steps']:8d} {r['ms_per_step']:8.3f} {r['wall_s']:8.1f} "
+            f"{preflight.size(r['memory_bytes'] or r['memory_estimate_bytes']):>9s}"
+        )
 
 
 def pareto_figure(runs: list, path: Path):
@@ -420,7 +453,9 @@ def pareto_figure(runs: list, path: Path):
         (dots,) = ax.loglog(wall, 100 * error, "o", ms=4, alpha=0.6)
         front = np.minimum.accumulate(error)
         keep = np.r_[True, front[1:] < front[:-1]]
-        ax.loglog(wall[keep], 100 * front[keep], "-", color=dots.get_color(), label=f"{problem.name} ({problem.quantity})")
+        ax.loglog(
+            wall[keep], 100 * front[keep], "-", color=dots.get_color(), label=f"{problem.name} ({problem.quantity})"
+        )
     ax.set_xlabel("wall time to the answer [s]")
     ax.set_ylabel("|error| [%]")
     ax.set_title(f"speed against accuracy on {runs[0]['device'] if runs else '?'}", fontsize="small")
@@ -433,8 +468,12 @@ def pareto_figure(runs: list, path: Path):
 def score(runs: list) -> dict:
     """The references of each device's runs of each problem; sets every run's errors."""
     groups = {(r["device"], r["problem"]) for r in runs}
-    return {f"{problem} on {device}": PROBLEMS[problem].references([r for r in runs if (r["device"], r["problem"]) == (device, problem)])
-            for device, problem in sorted(groups)}  # fmt: skip
+    return {
+        f"{problem} on {device}": PROBLEMS[problem].references(
+            [r for r in runs if (r["device"], r["problem"]) == (device, problem)]
+        )
+        for device, problem in sorted(groups)
+    }
 
 
 def rescore(path: Path):
@@ -474,13 +513,17 @@ def main():
     parser.add_argument("--vary-at", type=int, default=None, help="d of the one-knob runs [the smallest --d]")
     parser.add_argument("--box", choices=("small", "paper"), default="paper", help="settling box")
     parser.add_argument("--max-steps", type=int, default=None, help="cap on the steps of every run (quick checks)")
-    parser.add_argument("--budget", type=float, default=None, help="seconds a problem may take before no new run of it starts")
+    parser.add_argument(
+        "--budget", type=float, default=None, help="seconds a problem may take before no new run of it starts"
+    )
     parser.add_argument("--device", default=None)
     parser.add_argument("--out", default="runs/tradeoff")
     parser.add_argument("--merge", nargs="+", default=None, help="records to add to the table, then exit")
     parser.add_argument("--rescore", default=None, help="a record whose references and errors to recompute, then exit")
     parser.add_argument("--table", default=str(prediction.TABLE_PATH))
-    parser.add_argument("--figure", default=None, help="with --merge: where to draw the Pareto plot of the merged device(s)")
+    parser.add_argument(
+        "--figure", default=None, help="with --merge: where to draw the Pareto plot of the merged device(s)"
+    )
     args = parser.parse_args()
     if args.merge:
         merge(args.merge, Path(args.table), args.figure and Path(args.figure))
@@ -495,7 +538,12 @@ def main():
     command = "python tools/tradeoff.py " + " ".join(sys.argv[1:])
 
     def save():
-        record = {"command": command, "device": runs[0]["device"] if runs else None, "references": references, "runs": runs}
+        record = {
+            "command": command,
+            "device": runs[0]["device"] if runs else None,
+            "references": references,
+            "runs": runs,
+        }
         (out / "tradeoff.json").write_text(json.dumps(record, indent=1) + "\n")
 
     for problem in (PROBLEMS[name] for name in args.problems):
@@ -503,15 +551,27 @@ def main():
         vary = [knob for knob in args.vary if knob in problem.KNOBS]
         for d, preset, knobs in plan(args.d, args.finest, args.presets, vary, args.vary_at or min(args.d)):
             if args.budget is not None and time.perf_counter() - started > args.budget:
-                print(f"budget of {args.budget:g} s spent: {label({'problem': problem.name, 'd': d, 'preset': preset, 'knobs': knobs})} and later runs not started")
+                print(
+                    f"budget of {args.budget:g} s spent: {label({'problem': problem.name, 'd': d, 'preset': preset, 'knobs': knobs})} and later runs not started"
+                )
                 break
-            run = {"problem": problem.name, "quantity": problem.quantity, "box": args.box if problem.name == "settling" else None,
-                   "d": d, "preset": preset, "knobs": knobs}  # fmt: skip
+            run = {
+                "problem": problem.name,
+                "quantity": problem.quantity,
+                "box": args.box if problem.name == "settling" else None,
+                "d": d,
+                "preset": preset,
+                "knobs": knobs,
+            }
             try:
                 scene = problem.scene(d, preset, knobs, args)
-                run |= {"tau": scene.fluid.tau, "iterations": scene.forcing.iterations,
-                        "spacing": scene.forcing.marker_spacing, "storage": scene.fluid.storage,
-                        "segments": scene.particles and scene.particles.segments}  # fmt: skip
+                run |= {
+                    "tau": scene.fluid.tau,
+                    "iterations": scene.forcing.iterations,
+                    "spacing": scene.forcing.marker_spacing,
+                    "storage": scene.fluid.storage,
+                    "segments": scene.particles and scene.particles.segments,
+                }
                 run |= problem.run(scene, args, out / f"{label(run).replace(' ', '_')}.h5")
             except SceneError as err:
                 run["refused"] = str(err)
@@ -519,8 +579,15 @@ def main():
                 run["failed"] = str(err)
             run.setdefault("device", wp.get_device(args.device).name)
             mine.append(run)
-            print(f"{label(run)}: " + (f"{run['value']:.5g} in {run['wall_s']:.1f} s" if "value" in run else
-                                         run.get("refused") or run["failed"]), flush=True)  # fmt: skip
+            print(
+                f"{label(run)}: "
+                + (
+                    f"{run['value']:.5g} in {run['wall_s']:.1f} s"
+                    if "value" in run
+                    else run.get("refused") or run["failed"]
+                ),
+                flush=True,
+            )
             runs.append(run)
             save()
         references |= score(mine)

@@ -49,7 +49,9 @@ class BeamOperator:
 
     def __init__(self, n_segments: int, length: float, ends: str = "free"):
         if isinstance(n_segments, bool) or not isinstance(n_segments, (int, np.integer)) or n_segments < MIN_SEGMENTS:
-            raise ValueError(f"n_segments = {n_segments!r} is not allowed; a bending beam needs an integer >= {MIN_SEGMENTS}")
+            raise ValueError(
+                f"n_segments = {n_segments!r} is not allowed; a bending beam needs an integer >= {MIN_SEGMENTS}"
+            )
         if isinstance(length, bool) or not np.isfinite(length) or length <= 0:
             raise ValueError(f"length = {length!r} is not allowed; it must be a finite number > 0")
         if ends not in ENDS:
@@ -77,6 +79,7 @@ class BeamOperator:
     def edge_deflections(self, w: np.ndarray) -> np.ndarray:
         """Edge deflections (n, n_s + 1, 2) of nodal ones (n, n_s, 2); rules in the class docstring."""
         return self.edge_map @ _lateral(w, "w", self.n_segments)
+
 
 def _moment_system(n: int, ends: str):
     """(K, S) with K M = Δx1² S a: the moment equations of the class docstring, scaled by Δx1²."""

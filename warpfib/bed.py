@@ -119,18 +119,22 @@ class Rest:
         if math.isnan(self.mean_change):
             heights = speeds = f"the series does not span the window of {self.window} steps yet"
         else:
-            heights = (f"over the last {self.window} steps the mean centre height varied by {self.mean_change:.3g} d, "
-                       f"the highest by {self.top_change:.3g} d (each < {STILL:g} d)")
-            speeds = (f"over the last {self.window} steps no centre got farther than {self.farthest:.3g} cells from "
-                      f"where it was: a mean speed of {100 * self.mean_speed:.3g} % of the Stokes settling bound "
-                      f"at most (< {100 * REST:g} %)")  # fmt: skip
+            heights = (
+                f"over the last {self.window} steps the mean centre height varied by {self.mean_change:.3g} d, "
+                f"the highest by {self.top_change:.3g} d (each < {STILL:g} d)"
+            )
+            speeds = (
+                f"over the last {self.window} steps no centre got farther than {self.farthest:.3g} cells from "
+                f"where it was: a mean speed of {100 * self.mean_speed:.3g} % of the Stokes settling bound "
+                f"at most (< {100 * REST:g} %)"
+            )
         return [
             f"  fallen {_verdict(self.fallen)}: step {self.step}, at least {math.ceil(self.fall)} needed for the "
             f"tallest start centre to fall {self.drop:.4g} cells (to d/2 above the floor) at the Stokes settling "
             f"bound {self.bound:.4g} cells a step",
             f"  stationary {_verdict(self.stationary)}: {heights}",
             f"  slow {_verdict(self.slow)}: {speeds}",
-        ]  # fmt: skip
+        ]
 
 
 def _verdict(ok: bool) -> str:
@@ -143,7 +147,7 @@ def rest_of(scene: Scene, out) -> Rest:
     window, d = window_steps(scene), scene.particles.diameter
     with h5py.File(Path(out) / SERIES_FILE, "r") as f:
         steps = f["series/step"][:]
-        positions = f["series/position"][np.searchsorted(steps, steps[-1] - window):]  # the window's rows
+        positions = f["series/position"][np.searchsorted(steps, steps[-1] - window) :]  # the window's rows
     changes = [math.nan] * 3
     if steps[0] <= steps[-1] - window:
         heights = positions[:, :, 2]
@@ -209,8 +213,10 @@ def on_bed(scene: Scene, path) -> Scene:
             if not (path / CHECKPOINT_FILE).is_file():
                 raise SceneError(f"{path} is not a bed directory: it holds neither {BED_FILE} nor {CHECKPOINT_FILE}")
             step = read_checkpoint(path / CHECKPOINT_FILE).step
-            raise SceneError(f"the bed in {path} has not come to rest (step {step}, no {BED_FILE}); settle it "
-                             f"further with warpfib bed SCENE --out {path}")  # fmt: skip
+            raise SceneError(
+                f"the bed in {path} has not come to rest (step {step}, no {BED_FILE}); settle it "
+                f"further with warpfib bed SCENE --out {path}"
+            )
         path = path / BED_FILE
     checkpoint = read_checkpoint(path)
     step, state = checkpoint.step, checkpoint.state
@@ -225,7 +231,9 @@ def on_bed(scene: Scene, path) -> Scene:
         raise SceneError(f"--from-bed {path}: the bed's particles ({names}: {given}) are not the scene's ({have})")
     fraction = fastest_fraction(scene, state["bodies/velocity"])
     if path.name != BED_FILE and fraction >= REST:
-        print(f"warning: {path} is not a bed at rest: at step {step} its fastest body moves at "
-              f"{100 * fraction:.3g} % of the Stokes settling bound")  # fmt: skip
+        print(
+            f"warning: {path} is not a bed at rest: at step {step} its fastest body moves at "
+            f"{100 * fraction:.3g} % of the Stokes settling bound"
+        )
     placed = dataclasses.replace(p, positions=state["bodies/position"], quaternions=state["bodies/quat"], settled=True)
     return dataclasses.replace(scene, particles=placed)

@@ -176,12 +176,30 @@ class RigidBodies:
             self._given_omega.assign(np.stack([_vectors(w, "prescribed omega", n) for w in (w_mid, w_end)]))
         s = self._state
         wp.launch(
-            kernels.advance, n,
-            [self._motion, self._mass, self._inertia, force, torque, float(dt), int(given), self._given_velocity,
-             self._given_omega, s["position"], s["quat"], s["velocity"], s["omega"], self._unconverged,
-             self.position32, self.quat32, self.velocity32, self.omega32],
+            kernels.advance,
+            n,
+            [
+                self._motion,
+                self._mass,
+                self._inertia,
+                force,
+                torque,
+                float(dt),
+                int(given),
+                self._given_velocity,
+                self._given_omega,
+                s["position"],
+                s["quat"],
+                s["velocity"],
+                s["omega"],
+                self._unconverged,
+                self.position32,
+                self.quat32,
+                self.velocity32,
+                self.omega32,
+            ],
             device=self.device,
-        )  # fmt: skip
+        )
         self.time += dt
 
     def unconverged_steps(self) -> int:

@@ -104,8 +104,16 @@ def _run(args, stop) -> int:
     _preflight(args.scene, scene, team.device(args.device), args.out, args.steps, team.size)
     for warning in scene.warnings() if team.root else ():
         print(f"warning: {warning}")
-    run(scene, args.device, args.out, args.steps, progress=not args.quiet, overwrite=args.overwrite, stop=stop,
-        team=team)  # fmt: skip
+    run(
+        scene,
+        args.device,
+        args.out,
+        args.steps,
+        progress=not args.quiet,
+        overwrite=args.overwrite,
+        stop=stop,
+        team=team,
+    )
     return 0
 
 
@@ -119,7 +127,9 @@ def _on_bed(scene, bed, say=True):
     except ValueError as err:  # CheckpointError and SceneError alike
         raise ValueError(f"--from-bed {bed}: {err}") from None
     if say:
-        print(f"start: the settled bed {bed} ({placed.particles.count} particles, touching each other and the walls at rest)")
+        print(
+            f"start: the settled bed {bed} ({placed.particles.count} particles, touching each other and the walls at rest)"
+        )
     return placed
 
 
@@ -143,8 +153,11 @@ def _bed(args, stop) -> int:
         print(line)
     if rest.holds:
         return 0
-    print(f"warpfib: {args.out}: the bed is not at rest yet; call again to settle it further from step {rest.step}: "
-          f"{again}", file=sys.stderr)  # fmt: skip
+    print(
+        f"warpfib: {args.out}: the bed is not at rest yet; call again to settle it further from step {rest.step}: "
+        f"{again}",
+        file=sys.stderr,
+    )
     return NOT_SETTLED
 
 
@@ -197,13 +210,22 @@ def _stepping_options(parser, job, device_help, steps_help):
 
 
 def _setting_option(parser):
-    parser.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
-                        help="set one scene key (TOML value), e.g. --set groups.sigma=15; repeatable [none]")  # fmt: skip
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="TABLE.KEY=VALUE",
+        help="set one scene key (TOML value), e.g. --set groups.sigma=15; repeatable [none]",
+    )
 
 
 def _from_bed_option(parser, what):
-    parser.add_argument("--from-bed", default=None, metavar="BED", help=f"{what} from the particle poses of a settled "
-                        "bed (a `warpfib bed` directory at rest, or a checkpoint) [the scene's placement]")  # fmt: skip
+    parser.add_argument(
+        "--from-bed",
+        default=None,
+        metavar="BED",
+        help=f"{what} from the particle poses of a settled "
+        "bed (a `warpfib bed` directory at rest, or a checkpoint) [the scene's placement]",
+    )
 
 
 def _parser() -> tuple:
@@ -213,7 +235,9 @@ def _parser() -> tuple:
 
     from warpfib.tank import WINDOW_REVOLUTIONS
 
-    parser = argparse.ArgumentParser(prog="warpfib", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="warpfib", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {version('warpfib')}")
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="body-force channel against the analytic parabola")
@@ -223,41 +247,76 @@ def _parser() -> tuple:
     demo.add_argument("--storage", choices=("fp32", "fp16"), default="fp32", help="population storage [%(default)s]")
     demo.add_argument("--height", type=int, default=16, help="cells between the walls, >= 3 [%(default)s]")
     demo.set_defaults(func=_demo)
-    check = sub.add_parser("check", help="validate a scene, print its lattice parameters and warnings; refuses "
-                           "(exit 2) what `warpfib run` refuses")  # fmt: skip
+    check = sub.add_parser(
+        "check",
+        help="validate a scene, print its lattice parameters and warnings; refuses (exit 2) what `warpfib run` refuses",
+    )
     check.add_argument("scene", help="scene file (TOML)")
     check.add_argument("--device", default=None, help="Warp device to estimate the memory for [Warp's preferred]")
-    check.add_argument("--processes", type=int, default=1, help="check the scene for a run of this many processes "
-                       "(mpiexec -n N warpfib run) [%(default)s]")  # fmt: skip
+    check.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="check the scene for a run of this many processes (mpiexec -n N warpfib run) [%(default)s]",
+    )
     _from_bed_option(check, "check a run started")
     _setting_option(check)
     check.set_defaults(func=_check)
     run = sub.add_parser("run", help="run a scene into a run directory (series, playback, checkpoints)")
     run.add_argument("scene", help="scene file (TOML)")
-    run.add_argument("--out", default=None, help="run directory [the scene's output.dir, relative to the working directory]")
+    run.add_argument(
+        "--out", default=None, help="run directory [the scene's output.dir, relative to the working directory]"
+    )
     run.add_argument("--overwrite", action="store_true", help="replace the run in a non-empty --out [off]")
-    _stepping_options(run, _run, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
-                      "total steps to reach [the scene's run.steps]")  # fmt: skip
+    _stepping_options(
+        run,
+        _run,
+        "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one]",
+        "total steps to reach [the scene's run.steps]",
+    )
     _from_bed_option(run, "start")
     _setting_option(run)
-    bed = sub.add_parser("bed", help="settle a tank scene's particles into a bed, without its impeller, until they rest")
+    bed = sub.add_parser(
+        "bed", help="settle a tank scene's particles into a bed, without its impeller, until they rest"
+    )
     bed.add_argument("scene", help="scene file (TOML)")
-    bed.add_argument("--out", required=True, help="bed directory (a run directory, plus bed.h5 once at rest); "
-                     "called again, it continues the bed there [required]")  # fmt: skip
+    bed.add_argument(
+        "--out",
+        required=True,
+        help="bed directory (a run directory, plus bed.h5 once at rest); "
+        "called again, it continues the bed there [required]",
+    )
     _setting_option(bed)
-    _stepping_options(bed, _bed, "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one; "
-                      "a continued bed: the one it ran on]", "steps this call runs at most [ten times the least "
-                      "time to rest: the tallest start's fall at the Stokes bound plus one window]")  # fmt: skip
+    _stepping_options(
+        bed,
+        _bed,
+        "Warp device, e.g. cpu or cuda:0 [Warp's preferred: a GPU if there is one; a continued bed: the one it ran on]",
+        "steps this call runs at most [ten times the least "
+        "time to rest: the tallest start's fall at the Stokes bound plus one window]",
+    )
     resume = sub.add_parser("resume", help="continue a run directory from its checkpoint")
     resume.add_argument("run_dir", help="run directory (holds checkpoint.h5)")
-    _stepping_options(resume, _resume, "Warp device [the run's own; another does not continue bit-identically]",
-                      "total steps to reach [the target the run was started or last resumed with]")  # fmt: skip
+    _stepping_options(
+        resume,
+        _resume,
+        "Warp device [the run's own; another does not continue bit-identically]",
+        "total steps to reach [the target the run was started or last resumed with]",
+    )
     plot = sub.add_parser("plot", help="PNG plots of a run's series (also while it runs)")
     plot.add_argument("run_dir", help="run directory (holds series.h5)")
-    plot.add_argument("--start", type=float, default=None, help="tank runs: tN the steady window starts at [the first "
-                      "without drift of <z_p>/H and <dw>/d, Po without particles (warpfib.tank)]")  # fmt: skip
-    plot.add_argument("--window", type=float, default=WINDOW_REVOLUTIONS,
-                      help="tank runs: revolutions of tN the steady window spans [%(default)s]")  # fmt: skip
+    plot.add_argument(
+        "--start",
+        type=float,
+        default=None,
+        help="tank runs: tN the steady window starts at [the first "
+        "without drift of <z_p>/H and <dw>/d, Po without particles (warpfib.tank)]",
+    )
+    plot.add_argument(
+        "--window",
+        type=float,
+        default=WINDOW_REVOLUTIONS,
+        help="tank runs: revolutions of tN the steady window spans [%(default)s]",
+    )
     plot.set_defaults(func=_plot)
     return parser, sub.choices
 

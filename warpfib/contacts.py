@@ -172,7 +172,7 @@ class Contacts:
         size,
         periodic,
         retraction: float,
-        settings: ContactSettings = ContactSettings(),
+        settings: ContactSettings | None = None,
         obstacle: Obstacle | None = None,
         capsule_margin=0.0,
         segment_start=None,
@@ -192,6 +192,7 @@ class Contacts:
         skin = skin_for(speed, obstacle_speed) if skin is None else skin
         if not (math.isfinite(skin) and skin >= 0.0):
             raise ValueError(f"skin = {skin} is not allowed; give cells >= 0")
+        settings = settings or ContactSettings()
         force_reach = math.hypot(settings.delta_d, settings.lam)  # no pair has a force beyond it
         self.skin = skin
         self.reach = force_reach + skin  # of the search
@@ -265,13 +266,16 @@ class Contacts:
         self.shapes.kind = wp.array(kind, dtype=wp.int32, device=d)
         self.shapes.radius = wp.array(radius.astype(np.float32), dtype=float, device=d)
         self.shapes.half_length = wp.array(half.astype(np.float32), dtype=float, device=d)
-        self.shapes.template_radius = wp.array(np.maximum(self._template_radius, 0.0).astype(np.float32),
-                                               dtype=float, device=d)  # fmt: skip
+        self.shapes.template_radius = wp.array(
+            np.maximum(self._template_radius, 0.0).astype(np.float32), dtype=float, device=d
+        )
         self.shapes.capsule_radius = self.radius
         self.shapes.segments = wp.array(segments, dtype=wp.int32, device=d)
         self.shapes.max_segments = int(segments.max())
         self.neighbours = contact_points.Neighbours()
-        self.neighbours.ids = wp.zeros(n * contact_points.MAX_NEIGHBOURS + n, dtype=wp.int32, device=d)  # the obstacle's: n
+        self.neighbours.ids = wp.zeros(
+            n * contact_points.MAX_NEIGHBOURS + n, dtype=wp.int32, device=d
+        )  # the obstacle's: n
         self.neighbours.count = wp.zeros(n + 1, dtype=wp.int32, device=d)
         self.neighbours.near_wall = wp.zeros(n, dtype=wp.int32, device=d)
         self.near = wp.zeros(n, dtype=wp.int32, device=d)  # per body: anything within reach at the last search
@@ -289,20 +293,29 @@ class Contacts:
         self.obstacle_torque = wp.zeros((m, 3), dtype=wp.int64, device=d)
         pts = contact_points.Points()
         mk = self.markers
-        pts.particles = _surface_markers(mk.position, mk.normal, mk.velocity, mk.body, retraction, self.force,
-                                         self.torque)  # fmt: skip
+        pts.particles = _surface_markers(
+            mk.position, mk.normal, mk.velocity, mk.body, retraction, self.force, self.torque
+        )
         if o is None:
             empty = wp.zeros(0, dtype=wp.vec3, device=d)
-            pts.obstacle = _surface_markers(empty, empty, empty, wp.zeros(0, dtype=wp.int32, device=d), 0.0,
-                                            self.obstacle_force, self.obstacle_torque)  # fmt: skip
+            pts.obstacle = _surface_markers(
+                empty,
+                empty,
+                empty,
+                wp.zeros(0, dtype=wp.int32, device=d),
+                0.0,
+                self.obstacle_force,
+                self.obstacle_torque,
+            )
             capsules = wp.zeros(0, dtype=contact_points.Capsule, device=d)
         else:
             capsules = o.capsules if isinstance(o.capsules, wp.array) else capsule_array(o.capsules, d)
             if capsules.dtype is not contact_points.Capsule or capsules.ndim != 1 or capsules.shape[0] == 0:
                 raise ValueError("obstacle capsules: give one or more, as a Capsule device array or (a, b, radius)")
             body = wp.full(m, self.n_bodies, dtype=wp.int32, device=d)
-            pts.obstacle = _surface_markers(o.position, o.normal, o.velocity, body, o.retraction, self.obstacle_force,
-                                            self.obstacle_torque)  # fmt: skip
+            pts.obstacle = _surface_markers(
+                o.position, o.normal, o.velocity, body, o.retraction, self.obstacle_force, self.obstacle_torque
+            )
             pts.obstacle_centre = wp.vec3(*o.centre)
         pts.n_particles, pts.n_bodies = self.n_markers, self.n_bodies
         self.points = pts
@@ -326,8 +339,9 @@ class Contacts:
         pieces = [np.arange(a, b, CHUNK) for a, b in itertools.pairwise(bounds)]
         chunks = contact_points.Chunks()
         chunk_start = np.concatenate([*pieces, [self.n_points]])
-        chunk_body = np.where(chunk_start[:-1] < self.n_markers, body[np.minimum(chunk_start[:-1], self.n_markers - 1)],
-                              self.n_bodies)  # fmt: skip
+        chunk_body = np.where(
+            chunk_start[:-1] < self.n_markers, body[np.minimum(chunk_start[:-1], self.n_markers - 1)], self.n_bodies
+        )
         chunks.start = wp.array(chunk_start.astype(np.int32), dtype=wp.int32, device=d)
         chunks.body = wp.array(chunk_body.astype(np.int32), dtype=wp.int32, device=d)
         chunks.active = wp.zeros(len(chunk_body), dtype=wp.int32, device=d)
@@ -335,11 +349,16 @@ class Contacts:
         self._chunk_force = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)  # fixed point
         self._chunk_torque = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)
         n_sums = len(bounds) - 1
-        self._first_chunk = wp.array(np.cumsum([0] + [len(p) for p in pieces]).astype(np.int32), dtype=wp.int32, device=d)
+        self._first_chunk = wp.array(
+            np.cumsum([0] + [len(p) for p in pieces]).astype(np.int32), dtype=wp.int32, device=d
+        )
         self._range_sums = wp.zeros((2, n_sums, fixed_point.COUNTED), dtype=wp.int64, device=d)  # force, torque
         self._range_force = wp.zeros(n_sums, dtype=wp.vec3, device=d)
         self._range_torque = wp.zeros(n_sums, dtype=wp.vec3, device=d)
-        self.segment_force, self.segment_torque = self._range_force[: self.n_ranges], self._range_torque[: self.n_ranges]
+        self.segment_force, self.segment_torque = (
+            self._range_force[: self.n_ranges],
+            self._range_torque[: self.n_ranges],
+        )
         if self.obstacle is None:
             self.obstacle_total_force = wp.zeros(1, dtype=wp.vec3, device=d)
             self.obstacle_total_torque = wp.zeros(1, dtype=wp.vec3, device=d)
@@ -394,9 +413,15 @@ class Contacts:
 
     # --- a step -------------------------------------------------------------------------------
 
-    def compute(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None,
-                search: bool | None = None, body_velocity: wp.array | None = None,
-                body_omega: wp.array | None = None):  # fmt: skip
+    def compute(
+        self,
+        body_pos: wp.array,
+        body_quat: wp.array,
+        wall_velocity: wp.array | None = None,
+        search: bool | None = None,
+        body_velocity: wp.array | None = None,
+        body_omega: wp.array | None = None,
+    ):
         """Contact loads of this step from the placed markers, searching first if the device
         finds it needed (search=True: search anyway; False: the forces of the last search's
         pairs, as `forces`).
@@ -414,18 +439,29 @@ class Contacts:
         d = self.device
         if self.deforming:
             wp.launch_tiled(
-                contact_search.point_motion, dim=[-(-self.n_markers // CHUNK)],
-                inputs=[CHUNK, self.points.particles, self._anchor_points, self.search], block_dim=BLOCK, device=d,
-            )  # fmt: skip
+                contact_search.point_motion,
+                dim=[-(-self.n_markers // CHUNK)],
+                inputs=[CHUNK, self.points.particles, self._anchor_points, self.search],
+                block_dim=BLOCK,
+                device=d,
+            )
         else:
             still = self._still_bodies
             wp.launch(
-                contact_search.body_motion, self.n_bodies,
-                [body_pos, body_quat, still if body_velocity is None else body_velocity,
-                 still if body_omega is None else body_omega, self._anchor_pos, self._anchor_quat, self._extent,
-                 self.search],
+                contact_search.body_motion,
+                self.n_bodies,
+                [
+                    body_pos,
+                    body_quat,
+                    still if body_velocity is None else body_velocity,
+                    still if body_omega is None else body_omega,
+                    self._anchor_pos,
+                    self._anchor_quat,
+                    self._extent,
+                    self.search,
+                ],
                 device=d,
-            )  # fmt: skip
+            )
 
     def _search(self, body_pos, body_quat, forced: bool):
         """The search kernels (each returns at once unless begin_search flagged a search)."""
@@ -436,18 +472,37 @@ class Contacts:
         caps = self._capsules
         caps.position, caps.quat = body_pos, body_quat
         wp.launch(
-            contact_search.find_neighbours, (n_capsules, n_capsules),
-            [caps, n_capsules, self.domain, s, self.neighbours, self._anchor_pos, self._anchor_quat], device=d,
-        )  # fmt: skip
+            contact_search.find_neighbours,
+            (n_capsules, n_capsules),
+            [caps, n_capsules, self.domain, s, self.neighbours, self._anchor_pos, self._anchor_quat],
+            device=d,
+        )
         wp.launch_tiled(
-            contact_search.select_points, dim=[self.chunks.body.shape[0]],
-            inputs=[self.points, self.chunks, self.neighbours, caps, self.domain, s, g, int(self.deforming),
-                    self._anchor_points, self.active, self.near],
-            block_dim=BLOCK, device=d,
-        )  # fmt: skip
+            contact_search.select_points,
+            dim=[self.chunks.body.shape[0]],
+            inputs=[
+                self.points,
+                self.chunks,
+                self.neighbours,
+                caps,
+                self.domain,
+                s,
+                g,
+                int(self.deforming),
+                self._anchor_points,
+                self.active,
+                self.near,
+            ],
+            block_dim=BLOCK,
+            device=d,
+        )
         wp.launch(contact_search.insert_points, self.n_points, [s, g], device=d)
-        wp.launch(contact_search.find_partners, self.n_points, [self.points, s, g, self.domain, self.active, self.partners],
-                  device=d)  # fmt: skip
+        wp.launch(
+            contact_search.find_partners,
+            self.n_points,
+            [self.points, s, g, self.domain, self.active, self.partners],
+            device=d,
+        )
 
     def forces(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None):
         """Table 2 forces and the backstop on the points listed at the last search, at the
@@ -456,22 +511,50 @@ class Contacts:
         wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
         self.counts.zero_()  # the active-contact counters count this evaluation only
         wp.launch_tiled(
-            contact.contact_loads, dim=[self.chunks.body.shape[0]],
-            inputs=[self.points, self.chunks, self.partners, self.grid, self.active, self.neighbours, self.shapes,
-                    body_pos, body_quat, wall_velocity, self.law, self.domain, self._chunk_force, self._chunk_torque,
-                    self._reaction_force, self._reaction_torque, self.counts, self.extremes],
-            block_dim=BLOCK, device=d,
-        )  # fmt: skip
+            contact.contact_loads,
+            dim=[self.chunks.body.shape[0]],
+            inputs=[
+                self.points,
+                self.chunks,
+                self.partners,
+                self.grid,
+                self.active,
+                self.neighbours,
+                self.shapes,
+                body_pos,
+                body_quat,
+                wall_velocity,
+                self.law,
+                self.domain,
+                self._chunk_force,
+                self._chunk_torque,
+                self._reaction_force,
+                self._reaction_torque,
+                self.counts,
+                self.extremes,
+            ],
+            block_dim=BLOCK,
+            device=d,
+        )
         sums = (self._range_sums[0], self._range_sums[1])
         wp.launch(
-            contact.sum_ranges, self._range_force.shape[0],
-            [self._first_chunk, self._chunk_force, self._chunk_torque, self._reaction_force, self._reaction_torque, *sums],
+            contact.sum_ranges,
+            self._range_force.shape[0],
+            [
+                self._first_chunk,
+                self._chunk_force,
+                self._chunk_torque,
+                self._reaction_force,
+                self._reaction_torque,
+                *sums,
+            ],
             device=d,
-        )  # fmt: skip
+        )
         if self.comm is not None:
             self.comm.sum(self._range_sums)
-        wp.launch(fixed_point.read_loads, self._range_force.shape[0], [*sums, self._range_force, self._range_torque],
-                  device=d)  # fmt: skip
+        wp.launch(
+            fixed_point.read_loads, self._range_force.shape[0], [*sums, self._range_force, self._range_torque], device=d
+        )
 
     # --- host reads (outputs, tests) ----------------------------------------------------------
 
@@ -498,7 +581,9 @@ class Contacts:
         start, count = self.partners.start.numpy(), self.partners.count.numpy()
         listed = np.flatnonzero(self.active.numpy()[: self.n_markers])
         if np.any(start[listed] < 0):
-            raise ContactOverflowError("the last search's pairs did not fit the list; read diagnostics() and search again")
+            raise ContactOverflowError(
+                "the last search's pairs did not fit the list; read diagnostics() and search again"
+            )
         runs = [np.arange(a, a + c) for a, c in zip(start[listed], count[listed])]
         other = self.partners.ids.numpy()[np.concatenate(runs)] if runs else np.zeros(0, np.int32)
         own = np.repeat(listed, count[listed])

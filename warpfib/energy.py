@@ -22,6 +22,11 @@ class EnergyBudget:
     def measure(self) -> tuple:
         """(∫ 2ρν S:S dV, Σ F·u) of the last collision, lattice units."""
         fl = self.fluid
-        wp.launch(self._kernel, fl.grid, [fl.populations, fl.force, fl.body_force, fl.config.tau, self._cells], device=fl.device)
+        wp.launch(
+            self._kernel,
+            fl.grid,
+            [fl.populations, fl.force, fl.body_force, fl.config.tau, self._cells],
+            device=fl.device,
+        )
         dissipation, power = self._cells.numpy().reshape(-1, 2).astype(np.float64).sum(axis=0)
         return float(dissipation), float(power)

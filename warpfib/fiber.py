@@ -127,8 +127,20 @@ class FiberModel:
     takes_inside: bool = False  # whether `step` takes the fluid momentum inside the segments
     substeps: int = 1  # contact sub-steps a step bends in (RodModel.substep); 1: all in `step`
 
-    def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 capsule_radius=None, device=None, clock=None):  # fmt: skip
+    def __init__(
+        self,
+        n_bodies,
+        n_segments,
+        length,
+        diameter,
+        mass,
+        clamped,
+        gravity,
+        base_radius,
+        capsule_radius=None,
+        device=None,
+        clock=None,
+    ):
         self.device = d = wp.get_device(device)
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         self.n_bodies, self.n_segments = int(n_bodies), int(n_segments)
@@ -152,7 +164,9 @@ class FiberModel:
         shape.velocity = wp.zeros(per_segment, dtype=wp.vec3, device=d)
         shape.omega = wp.zeros(per_segment, dtype=wp.vec3, device=d)
         shape.edge = wp.zeros(per_edge, dtype=wp.vec3d, device=d)
-        shape.base_radius = wp.array(np.broadcast_to(base_radius, (self.n_bodies,)).astype(np.float32), dtype=float, device=d)
+        shape.base_radius = wp.array(
+            np.broadcast_to(base_radius, (self.n_bodies,)).astype(np.float32), dtype=float, device=d
+        )
         if capsule_radius is None:
             capsule_radius = wp.zeros(self.n_bodies, dtype=float, device=d)
         shape.capsule_radius = capsule_radius
@@ -162,10 +176,16 @@ class FiberModel:
     def motion(self) -> dict:
         """The bent shape as `MarkerSet.place` takes it (keyword arguments)."""
         s = self.shape
-        return {"segment_offset": s.offset, "segment_quat": s.quat, "segment_velocity": s.velocity, "segment_omega": s.omega}
+        return {
+            "segment_offset": s.offset,
+            "segment_quat": s.quat,
+            "segment_velocity": s.velocity,
+            "segment_omega": s.omega,
+        }
 
-    def step(self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array,
-             inside: wp.array | None = None):  # fmt: skip
+    def step(
+        self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array, inside: wp.array | None = None
+    ):
         """Advance all fibers under this step's segment forces (world frame, fluid and, unless
         None, contacts) measured with the body quaternions `quat`, and shape them anew. inside:
         the fluid momentum in each segment (InternalMomentum.segment_linear), for models that
@@ -215,8 +235,11 @@ class FiberModel:
         """Resume from `state`; a checkpoint written before the clip counters and the rod's
         fluid inside existed resumes with those counted from zero and measured afresh."""
         arrays = self._state_arrays()
-        fresh = {"inside": np.zeros((len(arrays["inside"]), 3)), "inside_step": np.full(self.n_bodies, NEVER)} \
-            if "inside" in arrays else {}  # fmt: skip
+        fresh = (
+            {"inside": np.zeros((len(arrays["inside"]), 3)), "inside_step": np.full(self.n_bodies, NEVER)}
+            if "inside" in arrays
+            else {}
+        )
         for key, array in arrays.items():
             name = f"bending/{key}"
             array.assign(state[name] if name in state or key not in fresh else fresh[key])
@@ -244,11 +267,27 @@ class RodModel(FiberModel):
     out_of_range = "open_joint_steps"
     takes_inside = True
 
-    def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, beta, marker_spacing, substeps=1, capsule_radius=None, device=None,
-                 clock=None):  # fmt: skip
-        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
-                         device, clock)  # fmt: skip
+    def __init__(
+        self,
+        n_bodies,
+        n_segments,
+        length,
+        diameter,
+        mass,
+        clamped,
+        gravity,
+        base_radius,
+        bending_stiffness,
+        beta,
+        marker_spacing,
+        substeps=1,
+        capsule_radius=None,
+        device=None,
+        clock=None,
+    ):
+        super().__init__(
+            n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device, clock
+        )
         d, n = self.device, self.n_segments
         h = self.length / n
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
@@ -263,8 +302,14 @@ class RodModel(FiberModel):
         rod.beta = float(beta)
         rod.dt = 1.0 / substeps
         rod.joint_limit = self.joint_limit
-        solve, frame = rod_operator(n, self.length, bending_stiffness, rod.segment_mass * substeps**2,
-                                    rod.segment_inertia * substeps**2, clamped)  # fmt: skip
+        solve, frame = rod_operator(
+            n,
+            self.length,
+            bending_stiffness,
+            rod.segment_mass * substeps**2,
+            rod.segment_inertia * substeps**2,
+            clamped,
+        )
         rod.solve = wp.array(solve, dtype=wp.float64, device=d)
         rod.frame = wp.array(frame, dtype=wp.float64, device=d)
         state = self.rod_state = kernels.RodState()
@@ -275,21 +320,31 @@ class RodModel(FiberModel):
         self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
         self.loads.inside_previous = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
         self.loads.inside_step = wp.full(self.n_bodies, NEVER, dtype=int, device=d)
-        self.out_of_range_means = (f"some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on "
-                                   "its outer side were more than 1 cell apart")  # fmt: skip
+        self.out_of_range_means = (
+            f"some cylinder joint turned more than {self.joint_limit:.3g} rad: the markers on "
+            "its outer side were more than 1 cell apart"
+        )
         self._shape(count=False)
 
     def _state_arrays(self) -> dict:
         s, loads = self.rod_state, self.loads
-        return {"angle": s.angle, "rate": s.rate, "load": s.load, "inside": loads.inside_previous,
-                "inside_step": loads.inside_step}  # fmt: skip
+        return {
+            "angle": s.angle,
+            "rate": s.rate,
+            "load": s.load,
+            "inside": loads.inside_previous,
+            "inside_step": loads.inside_step,
+        }
 
     def _advance(self):
         if self.substeps != 1:
             raise ValueError(f"this rod takes its steps in {self.substeps} sub-steps: call load, then substep")
-        wp.launch(kernels.rod_step, self.n_bodies,
-                  [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
-                  device=self.device)  # fmt: skip
+        wp.launch(
+            kernels.rod_step,
+            self.n_bodies,
+            [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
+            device=self.device,
+        )
 
     def load(self, fluid_force: wp.array, quat: wp.array, inside: wp.array | None = None):
         """The step's filtered load of the fluid (world-frame segment forces measured with the body
@@ -297,16 +352,23 @@ class RodModel(FiberModel):
         self.loads.fluid, self.loads.quat, self.loads.touching = fluid_force, quat, 0
         if inside is not None:
             self.loads.measured, self.loads.inside = 1, inside
-        wp.launch(kernels.rod_load, self.n_bodies, [self.geometry, self.rod, self.loads, self.rod_state, self.clock,
-                                                    self.flags], device=self.device)  # fmt: skip
+        wp.launch(
+            kernels.rod_load,
+            self.n_bodies,
+            [self.geometry, self.rod, self.loads, self.rod_state, self.clock, self.flags],
+            device=self.device,
+        )
 
     def substep(self, contact_force: wp.array, quat: wp.array):
         """One contact sub-step (1/substeps of a step): the step's filtered load plus the contacts'
         segment forces now (world frame, with the bodies' quaternions now), and the shape anew."""
         self.loads.contact, self.loads.quat = contact_force, quat
-        wp.launch(kernels.rod_substep, self.n_bodies,
-                  [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
-                  device=self.device)  # fmt: skip
+        wp.launch(
+            kernels.rod_substep,
+            self.n_bodies,
+            [self.geometry, self.rod, self.loads, self.rod_state, self._work, self.clock, self.flags],
+            device=self.device,
+        )
         self._shape(count=True)
 
     def _shape(self, count: bool):
@@ -318,25 +380,43 @@ class RodModel(FiberModel):
         return 0.5 * (edges[:, 1:, 1:] + edges[:, :-1, 1:])
 
 
-
 class LinearBeamModel(FiberModel):
     """The linear quasistatic beam of the module docstring, EI = bending_stiffness: the paper's
     as it ran it (paper = True: the quasistatic deflection of every step, slopes clipped and
     counted) or relaxed and stopped at a slope of 1 (paper = False)."""
 
     out_of_range = "large_deflection_steps"
-    out_of_range_means = (f"a cylinder bent beyond the small-deflection range (|dw| > {SMALL_DEFLECTION:g} d) where "
-                          "the linear beam model holds")  # fmt: skip
+    out_of_range_means = (
+        f"a cylinder bent beyond the small-deflection range (|dw| > {SMALL_DEFLECTION:g} d) where "
+        "the linear beam model holds"
+    )
 
-    def __init__(self, n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius,
-                 bending_stiffness, paper=False, capsule_radius=None, device=None, clock=None):  # fmt: skip
-        super().__init__(n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius,
-                         device, clock)  # fmt: skip
+    def __init__(
+        self,
+        n_bodies,
+        n_segments,
+        length,
+        diameter,
+        mass,
+        clamped,
+        gravity,
+        base_radius,
+        bending_stiffness,
+        paper=False,
+        capsule_radius=None,
+        device=None,
+        clock=None,
+    ):
+        super().__init__(
+            n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device, clock
+        )
         d, n = self.device, self.n_segments
         self.paper = bool(paper)
         operator = BeamOperator(n, self.length, "clamped" if clamped else "free")
         beam = self.beam = kernels.Linear()
-        beam.response = wp.array(operator.response / (bending_stiffness * operator.segment_length), dtype=wp.float64, device=d)
+        beam.response = wp.array(
+            operator.response / (bending_stiffness * operator.segment_length), dtype=wp.float64, device=d
+        )
         beam.edge_map = wp.array(operator.edge_map, dtype=wp.float64, device=d)
         beam.relaxation = 1.0 if self.paper else RELAXATION
         beam.deflection_limit = SMALL_DEFLECTION * self.diameter
@@ -347,13 +427,20 @@ class LinearBeamModel(FiberModel):
         return {"deflection": self._deflection}
 
     def _advance(self):
-        wp.launch(kernels.linear_step, self.n_bodies,
-                  [self.geometry, self.beam, self.loads, self._deflection, self.clock, self.flags], device=self.device)  # fmt: skip
+        wp.launch(
+            kernels.linear_step,
+            self.n_bodies,
+            [self.geometry, self.beam, self.loads, self._deflection, self.clock, self.flags],
+            device=self.device,
+        )
 
     def _shape(self, count: bool):
-        wp.launch(kernels.linear_shape, self.n_bodies,
-                  [self.geometry, self.beam, self._deflection, self.shape, self.clock, int(count), self.flags],
-                  device=self.device)  # fmt: skip
+        wp.launch(
+            kernels.linear_shape,
+            self.n_bodies,
+            [self.geometry, self.beam, self._deflection, self.shape, self.clock, int(count), self.flags],
+            device=self.device,
+        )
 
     def deflection(self) -> np.ndarray:
         """Nodal deflections w (n, n_s, 2), the beam's unknowns."""
@@ -379,13 +466,16 @@ class LinearBeamModel(FiberModel):
         lines = [super().warning()]
         clipped = int(self.flags.numpy()[kernels.CLIPPED])
         if clipped:
-            lines.append(f"in {clipped} steps a cylinder segment's slope |dw_e|/dx1 reached 1 and was clipped there "
-                         f"(series: {CLIPPED_KEY})")  # fmt: skip
+            lines.append(
+                f"in {clipped} steps a cylinder segment's slope |dw_e|/dx1 reached 1 and was clipped there "
+                f"(series: {CLIPPED_KEY})"
+            )
         return "; ".join(line for line in lines if line) or None
 
 
-def rod_operator(n: int, length: float, bending_stiffness: float, segment_mass: float, segment_inertia: float,
-                 clamped: bool):  # fmt: skip
+def rod_operator(
+    n: int, length: float, bending_stiffness: float, segment_mass: float, segment_inertia: float, clamped: bool
+):
     """(solve (n, n + 1), frame (n,)) of the rod update, float64: dpsi = solve . [rhs, -frame . psi].
 
     The system matrix is M0 + K (module docstring; a sub-step of dt lattice steps passes the

@@ -76,11 +76,21 @@ class FlowRateControl:
         if fl.comm is not None:
             self._whole.assign(fl.comm.gather(self._partial.numpy()))
         wp.launch(
-            kernels.hold_flow_rate, 1,
-            [self.clock, INTERVAL, self._whole, self.axis, float(fl.block.cells), self.target, RESPONSE_STEPS,
-             self._control, fl.body_force],
+            kernels.hold_flow_rate,
+            1,
+            [
+                self.clock,
+                INTERVAL,
+                self._whole,
+                self.axis,
+                float(fl.block.cells),
+                self.target,
+                RESPONSE_STEPS,
+                self._control,
+                fl.body_force,
+            ],
             device=fl.device,
-        )  # fmt: skip
+        )
 
     def _reduce(self, every: int):
         """The own planes' partial sums of the momentum, at steps that are multiples of `every`."""
@@ -88,8 +98,18 @@ class FlowRateControl:
         wp.launch_tiled(
             self._kernel,
             dim=[self._partial.shape[0]],
-            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.clock, int(every), fl.block.first,
-                    self._chunks, CHUNK, self._partial],  # fmt: skip
+            inputs=[
+                fl.populations,
+                fl.force,
+                fl.body_force,
+                fl.wall_velocity,
+                self.clock,
+                int(every),
+                fl.block.first,
+                self._chunks,
+                CHUNK,
+                self._partial,
+            ],
             block_dim=BLOCK,
             device=fl.device,
         )

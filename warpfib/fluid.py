@@ -46,7 +46,9 @@ class LatticeConfig:
                 raise ValueError(f"shape: n{axis} = {n} is not allowed; every grid dimension must be >= 3")
         object.__setattr__(self, "shape", tuple(int(n) for n in shape))
         if not isinstance(self.tau, (int, float)) or not np.isfinite(self.tau) or self.tau <= 0.5:
-            raise ValueError(f"tau = {self.tau!r} is not allowed: tau must be a number > 0.5 (viscosity (tau - 1/2)/3 > 0)")
+            raise ValueError(
+                f"tau = {self.tau!r} is not allowed: tau must be a number > 0.5 (viscosity (tau - 1/2)/3 > 0)"
+            )
         if self.collision not in COLLISIONS:
             raise ValueError(f"collision = {self.collision!r} is not allowed; choose one of {', '.join(COLLISIONS)}")
         if self.storage not in STORAGE_DTYPES:
@@ -64,7 +66,9 @@ class LatticeConfig:
                 )
         for name, vel in self.wall_velocity.items():
             if name not in FACES or self.face(name) != "wall":
-                raise ValueError(f"wall_velocity: {name!r} is not a wall face; walls here: {', '.join(self.walls) or 'none'}")
+                raise ValueError(
+                    f"wall_velocity: {name!r} is not a wall face; walls here: {', '.join(self.walls) or 'none'}"
+                )
             normal = FACES.index(name) // 2
             if len(vel) != 3 or vel[normal] != 0.0:
                 raise ValueError(f"wall_velocity: {name} = {vel!r}; give three numbers with zero normal component")
@@ -159,7 +163,12 @@ class Fluid:
         """Initialise to equilibrium; rho (nx, ny, nz) and u (nx, ny, nz, 3) indexed [x, y, z].
         A uniform state needs no field arrays; a field is staged through the on-demand arrays."""
         if np.ndim(rho) == 0 and np.ndim(u) == 1:
-            wp.launch(self.kernels.uniform_equilibrium, self.grid, [float(rho), wp.vec3(*u), self.populations], device=self.device)
+            wp.launch(
+                self.kernels.uniform_equilibrium,
+                self.grid,
+                [float(rho), wp.vec3(*u), self.populations],
+                device=self.device,
+            )
             return
         self._fields()
         rho = np.broadcast_to(np.asarray(rho, dtype=np.float32), self.config.shape)
@@ -170,7 +179,9 @@ class Fluid:
 
     def load_populations(self, populations: np.ndarray, steps: int):
         """Restore shifted populations (as `populations.numpy()` gave them) and the step count."""
-        if populations.shape != self.populations.shape or populations.dtype != wp.dtype_to_numpy(self.populations.dtype):
+        if populations.shape != self.populations.shape or populations.dtype != wp.dtype_to_numpy(
+            self.populations.dtype
+        ):
             raise ValueError(
                 f"populations of shape {populations.shape} ({populations.dtype}) do not fit this lattice "
                 f"{self.populations.shape} ({self.config.storage})"
@@ -180,8 +191,14 @@ class Fluid:
         self.steps = int(steps)
 
     def _launch_step(self, parity: int):
-        args = [self._buffers[parity], self._buffers[1 - parity], self.force, self.body_force, self.wall_velocity,
-                *self.config.omegas]  # fmt: skip
+        args = [
+            self._buffers[parity],
+            self._buffers[1 - parity],
+            self.force,
+            self.body_force,
+            self.wall_velocity,
+            *self.config.omegas,
+        ]
         kernel = self.kernels.stream_collide_select if self.stream == "select" else self.kernels.stream_collide
         wp.launch(kernel, self.grid, args, device=self.device, block_dim=STREAMS[self.stream])
 

@@ -90,8 +90,15 @@ class ImmersedBoundary:
     raises then.
     """
 
-    def __init__(self, fluid, weight: np.ndarray, segment_start: np.ndarray, segment_body: np.ndarray, iterations=1,
-                 node_capacity=None):  # fmt: skip
+    def __init__(
+        self,
+        fluid,
+        weight: np.ndarray,
+        segment_start: np.ndarray,
+        segment_body: np.ndarray,
+        iterations=1,
+        node_capacity=None,
+    ):
         if not fluid.config.force_field:
             raise ValueError("the fluid needs force_field=True for an immersed boundary")
         if iterations < 1:
@@ -102,7 +109,9 @@ class ImmersedBoundary:
         n = len(weight)
         self.n_markers = n
         # a float32 device array is used as it is
-        self.weight = weight if isinstance(weight, wp.array) else wp.array(np.asarray(weight, np.float32), dtype=float, device=d)
+        self.weight = (
+            weight if isinstance(weight, wp.array) else wp.array(np.asarray(weight, np.float32), dtype=float, device=d)
+        )
         self.n_segments = len(segment_body)
         self.segment_force = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
@@ -121,7 +130,9 @@ class ImmersedBoundary:
         self._chunk_body = wp.array(np.asarray(segment_body, np.int32)[segments], dtype=int, device=d)
         cfg = fluid.config
         self.block = fluid.block.grid()
-        self._prepare_nodes, self._boundary_states = ibm.make_prepare_nodes(cfg.storage, cfg.periodic, fluid.moving_walls)
+        self._prepare_nodes, self._boundary_states = ibm.make_prepare_nodes(
+            cfg.storage, cfg.periodic, fluid.moving_walls
+        )
         _, ny, nx = fluid.grid
         # (u*, rho) of the planes next to the own ones: below, first own, last own, above
         self._planes = None if fluid.comm is None else wp.zeros((4, ny, nx), dtype=wp.vec4, device=d)
@@ -149,8 +160,10 @@ class ImmersedBoundary:
         the device)."""
         needed = max(int(self._peak.numpy()[0]), self.nodes)
         if needed > self.node_capacity:
-            raise FloatingPointError(f"immersed boundary: a step needed {needed} stencil nodes, more than the node "
-                                     f"capacity {self.node_capacity} sized for the bodies' shapes")  # fmt: skip
+            raise FloatingPointError(
+                f"immersed boundary: a step needed {needed} stencil nodes, more than the node "
+                f"capacity {self.node_capacity} sized for the bodies' shapes"
+            )
 
     def apply(self, pos: wp.array, target: wp.array, body_pos: wp.array):
         """Force the fluid toward the target velocities at marker positions; fill segment loads.
@@ -165,15 +178,18 @@ class ImmersedBoundary:
         wp.launch(ibm.release_nodes, cap, [*listing, self._slot, field, self._peak], device=d)
         self._listed.zero_()
         wp.launch_tiled(
-            ibm.claim_nodes, dim=[-(-self.n_markers // self._claim_block)],
+            ibm.claim_nodes,
+            dim=[-(-self.n_markers // self._claim_block)],
             inputs=[pos, self.block, cap, self._slot, self._node_cell, self._listed],
-            block_dim=self._claim_block, device=d,
-        )  # fmt: skip
+            block_dim=self._claim_block,
+            device=d,
+        )
         wp.launch(
-            self._prepare_nodes, cap,
+            self._prepare_nodes,
+            cap,
             [fl.populations, fl.body_force, fl.wall_velocity, *listing, self._node_state, self._acc],
             device=d,
-        )  # fmt: skip
+        )
         if fl.comm is not None:
             self._adopt_ghost_states()
         self._loads.zero_()
@@ -181,25 +197,53 @@ class ImmersedBoundary:
             if it and fl.comm is not None:
                 fl.comm.exchange_planes(fl.force, fl.block)  # the ghost nodes' sums are the neighbours'
             wp.launch_tiled(
-                ibm.force_markers, dim=[self._chunk_body.shape[0]],
-                inputs=[self._chunk_start, self._chunk_body, self._chunk_segment, pos, target, self.weight, body_pos,
-                        self.block, self._slot, self._node_state, field, int(it == 0), self._acc, *self._load_sums],
-                block_dim=self._chunk_block, device=d,
-            )  # fmt: skip
+                ibm.force_markers,
+                dim=[self._chunk_body.shape[0]],
+                inputs=[
+                    self._chunk_start,
+                    self._chunk_body,
+                    self._chunk_segment,
+                    pos,
+                    target,
+                    self.weight,
+                    body_pos,
+                    self.block,
+                    self._slot,
+                    self._node_state,
+                    field,
+                    int(it == 0),
+                    self._acc,
+                    *self._load_sums,
+                ],
+                block_dim=self._chunk_block,
+                device=d,
+            )
             wp.launch(ibm.settle_nodes, cap, [*listing, self._acc, field], device=d)
         if fl.comm is not None:
             fl.comm.sum(self._loads)
-        wp.launch(fixed_point.read_loads, self.n_segments, [*self._load_sums, self.segment_force, self.segment_torque],
-                  device=d)  # fmt: skip
+        wp.launch(
+            fixed_point.read_loads,
+            self.n_segments,
+            [*self._load_sums, self.segment_force, self.segment_torque],
+            device=d,
+        )
 
     def _adopt_ghost_states(self):
         """(u*, rho) of the nodes in ghost planes from the slabs that own those planes."""
         fl, p = self.fluid, self._planes
-        wp.launch(self._boundary_states, (2, *p.shape[1:]), [fl.populations, fl.body_force, fl.wall_velocity,
-                                                              self.block, p], device=fl.device)  # fmt: skip
+        wp.launch(
+            self._boundary_states,
+            (2, *p.shape[1:]),
+            [fl.populations, fl.body_force, fl.wall_velocity, self.block, p],
+            device=fl.device,
+        )
         fl.comm.exchange(p[2], p[0], p[1], p[3])
-        wp.launch(ibm.adopt_ghost_states, self.node_capacity, [self._listed, self.node_capacity, self._node_cell,
-                                                                self.block, p, self._node_state], device=fl.device)  # fmt: skip
+        wp.launch(
+            ibm.adopt_ghost_states,
+            self.node_capacity,
+            [self._listed, self.node_capacity, self._node_cell, self.block, p, self._node_state],
+            device=fl.device,
+        )
 
 
 class InternalMomentum:
@@ -229,7 +273,7 @@ class InternalMomentum:
         # so at most floor(2 h) + 3 cells a side (one more against float32 rounding).
         piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / self.segments)
         side = np.floor(2.0 * (np.hypot(piece, radius) + 1.0)) + 4
-        self.chunks = int(-(-int(side.max()) ** 3 // self.CHUNK))
+        self.chunks = int(-(-(int(side.max()) ** 3) // self.CHUNK))
         bent = self.segments > 1
         rows = self.n * (2 + (self.segments if bent else 0))  # linear, angular, then the segments' linear
         self._sums = wp.zeros((rows, fixed_point.COUNTED), dtype=wp.int64, device=d)
@@ -244,16 +288,34 @@ class InternalMomentum:
         """Fill linear/angular from the bodies' float32 positions and orientations (device arrays)
         and, for bending cylinders, the segment transforms (n · segments entries, vec3 / quat)."""
         if (segment_offset is None) != (self.segments == 1):
-            raise ValueError(f"segment_offset / segment_quat: give them exactly when segments > 1 (here {self.segments})")
+            raise ValueError(
+                f"segment_offset / segment_quat: give them exactly when segments > 1 (here {self.segments})"
+            )
         shape = self._straight if segment_offset is None else (segment_offset, segment_quat)
         fl = self.fluid
         self._sums.zero_()
         wp.launch_tiled(
             self._kernel,
             dim=[self.n, self.segments * self.chunks],
-            inputs=[fl.populations, fl.force, fl.body_force, fl.wall_velocity, self.CHUNK, self.chunks, self.block,
-                    body_pos, body_quat, self.radius, self.half_length, self.sphere, self.segments, *shape,
-                    self.linear, self.angular, self.segment_linear],  # fmt: skip
+            inputs=[
+                fl.populations,
+                fl.force,
+                fl.body_force,
+                fl.wall_velocity,
+                self.CHUNK,
+                self.chunks,
+                self.block,
+                body_pos,
+                body_quat,
+                self.radius,
+                self.half_length,
+                self.sphere,
+                self.segments,
+                *shape,
+                self.linear,
+                self.angular,
+                self.segment_linear,
+            ],
             block_dim=self.BLOCK,
             device=fl.device,
         )

@@ -111,7 +111,9 @@ def _blade_frames(settings):
 def _blade_extent(settings):
     """Radial start (inside the hub), middle radius, and half sizes along (e_r, c, n)."""
     start, tip = 0.25 * settings.hub_diameter, 0.5 * settings.diameter
-    return 0.5 * (start + tip), np.array([0.5 * (tip - start), 0.5 * settings.blade_width, 0.5 * settings.blade_thickness])
+    return 0.5 * (start + tip), np.array(
+        [0.5 * (tip - start), 0.5 * settings.blade_width, 0.5 * settings.blade_thickness]
+    )
 
 
 def _blades(settings, spacing):
@@ -122,8 +124,17 @@ def _blades(settings, spacing):
         for k in range(3):  # the two faces across each box axis
             i, j = [a for a in range(3) if a != k]
             for side in (1.0, -1.0):
-                faces.append(_rectangle(centre + side * half[k] * axes[k], axes[i], 2 * half[i], axes[j], 2 * half[j],
-                                        side * axes[k], spacing))  # fmt: skip
+                faces.append(
+                    _rectangle(
+                        centre + side * half[k] * axes[k],
+                        axes[i],
+                        2 * half[i],
+                        axes[j],
+                        2 * half[j],
+                        side * axes[k],
+                        spacing,
+                    )
+                )
         positions, normals, areas = (np.concatenate(column) for column in zip(*faces))
         distance = lambda p, c=centre, a=axes: _box_distance((p - c) @ a.T, half)  # noqa: E731
         yield _Part(positions, normals, areas, distance, _box_capsules(centre, axes, half))
@@ -216,8 +227,10 @@ def impeller_mesh(settings) -> tuple:
     side = [(k, (k + 1) % MESH_SIDES, MESH_SIDES + (k + 1) % MESH_SIDES, MESH_SIDES + k) for k in range(MESH_SIDES)]
     caps = [tuple(range(MESH_SIDES - 1, -1, -1)), tuple(range(MESH_SIDES, 2 * MESH_SIDES))]
     lid = settings.lid - settings.centre[2]
-    for diameter, bottom, top in ((settings.hub_diameter, -0.5 * settings.hub_height, 0.5 * settings.hub_height),
-                                  (settings.shaft_diameter, 0.5 * settings.hub_height, lid)):  # fmt: skip
+    for diameter, bottom, top in (
+        (settings.hub_diameter, -0.5 * settings.hub_height, 0.5 * settings.hub_height),
+        (settings.shaft_diameter, 0.5 * settings.hub_height, lid),
+    ):
         r = 0.5 * diameter * ring
         add(np.concatenate([r + [0.0, 0.0, bottom], r + [0.0, 0.0, top]]), side + caps)
     return np.concatenate(points), np.array(counts), np.array(indices)
@@ -252,8 +265,10 @@ def check_clear_of_particles(scene):
 def compact(row: dict) -> dict:
     """The row with float64 arrays in float32 (positions to ~1e-5 cells in a 250-cell tank),
     so that the series of hundreds of cylinders over hundreds of revolutions stays small."""
-    return {k: v.astype(np.float32) if isinstance(v, np.ndarray) and v.ndim and v.dtype == np.float64 else v
-            for k, v in row.items()}  # fmt: skip
+    return {
+        k: v.astype(np.float32) if isinstance(v, np.ndarray) and v.ndim and v.dtype == np.float64 else v
+        for k, v in row.items()
+    }
 
 
 class Impeller:
@@ -276,8 +291,9 @@ class Impeller:
         self.count = markers.count
         self.areas = markers.areas.astype(np.float32)
         self.centre = tuple(float(c) for c in s.centre)
-        self._template_position = wp.array((markers.positions - retraction * markers.normals).astype(np.float32),
-                                           dtype=wp.vec3, device=d)  # fmt: skip
+        self._template_position = wp.array(
+            (markers.positions - retraction * markers.normals).astype(np.float32), dtype=wp.vec3, device=d
+        )
         self._template_normal = wp.array(markers.normals.astype(np.float32), dtype=wp.vec3, device=d)
         # bounding capsules of the true surface for the contact search, placed with the markers
         self._template_capsules = capsule_array(impeller_capsules(s), d)
@@ -335,26 +351,42 @@ class Impeller:
         """The markers and bounding capsules at the angle and speed of the clock's step."""
         centre, ramp = wp.vec3(*self.centre), self.settings.ramp_steps
         wp.launch(
-            kernels.place_impeller, self.count,
-            [self._template_position, self._template_normal, centre, self.clock, self._rate, ramp, self.position,
-             self.normal, self.velocity],
+            kernels.place_impeller,
+            self.count,
+            [
+                self._template_position,
+                self._template_normal,
+                centre,
+                self.clock,
+                self._rate,
+                ramp,
+                self.position,
+                self.normal,
+                self.velocity,
+            ],
             device=self.device,
-        )  # fmt: skip
+        )
         wp.launch(
-            kernels.place_capsules, self.capsules.shape[0],
-            [self._template_capsules, centre, self.clock, self._rate, ramp, self.capsules], device=self.device,
-        )  # fmt: skip
+            kernels.place_capsules,
+            self.capsules.shape[0],
+            [self._template_capsules, centre, self.clock, self._rate, ramp, self.capsules],
+            device=self.device,
+        )
 
     def _record_fluid_torque(self, segment_torque: wp.array):
         """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
         wp.launch(
-            kernels.record_fluid_torque, 1, [segment_torque, self.first_range, self.n_ranges, self.history, self._cursor],
+            kernels.record_fluid_torque,
+            1,
+            [segment_torque, self.first_range, self.n_ranges, self.history, self._cursor],
             device=self.device,
-        )  # fmt: skip
+        )
 
     def add_solids_torque(self, total_torque: wp.array, weight: float):
         """Add a contact sub-step's torque on the impeller (Contacts.obstacle_total_torque)."""
-        wp.launch(kernels.add_solids_torque, 1, [total_torque, float(weight), self.history, self._cursor], device=self.device)
+        wp.launch(
+            kernels.add_solids_torque, 1, [total_torque, float(weight), self.history, self._cursor], device=self.device
+        )
 
     def drive_torque(self) -> np.ndarray:
         """(k, 2) drive torque (fluid, solids) of each step recorded since the last read, oldest
@@ -397,8 +429,11 @@ class Impeller:
 
     def state(self) -> dict:
         slot, recorded = self._read_cursor()
-        return {"impeller/torque_history": self.history.numpy().copy(), "impeller/recorded": np.int64(recorded),
-                "impeller/slot": np.int64(slot)}  # fmt: skip
+        return {
+            "impeller/torque_history": self.history.numpy().copy(),
+            "impeller/recorded": np.int64(recorded),
+            "impeller/slot": np.int64(slot),
+        }
 
     def load_state(self, state: dict):
         self.history.assign(state["impeller/torque_history"])

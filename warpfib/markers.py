@@ -219,7 +219,9 @@ class MarkerSet:
         if (segment_velocity is None) != (segment_omega is None):
             raise ValueError("segment_velocity and segment_omega: give both or neither")
         if segment_offset is None and segment_velocity is not None:
-            raise ValueError("segment_velocity and segment_omega move bent segments: give segment_offset and segment_quat too")
+            raise ValueError(
+                "segment_velocity and segment_omega move bent segments: give segment_offset and segment_quat too"
+            )
         selection = [int(bodies is not None), self.body if bodies is None else bodies]
         template = [self.template_position, self.template_normal, self.template_start, self.offsets, self.body]
         if segment_offset is None:
@@ -229,11 +231,17 @@ class MarkerSet:
             needed = self.n_bodies * self.n_segments
             if segment_velocity is None:
                 segment_velocity = segment_omega = self._still_segments(needed)
-            segments = {"segment_offset": segment_offset, "segment_quat": segment_quat,
-                        "segment_velocity": segment_velocity, "segment_omega": segment_omega}  # fmt: skip
+            segments = {
+                "segment_offset": segment_offset,
+                "segment_quat": segment_quat,
+                "segment_velocity": segment_velocity,
+                "segment_omega": segment_omega,
+            }
             for name, array in segments.items():
                 if array.shape[0] < needed:
-                    raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {needed} (n_bodies · n_segments)")
+                    raise ValueError(
+                        f"{name} has {array.shape[0]} entries; this marker set needs {needed} (n_bodies · n_segments)"
+                    )
             kernel = place_deformed_markers
             inputs = [*template, *selection, self.template_segment, self.n_segments, *segments.values()]
         wp.launch(

@@ -135,8 +135,16 @@ def tank_figures(runs, start=None, length=None) -> dict:
             line = axes[1].plot(r.time_n, tank.mean_deflection(r), ls=styles[id(r)], label=label(r))[0]
             shade(axes[1], r, line.get_color())
         if len(flexible) < len(particles):  # a rigid run has no line here: say why
-            axes[1].text(0.5, 0.5 if not flexible else 0.9, RIGID_NOTE, transform=axes[1].transAxes, ha="center",
-                         va="center", fontsize="small", color="0.4")  # fmt: skip
+            axes[1].text(
+                0.5,
+                0.5 if not flexible else 0.9,
+                RIGID_NOTE,
+                transform=axes[1].transAxes,
+                ha="center",
+                va="center",
+                fontsize="small",
+                color="0.4",
+            )
         axes[0].set_ylabel(r"$\langle z_p \rangle / H$")
         axes[1].set_ylabel(r"$\langle \Delta w \rangle / d$")
         axes[1].set_xlabel("$tN$ (shaded: the steady window averaged over)")
@@ -190,8 +198,13 @@ def tank_figures(runs, start=None, length=None) -> dict:
             sigma = [r.sigma for r in group]
             means = [tank.steady_means(r, windows[id(r)]) for r in group]
             for key, marker in (("total", "o"), ("fluid", "s"), ("solids", "^")):
-                ax.semilogx(sigma, [m[f"Po_{key}"] for m in means], marker=marker, fillstyle=fill,
-                            label=f"ℓ/d = {aspect:.3g}, {key}")  # fmt: skip
+                ax.semilogx(
+                    sigma,
+                    [m[f"Po_{key}"] for m in means],
+                    marker=marker,
+                    fillstyle=fill,
+                    label=f"ℓ/d = {aspect:.3g}, {key}",
+                )
         ax.set_xlabel(r"$\sigma$")
         ax.set_ylabel(r"time-averaged Po")
         ax.legend(fontsize="x-small")

@@ -33,7 +33,14 @@ NEAR = 1.25  # how far past the measured range (a factor) a scene still counts a
 
 def run_key(run: dict) -> tuple:
     """What makes two measured runs the same run (a newer one replaces an older one)."""
-    return (run["device"], run["problem"], run["box"], run["d"], run["preset"], json.dumps(run["knobs"], sort_keys=True))
+    return (
+        run["device"],
+        run["problem"],
+        run["box"],
+        run["d"],
+        run["preset"],
+        json.dumps(run["knobs"], sort_keys=True),
+    )
 
 
 def load_table(path=TABLE_PATH) -> list:
@@ -99,9 +106,11 @@ class ErrorBand:
 
     def line(self, scene) -> str:
         at = _lengths(self.problem, self.measured_d)
-        band = f"{100 * self.low:.2g} % measured at {at}" if self.low == self.high else (
-            f"{100 * self.low:.2g}-{100 * self.high:.2g} % measured at {at}"
-        )  # fmt: skip
+        band = (
+            f"{100 * self.low:.2g} % measured at {at}"
+            if self.low == self.high
+            else (f"{100 * self.low:.2g}-{100 * self.high:.2g} % measured at {at}")
+        )
         runs = f"{self.problem} runs" + (f" in the {self.box} box" if self.box else "")
         name, per_d = _scale_name(self.problem)
         return (
@@ -136,7 +145,9 @@ def expected_error(scene, runs: list) -> ErrorBand:
     name, per_d = _scale_name(problem)
     measured = {r["d"] for r in matching}
     if not _near(d, measured):
-        raise LookupError(f"no measured {problem} runs near {name} = {per_d * d:.3g} (measured at {_lengths(problem, measured)})")
+        raise LookupError(
+            f"no measured {problem} runs near {name} = {per_d * d:.3g} (measured at {_lengths(problem, measured)})"
+        )
     taus = {r["tau"] for r in matching}
     if not _near(scene.fluid.tau - 0.5, [t - 0.5 for t in taus]):
         listed = ", ".join(f"{t:g}" for t in sorted(taus))
@@ -148,8 +159,10 @@ def expected_error(scene, runs: list) -> ErrorBand:
             by_d.setdefault(r["d"], []).append(abs(r["error"]))
     errors = {d: float(np.mean(e)) for d, e in sorted(by_d.items())}
     if not _near(d, errors):
-        raise LookupError(f"no measured {problem} runs near {name} = {per_d * d:.3g} at tau = {tau:g} "
-                          f"(measured there at {_lengths(problem, errors)})")  # fmt: skip
+        raise LookupError(
+            f"no measured {problem} runs near {name} = {per_d * d:.3g} at tau = {tau:g} "
+            f"(measured there at {_lengths(problem, errors)})"
+        )
     below, above = [m for m in errors if m <= d], [m for m in errors if m >= d]
     low, high = (below[-1] if below else above[0]), (above[0] if above else below[-1])
     if low == high:
@@ -159,9 +172,17 @@ def expected_error(scene, runs: list) -> ErrorBand:
         value = math.exp((1 - f) * math.log(max(errors[low], 1e-9)) + f * math.log(max(errors[high], 1e-9)))
     pair = (errors[low], errors[high])
     return ErrorBand(
-        problem, matching[0]["quantity"], d, value, min(pair), max(pair), tuple(sorted({low, high})), tau,
-        matching[0]["device"], matching[0]["box"],
-    )  # fmt: skip
+        problem,
+        matching[0]["quantity"],
+        d,
+        value,
+        min(pair),
+        max(pair),
+        tuple(sorted({low, high})),
+        tau,
+        matching[0]["device"],
+        matching[0]["box"],
+    )
 
 
 def resolution(scene) -> float:
@@ -215,7 +236,7 @@ def lines(scene, device: str, runs=None) -> list:
         time = (
             f"expected run time ≈ {_duration(1e-3 * ms * scene.steps)} on {device} ({scene.steps} steps at ≈ {ms:.3g} ms "
             f"a step, fitted to {len(fitted)} measured {problem} runs there)"
-        )  # fmt: skip
+        )
     except LookupError as why:
         time = f"expected run time: {why}"
     return [error, time]

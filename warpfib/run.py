@@ -87,8 +87,9 @@ class _Alone:
 ALONE = _Alone()
 
 
-def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, overwrite=False, stop=None,
-        team=ALONE) -> Path:  # fmt: skip
+def run(
+    scene: Scene, device=None, out_dir=None, steps=None, progress=True, overwrite=False, stop=None, team=ALONE
+) -> Path:
     """Run `scene` from the start into a new run directory (an existing one only with
     `overwrite`, and not while another process writes it); returns the series path. RunError
     before anything is written if the device or the directory cannot be used; SceneError if the
@@ -109,8 +110,9 @@ def run(scene: Scene, device=None, out_dir=None, steps=None, progress=True, over
             _clear(out, overwrite)
             write_text(out / SCENE_FILE, scene.text)
             outputs = _Outputs.create(out, scene, scene.derived() | {"device": str(device)}, stage_writer, first)
-            checkpoint = Checkpoint(scene.text, 0, target, team.recorded(requested, device), 0, -1, outputs.files,
-                                    start)  # fmt: skip
+            checkpoint = Checkpoint(
+                scene.text, 0, target, team.recorded(requested, device), 0, -1, outputs.files, start
+            )
             write_checkpoint(out / CHECKPOINT_FILE, checkpoint)  # last: it makes the directory resumable
         checkpoint = team.share(checkpoint and replace(checkpoint, state={}))  # the others need no arrays
         return _advance(sim, out, checkpoint, outputs or _Outputs.elsewhere(checkpoint), stop, progress, team, first)
@@ -223,16 +225,25 @@ def check_run_directory(out: Path) -> tuple:
     except OSError as err:
         raise RunError(f"{scene_file} cannot be read: {reason(err)}") from None
     if on_disk != checkpoint.scene:
-        raise RunError(f"{scene_file} differs from the scene in the checkpoint: {_first_difference(checkpoint.scene, on_disk)}")
+        raise RunError(
+            f"{scene_file} differs from the scene in the checkpoint: {_first_difference(checkpoint.scene, on_disk)}"
+        )
     scene = Scene.from_text(checkpoint.scene, name=out.name)
     if checkpoint.rows > 0 and not checkpoint.digests:
-        raise RunError(f"{out / CHECKPOINT_FILE} records no digests of the outputs it follows (written before warpfib "
-                       "recorded them), so what it would carry forward cannot be checked; resume it with the "
-                       "warpfib that wrote it")  # fmt: skip
+        raise RunError(
+            f"{out / CHECKPOINT_FILE} records no digests of the outputs it follows (written before warpfib "
+            "recorded them), so what it would carry forward cannot be checked; resume it with the "
+            "warpfib that wrote it"
+        )
     try:
         if SERIES_FILE in checkpoint.outputs:
-            SeriesFile.check(out / SERIES_FILE, checkpoint.scene, checkpoint.rows, checkpoint.last_output,
-                             _digests_of(checkpoint, SERIES_FILE))  # fmt: skip
+            SeriesFile.check(
+                out / SERIES_FILE,
+                checkpoint.scene,
+                checkpoint.rows,
+                checkpoint.last_output,
+                _digests_of(checkpoint, SERIES_FILE),
+            )
         if PLAYBACK_FILE in checkpoint.outputs:
             from warpfib.io.usd import UsdWriter
 
@@ -256,12 +267,22 @@ def _no_checkpoint(out: Path) -> str:
     path, scene_file = out / CHECKPOINT_FILE, out / SCENE_FILE
     what = "is not a file" if path.exists() else "is a broken link" if path.is_symlink() else "is missing"
     parts = (parts_folder(out / SERIES_FILE), parts_folder(out / PLAYBACK_FILE))
-    outputs = [p for folder in parts if folder.is_dir() for p in folder.iterdir() if not p.name.startswith(("static", "manifest"))]
+    outputs = [
+        p
+        for folder in parts
+        if folder.is_dir()
+        for p in folder.iterdir()
+        if not p.name.startswith(("static", "manifest"))
+    ]
     if outputs or not scene_file.is_file():  # rows or frames (the set-up writes the stage's static layers)
-        return (f"{path} {what}, so {out} cannot be resumed; its outputs are left as they are "
-                f"(keep them, and start a new run with another --out)")  # fmt: skip
-    return (f"{path} {what}: the run stopped before its first output; start it again with "
-            f"warpfib run {scene_file} --out {out} --overwrite")  # fmt: skip
+        return (
+            f"{path} {what}, so {out} cannot be resumed; its outputs are left as they are "
+            f"(keep them, and start a new run with another --out)"
+        )
+    return (
+        f"{path} {what}: the run stopped before its first output; start it again with "
+        f"warpfib run {scene_file} --out {out} --overwrite"
+    )
 
 
 def _stopping(stop):
@@ -288,8 +309,16 @@ def _clear(out: Path, overwrite: bool):
     there are removed (and nothing else), once every one of them is known to be removable."""
     _check_target(out, overwrite)
     series, playback = out / SERIES_FILE, out / PLAYBACK_FILE
-    written = [out / SCENE_FILE, series, parts_folder(series), playback, parts_folder(playback), out / CHECKPOINT_FILE,
-               out / PLOTS_FOLDER, *(path for path in out.iterdir() if is_temporary(path))]  # fmt: skip
+    written = [
+        out / SCENE_FILE,
+        series,
+        parts_folder(series),
+        playback,
+        parts_folder(playback),
+        out / CHECKPOINT_FILE,
+        out / PLOTS_FOLDER,
+        *(path for path in out.iterdir() if is_temporary(path)),
+    ]
     for path in [out, *written]:
         for part in [path, *(sorted(path.rglob("*")) if path.is_dir() and path != out else ())]:
             writable(part)
@@ -356,9 +385,12 @@ def _write_frame(playback, sim: Simulation, row: dict):
     if p is not None and p.shape == "cylinder":
         bent = "deflection" in row
         playback.write_frame(
-            sim.steps, row["position"], row["quaternion"],
-            sim.centerlines() if bent else None, row["delta_w_magnitude"] if bent else None,
-        )  # fmt: skip
+            sim.steps,
+            row["position"],
+            row["quaternion"],
+            sim.centerlines() if bent else None,
+            row["delta_w_magnitude"] if bent else None,
+        )
     if "impeller_revolutions" in row:
         playback.write_impeller(sim.steps, 2.0 * math.pi * row["impeller_revolutions"])
 
@@ -379,8 +411,16 @@ def _stage_writer(scene: Scene):
     return usd.UsdWriter
 
 
-def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outputs, stop: StopRequest, progress: bool,
-             team=ALONE, first=None):  # fmt: skip
+def _advance(
+    sim: Simulation,
+    out: Path,
+    checkpoint: Checkpoint,
+    outputs: _Outputs,
+    stop: StopRequest,
+    progress: bool,
+    team=ALONE,
+    first=None,
+):
     """Step from the checkpoint to its target, writing outputs and checkpoints; a stop request
     ends it between steps with a checkpoint (Interrupted). first: the row of the checkpoint's
     step where it is already made."""
@@ -393,9 +433,17 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
         nonlocal saved
         state = sim.state()
         if team.root:
-            write_checkpoint(out / CHECKPOINT_FILE, replace(checkpoint, step=sim.steps, rows=outputs.rows,
-                                                             last_output=outputs.last_output, state=state,
-                                                             digests=outputs.digests()))  # fmt: skip
+            write_checkpoint(
+                out / CHECKPOINT_FILE,
+                replace(
+                    checkpoint,
+                    step=sim.steps,
+                    rows=outputs.rows,
+                    last_output=outputs.last_output,
+                    state=state,
+                    digests=outputs.digests(),
+                ),
+            )
         saved = sim.steps
 
     bar = _Progress(sim, target, progress and team.root)
@@ -403,8 +451,9 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
         if sim.steps % interval == 0 and outputs.last_output < sim.steps:
             bar.observed(outputs.write(sim, first))  # step 0, or a resumed step that is an output step
         while sim.steps < target:
-            chunk, stopping = team.agree(min(bar.chunk(), interval - sim.steps % interval, target - sim.steps),
-                                         stop.requested)  # fmt: skip
+            chunk, stopping = team.agree(
+                min(bar.chunk(), interval - sim.steps % interval, target - sim.steps), stop.requested
+            )
             if stopping:
                 break
             start = time.perf_counter()
@@ -425,8 +474,10 @@ def _advance(sim: Simulation, out: Path, checkpoint: Checkpoint, outputs: _Outpu
     _, stopping = team.agree(0, stopping or stop.requested)
     if stopping:
         if team.root:
-            print(f"interrupted at step {sim.steps} of {target}: checkpoint {out / CHECKPOINT_FILE}; "
-                  f"continue with: warpfib resume {out}")  # fmt: skip
+            print(
+                f"interrupted at step {sim.steps} of {target}: checkpoint {out / CHECKPOINT_FILE}; "
+                f"continue with: warpfib resume {out}"
+            )
         raise Interrupted
     last = sim.observables()  # on every process: its sums are over all
     if team.root:
@@ -446,8 +497,14 @@ class _Progress:
 
     def __init__(self, sim: Simulation, target: int, enabled: bool):
         self.sim, self.target = sim, target
-        self.bar = tqdm(total=target, initial=sim.steps, unit="step", disable=not enabled, dynamic_ncols=True,
-                        bar_format=self.FORMAT)  # fmt: skip
+        self.bar = tqdm(
+            total=target,
+            initial=sim.steps,
+            unit="step",
+            disable=not enabled,
+            dynamic_ncols=True,
+            bar_format=self.FORMAT,
+        )
         self.chunks = 0
         self.steps, self.seconds = 0, 0.0  # after the first chunk
         self.seconds_per_step = None
@@ -486,8 +543,10 @@ class _Progress:
         the first chunk is past), the physical time where the scene has units, and a tank's last row."""
         fields = ["ETA …, … step/s, … MLUPS"]
         if self.steps:
-            fields = [f"ETA {tqdm.format_interval((self.target - step) / self.rate())}, {self.rate():.3g} step/s, "
-                      f"{self.mlups():.3g} MLUPS"]  # fmt: skip
+            fields = [
+                f"ETA {tqdm.format_interval((self.target - step) / self.rate())}, {self.rate():.3g} step/s, "
+                f"{self.mlups():.3g} MLUPS"
+            ]
         if self.dt is not None:
             fields.append(f"t {step * self.dt:.4g} s")
         if self.measured:

@@ -79,8 +79,9 @@ def contact_skin(scene) -> float:
     return skin_for(contact_speed(scene), tip)
 
 
-def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wall_velocity=None, impeller=None,
-                       fiber=None):  # fmt: skip
+def advance_in_contact(
+    bodies, contacts, load, total, n_segments: int, place, wall_velocity=None, impeller=None, fiber=None
+):
     """The body update of a step in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
 
     Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
@@ -105,9 +106,11 @@ def advance_in_contact(bodies, contacts, load, total, n_segments: int, place, wa
         if impeller is not None:
             impeller.add_solids_torque(contacts.obstacle_total_torque, 1.0 / CONTACT_SUBSTEPS)
         wp.launch(
-            coupling.add_segment_loads, bodies.n,
-            [*load, contacts.segment_force, contacts.segment_torque, n_segments, *total], device=bodies.device,
-        )  # fmt: skip
+            coupling.add_segment_loads,
+            bodies.n,
+            [*load, contacts.segment_force, contacts.segment_torque, n_segments, *total],
+            device=bodies.device,
+        )
         bodies.advance(*total, 1.0 / CONTACT_SUBSTEPS)
 
 
@@ -149,8 +152,14 @@ class Simulation:
         self.particles = scene.particles
         self.ib = self.internal = self.impeller = self.contacts = None
         if scene.impeller is not None:
-            self.impeller = Impeller(scene.impeller, scene.forcing.marker_spacing, RETRACTION, self.device,
-                                     history=scene.output.interval, clock=self.clock)  # fmt: skip
+            self.impeller = Impeller(
+                scene.impeller,
+                scene.forcing.marker_spacing,
+                RETRACTION,
+                self.device,
+                history=scene.output.interval,
+                clock=self.clock,
+            )
         if self.particles is not None:
             self._build_bodies(scene)
         elif self.impeller is not None:  # a single-phase tank: the impeller's markers alone
@@ -195,17 +204,27 @@ class Simulation:
         if scene.contacts.enabled:
             stirred = self.impeller is not None
             self.contacts = Contacts(
-                self.markers, scene.domain.shape, scene.domain.periodic, RETRACTION, scene.contacts,
-                obstacle=self.impeller.obstacle() if stirred else None, segment_start=segment_start,
-                obstacle_speed=self.impeller.marker_speed if stirred else 0.0, skin=contact_skin(scene),
+                self.markers,
+                scene.domain.shape,
+                scene.domain.periodic,
+                RETRACTION,
+                scene.contacts,
+                obstacle=self.impeller.obstacle() if stirred else None,
+                segment_start=segment_start,
+                obstacle_speed=self.impeller.marker_speed if stirred else 0.0,
+                skin=contact_skin(scene),
                 deforming=not p.rigid,
-                block=self.fluid.block, comm=self.fluid.comm, record_loads=False,  # a run reads only the sums
-            )  # fmt: skip
+                block=self.fluid.block,
+                comm=self.fluid.comm,
+                record_loads=False,  # a run reads only the sums
+            )
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
             segments = 1 if p.rigid else self.n_segments
-            self.internal = InternalMomentum(self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments)
+            self.internal = InternalMomentum(
+                self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments
+            )
             self._partials = (self.internal.linear, self.internal.angular)
         else:  # nothing to sum
             self._partials = (wp.zeros((n, fixed_point.COUNTED), dtype=wp.int64, device=d),) * 2
@@ -228,16 +247,28 @@ class Simulation:
         contact capsules it widens are those of the contacts, if any."""
         p = self.particles
         common = {
-            "n_bodies": p.count, "n_segments": self.n_segments, "length": p.length, "diameter": p.diameter,
-            "mass": p.mass, "clamped": p.clamp, "gravity": self._gravity, "clock": self.clock,
+            "n_bodies": p.count,
+            "n_segments": self.n_segments,
+            "length": p.length,
+            "diameter": p.diameter,
+            "mass": p.mass,
+            "clamped": p.clamp,
+            "gravity": self._gravity,
+            "clock": self.clock,
             "base_radius": template_capsule(template, RETRACTION)[1],
-            "capsule_radius": None if self.contacts is None else self.contacts.radius, "device": self.device,
-        }  # fmt: skip
+            "capsule_radius": None if self.contacts is None else self.contacts.radius,
+            "device": self.device,
+        }
         if p.bending in ("linear", "paper"):
             return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness, paper=p.bending == "paper")
         substeps = 1 if self.contacts is None else CONTACT_SUBSTEPS  # contacts bend it in the body's sub-steps
-        return RodModel(**common, bending_stiffness=p.bending_stiffness, beta=FIBER_VIRTUAL_MASS / p.gamma,
-                        marker_spacing=scene.forcing.marker_spacing, substeps=substeps)  # fmt: skip
+        return RodModel(
+            **common,
+            bending_stiffness=p.bending_stiffness,
+            beta=FIBER_VIRTUAL_MASS / p.gamma,
+            marker_spacing=scene.forcing.marker_spacing,
+            substeps=substeps,
+        )
 
     def step(self):
         """One step: its stages (module docstring) as kernel launches."""
@@ -252,8 +283,9 @@ class Simulation:
             return
         if self.contacts is not None:
             b = self.bodies
-            self.contacts.compute(b.position32, b.quat32, self.fluid.wall_velocity, body_velocity=b.velocity32,
-                                  body_omega=b.omega32)  # fmt: skip
+            self.contacts.compute(
+                b.position32, b.quat32, self.fluid.wall_velocity, body_velocity=b.velocity32, body_omega=b.omega32
+            )
         if self.fiber is not None:
             self._bend()
         self._move_bodies()
@@ -333,22 +365,46 @@ class Simulation:
 
     def hydrodynamic_loads(self):
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
-        return self._per_segment(self.ib.segment_force).sum(axis=1), self._per_segment(self.ib.segment_torque).sum(axis=1)
+        return self._per_segment(self.ib.segment_force).sum(axis=1), self._per_segment(self.ib.segment_torque).sum(
+            axis=1
+        )
 
     def _move_bodies(self):
         """The filtered load (kernels/coupling.py) and the body update, all on the device."""
         b, n, d = self.bodies, self.particles.count, self.device
         measured = self.internal is not None
         wp.launch(
-            coupling.filtered_loads, n,
-            [self.ib.segment_force, self.ib.segment_torque, self.n_segments, int(measured), *self._partials,
-             int(self._inside_known), *self._inside, self._gravity, self._beta, self.clock, *self._load, self._bad_step],
+            coupling.filtered_loads,
+            n,
+            [
+                self.ib.segment_force,
+                self.ib.segment_torque,
+                self.n_segments,
+                int(measured),
+                *self._partials,
+                int(self._inside_known),
+                *self._inside,
+                self._gravity,
+                self._beta,
+                self.clock,
+                *self._load,
+                self._bad_step,
+            ],
             device=d,
-        )  # fmt: skip
+        )
         self._inside_known = measured
         if self.contacts is not None:
-            advance_in_contact(b, self.contacts, self._load, self._total, self.n_segments, self._place_markers,
-                               self.fluid.wall_velocity, self.impeller, self._substepped_fiber())  # fmt: skip
+            advance_in_contact(
+                b,
+                self.contacts,
+                self._load,
+                self._total,
+                self.n_segments,
+                self._place_markers,
+                self.fluid.wall_velocity,
+                self.impeller,
+                self._substepped_fiber(),
+            )
         else:
             b.advance(*self._load)
 
@@ -392,7 +448,9 @@ class Simulation:
         g = np.asarray(self.scene.gravity, dtype=np.float64)
         if np.any(g):  # without gravity nothing settles
             down = g / np.linalg.norm(g)
-            row["settling_reynolds"] = units.settling_reynolds(b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity)
+            row["settling_reynolds"] = units.settling_reynolds(
+                b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity
+            )
         if self.contacts is not None:
             diagnostics = self.contacts.diagnostics()
             row |= {
@@ -422,7 +480,10 @@ class Simulation:
             if self.fiber is not None:
                 state |= self.fiber.state()
             if self._inside_known:
-                state |= {"coupling/inside_linear": _host(self._inside[0]), "coupling/inside_angular": _host(self._inside[1])}
+                state |= {
+                    "coupling/inside_linear": _host(self._inside[0]),
+                    "coupling/inside_angular": _host(self._inside[1]),
+                }
             if self.contacts is not None:  # extremes since the last output row, which the next row reports
                 state["contacts/extremes"] = _host(self.contacts.extremes)
         return state
@@ -457,7 +518,9 @@ class Simulation:
             self._check_particles()
         cells = self._nonfinite_cells()
         if cells:
-            raise FloatingPointError(f"non-finite fluid populations in {cells} of {self.fluid.block.cells} cells at step {self.steps}")
+            raise FloatingPointError(
+                f"non-finite fluid populations in {cells} of {self.fluid.block.cells} cells at step {self.steps}"
+            )
 
     def _nonfinite_cells(self) -> int:
         """Cells of the lattice with a non-finite population (one device pass)."""
@@ -476,8 +539,11 @@ class Simulation:
             self.fiber.check()
         unconverged = b.unconverged_steps()
         if unconverged:
-            warnings.warn(f"{unconverged} body updates by step {self.steps} did not converge the mid-step angular "
-                          "velocity: |omega| dt is too large")  # fmt: skip
+            warnings.warn(
+                f"{unconverged} body updates by step {self.steps} did not converge the mid-step angular "
+                "velocity: |omega| dt is too large",
+                stacklevel=2,
+            )
         state = b.state()
         for name in ("position", "velocity", "omega", "quat"):
             if not np.isfinite(state[name]).all():
@@ -489,7 +555,9 @@ class Simulation:
         outside = ((position < 0.0) | (position > size)) & walled
         if outside.any():
             i = int(np.flatnonzero(outside.any(axis=1))[0])
-            raise FloatingPointError(f"particle {i} left the domain at step {self.steps} (centre {position[i].round(2).tolist()})")
+            raise FloatingPointError(
+                f"particle {i} left the domain at step {self.steps} (centre {position[i].round(2).tolist()})"
+            )
 
 
 def _host(array: wp.array) -> np.ndarray:

@@ -41,18 +41,26 @@ def coordinates(scene) -> dict:
     p, fluid = scene.particles, scene.fluid
     speeds = scene.speeds()
     out = {
-        "tau": fluid.tau, "viscosity": fluid.viscosity, "storage": fluid.storage, "collision": fluid.collision,
-        "speed": max(speeds.values(), default=0.0), "mach": scene.mach(),
-    }  # fmt: skip
+        "tau": fluid.tau,
+        "viscosity": fluid.viscosity,
+        "storage": fluid.storage,
+        "collision": fluid.collision,
+        "speed": max(speeds.values(), default=0.0),
+        "mach": scene.mach(),
+    }
     if p is None:
         return out
     g = float(np.linalg.norm(scene.gravity))
     flexible = not p.rigid and g > 0.0 and p.gamma > 1.0
     return out | {
-        "shape": p.shape, "d": p.diameter, "gamma": p.gamma, "free": p.motion == "free", "count": p.count,
+        "shape": p.shape,
+        "d": p.diameter,
+        "gamma": p.gamma,
+        "free": p.motion == "free",
+        "count": p.count,
         "sigma": units.sigma(p.bending_stiffness, p.gamma, g, p.diameter) if flexible else None,
         "solids_fraction": units.solids_fraction(p.count, p.volume, scene.domain.volume),
-    }  # fmt: skip
+    }
 
 
 @dataclass(frozen=True)
@@ -85,7 +93,11 @@ def _where(points, **fixed) -> list:
 def edges(points, knob: str) -> list:
     """(stable, diverged) neighbours along `knob` where the outcome changes, in order."""
     ordered = sorted(points, key=lambda p: p[knob])
-    return [(a, b) if a["outcome"] == "stable" else (b, a) for a, b in zip(ordered, ordered[1:]) if a["outcome"] != b["outcome"]]
+    return [
+        (a, b) if a["outcome"] == "stable" else (b, a)
+        for a, b in zip(ordered, ordered[1:])
+        if a["outcome"] != b["outcome"]
+    ]
 
 
 def _tau_edges(points) -> tuple:
@@ -127,7 +139,9 @@ def tau_window(shape: str, gamma: float, d: float, storage: str, collision: str,
         return _tau_edges(_where(single, shape=shape, **({"storage": "fp32", "collision": "trt"} | fixed)))
 
     by_gamma = {g: series(d=BASE["d"], gamma=g) for g in {p["gamma"] for p in _where(single, shape=shape, d=BASE["d"])}}
-    by_d = {m: series(d=m, gamma=BASE["gamma"]) for m in {p["d"] for p in _where(single, shape=shape, gamma=BASE["gamma"])}}
+    by_d = {
+        m: series(d=m, gamma=BASE["gamma"]) for m in {p["d"] for p in _where(single, shape=shape, gamma=BASE["gamma"])}
+    }
     base = by_gamma.get(BASE["gamma"])
     if base is None:
         return None
@@ -152,7 +166,9 @@ def _pair(edge: Edge) -> tuple:
 
 def _ratio(edge: Edge, base: Edge) -> tuple:
     """An edge relative to the base series' edge (1 where the base has none)."""
-    return (edge.stable / base.stable if base.stable else 1.0), (edge.diverged / base.diverged if base.diverged else 1.0)
+    return (edge.stable / base.stable if base.stable else 1.0), (
+        edge.diverged / base.diverged if base.diverged else 1.0
+    )
 
 
 def speed_limit(nu: float, storage: str, collision: str, points=None) -> Edge | None:
@@ -217,31 +233,55 @@ def assess(scene) -> list:
         spin = "raise fluid.tau, particles.diameter or particles.gamma"
         found += _against(c["tau"] - 0.5, low, "tau", lambda v: f"{0.5 + v:.4g}", tau, whom, spin, horizon)
         found += _against(
-            1.0 / (c["tau"] - 0.5), high, "tau", lambda v: f"{0.5 + 1.0 / v:.4g}", tau, whom,
-            "lower fluid.tau, or raise particles.diameter or particles.gamma", horizon, lower=False,
-        )  # fmt: skip
+            1.0 / (c["tau"] - 0.5),
+            high,
+            "tau",
+            lambda v: f"{0.5 + 1.0 / v:.4g}",
+            tau,
+            whom,
+            "lower fluid.tau, or raise particles.diameter or particles.gamma",
+            horizon,
+            lower=False,
+        )
     settling = scene.settling_velocity()
     limit = speed_limit(c["viscosity"], c["storage"], c["collision"]) if settling else None
     if limit is not None:
         found += _against(
-            1.0 / settling, limit, "the settling speed", lambda v: f"{1.0 / v:.3g}",
-            f"the settling speed estimate {settling:.3g} (Stokes bound)", f"settling particles at {tau} {variant}",
+            1.0 / settling,
+            limit,
+            "the settling speed",
+            lambda v: f"{1.0 / v:.3g}",
+            f"the settling speed estimate {settling:.3g} (Stokes bound)",
+            f"settling particles at {tau} {variant}",
             "slow it down: a smaller groups.Ar (gravity), a larger particles.diameter or a smaller fluid.tau",
-            horizon, lower=False,
-        )  # fmt: skip
+            horizon,
+            lower=False,
+        )
     limit = sigma_limit(c["d"]) if c["sigma"] is not None else None
     if limit is not None:
         found += _against(
-            c["sigma"], limit, "sigma", lambda v: f"{v:.3g}", f"groups.sigma = {c['sigma']:.3g}",
-            f"flexible cylinders of d = {c['d']:g} cells", "stiffen them: a larger groups.sigma", horizon,
-        )  # fmt: skip
+            c["sigma"],
+            limit,
+            "sigma",
+            lambda v: f"{v:.3g}",
+            f"groups.sigma = {c['sigma']:.3g}",
+            f"flexible cylinders of d = {c['d']:g} cells",
+            "stiffen them: a larger groups.sigma",
+            horizon,
+        )
     limit = solids_limit() if c["count"] > 1 else None
     if limit is not None:
         found += _against(
-            1.0 / c["solids_fraction"], limit, "the solids fraction", lambda v: f"{1.0 / v:.3g}",
-            f"the solids fraction {c['solids_fraction']:.3g}", "settling suspensions",
-            "fewer particles or a larger domain", horizon, lower=False,
-        )  # fmt: skip
+            1.0 / c["solids_fraction"],
+            limit,
+            "the solids fraction",
+            lambda v: f"{1.0 / v:.3g}",
+            f"the solids fraction {c['solids_fraction']:.3g}",
+            "settling suspensions",
+            "fewer particles or a larger domain",
+            horizon,
+            lower=False,
+        )
     return found
 
 
@@ -252,14 +292,24 @@ def _against(value, edge: Edge, name, show, subject, whom, fix, horizon, lower=T
     kind, relation = ("lower", "<=") if lower else ("upper", ">=")
     diverged = f"{name} {relation} {show(edge.diverged)}" if edge.diverged else "none measured"
     if edge.diverged and value <= edge.diverged and edge.inside:
-        return [Finding(True, (
-            f"{subject} is not allowed for {whom}: in the stability map they diverged at {diverged} within {horizon} "
-            f"steps and ran at {show(edge.stable)} (tools/stability_map.py); {fix}"
-        ))]  # fmt: skip
+        return [
+            Finding(
+                True,
+                (
+                    f"{subject} is not allowed for {whom}: in the stability map they diverged at {diverged} within {horizon} "
+                    f"steps and ran at {show(edge.stable)} (tools/stability_map.py); {fix}"
+                ),
+            )
+        ]
     if value < NEAR * edge.stable:
         beyond = "" if edge.inside else ", read at the nearest measured gamma, d or tau (the map does not reach here)"
-        return [Finding(False, (
-            f"{subject} is near the stability map's {kind} limit of {name} for {whom}: they ran at {show(edge.stable)} "
-            f"over {horizon} steps and diverged at {diverged}{beyond}; a longer run may diverge; {fix}"
-        ))]  # fmt: skip
+        return [
+            Finding(
+                False,
+                (
+                    f"{subject} is near the stability map's {kind} limit of {name} for {whom}: they ran at {show(edge.stable)} "
+                    f"over {horizon} steps and diverged at {diverged}{beyond}; a longer run may diverge; {fix}"
+                ),
+            )
+        ]
     return []

@@ -63,8 +63,9 @@ def window_at(t: np.ndarray, start: float, length: float) -> Window | None:
     return Window(start, start + length, (t >= start) & (t <= start + length * (1.0 + 1e-12)))
 
 
-def stationary_window(t: np.ndarray, series, length: float, blocks: int = BLOCKS, k: float = K,
-                      earliest: float = -np.inf) -> Window | None:  # fmt: skip
+def stationary_window(
+    t: np.ndarray, series, length: float, blocks: int = BLOCKS, k: float = K, earliest: float = -np.inf
+) -> Window | None:
     """The first window of `length`, starting at `earliest` or later, over which every one of
     `series` (arrays along t) is flat (`is_flat`); None where there is none ("not stationary yet")."""
     t = np.asarray(t, dtype=np.float64)

@@ -54,7 +54,8 @@ def started_as_the_command() -> bool:
     """This process runs the `warpfib` command: its console script, or python -m warpfib.cli."""
     argv = list(getattr(sys, "orig_argv", sys.argv))
     return os.path.basename(sys.argv[0]) == "warpfib" or any(
-        option == "-m" and module == "warpfib.cli" for option, module in zip(argv, argv[1:]))  # fmt: skip
+        option == "-m" and module == "warpfib.cli" for option, module in zip(argv, argv[1:])
+    )
 
 
 def exit_at_once():

@@ -28,8 +28,8 @@ PAPER_TRENDS = {
     "height": "paper (Fig. 9): <z_p> -> 0.36 H for every l/d = 4 case, l/d = 6 slightly higher; steady after >= 100 revolutions",
     "deflection": "paper (Figs. 9, 12): <dw>/d grows as sigma falls; l/d = 4, sigma = 5 close to l/d = 6, sigma = 50",
     "power": "paper (Figs. 13, 14): total Po falls with sigma below 50 and is flat from 50 on; solids Po small at "
-             "sigma = 5, large at sigma = 50; l/d = 6, sigma = 50 close to l/d = 4, sigma = 5",
-}  # fmt: skip
+    "sigma = 5, large at sigma = 50; l/d = 6, sigma = 50 close to l/d = 4, sigma = 5",
+}
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -129,7 +129,9 @@ def mean_deflection(run: TankRun) -> np.ndarray:
 
 def height_pdf(run: TankRun, rows, bins: int = 40) -> tuple:
     """(z_p/H bin centres, pdf of the particle centres' heights) over all particles and the given rows."""
-    density, edges = np.histogram(run.position[rows][..., 2].ravel() / run.height, bins=bins, range=(0, 1), density=True)
+    density, edges = np.histogram(
+        run.position[rows][..., 2].ravel() / run.height, bins=bins, range=(0, 1), density=True
+    )
     return 0.5 * (edges[1:] + edges[:-1]), density
 
 

@@ -52,10 +52,15 @@ class Checkpoint:
 
     def attributes(self) -> dict:
         attributes = {
-            "format": FORMAT, "scene": self.scene, "step": int(self.step), "target": int(self.target),
-            "device": str(self.device), "rows": int(self.rows), "last_output": int(self.last_output),
+            "format": FORMAT,
+            "scene": self.scene,
+            "step": int(self.step),
+            "target": int(self.target),
+            "device": str(self.device),
+            "rows": int(self.rows),
+            "last_output": int(self.last_output),
             "outputs": json.dumps(list(self.outputs)),
-        }  # fmt: skip
+        }
         if self.digests:  # none in a bed file, or before the first output
             attributes["digests"] = json.dumps(self.digests, sort_keys=True)
         return attributes
@@ -104,21 +109,33 @@ def read_checkpoint(path) -> Checkpoint:
 
         f.visititems(load)
         checkpoint = Checkpoint(
-            scene=str(f.attrs["scene"]), step=int(f.attrs["step"]), target=int(f.attrs["target"]),
-            device=str(f.attrs["device"]), rows=int(f.attrs["rows"]), last_output=int(f.attrs["last_output"]),
-            outputs=tuple(json.loads(f.attrs["outputs"])), state=state, digests=json.loads(f.attrs.get("digests", "{}")),
-        )  # fmt: skip
+            scene=str(f.attrs["scene"]),
+            step=int(f.attrs["step"]),
+            target=int(f.attrs["target"]),
+            device=str(f.attrs["device"]),
+            rows=int(f.attrs["rows"]),
+            last_output=int(f.attrs["last_output"]),
+            outputs=tuple(json.loads(f.attrs["outputs"])),
+            state=state,
+            digests=json.loads(f.attrs.get("digests", "{}")),
+        )
         if _manifest_digest(checkpoint.attributes(), described) != f.attrs.get("sha256"):
-            raise CheckpointError(f"{path} was altered after it was written (its attributes or its set of "
-                                  "datasets do not match its checksum)")  # fmt: skip
+            raise CheckpointError(
+                f"{path} was altered after it was written (its attributes or its set of "
+                "datasets do not match its checksum)"
+            )
     if checkpoint.step < 0 or checkpoint.step > checkpoint.target:
         raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, target {checkpoint.target}")
     # a checkpoint follows the outputs it counts: rows only once an output was written, the last
     # no later than the checkpoint's own step (so a forged one with a valid checksum is refused)
     if checkpoint.last_output > checkpoint.step or (checkpoint.rows > 0) != (checkpoint.last_output >= 0):
-        raise CheckpointError(f"{path} is inconsistent: step {checkpoint.step}, {checkpoint.rows} series rows, the "
-                              f"last at step {checkpoint.last_output}")  # fmt: skip
+        raise CheckpointError(
+            f"{path} is inconsistent: step {checkpoint.step}, {checkpoint.rows} series rows, the "
+            f"last at step {checkpoint.last_output}"
+        )
     if not state:
-        raise CheckpointError(f"{path} holds no state at step {checkpoint.step}, so the run's start (the "
-                              "scene's placement or a bed's) cannot be rebuilt; start the run again")  # fmt: skip
+        raise CheckpointError(
+            f"{path} holds no state at step {checkpoint.step}, so the run's start (the "
+            "scene's placement or a bed's) cannot be rebuilt; start the run again"
+        )
     return checkpoint

@@ -181,8 +181,10 @@ class SeriesFile:
                     found[_key(block)] = _rows_digest(_block_rows(block, layout, needed))
             for name in sorted(found.keys() | digests.keys()):
                 if found.get(name) != digests.get(name):
-                    raise SeriesError(f"{path.parent / name} differs from the rows the run wrote up to its "
-                                      f"checkpoint (checksum mismatch)")  # fmt: skip
+                    raise SeriesError(
+                        f"{path.parent / name} differs from the rows the run wrote up to its "
+                        f"checkpoint (checksum mismatch)"
+                    )
             if rows and int(f["series/step"][rows - 1]) != last_step:
                 raise SeriesError(f"{path}: row {rows - 1} is not step {last_step} where the checkpoint expects it")
 
@@ -260,8 +262,10 @@ def reading_series(path):
         missing = [name for name in json.loads(f.attrs.get(FILES, "[]")) if not (path.parent / name).is_file()]
         if missing:
             shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
-            raise SeriesError(f"{path} reads its rows from files beside it that are missing: {shown} "
-                              f"(copy {atomic.parts_folder(path).name}/ with it)")  # fmt: skip
+            raise SeriesError(
+                f"{path} reads its rows from files beside it that are missing: {shown} "
+                f"(copy {atomic.parts_folder(path).name}/ with it)"
+            )
         yield f
 
 

@@ -39,8 +39,10 @@ class RunLock:
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
             os.close(fd)
-            raise DirectoryInUse(f"{self.folder} is in use by another warpfib process (pid {holder}, "
-                                 f"which holds {self.path}); wait for it to end or stop it first") from None  # fmt: skip
+            raise DirectoryInUse(
+                f"{self.folder} is in use by another warpfib process (pid {holder}, "
+                f"which holds {self.path}); wait for it to end or stop it first"
+            ) from None
         with contextlib.suppress(OSError):  # the pid only informs a refused writer
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)

@@ -10,7 +10,9 @@ import numpy as np
 def _reflect(vectors, normal):
     """vectors mirrored in the plane perpendicular to normal (left as they are where normal is 0)."""
     square = np.sum(normal * normal, axis=-1, keepdims=True)
-    return vectors - 2.0 * np.sum(normal * vectors, axis=-1, keepdims=True) / np.where(square > 0.0, square, 1.0) * normal
+    return (
+        vectors - 2.0 * np.sum(normal * vectors, axis=-1, keepdims=True) / np.where(square > 0.0, square, 1.0) * normal
+    )
 
 
 def _perpendicular(tangents):

@@ -75,7 +75,9 @@ def load_pxr():
     try:
         from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
     except ImportError as err:
-        raise ImportError("writing USD stages needs usd-core (the pxr package): python3 -m pip install usd-core") from err
+        raise ImportError(
+            "writing USD stages needs usd-core (the pxr package): python3 -m pip install usd-core"
+        ) from err
     return types.SimpleNamespace(Gf=Gf, Sdf=Sdf, Tf=Tf, Usd=Usd, UsdGeom=UsdGeom, Vt=Vt)
 
 
@@ -114,7 +116,10 @@ def _export(layer, path):
             written = layer.Export(str(temporary))
         except load_pxr().Tf.ErrorException as err:
             text = str(err)
-            code = next((c for c in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES) if os.strerror(c) in text), errno.EIO)
+            code = next(
+                (c for c in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES) if os.strerror(c) in text),
+                errno.EIO,
+            )
             raise OSError(code, os.strerror(code)) from None
         if not written:
             raise OSError(errno.EIO, "USD could not write the layer")
@@ -147,9 +152,15 @@ class UsdWriter:
     complete stage on disk."""
 
     def __init__(
-        self, path, domain_shape, meters_per_unit=1.0, time_codes_per_second=DEFAULT_TIME_CODES_PER_SECOND,
-        up_axis="Z", seconds_per_step=None, steps_per_frame=None,
-    ):  # fmt: skip
+        self,
+        path,
+        domain_shape,
+        meters_per_unit=1.0,
+        time_codes_per_second=DEFAULT_TIME_CODES_PER_SECOND,
+        up_axis="Z",
+        seconds_per_step=None,
+        steps_per_frame=None,
+    ):
         """path: .usd or .usdc (binary) or .usda (text); domain_shape (nx, ny, nz) cells;
         meters_per_unit: the SI cell size; time_codes_per_second: steps a second of playback,
         by default one viewer frame per 100 steps at 24 fps; seconds_per_step: dt, and
@@ -193,8 +204,14 @@ class UsdWriter:
         """The stage of a scene: its box, SI scale, one output frame per viewer frame, and its
         cylinders and impeller if it has them."""
         si, interval = scene.units, scene.output.interval
-        writer = cls(path, scene.domain.shape, si.dx if si is not None else 1.0, FRAMES_PER_SECOND * interval,
-                     seconds_per_step=si.dt if si is not None else None, steps_per_frame=interval)  # fmt: skip
+        writer = cls(
+            path,
+            scene.domain.shape,
+            si.dx if si is not None else 1.0,
+            FRAMES_PER_SECOND * interval,
+            seconds_per_step=si.dt if si is not None else None,
+            steps_per_frame=interval,
+        )
         p = scene.particles
         if p is not None and p.shape == "cylinder":
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)
@@ -213,11 +230,15 @@ class UsdWriter:
             _open_layer(folder / name)
         clips = {_key(folder / name): (_open_layer(folder / name), first) for name, first in _clips(root)}
         if digests is not None:
-            found = {name: _samples_digest(clip, last_step) for name, (clip, first) in clips.items() if first <= last_step}
+            found = {
+                name: _samples_digest(clip, last_step) for name, (clip, first) in clips.items() if first <= last_step
+            }
             for name in sorted(found.keys() | digests.keys()):
                 if found.get(name) != digests.get(name):
-                    raise StageError(f"{Path(path).parent / name} differs from the frames the run wrote up to "
-                                     "its checkpoint (checksum mismatch)")  # fmt: skip
+                    raise StageError(
+                        f"{Path(path).parent / name} differs from the frames the run wrote up to "
+                        "its checkpoint (checksum mismatch)"
+                    )
         if last_step >= 0 and not (root.HasEndTimeCode() and root.endTimeCode >= last_step):
             raise StageError(f"{path} ends before step {last_step}, the checkpoint's last frame")
 
@@ -263,8 +284,9 @@ class UsdWriter:
         mesh = pxr.UsdGeom.Mesh.Get(self.stage, "/World/Particles/Cylinders")
         if mesh:
             info = mesh.GetPrim().GetCustomData()
-            self._cylinders = self._cylinder_handles(mesh, info["diameter"], info["length"], info["segments"],
-                                                     info["count"], info["ring_points"])  # fmt: skip
+            self._cylinders = self._cylinder_handles(
+                mesh, info["diameter"], info["length"], info["segments"], info["count"], info["ring_points"]
+            )
         turn = pxr.UsdGeom.Xformable.Get(self.stage, "/World/Impeller")
         self._impeller_turn = turn.GetOrderedXformOps()[-1] if turn else None
         self._slices = {}
@@ -272,7 +294,10 @@ class UsdWriter:
         for prim in slices.GetChildren() if slices else []:
             key = prim.GetCustomDataByKey(SLICE_KEY)
             mesh = pxr.UsdGeom.Mesh(prim)
-            self._slices[(key["axis"], float(key["position"]))] = (mesh.GetDisplayColorPrimvar().GetAttr(), tuple(key["shape"]))
+            self._slices[(key["axis"], float(key["position"]))] = (
+                mesh.GetDisplayColorPrimvar().GetAttr(),
+                tuple(key["shape"]),
+            )
 
     def _define_box(self, shape):
         corners = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)]) * shape
@@ -353,13 +378,20 @@ class UsdWriter:
         if self._clips:
             folder = atomic.parts_folder(self.path).name
             world = pxr.Sdf.CreatePrimInLayer(root, "/World")
-            world.SetInfo("clips", {"default": {
-                "assetPaths": pxr.Sdf.AssetPathArray([f"{folder}/{name}" for name, _ in self._clips]),
-                "active": pxr.Vt.Vec2dArray([pxr.Gf.Vec2d(first, k) for k, (_, first) in enumerate(self._clips)]),
-                "times": pxr.Vt.Vec2dArray([pxr.Gf.Vec2d(t, t) for t in self._steps]),  # stage time = clip time
-                "primPath": "/World",
-                "manifestAssetPath": pxr.Sdf.AssetPath(f"{folder}/manifest{self.path.suffix}"),
-            }})  # fmt: skip
+            world.SetInfo(
+                "clips",
+                {
+                    "default": {
+                        "assetPaths": pxr.Sdf.AssetPathArray([f"{folder}/{name}" for name, _ in self._clips]),
+                        "active": pxr.Vt.Vec2dArray(
+                            [pxr.Gf.Vec2d(first, k) for k, (_, first) in enumerate(self._clips)]
+                        ),
+                        "times": pxr.Vt.Vec2dArray([pxr.Gf.Vec2d(t, t) for t in self._steps]),  # stage time = clip time
+                        "primPath": "/World",
+                        "manifestAssetPath": pxr.Sdf.AssetPath(f"{folder}/manifest{self.path.suffix}"),
+                    }
+                },
+            )
         return root
 
     # -- cylinders ----------------------------------------------------------------------------
@@ -375,8 +407,13 @@ class UsdWriter:
         mesh.CreateExtentAttr()
         color = mesh.CreateDisplayColorPrimvar("uniform")
         color.SetIndices(_ints(np.repeat(np.arange(count), len(counts))))
-        sizes = {"diameter": float(diameter), "length": float(length), "segments": int(n_segments),
-                 "count": int(count), "ring_points": int(ring_points)}  # fmt: skip
+        sizes = {
+            "diameter": float(diameter),
+            "length": float(length),
+            "segments": int(n_segments),
+            "count": int(count),
+            "ring_points": int(ring_points),
+        }
         mesh.GetPrim().SetCustomData(sizes)
         self._cylinders = self._cylinder_handles(mesh, **sizes)
         self._changed.add("static")
@@ -385,11 +422,15 @@ class UsdWriter:
     @staticmethod
     def _cylinder_handles(mesh, diameter, length, segments, count, ring_points):
         return types.SimpleNamespace(
-            diameter=float(diameter), n_segments=int(segments), ring_points=int(ring_points), count=int(count),
+            diameter=float(diameter),
+            n_segments=int(segments),
+            ring_points=int(ring_points),
+            count=int(count),
             straight=tube_points(straight_centerlines(length, segments), diameter, ring_points),
-            points=mesh.GetPointsAttr(), extent=mesh.GetExtentAttr(),
+            points=mesh.GetPointsAttr(),
+            extent=mesh.GetExtentAttr(),
             colors=mesh.GetDisplayColorPrimvar().GetAttr(),
-        )  # fmt: skip
+        )
 
     def write_frame(self, step, positions, quats, centerlines=None, deformation=None):
         """One frame of the cylinders at time code `step`.
@@ -406,7 +447,9 @@ class UsdWriter:
         if centerlines is None:
             body = c.straight
         else:
-            body = tube_points(_shaped(centerlines, (c.count, c.n_segments + 1, 3), "centerlines"), c.diameter, c.ring_points)
+            body = tube_points(
+                _shaped(centerlines, (c.count, c.n_segments + 1, 3), "centerlines"), c.diameter, c.ring_points
+            )
         # rotating each cylinder's 3 basis vectors and multiplying is several times faster
         # than rotating every point by its quaternion
         basis = quat_rotate(quats[:, None, :], np.eye(3))

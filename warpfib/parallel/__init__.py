@@ -37,6 +37,7 @@ def team():
     try:
         from warpfib.parallel.team import Team
     except ImportError as err:
-        raise ImportError(f"{size} processes were started, which needs mpi4py and an MPI: "
-                          f"pip install 'warpfib[mpi]' ({err})") from None  # fmt: skip
+        raise ImportError(
+            f"{size} processes were started, which needs mpi4py and an MPI: pip install 'warpfib[mpi]' ({err})"
+        ) from None
     return Team()

@@ -18,7 +18,9 @@ class LatticeHalo:
         self._pack, self._unpack = make_face_kernels(fluid.config.storage)
         _, ny, nx = fluid.grid
         dt, d = fluid.kernels.dtype, fluid.device
-        self.faces = [wp.zeros((5, ny, nx), dtype=dt, device=d) for _ in range(4)]  # up send, up recv, down send, down recv
+        self.faces = [
+            wp.zeros((5, ny, nx), dtype=dt, device=d) for _ in range(4)
+        ]  # up send, up recv, down send, down recv
 
     def exchange(self):
         """Fill both ghost planes of the current populations from the neighbours."""

@@ -7,7 +7,6 @@ single-process loads bit for bit. The checkpoint holds the whole grid (gathered 
 so a run can resume on any number of processes.
 """
 
-import numpy as np
 import warp as wp
 
 from warpfib.kernels import health

@@ -20,8 +20,10 @@ def check_ranks(nz: int, ranks: int):
     """ValueError naming the limit unless `ranks` slabs of `nz` planes each get MIN_PLANES."""
     largest = nz // MIN_PLANES
     if ranks > largest:
-        raise ValueError(f"processes = {ranks} is not allowed for nz = {nz} planes: each slab needs at least "
-                         f"{MIN_PLANES} planes, so use 1..{largest} processes")  # fmt: skip
+        raise ValueError(
+            f"processes = {ranks} is not allowed for nz = {nz} planes: each slab needs at least "
+            f"{MIN_PLANES} planes, so use 1..{largest} processes"
+        )
 
 
 def neighbours(rank: int, ranks: int, periodic_z: bool) -> tuple:
@@ -39,4 +41,6 @@ def slab_block(shape, periodic, ranks: int, rank: int) -> Block:
     z0, z1 = split(shape[2], ranks)[rank]
     below, above = neighbours(rank, ranks, periodic[2])
     lower, upper = int(below is not None), int(above is not None)
-    return Block(tuple(shape), tuple(bool(p) for p in periodic), z0 - lower, z1 - z0 + lower + upper, lower, lower + z1 - z0)
+    return Block(
+        tuple(shape), tuple(bool(p) for p in periodic), z0 - lower, z1 - z0 + lower + upper, lower, lower + z1 - z0
+    )

@@ -33,8 +33,11 @@ class Team(World):
         """Print why this process stopped: one line for an MPI error (what a process meets when
         another of the job is gone), the traceback of anything else."""
         if isinstance(error, MPI.Exception):
-            print(f"warpfib: rank {self.rank} of {self.size}: MPI failed ({error.Get_error_string().strip()}); "
-                  "another process of the job has probably ended", file=sys.stderr)  # fmt: skip
+            print(
+                f"warpfib: rank {self.rank} of {self.size}: MPI failed ({error.Get_error_string().strip()}); "
+                "another process of the job has probably ended",
+                file=sys.stderr,
+            )
         else:
             traceback.print_exception(error)
 

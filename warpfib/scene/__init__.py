@@ -137,12 +137,28 @@ Example (a small closed box, one settling cylinder):
 """
 
 from warpfib.scene.model import (
-    ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene,
-)  # fmt: skip
+    ContactSettings,
+    Domain,
+    Flow,
+    FluidSettings,
+    Forcing,
+    Output,
+    Particles,
+    Scene,
+)
 from warpfib.scene.sections import DEFAULT_SEGMENTS, MIN_SEGMENT_LENGTH
 from warpfib.scene.tables import SceneError
 
 __all__ = [
-    "DEFAULT_SEGMENTS", "MIN_SEGMENT_LENGTH", "ContactSettings", "Domain", "Flow", "FluidSettings", "Forcing",
-    "Output", "Particles", "Scene", "SceneError",
-]  # fmt: skip
+    "DEFAULT_SEGMENTS",
+    "MIN_SEGMENT_LENGTH",
+    "ContactSettings",
+    "Domain",
+    "Flow",
+    "FluidSettings",
+    "Forcing",
+    "Output",
+    "Particles",
+    "Scene",
+    "SceneError",
+]

@@ -14,9 +14,18 @@ from warpfib import units
 from warpfib.scene.tables import SceneError, Table, positive
 
 IMPELLER_KEYS = (
-    "diameter", "steps_per_revolution", "ramp_steps", "clearance", "blades", "pitch", "blade_width",
-    "blade_thickness", "hub_diameter", "hub_height", "shaft_diameter",
-)  # fmt: skip
+    "diameter",
+    "steps_per_revolution",
+    "ramp_steps",
+    "clearance",
+    "blades",
+    "pitch",
+    "blade_width",
+    "blade_thickness",
+    "hub_diameter",
+    "hub_height",
+    "shaft_diameter",
+)
 MIN_CELLS = 2.0  # thinner blades hold markers on opposite faces closer than the trilinear stencil
 # Cells: a thinner hub or shaft has one stencil across it, and its forcing grows unstable at
 # large tau (a fixed d = 2 cylinder blows up at tau = 1.5, d = 3 does not).
@@ -90,7 +99,7 @@ def read_impeller(t: Table, domain) -> ImpellerSettings:
     nx, ny, nz = domain.shape
     if domain.faces[2] != "wall":
         raise SceneError(
-            '[impeller] needs walls on the z faces (a bottom, and a lid its shaft runs up to), but domain.faces has '
+            "[impeller] needs walls on the z faces (a bottom, and a lid its shaft runs up to), but domain.faces has "
             f'z = "{domain.faces[2]}"'
         )
     cells, rod = f"a number of cells >= {MIN_CELLS:g}", f"a number of cells >= {MIN_ROD:g}"
@@ -98,9 +107,11 @@ def read_impeller(t: Table, domain) -> ImpellerSettings:
     blade_width = t.number("blade_width", cells, lambda v: v >= MIN_CELLS, default=0.2 * diameter)
     blade_thickness = t.number("blade_thickness", cells, lambda v: v >= MIN_CELLS, default=MIN_CELLS)
     hub_diameter = t.number(
-        "hub_diameter", f"{rod} and <= impeller.diameter = {diameter:g}", lambda v: MIN_ROD <= v <= diameter,
+        "hub_diameter",
+        f"{rod} and <= impeller.diameter = {diameter:g}",
+        lambda v: MIN_ROD <= v <= diameter,
         default=max(MIN_ROD, 0.2 * diameter),
-    )  # fmt: skip
+    )
     steps = t.number("steps_per_revolution", "a number of steps > 0", positive)
     shape = ImpellerSettings(
         diameter=diameter,
@@ -114,12 +125,16 @@ def read_impeller(t: Table, domain) -> ImpellerSettings:
         blade_thickness=blade_thickness,
         hub_diameter=hub_diameter,
         shaft_diameter=t.number(
-            "shaft_diameter", f"{rod} and <= impeller.hub_diameter = {hub_diameter:g}",
-            lambda v: MIN_ROD <= v <= hub_diameter, default=max(MIN_ROD, 0.1 * diameter),
-        ),  # fmt: skip
+            "shaft_diameter",
+            f"{rod} and <= impeller.hub_diameter = {hub_diameter:g}",
+            lambda v: MIN_ROD <= v <= hub_diameter,
+            default=max(MIN_ROD, 0.1 * diameter),
+        ),
     )
     # the hub holds the blade roots: by default as tall as a blade
-    hub_height = t.number("hub_height", rod, lambda v: v >= MIN_ROD, default=max(MIN_ROD, 2.0 * shape.blade_half_height))
+    hub_height = t.number(
+        "hub_height", rod, lambda v: v >= MIN_ROD, default=max(MIN_ROD, 2.0 * shape.blade_half_height)
+    )
     tank = min(nx, ny)
     if shape.swept_radius > 0.5 * tank - WALL_GAP:
         a = math.radians(shape.pitch)
@@ -134,9 +149,12 @@ def read_impeller(t: Table, domain) -> ImpellerSettings:
     half = max(shape.blade_half_height, 0.5 * hub_height)
     low, high = half + WALL_GAP, nz - half - WALL_GAP
     clearance = t.number(
-        "clearance", f"a height in cells that keeps the blades and hub {WALL_GAP:g} cell inside the tank, "
-        f"{low:.4g} <= clearance <= {high:.4g} here", lambda v: low <= v <= high, default=0.5 * nz,
-    )  # fmt: skip
+        "clearance",
+        f"a height in cells that keeps the blades and hub {WALL_GAP:g} cell inside the tank, "
+        f"{low:.4g} <= clearance <= {high:.4g} here",
+        lambda v: low <= v <= high,
+        default=0.5 * nz,
+    )
     if not low <= clearance <= high:  # the default of a tank too low for its impeller
         raise SceneError(
             f"impeller: the blades and hub reach {half:.4g} cells above and below the hub centre, more than the "

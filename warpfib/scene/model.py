@@ -185,9 +185,14 @@ class Scene:
         immersed boundary."""
         faces = {f"{axis}{side}": kind for axis, kind in zip(AXES, self.domain.faces) for side in "-+"}
         return LatticeConfig(
-            self.domain.shape, self.fluid.tau, self.fluid.collision, self.fluid.storage, faces=faces,
-            wall_velocity=self.domain.wall_velocity, force_field=self.particles is not None or self.impeller is not None,
-        )  # fmt: skip
+            self.domain.shape,
+            self.fluid.tau,
+            self.fluid.collision,
+            self.fluid.storage,
+            faces=faces,
+            wall_velocity=self.domain.wall_velocity,
+            force_field=self.particles is not None or self.impeller is not None,
+        )
 
     def settling_velocity(self) -> float | None:
         """Stokes estimate of the particles' settling speed (an upper bound), None if none settle."""
@@ -221,7 +226,9 @@ class Scene:
         if self.flow is None:
             return None
         domain = self.domain
-        across = [n for k, (n, kind) in enumerate(zip(domain.shape, domain.faces)) if kind == "wall" and k != self.flow.axis]
+        across = [
+            n for k, (n, kind) in enumerate(zip(domain.shape, domain.faces)) if kind == "wall" and k != self.flow.axis
+        ]
         return min(across, default=None)
 
     def derived(self) -> dict:
@@ -261,8 +268,10 @@ class Scene:
         u = self.settling_velocity()
         if u is not None:
             # the Stokes bound (`settling_velocity`), not the measured settling Reynolds number of the series
-            out |= {"stokes_settling_velocity": u,
-                    "stokes_settling_reynolds": units.settling_reynolds(u, p.diameter, nu)}  # fmt: skip
+            out |= {
+                "stokes_settling_velocity": u,
+                "stokes_settling_reynolds": units.settling_reynolds(u, p.diameter, nu),
+            }
         if self.flow is not None:
             speed = self.flow.superficial_velocity
             out |= {"flow_axis": AXES[self.flow.axis], "superficial_velocity": speed}

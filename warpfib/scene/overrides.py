@@ -31,8 +31,10 @@ def _checked(text: str, expected: dict, what: str) -> str:
     except tomllib.TOMLDecodeError:
         ok = False
     if not ok:
-        raise SceneError(f"cannot {what} in this scene's text (write the table as a plain [table] with one key a line, "
-                         "or edit the scene file)")  # fmt: skip
+        raise SceneError(
+            f"cannot {what} in this scene's text (write the table as a plain [table] with one key a line, "
+            "or edit the scene file)"
+        )
     return text
 
 
@@ -45,8 +47,9 @@ def assign(text: str, assignment: str) -> str:
     try:
         parsed = tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
-        raise SceneError(f"--set {assignment}: the value must be TOML (a number, true or false, a quoted string, "
-                         "[...])") from None  # fmt: skip
+        raise SceneError(
+            f"--set {assignment}: the value must be TOML (a number, true or false, a quoted string, [...])"
+        ) from None
     data = tomllib.loads(text)
     if not isinstance(data.get(table, {}), dict):
         raise SceneError(f"--set {assignment}: [{table}] is not a plain table")

@@ -246,9 +246,10 @@ def check_clamps(entries, body, domain, positions, axes):
         if gap[face] > CLAMP_REACH:
             end = show([round(v, 4) for v in centre - 0.5 * body.length * axis])
             where = (
-                f"{gap[face]:.4g} cells from the {FACES[face]} wall" if np.isfinite(gap[face])
+                f"{gap[face]:.4g} cells from the {FACES[face]} wall"
+                if np.isfinite(gap[face])
                 else "not facing any wall"
-            )  # fmt: skip
+            )
             raise SceneError(
                 f"particles.clamp = true is not allowed for {entry.path}: its clamped end (body x1 = -l/2, "
                 f"centre {end}) is {where}; a clamped end must lie within {CLAMP_REACH:g} cell of a wall, "

@@ -43,8 +43,20 @@ SECTIONS = {
     "groups": ("Ar", "sigma", "chi"),
     "gravity": ("g", "g_si"),
     "particles": (
-        "shape", "diameter", "aspect", "gamma", "rigid", "bending_stiffness", "segments", "bending", "motion", "clamp",
-        "count", "placement", "seed", "list",
+        "shape",
+        "diameter",
+        "aspect",
+        "gamma",
+        "rigid",
+        "bending_stiffness",
+        "segments",
+        "bending",
+        "motion",
+        "clamp",
+        "count",
+        "placement",
+        "seed",
+        "list",
     ),
     "forcing": ("iterations", "marker_spacing", "kernel"),
     "contacts": ("enabled", "k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"),
@@ -53,7 +65,7 @@ SECTIONS = {
     "output": ("interval", "dir", "checkpoint"),
     "run": ("steps",),
     "quality": ("preset",),
-}  # fmt: skip
+}
 LIST_ENTRY_KEYS = ("position", "orientation", "axis")
 
 
@@ -83,8 +95,12 @@ def parse(text: str, name: str) -> Scene:
     impeller = read_impeller(tables["impeller"], domain) if "impeller" in data else None
     particles = None
     if body is not None:
-        segments, stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity, preset)
-        bending = None if body.rigid else tables["particles"].choice("bending", BENDING_MODELS, default=BENDING_MODELS[0])
+        segments, stiffness = _read_stiffness(
+            tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity, preset
+        )
+        bending = (
+            None if body.rigid else tables["particles"].choice("bending", BENDING_MODELS, default=BENDING_MODELS[0])
+        )
         body = dataclasses.replace(body, segments=segments, bending_stiffness=stiffness, bending=bending)
         positions, quaternions = _read_poses(tables["particles"], body, domain, max(NEAR, forcing.marker_spacing))
         particles = dataclasses.replace(body, positions=positions, quaternions=quaternions)
@@ -94,10 +110,21 @@ def parse(text: str, name: str) -> Scene:
                 raise SceneError(f"groups.{group} is given but there is no [particles] section to bend")
     steps = tables["run"].integer("steps", f"a whole number from 1 to {MAX_STEPS}", lambda v: 1 <= v <= MAX_STEPS)
     return Scene(
-        name=name, text=text, domain=domain, fluid=fluid, gravity=gravity, particles=particles, forcing=forcing,
-        output=_read_output(tables["output"]), steps=steps, units=scale, contacts=_read_contacts(tables["contacts"]),
-        flow=flow, impeller=impeller, quality=preset.name,
-    )  # fmt: skip
+        name=name,
+        text=text,
+        domain=domain,
+        fluid=fluid,
+        gravity=gravity,
+        particles=particles,
+        forcing=forcing,
+        output=_read_output(tables["output"]),
+        steps=steps,
+        units=scale,
+        contacts=_read_contacts(tables["contacts"]),
+        flow=flow,
+        impeller=impeller,
+        quality=preset.name,
+    )
 
 
 def _read_fluid(t: Table, preset: Preset) -> FluidSettings:
@@ -112,13 +139,17 @@ def _read_forcing(t: Table, preset: Preset) -> Forcing:
     low, high = MARKER_SPACING_RANGE
     return Forcing(
         iterations=t.integer(
-            "iterations", f"a whole number from 1 to {MAX_FORCING_ITERATIONS}", lambda v: 1 <= v <= MAX_FORCING_ITERATIONS,
+            "iterations",
+            f"a whole number from 1 to {MAX_FORCING_ITERATIONS}",
+            lambda v: 1 <= v <= MAX_FORCING_ITERATIONS,
             default=preset.iterations,
-        ),  # fmt: skip
+        ),
         marker_spacing=t.number(
-            "marker_spacing", f"a number of cells from {low:g} to {high:g}", lambda v: low <= v <= high,
+            "marker_spacing",
+            f"a number of cells from {low:g} to {high:g}",
+            lambda v: low <= v <= high,
             default=preset.marker_spacing,
-        ),  # fmt: skip
+        ),
         kernel=t.choice("kernel", KERNELS, default=Forcing.kernel),
     )
 
@@ -160,18 +191,25 @@ def _read_flow(t: Table, domain: Domain) -> Flow:
     elif len(periodic) == 1:
         axis = periodic[0]
     else:
-        raise SceneError(f"flow.axis is missing: the domain is periodic along {', '.join(periodic)}; name the flow's axis")
+        raise SceneError(
+            f"flow.axis is missing: the domain is periodic along {', '.join(periodic)}; name the flow's axis"
+        )
     return Flow(superficial_velocity=speed, axis=AXES.index(axis))
 
 
 def _read_output(t: Table) -> Output:
     interval = t.integer(
-        "interval", f"a whole number of steps from 1 to {MAX_STEPS}", lambda v: 1 <= v <= MAX_STEPS, default=Output.interval
+        "interval",
+        f"a whole number of steps from 1 to {MAX_STEPS}",
+        lambda v: 1 <= v <= MAX_STEPS,
+        default=Output.interval,
     )
     checkpoint = t.integer(
-        "checkpoint", f"0 or a whole multiple of output.interval = {interval}",
-        lambda v: v >= 0 and v % interval == 0, default=10 * interval,
-    )  # fmt: skip
+        "checkpoint",
+        f"0 or a whole multiple of output.interval = {interval}",
+        lambda v: v >= 0 and v % interval == 0,
+        default=10 * interval,
+    )
     return Output(interval=interval, dir=t.text("dir", default=Output.dir), checkpoint=checkpoint)
 
 
@@ -202,10 +240,14 @@ def _read_body(t: Table) -> Particles:
             'at its wall; leave particles.motion out or set it to "fixed"'
         )
     return Particles(
-        shape=shape, diameter=diameter, length=length,
+        shape=shape,
+        diameter=diameter,
+        length=length,
         gamma=t.number("gamma", "a number > 0 (particle over fluid density)", positive, default=1.0),
-        rigid=rigid, motion=motion, clamp=clamp,
-    )  # fmt: skip
+        rigid=rigid,
+        motion=motion,
+        clamp=clamp,
+    )
 
 
 def _read_domain(t: Table, body: Particles | None, storage: str) -> Domain:
@@ -232,7 +274,7 @@ def _read_domain(t: Table, body: Particles | None, storage: str) -> Domain:
         allowed = (
             f'at most {most} cells with fluid.storage = "{storage}" (Warp addresses a population plane of '
             "cells x bytes with 32-bit strides)"
-        )  # fmt: skip
+        )
         raise t.bad(key, allowed, f" (it gives {math.prod(cells)} cells)")
     faces = t.table("faces", tuple(AXES))
     kinds = tuple(faces.choice(axis, FACE_KINDS, default="wall") for axis in AXES)
@@ -245,10 +287,12 @@ def _read_domain(t: Table, body: Particles | None, storage: str) -> Domain:
             allowed = (
                 f"three numbers with a zero {face[0]} component, on a wall face ({', '.join(walls) or 'none here'}), "
                 f"with a speed {BELOW_SOUND}"
-            )  # fmt: skip
+            )
             wall_velocity[face] = moving.vector(
-                face, allowed, lambda v, n=normal, f=face: f in walls and v[n] == 0.0 and math.hypot(*v) < units.SOUND_SPEED
-            )  # fmt: skip
+                face,
+                allowed,
+                lambda v, n=normal, f=face: f in walls and v[n] == 0.0 and math.hypot(*v) < units.SOUND_SPEED,
+            )
     return Domain(cells, kinds, wall_velocity)
 
 
@@ -265,7 +309,7 @@ def _read_units(t: Table, body: Particles | None, tau: float) -> LatticeUnits:
     source = (
         f"units.diameter = {t.data['diameter']:g} and units.viscosity = {t.data['viscosity']:g} (with "
         f"particles.diameter = {body.diameter:g}, fluid.tau = {tau:g})"
-    )  # fmt: skip
+    )
     for what in ("dx", "dt"):
         derived(f"the SI {what}", getattr(scale, what), source, positive_only=True)
     return scale
@@ -298,12 +342,14 @@ def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, sc
         source = (
             f"groups.Ar = {ar:g} (fluid.tau = {units.tau_for_viscosity(nu):g}, particles.gamma = {body.gamma:g}, "
             f"d = {body.diameter:g})"
-        )  # fmt: skip
+        )
         return (0.0, 0.0, -derived("gravity in lattice units", g, source, positive_only=True))
     return (0.0, 0.0, 0.0)
 
 
-def _read_stiffness(t: Table, groups: Table, body: Particles, gravity, flow: Flow | None, nu: float, preset: Preset) -> tuple:
+def _read_stiffness(
+    t: Table, groups: Table, body: Particles, gravity, flow: Flow | None, nu: float, preset: Preset
+) -> tuple:
     """(segments, EI) of flexible particles; (None, None) for rigid ones."""
     sources = ((groups, "sigma"), (groups, "chi"), (t, "bending_stiffness"))
     given = [table.key(k) for table, k in (*sources, (t, "segments"), (t, "bending")) if k in table]
@@ -367,8 +413,10 @@ def _read_poses(t: Table, body: Particles, domain: Domain, clearance: float) -> 
         return random_poses(
             t.integer("count", f"a whole number from 1 to {MAX_COUNT}", lambda v: 1 <= v <= MAX_COUNT),
             t.integer("seed", "a whole number >= 0", lambda v: v >= 0, default=0),
-            body, domain, clearance,
-        )  # fmt: skip
+            body,
+            domain,
+            clearance,
+        )
     for key in ("placement", "seed"):
         if key in t:
             raise SceneError(f"{t.key(key)} is for random placement with particles.count, not for [[particles.list]]")
@@ -390,8 +438,11 @@ def _read_orientation(e: Table) -> np.ndarray:
         return quaternion_along(axis / np.linalg.norm(axis))
     q = np.array(
         e.vector(
-            "orientation", "a unit quaternion [x, y, z, w]", lambda v: abs(math.hypot(*v) - 1.0) < 1e-3,
-            default=(0.0, 0.0, 0.0, 1.0), length=4,
-        )  # fmt: skip
+            "orientation",
+            "a unit quaternion [x, y, z, w]",
+            lambda v: abs(math.hypot(*v) - 1.0) < 1e-3,
+            default=(0.0, 0.0, 0.0, 1.0),
+            length=4,
+        )
     )
     return q / np.linalg.norm(q)

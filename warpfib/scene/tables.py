@@ -137,9 +137,11 @@ class Table:
 
     def text(self, name, default) -> str:
         return self._read(
-            name, "a non-empty string without NUL characters", default,
+            name,
+            "a non-empty string without NUL characters",
+            default,
             lambda v: isinstance(v, str) and v != "" and "\0" not in v,
-        )  # fmt: skip
+        )
 
     def table(self, name, keys) -> "Table":
         return Table(self.data.get(name, {}), self.key(name), keys)
@@ -147,7 +149,9 @@ class Table:
     def tables(self, name, keys) -> list:
         """The entries of an array of tables, [[path.name]]."""
         entries = self._read(
-            name, f"one or more [[{self.key(name)}]] tables", _REQUIRED,
+            name,
+            f"one or more [[{self.key(name)}]] tables",
+            _REQUIRED,
             lambda v: isinstance(v, list) and len(v) > 0 and all(isinstance(e, dict) for e in v),
-        )  # fmt: skip
+        )
         return [Table(entry, f"{self.key(name)}[{i}]", keys) for i, entry in enumerate(entries)]
