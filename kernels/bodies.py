@@ -10,6 +10,18 @@ FREE = wp.constant(0)
 FIXED = wp.constant(1)
 PRESCRIBED = wp.constant(2)
 
+
+@wp.struct
+class Pose:
+    """The bodies' float32 pose and velocity, one row a body, as the marker, forcing,
+    internal-momentum and contact kernels read them (the update keeps float64 state beside it)."""
+
+    position: wp.array(dtype=wp.vec3)
+    quat: wp.array(dtype=wp.quat)
+    velocity: wp.array(dtype=wp.vec3)
+    omega: wp.array(dtype=wp.vec3)
+
+
 MIDPOINT_TOLERANCE = wp.constant(wp.float64(1e-8))  # relative change of ω* that ends the iteration
 MIDPOINT_MAX_ITERATIONS = wp.constant(50)
 

@@ -120,6 +120,9 @@ class RigidBodies:
         self.quat32 = wp.zeros(n, dtype=wp.quat, device=d)
         self.velocity32 = wp.zeros(n, dtype=wp.vec3, device=d)
         self.omega32 = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.pose = kernels.Pose()  # the four float32 arrays above, as one kernel argument
+        self.pose.position, self.pose.quat = self.position32, self.quat32
+        self.pose.velocity, self.pose.omega = self.velocity32, self.omega32
         self._force = wp.zeros(n, dtype=wp.vec3d, device=d)  # loads given as host arrays
         self._torque = wp.zeros(n, dtype=wp.vec3d, device=d)
         self._given_velocity = wp.zeros((2, n), dtype=wp.vec3d, device=d)  # prescription at t + ½Δt, t + Δt
