@@ -92,7 +92,8 @@ def test_a_device_that_is_not_here_is_one_line_and_exit_2(command, absent, capfd
     monkeypatch.chdir(tmp_path)
     if command[0] == "resume":
         settling = str(SCENES / "ci_settling.toml")
-        assert main(["run", settling, "--steps", "1", "--out", "r", "--quiet", "--device", "cpu"]) == 0
+        here = "cpu" if wp.is_cpu_available() else "cuda:0"  # a GPU machine's Warp may have no CPU device
+        assert main(["run", settling, "--steps", "1", "--out", "r", "--quiet", "--device", here]) == 0
         capfd.readouterr()
     assert main([*command, "--device", absent]) == 2
     out, err = capfd.readouterr()
