@@ -86,6 +86,14 @@ nothing back; a rod in a scene with contacts (`substeps` > 1) takes its filtered
 a step (`load`) and bends under it plus the contacts of each contact sub-step (`substep`, the
 implicit step with dt = 1/substeps: M0/dt^2 + K; the contacts unfiltered, as the body update
 takes them); `observables`, `state` and `check` read the device at output time only.
+
+Bending strain (`joint_strain`, at outputs, from the edge points the outputs read anyway): at
+joint j, the edge between segments j - 1 and j, eps_j = kappa_j d/2 with kappa_j = theta_j / h,
+theta_j the angle the segments turn there: for the rod the angle between their chords, for the
+linear beams, whose geometry is linear, the change of their edge slopes (the discrete second
+derivative of the edge deflections, that angle at small deflections). A cantilever's clamp is
+joint 0: there the first segment turns from the clamped direction e1 over half a segment,
+kappa_0 = 2 theta_0 / h, the clamp joint of the rod's bending energy. Free ends carry none.
 """
 
 import numpy as np
@@ -105,6 +113,7 @@ RELAXATION = 0.05  # linear beam: the fraction of the way to the quasistatic def
 SMALL_DEFLECTION = 0.1  # linear beam: |dw| / d beyond which Eq. 4 does not hold
 NEVER = -2  # rod: the step of a fiber's last internal momentum before any (never the last step)
 CLIPPED_KEY = "clipped_slope_steps"  # linear beams: the series of steps with a slope clipped at 1
+STRAIN_PERCENTILES = (50.0, 90.0, 99.0, 100.0)  # of the fibers' largest joint strains, per output
 
 
 def initial_flags() -> np.ndarray:
@@ -206,11 +215,27 @@ class FiberModel:
         """Body-frame centreline points at the segment edges (n, n_s + 1, 3), float64."""
         return self.shape.edge.numpy().reshape(self.n_bodies, self.n_segments + 1, 3).copy()
 
+    def joint_strain(self, edges: np.ndarray | None = None) -> np.ndarray:
+        """Bending strain kappa d/2 at each joint j = 0 ... n_s, the edges (n, n_s + 1); joint 0 a
+        cantilever's clamp, free ends 0 (module docstring). edges: `edges()`, unless given."""
+        edges = self.edges() if edges is None else edges
+        h = self.length / self.n_segments
+        turns = self._segment_turns(edges)
+        curvature = np.zeros(edges.shape[:2])
+        curvature[:, 1:-1] = turns[:, 1:] / h
+        if self.clamped:
+            curvature[:, 0] = turns[:, 0] / (0.5 * h)
+        return 0.5 * self.diameter * curvature
+
     def observables(self) -> dict:
         """Series entries: nodal lateral deflections (n, n_s, 2), the last step's lateral loads per
         length (n, n_s, 2; the rod bends under them filtered), dw/d = (middle edge - mean of the end edges) / d both components, |dw|/d, the steps out
-        of the model's range, and for clamped fibers the tip's lateral position / l."""
+        of the model's range, for clamped fibers the tip's lateral position / l, and the bending
+        strain: per fiber its largest joint strain and that joint (`joint_strain`), and the
+        STRAIN_PERCENTILES of those largest strains over the fibers."""
         edges = self.edges()
+        strain = self.joint_strain(edges)
+        largest = strain.max(axis=1)
         n_s = self.n_segments
         middle = 0.5 * (edges[:, n_s // 2] + edges[:, (n_s + 1) // 2])
         delta = (middle - 0.5 * (edges[:, 0] + edges[:, -1]))[:, 1:]
@@ -221,6 +246,9 @@ class FiberModel:
             "delta_w": delta / self.diameter,
             "delta_w_magnitude": np.linalg.norm(delta, axis=-1) / self.diameter,
             self.out_of_range: np.int64(self.flags.numpy()[kernels.OUT_OF_RANGE]),
+            "bending_strain_max": largest,
+            "bending_strain_joint": strain.argmax(axis=1).astype(np.int64),
+            "bending_strain_percentiles": np.percentile(largest, STRAIN_PERCENTILES),
         }
         if self.clamped:
             row["tip_deflection"] = edges[:, -1, 1:] / self.length
@@ -374,6 +402,14 @@ class RodModel(FiberModel):
     def _shape(self, count: bool):
         wp.launch(kernels.rod_shape, self.n_bodies, [self.geometry, self.rod_state, self.shape], device=self.device)
 
+    def _segment_turns(self, edges: np.ndarray) -> np.ndarray:
+        """(n, n_s): the angle between each segment's chord and the one before, segment 0's
+        against e1 (the clamped direction)."""
+        chords = np.diff(edges, axis=1)
+        before = np.concatenate([np.broadcast_to([1.0, 0.0, 0.0], (self.n_bodies, 1, 3)), chords[:, :-1]], axis=1)
+        across = np.linalg.norm(np.cross(before, chords), axis=-1)
+        return np.arctan2(across, np.sum(before * chords, axis=-1))
+
     def deflection(self) -> np.ndarray:
         """Lateral positions of the segment centres (n, n_s, 2)."""
         edges = self.edges()
@@ -441,6 +477,13 @@ class LinearBeamModel(FiberModel):
             [self.geometry, self.beam, self._deflection, self.shape, self.clock, int(count), self.flags],
             device=self.device,
         )
+
+    def _segment_turns(self, edges: np.ndarray) -> np.ndarray:
+        """(n, n_s): the change of each segment's lateral slope from the one before, segment 0's
+        from the clamped direction's (zero slope)."""
+        slopes = np.diff(edges[..., 1:], axis=1) / (self.length / self.n_segments)
+        before = np.concatenate([np.zeros((self.n_bodies, 1, 2)), slopes[:, :-1]], axis=1)
+        return np.linalg.norm(slopes - before, axis=-1)
 
     def deflection(self) -> np.ndarray:
         """Nodal deflections w (n, n_s, 2), the beam's unknowns."""

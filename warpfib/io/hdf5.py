@@ -63,6 +63,13 @@ SERIES_UNITS = {
     "clipped_slope_steps": ("step", None, None),
     "open_joint_steps": ("step", None, None),
     "tip_deflection": ("1 (per length)", None, None),
+    "bending_strain_max": ("1 (strain kappa d/2 at the fiber's most bent joint)", None, None),
+    "bending_strain_joint": ("1 (joint index: edge 0 ... n_s from body x1 = -l/2; 0 a cantilever's clamp)", None, None),
+    "bending_strain_percentiles": (
+        "1 (strain: median, 90th and 99th percentile and largest of the fibers' bending_strain_max)",
+        None,
+        None,
+    ),
     "impeller_revolutions": ("1 (revolutions)", None, None),
     "impeller_speed": ("1/step (revolutions per step)", "1/s", (0, 0, -1)),
     "torque_fluid": ("rho cell^5/step^2", "N m", (1, 2, -2)),
