@@ -7,8 +7,13 @@ import numpy as np
 from warpfib.io.atomic import reason
 from warpfib.io.hdf5 import reading_series
 
-LABELS = {"settling_reynolds": "settling Reynolds number $Re_s$", "height": "centre height $z_p$ (cells)"}
-MAX_CURVES = 5  # more particles than this are plotted as their mean
+LABELS = {
+    "settling_reynolds": "settling Reynolds number $Re_s$",
+    "height": "centre height $z_p$ (cells)",
+    "bending_strain": r"largest joint strain $\kappa d/2$",
+}
+MAX_CURVES = 5  # more particles than this are plotted as their mean, or as SUMMARIES says
+SUMMARIES = {"bending_strain": ("largest of the particles", np.max)}  # what breaking a fiber would go by
 # one per curve of a figure, so that curves lying on each other still show (and match their legend entries)
 LINE_STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1, 1, 1)))
 RIGID_NOTE = "rigid particles: no deflection"
@@ -24,6 +29,8 @@ def _curves(series) -> dict:
         curves["settling_reynolds"] = series["settling_reynolds"][:]
     if "position" in series:
         curves["height"] = series["position"][:, :, 2]
+    if "bending_strain_max" in series:
+        curves["bending_strain"] = series["bending_strain_max"][:]
     return curves
 
 
@@ -61,7 +68,8 @@ def plot_run(run_dir, start=None, window=None) -> list:
                     ax.plot(t * scale, values[:, i], ls=_style(i), label=f"particle {i}")
                 ax.legend(fontsize="small")
             else:
-                ax.plot(t * scale, np.mean(values, axis=1), label="mean over particles")
+                label, summary = SUMMARIES.get(name, ("mean over particles", np.mean))
+                ax.plot(t * scale, summary(values, axis=1), label=label)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(LABELS[name])
             fig.tight_layout()
