@@ -1,6 +1,7 @@
 """The bending strain at the fiber joints (warpfib/fiber.py, `joint_strain`): a cantilever's clamp
-against M d/(2 EI), a rod bent into a circular arc and into a helix against their geometry, the
-rod against the linear beam at small loads, and the strain in a run's series and plots."""
+against M d/(2 EI), far-bent cantilevers against the moments of their loads, a rod bent into a
+circular arc and into a helix against their geometry, the rod against the linear beam at small
+loads, and the strain in a run's series and plots."""
 
 from pathlib import Path
 
@@ -56,6 +57,36 @@ def test_cantilever_clamp_strain_is_the_clamp_moment(device):
         assert clamp == pytest.approx(1 - h / LENGTH, abs=1e-6)
         np.testing.assert_allclose(strain[1:], expected[1:], rtol=1e-6, atol=1e-6 * expected[0])
         assert row["bending_strain_joint"][0] == 0
+
+
+def test_rod_joint_strain_is_the_moment_of_the_loads_beyond_it_at_large_deflection(device):
+    """Cantilevers at rest far past small deflections, ql^3/EI = 10 (uniform) and Pl^2/EI = 10 (on
+    the last segment), n_s = 20: at every joint j the strain is M_j d/(2 EI) with M_j the moment
+    about the joint, in the bent shape, of the dead loads beyond it, sum_{i >= j} f_i (x_i - x_j)
+    (x along the clamped axis: segment centres x_i, the joint x_j), to 1e-10 (measured 2e-12): the
+    rod's statics, its joint angles the geometric ones of the planar bend. The
+    arms shorten as the rod bends: the clamp holds 0.748 and 0.444 of the straight-arm moments
+    q l^2/2 and P l."""
+    n_s = 20
+    h = LENGTH / n_s
+    loads = np.zeros((2, n_s))
+    loads[0] = 10.0 * h
+    loads[1, -1] = 10.0
+    force = np.zeros((2, n_s, 3))
+    force[..., 1] = loads
+    rod = fibers(2, n_s, clamped=True, mass=137.0, device=device)
+    drive(rod, force, 800)
+    edges = rod.edges()
+    centres = 0.5 * (edges[:, 1:, 0] + edges[:, :-1, 0])
+    f = loads.astype(np.float32).astype(np.float64)  # what the device took
+    moment = np.array([[f[b, j:] @ (centres[b, j:] - edges[b, j, 0]) for j in range(n_s)] for b in range(2)])
+    strain = rod.joint_strain(edges)
+    assert np.all(edges[:, -1, 0] + 0.5 * LENGTH < 0.7 * LENGTH)  # bent far: the tips 0.66 l and 0.45 l out
+    error = np.abs(strain[:, :n_s] / (moment * DIAMETER / (2 * EI)) - 1).max()
+    straight = strain[:, 0] * 2 * EI / DIAMETER / [10.0 * LENGTH**2 / 2, 10.0 * LENGTH]
+    print(f"rod joint strain vs the moment of the loads beyond: {error:.1e}; clamp {straight.round(3)} of q l^2/2, P l")
+    assert error < 1e-10
+    assert np.all(strain[:, -1] == 0)
 
 
 def circumcentre(a, b, c):
