@@ -84,7 +84,10 @@ def test_rod_joint_strain_is_the_moment_of_the_loads_beyond_it_at_large_deflecti
     assert np.all(edges[:, -1, 0] + 0.5 * LENGTH < 0.7 * LENGTH)  # bent far: the tips 0.66 l and 0.45 l out
     error = np.abs(strain[:, :n_s] / (moment * DIAMETER / (2 * EI)) - 1).max()
     straight = strain[:, 0] * 2 * EI / DIAMETER / [10.0 * LENGTH**2 / 2, 10.0 * LENGTH]
-    print(f"rod joint strain vs the moment of the loads beyond: {error:.1e}; clamp {straight.round(3)} of q l^2/2, P l")
+    tips = (edges[:, -1, 0] + 0.5 * LENGTH).round(2)
+    print(
+        f"rod joint strain vs the moment of the loads beyond: {error:.1e}; clamp {straight.round(3)} of q l^2/2, P l; tips {tips} l out"
+    )
     assert error < 1e-10
     assert np.all(strain[:, -1] == 0)
 
