@@ -3,6 +3,7 @@ against M d/(2 EI), far-bent cantilevers against the moments of their loads, a r
 circular arc and into a helix against their geometry, the rod against the linear beam at small
 loads, and the strain in a run's series and plots."""
 
+import re
 from pathlib import Path
 
 import h5py
@@ -192,18 +193,20 @@ def tiny_run(folder: Path, rigid: bool) -> Path:
     return out
 
 
-def test_series_and_plot_hold_the_strain_of_flexible_runs_only(tmp_path):
+def test_series_and_plot_hold_the_strain_of_flexible_runs_only(tmp_path, capsys):
     """A flexible run's series has the strain keys with their units from its first row (the
     straight start: 0), then a strain that grows as the fiber bends most at its middle joint
-    (2 of 4) while it settles; the percentiles' last is the largest fiber's; `warpfib plot`
-    draws it. A rigid run has none of it."""
+    (2 of 4) while it settles; the percentiles' last is the largest fiber's; the run's result
+    lines end with it and `warpfib plot` draws it. A rigid run has none of it."""
     out = tiny_run(tmp_path, rigid=False)
+    printed = re.search(r"step 60: largest joint bending strain kappa d/2 ([\d.e+-]+)", capsys.readouterr().out)
     rows = series(out)
     assert list(rows["step"]) == [0, 20, 40, 60]
     largest = rows["bending_strain_max"][:, 0]
     assert largest[0] == 0 and np.all(np.diff(largest) > 0), largest
     assert list(rows["bending_strain_joint"][1:, 0]) == [2, 2, 2]
     np.testing.assert_array_equal(rows["bending_strain_percentiles"][:, -1], largest)
+    assert float(printed.group(1)) == pytest.approx(largest[-1], rel=1e-3)
     with h5py.File(out / "series.h5") as f:
         assert "strain" in f["series/bending_strain_max"].attrs["units"]
     assert out / "plots" / "bending_strain.png" in plot_run(out)

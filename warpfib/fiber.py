@@ -231,8 +231,8 @@ class FiberModel:
         """Series entries: nodal lateral deflections (n, n_s, 2), the last step's lateral loads per
         length (n, n_s, 2; the rod bends under them filtered), dw/d = (middle edge - mean of the end edges) / d both components, |dw|/d, the steps out
         of the model's range, for clamped fibers the tip's lateral position / l, and the bending
-        strain: per fiber its largest joint strain and that joint (`joint_strain`), and the
-        STRAIN_PERCENTILES of those largest strains over the fibers."""
+        strain: per fiber its largest joint strain and that joint (`joint_strain`; the first of the
+        largest, 0 for a straight fiber), and the STRAIN_PERCENTILES of those over the fibers."""
         edges = self.edges()
         strain = self.joint_strain(edges)
         largest = strain.max(axis=1)

@@ -601,6 +601,7 @@ def _report(sim: Simulation, last: dict, out: Path, bar: _Progress):
         if "tip_deflection" in last:
             tip = np.linalg.norm(last["tip_deflection"], axis=-1)
             print(f"step {sim.steps}: tip deflection |w(l/2)|/l {_describe(tip)}")
+        print(f"step {sim.steps}: largest joint bending strain kappa d/2 {_describe(last['bending_strain_max'])}")
         warning = sim.fiber.warning()
         if warning:
             print(f"warning: {warning}")
