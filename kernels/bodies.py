@@ -22,6 +22,25 @@ class Pose:
     omega: wp.array(dtype=wp.vec3)
 
 
+@wp.struct
+class State:
+    """The float64 state the update advances, one row a body (world frame)."""
+
+    position: wp.array(dtype=wp.vec3d)
+    quat: wp.array(dtype=wp.quatd)
+    velocity: wp.array(dtype=wp.vec3d)
+    omega: wp.array(dtype=wp.vec3d)
+
+
+@wp.struct
+class Constants:
+    """What stays, one row a body: motion (FREE, FIXED, PRESCRIBED), mass, principal moments of inertia."""
+
+    motion: wp.array(dtype=int)
+    mass: wp.array(dtype=wp.float64)
+    inertia: wp.array(dtype=wp.vec3d)
+
+
 MIDPOINT_TOLERANCE = wp.constant(wp.float64(1e-8))  # relative change of ω* that ends the iteration
 MIDPOINT_MAX_ITERATIONS = wp.constant(50)
 
@@ -78,67 +97,44 @@ def midpoint_omega(
 
 @wp.kernel(enable_backward=False)
 def advance(
-    motion: wp.array(dtype=int),
-    mass: wp.array(dtype=wp.float64),
-    inertia: wp.array(dtype=wp.vec3d),
+    constants: Constants,
     force: wp.array(dtype=wp.vec3d),
     torque: wp.array(dtype=wp.vec3d),
     dt: wp.float64,
-    given: int,
-    given_velocity: wp.array2d(dtype=wp.vec3d),
-    given_omega: wp.array2d(dtype=wp.vec3d),
-    position: wp.array(dtype=wp.vec3d),
-    quat: wp.array(dtype=wp.quatd),
-    velocity: wp.array(dtype=wp.vec3d),
-    omega: wp.array(dtype=wp.vec3d),
+    state: State,
     unconverged: wp.array(dtype=int),
-    position32: wp.array(dtype=wp.vec3),
-    quat32: wp.array(dtype=wp.quat),
-    velocity32: wp.array(dtype=wp.vec3),
-    omega32: wp.array(dtype=wp.vec3),
+    pose: Pose,
 ):
-    """One step of every body; given != 0: prescribed bodies take given_*[0] at mid-step and
-    given_*[1] at the end, else they keep their velocities. Writes float32 copies for the markers."""
+    """One step of every body: free bodies under force and torque, prescribed ones at their
+    constant velocities, fixed ones not at all. Writes the float32 pose for the markers."""
     b = wp.tid()
-    kind = motion[b]
-    x = position[b]
-    q = quat[b]
-    v = velocity[b]
-    w = omega[b]
+    kind = constants.motion[b]
+    x = state.position[b]
+    q = state.quat[b]
+    v = state.velocity[b]
+    w = state.omega[b]
     if kind == FIXED:
         v = wp.vec3d()
         w = wp.vec3d()
+    elif kind == PRESCRIBED:
+        q = wp.normalize(turn(dt * w) * q)
+        x = x + v * dt
     else:
         half = wp.float64(0.5)
-        inertia_b = inertia[b]
-        v_new = v + force[b] * (dt / mass[b])
+        inertia = constants.inertia[b]
+        v_new = v + force[b] * (dt / constants.mass[b])
         v_mid = half * (v + v_new)
-        momentum = angular_momentum(q, inertia_b, w) + dt * torque[b]
-        w_mid = wp.vec3d()
-        if kind == FREE:
-            w_mid = midpoint_omega(q, inertia_b, momentum - half * dt * torque[b], dt, unconverged)
-        else:  # prescribed: sampled at mid-step, which turns a linearly ramped spin exactly
-            v_mid = v
-            w_mid = w
-            if given != 0:
-                v_mid = given_velocity[0, b]
-                w_mid = given_omega[0, b]
+        momentum = angular_momentum(q, inertia, w) + dt * torque[b]
+        w_mid = midpoint_omega(q, inertia, momentum - half * dt * torque[b], dt, unconverged)
         q = wp.normalize(turn(dt * w_mid) * q)
-        w_new = angular_velocity(q, inertia_b, momentum)
-        if kind == PRESCRIBED:
-            v_new = v
-            w_new = w
-            if given != 0:
-                v_new = given_velocity[1, b]
-                w_new = given_omega[1, b]
         x = x + v_mid * dt
         v = v_new
-        w = w_new
-    position[b] = x
-    quat[b] = q
-    velocity[b] = v
-    omega[b] = w
-    position32[b] = wp.vec3(x)
-    quat32[b] = wp.quat(q)
-    velocity32[b] = wp.vec3(v)
-    omega32[b] = wp.vec3(w)
+        w = angular_velocity(q, inertia, momentum)
+    state.position[b] = x
+    state.quat[b] = q
+    state.velocity[b] = v
+    state.omega[b] = w
+    pose.position[b] = wp.vec3(x)
+    pose.quat[b] = wp.quat(q)
+    pose.velocity[b] = wp.vec3(v)
+    pose.omega[b] = wp.vec3(w)

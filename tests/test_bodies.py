@@ -135,24 +135,21 @@ def test_fixed_bodies_never_move(device):
     assert not np.allclose(bodies.position[1], x0[1]) and not np.allclose(bodies.quat[1], q0[1])
 
 
-def test_prescribed_ramp_is_integrated_exactly(device):
-    # v = (a t, 0, 0) and ω = (0, 0, α t): x = a T²/2 and a turn by α T²/2 about z, to round-off
-    a, alpha, steps = 1e-4, 1e-6, 1000
-
-    def ramp(t):
-        return np.array([[a * t, 0.0, 0.0]]), np.array([[0.0, 0.0, alpha * t]])
-
+def test_prescribed_bodies_keep_their_velocities_under_loads(device):
+    # constant v = (a, 0, 0) and ω = (0, 0, α) under loads: x = a T and a turn by α T about z, to
+    # round-off; v and ω stay exactly as given
+    a, alpha, steps = 1e-4, 1e-3, 1000
+    velocity, omega = np.array([[a, 0.0, 0.0]]), np.array([[0.0, 0.0, alpha]])
     identity = [[0.0, 0.0, 0.0, 1.0]]
     bodies = RigidBodies(
-        np.zeros((1, 3)), identity, 1.0, [1.0, 1.0, 1.0], motion="prescribed", prescribed=ramp, device=device
+        np.zeros((1, 3)), identity, 1.0, [1.0, 2.0, 3.0], velocity, omega, motion="prescribed", device=device
     )
     for _ in range(steps):
         bodies.advance(np.ones((1, 3)), np.ones((1, 3)))  # loads do not move prescribed bodies
-    t = float(steps)
-    angle = 0.5 * alpha * t**2
-    assert np.allclose(bodies.position, [[0.5 * a * t**2, 0.0, 0.0]], rtol=1e-12, atol=1e-15)
+    angle = alpha * steps
+    assert np.allclose(bodies.position, [[a * steps, 0.0, 0.0]], rtol=1e-12, atol=1e-15)
     assert quat_distance(bodies.quat, np.array([[0.0, 0.0, np.sin(0.5 * angle), np.cos(0.5 * angle)]]))[0] < 1e-12
-    assert np.allclose(bodies.omega, [[0.0, 0.0, alpha * t]]) and np.allclose(bodies.velocity, [[a * t, 0.0, 0.0]])
+    assert np.array_equal(bodies.velocity, velocity) and np.array_equal(bodies.omega, omega)
 
 
 def test_state_round_trip_is_bit_identical(device):

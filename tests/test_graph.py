@@ -336,20 +336,6 @@ def test_replayed_steps_equal_eager_steps_bit_for_bit(make, device, monkeypatch)
     assert len(launched) >= 8 and len(set(map(id, launched))) == 3  # two parities, and the resumed run's
 
 
-def test_bodies_with_a_host_prescription_step_eagerly(monkeypatch):
-    """A `prescribed` callback sets body velocities from the host every step: nothing replays,
-    and the steps are those of a run without replay."""
-    eager, graph = Simulation(settling_fiber(), "cpu"), Simulation(settling_fiber(), "cpu")
-    for sim in (eager, graph):
-        sim.bodies.prescribed = lambda t: (np.zeros((1, 3)), np.zeros((1, 3)))
-    graph.replay = True
-    launched = replays(monkeypatch)
-    eager.advance(6)
-    graph.advance(6)
-    assert launched == []
-    assert_same(eager, graph)
-
-
 def test_a_grown_partner_list_is_captured_anew(device, monkeypatch):
     """A search that needed more partner entries than the list holds (here the smallest list):
     the output read grows it, a new array, so the next pair of steps is captured anew; the

@@ -24,14 +24,13 @@ The state lives on the device so that a step needs no copy to or from the host; 
 properties (position, quat, velocity, omega) copy it out when asked.
 """
 
-from collections.abc import Callable
-
 import numpy as np
 import warp as wp
 
 from warpfib.kernels import bodies as kernels
 
 MOTIONS = ("free", "fixed", "prescribed")  # the kernel's FREE, FIXED, PRESCRIBED
+STATE = ("position", "quat", "velocity", "omega")
 UNIT_QUAT_TOLERANCE = 1e-6
 
 
@@ -58,6 +57,13 @@ def net_gravity(mass, volume, g_vec, fluid_density=1.0) -> np.ndarray:
     return np.atleast_1d(excess)[:, None] * np.asarray(g_vec, dtype=np.float64)[None, :]
 
 
+def pose(position: wp.array, quat: wp.array, velocity: wp.array, omega: wp.array) -> kernels.Pose:
+    """Per-body float32 device arrays (vec3, quat xyzw, vec3, vec3; world frame) as one kernel argument."""
+    p = kernels.Pose()
+    p.position, p.quat, p.velocity, p.omega = position, quat, velocity, omega
+    return p
+
+
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate (…, 3) vectors by unit quaternions: v + 2w (u × v) + 2 u × (u × v)."""
     u, w = q[..., :3], q[..., 3:]
@@ -75,11 +81,9 @@ class RigidBodies:
 
     motion, per body (or one string for all): "free" moves under the given force and torque;
     "fixed" never moves (velocity and angular velocity are zero); "prescribed" moves with the
-    velocity and angular velocity of `prescribed(t) -> (velocity (n, 3), omega (n, 3))`
-    (world frame; only prescribed bodies' rows are read) or, when `prescribed` is None, with
-    the constant velocity and omega given here. Invalid input raises ValueError naming it.
+    constant velocity and omega given here. Invalid input raises ValueError naming it.
     position32, quat32, velocity32, omega32: float32 copies on the device, kept current by
-    every step, for the marker placement.
+    every step, for the marker placement; `pose` holds them as one kernel argument.
     """
 
     def __init__(
@@ -91,7 +95,6 @@ class RigidBodies:
         velocity=None,
         omega=None,
         motion="free",
-        prescribed: Callable[[float], tuple] | None = None,
         device=None,
     ):
         position = _vectors(position, "position")
@@ -103,30 +106,19 @@ class RigidBodies:
         bad = sorted({str(m) for m in self.motion if m not in MOTIONS})
         if bad:
             raise ValueError(f"motion = {bad!r} is not allowed; choose one of {', '.join(MOTIONS)}")
-        if prescribed is not None and not callable(prescribed):
-            raise ValueError("prescribed must be a callable t -> (velocity, omega) or None (constant velocities)")
-        self.prescribed = prescribed
         self.device = d = wp.get_device(device)
-        self._motion = wp.array([MOTIONS.index(m) for m in self.motion], dtype=int, device=d)
-        self._mass = wp.array(self.mass, dtype=wp.float64, device=d)
-        self._inertia = wp.array(self.inertia, dtype=wp.vec3d, device=d)
-        self._state = {
-            "position": wp.zeros(n, dtype=wp.vec3d, device=d),
-            "quat": wp.zeros(n, dtype=wp.quatd, device=d),
-            "velocity": wp.zeros(n, dtype=wp.vec3d, device=d),
-            "omega": wp.zeros(n, dtype=wp.vec3d, device=d),
-        }
-        self.position32 = wp.zeros(n, dtype=wp.vec3, device=d)
+        constants = self._constants = kernels.Constants()
+        constants.motion = wp.array([MOTIONS.index(m) for m in self.motion], dtype=int, device=d)
+        constants.mass = wp.array(self.mass, dtype=wp.float64, device=d)
+        constants.inertia = wp.array(self.inertia, dtype=wp.vec3d, device=d)
+        state = self._state = kernels.State()
+        state.position, state.velocity, state.omega = (wp.zeros(n, dtype=wp.vec3d, device=d) for _ in range(3))
+        state.quat = wp.zeros(n, dtype=wp.quatd, device=d)
+        self.position32, self.velocity32, self.omega32 = (wp.zeros(n, dtype=wp.vec3, device=d) for _ in range(3))
         self.quat32 = wp.zeros(n, dtype=wp.quat, device=d)
-        self.velocity32 = wp.zeros(n, dtype=wp.vec3, device=d)
-        self.omega32 = wp.zeros(n, dtype=wp.vec3, device=d)
-        self.pose = kernels.Pose()  # the four float32 arrays above, as one kernel argument
-        self.pose.position, self.pose.quat = self.position32, self.quat32
-        self.pose.velocity, self.pose.omega = self.velocity32, self.omega32
+        self.pose = pose(self.position32, self.quat32, self.velocity32, self.omega32)
         self._force = wp.zeros(n, dtype=wp.vec3d, device=d)  # loads given as host arrays
         self._torque = wp.zeros(n, dtype=wp.vec3d, device=d)
-        self._given_velocity = wp.zeros((2, n), dtype=wp.vec3d, device=d)  # prescription at t + ½Δt, t + Δt
-        self._given_omega = wp.zeros((2, n), dtype=wp.vec3d, device=d)
         self._unconverged = wp.zeros(1, dtype=int, device=d)
         still = self.motion == "fixed"
         velocity = np.zeros((n, 3)) if velocity is None else _vectors(velocity, "velocity", n)
@@ -139,14 +131,14 @@ class RigidBodies:
         return self.n
 
     # Copies, never views (on the CPU .numpy() shares the device array's memory).
-    position = property(lambda self: self._state["position"].numpy().copy(), doc="(n, 3) float64, world frame")
-    quat = property(lambda self: self._state["quat"].numpy().copy(), doc="(n, 4) xyzw float64")
-    velocity = property(lambda self: self._state["velocity"].numpy().copy(), doc="(n, 3) float64, world frame")
-    omega = property(lambda self: self._state["omega"].numpy().copy(), doc="(n, 3) float64, world frame")
+    position = property(lambda self: self._state.position.numpy().copy(), doc="(n, 3) float64, world frame")
+    quat = property(lambda self: self._state.quat.numpy().copy(), doc="(n, 4) xyzw float64")
+    velocity = property(lambda self: self._state.velocity.numpy().copy(), doc="(n, 3) float64, world frame")
+    omega = property(lambda self: self._state.omega.numpy().copy(), doc="(n, 3) float64, world frame")
 
     def state(self) -> dict:
         """Everything that evolves, as host copies (a checkpoint stores these arrays)."""
-        return {"time": np.float64(self.time)} | {k: v.numpy().copy() for k, v in self._state.items()}
+        return {"time": np.float64(self.time)} | {k: getattr(self._state, k).numpy().copy() for k in STATE}
 
     def from_state(self, state: dict):
         """Restore what `state()` returned (bit-identical); mass, inertia and motion stay."""
@@ -159,8 +151,8 @@ class RigidBodies:
         }
         self.time = float(state["time"])
         for key, value in values.items():
-            self._state[key].assign(value)
-            getattr(self, f"{key}32").assign(value.astype(np.float32))
+            getattr(self._state, key).assign(value)
+            getattr(self.pose, key).assign(value.astype(np.float32))
 
     def advance(self, force, torque, dt=1.0):
         """One step under world-frame force and torque: (n, 3) host arrays or float64 device
@@ -172,35 +164,10 @@ class RigidBodies:
         if not isinstance(torque, wp.array):
             self._torque.assign(_vectors(torque, "torque", n))
             torque = self._torque
-        given = self.prescribed is not None
-        if given:
-            (v_mid, w_mid), (v_end, w_end) = self.prescribed(self.time + 0.5 * dt), self.prescribed(self.time + dt)
-            self._given_velocity.assign(np.stack([_vectors(v, "prescribed velocity", n) for v in (v_mid, v_end)]))
-            self._given_omega.assign(np.stack([_vectors(w, "prescribed omega", n) for w in (w_mid, w_end)]))
-        s = self._state
         wp.launch(
             kernels.advance,
             n,
-            [
-                self._motion,
-                self._mass,
-                self._inertia,
-                force,
-                torque,
-                float(dt),
-                int(given),
-                self._given_velocity,
-                self._given_omega,
-                s["position"],
-                s["quat"],
-                s["velocity"],
-                s["omega"],
-                self._unconverged,
-                self.position32,
-                self.quat32,
-                self.velocity32,
-                self.omega32,
-            ],
+            [self._constants, force, torque, float(dt), self._state, self._unconverged, self.pose],
             device=self.device,
         )
         self.time += dt

@@ -295,8 +295,7 @@ class Simulation:
         are captured once as a graph, and the graph replays every pair. Eager steps: the first
         after the set-up or a load_state (it loads the kernels and starts the internal-momentum
         differences), an odd one left over, and all of them where nothing replays: over MPI
-        (`replay` is off: the halo exchange and the load sums call MPI between kernels) and for
-        bodies with a host `prescribed` callback (its velocities are copied in every step)."""
+        (`replay` is off: the halo exchange and the load sums call MPI between kernels)."""
         end = self.steps + n
         while self.steps < end:
             if end - self.steps < 2 or not self._replayable():
@@ -318,7 +317,7 @@ class Simulation:
 
     def _replayable(self) -> bool:
         """Whether the next two steps launch what a captured pair launched (see advance)."""
-        return self.replay and self._warm and (self.particles is None or self.bodies.prescribed is None)
+        return self.replay and self._warm
 
     def _pair_graph(self, start: int):
         """The captured pair that starts from the lattice buffer at `start`, or None. The arrays a
