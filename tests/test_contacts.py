@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpfib.bodies import RigidBodies, cylinder_inertia
+from warpfib.bodies import RigidBodies, cylinder_inertia, pose
 from warpfib.contacts import ContactOverflowError, Contacts, Obstacle, template_capsule
 from warpfib.markers import MarkerSet, MarkerTemplate, cylinder_template, sphere_template
 from warpfib.scene import ContactSettings, Scene, SceneError
@@ -65,7 +65,9 @@ class Bodies:
         self.pos = upload(positions, (0.0, 0.0, 0.0), wp.vec3)
         self.quat = upload(quats, IDENTITY, wp.quat)
         still = (0.0, 0.0, 0.0)
-        self.markers.place(self.pos, self.quat, upload(velocities, still, wp.vec3), upload(omegas, still, wp.vec3))
+        self.markers.place(
+            pose(self.pos, self.quat, upload(velocities, still, wp.vec3), upload(omegas, still, wp.vec3))
+        )
         if wall_velocity is not None:
             wall_velocity = wp.array(np.asarray(wall_velocity, np.float32), dtype=wp.vec3, device=d)
         self.contacts.compute(self.pos, self.quat, wall_velocity, search=True)
@@ -187,7 +189,7 @@ def test_skin_pairs_serve_moved_markers(device):
     reused.step(before, quats=[IDENTITY, turn])
     unmoved = reused.body_forces()
     reused.pos.assign(np.float32(after))
-    reused.markers.place(reused.pos, reused.quat, *(wp.zeros(2, dtype=wp.vec3, device=device),) * 2)
+    reused.markers.place(pose(reused.pos, reused.quat, *(wp.zeros(2, dtype=wp.vec3, device=device),) * 2))
     reused.contacts.forces(reused.pos, reused.quat)
     assert reused.contacts.near_anything()
     fresh.step(after, quats=[IDENTITY, turn])
@@ -272,16 +274,16 @@ def test_dense_random_contacts_conserve_momentum(device):
     scene = Bodies(templates, (30, 30, 30), device=device, obstacle=obstacle)
     positions = 15.0 + rng.uniform(-2.5, 2.5, size=(6, 3))
     quats = rng.normal(size=(6, 4))
-    pose = (
+    motion = (
         positions,
         quats / np.linalg.norm(quats, axis=1, keepdims=True),
         0.02 * rng.normal(size=(6, 3)),
         0.01 * rng.normal(size=(6, 3)),
     )
-    scene.step(*pose)
+    scene.step(*motion)
     c = scene.contacts
     f, fo = c.marker_loads()[0], c.marker_loads(obstacle=True)[0]
-    scene.step(*pose)  # fixed-point sums: the same loads whatever order the pairs come in
+    scene.step(*motion)  # fixed-point sums: the same loads whatever order the pairs come in
     np.testing.assert_array_equal(c.marker_loads()[0], f)
     np.testing.assert_array_equal(c.marker_loads(obstacle=True)[0], fo)
     scale = np.abs(f).max()
@@ -355,7 +357,7 @@ def test_hash_grid_pairs_equal_brute_force(device):
     contacts = Contacts(markers, size, periodic, 0.0, obstacle=obstacle)
     zeros = wp.zeros(5, dtype=wp.vec3, device=device)
     quats = wp.array(np.tile(IDENTITY, (5, 1)).astype(np.float32), dtype=wp.quat, device=device)
-    markers.place(zeros, quats, zeros, zeros)  # world positions = template positions, exactly
+    markers.place(pose(zeros, quats, zeros, zeros))  # world positions = template positions, exactly
     contacts.compute(zeros, quats)
     contacts.diagnostics()  # a dense cloud overflows the initial list: the read grows it, the next step searches
     contacts.compute(zeros, quats)
@@ -542,7 +544,7 @@ class Dynamics:
 
     def place(self, flags=None):
         b = self.bodies
-        self.markers.place(b.position32, b.quat32, b.velocity32, b.omega32, bodies=flags)
+        self.markers.place(b.pose, bodies=flags)
 
     def step(self):
         b = self.bodies
@@ -668,7 +670,7 @@ def test_adaptive_search_lists_every_pair_within_reach(device, deforming):
     )
 
     def place():
-        markers.place(bodies.position32, bodies.quat32, bodies.velocity32, bodies.omega32)
+        markers.place(bodies.pose)
 
     first = markers.offsets.numpy()
     steps, searches, checked = 40, 0, 0

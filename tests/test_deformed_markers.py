@@ -7,7 +7,8 @@ import warp as wp
 from shapes import DIAMETER, LENGTH, linear_shape
 
 from warpfib.beam import BeamOperator
-from warpfib.bodies import quat_rotate
+from warpfib.bodies import pose, quat_rotate
+from warpfib.kernels.fiber import Shape
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 
@@ -95,34 +96,25 @@ def test_doubling_the_load_doubles_w_and_the_marker_displacement_to_first_order(
 def upload_pose(rng, n_bodies, device):
     quat = rng.normal(size=(n_bodies, 4))
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
-    pose = {
+    values = {
         "position": rng.uniform(0.0, 20.0, (n_bodies, 3)),
         "quat": quat,
         "velocity": rng.normal(size=(n_bodies, 3)),
         "omega": rng.normal(size=(n_bodies, 3)),
     }
     types = {"position": wp.vec3, "quat": wp.quat, "velocity": wp.vec3, "omega": wp.vec3}
-    return pose, [wp.array(pose[k], dtype=types[k], device=device) for k in types]
+    return values, pose(*(wp.array(values[k], dtype=types[k], device=device) for k in types))
 
 
-def upload_transforms(offset, quat, device):
-    return (
-        wp.array(offset.reshape(-1, 3), dtype=wp.vec3, device=device),
-        wp.array(quat.reshape(-1, 4), dtype=wp.quat, device=device),
+def upload_shape(offset, quat, velocity, omega, device):
+    """The bent shape as the markers read it (kernels/fiber.py `Shape`): per segment offset, quat
+    and the velocity field velocity + omega × p (body frame)."""
+    shape = Shape()
+    shape.offset, shape.velocity, shape.omega = (
+        wp.array(v.reshape(-1, 3), dtype=wp.vec3, device=device) for v in (offset, velocity, omega)
     )
-
-
-def upload_segments(rng, offset, quat, device):
-    """The segment motions on the device, with random segment velocities (vec3, body frame)."""
-    velocity, omega = rng.normal(size=offset.shape), rng.normal(size=offset.shape)
-    arrays = {
-        "segment_offset": (offset, wp.vec3),
-        "segment_quat": (quat, wp.quat),
-        "segment_velocity": (velocity, wp.vec3),
-        "segment_omega": (omega, wp.vec3),
-    }
-    uploaded = {k: wp.array(v.reshape(-1, v.shape[-1]), dtype=dtype, device=device) for k, (v, dtype) in arrays.items()}
-    return uploaded, velocity, omega
+    shape.quat = wp.array(quat.reshape(-1, 4), dtype=wp.quat, device=device)
+    return shape
 
 
 def test_zero_deflection_places_the_rigid_markers(device):
@@ -132,7 +124,7 @@ def test_zero_deflection_places_the_rigid_markers(device):
     (each output is a chain of ~10 float32 operations on values below it)."""
     n_s, n_bodies = 10, 3
     markers = MarkerSet([(cylinder_template(DIAMETER, LENGTH, n_segments=n_s), b) for b in range(n_bodies)], device)
-    _, pose = upload_pose(np.random.default_rng(4), n_bodies, device)
+    _, body_pose = upload_pose(np.random.default_rng(4), n_bodies, device)
     offset, quat, _ = linear_shape(np.zeros((n_bodies, n_s, 2)), device)
     straight = np.tile([0.0, 0.0, 0.0, 1.0], (n_bodies, n_s, 1))
     if wp.get_device(device).is_cpu:
@@ -140,11 +132,10 @@ def test_zero_deflection_places_the_rigid_markers(device):
     else:  # 4e-16 cells measured on an H200: the segment centres summed along the chain with FMAs
         assert np.abs(offset).max() <= 4.0 * np.finfo(np.float32).eps * LENGTH
         assert np.abs(quat - straight).max() <= 4.0 * np.finfo(np.float32).eps
-    markers.place(*pose)
+    markers.place(body_pose)
     rigid = [a.numpy().copy() for a in (markers.position, markers.normal, markers.velocity)]
-    segments, _, _ = upload_segments(np.random.default_rng(5), offset, quat, device)
-    del segments["segment_velocity"], segments["segment_omega"]  # at rest in the body frame
-    markers.place(*pose, **segments)
+    still = np.zeros_like(offset)  # at rest in the body frame
+    markers.place(body_pose, upload_shape(offset, quat, still, still, device))
     deformed = [a.numpy() for a in (markers.position, markers.normal, markers.velocity)]
     for r, d in zip(rigid, deformed):
         if wp.get_device(device).is_cpu:
@@ -162,41 +153,42 @@ def test_deformed_kernel_matches_the_numpy_reference(device):
     templates = {0: cylinder, 1: sphere_template(3.0), 2: cylinder}
     markers = MarkerSet([(t, b) for b, t in templates.items()], device)
     assert markers.n_segments == n_s
-    pose, arrays = upload_pose(rng, 3, device)
+    values, body_pose = upload_pose(rng, 3, device)
     offset, quat, _ = linear_shape(deflections(n_s, peak=0.5 * DIAMETER, seed=9), device)
-    segments, segment_velocity, segment_omega = upload_segments(rng, offset, quat, device)
-    markers.place(*arrays, **segments)
+    segment_velocity, segment_omega = rng.normal(size=offset.shape), rng.normal(size=offset.shape)
+    markers.place(body_pose, upload_shape(offset, quat, segment_velocity, segment_omega, device))
 
     position, normal, velocity = [], [], []
     for b, t in templates.items():
         local = deform(t.positions, t.segment, offset[b], quat[b])
         local_normal = quat_rotate(quat[b][t.segment], t.normals.astype(np.float64))
         local_velocity = segment_velocity[b][t.segment] + np.cross(segment_omega[b][t.segment], local)
-        body_quat = np.broadcast_to(pose["quat"][b], (t.count, 4))
+        body_quat = np.broadcast_to(values["quat"][b], (t.count, 4))
         r = quat_rotate(body_quat, local)
-        position.append(pose["position"][b] + r)
+        position.append(values["position"][b] + r)
         normal.append(quat_rotate(body_quat, local_normal))
-        velocity.append(pose["velocity"][b] + np.cross(pose["omega"][b], r) + quat_rotate(body_quat, local_velocity))
+        velocity.append(
+            values["velocity"][b] + np.cross(values["omega"][b], r) + quat_rotate(body_quat, local_velocity)
+        )
     assert np.allclose(markers.position.numpy(), np.concatenate(position), rtol=0, atol=2e-5)
     assert np.allclose(markers.normal.numpy(), np.concatenate(normal), rtol=0, atol=2e-6)
     assert np.allclose(markers.velocity.numpy(), np.concatenate(velocity), rtol=0, atol=2e-5)
 
 
-def test_place_rejects_half_or_short_segment_motions():
+def test_place_rejects_short_poses_and_shapes():
     markers = MarkerSet([(cylinder_template(2.0, 8.0, n_segments=4), 0)], "cpu")
-    _, pose = upload_pose(np.random.default_rng(0), 1, "cpu")
-    segments, _, _ = upload_segments(
-        np.random.default_rng(1), np.zeros((1, 4, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (1, 4, 1)), "cpu"
-    )
-    offset, quat = segments["segment_offset"], segments["segment_quat"]
-    with pytest.raises(ValueError, match="segment_quat"):
-        markers.place(*pose, segment_offset=offset)
-    short = wp.zeros(3, dtype=wp.quat, device="cpu")
-    with pytest.raises(ValueError, match="segment_quat"):
-        markers.place(*pose, offset, short)
-    with pytest.raises(ValueError, match="segment_omega"):
-        markers.place(*pose, offset, quat, segment_velocity=segments["segment_velocity"])
-    with pytest.raises(ValueError, match="segment_offset"):
-        markers.place(*pose, segment_velocity=segments["segment_velocity"], segment_omega=segments["segment_omega"])
-    with pytest.raises(ValueError, match="segment_velocity"):
-        markers.place(*pose, offset, quat, segment_velocity=short, segment_omega=short)
+    _, body_pose = upload_pose(np.random.default_rng(0), 1, "cpu")
+    body_pose.quat = wp.zeros(0, dtype=wp.quat, device="cpu")
+    with pytest.raises(ValueError, match=r"pose\.quat has 0 entries; this marker set needs 1 \(n_bodies\)"):
+        markers.place(body_pose)
+    _, body_pose = upload_pose(np.random.default_rng(0), 1, "cpu")
+    still = np.zeros((1, 4, 3))
+    shape = upload_shape(still, np.tile([0.0, 0.0, 0.0, 1.0], (1, 4, 1)), still, still, "cpu")
+    shape.omega = wp.zeros(3, dtype=wp.vec3, device="cpu")
+    with pytest.raises(
+        ValueError, match=r"shape\.omega has 3 entries; this marker set needs 4 \(n_bodies · n_segments\)"
+    ):
+        markers.place(body_pose, shape)
+    shape.omega = None
+    with pytest.raises(ValueError, match=r"shape\.omega has 0 entries"):
+        markers.place(body_pose, shape)

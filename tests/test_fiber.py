@@ -12,7 +12,7 @@ import warp as wp
 
 from warpfib import simulation
 from warpfib.beam import BeamOperator
-from warpfib.bodies import quat_rotate, quat_rotate_inverse
+from warpfib.bodies import pose, quat_rotate, quat_rotate_inverse
 from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel, initial_flags
 from warpfib.markers import MarkerSet, cylinder_template
 from warpfib.scene import ContactSettings, Scene, SceneError
@@ -456,8 +456,8 @@ def test_paper_beam_clips_slopes_past_one_and_runs_on(device):
 # --- kinematics -------------------------------------------------------------------------
 
 
-def place(markers, rod, pose):
-    markers.place(*pose, **rod.motion)
+def place(markers, rod, body_pose):
+    markers.place(body_pose, rod.shape)
     return markers.position.numpy().astype(np.float64), markers.velocity.numpy().astype(np.float64)
 
 
@@ -472,7 +472,9 @@ def test_marker_velocities_are_the_rate_of_the_bent_marker_positions(device, cla
     template = cylinder_template(diameter, length, n_segments=n_s)
     markers = MarkerSet([(template, 0)], device)
     zero3 = wp.zeros(1, dtype=wp.vec3, device=device)
-    pose = (wp.array([[10.0, -3.0, 5.0]], dtype=wp.vec3, device=device), identity_quats(1, device), zero3, zero3)
+    body_pose = pose(
+        wp.array([[10.0, -3.0, 5.0]], dtype=wp.vec3, device=device), identity_quats(1, device), zero3, zero3
+    )
     gravity = wp.zeros(1, dtype=wp.vec3d, device=device)
     rod = RodModel(1, n_s, length, diameter, 100.0, clamped, gravity, 0.0, 1.0, 0.0, 0.5, device=device)
     angle = np.cumsum(rng.uniform(-0.3, 0.3, (n_s, 2)), axis=0)
@@ -485,9 +487,9 @@ def test_marker_velocities_are_the_rate_of_the_bent_marker_positions(device, cla
     positions = []
     for sign in (-1.0, 1.0):
         set_state(rod, angle=angle + sign * dt * rate)
-        positions.append(place(markers, rod, pose)[0])
+        positions.append(place(markers, rod, body_pose)[0])
     set_state(rod, angle=angle, rate=rate)
-    _, velocity = place(markers, rod, pose)
+    _, velocity = place(markers, rod, body_pose)
     difference = (positions[1] - positions[0]) / (2.0 * dt)
     assert np.abs(angle).max() > 1.0
     assert np.abs(velocity - difference).max() < 2e-3 * np.abs(velocity).max()

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from warpfib.bodies import pose
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 # (template, requested spacing): paper-like aspect ratios, a stubby cylinder, two spheres.
@@ -138,7 +139,9 @@ def test_place_markers_is_the_rigid_motion_of_each_template(device):
     def upload(values, dtype):
         return wp.array(values, dtype=dtype, device=device)
 
-    markers.place(upload(position, wp.vec3), upload(quat, wp.quat), upload(velocity, wp.vec3), upload(omega, wp.vec3))
+    markers.place(
+        pose(upload(position, wp.vec3), upload(quat, wp.quat), upload(velocity, wp.vec3), upload(omega, wp.vec3))
+    )
 
     counts = [templates[b].count if b in templates else 0 for b in range(n_bodies)]
     assert markers.count.numpy().tolist() == counts
@@ -169,7 +172,7 @@ def test_bodies_of_one_template_share_its_rows(device):
     position = wp.array(np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [20.0, 0.0, 0.0]]), dtype=wp.vec3, device=device)
     quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), dtype=wp.quat, device=device)
     still = wp.zeros(n, dtype=wp.vec3, device=device)
-    markers.place(position, quat, still, still)
+    markers.place(pose(position, quat, still, still))
     placed, first = markers.position.numpy(), markers.offsets.numpy()
     np.testing.assert_array_equal(placed[first[0] : first[1]], shared.positions)
     np.testing.assert_array_equal(placed[first[1] : first[2]], other.positions + np.float32([10.0, 0.0, 0.0]))

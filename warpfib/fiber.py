@@ -172,17 +172,6 @@ class FiberModel:
         shape.capsule_radius = capsule_radius
         self.flags = wp.array(initial_flags(), dtype=int, device=d)
 
-    @property
-    def motion(self) -> dict:
-        """The bent shape as `MarkerSet.place` takes it (keyword arguments)."""
-        s = self.shape
-        return {
-            "segment_offset": s.offset,
-            "segment_quat": s.quat,
-            "segment_velocity": s.velocity,
-            "segment_omega": s.omega,
-        }
-
     def step(
         self, fluid_force: wp.array, contact_force: wp.array | None, quat: wp.array, inside: wp.array | None = None
     ):

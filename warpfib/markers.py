@@ -5,7 +5,7 @@ stands for (the areas tile the surface exactly) and its bending segment. A cylin
 body x1 and its segments are numbered 0 … n_segments − 1 from x1 = −ℓ/2; its markers are
 ordered by segment. `MarkerSet` concatenates the templates of many bodies body-major on a
 device once and places them in the world frame with `warpfib.kernels.markers.place_markers`,
-or, given per-segment bending motions, with `place_deformed_markers`.
+or, given the bent shape, with `place_deformed_markers`.
 """
 
 from dataclasses import dataclass
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpfib.kernels.markers import place_deformed_markers, place_markers
+from warpfib.kernels import markers as kernels
 
 GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 
@@ -181,82 +181,42 @@ class MarkerSet:
         if out is None:
             out = [wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device) for _ in range(3)]
         self.position, self.normal, self.velocity = (array[: self.n_markers] for array in out)
-        self._still = None  # zero segment velocities, for bent shapes given without them
+        rows = self._rows = kernels.Templates()  # the arrays above, as the kernels take them
+        rows.position, rows.normal, rows.segment = self.template_position, self.template_normal, self.template_segment
+        rows.start, rows.offsets, rows.body = self.template_start, self.offsets, self.body
+        rows.n_segments = self.n_segments
+        placed = self._placed = kernels.Placed()
+        placed.position, placed.normal, placed.velocity = self.position, self.normal, self.velocity
 
-    def place(
-        self,
-        body_position: wp.array,
-        body_quat: wp.array,
-        body_velocity: wp.array,
-        body_omega: wp.array,
-        segment_offset: wp.array | None = None,
-        segment_quat: wp.array | None = None,
-        bodies: wp.array | None = None,
-        segment_velocity: wp.array | None = None,
-        segment_omega: wp.array | None = None,
-    ):
-        """Markers to the world frame from per-body device arrays (vec3, quat xyzw, vec3, vec3 world).
+    def place(self, pose, shape=None, bodies: wp.array | None = None):
+        """Markers to the world frame at the bodies' pose (kernels/bodies.py `Pose`, float32,
+        world frame, at least n_bodies rows: `RigidBodies.pose`, or `warpfib.bodies.pose`).
 
-        With segment_offset (vec3) and segment_quat (quat), n_bodies · n_segments entries (row
-        body · n_segments + segment: the bent shape, kernels/fiber.py `Shape`), each marker first
-        moves in the body frame to p' = R_s p + t_s; without them the bodies are rigid.
-        segment_velocity and segment_omega (vec3, body frame, as many entries) add the segment's
-        velocity field v_s + ω_s × p' to the marker velocities [none: the segments hold still in the body frame].
+        shape: the bent shape (kernels/fiber.py `Shape`, body frame, at least n_bodies ·
+        n_segments rows of offset, quat, velocity and omega: the fibers' `shape`), row body ·
+        n_segments + segment: each marker first moves in the body frame to p' = R_s p + t_s and
+        takes that motion's velocity v_s + ω_s × p' too [None: the bodies are rigid].
         bodies: per-body int32 flags; only the markers of flagged bodies move (the others keep
         their places) [all].
         """
-        given = {
-            "body_position": body_position,
-            "body_quat": body_quat,
-            "body_velocity": body_velocity,
-            "body_omega": body_omega,
-        }
-        for name, array in given.items():
-            if array.shape[0] < self.n_bodies:
-                raise ValueError(f"{name} has {array.shape[0]} entries; this marker set needs {self.n_bodies}")
-        if (segment_offset is None) != (segment_quat is None):
-            raise ValueError("segment_offset and segment_quat: give both (bending) or neither (rigid)")
-        if (segment_velocity is None) != (segment_omega is None):
-            raise ValueError("segment_velocity and segment_omega: give both or neither")
-        if segment_offset is None and segment_velocity is not None:
-            raise ValueError(
-                "segment_velocity and segment_omega move bent segments: give segment_offset and segment_quat too"
-            )
+        _require_rows(pose, "pose", ("position", "quat", "velocity", "omega"), self.n_bodies, "n_bodies")
         selection = [int(bodies is not None), self.body if bodies is None else bodies]
-        template = [self.template_position, self.template_normal, self.template_start, self.offsets, self.body]
-        if segment_offset is None:
-            kernel = place_markers
-            inputs = [*template, *selection]
+        if shape is None:
+            kernel, inputs = kernels.place_markers, [self._rows, *selection, pose, self._placed]
         else:
             needed = self.n_bodies * self.n_segments
-            if segment_velocity is None:
-                segment_velocity = segment_omega = self._still_segments(needed)
-            segments = {
-                "segment_offset": segment_offset,
-                "segment_quat": segment_quat,
-                "segment_velocity": segment_velocity,
-                "segment_omega": segment_omega,
-            }
-            for name, array in segments.items():
-                if array.shape[0] < needed:
-                    raise ValueError(
-                        f"{name} has {array.shape[0]} entries; this marker set needs {needed} (n_bodies · n_segments)"
-                    )
-            kernel = place_deformed_markers
-            inputs = [*template, *selection, self.template_segment, self.n_segments, *segments.values()]
-        wp.launch(
-            kernel,
-            dim=self.n_markers,
-            inputs=[*inputs, *given.values()],
-            outputs=[self.position, self.normal, self.velocity],
-            device=self.device,
-        )
+            _require_rows(shape, "shape", ("offset", "quat", "velocity", "omega"), needed, "n_bodies · n_segments")
+            kernel, inputs = kernels.place_deformed_markers, [self._rows, *selection, shape, pose, self._placed]
+        wp.launch(kernel, dim=self.n_markers, inputs=inputs, device=self.device)
 
-    def _still_segments(self, count: int) -> wp.array:
-        """Zero segment velocities (allocated on first use): bent segments at rest in the body frame."""
-        if self._still is None:
-            self._still = wp.zeros(count, dtype=wp.vec3, device=self.device)
-        return self._still
+
+def _require_rows(struct, name: str, fields: tuple, needed: int, what: str):
+    """ValueError naming the first of a struct's arrays with fewer than `needed` rows."""
+    for field in fields:
+        array = getattr(struct, field)
+        rows = 0 if array is None else array.shape[0]
+        if rows < needed:
+            raise ValueError(f"{name}.{field} has {rows} entries; this marker set needs {needed} ({what})")
 
 
 def _disk(radius: float, spacing: float):

@@ -337,12 +337,7 @@ class Simulation:
 
     def _place_markers(self, bodies=None):
         """All markers, or those of the bodies flagged in `bodies` (per-body int32, device)."""
-        b = self.bodies
-        pose = (b.position32, b.quat32, b.velocity32, b.omega32)
-        if self.fiber is None:
-            self.markers.place(*pose, bodies=bodies)
-        else:
-            self.markers.place(*pose, bodies=bodies, **self.fiber.motion)
+        self.markers.place(self.bodies.pose, None if self.fiber is None else self.fiber.shape, bodies)
 
     def _force_fluid(self):
         if self.impeller is not None:
