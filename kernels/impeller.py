@@ -20,12 +20,24 @@ import math
 import warp as wp
 
 from warpfib.kernels.contact_points import Capsule
+from warpfib.kernels.markers import Placed
 
 FLUID = wp.constant(0)
 SOLIDS = wp.constant(1)
 SLOT = wp.constant(0)
 RECORDED = wp.constant(1)
 TURN = wp.constant(wp.float64(2.0 * math.pi))  # a float literal in a kernel would be float32
+
+
+@wp.struct
+class Drive:
+    """The prescribed turn: the axis through centre, the device's step count clock[0], the
+    rate 2πN and the ramp's steps."""
+
+    centre: wp.vec3
+    clock: wp.array(dtype=int)
+    rate: wp.float64
+    ramp: int
 
 
 @wp.func
@@ -53,6 +65,12 @@ def turn(rate: wp.float64, ramp: int, step: int):
 
 
 @wp.func
+def turn_now(d: Drive):
+    """`turn` at the clock's step."""
+    return turn(d.rate, d.ramp, d.clock[0])
+
+
+@wp.func
 def about_z(t: wp.vec3, p: wp.vec3):
     """p turned about z by the angle whose (cos, sin) are t[0], t[1]."""
     return wp.vec3(t[0] * p[0] - t[1] * p[1], t[1] * p[0] + t[0] * p[1], p[2])
@@ -60,41 +78,26 @@ def about_z(t: wp.vec3, p: wp.vec3):
 
 @wp.kernel(enable_backward=False)
 def place_impeller(
-    template_pos: wp.array(dtype=wp.vec3),
-    template_normal: wp.array(dtype=wp.vec3),
-    centre: wp.vec3,
-    clock: wp.array(dtype=int),
-    rate: wp.float64,
-    ramp: int,
-    out_pos: wp.array(dtype=wp.vec3),
-    out_normal: wp.array(dtype=wp.vec3),
-    out_vel: wp.array(dtype=wp.vec3),
+    template_position: wp.array(dtype=wp.vec3), template_normal: wp.array(dtype=wp.vec3), drive: Drive, out: Placed
 ):
     """One marker a thread: r = R_z p, x = centre + r, n = R_z n_0, u = ω ẑ × r at the clock's step."""
     m = wp.tid()
-    t = turn(rate, ramp, clock[0])
-    r = about_z(t, template_pos[m])
-    out_pos[m] = centre + r
-    out_normal[m] = about_z(t, template_normal[m])
-    out_vel[m] = wp.vec3(-t[2] * r[1], t[2] * r[0], 0.0)
+    t = turn_now(drive)
+    r = about_z(t, template_position[m])
+    out.position[m] = drive.centre + r
+    out.normal[m] = about_z(t, template_normal[m])
+    out.velocity[m] = wp.vec3(-t[2] * r[1], t[2] * r[0], 0.0)
 
 
 @wp.kernel(enable_backward=False)
-def place_capsules(
-    template_capsules: wp.array(dtype=Capsule),
-    centre: wp.vec3,
-    clock: wp.array(dtype=int),
-    rate: wp.float64,
-    ramp: int,
-    out: wp.array(dtype=Capsule),
-):
+def place_capsules(template_capsules: wp.array(dtype=Capsule), drive: Drive, out: wp.array(dtype=Capsule)):
     """One bounding capsule a thread, turned as the markers at the clock's step."""
     k = wp.tid()
-    t = turn(rate, ramp, clock[0])
+    t = turn_now(drive)
     c = template_capsules[k]
     placed = Capsule()
-    placed.a = centre + about_z(t, c.a)
-    placed.b = centre + about_z(t, c.b)
+    placed.a = drive.centre + about_z(t, c.a)
+    placed.b = drive.centre + about_z(t, c.b)
     placed.radius = c.radius
     out[k] = placed
 

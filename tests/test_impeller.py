@@ -14,6 +14,7 @@ import pytest
 import warp as wp
 
 from warpfib import units
+from warpfib.bodies import pose
 from warpfib.cli import main
 from warpfib.energy import EnergyBudget
 from warpfib.contacts import Contacts
@@ -141,7 +142,7 @@ class StirredSpheres:
         self.pos = wp.array(np.asarray(centres, np.float32), dtype=wp.vec3, device=device)
         self.quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)).astype(np.float32), dtype=wp.quat, device=device)
         still = wp.zeros(n, dtype=wp.vec3, device=device)
-        self.markers.place(self.pos, self.quat, still, still)
+        self.markers.place(pose(self.pos, self.quat, still, still))
         tip = angular_speed(s, 10**9) * float(np.hypot(*impeller_markers(s, spacing).positions[:, :2].T).max())
         obstacle = impeller.obstacle()
         options = {"obstacle_speed": 1.01 * stride * tip, "segment_start": None}

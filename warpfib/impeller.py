@@ -29,6 +29,7 @@ import warp as wp
 from warpfib import units
 from warpfib.contacts import Obstacle, capsule_array
 from warpfib.kernels import impeller as kernels
+from warpfib.kernels.markers import Placed
 from warpfib.markers import cylinder_template
 from warpfib.scene import SceneError
 
@@ -300,7 +301,9 @@ class Impeller:
         self.capsules = wp.zeros_like(self._template_capsules)
         self.marker_speed = angular_speed(s, s.ramp_steps) * float(np.hypot(*markers.positions[:, :2].T).max())
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
-        self._rate = 2.0 * math.pi * s.speed  # 2πN, the factor `turned` starts with
+        drive = self._drive = kernels.Drive()
+        drive.centre, drive.clock, drive.ramp = wp.vec3(*self.centre), self.clock, s.ramp_steps
+        drive.rate = 2.0 * math.pi * s.speed  # 2πN, the factor `turned` starts with
         self.history = wp.zeros((int(history), 2), dtype=float, device=d)
         self._cursor = wp.zeros(2, dtype=int, device=d)  # the row of this step, the rows since the last read
         self.retraction = retraction
@@ -313,6 +316,8 @@ class Impeller:
         d = self.device
         full = tuple(wp.zeros(leading + self.count, dtype=wp.vec3, device=d) for _ in range(3))
         self.position, self.normal, self.velocity = (a[leading:] for a in full)
+        placed = self._placed = Placed()
+        placed.position, placed.normal, placed.velocity = self.position, self.normal, self.velocity
         self.centres = wp.array([self.centre] * (bodies + 1), dtype=wp.vec3, device=d)
         self._forcing_position, self._forcing_velocity = full[0], full[2]
         self._bodies = bodies
@@ -349,29 +354,10 @@ class Impeller:
 
     def place(self):
         """The markers and bounding capsules at the angle and speed of the clock's step."""
-        centre, ramp = wp.vec3(*self.centre), self.settings.ramp_steps
-        wp.launch(
-            kernels.place_impeller,
-            self.count,
-            [
-                self._template_position,
-                self._template_normal,
-                centre,
-                self.clock,
-                self._rate,
-                ramp,
-                self.position,
-                self.normal,
-                self.velocity,
-            ],
-            device=self.device,
-        )
-        wp.launch(
-            kernels.place_capsules,
-            self.capsules.shape[0],
-            [self._template_capsules, centre, self.clock, self._rate, ramp, self.capsules],
-            device=self.device,
-        )
+        markers = [self._template_position, self._template_normal, self._drive, self._placed]
+        wp.launch(kernels.place_impeller, self.count, markers, device=self.device)
+        capsules = [self._template_capsules, self._drive, self.capsules]
+        wp.launch(kernels.place_capsules, self.capsules.shape[0], capsules, device=self.device)
 
     def _record_fluid_torque(self, segment_torque: wp.array):
         """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
