@@ -64,6 +64,23 @@ vec19 = wp.types.vector(length=Q, dtype=wp.float32)
 
 
 @functools.cache
+def make_lattice_fields(storage: str):
+    """The struct of the lattice's fields as one kernel argument, one type a storage dtype: the
+    shifted populations, the per-cell force field, the uniform body force and the walls'
+    velocities (Fluid.fields holds one a population buffer)."""
+    sdt = STORAGE_DTYPES[storage]
+
+    @wp.struct
+    class LatticeFields:
+        populations: wp.array4d(dtype=sdt)
+        force: wp.array3d(dtype=wp.vec3)
+        body_force: wp.array(dtype=wp.vec3)
+        wall_velocity: wp.array(dtype=wp.vec3)
+
+    return LatticeFields
+
+
+@functools.cache
 def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
     """Build the kernels of one lattice variant.
 
@@ -220,6 +237,15 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         rho = 1.0 + drho
         return rho, (m + 0.5 * fc) / rho
 
+    Fields = make_lattice_fields(storage)
+
+    @wp.func
+    def collision_moments(fields: Fields, k: int, j: int, i: int):
+        """Density and velocity the next collision sees at (k, j, i): the streamed populations
+        with the cell's force."""
+        pops = pull(fields.populations, fields.wall_velocity, k, j, i)
+        return moments(pops, cell_force(fields.force, fields.body_force, k, j, i))
+
     @wp.func
     def collide_store(
         g: vec19,
@@ -336,5 +362,7 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         pull=pull,
         moments=moments,
         cell_force=cell_force,
+        collision_moments=collision_moments,
+        Fields=Fields,
         dtype=sdt,
     )

@@ -138,6 +138,12 @@ class Fluid:
         self.body_force = wp.array([config.body_force], dtype=wp.vec3, device=d)
         walls = [config.wall_velocity.get(f, (0.0, 0.0, 0.0)) for f in FACES]
         self.wall_velocity = wp.array(walls, dtype=wp.vec3, device=d)
+        # The fields as one kernel argument, one a buffer: a struct is captured by value, so a
+        # captured step holds the one of its buffer.
+        self._lattice_fields = [self.kernels.Fields() for _ in self._buffers]
+        for fields, buffer in zip(self._lattice_fields, self._buffers):
+            fields.populations, fields.force = buffer, self.force
+            fields.body_force, fields.wall_velocity = self.body_force, self.wall_velocity
         self._rho = self._u = None  # on-demand fields, allocated on first use: 16 B a cell
         self._graph = None
         self.steps = 0
@@ -148,6 +154,12 @@ class Fluid:
     def populations(self) -> wp.array:
         """Current shifted populations g = f - w, shape (19, nz, ny, nx)."""
         return self._buffers[self._parity]
+
+    @property
+    def fields(self):
+        """The current populations, force field, body force and wall velocities as one kernel
+        argument (kernels/lattice.py, make_lattice_fields)."""
+        return self._lattice_fields[self._parity]
 
     @property
     def cells(self) -> int:
