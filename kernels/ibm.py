@@ -40,6 +40,8 @@ import warp as wp
 
 from warpfib.kernels import fixed_point
 from warpfib.kernels.block import BlockGrid, local_plane, own_plane, owns_height
+from warpfib.kernels.bodies import Pose
+from warpfib.kernels.fiber import Shape
 from warpfib.kernels.fixed_point import fixed, vec3l
 from warpfib.kernels.lattice import make_lattice_kernels
 
@@ -47,6 +49,58 @@ FREE = wp.constant(-1)  # slot map: the cell is not a stencil node of this step
 CLAIMED = wp.constant(-2)  # a marker won the cell, its slot is not written yet (claim_nodes only)
 
 vec8i = wp.types.vector(length=8, dtype=int)
+
+
+@wp.struct
+class Nodes:
+    """The step's stencil nodes. Per cell of the block: its slot (FREE or its node's) and its
+    force (the lattice's force field, by cell). Per node, `capacity` of them: its cell, (u*, rho)
+    and the fixed-point sums of the force spread into it. listed[0]: the nodes claimed (beyond
+    the capacity they are not listed, and the host reports it)."""
+
+    slot: wp.array(dtype=int)
+    field: wp.array(dtype=wp.vec3)
+    capacity: int
+    cell: wp.array(dtype=int)
+    state: wp.array(dtype=wp.vec4)
+    acc: wp.array2d(dtype=wp.int64)
+    listed: wp.array(dtype=int)
+
+
+@wp.struct
+class MarkerChunks:
+    """The markers in chunks of one segment's, a block each: chunk c is markers start[c] ..
+    start[c + 1] - 1 of segment[c], of body[c]; per marker its weight dV_m; per segment the
+    fixed-point sums of its load, force and torque, which the chunks add to."""
+
+    start: wp.array(dtype=int)
+    body: wp.array(dtype=int)
+    segment: wp.array(dtype=int)
+    weight: wp.array(dtype=float)
+    force: wp.array2d(dtype=wp.int64)
+    torque: wp.array2d(dtype=wp.int64)
+
+
+@wp.struct
+class Solids:
+    """The bodies the fluid momentum is summed inside, and the sums. Per body its radius, half
+    length and sphere (1) or cylinder (0); segments: the bending segments of a cylinder (its bent
+    shape: kernels/fiber.py Shape). Fixed-point sums (kernels/fixed_point.py): linear[b],
+    angular[b] (about the body centre) and, bent, segment_linear[b segments + s]."""
+
+    radius: wp.array(dtype=float)
+    half_length: wp.array(dtype=float)
+    sphere: wp.array(dtype=int)
+    segments: int
+    linear: wp.array2d(dtype=wp.int64)
+    angular: wp.array2d(dtype=wp.int64)
+    segment_linear: wp.array2d(dtype=wp.int64)
+
+
+@wp.func
+def listed_nodes(nodes: Nodes):
+    """How many nodes the list holds."""
+    return wp.min(nodes.listed[0], nodes.capacity)
 
 
 @wp.func
@@ -110,33 +164,19 @@ def stencil_in_block(base: wp.vec3i, block: BlockGrid):
 
 
 @wp.kernel(enable_backward=False)
-def release_nodes(
-    listed: wp.array(dtype=int),
-    capacity: int,
-    node_cell: wp.array(dtype=int),
-    slot: wp.array(dtype=int),
-    field: wp.array(dtype=wp.vec3),
-    peak: wp.array(dtype=int),
-):
+def release_nodes(nodes: Nodes, peak: wp.array(dtype=int)):
     """Take last step's nodes out of the slot map and clear their force; keep the largest count."""
     s = wp.tid()
     if s == 0:
-        peak[0] = wp.max(peak[0], listed[0])
-    if s < wp.min(listed[0], capacity):
-        cell = node_cell[s]
-        slot[cell] = FREE
-        field[cell] = wp.vec3()
+        peak[0] = wp.max(peak[0], nodes.listed[0])
+    if s < listed_nodes(nodes):
+        cell = nodes.cell[s]
+        nodes.slot[cell] = FREE
+        nodes.field[cell] = wp.vec3()
 
 
 @wp.kernel(enable_backward=False)
-def claim_nodes(
-    pos: wp.array(dtype=wp.vec3),
-    block: BlockGrid,
-    capacity: int,
-    slot: wp.array(dtype=int),
-    node_cell: wp.array(dtype=int),
-    listed: wp.array(dtype=int),
-):
+def claim_nodes(pos: wp.array(dtype=wp.vec3), block: BlockGrid, nodes: Nodes):
     """Each marker claims the free nodes of its stencil (compare-and-swap on the slot map); the
     block's claims get consecutive slots from one atomic add. A node past the capacity is not
     listed (listed[0] then exceeds it, which the host reports)."""
@@ -149,8 +189,8 @@ def claim_nodes(
         for c in range(8):
             cell = corner_cell(base, c, block)
             if cell >= 0:
-                if slot[cell] == FREE:
-                    if wp.atomic_cas(slot, cell, FREE, CLAIMED) == FREE:
+                if nodes.slot[cell] == FREE:
+                    if wp.atomic_cas(nodes.slot, cell, FREE, CLAIMED) == FREE:
                         won[count] = cell
                         count += 1
     # Tile operations synchronise the block: every thread takes part, none inside a branch.
@@ -158,34 +198,26 @@ def claim_nodes(
     total = wp.tile_extract(wp.tile_sum(wp.tile(count)), 0)
     block_start = int(0)
     if t == 0:
-        block_start = wp.atomic_add(listed, 0, total)
+        block_start = wp.atomic_add(nodes.listed, 0, total)
     first = wp.tile_extract(wp.tile_sum(wp.tile(block_start)), 0) + wp.tile_extract(offset, t)
     for c in range(count):
         s = first + c
-        if s < capacity:
-            slot[won[c]] = s
-            node_cell[s] = won[c]
+        if s < nodes.capacity:
+            nodes.slot[won[c]] = s
+            nodes.cell[s] = won[c]
         else:
-            slot[won[c]] = FREE
+            nodes.slot[won[c]] = FREE
 
 
 @wp.kernel(enable_backward=False)
 def force_markers(
-    chunk_start: wp.array(dtype=int),
-    chunk_body: wp.array(dtype=int),
-    chunk_segment: wp.array(dtype=int),
+    chunks: MarkerChunks,
     pos: wp.array(dtype=wp.vec3),
     target: wp.array(dtype=wp.vec3),
-    weight: wp.array(dtype=float),
-    body_pos: wp.array(dtype=wp.vec3),
+    centre: wp.array(dtype=wp.vec3),
     block: BlockGrid,
-    slot: wp.array(dtype=int),
-    node_state: wp.array(dtype=wp.vec4),
-    field: wp.array(dtype=wp.vec3),
+    nodes: Nodes,
     first: int,
-    acc: wp.array2d(dtype=wp.int64),
-    load_force: wp.array2d(dtype=wp.int64),
-    load_torque: wp.array2d(dtype=wp.int64),
 ):
     """One forcing iteration over a chunk of one segment's markers (one block a chunk):
     dF_m = 2 rho_m (U_m - u_m), spread into the nodes' fixed-point sums at once, and the
@@ -193,14 +225,14 @@ def force_markers(
     torque about the body centre from each node's position), over the markers whose height the
     block owns, added in fixed point to its segment's (a non-finite one is counted instead).
     The owning block holds every stencil node of its markers (its ghost planes included), so
-    the nodes that took a share are the whole grid's."""
+    the nodes that took a share are the whole grid's. centre: per body, the point torques are about."""
     ch, t = wp.tid()
-    centre = body_pos[chunk_body[ch]]
+    x_b = centre[chunks.body[ch]]
     f = vec3l()
     tq = vec3l()
     bad = int(0)
-    m = chunk_start[ch] + t
-    while m < chunk_start[ch + 1]:
+    m = chunks.start[ch] + t
+    while m < chunks.start[ch + 1]:
         x = pos[m]
         base, frac = stencil_base(x)
         owned = owns_height(block, x[2])
@@ -217,27 +249,27 @@ def force_markers(
             cell = corner_cell(base, c, block)
             s = int(FREE)
             if cell >= 0:
-                s = slot[cell]
+                s = nodes.slot[cell]
             slots[c] = s
             if s >= 0:
                 w = corner_weight(frac, c)
-                node = node_state[s]
+                node = nodes.state[s]
                 u += w * wp.vec3(node[0], node[1], node[2])
                 rho += w * node[3]
                 known += w
                 lever += w * corner_offset(frac, c)
                 if first == 0:
-                    fi += w * field[cell]
+                    fi += w * nodes.field[cell]
         rho_m = wp.where(known > 0.0, rho / known, 1.0)  # nodes beyond a wall carry no density
         df = 2.0 * rho_m * (target[m] - u - 0.5 * fi / rho_m)
-        g = weight[m] * df
+        g = chunks.weight[m] * df
         for c in range(8):
             if slots[c] >= 0:
-                fixed_point.add_vec3(acc, slots[c], corner_weight(frac, c) * g)
+                fixed_point.add_vec3(nodes.acc, slots[c], corner_weight(frac, c) * g)
         if owned:
             if wp.isfinite(g):  # the load: what the nodes took, their share `known` of g
                 f -= fixed(known * g)
-                tq -= fixed(wp.cross(known * (x - centre) + lever, g))
+                tq -= fixed(wp.cross(known * (x - x_b) + lever, g))
             else:
                 bad += 1
         m += wp.block_dim()
@@ -245,48 +277,36 @@ def force_markers(
     ts = wp.tile_sum(wp.tile(tq, preserve_type=True))
     bs = wp.tile_sum(wp.tile(bad))
     if t == 0:
-        fixed_point.add_fixed(load_force, chunk_segment[ch], fs[0])
-        fixed_point.add_fixed(load_torque, chunk_segment[ch], ts[0])
+        segment = chunks.segment[ch]
+        fixed_point.add_fixed(chunks.force, segment, fs[0])
+        fixed_point.add_fixed(chunks.torque, segment, ts[0])
         if bs[0] != 0:
-            wp.atomic_add(load_force, chunk_segment[ch], fixed_point.NONFINITE, wp.int64(bs[0]))
+            wp.atomic_add(chunks.force, segment, fixed_point.NONFINITE, wp.int64(bs[0]))
 
 
 @wp.kernel(enable_backward=False)
-def settle_nodes(
-    listed: wp.array(dtype=int),
-    capacity: int,
-    node_cell: wp.array(dtype=int),
-    acc: wp.array2d(dtype=wp.int64),
-    field: wp.array(dtype=wp.vec3),
-):
+def settle_nodes(nodes: Nodes):
     """Write the nodes' fixed-point sums into the force field."""
     s = wp.tid()
-    if s < wp.min(listed[0], capacity):
-        field[node_cell[s]] = fixed_point.read_vec3(acc, s)
+    if s < listed_nodes(nodes):
+        nodes.field[nodes.cell[s]] = fixed_point.read_vec3(nodes.acc, s)
 
 
 @wp.kernel(enable_backward=False)
-def adopt_ghost_states(
-    listed: wp.array(dtype=int),
-    capacity: int,
-    node_cell: wp.array(dtype=int),
-    block: BlockGrid,
-    planes: wp.array3d(dtype=wp.vec4),
-    node_state: wp.array(dtype=wp.vec4),
-):
+def adopt_ghost_states(nodes: Nodes, block: BlockGrid, planes: wp.array3d(dtype=wp.vec4)):
     """Listed nodes in a ghost plane take (u*, rho) from the neighbour that owns the plane:
-    planes[0] below the block's own planes, planes[3] above (kernels' node_state of them)."""
+    planes[0] below the block's own planes, planes[3] above (kernels' node state of them)."""
     s = wp.tid()
-    if s >= wp.min(listed[0], capacity):
+    if s >= listed_nodes(nodes):
         return
-    cell = node_cell[s]
+    cell = nodes.cell[s]
     nx = block.dims[0]
     ny = block.dims[1]
     k = cell // (nx * ny)
     if own_plane(block, k):
         return
     side = wp.where(k < block.first, 0, 3)
-    node_state[s] = planes[side, (cell // nx) % ny, cell % nx]
+    nodes.state[s] = planes[side, (cell // nx) % ny, cell % nx]
 
 
 @functools.cache
@@ -296,47 +316,30 @@ def make_prepare_nodes(storage: str, periodic: tuple, moving_walls: bool):
     cell of a block's first and last own planes, into planes[1] and planes[2] (what the
     neighbours' ghost nodes take, adopt_ghost_states)."""
     lat = make_lattice_kernels(storage, periodic, True, moving_walls)
-    sdt = lat.dtype
 
     @wp.func
-    def streamed_state(
-        g: wp.array4d(dtype=sdt), body_force: wp.vec3, wall_velocity: wp.array(dtype=wp.vec3), k: int, j: int, i: int
-    ):
-        rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), body_force)
+    def streamed_state(fields: lat.Fields, k: int, j: int, i: int):
+        pops = lat.pull(fields.populations, fields.wall_velocity, k, j, i)
+        rho, u = lat.moments(pops, fields.body_force[0])
         return wp.vec4(u[0], u[1], u[2], rho)
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
-    def prepare_nodes(
-        g: wp.array4d(dtype=sdt),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
-        listed: wp.array(dtype=int),
-        capacity: int,
-        node_cell: wp.array(dtype=int),
-        node_state: wp.array(dtype=wp.vec4),
-        acc: wp.array2d(dtype=wp.int64),
-    ):
+    def prepare_nodes(fields: lat.Fields, nodes: Nodes):
         s = wp.tid()
-        if s >= wp.min(listed[0], capacity):
+        if s >= listed_nodes(nodes):
             return
-        cell = node_cell[s]
-        nx = g.shape[3]
-        ny = g.shape[2]
-        node_state[s] = streamed_state(g, body_force[0], wall_velocity, cell // (nx * ny), (cell // nx) % ny, cell % nx)
+        cell = nodes.cell[s]
+        nx = fields.populations.shape[3]
+        ny = fields.populations.shape[2]
+        nodes.state[s] = streamed_state(fields, cell // (nx * ny), (cell // nx) % ny, cell % nx)
         for a in range(3):
-            acc[s, a] = wp.int64(0)
+            nodes.acc[s, a] = wp.int64(0)
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
-    def boundary_states(
-        g: wp.array4d(dtype=sdt),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
-        block: BlockGrid,
-        planes: wp.array3d(dtype=wp.vec4),
-    ):
+    def boundary_states(fields: lat.Fields, block: BlockGrid, planes: wp.array3d(dtype=wp.vec4)):
         side, j, i = wp.tid()
         k = wp.where(side == 0, block.first, block.last - 1)
-        planes[1 + side, j, i] = streamed_state(g, body_force[0], wall_velocity, k, j, i)
+        planes[1 + side, j, i] = streamed_state(fields, k, j, i)
 
     return prepare_nodes, boundary_states
 
@@ -375,46 +378,36 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     fluid inside is not assumed to move rigidly, which keeps near-neutrally-buoyant bodies stable.
 
     bent: the body is the union of its n_s bending segments' cylinder pieces, each moved by its
-    segment transform (segment_offset / segment_quat, as for the markers); each piece sums over
+    segment transform (the Shape's offset and quat, as for the markers); each piece sums over
     its own bounding box the cells it is the nearest piece to (among itself and its two
     neighbours), so every cell counts once, and adds its linear momentum to its own row of
     segment_linear (b n_s + s) too. Otherwise the body is one cylinder (or sphere).
-    One block reduces chunk c of a piece's box and adds it to the body's linear[b], angular[b]:
+    One block reduces chunk c (chunk_size cells, chunks of them a piece) of a piece's box and
+    adds it to the body's linear[b], angular[b] (Solids):
     fixed-point sums of each cell's share (the same whatever order the blocks add in), over the
     cells of the block's own planes (on one slab of a decomposed lattice, its share of the body);
     a cell whose momentum is not finite is counted in linear's NONFINITE column instead.
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
-    sdt = lat.dtype
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
     def internal_momentum(
-        g: wp.array4d(dtype=sdt),
-        force: wp.array3d(dtype=wp.vec3),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
+        fields: lat.Fields,
         chunk_size: int,
         chunks: int,
         block: BlockGrid,
-        body_pos: wp.array(dtype=wp.vec3),
-        body_quat: wp.array(dtype=wp.quat),
-        radius: wp.array(dtype=float),
-        half_length: wp.array(dtype=float),
-        sphere: wp.array(dtype=int),
-        segments: int,
-        segment_offset: wp.array(dtype=wp.vec3),
-        segment_quat: wp.array(dtype=wp.quat),
-        linear: wp.array2d(dtype=wp.int64),
-        angular: wp.array2d(dtype=wp.int64),
-        segment_linear: wp.array2d(dtype=wp.int64),
+        pose: Pose,
+        shape: Shape,
+        solids: Solids,
     ):
         b, column, t = wp.tid()
         s = column // chunks
         chunk = column - s * chunks
-        centre = body_pos[b]
-        q = body_quat[b]
-        r_b = radius[b]
-        half = half_length[b]
+        centre = pose.position[b]
+        q = pose.quat[b]
+        r_b = solids.radius[b]
+        half = solids.half_length[b]
+        segments = solids.segments
         piece_half = half / float(segments)
         x_mid = -half + (2.0 * float(s) + 1.0) * piece_half
         piece_centre = centre
@@ -422,10 +415,10 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         if wp.static(bent):
             row = b * segments + s
             piece_centre = centre + wp.quat_rotate(
-                q, segment_offset[row] + wp.quat_rotate(segment_quat[row], wp.vec3(x_mid, 0.0, 0.0))
+                q, shape.offset[row] + wp.quat_rotate(shape.quat[row], wp.vec3(x_mid, 0.0, 0.0))
             )
-            piece_quat = q * segment_quat[row]
-        lo, ext = body_box(piece_centre, piece_quat, r_b, piece_half, sphere[b])
+            piece_quat = q * shape.quat[row]
+        lo, ext = body_box(piece_centre, piece_quat, r_b, piece_half, solids.sphere[b])
         ex = ext[0]
         ey = ext[1]
         dims = block.dims
@@ -440,13 +433,13 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             gk = lo[2] + cell // (ex * ey)
             r = wp.vec3(float(gi) + 0.5, float(gj) + 0.5, float(gk) + 0.5) - centre
             y = wp.quat_rotate_inv(q, r)
-            if sphere[b] != 0:
+            if solids.sphere[b] != 0:
                 sdf = wp.length(y) - r_b
             elif wp.static(bent):
                 # The cylinder about this segment's axis, capped at the body's own ends only; a
                 # neighbour segment whose axial range the cell lies closer to owns the cell.
                 row = b * segments + s
-                p = wp.quat_rotate_inv(segment_quat[row], y - segment_offset[row])
+                p = wp.quat_rotate_inv(shape.quat[row], y - shape.offset[row])
                 sdf = wp.sqrt(p[1] * p[1] + p[2] * p[2]) - r_b
                 if s == 0:
                     sdf = wp.max(sdf, -half - p[0])
@@ -458,8 +451,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
                     if sdf < 0.5 and o >= 0 and o < segments:  # (beyond 0.5 the cell is outside anyway)
                         other = axial_excess(
                             y,
-                            segment_offset[row - s + o],
-                            segment_quat[row - s + o],
+                            shape.offset[row - s + o],
+                            shape.quat[row - s + o],
                             x_mid + float(o - s) * 2.0 * piece_half,
                             piece_half,
                         )
@@ -474,8 +467,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             if k >= 0:
                 k = local_plane(block, k)
             if alpha > 0.0 and i >= 0 and j >= 0 and own_plane(block, k):
-                pops = lat.pull(g, wall_velocity, k, j, i)
-                rho, u = lat.moments(pops, lat.cell_force(force, body_force, k, j, i))
+                rho, u = lat.collision_moments(fields, k, j, i)
                 if wp.isfinite(rho * u):
                     li += fixed(alpha * rho * u)
                     la += fixed(alpha * rho * wp.cross(r, u))
@@ -486,13 +478,14 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         sa = wp.tile_sum(wp.tile(la, preserve_type=True))
         bs = wp.tile_sum(wp.tile(bad))
         if t == 0:
-            fixed_point.add_fixed(linear, b, si[0])
-            fixed_point.add_fixed(angular, b, sa[0])
+            fixed_point.add_fixed(solids.linear, b, si[0])
+            fixed_point.add_fixed(solids.angular, b, sa[0])
             if bs[0] != 0:
-                wp.atomic_add(linear, b, fixed_point.NONFINITE, wp.int64(bs[0]))
+                wp.atomic_add(solids.linear, b, fixed_point.NONFINITE, wp.int64(bs[0]))
             if wp.static(bent):
-                fixed_point.add_fixed(segment_linear, b * segments + s, si[0])
+                row = b * segments + s
+                fixed_point.add_fixed(solids.segment_linear, row, si[0])
                 if bs[0] != 0:
-                    wp.atomic_add(segment_linear, b * segments + s, fixed_point.NONFINITE, wp.int64(bs[0]))
+                    wp.atomic_add(solids.segment_linear, row, fixed_point.NONFINITE, wp.int64(bs[0]))
 
     return internal_momentum

@@ -15,6 +15,8 @@ import numpy as np
 import warp as wp
 
 from warpfib.kernels import fixed_point, ibm
+from warpfib.kernels.bodies import Pose
+from warpfib.kernels.fiber import Shape
 
 CHUNK = 256  # markers a block forces (one segment's), with one partial load per chunk
 CLAIM_BLOCK = 256  # markers a block claims nodes for, with one atomic add for their slots
@@ -117,7 +119,6 @@ class ImmersedBoundary:
         self.segment_torque = wp.zeros(self.n_segments, dtype=wp.vec3, device=d)
         # The segments' loads in fixed point (force, torque): the slabs' shares add up exactly.
         self._loads = wp.zeros((2, self.n_segments, fixed_point.COUNTED), dtype=wp.int64, device=d)
-        self._load_sums = (self._loads[0], self._loads[1])
         # Chunks of at most CHUNK markers, none across a segment boundary.
         segment_start = np.asarray(segment_start, np.int64)
         starts, segments = [], []
@@ -125,9 +126,12 @@ class ImmersedBoundary:
             first = list(range(segment_start[s], segment_start[s + 1], CHUNK))
             starts += first
             segments += [s] * len(first)
-        self._chunk_start = wp.array(np.array(starts + [n], np.int32), dtype=int, device=d)
-        self._chunk_segment = wp.array(np.array(segments, np.int32), dtype=int, device=d)
-        self._chunk_body = wp.array(np.asarray(segment_body, np.int32)[segments], dtype=int, device=d)
+        chunks = self._chunks = ibm.MarkerChunks()
+        chunks.start = wp.array(np.array(starts + [n], np.int32), dtype=int, device=d)
+        chunks.segment = wp.array(np.array(segments, np.int32), dtype=int, device=d)
+        chunks.body = wp.array(np.asarray(segment_body, np.int32)[segments], dtype=int, device=d)
+        chunks.weight = self.weight
+        chunks.force, chunks.torque = self._loads[0], self._loads[1]
         cfg = fluid.config
         self.block = fluid.block.grid()
         self._prepare_nodes, self._boundary_states = ibm.make_prepare_nodes(
@@ -141,12 +145,15 @@ class ImmersedBoundary:
         # The node list. Per cell: the slot map; per node: its cell, (u*, rho) and the force
         # field's fixed-point sums (kernels/fixed_point.py): SLOT_BYTES and NODE_BYTES.
         bound = min(fluid.cells, 8 * n)
-        self.node_capacity = bound if node_capacity is None else min(int(node_capacity), bound)
-        self._slot = wp.full(fluid.cells, -1, dtype=int, device=d)
-        self._node_cell = wp.zeros(self.node_capacity, dtype=int, device=d)
-        self._node_state = wp.zeros(self.node_capacity, dtype=wp.vec4, device=d)
-        self._acc = wp.zeros((self.node_capacity, 3), dtype=wp.int64, device=d)
-        self._listed = wp.zeros(1, dtype=int, device=d)  # nodes claimed this step (may exceed the capacity)
+        self.node_capacity = cap = bound if node_capacity is None else min(int(node_capacity), bound)
+        nodes = self._nodes = ibm.Nodes()
+        nodes.slot = wp.full(fluid.cells, -1, dtype=int, device=d)
+        nodes.field = fluid.force.flatten()  # a view: the kernels index the force field by cell
+        nodes.capacity = cap
+        nodes.cell = wp.zeros(cap, dtype=int, device=d)
+        nodes.state = wp.zeros(cap, dtype=wp.vec4, device=d)
+        nodes.acc = wp.zeros((cap, 3), dtype=wp.int64, device=d)
+        self._listed = nodes.listed = wp.zeros(1, dtype=int, device=d)  # nodes claimed this step (may exceed cap)
         self._peak = wp.zeros(1, dtype=int, device=d)  # the most any earlier step claimed
 
     @property
@@ -172,24 +179,17 @@ class ImmersedBoundary:
         stream–collide, and segment_force / segment_torque the fluid's load on each segment
         (torque about its body's centre).
         """
-        fl, d, cap = self.fluid, self.fluid.device, self.node_capacity
-        field = fl.force.flatten()  # a view: the kernels index the force field by cell
-        listing = [self._listed, cap, self._node_cell]
-        wp.launch(ibm.release_nodes, cap, [*listing, self._slot, field, self._peak], device=d)
+        fl, d, cap, nodes = self.fluid, self.fluid.device, self.node_capacity, self._nodes
+        wp.launch(ibm.release_nodes, cap, [nodes, self._peak], device=d)
         self._listed.zero_()
         wp.launch_tiled(
             ibm.claim_nodes,
             dim=[-(-self.n_markers // self._claim_block)],
-            inputs=[pos, self.block, cap, self._slot, self._node_cell, self._listed],
+            inputs=[pos, self.block, nodes],
             block_dim=self._claim_block,
             device=d,
         )
-        wp.launch(
-            self._prepare_nodes,
-            cap,
-            [fl.populations, fl.body_force, fl.wall_velocity, *listing, self._node_state, self._acc],
-            device=d,
-        )
+        wp.launch(self._prepare_nodes, cap, [fl.fields, nodes], device=d)
         if fl.comm is not None:
             self._adopt_ghost_states()
         self._loads.zero_()
@@ -198,52 +198,27 @@ class ImmersedBoundary:
                 fl.comm.exchange_planes(fl.force, fl.block)  # the ghost nodes' sums are the neighbours'
             wp.launch_tiled(
                 ibm.force_markers,
-                dim=[self._chunk_body.shape[0]],
-                inputs=[
-                    self._chunk_start,
-                    self._chunk_body,
-                    self._chunk_segment,
-                    pos,
-                    target,
-                    self.weight,
-                    body_pos,
-                    self.block,
-                    self._slot,
-                    self._node_state,
-                    field,
-                    int(it == 0),
-                    self._acc,
-                    *self._load_sums,
-                ],
+                dim=[self._chunks.body.shape[0]],
+                inputs=[self._chunks, pos, target, body_pos, self.block, nodes, int(it == 0)],
                 block_dim=self._chunk_block,
                 device=d,
             )
-            wp.launch(ibm.settle_nodes, cap, [*listing, self._acc, field], device=d)
+            wp.launch(ibm.settle_nodes, cap, [nodes], device=d)
         if fl.comm is not None:
             fl.comm.sum(self._loads)
         wp.launch(
             fixed_point.read_loads,
             self.n_segments,
-            [*self._load_sums, self.segment_force, self.segment_torque],
+            [self._chunks.force, self._chunks.torque, self.segment_force, self.segment_torque],
             device=d,
         )
 
     def _adopt_ghost_states(self):
         """(u*, rho) of the nodes in ghost planes from the slabs that own those planes."""
         fl, p = self.fluid, self._planes
-        wp.launch(
-            self._boundary_states,
-            (2, *p.shape[1:]),
-            [fl.populations, fl.body_force, fl.wall_velocity, self.block, p],
-            device=fl.device,
-        )
+        wp.launch(self._boundary_states, (2, *p.shape[1:]), [fl.fields, self.block, p], device=fl.device)
         fl.comm.exchange(p[2], p[0], p[1], p[3])
-        wp.launch(
-            ibm.adopt_ghost_states,
-            self.node_capacity,
-            [self._listed, self.node_capacity, self._node_cell, self.block, p, self._node_state],
-            device=fl.device,
-        )
+        wp.launch(ibm.adopt_ghost_states, self.node_capacity, [self._nodes, self.block, p], device=fl.device)
 
 
 class InternalMomentum:
@@ -266,9 +241,11 @@ class InternalMomentum:
         d = fluid.device
         self.n = len(radius)
         self.segments = int(segments)
-        self.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
-        self.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
-        self.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
+        solids = self._solids = ibm.Solids()
+        solids.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
+        solids.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
+        solids.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
+        solids.segments = self.segments
         # Every orientation's box of a piece has half sides h <= |(piece half length, radius)| + 1,
         # so at most floor(2 h) + 3 cells a side (one more against float32 rounding).
         piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / self.segments)
@@ -279,10 +256,15 @@ class InternalMomentum:
         self._sums = wp.zeros((rows, fixed_point.COUNTED), dtype=wp.int64, device=d)
         self.linear, self.angular = self._sums[: self.n], self._sums[self.n : 2 * self.n]
         self.segment_linear = self._sums[2 * self.n :] if bent else self._sums[:1]  # (a placeholder if not bent)
+        solids.linear, solids.angular, solids.segment_linear = self.linear, self.angular, self.segment_linear
         cfg = fluid.config
         self.block = fluid.block.grid()
         self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls, bent)
-        self._straight = (wp.zeros(1, dtype=wp.vec3, device=d), wp.zeros(1, dtype=wp.quat, device=d))
+        self._pose, self._shape = Pose(), Shape()  # the arrays `measure` is given
+        self._shape.offset, self._shape.quat = (
+            wp.zeros(1, dtype=wp.vec3, device=d),
+            wp.zeros(1, dtype=wp.quat, device=d),
+        )
 
     def measure(self, body_pos: wp.array, body_quat: wp.array, segment_offset=None, segment_quat=None):
         """Fill linear/angular from the bodies' float32 positions and orientations (device arrays)
@@ -291,31 +273,15 @@ class InternalMomentum:
             raise ValueError(
                 f"segment_offset / segment_quat: give them exactly when segments > 1 (here {self.segments})"
             )
-        shape = self._straight if segment_offset is None else (segment_offset, segment_quat)
+        self._pose.position, self._pose.quat = body_pos, body_quat
+        if segment_offset is not None:
+            self._shape.offset, self._shape.quat = segment_offset, segment_quat
         fl = self.fluid
         self._sums.zero_()
         wp.launch_tiled(
             self._kernel,
             dim=[self.n, self.segments * self.chunks],
-            inputs=[
-                fl.populations,
-                fl.force,
-                fl.body_force,
-                fl.wall_velocity,
-                self.CHUNK,
-                self.chunks,
-                self.block,
-                body_pos,
-                body_quat,
-                self.radius,
-                self.half_length,
-                self.sphere,
-                self.segments,
-                *shape,
-                self.linear,
-                self.angular,
-                self.segment_linear,
-            ],
+            inputs=[fl.fields, self.CHUNK, self.chunks, self.block, self._pose, self._shape, self._solids],
             block_dim=self.BLOCK,
             device=fl.device,
         )
