@@ -20,6 +20,19 @@ FORCE = wp.constant(0)  # entries of the controller's float64 state: the body fo
 VELOCITY = wp.constant(1)  # and the superficial velocity measured at the last update (NaN before it)
 
 
+@wp.struct
+class Controller:
+    """The controller of warpfib/flow.py: the flow axis, the cells the momentum is averaged over,
+    the target superficial velocity U*, the response time T (steps) and its state (FORCE,
+    VELOCITY)."""
+
+    axis: int
+    cells: wp.float64
+    target: wp.float64
+    response: wp.float64
+    state: wp.array(dtype=wp.float64)
+
+
 @functools.cache
 def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
     """Kernel writing each block's share of sum_cells rho u into partial[chunk].
@@ -32,26 +45,22 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
     `interval`.
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
-    sdt = lat.dtype
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
     def total_momentum(
-        g: wp.array4d(dtype=sdt),
-        force: wp.array3d(dtype=wp.vec3),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_velocity: wp.array(dtype=wp.vec3),
+        fields: lat.Fields,
+        chunk_size: int,
+        chunks: int,
+        first: int,
         clock: wp.array(dtype=int),
         interval: int,
-        first: int,
-        chunks: int,
-        chunk_size: int,
         partial: wp.array(dtype=wp.vec3),
     ):
         column, t = wp.tid()
         if clock[0] % interval != 0:
             return
-        nx = g.shape[3]
-        plane = nx * g.shape[2]
+        nx = fields.populations.shape[3]
+        plane = nx * fields.populations.shape[2]
         k = first + column // chunks
         chunk = column % chunks
         acc = wp.vec3()
@@ -60,7 +69,7 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
         while cell < end:
             i = cell % nx
             j = cell // nx
-            rho, u = lat.moments(lat.pull(g, wall_velocity, k, j, i), lat.cell_force(force, body_force, k, j, i))
+            rho, u = lat.collision_moments(fields, k, j, i)
             acc += rho * u
             cell += wp.block_dim()
         s = wp.tile_sum(wp.tile(acc, preserve_type=True))
@@ -75,11 +84,7 @@ def hold_flow_rate(
     clock: wp.array(dtype=int),
     interval: int,
     partial: wp.array(dtype=wp.vec3),
-    axis: int,
-    cells: wp.float64,
-    target: wp.float64,
-    response: wp.float64,
-    control: wp.array(dtype=wp.float64),
+    control: Controller,
     body_force: wp.array(dtype=wp.vec3),
 ):
     """One thread, at steps that are multiples of `interval` (h): the controller of warpfib/flow.py.
@@ -90,17 +95,19 @@ def hold_flow_rate(
     in float64; the body force becomes F along the axis (float32)."""
     if clock[0] % interval != 0:
         return
+    axis = control.axis
     total = wp.float64(0.0)
     for k in range(partial.shape[0]):
         total += wp.float64(partial[k][axis])
-    velocity = total / cells
-    last = control[VELOCITY]
+    velocity = total / control.cells
+    state = control.state
+    last = state[VELOCITY]
     friction = wp.float64(0.0)
     if not wp.isnan(last):
-        friction = control[FORCE] - (velocity - last) / wp.float64(interval)
-    control[VELOCITY] = velocity
-    force = friction + (target - velocity) / response
-    control[FORCE] = force
+        friction = state[FORCE] - (velocity - last) / wp.float64(interval)
+    state[VELOCITY] = velocity
+    force = friction + (control.target - velocity) / control.response
+    state[FORCE] = force
     along = wp.vec3()
     along[axis] = float(force)
     body_force[0] = along

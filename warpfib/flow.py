@@ -50,6 +50,10 @@ class FlowRateControl:
         self._whole = self._partial if fluid.comm is None else wp.zeros(whole, dtype=wp.vec3, device=fluid.device)
         # the body force along the axis applied since the last update, the velocity measured then
         self._control = wp.array([0.0, np.nan], dtype=wp.float64, device=fluid.device)
+        controller = self._controller = kernels.Controller()
+        controller.axis, controller.cells = self.axis, float(block.cells)
+        controller.target, controller.response = self.target, RESPONSE_STEPS
+        controller.state = self._control
 
     @property
     def force(self) -> float:
@@ -78,17 +82,7 @@ class FlowRateControl:
         wp.launch(
             kernels.hold_flow_rate,
             1,
-            [
-                self.clock,
-                INTERVAL,
-                self._whole,
-                self.axis,
-                float(fl.block.cells),
-                self.target,
-                RESPONSE_STEPS,
-                self._control,
-                fl.body_force,
-            ],
+            [self.clock, INTERVAL, self._whole, self._controller, fl.body_force],
             device=fl.device,
         )
 
@@ -98,18 +92,7 @@ class FlowRateControl:
         wp.launch_tiled(
             self._kernel,
             dim=[self._partial.shape[0]],
-            inputs=[
-                fl.populations,
-                fl.force,
-                fl.body_force,
-                fl.wall_velocity,
-                self.clock,
-                int(every),
-                fl.block.first,
-                self._chunks,
-                CHUNK,
-                self._partial,
-            ],
+            inputs=[fl.fields, CHUNK, self._chunks, fl.block.first, self.clock, int(every), self._partial],
             block_dim=BLOCK,
             device=fl.device,
         )
