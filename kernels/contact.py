@@ -50,15 +50,14 @@ sides compute exactly opposite forces (negating d, n^ and du is exact in floatin
 import warp as wp
 
 from warpfib.kernels import fixed_point
+from warpfib.kernels.bodies import Pose
 from warpfib.kernels.fixed_point import fixed, vec3l
 from warpfib.kernels.contact_points import (
     BIG,
     NEIGHBOUR_CELLS,
-    CellGrid,
     Chunks,
     ContactDomain,
-    Neighbours,
-    PartnerList,
+    Pairs,
     Points,
     body_centre,
     cell_of,
@@ -127,6 +126,20 @@ class Shapes:
 
 
 @wp.struct
+class ForceSums:
+    """What a force evaluation adds up besides each point's load: per chunk its force and
+    torque, per range the backstop reactions it takes (fixed point), and the diagnostics:
+    counts (COUNTERS slots), extremes (SMALLEST_GAP, LARGEST_FORCE, CLOSEST)."""
+
+    chunk_force: wp.array2d(dtype=wp.int64)
+    chunk_torque: wp.array2d(dtype=wp.int64)
+    reaction_force: wp.array2d(dtype=wp.int64)
+    reaction_torque: wp.array2d(dtype=wp.int64)
+    counts: wp.array(dtype=wp.int32)
+    extremes: wp.array(dtype=float)
+
+
+@wp.struct
 class Tally:
     """One point's load (fixed point) and what it contributes to the diagnostics."""
 
@@ -141,21 +154,14 @@ class Tally:
 
 
 @wp.func
-def depth_inside(
-    shapes: Shapes,
-    b: int,
-    x: wp.vec3,
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
-    dom: ContactDomain,
-):
+def depth_inside(shapes: Shapes, b: int, x: wp.vec3, pose: Pose, dom: ContactDomain):
     """How deep x lies inside body b's true shape (<= 0: outside), the outward normal of the
     nearest face, x relative to b's centre (nearest image) and b's segment there."""
     kind = shapes.kind[b]
     if kind == NO_SHAPE:
         return float(0.0), wp.vec3(), wp.vec3(), 0
-    y = nearest_image(x - body_pos[b], dom)
-    q = body_quat[b]
+    y = nearest_image(x - pose.position[b], dom)
+    q = pose.quat[b]
     local = wp.quat_rotate_inv(q, y)
     radius = shapes.radius[b]
     if kind == SPHERE:
@@ -247,7 +253,7 @@ def write_load(pts: Points, p: int, force: vec3l, torque: vec3l):
 
 
 @wp.func
-def reduce_stats(t: Tally, counts: wp.array(dtype=wp.int32), extremes: wp.array(dtype=float), lane: int):
+def reduce_stats(t: Tally, sums: ForceSums, lane: int):
     """Block sums/extremes of the contact diagnostics; one atomic each per block."""
     pairs = wp.tile_sum(wp.tile(int(t.pairs)))
     walls = wp.tile_sum(wp.tile(int(t.walls)))
@@ -256,25 +262,16 @@ def reduce_stats(t: Tally, counts: wp.array(dtype=wp.int32), extremes: wp.array(
     closest = wp.tile_min(wp.tile(float(t.closest)))
     largest = wp.tile_max(wp.tile(float(t.largest)))
     if lane == 0 and pairs[0] + walls[0] + backstops[0] > 0:
-        wp.atomic_add(counts, PAIR_ENTRIES, pairs[0])
-        wp.atomic_add(counts, WALL_CONTACTS, walls[0])
-        wp.atomic_add(counts, BACKSTOPS, backstops[0])
-        wp.atomic_min(extremes, SMALLEST_GAP, gap[0])
-        wp.atomic_min(extremes, CLOSEST, closest[0])
-        wp.atomic_max(extremes, LARGEST_FORCE, largest[0])
+        wp.atomic_add(sums.counts, PAIR_ENTRIES, pairs[0])
+        wp.atomic_add(sums.counts, WALL_CONTACTS, walls[0])
+        wp.atomic_add(sums.counts, BACKSTOPS, backstops[0])
+        wp.atomic_min(sums.extremes, SMALLEST_GAP, gap[0])
+        wp.atomic_min(sums.extremes, CLOSEST, closest[0])
+        wp.atomic_max(sums.extremes, LARGEST_FORCE, largest[0])
 
 
 @wp.func
-def tally_walls(
-    t: Tally,
-    x: wp.vec3,
-    n: wp.vec3,
-    u: wp.vec3,
-    lever: wp.vec3,
-    wall_velocity: wp.array(dtype=wp.vec3),
-    law: ContactLaw,
-    dom: ContactDomain,
-):
+def tally_walls(t: Tally, x: wp.vec3, n: wp.vec3, u: wp.vec3, lever: wp.vec3, law: ContactLaw, dom: ContactDomain):
     """Table 2 forces from the wall faces (x-, x+, y-, y+, z-, z+) within reach; past a wall by
     more than the force reach, the backstop pushes the point back."""
     out = t
@@ -289,7 +286,7 @@ def tally_walls(
                 out = tally_load(out, law.k * (law.delta0 - height) * inward, lever, height, BIG)
                 out.backstops = out.backstops + 1
             elif wp.abs(height) < dom.reach:
-                f, delta, on = table2_force(d, n, inward, wall_velocity[face] - u, law)
+                f, delta, on = table2_force(d, n, inward, dom.wall_velocity[face] - u, law)
                 if on != 0:
                     out = tally_load(out, f, lever + 0.5 * d, delta, delta)  # to a wall, delta is the distance
                     out.walls = out.walls + 1
@@ -303,22 +300,20 @@ def tally_backstop(
     lever: wp.vec3,
     other: int,
     shapes: Shapes,
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
+    pose: Pose,
     law: ContactLaw,
     dom: ContactDomain,
-    reaction_force: wp.array2d(dtype=wp.int64),
-    reaction_torque: wp.array2d(dtype=wp.int64),
+    sums: ForceSums,
 ):
     """The backstop against body `other` (module docstring); its reaction goes to the range of
     the other body's segment at x."""
-    depth, outward, y, segment = depth_inside(shapes, other, x, body_pos, body_quat, dom)
+    depth, outward, y, segment = depth_inside(shapes, other, x, pose, dom)
     if depth <= law.reach + shapes.capsule_radius[other] - shapes.template_radius[other]:
         return t
     f = law.k * (law.delta0 + depth) * outward
     r = shapes.reaction_range[other * shapes.max_segments + segment]
-    fixed_point.add_vec3(reaction_force, r, -f)
-    fixed_point.add_vec3(reaction_torque, r, wp.cross(y, -f))
+    fixed_point.add_vec3(sums.reaction_force, r, -f)
+    fixed_point.add_vec3(sums.reaction_torque, r, wp.cross(y, -f))
     out = tally_load(t, f, lever, -depth, BIG)
     out.backstops = out.backstops + 1
     return out
@@ -348,22 +343,12 @@ def fresh_tally():
 def contact_loads(
     pts: Points,
     chunks: Chunks,
-    partners: PartnerList,
-    grid: CellGrid,
-    active: wp.array(dtype=wp.int32),
-    nb: Neighbours,
+    pairs: Pairs,
     shapes: Shapes,
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
-    wall_velocity: wp.array(dtype=wp.vec3),
+    pose: Pose,
     law: ContactLaw,
     dom: ContactDomain,
-    chunk_force: wp.array2d(dtype=wp.int64),
-    chunk_torque: wp.array2d(dtype=wp.int64),
-    reaction_force: wp.array2d(dtype=wp.int64),
-    reaction_torque: wp.array2d(dtype=wp.int64),
-    counts: wp.array(dtype=wp.int32),
-    extremes: wp.array(dtype=float),
+    sums: ForceSums,
 ):
     """One block a chunk: each OWNED point sums its load from its partners, the walls and the
     backstop against its neighbour bodies, and writes it; the block sums the chunk's force and
@@ -372,11 +357,14 @@ def contact_loads(
     if chunks.active[r] == 0:
         if lane == 0:
             for c in range(3):
-                chunk_force[r, c] = wp.int64(0)
-                chunk_torque[r, c] = wp.int64(0)
+                sums.chunk_force[r, c] = wp.int64(0)
+                sums.chunk_torque[r, c] = wp.int64(0)
         return
+    nb = pairs.neighbours
+    grid = pairs.grid
+    partners = pairs.partners
     b = chunks.body[r]
-    centre = body_centre(pts, body_pos, b)
+    centre = body_centre(pts, pose.position, b)
     walls = b < pts.n_bodies and nb.near_wall[b] != 0
     n_neighbours = wp.min(nb.count[b], neighbour_room(nb, b))
     stats = fresh_tally()
@@ -384,7 +372,7 @@ def contact_loads(
     t_sum = vec3l()
     p = chunks.start[r] + lane
     while p < chunks.start[r + 1]:
-        if active[p] == OWNED:
+        if pairs.active[p] == OWNED:
             x, n, u, body = point_state(pts, p)
             lever = x - centre
             t = fresh_tally()
@@ -402,13 +390,11 @@ def contact_loads(
                         t = tally_pair(t, pts, j, x, n, u, lever, law, dom)
                     cursor = next_candidate(grid, dom, home, cursor)
             if walls:
-                t = tally_walls(t, x, n, u, lever, wall_velocity, law, dom)
+                t = tally_walls(t, x, n, u, lever, law, dom)
             for k in range(n_neighbours):
                 other = nb.ids[neighbour_slot(b, k)]
                 if other < pts.n_bodies:
-                    t = tally_backstop(
-                        t, x, lever, other, shapes, body_pos, body_quat, law, dom, reaction_force, reaction_torque
-                    )
+                    t = tally_backstop(t, x, lever, other, shapes, pose, law, dom, sums)
             write_load(pts, p, t.force, t.torque)
             f_sum += t.force
             t_sum += t.torque
@@ -418,31 +404,28 @@ def contact_loads(
     ts = wp.tile_sum(wp.tile(t_sum, preserve_type=True))
     if lane == 0:
         for c in range(3):
-            chunk_force[r, c] = fs[0][c]
-            chunk_torque[r, c] = ts[0][c]
-    reduce_stats(stats, counts, extremes, lane)
+            sums.chunk_force[r, c] = fs[0][c]
+            sums.chunk_torque[r, c] = ts[0][c]
+    reduce_stats(stats, sums, lane)
 
 
 @wp.kernel(enable_backward=False)
 def sum_ranges(
     first: wp.array(dtype=wp.int32),
-    chunk_force: wp.array2d(dtype=wp.int64),
-    chunk_torque: wp.array2d(dtype=wp.int64),
-    reaction_force: wp.array2d(dtype=wp.int64),
-    reaction_torque: wp.array2d(dtype=wp.int64),
+    sums: ForceSums,
     range_force: wp.array2d(dtype=wp.int64),
     range_torque: wp.array2d(dtype=wp.int64),
 ):
-    """One thread a range: its chunks' fixed-point sums plus the backstop reactions it took
-    (then cleared)."""
+    """One thread a range (its chunks first[r] .. first[r + 1] - 1): their fixed-point sums
+    plus the backstop reactions it took (then cleared)."""
     r = wp.tid()
     for k in range(3):
-        f = reaction_force[r, k]
-        t = reaction_torque[r, k]
+        f = sums.reaction_force[r, k]
+        t = sums.reaction_torque[r, k]
         for c in range(first[r], first[r + 1]):
-            f += chunk_force[c, k]
-            t += chunk_torque[c, k]
+            f += sums.chunk_force[c, k]
+            t += sums.chunk_torque[c, k]
         range_force[r, k] = f
         range_torque[r, k] = t
-        reaction_force[r, k] = wp.int64(0)
-        reaction_torque[r, k] = wp.int64(0)
+        sums.reaction_force[r, k] = wp.int64(0)
+        sums.reaction_torque[r, k] = wp.int64(0)

@@ -19,13 +19,15 @@ NEIGHBOUR_CELLS = wp.constant(27)
 
 @wp.struct
 class ContactDomain:
-    """Domain size (cells), periodic axes (1/0), the pair search reach (force reach + skin) and
-    the lattice block whose heights the contacts own (the whole grid in one process)."""
+    """Domain size (cells), periodic axes (1/0), the pair search reach (force reach + skin), the
+    lattice block whose heights the contacts own (the whole grid in one process) and the walls'
+    velocities (per face x-, x+, y-, y+, z-, z+)."""
 
     size: wp.vec3
     periodic: wp.vec3i
     reach: float
     block: BlockGrid
+    wall_velocity: wp.array(dtype=wp.vec3)
 
 
 @wp.struct
@@ -123,6 +125,19 @@ class PartnerList:
     start: wp.array(dtype=wp.int32)
     count: wp.array(dtype=wp.int32)
     ids: wp.array(dtype=wp.int32)
+
+
+@wp.struct
+class Pairs:
+    """What a search lists for the forces until the next one: the bodies' neighbours, the
+    listed points in the cell grid, per point whether it is listed (active: 0, OWNED or GHOST,
+    kernels/contact.py) and its run of partners, per body whether anything is near it."""
+
+    neighbours: Neighbours
+    grid: CellGrid
+    active: wp.array(dtype=wp.int32)
+    partners: PartnerList
+    near: wp.array(dtype=wp.int32)
 
 
 @wp.struct

@@ -23,6 +23,7 @@ are listed as GHOST points, partners of the owned ones.
 import warp as wp
 
 from warpfib.kernels.block import near_height, owns_height
+from warpfib.kernels.bodies import Pose
 from warpfib.kernels.contact import GHOST, OWNED, vec3l, write_load
 from warpfib.kernels.contact_points import (
     NEIGHBOUR_CELLS,
@@ -31,7 +32,7 @@ from warpfib.kernels.contact_points import (
     Chunks,
     ContactDomain,
     Neighbours,
-    PartnerList,
+    Pairs,
     Points,
     SurfaceMarkers,
     body_capsule,
@@ -70,10 +71,7 @@ class Search:
 
 @wp.kernel(enable_backward=False)
 def body_motion(
-    body_pos: wp.array(dtype=wp.vec3),
-    body_quat: wp.array(dtype=wp.quat),
-    body_velocity: wp.array(dtype=wp.vec3),
-    body_omega: wp.array(dtype=wp.vec3),
+    pose: Pose,
     anchor_pos: wp.array(dtype=wp.vec3),
     anchor_quat: wp.array(dtype=wp.quat),
     extent: wp.array(dtype=float),
@@ -83,10 +81,10 @@ def body_motion(
     from the centre) moved since the search, |dX| + 2 sin(theta/2) extent, plus one step at
     the present speed |V| + |omega| extent (the sub-steps of this step)."""
     b = wp.tid()
-    turn = body_quat[b] * wp.quat_inverse(anchor_quat[b])
+    turn = pose.quat[b] * wp.quat_inverse(anchor_quat[b])
     r = extent[b]
-    moved = wp.length(body_pos[b] - anchor_pos[b]) + 2.0 * wp.length(wp.vec3(turn[0], turn[1], turn[2])) * r
-    ahead = wp.length(body_velocity[b]) + wp.length(body_omega[b]) * r
+    moved = wp.length(pose.position[b] - anchor_pos[b]) + 2.0 * wp.length(wp.vec3(turn[0], turn[1], turn[2])) * r
+    ahead = wp.length(pose.velocity[b]) + wp.length(pose.omega[b]) * r
     wp.atomic_max(search.motion, 0, moved + ahead)
 
 
@@ -198,29 +196,28 @@ def near_something(
 def select_points(
     pts: Points,
     chunks: Chunks,
-    nb: Neighbours,
+    pairs: Pairs,
     caps: Capsules,
     dom: ContactDomain,
     search: Search,
-    grid: CellGrid,
     deforming: int,
     anchor: wp.array(dtype=wp.vec3),
-    active: wp.array(dtype=wp.int32),
-    near: wp.array(dtype=wp.int32),
 ):
     """One block a chunk: clear the loads its points got from the previous search, list the
     points near something (they alone can be in a pair or touch a wall) and near the block's
     heights in the grid's slots in arbitrary order, OWNED or GHOST, flag the chunk and the body;
-    deforming: note every particle point."""
+    deforming: note every particle point in anchor."""
     r, lane = wp.tid()
     if search.flag[0] == 0:
         return
+    nb = pairs.neighbours
+    grid = pairs.grid
     b = chunks.body[r]
     count = nb.count[b]
     walls = b < pts.n_bodies and nb.near_wall[b] != 0
     listed = count > 0 or walls
     if lane == 0 and b < pts.n_bodies:
-        near[b] = wp.where(listed, 1, 0)
+        pairs.near[b] = wp.where(listed, 1, 0)
     if not listed and chunks.active[r] == 0 and deforming == 0:
         return
     some = int(0)
@@ -229,12 +226,12 @@ def select_points(
         x, _ = point_surface(pts, p)
         if deforming != 0 and p < pts.n_particles:
             anchor[p] = x
-        if active[p] != 0:
+        if pairs.active[p] != 0:
             write_load(pts, p, vec3l(), vec3l())
         now = int(0)
         if listed and near_height(dom.block, x[2], dom.reach) and near_something(x, b, walls, nb, count, caps, dom):
             now = wp.where(owns_height(dom.block, x[2]), OWNED, GHOST)
-        active[p] = now
+        pairs.active[p] = now
         if now != 0:
             slot = wp.atomic_add(search.listed, 0, 1)
             grid.points[slot] = wrap_into_domain(x, dom)
@@ -257,14 +254,7 @@ def insert_points(search: Search, grid: CellGrid):
 
 
 @wp.kernel(enable_backward=False)
-def find_partners(
-    pts: Points,
-    search: Search,
-    grid: CellGrid,
-    dom: ContactDomain,
-    active: wp.array(dtype=wp.int32),
-    partners: PartnerList,
-):
+def find_partners(pts: Points, search: Search, dom: ContactDomain, pairs: Pairs):
     """One listed point a thread: an OWNED point counts its partners (points of other bodies
     within reach at the search), reserves a run of the list and fills it; a run past the list's
     end is not written (start marks it; the count of entries still goes up, so the host sees
@@ -272,8 +262,10 @@ def find_partners(
     s = wp.tid()
     if search.flag[0] == 0 or s >= search.listed[0]:
         return
+    grid = pairs.grid
+    partners = pairs.partners
     p = grid.ids[s]
-    if active[p] != OWNED:
+    if pairs.active[p] != OWNED:
         partners.count[p] = 0
         partners.start[p] = 0
         return

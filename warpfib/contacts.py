@@ -50,6 +50,7 @@ import warp as wp
 
 from warpfib.block import Block
 from warpfib.kernels import contact, contact_points, contact_search, fixed_point
+from warpfib.kernels.bodies import Pose
 from warpfib.kernels.lattice import FACES
 from warpfib.markers import MarkerSet
 from warpfib.scene import ContactSettings
@@ -220,6 +221,11 @@ class Contacts:
         whole = Block.whole([max(1, math.ceil(n)) for n in size], periodic)
         self.domain.block = (block or whole).grid()
         self.comm = comm
+        self._still_walls = wp.zeros(len(FACES), dtype=wp.vec3, device=d)
+        self._still_bodies = wp.zeros(self.n_bodies, dtype=wp.vec3, device=d)
+        self._pose = Pose()  # the bodies' arrays `compute` and `forces` are given
+        # what a search lists; its parts are filled in place (a struct holds copies of those set in it)
+        self.pairs = contact_points.Pairs()
 
         self._build_bodies(retraction, capsule_margin)
         self._build_points(retraction, bool(record_loads))
@@ -230,15 +236,15 @@ class Contacts:
         self.max_capacity = int(max_capacity or max(self.capacity, PAIRS_PER_MARKER * self.n_points))
         if self.capacity > self.max_capacity:
             raise ValueError(f"capacity = {self.capacity} is more than max_capacity = {self.max_capacity}")
-        self.partners = contact_points.PartnerList()
+        self.partners = self.pairs.partners
         self.partners.start = wp.zeros(self.n_points, dtype=wp.int32, device=d)
         self.partners.count = wp.zeros(self.n_points, dtype=wp.int32, device=d)
         self.partners.ids = wp.zeros(self.capacity, dtype=wp.int32, device=d)
 
-        self.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
-        self.extremes = wp.array([contact_points.BIG, 0.0, contact_points.BIG], dtype=float, device=d)
-        self._still_walls = wp.zeros(len(FACES), dtype=wp.vec3, device=d)
-        self._still_bodies = wp.zeros(self.n_bodies, dtype=wp.vec3, device=d)
+        self.counts = self._sums.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
+        self.extremes = self._sums.extremes = wp.array(
+            [contact_points.BIG, 0.0, contact_points.BIG], dtype=float, device=d
+        )
 
     # --- set-up -------------------------------------------------------------------------------
 
@@ -272,13 +278,14 @@ class Contacts:
         self.shapes.capsule_radius = self.radius
         self.shapes.segments = wp.array(segments, dtype=wp.int32, device=d)
         self.shapes.max_segments = int(segments.max())
-        self.neighbours = contact_points.Neighbours()
+        self.neighbours = self.pairs.neighbours
         self.neighbours.ids = wp.zeros(
             n * contact_points.MAX_NEIGHBOURS + n, dtype=wp.int32, device=d
         )  # the obstacle's: n
         self.neighbours.count = wp.zeros(n + 1, dtype=wp.int32, device=d)
         self.neighbours.near_wall = wp.zeros(n, dtype=wp.int32, device=d)
-        self.near = wp.zeros(n, dtype=wp.int32, device=d)  # per body: anything within reach at the last search
+        # per body: anything within reach at the last search
+        self.near = self.pairs.near = wp.zeros(n, dtype=wp.int32, device=d)
 
     def _build_points(self, retraction, record_loads):
         """Particle and obstacle markers as one point set, their loads (empty unless recorded)
@@ -320,7 +327,7 @@ class Contacts:
         pts.n_particles, pts.n_bodies = self.n_markers, self.n_bodies
         self.points = pts
         self._capsules.obstacle = capsules
-        self.active = wp.zeros(self.n_points, dtype=wp.int32, device=d)  # listed at the last search
+        self.active = self.pairs.active = wp.zeros(self.n_points, dtype=wp.int32, device=d)  # listed at the last search
 
     def _build_ranges(self, segment_start):
         """The ranges loads are summed over (segment_start, then the obstacle), their chunks, and
@@ -346,8 +353,9 @@ class Contacts:
         chunks.body = wp.array(chunk_body.astype(np.int32), dtype=wp.int32, device=d)
         chunks.active = wp.zeros(len(chunk_body), dtype=wp.int32, device=d)
         self.chunks = chunks
-        self._chunk_force = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)  # fixed point
-        self._chunk_torque = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)
+        sums = self._sums = contact.ForceSums()
+        sums.chunk_force = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)  # fixed point
+        sums.chunk_torque = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)
         n_sums = len(bounds) - 1
         self._first_chunk = wp.array(
             np.cumsum([0] + [len(p) for p in pieces]).astype(np.int32), dtype=wp.int32, device=d
@@ -364,8 +372,8 @@ class Contacts:
             self.obstacle_total_torque = wp.zeros(1, dtype=wp.vec3, device=d)
         else:
             self.obstacle_total_force, self.obstacle_total_torque = self._range_force[-1:], self._range_torque[-1:]
-        self._reaction_force = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
-        self._reaction_torque = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
+        sums.reaction_force = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
+        sums.reaction_torque = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
         width = self.shapes.max_segments
         reaction = np.zeros(self.n_bodies * width, np.int32)
         for index, template in mk.templates.items():
@@ -395,14 +403,13 @@ class Contacts:
         dims = np.maximum(1, np.floor(size / self.reach)).astype(np.int64)
         while np.prod(dims) > 2**27:  # a huge box: wider cells, the same pairs
             dims = np.maximum(1, dims // 2)
-        g = contact_points.CellGrid()
+        g = self.grid = self.pairs.grid
         g.dims = wp.vec3i(*(int(n) for n in dims))
         g.width = wp.vec3(*(size / dims))
         g.head = wp.full(int(np.prod(dims)), -1, dtype=wp.int32, device=d)
         g.next = wp.zeros(self.n_points, dtype=wp.int32, device=d)
         g.points = wp.zeros(self.n_points, dtype=wp.vec3, device=d)
         g.ids = wp.zeros(self.n_points, dtype=wp.int32, device=d)
-        self.grid = g
 
     def set_capsule_margin(self, margin):
         """Extra capsule radius (cells, scalar or (n_bodies,)) enclosing the bodies' deformed markers."""
@@ -436,7 +443,7 @@ class Contacts:
         self.forces(body_pos, body_quat, wall_velocity)
 
     def _track_motion(self, body_pos, body_quat, body_velocity, body_omega):
-        d = self.device
+        d, pose = self.device, self._pose
         if self.deforming:
             wp.launch_tiled(
                 contact_search.point_motion,
@@ -447,19 +454,13 @@ class Contacts:
             )
         else:
             still = self._still_bodies
+            pose.position, pose.quat = body_pos, body_quat
+            pose.velocity = still if body_velocity is None else body_velocity
+            pose.omega = still if body_omega is None else body_omega
             wp.launch(
                 contact_search.body_motion,
                 self.n_bodies,
-                [
-                    body_pos,
-                    body_quat,
-                    still if body_velocity is None else body_velocity,
-                    still if body_omega is None else body_omega,
-                    self._anchor_pos,
-                    self._anchor_quat,
-                    self._extent,
-                    self.search,
-                ],
+                [pose, self._anchor_pos, self._anchor_quat, self._extent, self.search],
                 device=d,
             )
 
@@ -483,73 +484,35 @@ class Contacts:
             inputs=[
                 self.points,
                 self.chunks,
-                self.neighbours,
+                self.pairs,
                 caps,
                 self.domain,
                 s,
-                g,
                 int(self.deforming),
                 self._anchor_points,
-                self.active,
-                self.near,
             ],
             block_dim=BLOCK,
             device=d,
         )
         wp.launch(contact_search.insert_points, self.n_points, [s, g], device=d)
-        wp.launch(
-            contact_search.find_partners,
-            self.n_points,
-            [self.points, s, g, self.domain, self.active, self.partners],
-            device=d,
-        )
+        wp.launch(contact_search.find_partners, self.n_points, [self.points, s, self.domain, self.pairs], device=d)
 
     def forces(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None):
         """Table 2 forces and the backstop on the points listed at the last search, at the
         markers' present places (the contact sub-steps), and their range sums."""
-        d = self.device
-        wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
+        d, pose = self.device, self._pose
+        self.domain.wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
+        pose.position, pose.quat = body_pos, body_quat
         self.counts.zero_()  # the active-contact counters count this evaluation only
         wp.launch_tiled(
             contact.contact_loads,
             dim=[self.chunks.body.shape[0]],
-            inputs=[
-                self.points,
-                self.chunks,
-                self.partners,
-                self.grid,
-                self.active,
-                self.neighbours,
-                self.shapes,
-                body_pos,
-                body_quat,
-                wall_velocity,
-                self.law,
-                self.domain,
-                self._chunk_force,
-                self._chunk_torque,
-                self._reaction_force,
-                self._reaction_torque,
-                self.counts,
-                self.extremes,
-            ],
+            inputs=[self.points, self.chunks, self.pairs, self.shapes, pose, self.law, self.domain, self._sums],
             block_dim=BLOCK,
             device=d,
         )
         sums = (self._range_sums[0], self._range_sums[1])
-        wp.launch(
-            contact.sum_ranges,
-            self._range_force.shape[0],
-            [
-                self._first_chunk,
-                self._chunk_force,
-                self._chunk_torque,
-                self._reaction_force,
-                self._reaction_torque,
-                *sums,
-            ],
-            device=d,
-        )
+        wp.launch(contact.sum_ranges, self._range_force.shape[0], [self._first_chunk, self._sums, *sums], device=d)
         if self.comm is not None:
             self.comm.sum(self._range_sums)
         wp.launch(
