@@ -48,9 +48,7 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
     def total_momentum(
-        fields: lat.Fields,
-        chunk_size: int,
-        chunks: int,
+        cells: lat.Reduction,
         first: int,
         clock: wp.array(dtype=int),
         interval: int,
@@ -59,8 +57,10 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
         column, t = wp.tid()
         if clock[0] % interval != 0:
             return
-        nx = fields.populations.shape[3]
-        plane = nx * fields.populations.shape[2]
+        chunks = cells.chunks
+        chunk_size = cells.chunk_size
+        nx = cells.fields.populations.shape[3]
+        plane = nx * cells.fields.populations.shape[2]
         k = first + column // chunks
         chunk = column % chunks
         acc = wp.vec3()
@@ -69,7 +69,7 @@ def make_total_momentum(storage: str, periodic: tuple, force_field: bool, moving
         while cell < end:
             i = cell % nx
             j = cell // nx
-            rho, u = lat.collision_moments(fields, k, j, i)
+            rho, u = lat.collision_moments(cells.fields, k, j, i)
             acc += rho * u
             cell += wp.block_dim()
         s = wp.tile_sum(wp.tile(acc, preserve_type=True))

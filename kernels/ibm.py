@@ -382,8 +382,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     its own bounding box the cells it is the nearest piece to (among itself and its two
     neighbours), so every cell counts once, and adds its linear momentum to its own row of
     segment_linear (b n_s + s) too. Otherwise the body is one cylinder (or sphere).
-    One block reduces chunk c (chunk_size cells, chunks of them a piece) of a piece's box and
-    adds it to the body's linear[b], angular[b] (Solids):
+    One block reduces a chunk of a piece's box (`cells`: chunk_size cells a chunk, `chunks` of
+    them a piece) and adds it to the body's linear[b], angular[b] (Solids):
     fixed-point sums of each cell's share (the same whatever order the blocks add in), over the
     cells of the block's own planes (on one slab of a decomposed lattice, its share of the body);
     a cell whose momentum is not finite is counted in linear's NONFINITE column instead.
@@ -392,15 +392,15 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"max_unroll": 64})
     def internal_momentum(
-        fields: lat.Fields,
-        chunk_size: int,
-        chunks: int,
+        cells: lat.Reduction,
         block: BlockGrid,
         pose: Pose,
         shape: Shape,
         solids: Solids,
     ):
         b, column, t = wp.tid()
+        chunks = cells.chunks
+        chunk_size = cells.chunk_size
         s = column // chunks
         chunk = column - s * chunks
         centre = pose.position[b]
@@ -467,7 +467,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             if k >= 0:
                 k = local_plane(block, k)
             if alpha > 0.0 and i >= 0 and j >= 0 and own_plane(block, k):
-                rho, u = lat.collision_moments(fields, k, j, i)
+                rho, u = lat.collision_moments(cells.fields, k, j, i)
                 if wp.isfinite(rho * u):
                     li += fixed(alpha * rho * u)
                     la += fixed(alpha * rho * wp.cross(r, u))

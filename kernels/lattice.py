@@ -81,6 +81,21 @@ def make_lattice_fields(storage: str):
 
 
 @functools.cache
+def make_cell_reduction(storage: str):
+    """The struct of a reduction over the lattice's cells, one type a storage dtype: the fields
+    it reads, and its tiling: one block reduces chunk_size cells, chunks blocks a column of the
+    launch (what a column is, the kernel says)."""
+
+    @wp.struct
+    class CellReduction:
+        fields: make_lattice_fields(storage)
+        chunk_size: int
+        chunks: int
+
+    return CellReduction
+
+
+@functools.cache
 def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, moving_walls: bool):
     """Build the kernels of one lattice variant.
 
@@ -238,6 +253,7 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         return rho, (m + 0.5 * fc) / rho
 
     Fields = make_lattice_fields(storage)
+    Reduction = make_cell_reduction(storage)
 
     @wp.func
     def collision_moments(fields: Fields, k: int, j: int, i: int):
@@ -364,5 +380,6 @@ def make_lattice_kernels(storage: str, periodic: tuple, force_field: bool, movin
         cell_force=cell_force,
         collision_moments=collision_moments,
         Fields=Fields,
+        Reduction=Reduction,
         dtype=sdt,
     )

@@ -241,11 +241,6 @@ class Contacts:
         self.partners.count = wp.zeros(self.n_points, dtype=wp.int32, device=d)
         self.partners.ids = wp.zeros(self.capacity, dtype=wp.int32, device=d)
 
-        self.counts = self._sums.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
-        self.extremes = self._sums.extremes = wp.array(
-            [contact_points.BIG, 0.0, contact_points.BIG], dtype=float, device=d
-        )
-
     # --- set-up -------------------------------------------------------------------------------
 
     def _build_bodies(self, retraction, capsule_margin):
@@ -330,8 +325,9 @@ class Contacts:
         self.active = self.pairs.active = wp.zeros(self.n_points, dtype=wp.int32, device=d)  # listed at the last search
 
     def _build_ranges(self, segment_start):
-        """The ranges loads are summed over (segment_start, then the obstacle), their chunks, and
-        the range that takes the backstop's reactions on each body segment."""
+        """The ranges loads are summed over (segment_start, then the obstacle), their chunks, the
+        sums of a force evaluation, and the range that takes the backstop's reactions on each
+        body segment."""
         d, mk = self.device, self.markers
         offsets, body = mk.offsets.numpy(), mk.body.numpy()
         start = np.append(offsets, self.n_markers) if segment_start is None else np.asarray(segment_start, np.int64)
@@ -374,6 +370,8 @@ class Contacts:
             self.obstacle_total_force, self.obstacle_total_torque = self._range_force[-1:], self._range_torque[-1:]
         sums.reaction_force = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
         sums.reaction_torque = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
+        self.counts = sums.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
+        self.extremes = sums.extremes = wp.array([contact_points.BIG, 0.0, contact_points.BIG], dtype=float, device=d)
         width = self.shapes.max_segments
         reaction = np.zeros(self.n_bodies * width, np.int32)
         for index, template in mk.templates.items():

@@ -26,6 +26,7 @@ import warp as wp
 
 from warpfib.kernels import flow as kernels
 from warpfib.kernels.flow import make_total_momentum
+from warpfib.kernels.lattice import make_cell_reduction
 
 INTERVAL = 10  # steps between measurements: the reduction reads every population once (~half a step)
 RESPONSE_STEPS = 50.0  # T: several intervals, so that one interval's lag in the friction stays small
@@ -42,11 +43,13 @@ class FlowRateControl:
         cfg = fluid.config
         self._kernel = make_total_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
         nx, ny, _ = cfg.shape
-        self._chunks = -(-(nx * ny) // CHUNK)  # a plane's
+        chunks = -(-(nx * ny) // CHUNK)  # a plane's
+        self._cells = make_cell_reduction(cfg.storage)()  # its fields: the fluid's at each reduction
+        self._cells.chunk_size, self._cells.chunks = CHUNK, chunks
         block = fluid.block
-        self._partial = wp.zeros((block.last - block.first) * self._chunks, dtype=wp.vec3, device=fluid.device)
+        self._partial = wp.zeros((block.last - block.first) * chunks, dtype=wp.vec3, device=fluid.device)
         # the whole grid's partial sums: the slab's own ones in one process, gathered from all over MPI
-        whole = block.shape[2] * self._chunks
+        whole = block.shape[2] * chunks
         self._whole = self._partial if fluid.comm is None else wp.zeros(whole, dtype=wp.vec3, device=fluid.device)
         # the body force along the axis applied since the last update, the velocity measured then
         self._control = wp.array([0.0, np.nan], dtype=wp.float64, device=fluid.device)
@@ -89,10 +92,11 @@ class FlowRateControl:
     def _reduce(self, every: int):
         """The own planes' partial sums of the momentum, at steps that are multiples of `every`."""
         fl = self.fluid
+        self._cells.fields = fl.fields
         wp.launch_tiled(
             self._kernel,
             dim=[self._partial.shape[0]],
-            inputs=[fl.fields, CHUNK, self._chunks, fl.block.first, self.clock, int(every), self._partial],
+            inputs=[self._cells, fl.block.first, self.clock, int(every), self._partial],
             block_dim=BLOCK,
             device=fl.device,
         )

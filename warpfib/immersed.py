@@ -17,6 +17,7 @@ import warp as wp
 from warpfib.kernels import fixed_point, ibm
 from warpfib.kernels.bodies import Pose
 from warpfib.kernels.fiber import Shape
+from warpfib.kernels.lattice import make_cell_reduction
 
 CHUNK = 256  # markers a block forces (one segment's), with one partial load per chunk
 CLAIM_BLOCK = 256  # markers a block claims nodes for, with one atomic add for their slots
@@ -153,7 +154,8 @@ class ImmersedBoundary:
         nodes.cell = wp.zeros(cap, dtype=int, device=d)
         nodes.state = wp.zeros(cap, dtype=wp.vec4, device=d)
         nodes.acc = wp.zeros((cap, 3), dtype=wp.int64, device=d)
-        self._listed = nodes.listed = wp.zeros(1, dtype=int, device=d)  # nodes claimed this step (may exceed cap)
+        # nodes claimed this step (may exceed the capacity)
+        self._listed = nodes.listed = wp.zeros(1, dtype=int, device=d)
         self._peak = wp.zeros(1, dtype=int, device=d)  # the most any earlier step claimed
 
     @property
@@ -251,6 +253,8 @@ class InternalMomentum:
         piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / self.segments)
         side = np.floor(2.0 * (np.hypot(piece, radius) + 1.0)) + 4
         self.chunks = int(-(-(int(side.max()) ** 3) // self.CHUNK))
+        self._cells = make_cell_reduction(fluid.config.storage)()  # its fields: the fluid's at each measure
+        self._cells.chunk_size, self._cells.chunks = self.CHUNK, self.chunks
         bent = self.segments > 1
         rows = self.n * (2 + (self.segments if bent else 0))  # linear, angular, then the segments' linear
         self._sums = wp.zeros((rows, fixed_point.COUNTED), dtype=wp.int64, device=d)
@@ -260,11 +264,7 @@ class InternalMomentum:
         cfg = fluid.config
         self.block = fluid.block.grid()
         self._kernel = ibm.make_internal_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls, bent)
-        self._pose, self._shape = Pose(), Shape()  # the arrays `measure` is given
-        self._shape.offset, self._shape.quat = (
-            wp.zeros(1, dtype=wp.vec3, device=d),
-            wp.zeros(1, dtype=wp.quat, device=d),
-        )
+        self._pose, self._shape = Pose(), Shape()  # the arrays `measure` is given (a straight body reads no shape)
 
     def measure(self, body_pos: wp.array, body_quat: wp.array, segment_offset=None, segment_quat=None):
         """Fill linear/angular from the bodies' float32 positions and orientations (device arrays)
@@ -277,11 +277,12 @@ class InternalMomentum:
         if segment_offset is not None:
             self._shape.offset, self._shape.quat = segment_offset, segment_quat
         fl = self.fluid
+        self._cells.fields = fl.fields
         self._sums.zero_()
         wp.launch_tiled(
             self._kernel,
             dim=[self.n, self.segments * self.chunks],
-            inputs=[fl.fields, self.CHUNK, self.chunks, self.block, self._pose, self._shape, self._solids],
+            inputs=[self._cells, self.block, self._pose, self._shape, self._solids],
             block_dim=self.BLOCK,
             device=fl.device,
         )
