@@ -53,13 +53,12 @@ vec8i = wp.types.vector(length=8, dtype=int)
 
 @wp.struct
 class Nodes:
-    """The step's stencil nodes. Per cell of the block: its slot (FREE or its node's) and its
-    force (the lattice's force field, by cell). Per node, `capacity` of them: its cell, (u*, rho)
-    and the fixed-point sums of the force spread into it. listed[0]: the nodes claimed (beyond
-    the capacity they are not listed, and the host reports it)."""
+    """The step's stencil nodes. Per cell of the block its slot (FREE or its node's); per node,
+    `capacity` of them, its cell, (u*, rho) and the fixed-point sums of the force spread into it.
+    listed[0]: the nodes claimed (beyond the capacity they are not listed, and the host reports
+    it). The kernels take the force field by cell beside it (`field`)."""
 
     slot: wp.array(dtype=int)
-    field: wp.array(dtype=wp.vec3)
     capacity: int
     cell: wp.array(dtype=int)
     state: wp.array(dtype=wp.vec4)
@@ -164,7 +163,7 @@ def stencil_in_block(base: wp.vec3i, block: BlockGrid):
 
 
 @wp.kernel(enable_backward=False)
-def release_nodes(nodes: Nodes, peak: wp.array(dtype=int)):
+def release_nodes(nodes: Nodes, field: wp.array(dtype=wp.vec3), peak: wp.array(dtype=int)):
     """Take last step's nodes out of the slot map and clear their force; keep the largest count."""
     s = wp.tid()
     if s == 0:
@@ -172,7 +171,7 @@ def release_nodes(nodes: Nodes, peak: wp.array(dtype=int)):
     if s < listed_nodes(nodes):
         cell = nodes.cell[s]
         nodes.slot[cell] = FREE
-        nodes.field[cell] = wp.vec3()
+        field[cell] = wp.vec3()
 
 
 @wp.kernel(enable_backward=False)
@@ -217,6 +216,7 @@ def force_markers(
     centre: wp.array(dtype=wp.vec3),
     block: BlockGrid,
     nodes: Nodes,
+    field: wp.array(dtype=wp.vec3),
     first: int,
 ):
     """One forcing iteration over a chunk of one segment's markers (one block a chunk):
@@ -259,7 +259,7 @@ def force_markers(
                 known += w
                 lever += w * corner_offset(frac, c)
                 if first == 0:
-                    fi += w * nodes.field[cell]
+                    fi += w * field[cell]
         rho_m = wp.where(known > 0.0, rho / known, 1.0)  # nodes beyond a wall carry no density
         df = 2.0 * rho_m * (target[m] - u - 0.5 * fi / rho_m)
         g = chunks.weight[m] * df
@@ -285,11 +285,11 @@ def force_markers(
 
 
 @wp.kernel(enable_backward=False)
-def settle_nodes(nodes: Nodes):
+def settle_nodes(nodes: Nodes, field: wp.array(dtype=wp.vec3)):
     """Write the nodes' fixed-point sums into the force field."""
     s = wp.tid()
     if s < listed_nodes(nodes):
-        nodes.field[nodes.cell[s]] = fixed_point.read_vec3(nodes.acc, s)
+        field[nodes.cell[s]] = fixed_point.read_vec3(nodes.acc, s)
 
 
 @wp.kernel(enable_backward=False)

@@ -149,7 +149,6 @@ class ImmersedBoundary:
         self.node_capacity = cap = bound if node_capacity is None else min(int(node_capacity), bound)
         nodes = self._nodes = ibm.Nodes()
         nodes.slot = wp.full(fluid.cells, -1, dtype=int, device=d)
-        nodes.field = fluid.force.flatten()  # a view: the kernels index the force field by cell
         nodes.capacity = cap
         nodes.cell = wp.zeros(cap, dtype=int, device=d)
         nodes.state = wp.zeros(cap, dtype=wp.vec4, device=d)
@@ -182,7 +181,8 @@ class ImmersedBoundary:
         (torque about its body's centre).
         """
         fl, d, cap, nodes = self.fluid, self.fluid.device, self.node_capacity, self._nodes
-        wp.launch(ibm.release_nodes, cap, [nodes, self._peak], device=d)
+        field = fl.force.flatten()  # a view: the kernels index the force field by cell
+        wp.launch(ibm.release_nodes, cap, [nodes, field, self._peak], device=d)
         self._listed.zero_()
         wp.launch_tiled(
             ibm.claim_nodes,
@@ -201,11 +201,11 @@ class ImmersedBoundary:
             wp.launch_tiled(
                 ibm.force_markers,
                 dim=[self._chunks.body.shape[0]],
-                inputs=[self._chunks, pos, target, body_pos, self.block, nodes, int(it == 0)],
+                inputs=[self._chunks, pos, target, body_pos, self.block, nodes, field, int(it == 0)],
                 block_dim=self._chunk_block,
                 device=d,
             )
-            wp.launch(ibm.settle_nodes, cap, [nodes], device=d)
+            wp.launch(ibm.settle_nodes, cap, [nodes, field], device=d)
         if fl.comm is not None:
             fl.comm.sum(self._loads)
         wp.launch(
