@@ -26,6 +26,7 @@ import warp as wp
 
 from warpfib.kernels import flow as kernels
 from warpfib.kernels.flow import make_total_momentum
+from warpfib.kernels.lattice import make_cell_reduction
 
 INTERVAL = 10  # steps between measurements: the reduction reads every population once (~half a step)
 RESPONSE_STEPS = 50.0  # T: several intervals, so that one interval's lag in the friction stays small
@@ -42,14 +43,20 @@ class FlowRateControl:
         cfg = fluid.config
         self._kernel = make_total_momentum(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
         nx, ny, _ = cfg.shape
-        self._chunks = -(-(nx * ny) // CHUNK)  # a plane's
+        chunks = -(-(nx * ny) // CHUNK)  # a plane's
+        self._cells = make_cell_reduction(cfg.storage)()  # its fields: the fluid's at each reduction
+        self._cells.chunk_size, self._cells.chunks = CHUNK, chunks
         block = fluid.block
-        self._partial = wp.zeros((block.last - block.first) * self._chunks, dtype=wp.vec3, device=fluid.device)
+        self._partial = wp.zeros((block.last - block.first) * chunks, dtype=wp.vec3, device=fluid.device)
         # the whole grid's partial sums: the slab's own ones in one process, gathered from all over MPI
-        whole = block.shape[2] * self._chunks
+        whole = block.shape[2] * chunks
         self._whole = self._partial if fluid.comm is None else wp.zeros(whole, dtype=wp.vec3, device=fluid.device)
         # the body force along the axis applied since the last update, the velocity measured then
         self._control = wp.array([0.0, np.nan], dtype=wp.float64, device=fluid.device)
+        controller = self._controller = kernels.Controller()
+        controller.axis, controller.cells = self.axis, float(block.cells)
+        controller.target, controller.response = self.target, RESPONSE_STEPS
+        controller.state = self._control
 
     @property
     def force(self) -> float:
@@ -78,38 +85,18 @@ class FlowRateControl:
         wp.launch(
             kernels.hold_flow_rate,
             1,
-            [
-                self.clock,
-                INTERVAL,
-                self._whole,
-                self.axis,
-                float(fl.block.cells),
-                self.target,
-                RESPONSE_STEPS,
-                self._control,
-                fl.body_force,
-            ],
+            [self.clock, INTERVAL, self._whole, self._controller, fl.body_force],
             device=fl.device,
         )
 
     def _reduce(self, every: int):
         """The own planes' partial sums of the momentum, at steps that are multiples of `every`."""
         fl = self.fluid
+        self._cells.fields = fl.fields
         wp.launch_tiled(
             self._kernel,
             dim=[self._partial.shape[0]],
-            inputs=[
-                fl.populations,
-                fl.force,
-                fl.body_force,
-                fl.wall_velocity,
-                self.clock,
-                int(every),
-                fl.block.first,
-                self._chunks,
-                CHUNK,
-                self._partial,
-            ],
+            inputs=[self._cells, fl.block.first, self.clock, int(every), self._partial],
             block_dim=BLOCK,
             device=fl.device,
         )
