@@ -28,61 +28,76 @@ def fixed_vec3d(sums: wp.array2d(dtype=wp.int64), b: int):
     return wp.vec3d(wp.float64(sums[b, 0]), wp.float64(sums[b, 1]), wp.float64(sums[b, 2])) * fixed_point.UNIT
 
 
+@wp.struct
+class SegmentLoads:
+    """Loads on the segments of the bodies (world frame; the immersed boundary's or the
+    contacts'), n_segments a body in body order (rows past the bodies' are not read)."""
+
+    force: wp.array(dtype=wp.vec3)
+    torque: wp.array(dtype=wp.vec3)
+    n_segments: int
+
+
+@wp.struct
+class BodyLoads:
+    """Per body a force and a torque (world frame, float64)."""
+
+    force: wp.array(dtype=wp.vec3d)
+    torque: wp.array(dtype=wp.vec3d)
+
+
+@wp.struct
+class Inside:
+    """The fluid momentum inside each body: this step's (measured != 0; fixed point with its
+    NONFINITE count, kernels/ibm.py) and the last step's (known != 0: `linear`, `angular` hold it)."""
+
+    measured: int
+    sum_linear: wp.array2d(dtype=wp.int64)
+    sum_angular: wp.array2d(dtype=wp.int64)
+    known: int
+    linear: wp.array(dtype=wp.vec3d)
+    angular: wp.array(dtype=wp.vec3d)
+
+
 @wp.kernel(enable_backward=False)
 def filtered_loads(
-    segment_force: wp.array(dtype=wp.vec3),
-    segment_torque: wp.array(dtype=wp.vec3),
-    n_segments: int,
-    inside: int,
-    inside_linear: wp.array2d(dtype=wp.int64),
-    inside_angular: wp.array2d(dtype=wp.int64),
-    previous: int,
-    previous_linear: wp.array(dtype=wp.vec3d),
-    previous_angular: wp.array(dtype=wp.vec3d),
+    fluid: SegmentLoads,
+    inside: Inside,
     gravity: wp.array(dtype=wp.vec3d),
     beta: wp.float64,
     clock: wp.array(dtype=int),
-    load_force: wp.array(dtype=wp.vec3d),
-    load_torque: wp.array(dtype=wp.vec3d),
+    load: BodyLoads,
     bad_step: wp.array(dtype=int),
 ):
-    """The low-pass filtered load of the virtual-mass update (warpfib/simulation.py, VIRTUAL_MASS):
+    """The low-pass filtered load of the virtual-mass update (warpfib/coupling.py, VIRTUAL_MASS):
 
         F = sum_s F_s + (I_b - I_b,prev)     T = sum_s T_s + (J_b - J_b,prev)
         F_eff = (F + G + beta F_eff,prev) / (1 + beta)      T_eff = (T + beta T_eff,prev) / (1 + beta)
 
-    with I_b, J_b the fluid momentum inside the body (inside != 0, fixed point, kernels/ibm.py;
-    the difference only once a previous value exists) and G gravity minus buoyancy. A non-finite F or T records the
-    first step it happened in (the clock's, kernels/clock.py) in bad_step[0]."""
+    with F_s, T_s the fluid's segment loads, I_b, J_b the fluid momentum inside the body (the
+    difference only once a previous value is known) and G gravity minus buoyancy. A non-finite
+    F or T records the first step it happened in (the clock's, kernels/clock.py) in bad_step[0]."""
     b = wp.tid()
-    f = segment_sum(segment_force, b, n_segments)
-    t = segment_sum(segment_torque, b, n_segments)
-    if inside != 0:
-        li = fixed_vec3d(inside_linear, b)
-        la = fixed_vec3d(inside_angular, b)
-        if previous != 0:
-            f += li - previous_linear[b]
-            t += la - previous_angular[b]
-        previous_linear[b] = li
-        previous_angular[b] = la
+    f = segment_sum(fluid.force, b, fluid.n_segments)
+    t = segment_sum(fluid.torque, b, fluid.n_segments)
+    if inside.measured != 0:
+        li = fixed_vec3d(inside.sum_linear, b)
+        la = fixed_vec3d(inside.sum_angular, b)
+        if inside.known != 0:
+            f += li - inside.linear[b]
+            t += la - inside.angular[b]
+        inside.linear[b] = li
+        inside.angular[b] = la
     if not (wp.isfinite(f) and wp.isfinite(t)):
         wp.atomic_min(bad_step, 0, clock[0])
     one = wp.float64(1.0)
-    load_force[b] = (f + gravity[b] + beta * load_force[b]) / (one + beta)
-    load_torque[b] = (t + beta * load_torque[b]) / (one + beta)
+    load.force[b] = (f + gravity[b] + beta * load.force[b]) / (one + beta)
+    load.torque[b] = (t + beta * load.torque[b]) / (one + beta)
 
 
 @wp.kernel(enable_backward=False)
-def add_segment_loads(
-    force: wp.array(dtype=wp.vec3d),
-    torque: wp.array(dtype=wp.vec3d),
-    segment_force: wp.array(dtype=wp.vec3),
-    segment_torque: wp.array(dtype=wp.vec3),
-    n_segments: int,
-    total_force: wp.array(dtype=wp.vec3d),
-    total_torque: wp.array(dtype=wp.vec3d),
-):
-    """total = force + the body's segment sums (the contacts' loads of a sub-step)."""
+def add_segment_loads(load: BodyLoads, segments: SegmentLoads, total: BodyLoads):
+    """total = load + the body's segment sums (the contacts' loads of a sub-step)."""
     b = wp.tid()
-    total_force[b] = force[b] + segment_sum(segment_force, b, n_segments)
-    total_torque[b] = torque[b] + segment_sum(segment_torque, b, n_segments)
+    total.force[b] = load.force[b] + segment_sum(segments.force, b, segments.n_segments)
+    total.torque[b] = load.torque[b] + segment_sum(segments.torque, b, segments.n_segments)

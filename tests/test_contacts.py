@@ -18,7 +18,8 @@ from warpfib.contacts import ContactOverflowError, Contacts, Obstacle, template_
 from warpfib.markers import MarkerSet, MarkerTemplate, cylinder_template, sphere_template
 from warpfib.scene import ContactSettings, Scene, SceneError
 from warpfib.scene.checks import MAX_CLOSING_SPEED
-from warpfib.simulation import Simulation, advance_in_contact
+from warpfib.coupling import advance_in_contact, body_loads
+from warpfib.simulation import Simulation
 
 RETRACTION = 0.3
 LAW = ContactSettings()
@@ -526,18 +527,18 @@ def true_surface(markers, body) -> np.ndarray:
 class Dynamics:
     """Bodies moved by their contact loads and a constant drive (n, 3) alone, no fluid, as a
     simulation step moves them: markers placed, contacts computed (the device decides whether
-    to search), then the sub-steps of simulation.advance_in_contact."""
+    to search), then the sub-steps of coupling.advance_in_contact."""
 
     def __init__(self, templates, bodies: RigidBodies, size, drive, device, **options):
         self.markers = MarkerSet([(t, b) for b, t in enumerate(templates)], device)
         self.bodies = bodies
         self.contacts = Contacts(self.markers, size, (False, False, False), RETRACTION, **options)
         n = len(templates)
-        self.load = (
+        self.load = body_loads(
             wp.array(np.asarray(drive, np.float64), dtype=wp.vec3d, device=device),
             wp.zeros(n, dtype=wp.vec3d, device=device),
         )
-        self.total = tuple(wp.zeros(n, dtype=wp.vec3d, device=device) for _ in range(2))
+        self.total = body_loads(*(wp.zeros(n, dtype=wp.vec3d, device=device) for _ in range(2)))
         self.searches = 0
 
     def place(self, flags=None):

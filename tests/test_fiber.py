@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpfib import simulation
+from warpfib import coupling
 from warpfib.beam import BeamOperator
 from warpfib.bodies import quat_rotate, quat_rotate_inverse
 from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel, initial_flags
@@ -638,7 +638,7 @@ def test_fibers_struck_by_the_blade_bend_in_the_contact_substeps(device, monkeyp
     )
     assert open_steps == 0 and joint < limit and backstops == 0 and gap > -reach
     soft = struck_fibers(5, device)[0]
-    monkeypatch.setattr(simulation, "CONTACT_SUBSTEPS", 2 * simulation.CONTACT_SUBSTEPS)
+    monkeypatch.setattr(coupling, "CONTACT_SUBSTEPS", 2 * coupling.CONTACT_SUBSTEPS)
     finer = struck_fibers(5, device)[0]
     print(f"sigma = 5: largest joint {soft:.3f} rad, {finer:.3f} with twice the sub-steps")
     assert soft > limit and soft == pytest.approx(finer, rel=0.05)
@@ -669,7 +669,8 @@ def test_rod_resumes_bit_identically_and_from_a_checkpoint_without_the_fluid_ins
 
 def test_no_host_copy_in_the_bending_stage(device, monkeypatch):
     """10 steps of a flexible settling scene (contacts on) between outputs: no wp.array.numpy and
-    no wp.copy to the host is called from the bending stage (warpfib/fiber.py or Simulation._bend)."""
+    no wp.copy to the host is called from the bending stage (warpfib/fiber.py, or the stages of
+    warpfib/stages.py, the bending stage's among them)."""
     calls = []
     numpy, copy = wp.array.numpy, wp.copy
 
@@ -691,8 +692,8 @@ def test_no_host_copy_in_the_bending_stage(device, monkeypatch):
     monkeypatch.setattr(wp, "copy", counting_copy)
     sim.advance(10)
     monkeypatch.undo()
-    stage = (str(Path("warpfib", "fiber.py")), str(Path("kernels", "fiber.py")))
-    bending = [c for c in calls if any(f.filename.endswith(stage) or f.name == "_bend" for f in c)]
+    stage = (str(Path("warpfib", "fiber.py")), str(Path("kernels", "fiber.py")), str(Path("warpfib", "stages.py")))
+    bending = [c for c in calls if any(f.filename.endswith(stage) for f in c)]
     assert sim.steps == 12 and bending == []
 
 

@@ -1,4 +1,4 @@
-"""A step replayed as a graph (warpfib/simulation.py, `Simulation.advance`): every step launches
+"""A step replayed as a graph (warpfib/replay.py, `Simulation.advance`): every step launches
 what the step two before it launched and reads and allocates nothing; the device's step count,
 impeller angle and flow-rate control give the host's numbers; replayed steps (CPU captures, and
 CUDA graphs on the GPU machine) equal eager ones bit for bit.
@@ -208,9 +208,9 @@ def test_the_recorder_sees_a_host_step_number_a_read_and_an_allocation(monkeypat
     place = sim.impeller.place
 
     def host_numbered():
-        step = int(sim.clock.numpy()[0])
+        step = int(sim.clock.array.numpy()[0])
         out = [wp.zeros(1, dtype=t) for t in (wp.float64, wp.float64, wp.vec3)]
-        wp.launch(impeller_turns, 1, [0.0, step, sim.clock, *out])
+        wp.launch(impeller_turns, 1, [0.0, step, sim.clock.array, *out])
         place()
 
     monkeypatch.setattr(sim.impeller, "place", host_numbered)
@@ -278,7 +278,7 @@ def test_device_flow_control_is_the_controllers_formula(device):
             assert flow.force == held  # bit for bit between updates
         assert flow.force == pytest.approx(expected, rel=1e-9, abs=1e-9 * target / RESPONSE_STEPS)
         np.testing.assert_array_equal(sim.fluid.body_force.numpy()[0], np.float32([flow.force, 0.0, 0.0]))
-    assert sim.clock.numpy()[0] == sim.steps
+    assert sim.clock.array.numpy()[0] == sim.steps
     assert flow.state()["flow/velocity"] == pytest.approx(last, rel=1e-12)
 
 
@@ -305,7 +305,7 @@ def assert_same(a: Simulation, b: Simulation):
         assert one.keys() == other.keys()
         for key, value in one.items():
             np.testing.assert_array_equal(np.asarray(other[key]), np.asarray(value), err_msg=key)
-    assert int(a.clock.numpy()[0]) == int(b.clock.numpy()[0]) == a.steps == b.steps
+    assert int(a.clock.array.numpy()[0]) == int(b.clock.array.numpy()[0]) == a.steps == b.steps
 
 
 def replay_against_eager(make, device, monkeypatch):
@@ -313,7 +313,7 @@ def replay_against_eager(make, device, monkeypatch):
     parities and leave odd steps over, with outputs read between them, then both resumed from
     the eager run's state."""
     eager, graph = Simulation(make(), device), Simulation(make(), device)
-    eager.replay, graph.replay = False, True
+    eager.replay.on, graph.replay.on = False, True
     launched = replays(monkeypatch)
     for chunk in (6, 5, 1, 4, 2):
         for _ in range(chunk):
@@ -321,7 +321,7 @@ def replay_against_eager(make, device, monkeypatch):
         graph.advance(chunk)
         assert_same(eager, graph)
     resumed = Simulation(make(), device)
-    resumed.replay = True
+    resumed.replay.on = True
     resumed.load_state(eager.steps, eager.state())
     eager.advance(5)
     resumed.advance(5)
@@ -342,7 +342,7 @@ def test_bodies_with_a_host_prescription_step_eagerly(monkeypatch):
     eager, graph = Simulation(settling_fiber(), "cpu"), Simulation(settling_fiber(), "cpu")
     for sim in (eager, graph):
         sim.bodies.prescribed = lambda t: (np.zeros((1, 3)), np.zeros((1, 3)))
-    graph.replay = True
+    graph.replay.on = True
     launched = replays(monkeypatch)
     eager.advance(6)
     graph.advance(6)
@@ -356,7 +356,7 @@ def test_a_grown_partner_list_is_captured_anew(device, monkeypatch):
     replayed steps still equal the eager ones."""
     monkeypatch.setattr(contacts, "ENTRIES_PER_POINT", 0)  # 1024 entries, fewer than the tank needs
     eager, graph = Simulation(flexible_tank(), device), Simulation(flexible_tank(), device)
-    eager.replay, graph.replay = False, True
+    eager.replay.on, graph.replay.on = False, True
     launched = replays(monkeypatch)
     eager.advance(5)
     graph.advance(5)
@@ -373,7 +373,7 @@ def test_cuda_graph_replay_equals_eager_and_allocates_nothing(cuda_device, monke
     """On CUDA replay is on by default; the replayed tank equals the eager steps bit for bit,
     and replaying allocates no device memory."""
     sim = Simulation(flexible_tank(), cuda_device)
-    assert sim.replay
+    assert sim.replay.on
     replay_against_eager(flexible_tank, cuda_device, monkeypatch)
     sim.advance(3)  # captures
     wp.synchronize_device(cuda_device)
@@ -381,4 +381,4 @@ def test_cuda_graph_replay_equals_eager_and_allocates_nothing(cuda_device, monke
     sim.advance(20)
     wp.synchronize_device(cuda_device)
     assert wp.get_mempool_used_mem_current(cuda_device) == before
-    assert sim.steps == int(sim.clock.numpy()[0]) == 23
+    assert sim.steps == int(sim.clock.array.numpy()[0]) == 23

@@ -79,7 +79,8 @@ class RigidBodies:
     (world frame; only prescribed bodies' rows are read) or, when `prescribed` is None, with
     the constant velocity and omega given here. Invalid input raises ValueError naming it.
     position32, quat32, velocity32, omega32: float32 copies on the device, kept current by
-    every step, for the marker placement.
+    every step, for the marker placement. clock: the run's Clock (warpfib/state.py), whose step
+    count is the bodies' `time` between steps; None: their own time, the dt of `advance` summed.
     """
 
     def __init__(
@@ -93,6 +94,7 @@ class RigidBodies:
         motion="free",
         prescribed: Callable[[float], tuple] | None = None,
         device=None,
+        clock=None,
     ):
         position = _vectors(position, "position")
         n = len(position)
@@ -106,6 +108,7 @@ class RigidBodies:
         if prescribed is not None and not callable(prescribed):
             raise ValueError("prescribed must be a callable t -> (velocity, omega) or None (constant velocities)")
         self.prescribed = prescribed
+        self.clock = clock
         self.device = d = wp.get_device(device)
         self._motion = wp.array([MOTIONS.index(m) for m in self.motion], dtype=int, device=d)
         self._mass = wp.array(self.mass, dtype=wp.float64, device=d)
@@ -138,6 +141,10 @@ class RigidBodies:
     def __len__(self) -> int:
         return self.n
 
+    @property
+    def time(self) -> float:
+        return self._time if self.clock is None else float(self.clock.step)
+
     # Copies, never views (on the CPU .numpy() shares the device array's memory).
     position = property(lambda self: self._state["position"].numpy().copy(), doc="(n, 3) float64, world frame")
     quat = property(lambda self: self._state["quat"].numpy().copy(), doc="(n, 4) xyzw float64")
@@ -157,7 +164,7 @@ class RigidBodies:
             "velocity": _vectors(state["velocity"], "velocity", n),
             "omega": _vectors(state["omega"], "omega", n),
         }
-        self.time = float(state["time"])
+        self._time = float(state["time"])  # with a clock: the time of its steps' prescription
         for key, value in values.items():
             self._state[key].assign(value)
             getattr(self, f"{key}32").assign(value.astype(np.float32))
@@ -174,7 +181,7 @@ class RigidBodies:
             torque = self._torque
         given = self.prescribed is not None
         if given:
-            (v_mid, w_mid), (v_end, w_end) = self.prescribed(self.time + 0.5 * dt), self.prescribed(self.time + dt)
+            (v_mid, w_mid), (v_end, w_end) = self.prescribed(self._time + 0.5 * dt), self.prescribed(self._time + dt)
             self._given_velocity.assign(np.stack([_vectors(v, "prescribed velocity", n) for v in (v_mid, v_end)]))
             self._given_omega.assign(np.stack([_vectors(w, "prescribed omega", n) for w in (w_mid, w_end)]))
         s = self._state
@@ -203,7 +210,7 @@ class RigidBodies:
             ],
             device=self.device,
         )
-        self.time += dt
+        self._time += dt
 
     def unconverged_steps(self) -> int:
         """Body updates since the last call whose mid-step ω* iteration did not converge (|ω|Δt too large)."""

@@ -1,8 +1,8 @@
 """The lattice-Boltzmann fluid on one device: validated configuration, buffers, step.
 
-All arrays are allocated once in the constructor; `step()` launches one fused kernel and swaps
-two population buffers, so a pair of steps returns to the same buffers and can be replayed as
-one CUDA graph (`advance()`).
+All arrays are allocated once in the constructor; `step()` launches one fused kernel, swaps
+two population buffers and ticks the clock (warpfib/state.py), so a pair of steps returns to the
+same buffers and `advance()` replays it as one graph on CUDA (warpfib/replay.py).
 """
 
 from dataclasses import dataclass, field
@@ -12,6 +12,8 @@ import warp as wp
 
 from warpfib.block import Block
 from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels
+from warpfib.replay import PairReplay
+from warpfib.state import Clock
 
 COLLISIONS = ("bgk", "trt")
 FACE_KINDS = ("wall", "periodic")
@@ -117,7 +119,8 @@ class Fluid:
     """D3Q19 populations on one device with on-demand density and velocity fields."""
 
     def __init__(self, config: LatticeConfig, device=None, stream: str | None = None):
-        """stream: the stream–collide kernel, "branch" or "select" (STREAMS); None: the storage's."""
+        """stream: the stream–collide kernel, "branch" or "select" (STREAMS); None: the storage's.
+        `clock` (warpfib/state.py) counts the steps, on the host and on the device."""
         if stream is None:
             stream = STORAGE_STREAM[config.storage]
         if stream not in STREAMS:
@@ -139,8 +142,8 @@ class Fluid:
         walls = [config.wall_velocity.get(f, (0.0, 0.0, 0.0)) for f in FACES]
         self.wall_velocity = wp.array(walls, dtype=wp.vec3, device=d)
         self._rho = self._u = None  # on-demand fields, allocated on first use: 16 B a cell
-        self._graph = None
-        self.steps = 0
+        self.clock = Clock(d)
+        self.replay = PairReplay(self.step, self.clock, self.layout, on=d.is_cuda)
         # the planes held and the links to the other slabs of a decomposed run (warpfib.parallel)
         self.block, self.comm = Block.whole(config.shape, config.periodic), None
 
@@ -148,6 +151,10 @@ class Fluid:
     def populations(self) -> wp.array:
         """Current shifted populations g = f - w, shape (19, nz, ny, nx)."""
         return self._buffers[self._parity]
+
+    @property
+    def steps(self) -> int:
+        return self.clock.step
 
     @property
     def cells(self) -> int:
@@ -177,8 +184,24 @@ class Fluid:
         self._u.assign(np.ascontiguousarray(u.transpose(2, 1, 0, 3)))
         wp.launch(self.kernels.equilibrium, self.grid, [self._rho, self._u, self.populations], device=self.device)
 
+    def state(self) -> dict:
+        """The populations, a host copy (the checkpoint's fluid/populations)."""
+        return {"fluid/populations": self.populations.numpy().copy()}
+
+    def load_state(self, state: dict):
+        """The populations of `state()` (the step count is the clock's, set by its owner)."""
+        self._restore(state["fluid/populations"])
+
+    def layout(self) -> tuple:
+        """The current buffer, which a step launches with (two steps return to it)."""
+        return (self.populations.ptr,)
+
     def load_populations(self, populations: np.ndarray, steps: int):
         """Restore shifted populations (as `populations.numpy()` gave them) and the step count."""
+        self._restore(populations)
+        self.clock.set(steps)
+
+    def _restore(self, populations: np.ndarray):
         if populations.shape != self.populations.shape or populations.dtype != wp.dtype_to_numpy(
             self.populations.dtype
         ):
@@ -188,7 +211,6 @@ class Fluid:
             )
         self.populations.assign(populations)
         self.force.zero_()
-        self.steps = int(steps)
 
     def _launch_step(self, parity: int):
         args = [
@@ -206,28 +228,11 @@ class Fluid:
         """One stream–collide step."""
         self._launch_step(self._parity)
         self._parity = 1 - self._parity
-        self.steps += 1
+        self.clock.tick()
 
     def advance(self, n: int):
-        """n steps; on CUDA pairs of steps replay one captured graph."""
-        if not self.device.is_cuda:
-            for _ in range(n):
-                self.step()
-            return
-        if self._graph is None:
-            with wp.ScopedCapture(device=self.device) as capture:
-                self._launch_step(self._parity)
-                self._launch_step(1 - self._parity)
-            self._graph = (capture.graph, self._parity)
-        graph, parity = self._graph
-        if self._parity != parity:
-            self.step()
-            n -= 1
-        for _ in range(n // 2):
-            wp.capture_launch(graph)
-        self.steps += 2 * (n // 2)
-        if n % 2:
-            self.step()
+        """n steps; on CUDA pairs of steps replay one captured graph (`replay`)."""
+        self.replay.advance(n)
 
     def _macroscopic(self):
         self._fields()

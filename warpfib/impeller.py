@@ -308,13 +308,14 @@ class Impeller:
 
     def share(self, leading: int, bodies: int) -> tuple:
         """Arrays (position, normal, velocity) of `leading` particle markers followed by the
-        impeller's, which it places in their tail; the load ranges' centres become the `bodies`
-        particles' (copied each step by `force`) and then the impeller's centre."""
+        impeller's, which it places in their tail (`forcing_position`, `forcing_velocity`: all of
+        them, as the immersed boundary forces them); the load ranges' `centres` become the
+        `bodies` particles' (copied in by the forcing each step) and then the impeller's centre."""
         d = self.device
         full = tuple(wp.zeros(leading + self.count, dtype=wp.vec3, device=d) for _ in range(3))
         self.position, self.normal, self.velocity = (a[leading:] for a in full)
         self.centres = wp.array([self.centre] * (bodies + 1), dtype=wp.vec3, device=d)
-        self._forcing_position, self._forcing_velocity = full[0], full[2]
+        self.forcing_position, self.forcing_velocity = full[0], full[2]
         self._bodies = bodies
         return full
 
@@ -338,14 +339,6 @@ class Impeller:
     def obstacle(self) -> Obstacle:
         """The impeller as the contacts' obstacle."""
         return Obstacle(self.position, self.normal, self.velocity, self.centre, self.capsules, self.retraction)
-
-    def force(self, ib, body_position: wp.array | None = None):
-        """Force the shared markers with `ib` (the particles' centres `body_position` copied in
-        front of the impeller's) and start this step's torque record with the fluid's."""
-        if self._bodies:
-            wp.copy(self.centres, body_position, count=self._bodies)
-        ib.apply(self._forcing_position, self._forcing_velocity, self.centres)
-        self._record_fluid_torque(ib.segment_torque)
 
     def place(self):
         """The markers and bounding capsules at the angle and speed of the clock's step."""
@@ -373,7 +366,7 @@ class Impeller:
             device=self.device,
         )
 
-    def _record_fluid_torque(self, segment_torque: wp.array):
+    def record_fluid_torque(self, segment_torque: wp.array):
         """Start this step's torque record with the fluid's (the IB's segment_torque, about the centres)."""
         wp.launch(
             kernels.record_fluid_torque,

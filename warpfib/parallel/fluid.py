@@ -5,7 +5,8 @@ periodic z axis stays periodic (the wrap then joins the two ghost planes, whose 
 reads), a walled z axis keeps its walls, which only the first and the last slab touch (the
 others' outer planes are ghosts). After every step and every change of the populations the halo
 is exchanged, so the own cells stream exactly as in the whole grid: the same kernel, the same
-bits. Its steps are launched one by one (MPI between them), not replayed as a CUDA graph.
+bits. Its steps are launched one by one (MPI between them), not replayed as a CUDA graph. Its
+checkpoint part (`state`, warpfib/state.py) is the whole grid's populations, gathered on rank 0.
 """
 
 from dataclasses import replace
@@ -23,6 +24,7 @@ class SlabFluid(Fluid):
         nx, ny, _ = config.shape
         super().__init__(replace(config, shape=(nx, ny, block.planes)), device, stream)
         self.block, self.comm = block, comm
+        self.replay.on = False  # its steps call MPI between kernels
         self.halo = LatticeHalo(self, comm)
         self.halo.exchange()
 
@@ -35,10 +37,6 @@ class SlabFluid(Fluid):
         super().step()
         self.halo.exchange()
 
-    def advance(self, n: int):
-        for _ in range(n):
-            self.step()
-
     def set_equilibrium(self, rho=1.0, u=(0.0, 0.0, 0.0)):
         """As Fluid's, with rho and u given over the whole grid (or uniform)."""
         if np.ndim(rho) or np.ndim(u) > 1:
@@ -48,21 +46,25 @@ class SlabFluid(Fluid):
         super().set_equilibrium(rho, u)
         self.halo.exchange()
 
-    def gather_populations(self):
+    def state(self) -> dict:
         """The whole grid's populations (19, nz, ny, nx) on rank 0, None on the others."""
         own = np.ascontiguousarray(self.populations.numpy()[:, self.own])
         parts = self.comm.comm.gather(own, root=0)
-        return None if parts is None else np.concatenate(parts, axis=1)
+        return {"fluid/populations": None if parts is None else np.concatenate(parts, axis=1)}
 
-    def load_populations(self, populations, steps: int):
-        """Restore the whole grid's populations, given on rank 0 (None elsewhere), and the step count."""
+    def load_state(self, state: dict):
+        """The whole grid's populations, given on rank 0 (the others' states may lack them)."""
+        self._restore(state.get("fluid/populations"))
+
+    def _restore(self, populations):
+        """Scatter the whole grid's populations, given on rank 0 (None elsewhere), to the slabs."""
         comm = self.comm.comm
         owns = comm.gather(self.block.own, root=0)
         parts = None if populations is None else [np.ascontiguousarray(populations[:, z0:z1]) for z0, z1 in owns]
         own = comm.scatter(parts, root=0)
         local = self.populations.numpy().copy()
         local[:, self.own] = own
-        super().load_populations(local, steps)
+        super()._restore(local)
         self.halo.exchange()
 
     def mass(self) -> float:

@@ -3,8 +3,9 @@
 Every process keeps every body and runs the same body update on the same loads, so the bodies
 stay identical everywhere; what each slab adds to a load (immersed boundary, internal momentum,
 contacts) is an integer fixed-point sum, added over all slabs by MPI, so the loads are the
-single-process loads bit for bit. The checkpoint holds the whole grid (gathered on rank 0),
-so a run can resume on any number of processes.
+single-process loads bit for bit. The checkpoint holds the whole grid (the slab fluid's part of
+the State gathers it on rank 0, warpfib/parallel/fluid.py), so a run can resume on any number
+of processes.
 """
 
 import warp as wp
@@ -28,14 +29,6 @@ class SlabSimulation(Simulation):
         block = slab_block(config.shape, config.periodic, w.size, w.rank)
         below, above = neighbours(w.rank, w.size, config.periodic[2])
         return SlabFluid(config, block, SlabComm(w, below, above, device), device)
-
-    def state(self) -> dict:
-        """As Simulation.state, with the whole grid's populations on rank 0 (None elsewhere)."""
-        return super().state() | {"fluid/populations": self.fluid.gather_populations()}
-
-    def load_state(self, step: int, state: dict):
-        """As Simulation.load_state; the populations are read from rank 0's state."""
-        super().load_state(step, {"fluid/populations": None} | state)
 
     def _nonfinite_cells(self) -> int:
         fl = self.fluid
