@@ -3,8 +3,8 @@
 A kernel that depends on the step (the impeller's angle, the first step a load went non-finite,
 a bending step counted out of range, the flow-rate control's interval) reads clock[0] instead of
 taking the host's count as a launch argument. Every step then launches the same arguments, so a
-captured pair of steps replays as the steps it was captured from (warpfib/simulation.py,
-`Simulation.advance`).
+captured pair of steps replays as the steps it was captured from (warpfib/replay.py). The host
+side is warpfib/state.py's `Clock`.
 """
 
 import warp as wp

@@ -35,7 +35,8 @@ from bench_ibm import (
 from bench_lattice import device_record, timed
 
 from warpfib.scene import Scene
-from warpfib.simulation import CONTACT_SUBSTEPS, Simulation
+from warpfib.coupling import CONTACT_SUBSTEPS
+from warpfib.simulation import Simulation
 
 TARGETS = {"suspended": 0.25, "bed": 1.0}  # contact stage / lattice step
 
@@ -93,7 +94,7 @@ def bench_case(case: str, text: str, device, steps: int) -> dict:
         def run():
             c.compute(*pose, walls, search=search, **motion)
             for _ in range(CONTACT_SUBSTEPS - 1):
-                sim._place_markers(c.near)
+                sim.stages["markers"].place(c.near)
                 c.forces(*pose, walls)
 
         return run

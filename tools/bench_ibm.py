@@ -84,18 +84,20 @@ def main():
     def whole_step():
         sim.step()
 
-    b = sim.bodies
+    b, st = sim.bodies, sim.stages
     pose = (b.position32, b.quat32)
     times = {
         "lattice_step": per_call(device, sim.fluid.step, args.steps),
-        "ib_stage": per_call(device, sim._force_fluid, args.steps),
-        "  marker_placement": per_call(device, sim._place_markers, args.steps),
+        "ib_stage": per_call(
+            device, lambda: [st[name].apply() for name in ("markers", "forcing", "inside")], args.steps
+        ),
+        "  marker_placement": per_call(device, st["markers"].apply, args.steps),
         "  forcing": per_call(
             device, lambda: sim.ib.apply(sim.markers.position, sim.markers.velocity, b.position32), args.steps
         ),
         "  internal_momentum": per_call(device, lambda: sim.internal.measure(*pose), args.steps),
         "contacts": per_call(device, lambda: sim.contacts.compute(*pose, sim.fluid.wall_velocity), args.steps),
-        "body_update": per_call(device, sim._move_bodies, args.steps),
+        "body_update": per_call(device, st["motion"].apply, args.steps),
         "whole_step": per_call(device, whole_step, args.steps),
     }
     kernels = kernel_breakdown(device, whole_step, 10)

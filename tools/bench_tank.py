@@ -149,21 +149,13 @@ def bench_storage(args, sizes, storage) -> dict:
     setup = time.perf_counter() - t0
     device = sim.device
     sim.advance(3)  # compile and warm up every stage
-    b, ib, impeller = sim.bodies, sim.ib, sim.impeller
-    bent = (sim._segment_offset, sim._segment_quat)
-    if impeller is None:
-        markers, forcing = (
-            sim._place_markers,
-            lambda: ib.apply(sim.markers.position, sim.markers.velocity, b.position32),
-        )
-    else:  # the particles' markers and the impeller's, forced at once (its torque recorded)
-        markers, forcing = lambda: (impeller.place(), sim._place_markers()), lambda: impeller.force(ib, b.position32)
+    st, ib = sim.stages, sim.ib  # the forcing: the particles' markers and the impeller's at once
     stages = {
-        "markers": markers,
-        "immersed_boundary": forcing,
-        "internal_momentum": lambda: sim.internal.measure(b.position32, b.quat32, *bent),
-        "contacts": lambda: sim.contacts.compute(b.position32, b.quat32, sim.fluid.wall_velocity),
-        "bodies_and_bending": lambda: (sim._bend(), sim._move_bodies()),
+        "markers": st["markers"].apply,
+        "immersed_boundary": st["forcing"].apply,
+        "internal_momentum": st["inside"].apply,
+        "contacts": st["contacts"].apply,
+        "bodies_and_bending": lambda: [st[name].apply() for name in ("bending", "motion") if name in st],
     }
     ms = {
         "lattice_step": 1e3 * timed(device, sim.fluid.step, args.steps),
@@ -176,7 +168,7 @@ def bench_storage(args, sizes, storage) -> dict:
         "host_ms_per_step": host_ms(device, sim.step, args.steps, 1),
     }
     kernels = kernel_breakdown(device, sim.step, 5)
-    sim.replay = True  # also on the CPU: Warp replays CPU captures
+    sim.replay.on = True  # also on the CPU: Warp replays CPU captures
     pair = lambda: sim.advance(2)  # noqa: E731  (one replay of the captured pair, captured at the first call)
     ms["whole_step_replayed"] = 1e3 * timed(device, pair, args.steps) / 2
     replayed = {

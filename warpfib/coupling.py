@@ -8,6 +8,8 @@ Froehlich); with gravity minus buoyancy it is low-pass filtered by the virtual-m
 with contacts in CONTACT_SUBSTEPS sub-steps that recompute the contacts (`advance_in_contact`).
 """
 
+import warnings
+
 import numpy as np
 import warp as wp
 
@@ -164,11 +166,33 @@ class Coupling:
         """Whether the last step's inside momentum is known: a step launches with it."""
         return (self.inside.known,)
 
-    def check(self):
-        """Raise FloatingPointError naming the first step a body's load went non-finite."""
+    def check(self, step: int, domain):
+        """Raise FloatingPointError naming the first step a body's load went non-finite, a body
+        state gone non-finite, or a centre beyond a wall of `domain` (the coupling blew up before
+        anything went non-finite); warn of body updates whose mid-step rotation did not converge."""
         bad = int(self.bad_step.numpy()[0])
         if bad != kernels.NO_STEP:
             raise FloatingPointError(f"non-finite load on a particle at step {bad}")
+        unconverged = self.bodies.unconverged_steps()
+        if unconverged:
+            warnings.warn(
+                f"{unconverged} body updates by step {step} did not converge the mid-step angular "
+                "velocity: |omega| dt is too large",
+                stacklevel=3,
+            )
+        state = self.bodies.state()
+        for name in ("position", "velocity", "omega", "quat"):
+            if not np.isfinite(state[name]).all():
+                raise FloatingPointError(f"particle {name} became non-finite at step {step}")
+        position = state["position"]
+        outside = ((position < 0.0) | (position > np.asarray(domain.shape, dtype=np.float64))) & ~np.asarray(
+            domain.periodic
+        )
+        if outside.any():
+            i = int(np.flatnonzero(outside.any(axis=1))[0])
+            raise FloatingPointError(
+                f"particle {i} left the domain at step {step} (centre {position[i].round(2).tolist()})"
+            )
 
 
 def _host(array: wp.array) -> np.ndarray:

@@ -11,6 +11,7 @@ import numpy as np
 import warp as wp
 
 from warpfib.block import Block
+from warpfib.kernels.health import make_count_nonfinite
 from warpfib.kernels.lattice import FACES, Q, STORAGE_DTYPES, make_lattice_kernels
 from warpfib.replay import PairReplay
 from warpfib.state import Clock
@@ -252,6 +253,16 @@ class Fluid:
         """Velocity, shape (nx, ny, nz, 3), indexed [x, y, z]."""
         self._macroscopic()
         return self._u.numpy().transpose(2, 1, 0, 3).copy()
+
+    def nonfinite_cells(self) -> int:
+        """Cells with a non-finite population (one device pass)."""
+        return self._count_nonfinite(self.populations)
+
+    def _count_nonfinite(self, populations) -> int:
+        bad = wp.zeros(1, dtype=int, device=self.device)
+        count = make_count_nonfinite(self.config.storage)
+        wp.launch(count, populations.shape[1:], [populations, bad], device=self.device)
+        return int(bad.numpy()[0])
 
     def mass(self) -> float:
         """Total mass, summed in float64 on the host."""

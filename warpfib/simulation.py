@@ -27,7 +27,6 @@ same, and `advance` replays a captured pair as a graph (warpfib/replay.py).
 """
 
 import dataclasses
-import warnings
 
 import numpy as np
 import warp as wp
@@ -41,7 +40,6 @@ from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum, body_node_bound
 from warpfib.impeller import Impeller, compact
-from warpfib.kernels import health
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 from warpfib.replay import PairReplay
 from warpfib.scene.checks import MACH_LIMIT
@@ -99,28 +97,27 @@ class Simulation:
         self.fluid = self._make_fluid(scene.lattice_config(), device)
         self.fluid.set_equilibrium()
         self.device, self.clock = self.fluid.device, self.fluid.clock
-        self.evolving = State(self.clock)
-        self.evolving.add("fluid", self.fluid)
         self.flow = self.impeller = self.bodies = self.markers = self.ib = None
         self.gravity = self.internal = self.contacts = self.fiber = self.coupling = None
         if scene.flow is not None:
             flow = scene.flow
-            self.flow = self.evolving.add(
-                "flow", FlowRateControl(self.fluid, flow.superficial_velocity, flow.axis, self.clock.array)
-            )
+            self.flow = FlowRateControl(self.fluid, flow.superficial_velocity, flow.axis, self.clock.array)
         if scene.impeller is not None:
             spacing, history = scene.forcing.marker_spacing, scene.output.interval
-            impeller = Impeller(scene.impeller, spacing, RETRACTION, self.device, history, self.clock.array)
-            self.impeller = self.evolving.add("impeller", impeller)
+            self.impeller = Impeller(scene.impeller, spacing, RETRACTION, self.device, history, self.clock.array)
         if self.particles is not None:
             self._build_particles(scene)
         elif self.impeller is not None:  # a single-phase tank: the impeller's markers alone
             ranges = self.impeller.append_ranges(np.zeros(0), np.zeros(1, dtype=int), np.zeros(0, dtype=int))
             self.ib = ImmersedBoundary(self.fluid, *ranges, scene.forcing.iterations)
-        self.stages = self._stages()
-        replayable = self.device.is_cuda and self.fluid.comm is None
-        given = lambda: self.bodies is None or self.bodies.prescribed is None  # noqa: E731  (host callback: eager)
-        self.replay = PairReplay(self.step, self.clock, self.evolving.layout, replayable, replayable=given)
+        markers = None if self.ib is None else stages.Markers(self.markers, self.bodies, self.fiber, self.impeller)
+        if self.particles is not None:
+            self.coupling = self._build_coupling(markers.place)
+        self.stages = self._stages(markers)
+        self.evolving = self._evolving()
+        cuda = self.device.is_cuda and self.fluid.comm is None
+        no_callback = lambda: self.bodies is None or self.bodies.prescribed is None  # noqa: E731
+        self.replay = PairReplay(self.step, self.clock, self.evolving.layout, cuda, replayable=no_callback)
 
     def _make_fluid(self, config, device) -> Fluid:
         """The lattice of the run (a decomposed run holds one slab of it: warpfib.parallel)."""
@@ -130,40 +127,37 @@ class Simulation:
     def steps(self) -> int:
         return self.clock.step
 
-    def _stages(self) -> dict:
+    def _stages(self, markers) -> dict:
         """The stages this scene needs, in the order of a step (module docstring)."""
-        b, ib, impeller, markers = self.bodies, self.ib, self.impeller, self.markers
-        placing = None if ib is None else stages.Markers(markers, b, self.fiber, impeller)
-        if b is not None:
-            substepped = self.fiber if self.fiber is not None and self.fiber.substeps > 1 else None
-            self.coupling = coupling.Coupling(
-                *(b, ib, self.n_segments, self.internal, self.gravity, self.particles.gamma, self.clock),
-                *(self.contacts, placing.place, self.fluid.wall_velocity, impeller, substepped),
-            )
-            self.evolving.add("coupling", self.coupling)
-        if ib is None:
-            forcing = None
-        elif impeller is None:
-            forcing = stages.Forcing(ib, markers.position, markers.velocity, b.position32)
-        else:  # all markers at once, the particles' in front of the impeller's
-            centres = None if b is None else b.position32
-            forcing = stages.Forcing(
-                ib, impeller.forcing_position, impeller.forcing_velocity, impeller.centres, centres, impeller
-            )
-        contacts = None if self.contacts is None else stages.ContactForces(self.contacts, b, self.fluid.wall_velocity)
-        if contacts is not None:
-            self.evolving.add("contacts", contacts)
+        b, ib, fiber, internal, contacts = self.bodies, self.ib, self.fiber, self.internal, self.contacts
         every = {
-            "markers": placing,
-            "forcing": forcing,
-            "inside": None if self.internal is None else stages.InsideMomentum(self.internal, b, self.fiber),
+            "markers": markers,
+            "forcing": None if ib is None else stages.Forcing.of(ib, self.markers, b, self.impeller),
+            "inside": None if internal is None else stages.InsideMomentum(internal, b, fiber),
             "flow": None if self.flow is None else stages.FlowHold(self.flow),
             "lattice": stages.Lattice(self.fluid),
-            "contacts": contacts,
-            "bending": None if self.fiber is None else stages.Bending(self.fiber, ib, b, self.contacts, self.internal),
+            "contacts": None if contacts is None else stages.ContactForces(contacts, b, self.fluid.wall_velocity),
+            "bending": None if fiber is None else stages.Bending(fiber, ib, b, contacts, internal),
             "motion": self.coupling,
         }
         return {name: stage for name, stage in every.items() if stage is not None}
+
+    def _evolving(self) -> State:
+        """Everything that evolves, by name (the checkpoint's keys start with these names)."""
+        state = State(self.clock)
+        parts = {
+            "fluid": self.fluid,
+            "flow": self.flow,
+            "impeller": self.impeller,
+            "bodies": None if self.bodies is None else Named("bodies", self.bodies),
+            "coupling": self.coupling,
+            "bending": self.fiber,
+            "contacts": self.stages.get("contacts"),
+        }
+        for name, part in parts.items():
+            if part is not None:
+                state.add(name, part)
+        return state
 
     def _build_particles(self, scene):
         """Bodies, their markers, the immersed boundary (the impeller's markers after theirs), the
@@ -176,7 +170,6 @@ class Simulation:
         self.bodies = RigidBodies(
             p.positions, p.quaternions, mass, inertia, motion=p.motion, device=d, clock=self.clock
         )
-        self.evolving.add("bodies", Named("bodies", self.bodies))
         net = net_gravity(mass, np.full(n, p.volume), np.asarray(scene.gravity))
         self.gravity = wp.array(net, dtype=wp.vec3d, device=d)  # minus buoyancy, per body
         template = forcing_template(p, scene.forcing.marker_spacing)
@@ -202,7 +195,14 @@ class Simulation:
                 self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments
             )
         if not p.rigid:
-            self.fiber = self.evolving.add("bending", self._build_fiber(scene, template))
+            self.fiber = self._build_fiber(scene, template)
+
+    def _build_coupling(self, place) -> coupling.Coupling:
+        """The motion stage; place: the markers stage's, which its contact sub-steps move markers with."""
+        b, fiber = self.bodies, self.fiber
+        substepped = fiber if fiber is not None and fiber.substeps > 1 else None
+        parts = (b, self.ib, self.n_segments, self.internal, self.gravity, self.particles.gamma, self.clock)
+        return coupling.Coupling(*parts, self.contacts, place, self.fluid.wall_velocity, self.impeller, substepped)
 
     def _build_contacts(self, scene, segment_start) -> Contacts:
         stirred = self.impeller is not None
@@ -312,45 +312,15 @@ class Simulation:
 
     def check_diverged(self):
         """Raise FloatingPointError naming what diverged (the run stops with a clear message):
-        particle loads (with the first step they went non-finite) and states, then the fluid,
-        whose non-finite cells one device pass counts."""
+        the particles' loads, bending and state (warpfib/coupling.py, `Coupling.check`), then the
+        fluid, whose non-finite cells one device pass counts."""
         if self.particles is not None:
-            self._check_particles()
-        cells = self._nonfinite_cells()
+            self.ib.check()
+            if self.fiber is not None:
+                self.fiber.check()
+            self.coupling.check(self.steps, self.scene.domain)
+        cells = self.fluid.nonfinite_cells()
         if cells:
             raise FloatingPointError(
                 f"non-finite fluid populations in {cells} of {self.fluid.block.cells} cells at step {self.steps}"
-            )
-
-    def _nonfinite_cells(self) -> int:
-        """Cells of the lattice with a non-finite population (one device pass)."""
-        bad = wp.zeros(1, dtype=int, device=self.device)
-        count_nonfinite = health.make_count_nonfinite(self.fluid.config.storage)
-        wp.launch(count_nonfinite, self.fluid.grid, [self.fluid.populations, bad], device=self.device)
-        return int(bad.numpy()[0])
-
-    def _check_particles(self):
-        self.ib.check()
-        self.coupling.check()
-        if self.fiber is not None:
-            self.fiber.check()
-        unconverged = self.bodies.unconverged_steps()
-        if unconverged:
-            warnings.warn(
-                f"{unconverged} body updates by step {self.steps} did not converge the mid-step angular "
-                "velocity: |omega| dt is too large",
-                stacklevel=2,
-            )
-        state = self.bodies.state()
-        for name in ("position", "velocity", "omega", "quat"):
-            if not np.isfinite(state[name]).all():
-                raise FloatingPointError(f"particle {name} became non-finite at step {self.steps}")
-        # A centre beyond a wall means the coupling blew up before anything went non-finite.
-        walled = ~np.asarray(self.scene.domain.periodic)
-        size = np.asarray(self.scene.domain.shape, dtype=np.float64)
-        outside = ((state["position"] < 0.0) | (state["position"] > size)) & walled
-        if outside.any():
-            i = int(np.flatnonzero(outside.any(axis=1))[0])
-            raise FloatingPointError(
-                f"particle {i} left the domain at step {self.steps} (centre {state['position'][i].round(2).tolist()})"
             )

@@ -46,6 +46,15 @@ class Forcing:
         self.ib, self.position, self.velocity, self.centres = ib, position, velocity, centres
         self.body_centres, self.impeller = body_centres, impeller
 
+    @classmethod
+    def of(cls, ib, markers, bodies, impeller):
+        """The forcing of a run: the particles' markers (a MarkerSet) about their centres or, with
+        an impeller, the markers it shares with them (Impeller.share) and its own, all at once."""
+        if impeller is None:
+            return cls(ib, markers.position, markers.velocity, bodies.position32)
+        centres = None if bodies is None else bodies.position32
+        return cls(ib, impeller.forcing_position, impeller.forcing_velocity, impeller.centres, centres, impeller)
+
     def apply(self):
         if self.body_centres is not None:
             wp.copy(self.centres, self.body_centres, count=len(self.body_centres))

@@ -67,6 +67,10 @@ class SlabFluid(Fluid):
         super()._restore(local)
         self.halo.exchange()
 
+    def nonfinite_cells(self) -> int:
+        """Cells of the whole grid with a non-finite population (the slabs' own planes counted)."""
+        return int(self.comm.comm.allreduce(self._count_nonfinite(self.populations[:, self.own])))
+
     def mass(self) -> float:
         """Total mass of the whole grid (the slabs' float64 sums added)."""
         own = float(self.populations.numpy()[:, self.own].astype(np.float64).sum())

@@ -8,9 +8,6 @@ the State gathers it on rank 0, warpfib/parallel/fluid.py), so a run can resume 
 of processes.
 """
 
-import warp as wp
-
-from warpfib.kernels import health
 from warpfib.parallel.comm import SlabComm
 from warpfib.parallel.fluid import SlabFluid
 from warpfib.parallel.slab import neighbours, slab_block
@@ -29,10 +26,3 @@ class SlabSimulation(Simulation):
         block = slab_block(config.shape, config.periodic, w.size, w.rank)
         below, above = neighbours(w.rank, w.size, config.periodic[2])
         return SlabFluid(config, block, SlabComm(w, below, above, device), device)
-
-    def _nonfinite_cells(self) -> int:
-        fl = self.fluid
-        own = fl.populations[:, fl.block.first : fl.block.last]
-        bad = wp.zeros(1, dtype=int, device=self.device)
-        wp.launch(health.make_count_nonfinite(fl.config.storage), own.shape[1:], [own, bad], device=self.device)
-        return int(fl.comm.comm.allreduce(int(bad.numpy()[0])))
