@@ -132,7 +132,7 @@ class Simulation:
         b, ib, fiber, internal, contacts = self.bodies, self.ib, self.fiber, self.internal, self.contacts
         every = {
             "markers": markers,
-            "forcing": None if ib is None else stages.Forcing.of(ib, self.markers, b, self.impeller),
+            "forcing": None if ib is None else stages.Forcing.of(ib, self.markers, b, self.impeller, self.clock),
             "inside": None if internal is None else stages.InsideMomentum(internal, b, fiber),
             "flow": None if self.flow is None else stages.FlowHold(self.flow),
             "lattice": stages.Lattice(self.fluid),
@@ -291,10 +291,9 @@ class Simulation:
         number -v.g^ d / nu (with gravity), contacts, bending (warpfib/fiber.py, `observables`).
         With an impeller the particle arrays are float32 (impeller.compact)."""
         row = {"step": np.int64(self.steps), "time": np.float64(self.steps)}
-        if "flow" in self.stages:
-            row |= self.stages["flow"].observables()
-        if self.impeller is not None:
-            row |= self.stages["forcing"].observables(self.steps)
+        for name in ("flow", "forcing"):
+            if name in self.stages:
+                row |= self.stages[name].observables()
         if self.particles is None:
             return row
         b = self.bodies.state()

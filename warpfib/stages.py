@@ -40,20 +40,21 @@ class Forcing:
 
     position, velocity: all markers; centres: the load ranges' centres; body_centres: the
     particles' centres copied in front of the impeller's each step (with an impeller and
-    particles), else None."""
+    particles), else None; clock: the run's Clock, the step of the impeller's outputs."""
 
-    def __init__(self, ib, position, velocity, centres, body_centres=None, impeller=None):
+    def __init__(self, ib, position, velocity, centres, body_centres=None, impeller=None, clock=None):
         self.ib, self.position, self.velocity, self.centres = ib, position, velocity, centres
-        self.body_centres, self.impeller = body_centres, impeller
+        self.body_centres, self.impeller, self.clock = body_centres, impeller, clock
 
     @classmethod
-    def of(cls, ib, markers, bodies, impeller):
+    def of(cls, ib, markers, bodies, impeller, clock):
         """The forcing of a run: the particles' markers (a MarkerSet) about their centres or, with
         an impeller, the markers it shares with them (Impeller.share) and its own, all at once."""
         if impeller is None:
             return cls(ib, markers.position, markers.velocity, bodies.position32)
         centres = None if bodies is None else bodies.position32
-        return cls(ib, impeller.forcing_position, impeller.forcing_velocity, impeller.centres, centres, impeller)
+        arrays = (impeller.forcing_position, impeller.forcing_velocity, impeller.centres)
+        return cls(ib, *arrays, centres, impeller, clock)
 
     def apply(self):
         if self.body_centres is not None:
@@ -62,8 +63,9 @@ class Forcing:
         if self.impeller is not None:
             self.impeller.record_fluid_torque(self.ib.segment_torque)
 
-    def observables(self, step: int) -> dict:
-        return {} if self.impeller is None else self.impeller.observables(step)
+    def observables(self) -> dict:
+        """The impeller's turn, torques and power numbers (warpfib.impeller), if there is one."""
+        return {} if self.impeller is None else self.impeller.observables(self.clock.step)
 
 
 class InsideMomentum:
