@@ -164,7 +164,7 @@ class RigidBodies:
             "velocity": _vectors(state["velocity"], "velocity", n),
             "omega": _vectors(state["omega"], "omega", n),
         }
-        self._time = float(state["time"])  # with a clock: the time of its steps' prescription
+        self._time = float(state["time"])  # the prescription's time (with a clock too)
         for key, value in values.items():
             self._state[key].assign(value)
             getattr(self, f"{key}32").assign(value.astype(np.float32))

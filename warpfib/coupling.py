@@ -75,7 +75,7 @@ def advance_in_contact(
 
 
 class Coupling:
-    """The motion stage: each body's filtered load, then the bodies moved under it.
+    """8. The motion stage: each body's filtered load, then the bodies moved under it.
 
     bodies: RigidBodies; ib: the ImmersedBoundary whose first n_segments-a-body load ranges are
     the bodies'; internal: the InternalMomentum of free bodies (None: nothing moves the fluid

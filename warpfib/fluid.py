@@ -186,8 +186,10 @@ class Fluid:
         wp.launch(self.kernels.equilibrium, self.grid, [self._rho, self._u, self.populations], device=self.device)
 
     def state(self) -> dict:
-        """The populations, a host copy (the checkpoint's fluid/populations)."""
-        return {"fluid/populations": self.populations.numpy().copy()}
+        """The populations, a host copy (the checkpoint's fluid/populations; on the CPU .numpy() is
+        a view of the device memory, from a GPU already a copy)."""
+        populations = self.populations.numpy()
+        return {"fluid/populations": populations.copy() if self.device.is_cpu else populations}
 
     def load_state(self, state: dict):
         """The populations of `state()` (the step count is the clock's, set by its owner)."""
