@@ -49,7 +49,8 @@ def test_both_kernels_and_the_default_give_the_same_populations(device, case):
 
 @pytest.mark.parametrize("case", CASES)
 def test_the_storage_picks_the_kernel_and_its_block_size(device, case, monkeypatch):
-    """The rule of warpfib.fluid.STREAMS: fp32 runs branch at 128 threads a block, fp16 select at 256."""
+    """The rule of warpfib.fluid.STREAMS: fp32 runs branch at 128 threads a block, fp16 select at 256
+    (then the clock's tick, kernels/clock.py)."""
     fluid = fluid_of(case, device)
     launched, launch = [], wp.launch
 
@@ -60,7 +61,7 @@ def test_the_storage_picks_the_kernel_and_its_block_size(device, case, monkeypat
     monkeypatch.setattr(wp, "launch", recording)
     fluid.step()
     fp16 = fluid.config.storage == "fp16"
-    assert launched == [("stream_collide_select", 256) if fp16 else ("stream_collide", 128)]
+    assert launched == [("stream_collide_select", 256) if fp16 else ("stream_collide", 128), ("tick", None)]
     assert fluid.stream == ("select" if fp16 else "branch") and STREAMS[fluid.stream] == launched[0][1]
 
 
