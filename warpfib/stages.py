@@ -3,8 +3,8 @@
 A stage is built once from the parts of the run it drives and keeps its own constants; its
 `apply()` launches kernels and nothing else (it reads nothing back and allocates nothing, so a
 captured step replays: warpfib/replay.py). A stage with outputs has `observables()`; a stage
-that evolves arrays of its own registers them in the run's State (warpfib/state.py). The motion
-stage is the body–fluid coupling (warpfib/coupling.py).
+that evolves arrays of its own has `state()` and `load_state()`, and the run's State holds it
+(warpfib/state.py). The motion stage is the body–fluid coupling (warpfib/coupling.py).
 """
 
 import numpy as np
