@@ -83,7 +83,9 @@ class RigidBodies:
     "fixed" never moves (velocity and angular velocity are zero); "prescribed" moves with the
     constant velocity and omega given here. Invalid input raises ValueError naming it.
     position32, quat32, velocity32, omega32: float32 copies on the device, kept current by
-    every step, for the marker placement; `pose` holds them as one kernel argument.
+    every step, for the marker placement; `pose` holds them as one kernel argument. clock: the
+    run's Clock (warpfib/state.py), whose step count is the bodies' `time` between steps; None:
+    their own time, the dt of `advance` summed.
     """
 
     def __init__(
@@ -96,6 +98,7 @@ class RigidBodies:
         omega=None,
         motion="free",
         device=None,
+        clock=None,
     ):
         position = _vectors(position, "position")
         n = len(position)
@@ -106,6 +109,7 @@ class RigidBodies:
         bad = sorted({str(m) for m in self.motion if m not in MOTIONS})
         if bad:
             raise ValueError(f"motion = {bad!r} is not allowed; choose one of {', '.join(MOTIONS)}")
+        self.clock = clock
         self.device = d = wp.get_device(device)
         constants = self._constants = kernels.Constants()
         constants.motion = wp.array([MOTIONS.index(m) for m in self.motion], dtype=int, device=d)
@@ -130,6 +134,10 @@ class RigidBodies:
     def __len__(self) -> int:
         return self.n
 
+    @property
+    def time(self) -> float:
+        return self._time if self.clock is None else float(self.clock.step)
+
     # Copies, never views (on the CPU .numpy() shares the device array's memory).
     position = property(lambda self: self._state.position.numpy().copy(), doc="(n, 3) float64, world frame")
     quat = property(lambda self: self._state.quat.numpy().copy(), doc="(n, 4) xyzw float64")
@@ -149,7 +157,7 @@ class RigidBodies:
             "velocity": _vectors(state["velocity"], "velocity", n),
             "omega": _vectors(state["omega"], "omega", n),
         }
-        self.time = float(state["time"])
+        self._time = float(state["time"])
         for key, value in values.items():
             getattr(self._state, key).assign(value)
             getattr(self.pose, key).assign(value.astype(np.float32))
@@ -170,7 +178,7 @@ class RigidBodies:
             [self._constants, force, torque, float(dt), self._state, self._unconverged, self.pose],
             device=self.device,
         )
-        self.time += dt
+        self._time += dt
 
     def unconverged_steps(self) -> int:
         """Body updates since the last call whose mid-step ω* iteration did not converge (|ω|Δt too large)."""
