@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from readme import run_block
 
-from warpfib.run import SERIES_FILE
+from warpfib.io.rundir import SERIES_FILE
 
 
 def _last(run, name) -> float:

@@ -20,7 +20,8 @@ from readme import run_block, run_in
 from warpfib.bed import BED_FILE, REST, STILL, bed_scene, rest_of, start_drop, window_steps
 from warpfib.cli import NOT_SETTLED, main
 from warpfib.io.checkpoint import read_checkpoint
-from warpfib.run import CHECKPOINT_FILE, SERIES_FILE, resume
+from warpfib.io.rundir import CHECKPOINT_FILE, SERIES_FILE
+from warpfib.run import resume
 from warpfib.scene import Scene
 
 ROOT = Path(__file__).resolve().parents[1]

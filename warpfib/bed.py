@@ -31,7 +31,8 @@ import h5py
 import numpy as np
 
 from warpfib.io.checkpoint import read_checkpoint, write_checkpoint
-from warpfib.run import CHECKPOINT_FILE, SERIES_FILE, RunError, resume, run
+from warpfib.io.rundir import CHECKPOINT_FILE, SERIES_FILE
+from warpfib.run import RunError, resume, run
 from warpfib.scene import Scene, SceneError
 from warpfib.scene.overrides import without_table
 

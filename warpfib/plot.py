@@ -6,6 +6,7 @@ import numpy as np
 
 from warpfib.io.atomic import reason
 from warpfib.io.hdf5 import reading_series
+from warpfib.io.rundir import PLOTS_FOLDER, SERIES_FILE
 
 LABELS = {
     "settling_reynolds": "settling Reynolds number $Re_s$",
@@ -45,10 +46,10 @@ def plot_run(run_dir, start=None, window=None) -> list:
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
-    series_path = run_dir / "series.h5"
+    series_path = run_dir / SERIES_FILE
     if not series_path.is_file():
-        raise ValueError(f"{run_dir}: no series.h5 here (is it a run directory?)")
-    out = run_dir / "plots"
+        raise ValueError(f"{run_dir}: no {SERIES_FILE} here (is it a run directory?)")
+    out = run_dir / PLOTS_FOLDER
     paths = []
     with reading_series(series_path) as f:
         if "series/step" not in f or not len(f["series/step"]):

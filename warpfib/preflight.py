@@ -25,6 +25,7 @@ from warpfib import stability
 from warpfib.contacts import PAIRS_PER_MARKER
 from warpfib.immersed import CHUNK_BYTES, NODE_BYTES, SLOT_BYTES, body_node_bound
 from warpfib.impeller import check_clear_of_particles, impeller_markers
+from warpfib.io.rundir import CHECKPOINT_FILE, PLAYBACK_FILE, SCENE_FILE, SERIES_FILE
 from warpfib.kernels.lattice import STORAGE_DTYPES, Q
 from warpfib.parallel.slab import check_ranks
 from warpfib.scene import SceneError
@@ -300,13 +301,6 @@ def _check_output(out: Path, key: str):
     except OSError as err:
         what = f"cannot make a directory in {existing}" if existing != out else f"cannot write a file in {out}"
         raise refuse(f"{what} ({err.strerror or err})") from None
-    from warpfib.run import (  # run.py may one day call this
-        CHECKPOINT_FILE,
-        PLAYBACK_FILE,
-        SCENE_FILE,
-        SERIES_FILE,
-    )
-
     for name in (SCENE_FILE, SERIES_FILE, CHECKPOINT_FILE, PLAYBACK_FILE):
         file = out / name
         if os.path.lexists(file) and not (file.is_file() and os.access(file, os.W_OK)):

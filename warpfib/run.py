@@ -38,14 +38,13 @@ from warpfib.io.atomic import OutputError, is_temporary, parts_folder, reason, r
 from warpfib.io.checkpoint import Checkpoint, CheckpointError, read_checkpoint, write_checkpoint
 from warpfib.io.hdf5 import SeriesFile
 from warpfib.io.lock import LOCK_FILE, RunLock
+from warpfib.io.rundir import CHECKPOINT_FILE, PLAYBACK_FILE, PLOTS_FOLDER, SCENE_FILE, SERIES_FILE
 from warpfib.preflight import device_named
 from warpfib.scene import Scene
 from warpfib.simulation import Simulation
 from warpfib.stop import StopRequest
 from warpfib.tank import centre_height
 
-SCENE_FILE, SERIES_FILE, PLAYBACK_FILE, CHECKPOINT_FILE = "scene.toml", "series.h5", "playback.usd", "checkpoint.h5"
-PLOTS_FOLDER = "plots"
 TICK_SECONDS = 1.0  # the loop advances in chunks of about this much work: the bar ticks, signals are read
 
 

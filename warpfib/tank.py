@@ -19,6 +19,7 @@ import numpy as np
 
 from warpfib import stationary, units
 from warpfib.bodies import quat_rotate
+from warpfib.io.rundir import SERIES_FILE
 
 SAMPLES_ALONG, SAMPLES_ACROSS = 8, 12  # volume samples of a cylinder for the solids fraction profile
 POWER_NUMBERS = {"fluid": "_fluid", "solids": "_solids", "total": ""}  # suffixes of the series' power_number*
@@ -49,7 +50,7 @@ class TankRun:
     @classmethod
     def load(cls, run_dir) -> "TankRun":
         run_dir = Path(run_dir)
-        with h5py.File(run_dir / "series.h5", "r") as f:
+        with h5py.File(run_dir / SERIES_FILE, "r") as f:
             s = f["series"]
             if "power_number" not in s:
                 raise ValueError(f"{run_dir} is not a tank run: its series has no power_number")
