@@ -136,16 +136,8 @@ Example (a small closed box, one settling cylinder):
     steps = 300
 """
 
-from warpfib.scene.model import (
-    ContactSettings,
-    Domain,
-    Flow,
-    FluidSettings,
-    Forcing,
-    Output,
-    Particles,
-    Scene,
-)
+from warpfib.scene.model import Scene
+from warpfib.scene.parts import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles
 from warpfib.scene.sections import DEFAULT_SEGMENTS, MIN_SEGMENT_LENGTH
 from warpfib.scene.tables import SceneError
 

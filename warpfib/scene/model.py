@@ -1,4 +1,5 @@
-"""The validated scene: frozen dataclasses of its sections and the quantities derived from them."""
+"""The validated scene: its parts (warpfib.scene.parts) as read from TOML by
+warpfib.scene.sections, and the quantities derived from them."""
 
 import dataclasses
 import math
@@ -9,135 +10,16 @@ import numpy as np
 
 from warpfib import units
 from warpfib.fluid import LatticeConfig
+from warpfib.scene.checks import WARNINGS
 from warpfib.scene.impeller import ImpellerSettings
 from warpfib.scene.overrides import assign
-from warpfib.scene.checks import WARNINGS
-from warpfib.scene.placement import AXES, body_x
+from warpfib.scene.parts import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles
+from warpfib.scene.placement import AXES
+from warpfib.scene.sections import read_sections
 from warpfib.scene.tables import SceneError
 from warpfib.units import LatticeUnits
 
 TIP_SPEED = "blade-tip speed"  # the name of an impeller's speed among Scene.speeds()
-
-
-def _readonly(array) -> np.ndarray:
-    array = np.array(array, dtype=np.float64)
-    array.flags.writeable = False
-    return array
-
-
-@dataclass(frozen=True)
-class Domain:
-    """shape: (nx, ny, nz) cells; faces: "wall" | "periodic" for the x, y and z axes;
-    wall_velocity: {face: (u, v, w)} of moving walls."""
-
-    shape: tuple
-    faces: tuple
-    wall_velocity: dict = dataclasses.field(default_factory=dict)
-
-    @property
-    def periodic(self) -> np.ndarray:
-        return np.array([kind == "periodic" for kind in self.faces])
-
-    @property
-    def volume(self) -> int:
-        return math.prod(self.shape)
-
-
-@dataclass(frozen=True)
-class FluidSettings:
-    tau: float
-    collision: str
-    storage: str
-
-    @property
-    def viscosity(self) -> float:
-        return units.viscosity(self.tau)
-
-
-@dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
-class Particles:
-    """Particles of one shape and material. positions: (n, 3) centres in cells; quaternions:
-    (n, 4) (x, y, z, w), body -> world, the body x axis being the cylinder axis. length is
-    None for spheres; segments, bending_stiffness (EI, lattice units) and bending (the model,
-    warpfib/fiber.py) None for rigid ones. clamp: each cylinder is a cantilever clamped to a wall
-    at its body x1 = -l/2 end (fixed). settled: the poses are those of a bed at rest
-    (warpfib.bed.on_bed), whose particles touch each other and the walls by construction."""
-
-    shape: str
-    diameter: float
-    length: float | None
-    gamma: float
-    rigid: bool
-    motion: str
-    clamp: bool = False
-    segments: int | None = None
-    bending_stiffness: float | None = None
-    bending: str | None = None
-    positions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
-    quaternions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))
-    settled: bool = False
-
-    def __post_init__(self):
-        object.__setattr__(self, "positions", _readonly(self.positions))
-        object.__setattr__(self, "quaternions", _readonly(self.quaternions))
-
-    @property
-    def count(self) -> int:
-        return len(self.positions)
-
-    @property
-    def volume(self) -> float:
-        """Volume of one particle, cells."""
-        if self.shape == "sphere":
-            return math.pi * self.diameter**3 / 6.0
-        return math.pi * self.diameter**2 * self.length / 4.0
-
-    @property
-    def mass(self) -> float:
-        """Mass of one particle, gamma times the displaced fluid (fluid density 1)."""
-        return self.gamma * self.volume
-
-    @property
-    def axes(self) -> np.ndarray:
-        """(n, 3) world direction of each body x axis."""
-        return body_x(self.quaternions)
-
-
-@dataclass(frozen=True)
-class Forcing:
-    iterations: int = 1
-    marker_spacing: float = 0.5
-    kernel: str = "trilinear"
-
-
-@dataclass(frozen=True)
-class ContactSettings:
-    """Marker contact forces (Derksen 2020, Table 2; lattice units): elastic spring k, delta0, lam;
-    lubrication kn, kt over gaps below delta_d, saturated at delta_sat. See warpfib.contacts."""
-
-    enabled: bool = True
-    k: float = 5.0
-    delta0: float = 0.5
-    lam: float = 0.5
-    kn: float = 5.0
-    delta_d: float = 1.0
-    delta_sat: float = 0.2
-    kt: float = 0.5
-
-
-@dataclass(frozen=True)
-class Flow:
-    """A flow held at superficial velocity U (lattice units) along the periodic axis (0, 1, 2)."""
-
-    superficial_velocity: float
-    axis: int
-
-
-@dataclass(frozen=True)
-class Output:
-    interval: int = 100
-    dir: str = "output"
-    checkpoint: int = 1000
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -176,9 +58,7 @@ class Scene:
     @classmethod
     def from_text(cls, text: str, name: str = "scene") -> "Scene":
         """Parse and validate scene TOML; SceneError names the first bad key."""
-        from warpfib.scene.sections import parse  # the readers build this class
-
-        return parse(text, name)
+        return cls(name=name, text=text, **read_sections(text))
 
     def lattice_config(self) -> LatticeConfig:
         """The lattice of this scene; particles and an impeller need the per-cell force field of the

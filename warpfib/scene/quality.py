@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 
 from warpfib.beam import MIN_SEGMENTS
-from warpfib.scene.model import Forcing
+from warpfib.scene.parts import Forcing
 from warpfib.scene.tables import Table
 
 

@@ -1,4 +1,4 @@
-"""The section readers: TOML text -> `Scene`, each bad input one `SceneError` naming its key."""
+"""The section readers: TOML text -> the parts of a `Scene`, each bad input one `SceneError` naming its key."""
 
 import dataclasses
 import math
@@ -14,7 +14,7 @@ from warpfib.fiber import MODELS as BENDING_MODELS
 from warpfib.fluid import COLLISIONS, FACE_KINDS
 from warpfib.kernels.lattice import FACES, STORAGE_DTYPES
 from warpfib.scene.impeller import IMPELLER_KEYS, read_impeller
-from warpfib.scene.model import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles, Scene
+from warpfib.scene.parts import ContactSettings, Domain, Flow, FluidSettings, Forcing, Output, Particles
 from warpfib.scene.placement import AXES, NEAR, body_x, check_clamps, check_listed_poses, quaternion_along, random_poses
 from warpfib.scene.quality import NO_PRESET, Preset, read_quality
 from warpfib.scene.tables import MAX_INTEGER, SceneError, Table, derived, positive, show, show_key
@@ -69,7 +69,8 @@ SECTIONS = {
 LIST_ENTRY_KEYS = ("position", "orientation", "axis")
 
 
-def parse(text: str, name: str) -> Scene:
+def read_sections(text: str) -> dict:
+    """Scene TOML -> the fields of warpfib.scene.model.Scene but its name and text."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -109,9 +110,7 @@ def parse(text: str, name: str) -> Scene:
             if group in tables["groups"]:
                 raise SceneError(f"groups.{group} is given but there is no [particles] section to bend")
     steps = tables["run"].integer("steps", f"a whole number from 1 to {MAX_STEPS}", lambda v: 1 <= v <= MAX_STEPS)
-    return Scene(
-        name=name,
-        text=text,
+    return dict(
         domain=domain,
         fluid=fluid,
         gravity=gravity,
