@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warpfib import units
+from warpfib import stability, units
 from warpfib.cli import main
 from warpfib.scene import Domain, Particles, Scene, SceneError
 from warpfib.scene.checks import WARNINGS
@@ -123,6 +123,32 @@ def test_sigma_sets_the_bending_stiffness():
     assert scene.particles.bending_stiffness == pytest.approx(5.0 * 0.25 * g * 4**5)
     assert scene.particles.segments == 6  # default 20, capped so that each l/n_s = 12/6 is 2 cells
     assert scene.derived()["sigma"] == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize("sigma", [7.0, 50.0])  # two whose round trip through EI is not exact
+def test_the_given_sigma_is_what_the_scene_reports(sigma):
+    """groups.sigma travels beside the EI it sets: Scene.derived and the stability map's
+    coordinates report it as given, not as EI converted back (off by an ulp for these)."""
+    text = edit(BASE, "Ar = 4.15", f"Ar = 4.15\nsigma = {sigma!r}")
+    scene = Scene.from_text(edit(text, "gamma = 1.25", "gamma = 1.25\nrigid = false"))
+    p, g = scene.particles, -scene.gravity[2]
+    assert units.sigma(p.bending_stiffness, p.gamma, g, p.diameter) != sigma  # the round trip the scene avoids
+    assert p.sigma == scene.derived()["sigma"] == stability.coordinates(scene)["sigma"] == sigma
+    assert p.chi is None and "chi" not in scene.derived()
+
+
+def test_the_given_bending_stiffness_sets_sigma_and_chi_once():
+    """EI given: sigma under gravity and chi in a [flow] are computed from it (warpfib.units);
+    groups.chi given: it is reported as given."""
+    text = edit(BASE, "gamma = 1.25", "gamma = 1.25\nrigid = false\nbending_stiffness = 300.0")
+    scene = Scene.from_text(text)
+    p, g = scene.particles, -scene.gravity[2]
+    assert p.sigma == units.sigma(300.0, 1.25, g, 4.0) and p.chi is None
+    channel = Path(__file__).resolve().parents[1] / "scenes" / "ci_microchannel.toml"
+    flow = Scene.from_text(channel.read_text().replace("chi = 1e-3 ", "chi = 0.0007 "))
+    q, u = flow.particles, flow.flow.superficial_velocity
+    assert q.chi == flow.derived()["chi"] == 0.0007
+    assert q.bending_stiffness == units.chi(0.0007, flow.fluid.viscosity, u, q.length, q.diameter)
 
 
 def test_segments_shorter_than_two_cells_are_refused():

@@ -37,7 +37,7 @@ BASE = {"shape": "cylinder", "d": 6, "gamma": 1.25, "ar": 4.15, "tau": 0.75, "st
 def coordinates(scene) -> dict:
     """The quantities the map is read in: shape, d, gamma, tau and viscosity, storage and collision,
     the fastest lattice speed the scene drives (Scene.speeds) and its Mach number, the
-    flexibility sigma (None: rigid, or no gravity) and the solids fraction."""
+    flexibility sigma of the scene (None: rigid, or no gravity) and the solids fraction."""
     p, fluid = scene.particles, scene.fluid
     speeds = scene.speeds()
     out = {
@@ -50,15 +50,13 @@ def coordinates(scene) -> dict:
     }
     if p is None:
         return out
-    g = float(np.linalg.norm(scene.gravity))
-    flexible = not p.rigid and g > 0.0 and p.gamma > 1.0
     return out | {
         "shape": p.shape,
         "d": p.diameter,
         "gamma": p.gamma,
         "free": p.motion == "free",
         "count": p.count,
-        "sigma": units.sigma(p.bending_stiffness, p.gamma, g, p.diameter) if flexible else None,
+        "sigma": p.sigma,
         "solids_fraction": units.solids_fraction(p.count, p.volume, scene.domain.volume),
     }
 

@@ -143,8 +143,7 @@ class Scene:
                 out["archimedes"] = units.archimedes(g, p.gamma, p.diameter, nu)
             if not p.rigid:
                 out |= {"segments": p.segments, "bending_stiffness": p.bending_stiffness}
-                if heavy:
-                    out["sigma"] = units.sigma(p.bending_stiffness, p.gamma, g, p.diameter)
+                out |= {name: value for name, value in (("sigma", p.sigma), ("chi", p.chi)) if value is not None}
         u = self.settling_velocity()
         if u is not None:
             # the Stokes bound (`settling_velocity`), not the measured settling Reynolds number of the series
@@ -157,8 +156,6 @@ class Scene:
             out |= {"flow_axis": AXES[self.flow.axis], "superficial_velocity": speed}
             if self.channel_depth() is not None:
                 out["channel_reynolds"] = speed * self.channel_depth() / nu  # Re_W = U W / nu (Table 1)
-            if p is not None and not p.rigid:
-                out["chi"] = units.chi(p.bending_stiffness, nu, speed, p.length, p.diameter)
         if self.impeller is not None:
             out |= self.impeller.derived(nu, g, p)
         out["mach"] = self.mach()

@@ -51,7 +51,9 @@ class Particles:
     """Particles of one shape and material. positions: (n, 3) centres in cells; quaternions:
     (n, 4) (x, y, z, w), body -> world, the body x axis being the cylinder axis. length is
     None for spheres; segments, bending_stiffness (EI, lattice units) and bending (the model,
-    warpfib/fiber.py) None for rigid ones. clamp: each cylinder is a cantilever clamped to a wall
+    warpfib/fiber.py) None for rigid ones. sigma and chi: the flexibility groups of flexible
+    ones (warpfib.units), as given, or from EI where it was given instead; sigma where gravity
+    pulls particles of gamma > 1, chi in a held [flow], else None. clamp: each cylinder is a cantilever clamped to a wall
     at its body x1 = -l/2 end (fixed). settled: the poses are those of a bed at rest
     (warpfib.bed.on_bed), whose particles touch each other and the walls by construction."""
 
@@ -64,6 +66,8 @@ class Particles:
     clamp: bool = False
     segments: int | None = None
     bending_stiffness: float | None = None
+    sigma: float | None = None
+    chi: float | None = None
     bending: str | None = None
     positions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     quaternions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))

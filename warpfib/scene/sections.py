@@ -96,13 +96,11 @@ def read_sections(text: str) -> dict:
     impeller = read_impeller(tables["impeller"], domain) if "impeller" in data else None
     particles = None
     if body is not None:
-        segments, stiffness = _read_stiffness(
-            tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity, preset
-        )
+        stiffness = _read_stiffness(tables["particles"], tables["groups"], body, gravity, flow, fluid.viscosity, preset)
         bending = (
             None if body.rigid else tables["particles"].choice("bending", BENDING_MODELS, default=BENDING_MODELS[0])
         )
-        body = dataclasses.replace(body, segments=segments, bending_stiffness=stiffness, bending=bending)
+        body = dataclasses.replace(body, **stiffness, bending=bending)
         positions, quaternions = _read_poses(tables["particles"], body, domain, max(NEAR, forcing.marker_spacing))
         particles = dataclasses.replace(body, positions=positions, quaternions=quaternions)
     else:
@@ -348,8 +346,9 @@ def _read_gravity(t: Table, groups: Table, body: Particles | None, nu: float, sc
 
 def _read_stiffness(
     t: Table, groups: Table, body: Particles, gravity, flow: Flow | None, nu: float, preset: Preset
-) -> tuple:
-    """(segments, EI) of flexible particles; (None, None) for rigid ones."""
+) -> dict:
+    """The Particles fields of flexible particles: segments, EI and the flexibility groups sigma
+    and chi, each as given or from EI where it applies; none for rigid ones."""
     sources = ((groups, "sigma"), (groups, "chi"), (t, "bending_stiffness"))
     given = [table.key(k) for table, k in (*sources, (t, "segments"), (t, "bending")) if k in table]
     if body.rigid:
@@ -358,7 +357,7 @@ def _read_stiffness(
                 f"{given[0]} given but particles.rigid = true: a rigid particle does not bend; "
                 f"set particles.rigid = false or remove {given[0]}"
             )
-        return None, None
+        return {}
     if sum(k in table for table, k in sources) != 1:
         raise SceneError(
             "particles.rigid = false needs exactly one of groups.sigma or particles.bending_stiffness "
@@ -379,24 +378,31 @@ def _read_stiffness(
             f"(l = {body.length:g}); each needs at least {MIN_SEGMENT_LENGTH:g} cells to hold enough markers "
             f"(Derksen 2020 §5.1): use at most {most} segments or a larger particles.diameter"
         )
+    g = float(np.linalg.norm(gravity))
+    heavy = g > 0.0 and body.gamma > 1.0
     if "bending_stiffness" in t:
-        return segments, t.number("bending_stiffness", "a number > 0 (EI, lattice units)", positive)
-    if "chi" in groups:
-        flexibility = groups.number("chi", "a number > 0", positive)
+        ei = t.number("bending_stiffness", "a number > 0 (EI, lattice units)", positive)
+        sigma = units.sigma(ei, body.gamma, g, body.diameter) if heavy else None
+        chi = None if flow is None else units.chi(ei, nu, flow.superficial_velocity, body.length, body.diameter)
+    elif "chi" in groups:
+        chi = groups.number("chi", "a number > 0", positive)
         if flow is None:
             raise SceneError("groups.chi = rho nu U l^2 d / EI needs the superficial velocity U of a [flow] section")
         # chi = rho nu U l^2 d / EI is its own inverse in (chi, EI)
-        ei = units.chi(flexibility, nu, flow.superficial_velocity, body.length, body.diameter)
-        return segments, derived("the bending stiffness EI", ei, f"groups.chi = {flexibility:g}", positive_only=True)
-    flexibility = groups.number("sigma", "a number > 0", positive)
-    g = float(np.linalg.norm(gravity))
-    if g == 0.0 or body.gamma <= 1.0:
-        raise SceneError(
-            "groups.sigma = EI / (rho (gamma - 1) g d^5) needs gravity and particles.gamma > 1; "
-            "give particles.bending_stiffness instead"
-        )
-    ei = units.bending_stiffness_for_sigma(flexibility, body.gamma, g, body.diameter)
-    return segments, derived("the bending stiffness EI", ei, f"groups.sigma = {flexibility:g}", positive_only=True)
+        ei = units.chi(chi, nu, flow.superficial_velocity, body.length, body.diameter)
+        ei = derived("the bending stiffness EI", ei, f"groups.chi = {chi:g}", positive_only=True)
+        sigma = units.sigma(ei, body.gamma, g, body.diameter) if heavy else None
+    else:
+        sigma = groups.number("sigma", "a number > 0", positive)
+        if not heavy:
+            raise SceneError(
+                "groups.sigma = EI / (rho (gamma - 1) g d^5) needs gravity and particles.gamma > 1; "
+                "give particles.bending_stiffness instead"
+            )
+        ei = units.bending_stiffness_for_sigma(sigma, body.gamma, g, body.diameter)
+        ei = derived("the bending stiffness EI", ei, f"groups.sigma = {sigma:g}", positive_only=True)
+        chi = None if flow is None else units.chi(ei, nu, flow.superficial_velocity, body.length, body.diameter)
+    return {"segments": segments, "bending_stiffness": ei, "sigma": sigma, "chi": chi}
 
 
 def _read_poses(t: Table, body: Particles, domain: Domain, clearance: float) -> tuple:
