@@ -244,12 +244,12 @@ def test_device_impeller_angle_and_speed_are_the_hosts(device, ramp):
     wp.launch(
         impeller_turns,
         len(steps),
-        [2.0 * math.pi * s.speed, s.ramp_steps, wp.array(steps, dtype=int, device=d), *out],
+        [2.0 * math.pi * s.revolutions_per_step, s.ramp_steps, wp.array(steps, dtype=int, device=d), *out],
         device=d,
     )
     angle, speed, turn = (a.numpy() for a in out)
-    host_angle = np.array([turned(s, int(k)) for k in steps])
-    host_speed = np.array([angular_speed(s, int(k)) for k in steps])
+    host_angle = np.array([turned(s.revolutions_per_step, s.ramp_steps, int(k)) for k in steps])
+    host_speed = np.array([angular_speed(s.revolutions_per_step, s.ramp_steps, int(k)) for k in steps])
     np.testing.assert_array_equal(angle, host_angle)
     np.testing.assert_array_equal(speed, host_speed)
     wrapped = np.array([math.fmod(a, 2.0 * math.pi) for a in host_angle])

@@ -44,13 +44,14 @@ def turn_z(angle, vectors):
 
 def test_the_angle_is_the_integral_of_the_ramped_speed():
     s = single("impeller.ramp_steps=300").impeller
+    n, ramp = s.revolutions_per_step, s.ramp_steps
     t = np.linspace(0.0, 1000.0, 200001)
-    omega = np.array([angular_speed(s, v) for v in t])
+    omega = np.array([angular_speed(n, ramp, v) for v in t])
     integral = np.concatenate([[0.0], np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t))])
     for step in (0, 150, 300, 1000):
-        assert turned(s, step) == pytest.approx(integral[np.searchsorted(t, step)], rel=1e-8, abs=1e-12)
-    assert angular_speed(s, 150) == pytest.approx(0.5 * 2.0 * math.pi / 720.0)
-    assert angular_speed(s, 5000) == pytest.approx(2.0 * math.pi / 720.0)
+        assert turned(n, ramp, step) == pytest.approx(integral[np.searchsorted(t, step)], rel=1e-8, abs=1e-12)
+    assert angular_speed(n, ramp, 150) == pytest.approx(0.5 * 2.0 * math.pi / 720.0)
+    assert angular_speed(n, ramp, 5000) == pytest.approx(2.0 * math.pi / 720.0)
 
 
 def test_markers_follow_the_prescribed_angle_and_rigid_rotation(device):
@@ -60,11 +61,11 @@ def test_markers_follow_the_prescribed_angle_and_rigid_rotation(device):
     impeller = Impeller(s, scene.forcing.marker_spacing, RETRACTION, device, history=10)
     markers = impeller_markers(s, scene.forcing.marker_spacing)
     body = markers.positions - RETRACTION * markers.normals
-    centre = np.asarray(s.centre)
+    centre, n, ramp = np.asarray(s.centre), s.revolutions_per_step, s.ramp_steps
     for step in (0, 120, 300, 1000, 1_000_037):
         impeller.clock.fill_(step)
         impeller.place()
-        angle, omega = turned(s, step), angular_speed(s, step)
+        angle, omega = turned(n, ramp, step), angular_speed(n, ramp, step)
         position = centre + turn_z(angle, body)
         assert np.abs(impeller.position.numpy() - position).max() < 5e-5
         assert np.abs(impeller.normal.numpy() - turn_z(angle, markers.normals)).max() < 1e-6
@@ -143,7 +144,9 @@ class StirredSpheres:
         self.quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)).astype(np.float32), dtype=wp.quat, device=device)
         still = wp.zeros(n, dtype=wp.vec3, device=device)
         self.markers.place(pose(self.pos, self.quat, still, still))
-        tip = angular_speed(s, 10**9) * float(np.hypot(*impeller_markers(s, spacing).positions[:, :2].T).max())
+        tip = angular_speed(s.revolutions_per_step, s.ramp_steps, 10**9) * float(
+            np.hypot(*impeller_markers(s, spacing).positions[:, :2].T).max()
+        )
         obstacle = impeller.obstacle()
         options = {"obstacle_speed": 1.01 * stride * tip, "segment_start": None}
         self.parts = Contacts(self.markers, scene.domain.shape, (False,) * 3, RETRACTION, obstacle=obstacle, **options)
@@ -246,7 +249,7 @@ def test_single_phase_tank_pumps_down_and_its_power_is_dissipated(device):
     r = np.hypot(x[:, None, None] - cx, x[None, :, None] - cy) + 0.0 * x[None, None, :]
     disc = (r < 0.5 * s.diameter) & (np.abs(x[None, None, :] - cz) < s.blade_half_height)
     down = float(u[..., 2][disc].mean())
-    power = 2.0 * math.pi * s.speed * row["torque_fluid"]
+    power = 2.0 * math.pi * s.revolutions_per_step * row["torque_fluid"]
     print(
         f"mean axial velocity in the swept disc {down:.3e} (tip speed {s.tip_speed:.3g}); power {power:.5e}, "
         f"dissipation {dissipation:.5e}, ratio {dissipation / power:.4f}; revolution before {previous:.5e} -> "
@@ -271,7 +274,7 @@ def test_creeping_flow_power_number_times_reynolds_is_constant(device):
         sim.observables()
         sim.advance(720)
         s = scene.impeller
-        reynolds = units.impeller_reynolds(s.speed, s.diameter, scene.fluid.viscosity)
+        reynolds = units.impeller_reynolds(s.revolutions_per_step, s.diameter, scene.fluid.viscosity)
         assert reynolds <= 1.0 + 1e-9
         po_re.append(sim.observables()["power_number"] * reynolds)
     print(f"Po Re at nu = 0.1 and 0.05: {po_re[0]:.4f}, {po_re[1]:.4f} ({100 * (po_re[1] / po_re[0] - 1):+.2f} %)")
@@ -347,7 +350,7 @@ def test_check_reports_the_impeller_numbers(capsys):
     lines = {" ".join(line.split()) for line in out.splitlines()}  # columns aligned to the longest key
     for entry in (
         "impeller_diameter 170.07",
-        "impeller_speed 0.00025",
+        "revolutions_per_step 0.00025",
         "steps_per_revolution 4000",
         "tip_speed 0.1335",
         "tip_mach 0.2313",

@@ -21,7 +21,7 @@ def made_up_run(name, sigma=None, seed=0) -> TankRun:
     mostly near 0.01 with one particle far out, so that the pdf has one low bar."""
     rng = np.random.default_rng(seed)
     derived = {
-        "impeller_speed": 0.001,
+        "revolutions_per_step": 0.001,
         "cells": [16, 16, 16],
         "ramp_steps": 0,
         "diameter": 4.0,

@@ -90,7 +90,7 @@ def synthetic_tank(folder, revolutions=150.0, plateau_from=100.0, sigma=50.0):
     n, h, count = 1.0 / 4000, 240.0, 20
     derived = {
         "cells": [251, 251, 240],
-        "impeller_speed": n,
+        "revolutions_per_step": n,
         "impeller_diameter": 170.07,
         "ramp_steps": 4000,
         "diameter": 12.0,

@@ -96,7 +96,7 @@ def test_tank_drive_torque_leaves_through_the_walls(device):
     momentum is periodic."""
     scene = Scene.load(SCENES / "ci_tank_single.toml")
     sim = Simulation(scene, device)
-    quarter = round(0.25 / scene.impeller.speed)
+    quarter = round(0.25 / scene.impeller.revolutions_per_step)
     sim.advance(4 * quarter)
     sim.observables()  # forget the torques so far
     walls, taken = WallLoad(sim.fluid, scene.impeller.centre), []

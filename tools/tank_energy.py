@@ -61,7 +61,7 @@ def balance(scene: Scene, device=None, samples: int = 90) -> dict:
         sim.advance(min(every, scene.steps - sim.steps))
         measured.append(budget.measure())
     dissipation, field = np.mean(measured, axis=0)
-    power = 2.0 * math.pi * scene.impeller.speed * sim.observables()["torque_fluid"]
+    power = 2.0 * math.pi * scene.impeller.revolutions_per_step * sim.observables()["torque_fluid"]
     return {
         "diameter": scene.impeller.diameter,
         "cells": scene.domain.volume,

@@ -41,18 +41,19 @@ MESH_SIDES = 32  # polygon sides of the hub and shaft in the playback mesh
 OVERLAP_SAMPLING = 0.25  # cells between the points of a particle's axis checked against the impeller
 
 
-def turned(settings, step) -> float:
-    """Angle (radians, float64, not wrapped) after `step` steps of the ramped speed."""
-    n, ramp, t = settings.speed, settings.ramp_steps, float(step)
+def turned(n, ramp, step) -> float:
+    """Angle (radians, float64, not wrapped) after `step` steps of an impeller turning `n`
+    revolutions per step once ramped up over `ramp` steps."""
+    t = float(step)
     if t >= ramp:
         return 2.0 * math.pi * n * (t - 0.5 * ramp)
     return 2.0 * math.pi * n * t * t / (2.0 * ramp)
 
 
-def angular_speed(settings, step) -> float:
-    """ω = 2πN min(t / t_r, 1), radians per step."""
-    ramp = settings.ramp_steps
-    return 2.0 * math.pi * settings.speed * (1.0 if step >= ramp else step / ramp)
+def angular_speed(n, ramp, step) -> float:
+    """ω = 2πN min(t / t_r, 1), radians per step, of N = `n` revolutions per step ramped up over
+    t_r = `ramp` steps."""
+    return 2.0 * math.pi * n * (1.0 if step >= ramp else step / ramp)
 
 
 @dataclass(frozen=True)
@@ -299,11 +300,15 @@ class Impeller:
         # bounding capsules of the true surface for the contact search, placed with the markers
         self._template_capsules = capsule_array(impeller_capsules(s), d)
         self.capsules = wp.zeros_like(self._template_capsules)
-        self.marker_speed = angular_speed(s, s.ramp_steps) * float(np.hypot(*markers.positions[:, :2].T).max())
+        self.marker_speed = angular_speed(s.revolutions_per_step, s.ramp_steps, s.ramp_steps) * float(
+            np.hypot(*markers.positions[:, :2].T).max()
+        )
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         drive = self._drive = kernels.Drive()
         drive.centre, drive.clock, drive.ramp = wp.vec3(*self.centre), self.clock, s.ramp_steps
-        drive.rate = 2.0 * math.pi * s.speed  # 2πN, the factor `turned` starts with
+        drive.rate = (
+            2.0 * math.pi * s.revolutions_per_step
+        )  # ω after the ramp, 2πN rad/step: the factor `turned` starts with
         self.history = wp.zeros((int(history), 2), dtype=float, device=d)
         self._cursor = wp.zeros(2, dtype=int, device=d)  # the row of this step, the rows since the last read
         self.retraction = retraction
@@ -386,7 +391,7 @@ class Impeller:
         return slot, recorded
 
     def observables(self, step: int) -> dict:
-        """Series entries: revolutions turned, speed (revolutions per step), the drive torques and
+        """Series entries: revolutions turned, the ramped speed in revolutions per step, the drive torques and
         power numbers averaged over the steps since the last output, and those torques per step
         (NaN past the steps there were)."""
         s = self.settings
@@ -394,10 +399,11 @@ class Impeller:
         per_step = np.full(self.history.shape, np.nan, dtype=np.float32)
         per_step[: len(drive)] = drive
         mean = drive.mean(axis=0) if len(drive) else np.full(2, np.nan)
-        po = units.power_number(mean, s.speed, s.diameter)
+        n, ramp = s.revolutions_per_step, s.ramp_steps
+        po = units.power_number(mean, n, s.diameter)
         return {
-            "impeller_revolutions": np.float64(turned(s, step) / (2.0 * math.pi)),
-            "impeller_speed": np.float64(angular_speed(s, step) / (2.0 * math.pi)),
+            "impeller_revolutions": np.float64(turned(n, ramp, step) / (2.0 * math.pi)),
+            "impeller_speed": np.float64(angular_speed(n, ramp, step) / (2.0 * math.pi)),
             "torque_fluid": np.float64(mean[0]),
             "torque_solids": np.float64(mean[1]),
             "power_number_fluid": np.float64(po[0]),

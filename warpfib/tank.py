@@ -73,7 +73,7 @@ class TankRun:
     @property
     def time_n(self) -> np.ndarray:
         """tN per row: steps times revolutions per step."""
-        return self.step * float(self.derived["impeller_speed"])
+        return self.step * float(self.derived["revolutions_per_step"])
 
     @property
     def height(self) -> float:
@@ -109,7 +109,7 @@ class TankRun:
         where the run has none yet."""
         if start is not None:
             return stationary.window_at(self.time_n, start, length)
-        ramp_end = self.derived["ramp_steps"] * float(self.derived["impeller_speed"])
+        ramp_end = self.derived["ramp_steps"] * float(self.derived["revolutions_per_step"])
         return stationary.stationary_window(self.time_n, list(self.indicators().values()), length, earliest=ramp_end)
 
 
@@ -196,7 +196,7 @@ def mean_power_numbers(run: TankRun, rows) -> dict:
 def power_steps(run: TankRun) -> tuple:
     """(tN, Po fluid, Po solids) at every recorded step (Fig. 13)."""
     d = run.derived
-    n, diameter = d["impeller_speed"], d["impeller_diameter"]
+    n, diameter = d["revolutions_per_step"], d["impeller_diameter"]
     steps, torque = [np.zeros(0, dtype=np.int64)], [np.zeros((0, 2))]
     for previous, step, rows in zip(run.step[:-1], run.step[1:], run.torque_steps[1:]):
         count = int(min(step - previous, len(rows)))

@@ -57,13 +57,13 @@ class ImpellerSettings:
     shaft_diameter: float = 0.0
 
     @property
-    def speed(self) -> float:
-        """N, revolutions per step once ramped up."""
+    def revolutions_per_step(self) -> float:
+        """N once ramped up (its angular speed is 2πN radians per step)."""
         return 1.0 / self.steps_per_revolution
 
     @property
     def tip_speed(self) -> float:
-        return units.tip_speed(self.speed, self.diameter)
+        return units.tip_speed(self.revolutions_per_step, self.diameter)
 
     @property
     def blade_half_height(self) -> float:
@@ -83,15 +83,17 @@ class ImpellerSettings:
         (with heavy particles under gravity) the Shields number θ = N² D² / (g (γ − 1) d)."""
         out = {
             "impeller_diameter": self.diameter,
-            "impeller_speed": self.speed,
+            "revolutions_per_step": self.revolutions_per_step,
             "steps_per_revolution": self.steps_per_revolution,
             "ramp_steps": self.ramp_steps,
             "tip_speed": self.tip_speed,
             "tip_mach": units.mach(self.tip_speed),
-            "impeller_reynolds": units.impeller_reynolds(self.speed, self.diameter, nu),
+            "impeller_reynolds": units.impeller_reynolds(self.revolutions_per_step, self.diameter, nu),
         }
         if particles is not None and gravity > 0.0 and particles.gamma > 1.0:
-            out["shields"] = units.shields(self.speed, self.diameter, gravity, particles.gamma, particles.diameter)
+            out["shields"] = units.shields(
+                self.revolutions_per_step, self.diameter, gravity, particles.gamma, particles.diameter
+            )
         return out
 
 
