@@ -7,6 +7,7 @@ assert (python -m pytest -q -s tests/test_impeller.py).
 
 import dataclasses
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,6 @@ import warp as wp
 from warpfib import units
 from warpfib.bodies import pose
 from warpfib.cli import main
-from warpfib.energy import EnergyBudget
 from warpfib.contacts import Contacts
 from warpfib.impeller import CAPSULE_MARGIN, Impeller, angular_speed, impeller_distance, impeller_markers, turned
 from warpfib.markers import MarkerSet, sphere_template
@@ -24,7 +24,11 @@ from warpfib.scene import Scene
 from warpfib.scene.overrides import assign
 from warpfib.simulation import RETRACTION, Simulation
 
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+sys.path.insert(0, str(ROOT / "tools"))
+from energy_budget import EnergyBudget  # noqa: E402  (a diagnostic of tools/tank_energy.py)
+
 SINGLE = SCENES / "ci_tank_single.toml"
 
 

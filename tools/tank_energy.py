@@ -1,5 +1,5 @@
 """Energy balance of a single-phase tank: the impeller's power 2 pi N Gamma against the viscous
-dissipation of the liquid (warpfib.energy), both averaged over the last revolution, for
+dissipation of the liquid (tools/energy_budget.py), both averaged over the last revolution, for
 scenes/ci_tank_single.toml scaled up by whole factors (same Re = 2 and shape, D = 12 x scale).
 
     python tools/tank_energy.py --device cpu --scale 1
@@ -11,7 +11,7 @@ field's power sum F.u and the dissipation, and the balance split in its two erro
 its convergence order p = log(e_coarse / e_fine) / log(D_fine / D_coarse) from the scale before:
   slip       sum F.u / 2 pi N Gamma: the liquid at the markers lags the impeller (the immersed
              boundary's slip), so the force field does less work than the drive;
-  estimator  dissipation / sum F.u: the strain rate read from the populations (warpfib.energy)
+  estimator  dissipation / sum F.u: the strain rate read from the populations (tools/energy_budget.py)
              misses part of the dissipation where the strain jumps across the blades.
 Their product is dissipation / power.
 """
@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from warpfib.energy import EnergyBudget
+from energy_budget import EnergyBudget
+
 from warpfib.scene import Scene
 from warpfib.scene.overrides import assign
 from warpfib.simulation import Simulation

@@ -1,5 +1,6 @@
-"""Energy budget of the lattice fluid, per cell: viscous dissipation 2 rho nu S:S and the power
-F.u of the force field (device code only).
+"""Energy budget of a `Fluid`: viscous dissipation 2 rho nu S:S and the power F.u of the force
+field per cell, summed in float64 on the host; a diagnostic of tools/tank_energy.py (a stirred
+tank's power against its dissipation), not part of a step.
 
 Read from the stored (post-collision, shifted) populations g and the force F of the collision
 that wrote them: rho = 1 + sum g, rho u = sum g c - F/2 (the collision added F to the
@@ -12,6 +13,7 @@ needs tau != 1 (omega = 1 leaves no non-equilibrium part after the collision).
 
 import functools
 
+import numpy as np
 import warp as wp
 
 from warpfib.kernels.lattice import CX, CY, CZ, WQ, make_lattice_kernels
@@ -56,3 +58,27 @@ def make_energy_budget(storage: str, periodic: tuple, force_field: bool, moving_
         out[k, j, i] = wp.vec2(2.0 * rho * nu * wp.ddot(s, s), wp.dot(fc, u))
 
     return energy_budget
+
+
+class EnergyBudget:
+    """Per-cell dissipation and force power of one fluid (8 B a cell, allocated here)."""
+
+    def __init__(self, fluid):
+        cfg = fluid.config
+        if abs(cfg.tau - 1.0) < 1e-6:
+            raise ValueError("tau = 1 leaves no non-equilibrium part in the stored populations; use tau != 1")
+        self.fluid = fluid
+        self._kernel = make_energy_budget(cfg.storage, cfg.periodic, cfg.force_field, fluid.moving_walls)
+        self._cells = wp.zeros(fluid.grid, dtype=wp.vec2, device=fluid.device)
+
+    def measure(self) -> tuple:
+        """(∫ 2ρν S:S dV, Σ F·u) of the last collision, lattice units."""
+        fl = self.fluid
+        wp.launch(
+            self._kernel,
+            fl.grid,
+            [fl.populations, fl.force, fl.body_force, fl.config.tau, self._cells],
+            device=fl.device,
+        )
+        dissipation, power = self._cells.numpy().reshape(-1, 2).astype(np.float64).sum(axis=0)
+        return float(dissipation), float(power)
