@@ -485,14 +485,26 @@ def rescore(path: Path):
     report(record["runs"])
 
 
+def run_key(run: dict) -> tuple:
+    """What makes two measured runs the same run (a newer one replaces an older one)."""
+    return (
+        run["device"],
+        run["problem"],
+        run["box"],
+        run["d"],
+        run["preset"],
+        json.dumps(run["knobs"], sort_keys=True),
+    )
+
+
 def merge(records: list, table: Path, figure: Path | None):
     """Add the records' measured runs to the table, replacing runs with the same key, and score
     the table anew (a reference comes from all of a device's runs of a problem); `figure`: the
     Pareto plot of the table's runs on the records' devices."""
     known = json.loads(table.read_text()) if table.is_file() else {"runs": []}
-    runs = {prediction.run_key(r): r for r in known["runs"]}
+    runs = {run_key(r): r for r in known["runs"]}
     for record in records:
-        runs |= {prediction.run_key(r): r for r in json.loads(Path(record).read_text())["runs"] if "value" in r}
+        runs |= {run_key(r): r for r in json.loads(Path(record).read_text())["runs"] if "value" in r}
     known["runs"] = sorted(runs.values(), key=lambda r: (r["device"], r["problem"], r["box"] or "", r["d"], label(r)))
     known["references"] = score(known["runs"])
     table.write_text(json.dumps(known, indent=1) + "\n")

@@ -31,18 +31,6 @@ MIN_FITTED = 3  # runs of a problem its own cost model needs (two coefficients a
 NEAR = 1.25  # how far past the measured range (a factor) a scene still counts as near it
 
 
-def run_key(run: dict) -> tuple:
-    """What makes two measured runs the same run (a newer one replaces an older one)."""
-    return (
-        run["device"],
-        run["problem"],
-        run["box"],
-        run["d"],
-        run["preset"],
-        json.dumps(run["knobs"], sort_keys=True),
-    )
-
-
 def load_table(path=TABLE_PATH) -> list:
     return json.loads(Path(path).read_text())["runs"] if Path(path).is_file() else []
 
