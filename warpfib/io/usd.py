@@ -157,7 +157,6 @@ class UsdWriter:
         domain_shape,
         meters_per_unit=1.0,
         time_codes_per_second=DEFAULT_TIME_CODES_PER_SECOND,
-        up_axis="Z",
         seconds_per_step=None,
         steps_per_frame=None,
     ):
@@ -180,7 +179,7 @@ class UsdWriter:
         if steps_per_frame is not None:
             info["warpfib:stepsPerFrame"] = int(steps_per_frame)
         layer.customLayerData = info
-        pxr.UsdGeom.SetStageUpAxis(self.stage, up_axis)
+        pxr.UsdGeom.SetStageUpAxis(self.stage, "Z")  # the layout of the module docstring
         pxr.UsdGeom.SetStageMetersPerUnit(self.stage, meters_per_unit)
         self.stage.SetTimeCodesPerSecond(time_codes_per_second)
         self.stage.SetFramesPerSecond(FRAMES_PER_SECOND)
