@@ -300,15 +300,12 @@ class Impeller:
         # bounding capsules of the true surface for the contact search, placed with the markers
         self._template_capsules = capsule_array(impeller_capsules(s), d)
         self.capsules = wp.zeros_like(self._template_capsules)
-        self.marker_speed = angular_speed(s.revolutions_per_step, s.ramp_steps, s.ramp_steps) * float(
-            np.hypot(*markers.positions[:, :2].T).max()
-        )
+        n, ramp = s.revolutions_per_step, s.ramp_steps
+        self.marker_speed = angular_speed(n, ramp, ramp) * float(np.hypot(*markers.positions[:, :2].T).max())
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         drive = self._drive = kernels.Drive()
-        drive.centre, drive.clock, drive.ramp = wp.vec3(*self.centre), self.clock, s.ramp_steps
-        drive.rate = (
-            2.0 * math.pi * s.revolutions_per_step
-        )  # ω after the ramp, 2πN rad/step: the factor `turned` starts with
+        drive.centre, drive.clock, drive.ramp = wp.vec3(*self.centre), self.clock, ramp
+        drive.rate = 2.0 * math.pi * n  # ω after the ramp (rad/step), the factor `turned` starts with
         self.history = wp.zeros((int(history), 2), dtype=float, device=d)
         self._cursor = wp.zeros(2, dtype=int, device=d)  # the row of this step, the rows since the last read
         self.retraction = retraction
@@ -391,9 +388,9 @@ class Impeller:
         return slot, recorded
 
     def observables(self, step: int) -> dict:
-        """Series entries: revolutions turned, the ramped speed in revolutions per step, the drive torques and
-        power numbers averaged over the steps since the last output, and those torques per step
-        (NaN past the steps there were)."""
+        """Series entries: revolutions turned, the ramped speed (impeller_speed, revolutions per
+        step), the drive torques and power numbers averaged over the steps since the last output,
+        and those torques per step (NaN past the steps there were)."""
         s = self.settings
         drive = self.drive_torque()
         per_step = np.full(self.history.shape, np.nan, dtype=np.float32)
