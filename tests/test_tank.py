@@ -4,6 +4,7 @@
 The tiny tank is scenes/ci_tank.toml (four d = 4 cylinders, D = 10, 16^3).
 """
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -164,6 +165,11 @@ def test_run_from_the_bed_records_power_plots_and_resumes_bit_identically(bed, t
     assert run.steady() is None  # a third of a revolution: no window of 25 yet
     assert main(["plot", str(whole)]) == 0
     assert {p.name for p in (whole / "plots").iterdir()} >= {"tank_height_deflection.png", "tank_power_number.png"}
+    with h5py.File(whole / "series.h5", "r+") as f:  # derived values that name N impeller_speed, as they once did
+        derived = json.loads(f.attrs["derived"])
+        derived["impeller_speed"] = derived.pop("revolutions_per_step")
+        f.attrs["derived"] = json.dumps(derived)
+    assert np.array_equal(TankRun.load(whole).time_n, run.time_n)
 
 
 def test_playback_turns_the_impeller(bed, tmp_path):

@@ -58,9 +58,12 @@ class TankRun:
             def read(name):
                 return s[name][:].astype(np.float64) if name in s else None
 
+            derived = json.loads(f.attrs["derived"])
+            if "impeller_speed" in derived:  # a series written before N was named revolutions_per_step
+                derived.setdefault("revolutions_per_step", derived["impeller_speed"])
             return cls(
                 name=run_dir.name,
-                derived=json.loads(f.attrs["derived"]),
+                derived=derived,
                 step=s["step"][:],
                 revolutions=read("impeller_revolutions"),
                 position=read("position"),
