@@ -407,7 +407,8 @@ def test_a_beam_bent_past_a_slope_of_one_is_forced_as_with_ample_capacity(monkey
     list of 8 nodes a marker; the run then stops for the beam's slope, not for the node list."""
     from warpfib import simulation
     from warpfib.scene import Scene
-    from warpfib.simulation import Simulation, forcing_template
+    from warpfib.markers import forcing_template
+    from warpfib.simulation import Simulation
 
     text = (SCENES / "ci_settling.toml").read_text()
     text = text.replace("\nAr = 4.15 ", "\nAr = 4.15\nsigma = 0.5 ")

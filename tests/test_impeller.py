@@ -22,7 +22,8 @@ from warpfib.impeller import CAPSULE_MARGIN, Impeller, angular_speed, impeller_d
 from warpfib.markers import MarkerSet, sphere_template
 from warpfib.scene import Scene
 from warpfib.scene.overrides import assign
-from warpfib.simulation import RETRACTION, Simulation
+from warpfib.markers import RETRACTION
+from warpfib.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"

@@ -7,7 +7,8 @@ import pytest
 
 from warpfib.bodies import quat_rotate, quat_rotate_inverse
 from warpfib.scene import Scene, SceneError
-from warpfib.simulation import RETRACTION, Simulation
+from warpfib.markers import RETRACTION
+from warpfib.simulation import Simulation
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 CI = (SCENES / "ci_microchannel.toml").read_text()

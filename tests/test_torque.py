@@ -17,7 +17,8 @@ from warpfib.fluid import Fluid, LatticeConfig
 from warpfib.immersed import ImmersedBoundary
 from warpfib.markers import cylinder_template
 from warpfib.scene import Scene
-from warpfib.simulation import RETRACTION, Simulation
+from warpfib.markers import RETRACTION
+from warpfib.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"

@@ -23,7 +23,7 @@ from bench_lattice import device_record  # same directory: run as python tools/s
 from warpfib.fluid import Fluid, LatticeConfig
 from warpfib.immersed import ImmersedBoundary
 from warpfib.markers import sphere_template
-from warpfib.simulation import RETRACTION
+from warpfib.markers import RETRACTION
 
 G = 1e-6  # body force: a particle Reynolds number far below 1
 

@@ -53,7 +53,10 @@ from warpfib.kernels import contact, contact_points, contact_search, fixed_point
 from warpfib.kernels.bodies import Pose
 from warpfib.kernels.lattice import FACES
 from warpfib.markers import MarkerSet
+from warpfib import units
 from warpfib.scene import ContactSettings
+from warpfib.scene.checks import MACH_LIMIT
+from warpfib.scene.model import TIP_SPEED
 
 BLOCK = 128  # threads a block of the chunk and point-motion kernels (1 on CPU)
 CHUNK = 1024  # points a chunk: the work of one block of the select, force and point-motion kernels
@@ -71,6 +74,22 @@ def skin_for(speed: float, obstacle_speed: float = 0.0) -> float:
     `obstacle_speed`: twice the fastest closing speed, so that at those speeds a search comes
     every second step at most."""
     return 2.0 * (speed + max(speed, obstacle_speed))
+
+
+def contact_speed(scene) -> float:
+    """The fastest a body's marker may move, cells a step, for the contact skin: the scene's own
+    estimate of its particles' and liquid's speeds (Scene.speeds, an impeller's blade tip left to
+    `contact_skin`) or the speed of the lattice's Mach limit, whichever is larger (a body that
+    outruns the latter breaks the lattice first)."""
+    speeds = [v for k, v in scene.speeds().items() if k != TIP_SPEED]
+    return max([units.SOUND_SPEED * MACH_LIMIT, *speeds])
+
+
+def contact_skin(scene) -> float:
+    """Cells the contact search of `scene` reaches past the force reach (`skin_for`):
+    its bodies at `contact_speed`, its impeller (the contacts' obstacle) at the blade-tip speed."""
+    tip = 0.0 if scene.impeller is None else scene.impeller.tip_speed
+    return skin_for(contact_speed(scene), tip)
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare by identity
@@ -150,7 +169,7 @@ class Contacts:
     """Contact forces on the markers of a `MarkerSet` (body-major), allocated once.
 
     size: (nx, ny, nz) cells; periodic: three bools, walls are the planes of the other faces.
-    retraction: how far the markers sit inside the true surface (simulation.RETRACTION).
+    retraction: how far the markers sit inside the true surface (markers.RETRACTION).
     settings: Table 2 coefficients (scene [contacts]); whether to build contacts at all is the
     caller's choice (settings.enabled is not read here). obstacle: optional `Obstacle`, body
     index n_bodies. capsule_margin: extra capsule radius per body (scalar or (n_bodies,)) for

@@ -118,7 +118,10 @@ STRAIN_PERCENTILES = (50.0, 90.0, 99.0, 100.0)  # of the fibers' largest joint s
 
 def initial_flags() -> np.ndarray:
     """The flags of a fresh stage (kernels/fiber.py): no bad step, nothing counted."""
-    return np.array([kernels.NO_STEP, kernels.NO_STEP, -1, 0, -1, 0], dtype=np.int32)
+    flags = np.zeros(kernels.FLAGS, dtype=np.int32)
+    flags[[kernels.NONFINITE, kernels.STEEP]] = kernels.NO_STEP
+    flags[[kernels.COUNTED, kernels.CLIP_COUNTED]] = -1
+    return flags
 
 
 class FiberModel:

@@ -8,12 +8,18 @@ device once and places them in the world frame with `warpfib.kernels.markers.pla
 or, given the bent shape, with `place_deformed_markers`.
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
 from warpfib.kernels import markers as kernels
+
+# Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
+# surface lies about 0.3 cells outside the markers (Breugem 2012); with it a sphere's
+# periodic-array drag is within 5 % (tests/test_immersed.py), without it clearly too high.
+RETRACTION = 0.3
 
 GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 
@@ -238,3 +244,19 @@ def _require_positive(**values):
         number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
         if not number or not np.isfinite(value) or value <= 0:
             raise ValueError(f"{name} = {value!r} is not allowed; it must be a finite number > 0")
+
+
+def forcing_template(particles, marker_spacing: float):
+    """The particle's marker template, retracted and sorted by segment (one contiguous range each)."""
+    if particles.shape == "sphere":
+        t = sphere_template(particles.diameter, marker_spacing)
+    else:
+        t = cylinder_template(particles.diameter, particles.length, marker_spacing, particles.segments or 1)
+    order = np.argsort(t.segment, kind="stable")
+    return dataclasses.replace(
+        t,
+        positions=(t.positions - RETRACTION * t.normals)[order],
+        normals=t.normals[order],
+        areas=t.areas[order],
+        segment=t.segment[order],
+    )

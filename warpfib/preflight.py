@@ -32,7 +32,8 @@ from warpfib.scene import SceneError
 from warpfib.scene.placement import AXES
 from warpfib.scene.sections import MAX_STEPS
 from warpfib.scene.tables import MAX_INTEGER, show
-from warpfib.simulation import RETRACTION, contact_skin
+from warpfib.contacts import contact_skin
+from warpfib.markers import RETRACTION
 
 # Bytes a run allocates per item (see memory_estimate for what each holds).
 FORCE_FIELD_BYTES = 12  # a cell: one vec3
@@ -133,7 +134,7 @@ def memory_estimate(scene, processes=1) -> dict:
 
 def contact_reach(scene) -> float:
     """Cells within which the contact search pairs markers (warpfib.contacts): the force reach
-    plus the skin for the scene's speeds (warpfib.simulation.contact_skin)."""
+    plus the skin for the scene's speeds (warpfib.contacts.contact_skin)."""
     return math.hypot(scene.contacts.delta_d, scene.contacts.lam) + contact_skin(scene)
 
 

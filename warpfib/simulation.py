@@ -26,62 +26,21 @@ included (the clock's device array, kernels/clock.py). So every pair of steps la
 same, and `advance` replays a captured pair as a graph (warpfib/replay.py).
 """
 
-import dataclasses
-
 import numpy as np
 import warp as wp
 
 from warpfib import coupling, stages, units
 from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_inertia
-from warpfib.contacts import Contacts, skin_for, template_capsule
+from warpfib.contacts import Contacts, contact_skin, template_capsule
 from warpfib.fiber import VIRTUAL_MASS as FIBER_VIRTUAL_MASS
 from warpfib.fiber import LinearBeamModel, RodModel
 from warpfib.flow import FlowRateControl
 from warpfib.fluid import Fluid
 from warpfib.immersed import ImmersedBoundary, InternalMomentum, body_node_bound
 from warpfib.impeller import Impeller, compact
-from warpfib.markers import MarkerSet, cylinder_template, sphere_template
+from warpfib.markers import RETRACTION, MarkerSet, forcing_template
 from warpfib.replay import PairReplay
-from warpfib.scene.checks import MACH_LIMIT
-from warpfib.scene.model import TIP_SPEED
 from warpfib.state import Named, State
-
-# Markers sit this far inside the surface: with trilinear forcing the effective hydrodynamic
-# surface lies about 0.3 cells outside the markers (Breugem 2012); with it a sphere's
-# periodic-array drag is within 5 % (tests/test_immersed.py), without it clearly too high.
-RETRACTION = 0.3
-
-
-def contact_speed(scene) -> float:
-    """The fastest a body's marker may move, cells a step, for the contact skin: the scene's own
-    estimate of its particles' and liquid's speeds (Scene.speeds, an impeller's blade tip left to
-    `contact_skin`) or the speed of the lattice's Mach limit, whichever is larger (a body that
-    outruns the latter breaks the lattice first)."""
-    speeds = [v for k, v in scene.speeds().items() if k != TIP_SPEED]
-    return max([units.SOUND_SPEED * MACH_LIMIT, *speeds])
-
-
-def contact_skin(scene) -> float:
-    """Cells the contact search of `scene` reaches past the force reach (warpfib.contacts.skin_for):
-    its bodies at `contact_speed`, its impeller (the contacts' obstacle) at the blade-tip speed."""
-    tip = 0.0 if scene.impeller is None else scene.impeller.tip_speed
-    return skin_for(contact_speed(scene), tip)
-
-
-def forcing_template(particles, marker_spacing: float):
-    """The particle's marker template, retracted and sorted by segment (one contiguous range each)."""
-    if particles.shape == "sphere":
-        t = sphere_template(particles.diameter, marker_spacing)
-    else:
-        t = cylinder_template(particles.diameter, particles.length, marker_spacing, particles.segments or 1)
-    order = np.argsort(t.segment, kind="stable")
-    return dataclasses.replace(
-        t,
-        positions=(t.positions - RETRACTION * t.normals)[order],
-        normals=t.normals[order],
-        areas=t.areas[order],
-        segment=t.segment[order],
-    )
 
 
 class Simulation:
