@@ -13,6 +13,14 @@ def pytest_generate_tests(metafunc):
         metafunc.parametrize("device", DEVICES)
 
 
+def pytest_collection_modifyitems(items):
+    """Tests that take `cuda_device` answer to `-k cuda` as the cuda:0 cases of the others do
+    (tools/gpu_runs.sh tests selects them so)."""
+    for item in items:
+        if "cuda_device" in item.fixturenames:
+            item.extra_keyword_matches.add("cuda")
+
+
 @pytest.fixture
 def cuda_device():
     if not wp.get_cuda_device_count():
