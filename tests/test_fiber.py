@@ -444,7 +444,20 @@ def test_marker_velocities_are_the_rate_of_the_bent_marker_positions(device, cla
         wp.array([[10.0, -3.0, 5.0]], dtype=wp.vec3, device=device), identity_quats(1, device), zero3, zero3
     )
     gravity = wp.zeros(1, dtype=wp.vec3d, device=device)
-    rod = RodModel(1, n_s, length, diameter, 100.0, clamped, gravity, 0.0, 1.0, 0.0, 0.5, device=device)
+    rod = RodModel(
+        1,
+        n_s,
+        length,
+        diameter,
+        100.0,
+        clamped,
+        gravity,
+        0.0,
+        bending_stiffness=1.0,
+        beta=0.0,
+        marker_spacing=0.5,
+        device=device,
+    )
     angle = np.cumsum(rng.uniform(-0.3, 0.3, (n_s, 2)), axis=0)
     angle[:, 0] += np.linspace(-1.6, 1.6, n_s)
     if not clamped:

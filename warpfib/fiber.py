@@ -287,27 +287,9 @@ class RodModel(FiberModel):
     out_of_range = "open_joint_steps"
     takes_inside = True
 
-    def __init__(
-        self,
-        n_bodies,
-        n_segments,
-        length,
-        diameter,
-        mass,
-        clamped,
-        gravity,
-        base_radius,
-        bending_stiffness,
-        beta,
-        marker_spacing,
-        substeps=1,
-        capsule_radius=None,
-        device=None,
-        clock=None,
-    ):
-        super().__init__(
-            n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device, clock
-        )
+    def __init__(self, *shared, bending_stiffness, beta, marker_spacing, substeps=1, **options):
+        """shared, options: FiberModel's arguments."""
+        super().__init__(*shared, **options)
         d, n = self.device, self.n_segments
         h = self.length / n
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
@@ -317,8 +299,9 @@ class RodModel(FiberModel):
         rod = self.rod = kernels.Rod()
         rod.stiffness = bending_stiffness / h
         rod.clamp_stiffness = 2.0 * bending_stiffness / h
-        rod.segment_mass = float(mass) / n
-        rod.segment_inertia = float(mass) / n * (self.diameter**2 / 16.0 + h**2 / 12.0)
+        mass = self.geometry.mass
+        rod.segment_mass = mass / n
+        rod.segment_inertia = mass / n * (self.diameter**2 / 16.0 + h**2 / 12.0)
         rod.beta = float(beta)
         rod.dt = 1.0 / substeps
         rod.joint_limit = self.joint_limit
@@ -328,7 +311,7 @@ class RodModel(FiberModel):
             bending_stiffness,
             rod.segment_mass * substeps**2,
             rod.segment_inertia * substeps**2,
-            clamped,
+            self.clamped,
         )
         rod.solve = wp.array(solve, dtype=wp.float64, device=d)
         rod.frame = wp.array(frame, dtype=wp.float64, device=d)
@@ -419,28 +402,12 @@ class LinearBeamModel(FiberModel):
         "the linear beam model holds"
     )
 
-    def __init__(
-        self,
-        n_bodies,
-        n_segments,
-        length,
-        diameter,
-        mass,
-        clamped,
-        gravity,
-        base_radius,
-        bending_stiffness,
-        paper=False,
-        capsule_radius=None,
-        device=None,
-        clock=None,
-    ):
-        super().__init__(
-            n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device, clock
-        )
+    def __init__(self, *shared, bending_stiffness, paper=False, **options):
+        """shared, options: FiberModel's arguments."""
+        super().__init__(*shared, **options)
         d, n = self.device, self.n_segments
         self.paper = bool(paper)
-        operator = BeamOperator(n, self.length, "clamped" if clamped else "free")
+        operator = BeamOperator(n, self.length, "clamped" if self.clamped else "free")
         beam = self.beam = kernels.Linear()
         beam.response = wp.array(
             operator.response / (bending_stiffness * operator.segment_length), dtype=wp.float64, device=d
