@@ -41,6 +41,15 @@ class Constants:
     inertia: wp.array(dtype=wp.vec3d)
 
 
+@wp.struct
+class Segments:
+    """The bodies as ranges of the run's segments (bending pieces; a rigid body is one):
+    body b holds segments first[b] ... first[b] + count[b] - 1 of every per-segment array."""
+
+    first: wp.array(dtype=wp.int32)
+    count: wp.array(dtype=wp.int32)
+
+
 MIDPOINT_TOLERANCE = wp.constant(wp.float64(1e-8))  # relative change of ω* that ends the iteration
 MIDPOINT_MAX_ITERATIONS = wp.constant(50)
 

@@ -1,22 +1,25 @@
 """Loads on the bodies from the fluid, gravity and contacts: one thread a body, in float64.
 
-Segment sums come from the immersed boundary (kernels/ibm.py) and the contacts, ordered by body
-(n_segments per body); each body sums its own in a fixed order, so the result does not depend
-on scheduling.
+Segment sums come from the immersed boundary (kernels/ibm.py) and the contacts, one row a
+segment; each body sums those of its range (kernels/bodies.py `Segments`) in a fixed order, so
+the result does not depend on scheduling.
 """
 
 import warp as wp
 
 from warpfib.kernels import fixed_point
+from warpfib.kernels.bodies import Segments
 
 NO_STEP = wp.constant(2147483647)  # bad_step until some load goes non-finite
 
 
 @wp.func
-def segment_sum(values: wp.array(dtype=wp.vec3), b: int, n_segments: int):
+def segment_sum(values: wp.array(dtype=wp.vec3), ranges: Segments, b: int):
+    """The sum of body b's segment rows, in segment order."""
     total = wp.vec3d()
-    for s in range(n_segments):
-        total += wp.vec3d(values[b * n_segments + s])
+    first = ranges.first[b]
+    for s in range(first, first + ranges.count[b]):
+        total += wp.vec3d(values[s])
     return total
 
 
@@ -31,11 +34,10 @@ def fixed_vec3d(sums: wp.array2d(dtype=wp.int64), b: int):
 @wp.struct
 class SegmentLoads:
     """Loads on the segments of the bodies (world frame; the immersed boundary's or the
-    contacts'), n_segments a body in body order (rows past the bodies' are not read)."""
+    contacts'), one row a segment (rows past the bodies' ranges are not read)."""
 
     force: wp.array(dtype=wp.vec3)
     torque: wp.array(dtype=wp.vec3)
-    n_segments: int
 
 
 @wp.struct
@@ -61,6 +63,7 @@ class Inside:
 
 @wp.kernel(enable_backward=False)
 def filtered_loads(
+    ranges: Segments,
     fluid: SegmentLoads,
     inside: Inside,
     gravity: wp.array(dtype=wp.vec3d),
@@ -74,12 +77,12 @@ def filtered_loads(
         F = sum_s F_s + (I_b - I_b,prev)     T = sum_s T_s + (J_b - J_b,prev)
         F_eff = (F + G + beta F_eff,prev) / (1 + beta)      T_eff = (T + beta T_eff,prev) / (1 + beta)
 
-    with F_s, T_s the fluid's segment loads, I_b, J_b the fluid momentum inside the body (the
+    with F_s, T_s the fluid's loads on the segments of the body's range, I_b, J_b the fluid momentum inside the body (the
     difference only once a previous value is known) and G gravity minus buoyancy. A non-finite
     F or T records the first step it happened in (the clock's, kernels/clock.py) in bad_step[0]."""
     b = wp.tid()
-    f = segment_sum(fluid.force, b, fluid.n_segments)
-    t = segment_sum(fluid.torque, b, fluid.n_segments)
+    f = segment_sum(fluid.force, ranges, b)
+    t = segment_sum(fluid.torque, ranges, b)
     if inside.measured != 0:
         li = fixed_vec3d(inside.sum_linear, b)
         la = fixed_vec3d(inside.sum_angular, b)
@@ -96,8 +99,8 @@ def filtered_loads(
 
 
 @wp.kernel(enable_backward=False)
-def add_segment_loads(load: BodyLoads, segments: SegmentLoads, total: BodyLoads):
-    """total = load + the body's segment sums (the contacts' loads of a sub-step)."""
+def add_segment_loads(ranges: Segments, load: BodyLoads, segments: SegmentLoads, total: BodyLoads):
+    """total = load + the sums over the body's segments (the contacts' loads of a sub-step)."""
     b = wp.tid()
-    total.force[b] = load.force[b] + segment_sum(segments.force, b, segments.n_segments)
-    total.torque[b] = load.torque[b] + segment_sum(segments.torque, b, segments.n_segments)
+    total.force[b] = load.force[b] + segment_sum(segments.force, ranges, b)
+    total.torque[b] = load.torque[b] + segment_sum(segments.torque, ranges, b)

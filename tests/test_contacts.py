@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpfib.bodies import RigidBodies, cylinder_inertia, pose
+from warpfib.bodies import RigidBodies, cylinder_inertia, pose, segment_ranges
 from warpfib.contacts import ContactOverflowError, Contacts, Obstacle, template_capsule
 from warpfib.markers import MarkerSet, MarkerTemplate, cylinder_template, sphere_template
 from warpfib.scene import ContactSettings, Scene, SceneError
@@ -541,6 +541,7 @@ class Dynamics:
             wp.zeros(n, dtype=wp.vec3d, device=device),
         )
         self.total = body_loads(*(wp.zeros(n, dtype=wp.vec3d, device=device) for _ in range(2)))
+        self.segments = segment_ranges(np.ones(n), device)  # the contacts' one range a body
         self.searches = 0
 
     def place(self, flags=None):
@@ -552,7 +553,7 @@ class Dynamics:
         self.place()
         self.contacts.compute(b.position32, b.quat32, body_velocity=b.velocity32, body_omega=b.omega32)
         self.searches += int(self.contacts.search.flag.numpy()[0])
-        advance_in_contact(b, self.contacts, self.load, self.total, 1, self.place)
+        advance_in_contact(b, self.contacts, self.load, self.total, self.segments, self.place)
         self.place()
 
 

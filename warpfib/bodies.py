@@ -64,6 +64,18 @@ def pose(position: wp.array, quat: wp.array, velocity: wp.array, omega: wp.array
     return p
 
 
+def segment_ranges(counts, device=None) -> kernels.Segments:
+    """The bodies' segment ranges (kernels/bodies.py `Segments`), counts[b] segments of body b
+    after those of the bodies before it, on the device."""
+    counts = np.asarray(counts, dtype=np.int32)
+    if counts.ndim != 1 or np.any(counts < 1):
+        raise ValueError(f"segment counts = {counts.tolist()} are not allowed; give each body an integer >= 1")
+    segments = kernels.Segments()
+    segments.first = wp.array(np.cumsum(counts) - counts, dtype=wp.int32, device=device)
+    segments.count = wp.array(counts, dtype=wp.int32, device=device)
+    return segments
+
+
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate (…, 3) vectors by unit quaternions: v + 2w (u × v) + 2 u × (u × v)."""
     u, w = q[..., :3], q[..., 3:]

@@ -1,7 +1,8 @@
 """The body–fluid coupling: each body's load from the fluid, gravity and its contacts, and the
 body update under it (the motion stage of a step, warpfib/simulation.py).
 
-The fluid's load on a body is the sum of its segments' loads from the immersed boundary plus,
+The fluid's load on a body is the sum of the immersed boundary's loads on the segments of its
+range (kernels/bodies.py `Segments`) plus,
 for a free body, the change of the fluid momentum inside it since the last step (Kempe &
 Froehlich); with gravity minus buoyancy it is low-pass filtered by the virtual-mass update
 (VIRTUAL_MASS, kernels/coupling.py `filtered_loads`), and the bodies advance under it, in a scene
@@ -36,16 +37,14 @@ def body_loads(force: wp.array, torque: wp.array):
     return loads
 
 
-def segment_loads(force: wp.array, torque: wp.array, n_segments: int):
-    """Per-segment (force, torque) vec3 device arrays, n_segments a body, as one kernel argument."""
+def segment_loads(force: wp.array, torque: wp.array):
+    """Per-segment (force, torque) vec3 device arrays as one kernel argument."""
     loads = kernels.SegmentLoads()
-    loads.force, loads.torque, loads.n_segments = force, torque, int(n_segments)
+    loads.force, loads.torque = force, torque
     return loads
 
 
-def advance_in_contact(
-    bodies, contacts, load, total, n_segments: int, place, wall_velocity=None, impeller=None, fiber=None
-):
+def advance_in_contact(bodies, contacts, load, total, segments, place, wall_velocity=None, impeller=None, fiber=None):
     """The body update of a step in CONTACT_SUBSTEPS sub-steps, contacts recomputed at each.
 
     Table 2's springs and lubrication over hundreds of marker pairs are far stiffer than the
@@ -54,14 +53,14 @@ def advance_in_contact(
     (`Contacts`, computed for this step) follow the bodies, over the pairs of the last search
     (its skin covers the step). Whether anything touches is known on the device only, so every
     step sub-steps: where nothing is near, the contact kernels return at once and the sub-steps
-    integrate the same load in four parts. total: scratch `body_loads`; n_segments: contact
-    ranges per body; place(flags) moves the markers of the flagged bodies (per-body int32 device
+    integrate the same load in four parts. total: scratch `body_loads`; segments: the bodies'
+    ranges of the contacts' segment loads (kernels/bodies.py `Segments`); place(flags) moves the markers of the flagged bodies (per-body int32 device
     array); impeller: the `Impeller` that is the contacts' obstacle, whose solids torque each
     sub-step adds to (weighted by its share); fiber: the flexible cylinders' rod
     (warpfib/fiber.py, its `load` done for this step), which each sub-step bends under that
     sub-step's contacts before the bodies move (the next sub-step's `place` puts the markers on
     its new shape)."""
-    touching = segment_loads(contacts.segment_force, contacts.segment_torque, n_segments)
+    touching = segment_loads(contacts.segment_force, contacts.segment_torque)
     for k in range(CONTACT_SUBSTEPS):
         if k:
             place(contacts.near)  # the contact forces read only these bodies' markers
@@ -70,15 +69,15 @@ def advance_in_contact(
             fiber.substep(contacts.segment_force, bodies.quat32)
         if impeller is not None:
             impeller.add_solids_torque(contacts.obstacle_total_torque, 1.0 / CONTACT_SUBSTEPS)
-        wp.launch(kernels.add_segment_loads, bodies.n, [load, touching, total], device=bodies.device)
+        wp.launch(kernels.add_segment_loads, bodies.n, [segments, load, touching, total], device=bodies.device)
         bodies.advance(total.force, total.torque, 1.0 / CONTACT_SUBSTEPS)
 
 
 class Coupling:
     """8. The motion stage: each body's filtered load, then the bodies moved under it.
 
-    bodies: RigidBodies; ib: the ImmersedBoundary whose first n_segments-a-body load ranges are
-    the bodies'; internal: the InternalMomentum of free bodies (None: nothing moves the fluid
+    bodies: RigidBodies; ib: the ImmersedBoundary whose first load ranges are the bodies'
+    segments; segments: the bodies' ranges of them (kernels/bodies.py `Segments`); internal: the InternalMomentum of free bodies (None: nothing moves the fluid
     inside); gravity: per-body net gravity, vec3d device array; gamma: the particles' density
     ratio (beta = VIRTUAL_MASS / gamma); clock: the run's Clock (warpfib/state.py). In a scene
     with contacts: contacts, place (the markers stage's `place`), wall_velocity, the impeller
@@ -92,7 +91,7 @@ class Coupling:
         self,
         bodies,
         ib,
-        n_segments: int,
+        segments,
         internal,
         gravity: wp.array,
         gamma: float,
@@ -104,11 +103,11 @@ class Coupling:
         fiber=None,
     ):
         n, d = bodies.n, bodies.device
-        self.bodies, self.n_segments, self.clock = bodies, int(n_segments), clock
+        self.bodies, self.segments, self.clock = bodies, segments, clock
         self.contacts, self.place, self.wall_velocity = contacts, place, wall_velocity
         self.impeller, self.fiber = impeller, fiber
         self.gravity, self.beta = gravity, VIRTUAL_MASS / gamma
-        self.fluid = segment_loads(ib.segment_force, ib.segment_torque, n_segments)
+        self.fluid = segment_loads(ib.segment_force, ib.segment_torque)
         inside = self.inside = kernels.Inside()
         inside.measured, inside.known = int(internal is not None), 0
         if internal is not None:
@@ -125,7 +124,16 @@ class Coupling:
         wp.launch(
             kernels.filtered_loads,
             self.bodies.n,
-            [self.fluid, self.inside, self.gravity, self.beta, self.clock.array, self.load, self.bad_step],
+            [
+                self.segments,
+                self.fluid,
+                self.inside,
+                self.gravity,
+                self.beta,
+                self.clock.array,
+                self.load,
+                self.bad_step,
+            ],
             device=self.bodies.device,
         )
         self.inside.known = self.inside.measured  # from now on the difference to the last step
@@ -137,7 +145,7 @@ class Coupling:
             self.contacts,
             self.load,
             self._total,
-            self.n_segments,
+            self.segments,
             self.place,
             self.wall_velocity,
             self.impeller,

@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from warpfib import coupling, stages, units
-from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_inertia
+from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, segment_ranges, sphere_inertia
 from warpfib.contacts import Contacts, contact_skin, template_capsule
 from warpfib.fiber import VIRTUAL_MASS as FIBER_VIRTUAL_MASS
 from warpfib.fiber import LinearBeamModel, RodModel
@@ -134,6 +134,7 @@ class Simulation:
         shared = None if self.impeller is None else self.impeller.share(n * template.count, n)
         self.markers = MarkerSet([(template, b) for b in range(n)], d, out=shared)
         self.n_segments = template.n_segments
+        self.segments = segment_ranges(np.full(n, self.n_segments), d)  # body b: segments b n_s ... b n_s + n_s - 1
         segment_start = np.concatenate(
             [[0], np.cumsum(np.tile(np.bincount(template.segment, minlength=self.n_segments), n))]
         )
@@ -159,7 +160,7 @@ class Simulation:
         """The motion stage; place: the markers stage's, which its contact sub-steps move markers with."""
         b, fiber = self.bodies, self.fiber
         substepped = fiber if fiber is not None and fiber.substeps > 1 else None
-        parts = (b, self.ib, self.n_segments, self.internal, self.gravity, self.particles.gamma, self.clock)
+        parts = (b, self.ib, self.segments, self.internal, self.gravity, self.particles.gamma, self.clock)
         return coupling.Coupling(*parts, self.contacts, place, self.fluid.wall_velocity, self.impeller, substepped)
 
     def _build_contacts(self, scene, segment_start) -> Contacts:
