@@ -17,16 +17,17 @@ from warpfib.kernels.fiber import Shape
 @wp.struct
 class Templates:
     """The markers' templates: per distinct template row its body-frame position, normal and
-    bending segment; per body start (its template's first row) and offsets (its first marker);
-    per marker its body; n_segments, the rows a body has in per-segment arrays."""
+    bending segment; per body start (its template's first row), offsets (its first marker) and
+    first_segment (the row of its first segment in per-segment arrays, warpfib/markers.py
+    `MarkerSet`); per marker its body."""
 
     position: wp.array(dtype=wp.vec3)
     normal: wp.array(dtype=wp.vec3)
     segment: wp.array(dtype=wp.int32)
     start: wp.array(dtype=wp.int32)
     offsets: wp.array(dtype=wp.int32)
+    first_segment: wp.array(dtype=wp.int32)
     body: wp.array(dtype=wp.int32)
-    n_segments: int
 
 
 @wp.struct
@@ -78,7 +79,7 @@ def place_deformed_markers(
     pose: Pose,
     out: Placed,
 ):
-    """As `place_markers`, after the marker's bending segment s (row b · n_segments + its
+    """As `place_markers`, after the marker's bending segment s (row first_segment[b] + its
     template segment) moved it in the body frame: p' = R_s p + t_s, n' = R_s n, with the
     velocity of that motion at p', v_s + ω_s × p' (kernels/fiber.py, `Shape`), added to the
     rigid-body one."""
@@ -87,7 +88,7 @@ def place_deformed_markers(
     if selected != 0 and body_selected[b] == 0:
         return
     row = template_row(templates, m, b)
-    s = b * templates.n_segments + templates.segment[row]
+    s = templates.first_segment[b] + templates.segment[row]
     qs = shape.quat[s]
     p = shape.offset[s] + wp.quat_rotate(qs, templates.position[row])
     v = shape.velocity[s] + wp.cross(shape.omega[s], p)

@@ -146,23 +146,39 @@ def test_zero_deflection_places_the_rigid_markers(device):
 
 def test_deformed_kernel_matches_the_numpy_reference(device):
     # float32 on the device against float64 numpy: 2e-5 absolute at |x| <~ 35 (as place_markers);
-    # velocities u = V + ω × r + R (v_s + ω_s × p') with random segment velocities
-    n_s = 10
+    # velocities u = V + ω × r + R (v_s + ω_s × p') with random segment velocities. The bodies'
+    # segments follow each other, 3, 1, 5 and 3 a body: a marker reads its own body's rows.
     rng = np.random.default_rng(8)
-    cylinder = cylinder_template(DIAMETER, LENGTH, n_segments=n_s)  # bodies 0 and 2 share its rows
-    templates = {0: cylinder, 1: sphere_template(3.0), 2: cylinder}
+    short = cylinder_template(DIAMETER, LENGTH, n_segments=3)  # bodies 0 and 3 share its rows
+    templates = {0: short, 1: sphere_template(3.0), 2: cylinder_template(DIAMETER, LENGTH, n_segments=5), 3: short}
     markers = MarkerSet([(t, b) for b, t in templates.items()], device)
-    assert markers.n_segments == n_s
-    values, body_pose = upload_pose(rng, 3, device)
-    offset, quat, _ = linear_shape(deflections(n_s, peak=0.5 * DIAMETER, seed=9), device)
-    segment_velocity, segment_omega = rng.normal(size=offset.shape), rng.normal(size=offset.shape)
-    markers.place(body_pose, upload_shape(offset, quat, segment_velocity, segment_omega, device))
+    assert markers.segment_counts.tolist() == [3, 1, 5, 3] and markers.n_segment_rows == 12
+    values, body_pose = upload_pose(rng, len(templates), device)
+    offset, quat = {}, {}  # per body its segments' motion
+    for b, t in templates.items():
+        if t.n_segments == 1:  # the sphere's one segment: turned and moved as a whole
+            offset[b], quat[b] = rng.normal(size=(1, 3)), rng.normal(size=(1, 4))
+            quat[b] /= np.linalg.norm(quat[b])
+        else:
+            bent = linear_shape(deflections(t.n_segments, peak=0.5 * DIAMETER, seed=9 + b, n_bodies=1), device)
+            offset[b], quat[b] = bent[0][0], bent[1][0]
+    segment_velocity, segment_omega = rng.normal(size=(2, 12, 3))
+    rows = np.cumsum([0] + markers.segment_counts.tolist())
+    shape = upload_shape(
+        np.concatenate(list(offset.values())),
+        np.concatenate(list(quat.values())),
+        segment_velocity,
+        segment_omega,
+        device,
+    )
+    markers.place(body_pose, shape)
 
     position, normal, velocity = [], [], []
     for b, t in templates.items():
         local = deform(t.positions, t.segment, offset[b], quat[b])
         local_normal = quat_rotate(quat[b][t.segment], t.normals.astype(np.float64))
-        local_velocity = segment_velocity[b][t.segment] + np.cross(segment_omega[b][t.segment], local)
+        own = slice(rows[b], rows[b + 1])
+        local_velocity = segment_velocity[own][t.segment] + np.cross(segment_omega[own][t.segment], local)
         body_quat = np.broadcast_to(values["quat"][b], (t.count, 4))
         r = quat_rotate(body_quat, local)
         position.append(values["position"][b] + r)
@@ -186,7 +202,7 @@ def test_place_rejects_short_poses_and_shapes():
     shape = upload_shape(still, np.tile([0.0, 0.0, 0.0, 1.0], (1, 4, 1)), still, still, "cpu")
     shape.omega = wp.zeros(3, dtype=wp.vec3, device="cpu")
     with pytest.raises(
-        ValueError, match=r"shape\.omega has 3 entries; this marker set needs 4 \(n_bodies · n_segments\)"
+        ValueError, match=r"shape\.omega has 3 entries; this marker set needs 4 \(the bodies' segments\)"
     ):
         markers.place(body_pose, shape)
     shape.omega = None

@@ -150,6 +150,9 @@ def test_place_markers_is_the_rigid_motion_of_each_template(device):
     assert np.array_equal(markers.body.numpy(), body)
     local = np.concatenate([templates[b].positions for b in sorted(templates)]).astype(np.float64)
     local_normal = np.concatenate([templates[b].normals for b in sorted(templates)]).astype(np.float64)
+    # the bodies' segments in body order (1, 0, 4, 0, 1 a body): each marker's row of per-segment arrays
+    assert markers.segment_counts.tolist() == [1, 0, 4, 0, 1] and markers.n_segment_rows == 6
+    assert markers.first_segment.numpy().tolist() == [0, 1, 1, 5, 5]
     row = markers.template_start.numpy()[body] + np.arange(len(body)) - markers.offsets.numpy()[body]
     assert np.array_equal(
         markers.template_segment.numpy()[row], np.concatenate([templates[b].segment for b in sorted(templates)])

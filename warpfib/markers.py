@@ -146,8 +146,10 @@ class MarkerSet:
     template_normal (body frame) and template_segment, its rows; per marker: body; per body
     (0 … max index): offsets (first marker), count (0 for a body without markers) and
     template_start (the first row of its template): marker m of body b reads row
-    template_start[b] + m − offsets[b]. n_segments is the largest of the templates; a marker's
-    segment s is row b · n_segments + s of per-segment arrays of n_bodies · n_segments.
+    template_start[b] + m − offsets[b]. The bodies' bending segments follow each other in body
+    order, segment_counts[b] (its template's n_segments, 0 without markers) a body,
+    n_segment_rows in all: a marker of template segment s on body b has for good the row
+    first_segment[b] + s (the segments of the bodies before b, plus s) of per-segment arrays.
     `place` writes the world-frame position, normal and velocity of every marker. out: arrays
     (position, normal, velocity) of at least n_markers to place into, e.g. shared with other
     markers that one immersed boundary forces together (their heads are used) [allocated here].
@@ -166,7 +168,9 @@ class MarkerSet:
         counts[list(self.templates)] = [t.count for t in self.templates.values()]
         self.n_markers = int(counts.sum())
         templates = list(self.templates.values())
-        self.n_segments = max(t.n_segments for t in templates)
+        self.segment_counts = np.zeros(self.n_bodies, dtype=np.int32)
+        self.segment_counts[list(self.templates)] = [t.n_segments for t in templates]
+        self.n_segment_rows = int(self.segment_counts.sum())
 
         def upload(values, dtype):
             return wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device)
@@ -183,6 +187,7 @@ class MarkerSet:
         self.template_position = upload(np.concatenate([t.positions for t in distinct]), wp.vec3)
         self.template_normal = upload(np.concatenate([t.normals for t in distinct]), wp.vec3)
         self.template_segment = upload(np.concatenate([t.segment for t in distinct]), wp.int32)
+        self.first_segment = upload(np.cumsum(self.segment_counts) - self.segment_counts, wp.int32)
         self.body = upload(np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts), wp.int32)
         if out is None:
             out = [wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device) for _ in range(3)]
@@ -190,7 +195,7 @@ class MarkerSet:
         rows = self._rows = kernels.Templates()  # the arrays above, as the kernels take them
         rows.position, rows.normal, rows.segment = self.template_position, self.template_normal, self.template_segment
         rows.start, rows.offsets, rows.body = self.template_start, self.offsets, self.body
-        rows.n_segments = self.n_segments
+        rows.first_segment = self.first_segment
         placed = self._placed = kernels.Placed()
         placed.position, placed.normal, placed.velocity = self.position, self.normal, self.velocity
 
@@ -198,9 +203,9 @@ class MarkerSet:
         """Markers to the world frame at the bodies' pose (kernels/bodies.py `Pose`, float32,
         world frame, at least n_bodies rows: `RigidBodies.pose`, or `warpfib.bodies.pose`).
 
-        shape: the bent shape (kernels/fiber.py `Shape`, body frame, at least n_bodies ·
-        n_segments rows of offset, quat, velocity and omega: the fibers' `shape`), row body ·
-        n_segments + segment: each marker first moves in the body frame to p' = R_s p + t_s and
+        shape: the bent shape (kernels/fiber.py `Shape`, body frame, at least n_segment_rows
+        rows of offset, quat, velocity and omega: the fibers' `shape`), a marker's row
+        first_segment[body] + its template segment: each marker first moves in the body frame to p' = R_s p + t_s and
         takes that motion's velocity v_s + ω_s × p' too [None: the bodies are rigid].
         bodies: per-body int32 flags; only the markers of flagged bodies move (the others keep
         their places) [all].
@@ -210,8 +215,8 @@ class MarkerSet:
         if shape is None:
             kernel, inputs = kernels.place_markers, [self._rows, *selection, pose, self._placed]
         else:
-            needed = self.n_bodies * self.n_segments
-            _require_rows(shape, "shape", ("offset", "quat", "velocity", "omega"), needed, "n_bodies · n_segments")
+            fields = ("offset", "quat", "velocity", "omega")
+            _require_rows(shape, "shape", fields, self.n_segment_rows, "the bodies' segments")
             kernel, inputs = kernels.place_deformed_markers, [self._rows, *selection, shape, pose, self._placed]
         wp.launch(kernel, dim=self.n_markers, inputs=inputs, device=self.device)
 

@@ -133,8 +133,8 @@ class Simulation:
         template = forcing_template(p, scene.forcing.marker_spacing)
         shared = None if self.impeller is None else self.impeller.share(n * template.count, n)
         self.markers = MarkerSet([(template, b) for b in range(n)], d, out=shared)
+        self.segments = segment_ranges(self.markers.segment_counts, d)  # the markers' rows of per-segment arrays
         self.n_segments = template.n_segments
-        self.segments = segment_ranges(np.full(n, self.n_segments), d)  # body b: segments b n_s ... b n_s + n_s - 1
         segment_start = np.concatenate(
             [[0], np.cumsum(np.tile(np.bincount(template.segment, minlength=self.n_segments), n))]
         )
