@@ -69,12 +69,13 @@ class Nodes:
 @wp.struct
 class MarkerChunks:
     """The markers in chunks of one segment's, a block each: chunk c is markers start[c] ..
-    start[c + 1] - 1 of segment[c], of body[c]; per marker its weight dV_m; per segment the
-    fixed-point sums of its load, force and torque, which the chunks add to."""
+    start[c + 1] - 1 of segment[c]; per segment body, the body whose centre its torque is about,
+    and the fixed-point sums of its load, force and torque, which the chunks add to; per marker
+    its weight dV_m."""
 
     start: wp.array(dtype=int)
-    body: wp.array(dtype=int)
     segment: wp.array(dtype=int)
+    body: wp.array(dtype=int)
     weight: wp.array(dtype=float)
     force: wp.array2d(dtype=wp.int64)
     torque: wp.array2d(dtype=wp.int64)
@@ -227,7 +228,7 @@ def force_markers(
     The owning block holds every stencil node of its markers (its ghost planes included), so
     the nodes that took a share are the whole grid's. centre: per body, the point torques are about."""
     ch, t = wp.tid()
-    x_b = centre[chunks.body[ch]]
+    x_b = centre[chunks.body[chunks.segment[ch]]]
     f = vec3l()
     tq = vec3l()
     bad = int(0)

@@ -262,6 +262,27 @@ def test_node_list_forcing_matches_the_full_grid_formula(device):
     np.testing.assert_allclose(ib.segment_torque.numpy(), torque, rtol=0, atol=2e-6 * np.abs(torque).max())
 
 
+def test_a_load_range_takes_its_torque_about_the_body_it_belongs_to_now(device):
+    """segment_body is read on the device each step: the middle range of a cylinder handed to a
+    second body keeps its force (the same fixed-point sum) and takes its torque about that
+    body's centre, T' = T + (X_0 - X_1) x F, to float32 round-off of the marker levers; the
+    other ranges keep their loads exactly."""
+    fluid, ib, (pos, target, centre), _ = cylinder_near_wall(device)
+    ib.apply(pos, target, centre)
+    force, torque = ib.segment_force.numpy().copy(), ib.segment_torque.numpy().copy()
+    shift = np.array([1.5, -2.0, 0.7], np.float32)
+    centres = wp.array(np.stack([centre.numpy()[0], centre.numpy()[0] + shift]), dtype=wp.vec3, device=device)
+    ib.segment_body.assign(np.array([0, 1, 0], np.int32))
+    ib.apply(pos, target, centres)
+    assert np.array_equal(ib.segment_force.numpy(), force)
+    moved = ib.segment_torque.numpy()
+    assert np.array_equal(moved[[0, 2]], torque[[0, 2]])
+    expected = torque[1] + np.cross(-shift.astype(np.float64), force[1])
+    assert np.abs(expected - torque[1]).max() > 0.1 * np.abs(torque[1]).max()  # the shift matters
+    # 1.4e-7 of |T'| measured on the CPU (`python3 -m pytest -q tests/test_immersed.py -k belongs_to_now`)
+    np.testing.assert_allclose(moved[1], expected, rtol=0, atol=1e-6 * np.abs(expected).max())
+
+
 def test_the_load_is_what_the_fluid_receives_next_to_a_wall(device):
     """Markers whose stencils lose nodes beyond a wall: the body's recorded force and torque are
     minus the force field's sum and its torque about the body centre, to float32 round-off (a

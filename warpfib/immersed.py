@@ -26,7 +26,7 @@ STENCIL_REACH = 1.5 * np.sqrt(3.0)  # a stencil node's cell lies within this of 
 
 SLOT_BYTES = 4  # a cell: the slot map
 NODE_BYTES = 44  # a listed node: its cell 4, (u*, rho) 16, fixed-point force sums 24
-CHUNK_BYTES = 12  # a chunk of markers: first marker, body, segment
+CHUNK_BYTES = 12  # a chunk of markers: first marker, segment; a load range (one chunk or more): body
 
 
 def shell_node_bound(shape: str, diameter: float, length: float, segments: int, retraction: float) -> int:
@@ -86,6 +86,9 @@ class ImmersedBoundary:
     """Direct forcing of marker velocities onto a Fluid (which must have a force field).
 
     weight: per marker dV_m (numpy, or a float32 device array used without a copy).
+    segment_start: the load ranges' first markers, and the end; segment_body: per range the
+    body (the row of the centres `apply` is given) its torque is about, on the device as
+    `segment_body`.
 
     node_capacity: how many stencil nodes the step's list holds (default: every marker's 8,
     or every cell, whichever is fewer; `shell_node_bound` gives a tighter one per body, which no
@@ -130,7 +133,8 @@ class ImmersedBoundary:
         chunks = self._chunks = ibm.MarkerChunks()
         chunks.start = wp.array(np.array(starts + [n], np.int32), dtype=int, device=d)
         chunks.segment = wp.array(np.array(segments, np.int32), dtype=int, device=d)
-        chunks.body = wp.array(np.asarray(segment_body, np.int32)[segments], dtype=int, device=d)
+        # per load range the body its torque is about, read by every step's forcing
+        self.segment_body = chunks.body = wp.array(np.asarray(segment_body, np.int32), dtype=int, device=d)
         chunks.weight = self.weight
         chunks.force, chunks.torque = self._loads[0], self._loads[1]
         cfg = fluid.config
@@ -200,7 +204,7 @@ class ImmersedBoundary:
                 fl.comm.exchange_planes(fl.force, fl.block)  # the ghost nodes' sums are the neighbours'
             wp.launch_tiled(
                 ibm.force_markers,
-                dim=[self._chunks.body.shape[0]],
+                dim=[self._chunks.segment.shape[0]],
                 inputs=[self._chunks, pos, target, body_pos, self.block, nodes, field, int(it == 0)],
                 block_dim=self._chunk_block,
                 device=d,
