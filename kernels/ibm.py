@@ -40,7 +40,7 @@ import warp as wp
 
 from warpfib.kernels import fixed_point
 from warpfib.kernels.block import BlockGrid, local_plane, own_plane, owns_height
-from warpfib.kernels.bodies import Pose
+from warpfib.kernels.bodies import Pose, Segments
 from warpfib.kernels.fiber import Shape
 from warpfib.kernels.fixed_point import fixed, vec3l
 from warpfib.kernels.lattice import make_lattice_kernels
@@ -84,14 +84,14 @@ class MarkerChunks:
 @wp.struct
 class Solids:
     """The bodies the fluid momentum is summed inside, and the sums. Per body its radius, half
-    length and sphere (1) or cylinder (0); segments: the bending segments of a cylinder (its bent
-    shape: kernels/fiber.py Shape). Fixed-point sums (kernels/fixed_point.py): linear[b],
-    angular[b] (about the body centre) and, bent, segment_linear[b segments + s]."""
+    length and sphere (1) or cylinder (0); segments: bent cylinders' ranges of bending segments
+    (their bent shape's rows, kernels/fiber.py Shape). Fixed-point sums (kernels/fixed_point.py):
+    linear[b], angular[b] (about the body centre) and, bent, segment_linear per segment row."""
 
     radius: wp.array(dtype=float)
     half_length: wp.array(dtype=float)
     sphere: wp.array(dtype=int)
-    segments: int
+    segments: Segments
     linear: wp.array2d(dtype=wp.int64)
     angular: wp.array2d(dtype=wp.int64)
     segment_linear: wp.array2d(dtype=wp.int64)
@@ -382,9 +382,10 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     segment transform (the Shape's offset and quat, as for the markers); each piece sums over
     its own bounding box the cells it is the nearest piece to (among itself and its two
     neighbours), so every cell counts once, and adds its linear momentum to its own row of
-    segment_linear (b n_s + s) too. Otherwise the body is one cylinder (or sphere).
-    One block reduces a chunk of a piece's box (`cells`: chunk_size cells a chunk, `chunks` of
-    them a piece) and adds it to the body's linear[b], angular[b] (Solids):
+    segment_linear (the body's first segment + s) too. Otherwise the body is one cylinder (or
+    sphere). One block reduces a chunk of a piece's box (`cells`: chunk_size cells a chunk,
+    `chunks` of them a piece; blocks past a body's pieces return at once) and adds it to the
+    body's linear[b], angular[b] (Solids):
     fixed-point sums of each cell's share (the same whatever order the blocks add in), over the
     cells of the block's own planes (on one slab of a decomposed lattice, its share of the body);
     a cell whose momentum is not finite is counted in linear's NONFINITE column instead.
@@ -404,17 +405,23 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         chunk_size = cells.chunk_size
         s = column // chunks
         chunk = column - s * chunks
+        pieces = int(1)
+        first = int(0)
+        if wp.static(bent):
+            pieces = solids.segments.count[b]
+            if s >= pieces:
+                return
+            first = solids.segments.first[b]
         centre = pose.position[b]
         q = pose.quat[b]
         r_b = solids.radius[b]
         half = solids.half_length[b]
-        segments = solids.segments
-        piece_half = half / float(segments)
+        piece_half = half / float(pieces)
         x_mid = -half + (2.0 * float(s) + 1.0) * piece_half
         piece_centre = centre
         piece_quat = q
         if wp.static(bent):
-            row = b * segments + s
+            row = first + s
             piece_centre = centre + wp.quat_rotate(
                 q, shape.offset[row] + wp.quat_rotate(shape.quat[row], wp.vec3(x_mid, 0.0, 0.0))
             )
@@ -439,21 +446,21 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             elif wp.static(bent):
                 # The cylinder about this segment's axis, capped at the body's own ends only; a
                 # neighbour segment whose axial range the cell lies closer to owns the cell.
-                row = b * segments + s
+                row = first + s
                 p = wp.quat_rotate_inv(shape.quat[row], y - shape.offset[row])
                 sdf = wp.sqrt(p[1] * p[1] + p[2] * p[2]) - r_b
                 if s == 0:
                     sdf = wp.max(sdf, -half - p[0])
-                if s == segments - 1:
+                if s == pieces - 1:
                     sdf = wp.max(sdf, p[0] - half)
                 excess = wp.max(wp.abs(p[0] - x_mid) - piece_half, 0.0)
                 for n in range(2):
                     o = s - 1 + 2 * n
-                    if sdf < 0.5 and o >= 0 and o < segments:  # (beyond 0.5 the cell is outside anyway)
+                    if sdf < 0.5 and o >= 0 and o < pieces:  # (beyond 0.5 the cell is outside anyway)
                         other = axial_excess(
                             y,
-                            shape.offset[row - s + o],
-                            shape.quat[row - s + o],
+                            shape.offset[first + o],
+                            shape.quat[first + o],
                             x_mid + float(o - s) * 2.0 * piece_half,
                             piece_half,
                         )
@@ -484,7 +491,7 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             if bs[0] != 0:
                 wp.atomic_add(solids.linear, b, fixed_point.NONFINITE, wp.int64(bs[0]))
             if wp.static(bent):
-                row = b * segments + s
+                row = first + s
                 fixed_point.add_fixed(solids.segment_linear, row, si[0])
                 if bs[0] != 0:
                     wp.atomic_add(solids.segment_linear, row, fixed_point.NONFINITE, wp.int64(bs[0]))

@@ -8,8 +8,10 @@ import pytest
 import warp as wp
 from shapes import linear_shape
 
+from warpfib.bodies import segment_ranges
 from warpfib.fluid import Fluid, LatticeConfig
 from warpfib.immersed import ImmersedBoundary, InternalMomentum
+from warpfib.kernels import fixed_point
 from warpfib.markers import cylinder_template, sphere_template
 
 RETRACTION = 0.3  # markers sit 0.3 cells inside the surface (Breugem 2012)
@@ -507,6 +509,41 @@ def bent_body_moments(offset, turn, radius, length, step=0.2):
     return inside.sum() * step**3, y[inside].sum(axis=0) * step**3
 
 
+def test_internal_momentum_of_bodies_of_different_segment_ranges(device):
+    """Two straight cylinders of 3 and 5 segments (lengths 9 and 15) in a uniform stream: as the
+    union of their pieces they hold exactly the momentum of the whole cylinders (the same cells,
+    fixed point), each body's segment rows (its range: 0-2, 3-7) add up to its own, and each
+    piece holds its share, rho U V / pieces, within 10 % (the cells its ends and side cut:
+    7.5 % at most, measured on the CPU)."""
+    dev = wp.get_device(device)
+    shape, velocity = (30, 20, 14), np.array([0.01, 0.002, -0.003])
+    fluid = Fluid(LatticeConfig(shape, 0.8, force_field=True), device)
+    fluid.set_equilibrium(1.0, np.broadcast_to(velocity, (*shape, 3)))
+    counts, halves = [3, 5], [4.5, 7.5]
+    turn = np.array([[0.0, 0.0, np.sin(0.2), np.cos(0.2)], [0.1, 0.0, np.sin(-0.4), 0.0]])
+    turn /= np.linalg.norm(turn, axis=1, keepdims=True)
+    pose = (
+        wp.array([[9.3, 6.1, 7.2], [16.8, 13.4, 6.9]], dtype=wp.vec3, device=dev),
+        wp.array(turn, dtype=wp.quat, device=dev),
+    )
+    straight = (
+        wp.zeros(8, dtype=wp.vec3, device=dev),
+        wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (8, 1)), dtype=wp.quat, device=dev),
+    )
+    pieces = InternalMomentum(fluid, [2.0, 2.0], halves, [0, 0], segments=segment_ranges(counts, dev))
+    whole = InternalMomentum(fluid, [2.0, 2.0], halves, [0, 0])
+    pieces.measure(*pose, *straight)
+    whole.measure(*pose)
+    np.testing.assert_array_equal(pieces.linear.numpy(), whole.linear.numpy())
+    np.testing.assert_array_equal(pieces.angular.numpy(), whole.angular.numpy())
+    rows = pieces.segment_linear.numpy()
+    assert rows.shape[0] == 8
+    for b, own in enumerate((slice(0, 3), slice(3, 8))):
+        np.testing.assert_array_equal(rows[own].sum(axis=0), pieces.linear.numpy()[b])
+        share = velocity[0] * np.pi * 2.0**2 * 2.0 * halves[b] / counts[b]
+        np.testing.assert_allclose(rows[own, 0] * fixed_point.RESOLUTION, share, rtol=0.1)
+
+
 def test_internal_momentum_follows_the_bent_shape(device):
     """A bent fiber (one-sided bow, delta w / d = 0.6, centroid 1.1 cells off its centre) turning
     rigidly about its centre, in a fluid turning with it: the fluid inside has momentum
@@ -531,7 +568,7 @@ def test_internal_momentum_follows_the_bent_shape(device):
         wp.array(offset[0].astype(np.float32), dtype=wp.vec3, device=dev),
         wp.array(turn[0].astype(np.float32), dtype=wp.quat, device=dev),
     )
-    bent = InternalMomentum(fluid, [d / 2], [length / 2], [0], segments=n_s)
+    bent = InternalMomentum(fluid, [d / 2], [length / 2], [0], segments=segment_ranges([n_s], dev))
     straight = InternalMomentum(fluid, [d / 2], [length / 2], [0])
     for angle in (0.3, 0.7):
         q = np.array([0.0, 0.0, np.sin(angle / 2), np.cos(angle / 2)])

@@ -230,37 +230,44 @@ class ImmersedBoundary:
 class InternalMomentum:
     """Fluid momentum inside each body (Kempe & Froehlich 2012), summed on the device.
 
-    Bodies are cylinders (axis = body x) or spheres; cylinders of `segments` > 1 bending
-    segments are measured over their bent shape (the segment transforms given to `measure`).
+    Bodies are cylinders (axis = body x) or spheres; given `segments`, the bodies' ranges of
+    bending segments (kernels/bodies.py `Segments`), the cylinders are measured over their bent
+    shape (the segment transforms given to `measure`, one row a segment), each as the union of
+    its range's pieces.
     Each step `measure()` fills `linear` and `angular` (n, 4), about the body centre, from the
     velocity the next collision sees, in fixed point with a count of non-finite cells
     (kernels/fixed_point.py: summed over the slabs of a decomposed lattice, the whole grid's);
-    `totals()` reads them as floats. Bent cylinders also fill `segment_linear` (n segments, 4),
-    the linear momentum inside each segment (the rod's, warpfib/fiber.py).
+    `totals()` reads them as floats. Bent cylinders also fill `segment_linear` (a row a
+    segment, 4), the linear momentum inside each segment (the rod's, warpfib/fiber.py).
     """
 
     BLOCK = 256
     CHUNK = 4096  # cells per block
 
-    def __init__(self, fluid, radius, half_length, sphere, segments=1):
+    def __init__(self, fluid, radius, half_length, sphere, segments=None):
         self.fluid = fluid
         d = fluid.device
         self.n = len(radius)
-        self.segments = int(segments)
+        bent = self.bent = segments is not None
         solids = self._solids = ibm.Solids()
         solids.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
         solids.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
         solids.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
-        solids.segments = self.segments
+        pieces = np.ones(self.n, np.int64)
+        segment_rows = 0
+        if bent:
+            solids.segments = segments
+            pieces = segments.count.numpy().astype(np.int64)
+            segment_rows = int((segments.first.numpy() + pieces).max())
+        self.pieces = int(pieces.max())  # the most of a body: the chunks of their boxes, a block each
         # Every orientation's box of a piece has half sides h <= |(piece half length, radius)| + 1,
         # so at most floor(2 h) + 3 cells a side (one more against float32 rounding).
-        piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / self.segments)
+        piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / pieces)
         side = np.floor(2.0 * (np.hypot(piece, radius) + 1.0)) + 4
         self.chunks = int(-(-(int(side.max()) ** 3) // self.CHUNK))
         self._cells = make_cell_reduction(fluid.config.storage)()  # its fields: the fluid's at each measure
         self._cells.chunk_size, self._cells.chunks = self.CHUNK, self.chunks
-        bent = self.segments > 1
-        rows = self.n * (2 + (self.segments if bent else 0))  # linear, angular, then the segments' linear
+        rows = 2 * self.n + segment_rows  # linear, angular, then the segments' linear
         self._sums = wp.zeros((rows, fixed_point.COUNTED), dtype=wp.int64, device=d)
         self.linear, self.angular = self._sums[: self.n], self._sums[self.n : 2 * self.n]
         self.segment_linear = self._sums[2 * self.n :] if bent else self._sums[:1]  # (a placeholder if not bent)
@@ -272,11 +279,9 @@ class InternalMomentum:
 
     def measure(self, body_pos: wp.array, body_quat: wp.array, segment_offset=None, segment_quat=None):
         """Fill linear/angular from the bodies' float32 positions and orientations (device arrays)
-        and, for bending cylinders, the segment transforms (n · segments entries, vec3 / quat)."""
-        if (segment_offset is None) != (self.segments == 1):
-            raise ValueError(
-                f"segment_offset / segment_quat: give them exactly when segments > 1 (here {self.segments})"
-            )
+        and, for bending cylinders, the segment transforms (a row a segment, vec3 / quat)."""
+        if (segment_offset is None) == self.bent:
+            raise ValueError("segment_offset / segment_quat: give them exactly when the bodies have segments")
         self._pose.position, self._pose.quat = body_pos, body_quat
         if segment_offset is not None:
             self._shape.offset, self._shape.quat = segment_offset, segment_quat
@@ -285,7 +290,7 @@ class InternalMomentum:
         self._sums.zero_()
         wp.launch_tiled(
             self._kernel,
-            dim=[self.n, self.segments * self.chunks],
+            dim=[self.n, self.pieces * self.chunks],
             inputs=[self._cells, self.block, self._pose, self._shape, self._solids],
             block_dim=self.BLOCK,
             device=fl.device,

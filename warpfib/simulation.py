@@ -149,7 +149,7 @@ class Simulation:
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
-            segments = 1 if p.rigid else self.n_segments
+            segments = None if p.rigid else self.segments  # a bending cylinder: the union of its segments
             self.internal = InternalMomentum(
                 self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments
             )
