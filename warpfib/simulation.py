@@ -230,14 +230,15 @@ class Simulation:
         self.evolving.load_state(step, state)
         self.replay.reset()
 
-    def _per_segment(self, array) -> np.ndarray:
-        """The particles' rows of a per-segment array (an impeller's load ranges follow them)."""
-        rows = self.particles.count * self.n_segments
-        return array.numpy()[:rows].astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
+    def _per_body(self, array) -> np.ndarray:
+        """A per-segment array summed over each body's segment range, float64 (n, 3)."""
+        rows = array.numpy().astype(np.float64)
+        ranges = zip(self.segments.first.numpy(), self.segments.count.numpy())
+        return np.stack([rows[first : first + count].sum(axis=0) for first, count in ranges])
 
     def hydrodynamic_loads(self):
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
-        return tuple(self._per_segment(a).sum(axis=1) for a in (self.ib.segment_force, self.ib.segment_torque))
+        return tuple(self._per_body(a) for a in (self.ib.segment_force, self.ib.segment_torque))
 
     def centerlines(self) -> np.ndarray:
         """Body-frame centreline points at the segment edges (n, n_s + 1, 3), for playback."""
