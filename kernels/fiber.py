@@ -1,7 +1,8 @@
 """Bending of flexible cylinders on the device: one float64 thread a fiber (warpfib/fiber.py).
 
-Every fiber is n segments of length h = l/n along its body x1 axis; per-segment arrays hold
-n_bodies * n entries, fiber-major, edge arrays n_bodies * (n + 1). A step reads the world-frame
+A fiber is a range of c segments of the run's (kernels/bodies.py `Segments`: first, count) of
+length h = l/n along its body x1 axis, n and l the template's; per-segment arrays hold a row a
+segment, edge arrays a row a segment (its lower edge) and then one a body (its end edge). A step reads the world-frame
 segment forces of the fluid (and contacts) and the frame the markers were placed in, turns
 them into body-frame loads without their rigid-body part (`body_loads`), and advances a model:
 
@@ -17,7 +18,7 @@ motion (v = velocity_s + omega_s x p), the edge points, and each body's contact 
 
 import warp as wp
 
-from warpfib.kernels.bodies import turn
+from warpfib.kernels.bodies import Segments, turn
 from warpfib.kernels.coupling import fixed_vec3d
 
 NO_STEP = wp.constant(2147483647)
@@ -36,14 +37,19 @@ STEEPEST_SINE_SQUARED = wp.constant(wp.float64(0.999999))  # linear beam: slopes
 
 @wp.struct
 class Geometry:
-    """What both models share: segments per fiber, length, clamped (0/1), the mass of a fiber and
-    the line inertia of its segment masses about the centre, m l^2/12 (1 - 1/n^2)."""
+    """What both models share: the template's segments n and length l, clamped (0/1), the fibers'
+    ranges of segments; per count c = 1 ... n (index c) a fiber of c segments' length l_c,
+    mass m_c and the line inertia of its segment masses about its centre, m_c l_c^2/12 (1 - 1/c^2);
+    end_edges: the row of fiber 0's end edge (fiber b's: end_edges + b)."""
 
     n: int
     length: wp.float64
     clamped: int
-    mass: wp.float64
-    line_inertia: wp.float64
+    segments: Segments
+    lengths: wp.array(dtype=wp.float64)
+    masses: wp.array(dtype=wp.float64)
+    line_inertias: wp.array(dtype=wp.float64)
+    end_edges: int
 
 
 @wp.struct
@@ -85,9 +91,9 @@ class Shape:
 class Rod:
     """The rod's constants: joint stiffness EI/h and clamp stiffness 2 EI/h, segment mass and turning
     inertia (about its centre), the load filter's beta = C/gamma, the time step dt (lattice
-    steps: 1, or a contact sub-step's share), the (n, n + 1) constrained inverse `solve` of
-    M0/dt^2 + K and the frame condition `frame` (free fibers: frame . psi = 0), the joint angle
-    beyond which a step counts."""
+    steps: 1, or a contact sub-step's share), per count c the (c, c + 1) constrained inverse
+    `solve` of M0/dt^2 + K and the frame condition `frame` (free fibers: frame . psi = 0), from
+    row solve_row[c] on, the joint angle beyond which a step counts."""
 
     stiffness: wp.float64
     clamp_stiffness: wp.float64
@@ -97,6 +103,7 @@ class Rod:
     dt: wp.float64
     solve: wp.array2d(dtype=wp.float64)
     frame: wp.array(dtype=wp.float64)
+    solve_row: wp.array(dtype=int)
     joint_limit: wp.float64
 
 
@@ -112,21 +119,32 @@ class RodState:
 
 @wp.struct
 class Linear:
-    """The linear beam: response (n, n) maps body-frame lateral segment forces to the quasistatic
-    nodal deflection (BeamOperator.response / (EI h)); edge_map (n + 1, n) nodes to edges; the
-    relaxation toward the quasistatic deflection (1: none, the deflection is the quasistatic
-    one, as in the paper); |dw| beyond which a step counts."""
+    """The linear beam, per count c from rows response_row[c] and edge_row[c] on: response (c, c)
+    maps body-frame lateral segment forces to the quasistatic nodal deflection
+    (BeamOperator.response / (EI h)); edge_map (c + 1, c) nodes to edges; the relaxation toward
+    the quasistatic deflection (1: none, the deflection is the quasistatic one, as in the
+    paper); |dw| beyond which a step counts."""
 
     response: wp.array2d(dtype=wp.float64)
     edge_map: wp.array2d(dtype=wp.float64)
+    response_row: wp.array(dtype=int)
+    edge_row: wp.array(dtype=int)
     relaxation: wp.float64
     deflection_limit: wp.float64
 
 
 @wp.func
-def straight_x(g: Geometry, j: wp.float64):
-    """x1 of the straight centreline at j segment lengths from the x1 = -l/2 end."""
-    return g.length * (j / wp.float64(g.n) - wp.float64(0.5))
+def straight_x(g: Geometry, c: int, j: wp.float64):
+    """x1 of a straight fiber of c segments at j segment lengths from its x1 = -l_c/2 end."""
+    return g.lengths[c] * (j / wp.float64(c) - wp.float64(0.5))
+
+
+@wp.func
+def edge_row(g: Geometry, b: int, j: int):
+    """The row of fiber b's edge j = 0 ... c: segment j's lower edge, or the fiber's end edge."""
+    if j < g.segments.count[b]:
+        return g.segments.first[b] + j
+    return g.end_edges + b
 
 
 @wp.func
@@ -149,13 +167,14 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
         F'_i = R^T F_i + R^T G / n - (m / n) (du/dt + dw/dt x x_i e1),
         du/dt = (sum_i R^T F_i + R^T G) / m,   lateral dw/dt = tau / I_line,   tau = sum_i x_i e1 x R^T F_i,
 
-    with x_i the straight segment centres: the accelerations consistent with the instantaneous
-    forces, so that sum_i F'_i = 0 and sum_i x_i F'_i,lateral = 0 (the lag of the damped body
-    update does not bend). Clamped fibers do not move: F'_i = R^T F_i + R^T G / n.
-    measured != 0: F_i includes the change of the fluid momentum inside segment i since the last
-    step, I_i - I_i,prev (Kempe & Froehlich, as the body update's), once a last step's exists."""
-    n = g.n
-    base = b * n
+    with x_i the straight segment centres, n = c and m = m_c its count's: the accelerations
+    consistent with the instantaneous forces, so that sum_i F'_i = 0 and
+    sum_i x_i F'_i,lateral = 0 (the lag of the damped body update does not bend). Clamped fibers
+    do not move: F'_i = R^T F_i + R^T G / n. measured != 0: F_i includes the change of the
+    fluid momentum inside segment i since the last step, I_i - I_i,prev (Kempe & Froehlich, as
+    the body update's), once a last step's exists."""
+    n = g.segments.count[b]
+    base = g.segments.first[b]
     q = wp.quatd(loads.quat[b])
     known = int(0)
     if loads.measured != 0:
@@ -184,10 +203,10 @@ def body_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dty
 def contact_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(dtype=int)):
     """loads.body of fiber b: its contact forces alone (world frame, loads.contact) in the body
     frame of loads.quat, minus their rigid-body part (`remove_rigid_part`, no gravity)."""
-    base = b * g.n
+    base = g.segments.first[b]
     q = wp.quatd(loads.quat[b])
     total = wp.vec3d()
-    for i in range(g.n):
+    for i in range(g.segments.count[b]):
         f = wp.quat_rotate_inv(q, wp.vec3d(loads.contact[base + i]))
         loads.body[base + i] = f
         total += f
@@ -199,30 +218,30 @@ def contact_loads(g: Geometry, loads: Loads, b: int, step: int, flags: wp.array(
 @wp.func
 def remove_rigid_part(g: Geometry, loads: Loads, b: int, gravity: wp.vec3d):
     """loads.body_i += G/n - (m/n)(du/dt + dw/dt x x_i e1) with the accelerations of the body-frame
-    loads and G (`body_loads`); clamped fibers add G/n only."""
-    n = g.n
-    base = b * n
+    loads and G (`body_loads`, n the fiber's count); clamped fibers add G/n only."""
+    n = g.segments.count[b]
+    base = g.segments.first[b]
     total = wp.vec3d()
     moment2 = wp.float64(0.0)
     moment3 = wp.float64(0.0)
     for i in range(n):
         f = loads.body[base + i]
         total += f
-        x = straight_x(g, wp.float64(i) + wp.float64(0.5))
+        x = straight_x(g, n, wp.float64(i) + wp.float64(0.5))
         moment2 -= x * f[2]
         moment3 += x * f[1]
     acceleration = wp.vec3d()
     turn2 = wp.float64(0.0)
     turn3 = wp.float64(0.0)
     if g.clamped == 0:
-        acceleration = (total + gravity) / g.mass
-        turn2 = moment2 / g.line_inertia
-        turn3 = moment3 / g.line_inertia
+        acceleration = (total + gravity) / g.masses[n]
+        turn2 = moment2 / g.line_inertias[n]
+        turn3 = moment3 / g.line_inertias[n]
     share = wp.float64(1.0) / wp.float64(n)
     for i in range(n):
-        x = straight_x(g, wp.float64(i) + wp.float64(0.5))
+        x = straight_x(g, n, wp.float64(i) + wp.float64(0.5))
         rigid = acceleration + wp.vec3d(wp.float64(0.0), turn3 * x, -turn2 * x)
-        loads.body[base + i] = loads.body[base + i] + share * (gravity - g.mass * rigid)
+        loads.body[base + i] = loads.body[base + i] + share * (gravity - g.masses[n] * rigid)
 
 
 # --- the rod --------------------------------------------------------------------------------
@@ -295,10 +314,11 @@ def spatial_rate(psi: wp.vec2d, rate: wp.vec2d):
 
 
 @wp.func
-def filter_loads(rod: Rod, loads: Loads, state: RodState, b: int, n: int):
-    """state.load = (loads.body + beta state.load) / (1 + beta): the virtual-mass filter."""
-    for i in range(n):
-        k = b * n + i
+def filter_loads(g: Geometry, rod: Rod, loads: Loads, state: RodState, b: int):
+    """state.load = (loads.body + beta state.load) / (1 + beta) on fiber b: the virtual-mass filter."""
+    first = g.segments.first[b]
+    for i in range(g.segments.count[b]):
+        k = first + i
         state.load[k] = (loads.body[k] + rod.beta * state.load[k]) / (wp.float64(1.0) + rod.beta)
 
 
@@ -322,12 +342,15 @@ def advance_rod(
 
     Q_s = h (dt_s/dpsi_s)^T [F_s/2 + sum_{i>s} F_i - ((n - s - 1/2)/n) sum_i F_i (free)];
     M0 v = m_s h^2 A^T A v + J v with (A v)_i = sum_{j<i} v_j + v_i/2 (minus its mean: free), done
-    with two running sums; work holds A v, then the right-hand side (n + 1 a fiber); rod.solve
-    is the inverse for this dt. The flags record `step` (kernels/clock.py)."""
-    n = g.n
-    base = b * n
-    wbase = b * (n + 1)
-    h = g.length / wp.float64(n)
+    with two running sums, n the fiber's count c; work holds A v, then the right-hand side (a row
+    a segment, then the constraint's at the fiber's end-edge row); rod.solve is the inverse for
+    this dt and count. The flags record `step` (kernels/clock.py)."""
+    n = g.segments.count[b]
+    base = g.segments.first[b]
+    wbase = base
+    last = g.end_edges + b  # the constraint's row of work
+    rows = rod.solve_row[n]
+    h = g.length / wp.float64(g.n)
     half = wp.float64(0.5)
     # work = A v: centre displacements of the segment rates
     running = wp.vec2d()
@@ -370,15 +393,15 @@ def advance_rod(
         if s < n - 1:
             elastic -= rod.stiffness * (state.angle[base + s + 1] - psi)
         work[wbase + s] = h * tangent_load(psi, arm) - elastic + inertia
-        constraint -= rod.frame[s] * psi
-    work[wbase + n] = constraint
+        constraint -= rod.frame[rows + s] * psi
+    work[last] = constraint
     open_joint = int(0)
     previous = wp.vec2d()
     for s in range(n):
         change = wp.vec2d()
         for j in range(n):
-            change += rod.solve[s, j] * work[wbase + j]
-        change += rod.solve[s, n] * work[wbase + n]
+            change += rod.solve[rows + s, j] * work[wbase + j]
+        change += rod.solve[rows + s, n] * work[last]
         state.rate[base + s] = change / rod.dt
         psi = state.angle[base + s] + change
         state.angle[base + s] = psi
@@ -403,7 +426,7 @@ def rod_step(
     filtered, then `advance_rod`."""
     b = wp.tid()
     body_loads(g, loads, b, clock[0], flags)
-    filter_loads(rod, loads, state, b, g.n)
+    filter_loads(g, rod, loads, state, b)
     advance_rod(g, rod, loads, state, work, b, 0, clock[0], flags)
 
 
@@ -414,7 +437,7 @@ def rod_load(
     """The step's filtered load of fiber b (`body_loads` without contacts) for its sub-steps."""
     b = wp.tid()
     body_loads(g, loads, b, clock[0], flags)
-    filter_loads(rod, loads, state, b, g.n)
+    filter_loads(g, rod, loads, state, b)
 
 
 @wp.kernel(enable_backward=False)
@@ -435,16 +458,16 @@ def rod_substep(
 
 
 @wp.func
-def straight_point(g: Geometry, j: wp.float64):
-    return wp.vec3d(straight_x(g, j), wp.float64(0.0), wp.float64(0.0))
+def straight_point(g: Geometry, c: int, j: wp.float64):
+    return wp.vec3d(straight_x(g, c, j), wp.float64(0.0), wp.float64(0.0))
 
 
 @wp.func
 def write_segment(g: Geometry, shape: Shape, b: int, s: int, moved: wp.vec3d, q: wp.quatd):
-    """Segment s turned by q about its straight centre c, which moves by `moved`: the offset is
-    moved + c - R c, exactly 0 for a straight segment in place."""
-    straight = straight_point(g, wp.float64(s) + wp.float64(0.5))
-    i = b * g.n + s
+    """Segment s of fiber b turned by q about its straight centre c, which moves by `moved`: the
+    offset is moved + c - R c, exactly 0 for a straight segment in place."""
+    straight = straight_point(g, g.segments.count[b], wp.float64(s) + wp.float64(0.5))
+    i = g.segments.first[b] + s
     shape.offset[i] = wp.vec3(moved + (straight - wp.quat_rotate(q, straight)))
     shape.quat[i] = wp.quat(q)
 
@@ -462,11 +485,11 @@ def rod_shape(g: Geometry, state: RodState, shape: Shape):
     is exp([phi_s]) (`rotation_vector`), its velocity field has omega_s = `spatial_rate` and
     velocity_s = dc_s/dt - omega_s x c_s. Two passes: the first finds the mean."""
     b = wp.tid()
-    n = g.n
-    base = b * n
-    h = g.length / wp.float64(n)
+    n = g.segments.count[b]
+    base = g.segments.first[b]
+    h = g.length / wp.float64(g.n)
     half = wp.float64(0.5)
-    start = wp.vec3d(-half * g.length, wp.float64(0.0), wp.float64(0.0))
+    start = wp.vec3d(-half * g.lengths[n], wp.float64(0.0), wp.float64(0.0))
     start_rate = wp.vec3d()
     if g.clamped == 0:
         x = wp.vec3d()
@@ -486,7 +509,7 @@ def rod_shape(g: Geometry, state: RodState, shape: Shape):
     xd = start_rate
     reach = wp.float64(0.0)
     for s in range(n):
-        shape.edge[b * (n + 1) + s] = x
+        shape.edge[edge_row(g, b, s)] = x
         reach = wp.max(reach, wp.length(lateral(x)))
         psi = state.angle[base + s]
         rate = state.rate[base + s]
@@ -494,12 +517,12 @@ def rod_shape(g: Geometry, state: RodState, shape: Shape):
         td = tangent_rate(psi, rate)
         centre = x + half * h * t
         omega = spatial_rate(psi, rate)
-        write_segment(g, shape, b, s, centre - straight_point(g, wp.float64(s) + half), turn(rotation_vector(psi)))
+        write_segment(g, shape, b, s, centre - straight_point(g, n, wp.float64(s) + half), turn(rotation_vector(psi)))
         shape.velocity[base + s] = wp.vec3(xd + half * h * td - wp.cross(omega, centre))
         shape.omega[base + s] = wp.vec3(omega)
         x += h * t
         xd += h * td
-    shape.edge[b * (n + 1) + n] = x
+    shape.edge[edge_row(g, b, n)] = x
     write_capsule(shape, b, wp.max(reach, wp.length(lateral(x))))
 
 
@@ -519,12 +542,13 @@ def linear_step(
     r = 1 sets w = w_qs."""
     b = wp.tid()
     body_loads(g, loads, b, clock[0], flags)
-    n = g.n
-    base = b * n
+    n = g.segments.count[b]
+    base = g.segments.first[b]
+    rows = beam.response_row[n]
     for s in range(n):
         quasistatic = wp.vec2d()
         for j in range(n):
-            quasistatic += beam.response[s, j] * lateral(loads.body[base + j])
+            quasistatic += beam.response[rows + s, j] * lateral(loads.body[base + j])
         w = quasistatic
         if beam.relaxation < wp.float64(1.0):
             w = deflection[base + s] + beam.relaxation * (quasistatic - deflection[base + s])
@@ -532,9 +556,9 @@ def linear_step(
 
 
 @wp.func
-def slope(shape: Shape, edge: int, h: wp.float64):
-    """Lateral rise per x1 of the segment from `edge` to the next."""
-    return (lateral(shape.edge[edge + 1]) - lateral(shape.edge[edge])) / h
+def slope(g: Geometry, shape: Shape, b: int, s: int, h: wp.float64):
+    """Lateral rise per x1 of fiber b's segment s."""
+    return (lateral(shape.edge[edge_row(g, b, s + 1)]) - lateral(shape.edge[edge_row(g, b, s)])) / h
 
 
 @wp.kernel(enable_backward=False)
@@ -556,19 +580,20 @@ def linear_shape(
     and the steps where some |dw| exceeds the limit (the clock's step)."""
     b = wp.tid()
     step = clock[0]
-    n = g.n
-    base = b * n
-    edges = b * (n + 1)
-    h = g.length / wp.float64(n)
+    n = g.segments.count[b]
+    base = g.segments.first[b]
+    rows = beam.edge_row[n]
+    h = g.length / wp.float64(g.n)
     one = wp.float64(1.0)
     for j in range(n + 1):
         w = wp.vec2d()
         for i in range(n):
-            w += beam.edge_map[j, i] * deflection[base + i]
-        shape.edge[edges + j] = wp.vec3d(wp.float64(0.0), w[0], w[1])  # x1: the shortening before j, for now
+            w += beam.edge_map[rows + j, i] * deflection[base + i]
+        # x1: the shortening before j, for now
+        shape.edge[edge_row(g, b, j)] = wp.vec3d(wp.float64(0.0), w[0], w[1])
     shortening = wp.float64(0.0)
     for s in range(n):
-        sine_squared = wp.length_sq(slope(shape, edges + s, h))
+        sine_squared = wp.length_sq(slope(g, shape, b, s, h))
         if sine_squared >= STEEPEST_SINE_SQUARED:
             if count != 0:
                 wp.atomic_min(flags, STEEP, step)
@@ -576,19 +601,19 @@ def linear_shape(
             sine_squared = STEEPEST_SINE_SQUARED
         # 1 - cos as sin^2/(1 + cos): no cancellation, exactly 0 when straight
         shortening += h * sine_squared / (one + wp.sqrt(one - sine_squared))
-        e = shape.edge[edges + s + 1]
-        shape.edge[edges + s + 1] = wp.vec3d(shortening, e[1], e[2])
+        e = shape.edge[edge_row(g, b, s + 1)]
+        shape.edge[edge_row(g, b, s + 1)] = wp.vec3d(shortening, e[1], e[2])
     held = wp.float64(0.0)  # the shortening up to the point that stays
     if g.clamped == 0:
-        held = wp.float64(0.5) * (shape.edge[edges + n // 2][0] + shape.edge[edges + (n + 1) // 2][0])
+        held = wp.float64(0.5) * (shape.edge[edge_row(g, b, n // 2)][0] + shape.edge[edge_row(g, b, (n + 1) // 2)][0])
     reach = wp.float64(0.0)
     for j in range(n + 1):
-        e = shape.edge[edges + j]
-        shape.edge[edges + j] = wp.vec3d(straight_x(g, wp.float64(j)) + held - e[0], e[1], e[2])
+        e = shape.edge[edge_row(g, b, j)]
+        shape.edge[edge_row(g, b, j)] = wp.vec3d(straight_x(g, n, wp.float64(j)) + held - e[0], e[1], e[2])
         reach = wp.max(reach, wp.length(lateral(e)))
     write_capsule(shape, b, reach)
     for s in range(n):
-        sigma = slope(shape, edges + s, h)
+        sigma = slope(g, shape, b, s, h)
         sine_squared = wp.length_sq(sigma)
         if sine_squared > STEEPEST_SINE_SQUARED:  # the clipped turn, a unit quaternion: the segment stays rigid
             sigma *= wp.sqrt(STEEPEST_SINE_SQUARED / sine_squared)
@@ -597,11 +622,13 @@ def linear_shape(
         q = wp.quatd(
             wp.float64(0.0), -wp.float64(0.5) * sigma[1] / half_cos, wp.float64(0.5) * sigma[0] / half_cos, half_cos
         )
-        moved = shape.edge[edges + s] - straight_point(g, wp.float64(s))
-        moved += shape.edge[edges + s + 1] - straight_point(g, wp.float64(s + 1))
+        moved = shape.edge[edge_row(g, b, s)] - straight_point(g, n, wp.float64(s))
+        moved += shape.edge[edge_row(g, b, s + 1)] - straight_point(g, n, wp.float64(s + 1))
         write_segment(g, shape, b, s, wp.float64(0.5) * moved, q)
     if count != 0:
-        middle = wp.float64(0.5) * (lateral(shape.edge[edges + n // 2]) + lateral(shape.edge[edges + (n + 1) // 2]))
-        ends = wp.float64(0.5) * (lateral(shape.edge[edges]) + lateral(shape.edge[edges + n]))
+        middle = wp.float64(0.5) * (
+            lateral(shape.edge[edge_row(g, b, n // 2)]) + lateral(shape.edge[edge_row(g, b, (n + 1) // 2)])
+        )
+        ends = wp.float64(0.5) * (lateral(shape.edge[edge_row(g, b, 0)]) + lateral(shape.edge[edge_row(g, b, n)]))
         if wp.length(middle - ends) > beam.deflection_limit:
             count_step(flags, step, COUNTED, OUT_OF_RANGE)

@@ -13,7 +13,7 @@ from fibers import EI, LENGTH, drive, fibers, identity_quats, set_state
 
 from warpfib import coupling
 from warpfib.beam import BeamOperator
-from warpfib.bodies import pose, quat_rotate, quat_rotate_inverse
+from warpfib.bodies import pose, quat_rotate, quat_rotate_inverse, segment_ranges
 from warpfib.fiber import RELAXATION, LinearBeamModel, RodModel
 from warpfib.markers import MarkerSet, cylinder_template
 from warpfib.scene import ContactSettings, Scene, SceneError
@@ -189,7 +189,7 @@ def test_vacuum_modes_are_euler_bernoulli(device, clamped, mode, coefficient):
         psi, signal = x.copy(), lambda w: w[n_s // 2] - 0.5 * (w[0] + w[-1])
     else:
         psi, signal = x**2, lambda w: w[-1] - w[0]
-    frame = rod.rod.frame.numpy()
+    frame = rod.rod.frame.numpy()[-n_s:]  # the frame of n_s segments, the last count's
     psi -= frame * (frame @ psi)  # on the frame condition
     shape = np.stack([1e-3 * psi / np.abs(psi).max(), np.zeros(n_s)], axis=-1)
     omega = measured_frequency(rod, shape, signal, 1600)
@@ -243,7 +243,7 @@ def test_bending_frequency_in_liquid_is_the_added_mass_estimate(device):
     stiffness = (omega / 22.373) ** 2 * (gamma + k) * area * length**4  # EI of the estimate omega
     sim = Simulation(liquid_fiber_scene(d, 32, tau, gamma, stiffness, n_s), device)
     x = length * ((np.arange(n_s) + 0.5) / n_s - 0.5)
-    frame = sim.fiber.rod.frame.numpy()
+    frame = sim.fiber.rod.frame.numpy()[-n_s:]  # the frame of n_s segments, the last count's
     psi = x - frame * (frame @ x)
     state = sim.state()
     state["bending/angle"] = np.stack([np.zeros(n_s), 0.05 * d / (np.abs(psi).max() * length / 4) * psi], axis=-1)
@@ -273,7 +273,7 @@ def test_substepped_rod_has_the_vacuum_modes_and_bends_under_its_contacts(device
     mass = (coefficient / 0.02) ** 2 * EI / LENGTH**4 * LENGTH
     rod = fibers(1, n_s, clamped=False, mass=mass, substeps=4, device=device)
     x = LENGTH * ((np.arange(n_s) + 0.5) / n_s - 0.5)
-    frame = rod.rod.frame.numpy()
+    frame = rod.rod.frame.numpy()[-n_s:]  # the frame of n_s segments, the last count's
     psi = x - frame * (frame @ x)
     set_state(rod, angle=np.stack([1e-3 * psi / np.abs(psi).max(), np.zeros(n_s)], axis=-1))
     zero = wp.zeros(n_s, dtype=wp.vec3, device=device)
@@ -306,6 +306,58 @@ def test_substepped_rod_has_the_vacuum_modes_and_bends_under_its_contacts(device
         f"clamped tip under a contact force: whole steps {tips[0]:.6f}, sub-steps differ by {abs(tips[1] / tips[0] - 1):.1e}"
     )
     assert tips[1] > 0.05 and abs(tips[1] - tips[0]) < 1e-9 * tips[0]
+
+
+# --- fibers of different segment ranges -----------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "model, clamped",
+    [(RodModel, False), (RodModel, True), (LinearBeamModel, False)],
+    ids=["rod", "cantilever", "linear"],
+)
+def test_fibers_of_3_and_5_segments_bend_as_fibers_of_their_own(device, model, clamped):
+    """One model of a 5-segment template (l = 10, m = 10: h and the segment mass exact) holding
+    fibers of 3 and 5 segments (segment ranges 0-2, 3-7), under random forces, gravity and
+    orientations for 12 steps in vacuum, bends each bit for bit as a model of that fiber alone
+    (l = 6, m = 6 and l = 10, m = 10): its count's length, mass, line inertia and operators."""
+    counts, h, segment_mass, steps = (3, 5), 2.0, 2.0, 12
+    rng = np.random.default_rng(21)
+    force = rng.normal(scale=0.05, size=(8, 3)).astype(np.float32)
+    gravity = rng.normal(scale=0.01, size=(2, 3))
+    quat = rng.normal(size=(2, 4))
+    quat = (quat / np.linalg.norm(quat, axis=1, keepdims=True)).astype(np.float32)
+    options = {"beta": 0.0, "marker_spacing": 0.5} if model is RodModel else {"paper": True}
+
+    def make(n_s, grav, segments=None):
+        n = len(grav)
+        g = wp.array(grav, dtype=wp.vec3d, device=device)
+        length, mass = n_s * h, n_s * segment_mass
+        return model(n, n_s, length, 1.0, mass, clamped, g, 0.0, 50.0, **options, device=device, segments=segments)
+
+    def run(fiber, rows, bodies):
+        f = wp.array(force[rows], dtype=wp.vec3, device=device)
+        q = wp.array(quat[bodies], dtype=wp.quat, device=device)
+        for k in range(steps):
+            fiber.clock.fill_(k)
+            fiber.step(f, None, q)
+        arrays = fiber._state_arrays().items()  # the per-segment ones
+        state = {key: value.numpy() for key, value in arrays if value.shape[0] == fiber.geometry.end_edges}
+        shape = fiber.shape
+        segment = {k: getattr(shape, k).numpy() for k in ("offset", "quat", "velocity", "omega")}
+        return state, segment, fiber.fiber_edges(), shape.capsule_radius.numpy()
+
+    both = run(make(5, gravity, segment_ranges(counts, device)), slice(0, 8), slice(0, 2))
+    for b, rows in enumerate((slice(0, 3), slice(3, 8))):
+        alone = run(make(counts[b], gravity[b : b + 1]), rows, slice(b, b + 1))
+        for key, value in alone[0].items():
+            assert np.array_equal(both[0][key][rows], value), key
+        for key, value in alone[1].items():
+            assert np.array_equal(both[1][key][rows], value), key
+        assert np.array_equal(both[2][b], alone[2][0])
+        assert both[3][b] == alone[3][0]
+    bent = both[2][1][:, 1:]
+    assert np.abs(bent - bent.mean(axis=0)).max() > 1e-3  # the loads did bend it
 
 
 # --- the loads and the linear beam ----------------------------------------------------------
@@ -448,7 +500,7 @@ def test_marker_velocities_are_the_rate_of_the_bent_marker_positions(device, cla
     angle = np.cumsum(rng.uniform(-0.3, 0.3, (n_s, 2)), axis=0)
     angle[:, 0] += np.linspace(-1.6, 1.6, n_s)
     if not clamped:
-        frame = rod.rod.frame.numpy()
+        frame = rod.rod.frame.numpy()[-n_s:]  # the frame of n_s segments, the last count's
         angle -= frame[:, None] * (frame @ angle)
     rate = rng.normal(size=(n_s, 2))
     dt = 2e-3 / np.abs(rate).max()

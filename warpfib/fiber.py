@@ -99,7 +99,8 @@ kappa_0 = 2 theta_0 / h, the clamp joint of the rod's bending energy. Free ends 
 import numpy as np
 import warp as wp
 
-from warpfib.beam import BeamOperator
+from warpfib.beam import MIN_SEGMENTS, BeamOperator
+from warpfib.bodies import segment_ranges
 from warpfib.kernels import fiber as kernels
 
 MODELS = ("rod", "linear", "paper")
@@ -132,6 +133,10 @@ class FiberModel:
     gravity; base_radius: (n_bodies,) straight contact capsule radii; capsule_radius: the device
     array the bent capsule radii go to (the contacts'), or None; clock: the device's step count
     (a one-int array, kernels/clock.py), the step the flags record [one of its own, at 0].
+    segments: the fibers' ranges of the run's segments (kernels/bodies.py `Segments`), each of
+    at most n_segments of the template's (length / n_segments long) [n_segments each, one
+    after another]: a fiber of c segments is l_c = c l / n_segments long and weighs c m /
+    n_segments.
     """
 
     out_of_range: str = ""  # series key of the steps counted in kernels.fiber.OUT_OF_RANGE
@@ -152,15 +157,30 @@ class FiberModel:
         capsule_radius=None,
         device=None,
         clock=None,
+        segments=None,
     ):
         self.device = d = wp.get_device(device)
         self.clock = wp.zeros(1, dtype=int, device=d) if clock is None else clock
         self.n_bodies, self.n_segments = int(n_bodies), int(n_segments)
         self.length, self.diameter, self.clamped = float(length), float(diameter), bool(clamped)
-        per_segment, per_edge = self.n_bodies * self.n_segments, self.n_bodies * (self.n_segments + 1)
+        n = self.n_segments
+        if segments is None:
+            segments = segment_ranges(np.full(self.n_bodies, n), d)
+        self.first, self.counts = segments.first.numpy().copy(), segments.count.numpy().copy()
+        if self.counts.max() > n:
+            raise ValueError(f"segments: a fiber of {self.counts.max()} segments; the template has {n}")
+        per_segment = int((self.first + self.counts).max())
+        per_edge = per_segment + self.n_bodies  # each fiber's end edge after the segments' lower ones
         g = self.geometry = kernels.Geometry()
-        g.n, g.length, g.clamped, g.mass = self.n_segments, self.length, int(clamped), float(mass)
-        g.line_inertia = float(mass) * self.length**2 / 12.0 * (1.0 - 1.0 / self.n_segments**2)
+        g.n, g.length, g.clamped, g.segments, g.end_edges = n, self.length, int(clamped), segments, per_segment
+        # per count c (index c; the template's n exactly as given)
+        count = np.arange(n + 1)
+        lengths = np.where(count == n, self.length, count * (self.length / n))
+        masses = np.where(count == n, float(mass), count * (float(mass) / n))
+        inertias = masses * lengths**2 / 12.0 * (1.0 - 1.0 / np.maximum(count, 1) ** 2)
+        g.lengths, g.masses, g.line_inertias = (
+            wp.array(a, dtype=wp.float64, device=d) for a in (lengths, masses, inertias)
+        )
         loads = self.loads = kernels.Loads()
         loads.contact = wp.zeros(0, dtype=wp.vec3, device=d)
         loads.touching = 0
@@ -203,9 +223,18 @@ class FiberModel:
         self._advance()
         self._shape(count=True)
 
+    def fiber_edges(self) -> list:
+        """Per fiber its body-frame centreline points at its segment edges (c + 1, 3), float64."""
+        edge, ends = self.shape.edge.numpy(), self.geometry.end_edges
+        return [
+            np.concatenate([edge[first : first + count], edge[ends + b : ends + b + 1]])
+            for b, (first, count) in enumerate(zip(self.first, self.counts))
+        ]
+
     def edges(self) -> np.ndarray:
-        """Body-frame centreline points at the segment edges (n, n_s + 1, 3), float64."""
-        return self.shape.edge.numpy().reshape(self.n_bodies, self.n_segments + 1, 3).copy()
+        """Body-frame centreline points at the segment edges (n, n_s + 1, 3), float64, of fibers
+        of n_s segments each."""
+        return np.stack(self.fiber_edges())
 
     def joint_strain(self, edges: np.ndarray | None = None) -> np.ndarray:
         """Bending strain kappa d/2 at each joint j = 0 ... n_s, the edges (n, n_s + 1); joint 0 a
@@ -304,9 +333,21 @@ class RodModel(FiberModel):
         capsule_radius=None,
         device=None,
         clock=None,
+        segments=None,
     ):
         super().__init__(
-            n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device, clock
+            n_bodies,
+            n_segments,
+            length,
+            diameter,
+            mass,
+            clamped,
+            gravity,
+            base_radius,
+            capsule_radius,
+            device,
+            clock,
+            segments,
         )
         d, n = self.device, self.n_segments
         h = self.length / n
@@ -322,22 +363,30 @@ class RodModel(FiberModel):
         rod.beta = float(beta)
         rod.dt = 1.0 / substeps
         rod.joint_limit = self.joint_limit
-        solve, frame = rod_operator(
-            n,
-            self.length,
-            bending_stiffness,
-            rod.segment_mass * substeps**2,
-            rod.segment_inertia * substeps**2,
-            clamped,
-        )
+        # per count c = 1 ... n its operator, rows c (c - 1) / 2 on (the template's n: l as given)
+        operators = [
+            rod_operator(
+                c,
+                self.length if c == n else c * h,
+                bending_stiffness,
+                rod.segment_mass * substeps**2,
+                rod.segment_inertia * substeps**2,
+                clamped,
+            )
+            for c in range(1, n + 1)
+        ]
+        solve = np.zeros((n * (n + 1) // 2, n + 1))
+        for c, (block, _) in enumerate(operators, start=1):
+            solve[c * (c - 1) // 2 : c * (c + 1) // 2, : c + 1] = block
         rod.solve = wp.array(solve, dtype=wp.float64, device=d)
-        rod.frame = wp.array(frame, dtype=wp.float64, device=d)
+        rod.frame = wp.array(np.concatenate([frame for _, frame in operators]), dtype=wp.float64, device=d)
+        rod.solve_row = wp.array([c * (c - 1) // 2 for c in range(n + 1)], dtype=int, device=d)
         state = self.rod_state = kernels.RodState()
-        per_segment = self.n_bodies * n
+        per_segment = self.geometry.end_edges
         state.angle = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
         state.rate = wp.zeros(per_segment, dtype=wp.vec2d, device=d)
         state.load = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
-        self._work = wp.zeros(self.n_bodies * (n + 1), dtype=wp.vec2d, device=d)
+        self._work = wp.zeros(per_segment + self.n_bodies, dtype=wp.vec2d, device=d)  # as the edges
         self.loads.inside_previous = wp.zeros(per_segment, dtype=wp.vec3d, device=d)
         self.loads.inside_step = wp.full(self.n_bodies, NEVER, dtype=int, device=d)
         self.out_of_range_means = (
@@ -434,21 +483,43 @@ class LinearBeamModel(FiberModel):
         capsule_radius=None,
         device=None,
         clock=None,
+        segments=None,
     ):
         super().__init__(
-            n_bodies, n_segments, length, diameter, mass, clamped, gravity, base_radius, capsule_radius, device, clock
+            n_bodies,
+            n_segments,
+            length,
+            diameter,
+            mass,
+            clamped,
+            gravity,
+            base_radius,
+            capsule_radius,
+            device,
+            clock,
+            segments,
         )
         d, n = self.device, self.n_segments
         self.paper = bool(paper)
-        operator = BeamOperator(n, self.length, "clamped" if clamped else "free")
+        # per count c = 1 ... n its operators (the template's n: l as given); fewer than
+        # MIN_SEGMENTS do not bend (zero response)
+        response = np.zeros((n * (n + 1) // 2, n))
+        edge_map = np.zeros(((n + 1) * (n + 2) // 2 - 1, n))
+        for c in range(MIN_SEGMENTS, n + 1):
+            operator = BeamOperator(
+                c, self.length if c == n else c * (self.length / n), "clamped" if clamped else "free"
+            )
+            rows, edges = c * (c - 1) // 2, (c + 1) * c // 2 - 1
+            response[rows : rows + c, :c] = operator.response / (bending_stiffness * operator.segment_length)
+            edge_map[edges : edges + c + 1, :c] = operator.edge_map
         beam = self.beam = kernels.Linear()
-        beam.response = wp.array(
-            operator.response / (bending_stiffness * operator.segment_length), dtype=wp.float64, device=d
-        )
-        beam.edge_map = wp.array(operator.edge_map, dtype=wp.float64, device=d)
+        beam.response = wp.array(response, dtype=wp.float64, device=d)
+        beam.edge_map = wp.array(edge_map, dtype=wp.float64, device=d)
+        beam.response_row = wp.array([c * (c - 1) // 2 for c in range(n + 1)], dtype=int, device=d)
+        beam.edge_row = wp.array([(c + 1) * c // 2 - 1 for c in range(n + 1)], dtype=int, device=d)
         beam.relaxation = 1.0 if self.paper else RELAXATION
         beam.deflection_limit = SMALL_DEFLECTION * self.diameter
-        self._deflection = wp.zeros(self.n_bodies * n, dtype=wp.vec2d, device=d)
+        self._deflection = wp.zeros(self.geometry.end_edges, dtype=wp.vec2d, device=d)
         self._shape(count=False)
 
     def _state_arrays(self) -> dict:

@@ -85,8 +85,9 @@ def memory_estimate(scene, processes=1) -> dict:
                     contact reach); the partner list grows as contacts need, up to
                     PAIRS_PER_MARKER x M entries                                warpfib.contacts
       bodies        BODY_BYTES x n + SEGMENT_BYTES a bending segment + INTERNAL_BYTES a free body
-      fiber         FIBER_SEGMENT_BYTES a bending segment + FIBER_BODY_BYTES a fiber + two
-                    n_s x n_s float64 operators                                  warpfib.fiber
+      fiber         FIBER_SEGMENT_BYTES a bending segment + FIBER_BODY_BYTES a fiber + the
+                    float64 operators of every count of segments 1 ... n_s, at most
+                    8 n_s^2 (n_s + 2) B (the linear beam's)                      warpfib.fiber
       impeller      (MARKER_BYTES + TEMPLATE_ROW_BYTES, + CONTACT_MARKER_BYTES with particles
                     and contacts) x its markers (counted exactly) + 8 B a step of its torque
                     history                                                     warpfib.impeller
@@ -120,8 +121,9 @@ def memory_estimate(scene, processes=1) -> dict:
             "markers": MARKER_BYTES * markers + TEMPLATE_ROW_BYTES * (markers // p.count),
             "bodies": p.count * (BODY_BYTES + SEGMENT_BYTES * (p.segments or 1) + internal),
         }
-        if not p.rigid:  # and two n_s x n_s float64 operators shared by all fibers
-            terms["fiber"] = p.count * (FIBER_SEGMENT_BYTES * p.segments + FIBER_BODY_BYTES) + 16 * p.segments**2
+        if not p.rigid:  # and the operators of every count of segments, shared by all fibers
+            operators = 8 * p.segments**2 * (p.segments + 2)
+            terms["fiber"] = p.count * (FIBER_SEGMENT_BYTES * p.segments + FIBER_BODY_BYTES) + operators
     terms["IB fields"] = SLOT_BYTES * cells + NODE_BYTES * min(cells, nodes) + CHUNK_BYTES * ranges
     if p is None:
         return terms

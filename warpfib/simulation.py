@@ -197,6 +197,7 @@ class Simulation:
             "base_radius": template_capsule(template, RETRACTION)[1],
             "capsule_radius": None if self.contacts is None else self.contacts.radius,
             "device": self.device,
+            "segments": self.segments,
         }
         if p.bending in ("linear", "paper"):
             return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness, paper=p.bending == "paper")
