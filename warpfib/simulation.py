@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from warpfib import coupling, stages, units
-from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, sphere_inertia
+from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, segment_ranges, sphere_inertia
 from warpfib.contacts import Contacts, contact_skin, template_capsule
 from warpfib.fiber import VIRTUAL_MASS as FIBER_VIRTUAL_MASS
 from warpfib.fiber import LinearBeamModel, RodModel
@@ -133,6 +133,7 @@ class Simulation:
         template = forcing_template(p, scene.forcing.marker_spacing)
         shared = None if self.impeller is None else self.impeller.share(n * template.count, n)
         self.markers = MarkerSet([(template, b) for b in range(n)], d, out=shared)
+        self.segments = segment_ranges(self.markers.segment_counts, d)  # the markers' rows of per-segment arrays
         self.n_segments = template.n_segments
         segment_start = np.concatenate(
             [[0], np.cumsum(np.tile(np.bincount(template.segment, minlength=self.n_segments), n))]
@@ -148,7 +149,7 @@ class Simulation:
         if p.motion == "free":
             sphere = p.shape == "sphere"
             half = 0.0 if sphere else 0.5 * p.length
-            segments = 1 if p.rigid else self.n_segments
+            segments = None if p.rigid else self.segments  # a bending cylinder: the union of its segments
             self.internal = InternalMomentum(
                 self.fluid, [0.5 * p.diameter] * n, [half] * n, [int(sphere)] * n, segments
             )
@@ -159,7 +160,7 @@ class Simulation:
         """The motion stage; place: the markers stage's, which its contact sub-steps move markers with."""
         b, fiber = self.bodies, self.fiber
         substepped = fiber if fiber is not None and fiber.substeps > 1 else None
-        parts = (b, self.ib, self.n_segments, self.internal, self.gravity, self.particles.gamma, self.clock)
+        parts = (b, self.ib, self.segments, self.internal, self.gravity, self.particles.gamma, self.clock)
         return coupling.Coupling(*parts, self.contacts, place, self.fluid.wall_velocity, self.impeller, substepped)
 
     def _build_contacts(self, scene, segment_start) -> Contacts:
@@ -196,6 +197,7 @@ class Simulation:
             "base_radius": template_capsule(template, RETRACTION)[1],
             "capsule_radius": None if self.contacts is None else self.contacts.radius,
             "device": self.device,
+            "segments": self.segments,
         }
         if p.bending in ("linear", "paper"):
             return LinearBeamModel(**common, bending_stiffness=p.bending_stiffness, paper=p.bending == "paper")
@@ -229,14 +231,15 @@ class Simulation:
         self.evolving.load_state(step, state)
         self.replay.reset()
 
-    def _per_segment(self, array) -> np.ndarray:
-        """The particles' rows of a per-segment array (an impeller's load ranges follow them)."""
-        rows = self.particles.count * self.n_segments
-        return array.numpy()[:rows].astype(np.float64).reshape(self.particles.count, self.n_segments, 3)
+    def _per_body(self, array) -> np.ndarray:
+        """A per-segment array summed over each body's segment range, float64 (n, 3)."""
+        rows = array.numpy().astype(np.float64)
+        ranges = zip(self.segments.first.numpy(), self.segments.count.numpy())
+        return np.stack([rows[first : first + count].sum(axis=0) for first, count in ranges])
 
     def hydrodynamic_loads(self):
         """Force and torque of the fluid on each body (n, 3) from this step's forcing, in float64."""
-        return tuple(self._per_segment(a).sum(axis=1) for a in (self.ib.segment_force, self.ib.segment_torque))
+        return tuple(self._per_body(a) for a in (self.ib.segment_force, self.ib.segment_torque))
 
     def centerlines(self) -> np.ndarray:
         """Body-frame centreline points at the segment edges (n, n_s + 1, 3), for playback."""
