@@ -333,7 +333,20 @@ def test_fibers_of_3_and_5_segments_bend_as_fibers_of_their_own(device, model, c
         n = len(grav)
         g = wp.array(grav, dtype=wp.vec3d, device=device)
         length, mass = n_s * h, n_s * segment_mass
-        return model(n, n_s, length, 1.0, mass, clamped, g, 0.0, 50.0, **options, device=device, segments=segments)
+        return model(
+            n,
+            n_s,
+            length,
+            1.0,
+            mass,
+            clamped,
+            g,
+            0.0,
+            bending_stiffness=50.0,
+            **options,
+            device=device,
+            segments=segments,
+        )
 
     def run(fiber, rows, bodies):
         f = wp.array(force[rows], dtype=wp.vec3, device=device)
