@@ -7,11 +7,12 @@ import warp as wp
 from warpfib.fluid import Fluid, LatticeConfig
 
 
-def make(device):
-    cfg = LatticeConfig((16, 12, 10), 0.7, faces={"z-": "wall", "z+": "wall"}, body_force=(1e-5, 0.0, 0.0))
+def make(device, shape=(16, 12, 10)):
+    """A walled channel driven by a body force, from a random start."""
+    cfg = LatticeConfig(shape, 0.7, faces={"z-": "wall", "z+": "wall"}, body_force=(1e-5, 0.0, 0.0))
     fluid = Fluid(cfg, device)
     rng = np.random.default_rng(0)
-    fluid.set_equilibrium(1.0, 0.01 * rng.standard_normal((16, 12, 10, 3)))
+    fluid.set_equilibrium(1.0, 0.01 * rng.standard_normal((*shape, 3)))
     return fluid
 
 

@@ -5,16 +5,13 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpfib.fluid import Fluid, LatticeConfig
+from test_fluid_cuda import make
+
 from warpfib.state import Clock, State
 
 
 def channel(device):
-    cfg = LatticeConfig((9, 7, 6), 0.7, faces={"z-": "wall", "z+": "wall"}, body_force=(1e-5, 0.0, 0.0))
-    fluid = Fluid(cfg, device)
-    rng = np.random.default_rng(0)
-    fluid.set_equilibrium(1.0, 0.01 * rng.standard_normal((9, 7, 6, 3)))
-    return fluid
+    return make(device, (9, 7, 6))
 
 
 def test_the_lattice_alone_replays_pairs_to_the_eager_steps(monkeypatch):
