@@ -2,8 +2,7 @@
 body update under it (the motion stage of a step, warpfib/simulation.py).
 
 The fluid's load on a body is the sum of the immersed boundary's loads on the segments of its
-range (kernels/bodies.py `Segments`) plus,
-for a free body, the change of the fluid momentum inside it since the last step (Kempe &
+range (kernels/bodies.py `Segments`) plus, for a free body, the change of the fluid momentum inside it since the last step (Kempe &
 Froehlich); with gravity minus buoyancy it is low-pass filtered by the virtual-mass update
 (VIRTUAL_MASS, kernels/coupling.py `filtered_loads`), and the bodies advance under it, in a scene
 with contacts in CONTACT_SUBSTEPS sub-steps that recompute the contacts (`advance_in_contact`).
@@ -54,8 +53,8 @@ def advance_in_contact(bodies, contacts, load, total, segments, place, wall_velo
     (its skin covers the step). Whether anything touches is known on the device only, so every
     step sub-steps: where nothing is near, the contact kernels return at once and the sub-steps
     integrate the same load in four parts. total: scratch `body_loads`; segments: the bodies'
-    ranges of the contacts' segment loads (kernels/bodies.py `Segments`); place(flags) moves the markers of the flagged bodies (per-body int32 device
-    array); impeller: the `Impeller` that is the contacts' obstacle, whose solids torque each
+    ranges of the contacts' segment loads (kernels/bodies.py `Segments`); place(flags) moves the
+    markers of the flagged bodies (per-body int32 device array); impeller: the `Impeller` that is the contacts' obstacle, whose solids torque each
     sub-step adds to (weighted by its share); fiber: the flexible cylinders' rod
     (warpfib/fiber.py, its `load` done for this step), which each sub-step bends under that
     sub-step's contacts before the bodies move (the next sub-step's `place` puts the markers on
@@ -77,8 +76,8 @@ class Coupling:
     """8. The motion stage: each body's filtered load, then the bodies moved under it.
 
     bodies: RigidBodies; ib: the ImmersedBoundary whose first load ranges are the bodies'
-    segments; segments: the bodies' ranges of them (kernels/bodies.py `Segments`); internal: the InternalMomentum of free bodies (None: nothing moves the fluid
-    inside); gravity: per-body net gravity, vec3d device array; gamma: the particles' density
+    segments; segments: the bodies' ranges of them (kernels/bodies.py `Segments`); internal: the
+    InternalMomentum of free bodies (None: nothing moves the fluid inside); gravity: per-body net gravity, vec3d device array; gamma: the particles' density
     ratio (beta = VIRTUAL_MASS / gamma); clock: the run's Clock (warpfib/state.py). In a scene
     with contacts: contacts, place (the markers stage's `place`), wall_velocity, the impeller
     that is the contacts' obstacle and the fiber that bends in the sub-steps (advance_in_contact).
