@@ -2,8 +2,8 @@
 body update under it (the motion stage of a step, warpfib/simulation.py).
 
 The fluid's load on a body is the sum of the immersed boundary's loads on the segments of its
-range (kernels/bodies.py `Segments`) plus, for a free body, the change of the fluid momentum inside it since the last step (Kempe &
-Froehlich); with gravity minus buoyancy it is low-pass filtered by the virtual-mass update
+range (kernels/bodies.py `Segments`) plus, for a free body, the change of the fluid momentum
+inside it since the last step (Kempe & Froehlich); with gravity minus buoyancy it is low-pass filtered by the virtual-mass update
 (VIRTUAL_MASS, kernels/coupling.py `filtered_loads`), and the bodies advance under it, in a scene
 with contacts in CONTACT_SUBSTEPS sub-steps that recompute the contacts (`advance_in_contact`).
 """
