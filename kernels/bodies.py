@@ -44,10 +44,30 @@ class Constants:
 @wp.struct
 class Segments:
     """The bodies as ranges of the run's segments (bending pieces; a rigid body is one):
-    body b holds segments first[b] ... first[b] + count[b] - 1 of every per-segment array."""
+    body b holds segments first[b] ... first[b] + count[b] - 1 of every per-segment array.
+
+    Per body slot: first, count (0: a slot no body holds yet, which a break may fill) and
+    template_count, the segments of the template the body was built with (0 for a slot a break
+    fills). Per segment: body, the body that holds it now; home, the body it was built in, and
+    index, its place in that body's template. A break (warpfib/breakage.py) splits a range and
+    rewrites first, count and body; home, index and template_count never change."""
 
     first: wp.array(dtype=wp.int32)
     count: wp.array(dtype=wp.int32)
+    template_count: wp.array(dtype=wp.int32)
+    body: wp.array(dtype=wp.int32)
+    home: wp.array(dtype=wp.int32)
+    index: wp.array(dtype=wp.int32)
+
+
+@wp.struct
+class Cuts:
+    """What a break changed this step, for the parts that follow a body's range (markers, load
+    ranges, contacts, inside momentum, loads): per body slot the slot of the body cut off it
+    (-1: none); every != 0: every held slot refreshes from its range instead (after a resume)."""
+
+    child: wp.array(dtype=wp.int32)
+    every: int
 
 
 MIDPOINT_TOLERANCE = wp.constant(wp.float64(1e-8))  # relative change of ω* that ends the iteration

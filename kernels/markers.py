@@ -19,7 +19,8 @@ class Templates:
     """The markers' templates: per distinct template row its body-frame position, normal and
     bending segment; per body start (its template's first row), offsets (its first marker) and
     first_segment (the row of its first segment in per-segment arrays, warpfib/markers.py
-    `MarkerSet`); per marker its body."""
+    `MarkerSet`); per marker home, the body it was built on (its template and segment rows), and
+    body, the body that holds it now (whose pose places it; a break changes it)."""
 
     position: wp.array(dtype=wp.vec3)
     normal: wp.array(dtype=wp.vec3)
@@ -27,6 +28,7 @@ class Templates:
     start: wp.array(dtype=wp.int32)
     offsets: wp.array(dtype=wp.int32)
     first_segment: wp.array(dtype=wp.int32)
+    home: wp.array(dtype=wp.int32)
     body: wp.array(dtype=wp.int32)
 
 
@@ -66,7 +68,7 @@ def place_markers(
     b = templates.body[m]
     if selected != 0 and body_selected[b] == 0:
         return
-    row = template_row(templates, m, b)
+    row = template_row(templates, m, templates.home[m])
     to_world(m, b, templates.position[row], templates.normal[row], wp.vec3(), pose, out)
 
 
@@ -79,7 +81,7 @@ def place_deformed_markers(
     pose: Pose,
     out: Placed,
 ):
-    """As `place_markers`, after the marker's bending segment s (row first_segment[b] + its
+    """As `place_markers`, after the marker's bending segment s (row first_segment[home] + its
     template segment) moved it in the body frame: p' = R_s p + t_s, n' = R_s n, with the
     velocity of that motion at p', v_s + ω_s × p' (kernels/fiber.py, `Shape`), added to the
     rigid-body one."""
@@ -87,8 +89,9 @@ def place_deformed_markers(
     b = templates.body[m]
     if selected != 0 and body_selected[b] == 0:
         return
-    row = template_row(templates, m, b)
-    s = templates.first_segment[b] + templates.segment[row]
+    home = templates.home[m]
+    row = template_row(templates, m, home)
+    s = templates.first_segment[home] + templates.segment[row]
     qs = shape.quat[s]
     p = shape.offset[s] + wp.quat_rotate(qs, templates.position[row])
     v = shape.velocity[s] + wp.cross(shape.omega[s], p)

@@ -64,15 +64,29 @@ def pose(position: wp.array, quat: wp.array, velocity: wp.array, omega: wp.array
     return p
 
 
-def segment_ranges(counts, device=None) -> kernels.Segments:
+def segment_ranges(counts, device=None, capacity=None) -> kernels.Segments:
     """The bodies' segment ranges (kernels/bodies.py `Segments`), counts[b] segments of body b
-    after those of the bodies before it, on the device."""
+    after those of the bodies before it, on the device; capacity: body slots in all [len(counts)],
+    those past the bodies empty (count 0, first at the end) for the bodies a break makes."""
     counts = np.asarray(counts, dtype=np.int32)
     if counts.ndim != 1 or np.any(counts < 1):
         raise ValueError(f"segment counts = {counts.tolist()} are not allowed; give each body an integer >= 1")
+    n = len(counts)
+    capacity = n if capacity is None else int(capacity)
+    if capacity < n:
+        raise ValueError(f"capacity = {capacity} is not allowed; give at least the {n} bodies")
+    slots = np.zeros(capacity, dtype=np.int32)
+    slots[:n] = counts
+    first = np.cumsum(slots) - slots
+
+    def upload(values):
+        return wp.array(np.asarray(values, dtype=np.int32), dtype=wp.int32, device=device)
+
     segments = kernels.Segments()
-    segments.first = wp.array(np.cumsum(counts) - counts, dtype=wp.int32, device=device)
-    segments.count = wp.array(counts, dtype=wp.int32, device=device)
+    segments.first, segments.count, segments.template_count = upload(first), upload(slots), upload(slots)
+    home = np.repeat(np.arange(n), counts)
+    segments.body, segments.home = upload(home), upload(home)
+    segments.index = upload(np.arange(len(home)) - first[home])
     return segments
 
 

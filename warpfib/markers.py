@@ -143,8 +143,10 @@ class MarkerSet:
 
     bodies: (template, body index) pairs, one per body that has markers. On the device, once
     per distinct template (bodies given the same template object share it): template_position,
-    template_normal (body frame) and template_segment, its rows; per marker: body; per body
-    (0 … max index): offsets (first marker), count (0 for a body without markers) and
+    template_normal (body frame) and template_segment, its rows; per marker: home, the body it
+    was built on, and body, the body that holds it now (a break changes it: warpfib/breakage.py);
+    per body slot (0 … max index, or capacity slots, those past the given bodies empty for the
+    bodies a break makes): offsets (first marker), count (0 for a body without markers) and
     template_start (the first row of its template): marker m of body b reads row
     template_start[b] + m − offsets[b]. The bodies' bending segments follow each other in body
     order, segment_counts[b] (its template's n_segments, 0 without markers) a body,
@@ -155,7 +157,7 @@ class MarkerSet:
     markers that one immersed boundary forces together (their heads are used) [allocated here].
     """
 
-    def __init__(self, bodies, device=None, out=None):
+    def __init__(self, bodies, device=None, out=None, capacity=None):
         if not bodies:
             raise ValueError("bodies: give at least one (template, body index) pair")
         indices = [int(index) for _, index in bodies]
@@ -163,7 +165,11 @@ class MarkerSet:
             raise ValueError(f"bodies: body indices must be distinct and >= 0; got {indices}")
         self.templates = {index: template for template, index in sorted(bodies, key=lambda pair: int(pair[1]))}
         self.device = wp.get_device(device)
-        self.n_bodies = max(indices) + 1
+        self.n_bodies = max(indices) + 1 if capacity is None else int(capacity)
+        if self.n_bodies <= max(indices):
+            raise ValueError(
+                f"capacity = {capacity} is not allowed; give more than the largest body index {max(indices)}"
+            )
         counts = np.zeros(self.n_bodies, dtype=np.int32)
         counts[list(self.templates)] = [t.count for t in self.templates.values()]
         self.n_markers = int(counts.sum())
@@ -188,13 +194,14 @@ class MarkerSet:
         self.template_normal = upload(np.concatenate([t.normals for t in distinct]), wp.vec3)
         self.template_segment = upload(np.concatenate([t.segment for t in distinct]), wp.int32)
         self.first_segment = upload(np.cumsum(self.segment_counts) - self.segment_counts, wp.int32)
-        self.body = upload(np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts), wp.int32)
+        self.home = upload(np.repeat(np.arange(self.n_bodies, dtype=np.int32), counts), wp.int32)
+        self.body = wp.clone(self.home)
         if out is None:
             out = [wp.zeros(self.n_markers, dtype=wp.vec3, device=self.device) for _ in range(3)]
         self.position, self.normal, self.velocity = (array[: self.n_markers] for array in out)
         rows = self._rows = kernels.Templates()  # the arrays above, as the kernels take them
         rows.position, rows.normal, rows.segment = self.template_position, self.template_normal, self.template_segment
-        rows.start, rows.offsets, rows.body = self.template_start, self.offsets, self.body
+        rows.start, rows.offsets, rows.home, rows.body = self.template_start, self.offsets, self.home, self.body
         rows.first_segment = self.first_segment
         placed = self._placed = kernels.Placed()
         placed.position, placed.normal, placed.velocity = self.position, self.normal, self.velocity
