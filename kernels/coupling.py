@@ -8,7 +8,7 @@ the result does not depend on scheduling.
 import warp as wp
 
 from warpfib.kernels import fixed_point
-from warpfib.kernels.bodies import Segments
+from warpfib.kernels.bodies import Cuts, Segments
 
 NO_STEP = wp.constant(2147483647)  # bad_step until some load goes non-finite
 
@@ -51,7 +51,8 @@ class BodyLoads:
 @wp.struct
 class Inside:
     """The fluid momentum inside each body: this step's (measured != 0; fixed point with its
-    NONFINITE count, kernels/ibm.py) and the last step's (known != 0: `linear`, `angular` hold it)."""
+    NONFINITE count, kernels/ibm.py) and the last step's (known != 0: `linear`, `angular` hold it,
+    except for a body whose fresh != 0: one a break changed, whose difference starts anew)."""
 
     measured: int
     sum_linear: wp.array2d(dtype=wp.int64)
@@ -59,6 +60,7 @@ class Inside:
     known: int
     linear: wp.array(dtype=wp.vec3d)
     angular: wp.array(dtype=wp.vec3d)
+    fresh: wp.array(dtype=int)
 
 
 @wp.kernel(enable_backward=False)
@@ -86,7 +88,9 @@ def filtered_loads(
     if inside.measured != 0:
         li = fixed_vec3d(inside.sum_linear, b)
         la = fixed_vec3d(inside.sum_angular, b)
-        if inside.known != 0:
+        if inside.fresh[b] != 0:
+            inside.fresh[b] = 0
+        elif inside.known != 0:
             f += li - inside.linear[b]
             t += la - inside.angular[b]
         inside.linear[b] = li
@@ -104,3 +108,24 @@ def add_segment_loads(ranges: Segments, load: BodyLoads, segments: SegmentLoads,
     b = wp.tid()
     total.force[b] = load.force[b] + segment_sum(segments.force, ranges, b)
     total.torque[b] = load.torque[b] + segment_sum(segments.torque, ranges, b)
+
+
+@wp.kernel(enable_backward=False)
+def share_loads(cuts: Cuts, ranges: Segments, load: BodyLoads, fresh: wp.array(dtype=int)):
+    """A body cut in two (cuts.child[b] = k): both fragments take the filtered load in proportion
+    to their segments, and their inside momentum's difference starts anew."""
+    b = wp.tid()
+    k = cuts.child[b]
+    if k < 0:
+        return
+    total = wp.float64(ranges.count[b] + ranges.count[k])
+    kept = wp.float64(ranges.count[b]) / total
+    given = wp.float64(ranges.count[k]) / total
+    force = load.force[b]
+    torque = load.torque[b]
+    load.force[b] = kept * force
+    load.torque[b] = kept * torque
+    load.force[k] = given * force
+    load.torque[k] = given * torque
+    fresh[b] = 1
+    fresh[k] = 1

@@ -37,14 +37,14 @@ STEEPEST_SINE_SQUARED = wp.constant(wp.float64(0.999999))  # linear beam: slopes
 
 @wp.struct
 class Geometry:
-    """What both models share: the template's segments n and length l, clamped (0/1), the fibers'
-    ranges of segments; per count c = 1 ... n (index c) a fiber of c segments' length l_c,
+    """What both models share: the template's segments n and length l, per body slot clamped
+    (0/1: a cantilever clamped at its x1 = -l_c/2 end), the fibers' ranges of segments; per count c = 1 ... n (index c) a fiber of c segments' length l_c,
     mass m_c and the line inertia of its segment masses about its centre, m_c l_c^2/12 (1 - 1/c^2);
     end_edges: the row of fiber 0's end edge (fiber b's: end_edges + b)."""
 
     n: int
     length: wp.float64
-    clamped: int
+    clamped: wp.array(dtype=int)
     segments: Segments
     lengths: wp.array(dtype=wp.float64)
     masses: wp.array(dtype=wp.float64)
@@ -91,9 +91,10 @@ class Shape:
 class Rod:
     """The rod's constants: joint stiffness EI/h and clamp stiffness 2 EI/h, segment mass and turning
     inertia (about its centre), the load filter's beta = C/gamma, the time step dt (lattice
-    steps: 1, or a contact sub-step's share), per count c the (c, c + 1) constrained inverse
-    `solve` of M0/dt^2 + K and the frame condition `frame` (free fibers: frame . psi = 0), from
-    row solve_row[c] on, the joint angle beyond which a step counts."""
+    steps: 1, or a contact sub-step's share), per end kind k (0 free, 1 clamped) and count c the
+    (c, c + 1) constrained inverse `solve` of M0/dt^2 + K and the frame condition `frame` (free
+    fibers: frame . psi = 0), from row solve_row[k (n + 1) + c] on, the joint angle beyond which
+    a step counts."""
 
     stiffness: wp.float64
     clamp_stiffness: wp.float64
@@ -233,7 +234,7 @@ def remove_rigid_part(g: Geometry, loads: Loads, b: int, gravity: wp.vec3d):
     acceleration = wp.vec3d()
     turn2 = wp.float64(0.0)
     turn3 = wp.float64(0.0)
-    if g.clamped == 0:
+    if g.clamped[b] == 0:
         acceleration = (total + gravity) / g.masses[n]
         turn2 = moment2 / g.line_inertias[n]
         turn3 = moment3 / g.line_inertias[n]
@@ -349,7 +350,7 @@ def advance_rod(
     base = g.segments.first[b]
     wbase = base
     last = g.end_edges + b  # the constraint's row of work
-    rows = rod.solve_row[n]
+    rows = rod.solve_row[g.clamped[b] * (g.n + 1) + n]
     h = g.length / wp.float64(g.n)
     half = wp.float64(0.5)
     # work = A v: centre displacements of the segment rates
@@ -360,7 +361,7 @@ def advance_rod(
         work[wbase + i] = running + half * v
         mean += running + half * v
         running += v
-    if g.clamped == 0:
+    if g.clamped[b] == 0:
         mean = mean / wp.float64(n)
         for i in range(n):
             work[wbase + i] = work[wbase + i] - mean
@@ -378,7 +379,7 @@ def advance_rod(
         if unfiltered != 0:
             f += loads.body[base + s]
         arm = beyond + half * f
-        if g.clamped == 0:
+        if g.clamped[b] == 0:
             arm -= ((wp.float64(n - s) - half) / wp.float64(n)) * total
         beyond += f
         u = work[wbase + s]
@@ -388,7 +389,7 @@ def advance_rod(
         elastic = wp.vec2d()
         if s > 0:
             elastic += rod.stiffness * (psi - state.angle[base + s - 1])
-        elif g.clamped != 0:
+        elif g.clamped[b] != 0:
             elastic += rod.clamp_stiffness * psi
         if s < n - 1:
             elastic -= rod.stiffness * (state.angle[base + s + 1] - psi)
@@ -425,6 +426,8 @@ def rod_step(
     """A whole step of fiber b (rod.dt = 1): its loads (`body_loads`, contacts included),
     filtered, then `advance_rod`."""
     b = wp.tid()
+    if g.segments.count[b] == 0:  # an empty slot
+        return
     body_loads(g, loads, b, clock[0], flags)
     filter_loads(g, rod, loads, state, b)
     advance_rod(g, rod, loads, state, work, b, 0, clock[0], flags)
@@ -436,6 +439,8 @@ def rod_load(
 ):
     """The step's filtered load of fiber b (`body_loads` without contacts) for its sub-steps."""
     b = wp.tid()
+    if g.segments.count[b] == 0:  # an empty slot
+        return
     body_loads(g, loads, b, clock[0], flags)
     filter_loads(g, rod, loads, state, b)
 
@@ -453,6 +458,8 @@ def rod_substep(
     """One sub-step of fiber b (rod.dt < 1): the filtered load plus this sub-step's contact
     loads (`contact_loads`), unfiltered as in the body update, then `advance_rod`."""
     b = wp.tid()
+    if g.segments.count[b] == 0:  # an empty slot
+        return
     contact_loads(g, loads, b, clock[0], flags)
     advance_rod(g, rod, loads, state, work, b, 1, clock[0], flags)
 
@@ -463,11 +470,19 @@ def straight_point(g: Geometry, c: int, j: wp.float64):
 
 
 @wp.func
+def template_centre(g: Geometry, i: int):
+    """The centre of segment row i in its home fiber's straight template (body frame): where its
+    markers' template points are about. A fragment's segments keep their home's template."""
+    home = g.segments.home[i]
+    return straight_point(g, g.segments.template_count[home], wp.float64(g.segments.index[i]) + wp.float64(0.5))
+
+
+@wp.func
 def write_segment(g: Geometry, shape: Shape, b: int, s: int, moved: wp.vec3d, q: wp.quatd):
-    """Segment s of fiber b turned by q about its straight centre c, which moves by `moved`: the
+    """Segment s of fiber b turned by q about its template centre c, which moves by `moved`: the
     offset is moved + c - R c, exactly 0 for a straight segment in place."""
-    straight = straight_point(g, g.segments.count[b], wp.float64(s) + wp.float64(0.5))
     i = g.segments.first[b] + s
+    straight = template_centre(g, i)
     shape.offset[i] = wp.vec3(moved + (straight - wp.quat_rotate(q, straight)))
     shape.quat[i] = wp.quat(q)
 
@@ -485,13 +500,15 @@ def rod_shape(g: Geometry, state: RodState, shape: Shape):
     is exp([phi_s]) (`rotation_vector`), its velocity field has omega_s = `spatial_rate` and
     velocity_s = dc_s/dt - omega_s x c_s. Two passes: the first finds the mean."""
     b = wp.tid()
+    if g.segments.count[b] == 0:  # an empty slot
+        return
     n = g.segments.count[b]
     base = g.segments.first[b]
     h = g.length / wp.float64(g.n)
     half = wp.float64(0.5)
     start = wp.vec3d(-half * g.lengths[n], wp.float64(0.0), wp.float64(0.0))
     start_rate = wp.vec3d()
-    if g.clamped == 0:
+    if g.clamped[b] == 0:
         x = wp.vec3d()
         xd = wp.vec3d()
         centres = wp.vec3d()
@@ -517,7 +534,7 @@ def rod_shape(g: Geometry, state: RodState, shape: Shape):
         td = tangent_rate(psi, rate)
         centre = x + half * h * t
         omega = spatial_rate(psi, rate)
-        write_segment(g, shape, b, s, centre - straight_point(g, n, wp.float64(s) + half), turn(rotation_vector(psi)))
+        write_segment(g, shape, b, s, centre - template_centre(g, base + s), turn(rotation_vector(psi)))
         shape.velocity[base + s] = wp.vec3(xd + half * h * td - wp.cross(omega, centre))
         shape.omega[base + s] = wp.vec3(omega)
         x += h * t
@@ -541,6 +558,8 @@ def linear_step(
     """w += r (w_qs - w), w_qs = response . lateral loads (paper Eqs. 3-4 through one matrix);
     r = 1 sets w = w_qs."""
     b = wp.tid()
+    if g.segments.count[b] == 0:  # an empty slot
+        return
     body_loads(g, loads, b, clock[0], flags)
     n = g.segments.count[b]
     base = g.segments.first[b]
@@ -579,6 +598,8 @@ def linear_shape(
     the steps with one (the slope is clipped; warpfib/fiber.py decides whether that stops the run)
     and the steps where some |dw| exceeds the limit (the clock's step)."""
     b = wp.tid()
+    if g.segments.count[b] == 0:  # an empty slot
+        return
     step = clock[0]
     n = g.segments.count[b]
     base = g.segments.first[b]
@@ -604,7 +625,7 @@ def linear_shape(
         e = shape.edge[edge_row(g, b, s + 1)]
         shape.edge[edge_row(g, b, s + 1)] = wp.vec3d(shortening, e[1], e[2])
     held = wp.float64(0.0)  # the shortening up to the point that stays
-    if g.clamped == 0:
+    if g.clamped[b] == 0:
         held = wp.float64(0.5) * (shape.edge[edge_row(g, b, n // 2)][0] + shape.edge[edge_row(g, b, (n + 1) // 2)][0])
     reach = wp.float64(0.0)
     for j in range(n + 1):

@@ -41,6 +41,7 @@ def test_filtered_loads_sum_each_body_over_its_range(device):
     inside.measured, inside.known = 0, 0
     inside.sum_linear = inside.sum_angular = wp.zeros((2, fixed_point.COUNTED), dtype=wp.int64, device=device)
     inside.linear, inside.angular = (wp.zeros(2, dtype=wp.vec3d, device=device) for _ in range(2))
+    inside.fresh = wp.zeros(2, dtype=int, device=device)
     load = body_loads(vec3d(previous, device), vec3d(-previous, device))
     bad_step = wp.full(1, kernels.NO_STEP, dtype=int, device=device)
     clock = wp.zeros(1, dtype=int, device=device)

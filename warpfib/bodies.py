@@ -108,6 +108,8 @@ class RigidBodies:
     motion, per body (or one string for all): "free" moves under the given force and torque;
     "fixed" never moves (velocity and angular velocity are zero); "prescribed" moves with the
     constant velocity and omega given here. Invalid input raises ValueError naming it.
+    arrays, constants: the float64 state and the mass, inertia and motion on the device
+    (kernels/bodies.py `State`, `Constants`; a break rewrites them: warpfib/breakage.py);
     position32, quat32, velocity32, omega32: float32 copies on the device, kept current by
     every step, for the marker placement; `pose` holds them as one kernel argument. clock: the
     run's Clock (warpfib/state.py), whose step count is the bodies' `time` between steps; None:
@@ -137,11 +139,11 @@ class RigidBodies:
             raise ValueError(f"motion = {bad!r} is not allowed; choose one of {', '.join(MOTIONS)}")
         self.clock = clock
         self.device = d = wp.get_device(device)
-        constants = self._constants = kernels.Constants()
+        constants = self.constants = kernels.Constants()
         constants.motion = wp.array([MOTIONS.index(m) for m in self.motion], dtype=int, device=d)
         constants.mass = wp.array(self.mass, dtype=wp.float64, device=d)
         constants.inertia = wp.array(self.inertia, dtype=wp.vec3d, device=d)
-        state = self._state = kernels.State()
+        state = self.arrays = kernels.State()
         state.position, state.velocity, state.omega = (wp.zeros(n, dtype=wp.vec3d, device=d) for _ in range(3))
         state.quat = wp.zeros(n, dtype=wp.quatd, device=d)
         self.position32, self.velocity32, self.omega32 = (wp.zeros(n, dtype=wp.vec3, device=d) for _ in range(3))
@@ -165,14 +167,14 @@ class RigidBodies:
         return self._time if self.clock is None else float(self.clock.step)
 
     # Copies, never views (on the CPU .numpy() shares the device array's memory).
-    position = property(lambda self: self._state.position.numpy().copy(), doc="(n, 3) float64, world frame")
-    quat = property(lambda self: self._state.quat.numpy().copy(), doc="(n, 4) xyzw float64")
-    velocity = property(lambda self: self._state.velocity.numpy().copy(), doc="(n, 3) float64, world frame")
-    omega = property(lambda self: self._state.omega.numpy().copy(), doc="(n, 3) float64, world frame")
+    position = property(lambda self: self.arrays.position.numpy().copy(), doc="(n, 3) float64, world frame")
+    quat = property(lambda self: self.arrays.quat.numpy().copy(), doc="(n, 4) xyzw float64")
+    velocity = property(lambda self: self.arrays.velocity.numpy().copy(), doc="(n, 3) float64, world frame")
+    omega = property(lambda self: self.arrays.omega.numpy().copy(), doc="(n, 3) float64, world frame")
 
     def state(self) -> dict:
         """Everything that evolves, as host copies (a checkpoint stores these arrays)."""
-        return {"time": np.float64(self.time)} | {k: getattr(self._state, k).numpy().copy() for k in STATE}
+        return {"time": np.float64(self.time)} | {k: getattr(self.arrays, k).numpy().copy() for k in STATE}
 
     def from_state(self, state: dict):
         """Restore what `state()` returned (bit-identical); mass, inertia and motion stay."""
@@ -185,7 +187,7 @@ class RigidBodies:
         }
         self._time = float(state["time"])
         for key, value in values.items():
-            getattr(self._state, key).assign(value)
+            getattr(self.arrays, key).assign(value)
             getattr(self.pose, key).assign(value.astype(np.float32))
 
     def advance(self, force, torque, dt=1.0):
@@ -201,7 +203,7 @@ class RigidBodies:
         wp.launch(
             kernels.advance,
             n,
-            [self._constants, force, torque, float(dt), self._state, self._unconverged, self.pose],
+            [self.constants, force, torque, float(dt), self.arrays, self._unconverged, self.pose],
             device=self.device,
         )
         self._time += dt

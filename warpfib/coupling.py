@@ -114,6 +114,7 @@ class Coupling:
         else:  # nothing to sum
             inside.sum_linear = inside.sum_angular = wp.zeros((n, fixed_point.COUNTED), dtype=wp.int64, device=d)
         inside.linear, inside.angular = (wp.zeros(n, dtype=wp.vec3d, device=d) for _ in range(2))
+        inside.fresh = wp.zeros(n, dtype=int, device=d)
         self.load = body_loads(*(wp.zeros(n, dtype=wp.vec3d, device=d) for _ in range(2)))
         self._total = body_loads(*(wp.zeros(n, dtype=wp.vec3d, device=d) for _ in range(2)))
         self.bad_step = wp.full(1, kernels.NO_STEP, dtype=int, device=d)
@@ -150,6 +151,16 @@ class Coupling:
             self.impeller,
             self.fiber,
         )
+
+    def follow(self, cuts):
+        """After a break (kernels/bodies.py `Cuts`): the fragments share their parent's filtered load."""
+        if cuts.every == 0:  # after a resume the loads are the checkpoint's
+            wp.launch(
+                kernels.share_loads,
+                self.bodies.n,
+                [cuts, self.segments, self.load, self.inside.fresh],
+                device=self.bodies.device,
+            )
 
     def state(self) -> dict:
         state = {"coupling/load_force": _host(self.load.force), "coupling/load_torque": _host(self.load.torque)}

@@ -167,13 +167,14 @@ class FiberModel:
         n = self.n_segments
         if segments is None:
             segments = segment_ranges(np.full(self.n_bodies, n), d)
-        self.first, self.counts = segments.first.numpy().copy(), segments.count.numpy().copy()
-        if self.counts.max() > n:
-            raise ValueError(f"segments: a fiber of {self.counts.max()} segments; the template has {n}")
-        per_segment = int((self.first + self.counts).max())
+        first, counts = segments.first.numpy(), segments.count.numpy()
+        if counts.max() > n:
+            raise ValueError(f"segments: a fiber of {counts.max()} segments; the template has {n}")
+        per_segment = int((first + counts).max())
         per_edge = per_segment + self.n_bodies  # each fiber's end edge after the segments' lower ones
         g = self.geometry = kernels.Geometry()
-        g.n, g.length, g.clamped, g.segments, g.end_edges = n, self.length, int(clamped), segments, per_segment
+        g.n, g.length, g.segments, g.end_edges = n, self.length, segments, per_segment
+        g.clamped = wp.full(self.n_bodies, int(clamped), dtype=int, device=d)  # per slot: a break frees a fragment
         # per count c (index c; the template's n exactly as given)
         count = np.arange(n + 1)
         lengths = np.where(count == n, self.length, count * (self.length / n))
@@ -224,29 +225,47 @@ class FiberModel:
         self._advance()
         self._shape(count=True)
 
+    def ranges(self) -> tuple:
+        """(first, count) per body slot, host copies of the device's (a break changes them)."""
+        segments = self.geometry.segments
+        return segments.first.numpy().copy(), segments.count.numpy().copy()
+
+    def reshape(self):
+        """The shape anew from the model's state (after a break rewrote it: warpfib/breakage.py)."""
+        self._shape(count=False)
+
     def fiber_edges(self) -> list:
-        """Per fiber its body-frame centreline points at its segment edges (c + 1, 3), float64."""
+        """Per body slot its body-frame centreline points at its segment edges (c + 1, 3), float64
+        (an empty slot's: none)."""
         edge, ends = self.shape.edge.numpy(), self.geometry.end_edges
         return [
-            np.concatenate([edge[first : first + count], edge[ends + b : ends + b + 1]])
-            for b, (first, count) in enumerate(zip(self.first, self.counts))
+            np.concatenate([edge[first : first + count], edge[ends + b : ends + b + 1]]) if count else np.zeros((0, 3))
+            for b, (first, count) in enumerate(zip(*self.ranges()))
         ]
 
     def edges(self) -> np.ndarray:
-        """Body-frame centreline points at the segment edges (n, n_s + 1, 3), float64, of fibers
-        of n_s segments each."""
-        return np.stack(self.fiber_edges())
+        """Body-frame centreline points at the segment edges (slots, n_s + 1, 3), float64; the rows
+        past a shorter body's c + 1 edges (a fragment's, warpfib/breakage.py) and empty slots NaN."""
+        out = np.full((self.n_bodies, self.n_segments + 1, 3), np.nan)
+        for b, points in enumerate(self.fiber_edges()):
+            out[b, : len(points)] = points
+        return out
 
     def joint_strain(self, edges: np.ndarray | None = None) -> np.ndarray:
-        """Bending strain kappa d/2 at each joint j = 0 ... n_s, the edges (n, n_s + 1); joint 0 a
-        cantilever's clamp, free ends 0 (module docstring). edges: `edges()`, unless given."""
+        """Bending strain kappa d/2 at each joint j = 0 ... n_s, the edges (slots, n_s + 1); joint 0
+        a cantilever's clamp, free ends 0 (module docstring), NaN past a shorter body's last
+        edge. edges: `edges()`, unless given."""
         edges = self.edges() if edges is None else edges
+        counts = np.sum(~np.isnan(edges[..., 0]), axis=1) - 1  # segments per slot (-1: empty)
         h = self.length / self.n_segments
         turns = self._segment_turns(edges)
         curvature = np.zeros(edges.shape[:2])
         curvature[:, 1:-1] = turns[:, 1:] / h
-        if self.clamped:
-            curvature[:, 0] = turns[:, 0] / (0.5 * h)
+        clamped = self.geometry.clamped.numpy()[: len(edges)] != 0
+        curvature[clamped, 0] = turns[clamped, 0] / (0.5 * h)
+        joints = np.arange(edges.shape[1])
+        curvature[joints[None, :] == counts[:, None]] = 0.0  # a free end
+        curvature[joints[None, :] > counts[:, None]] = np.nan
         return 0.5 * self.diameter * curvature
 
     def observables(self) -> dict:
@@ -254,14 +273,23 @@ class FiberModel:
         length (n, n_s, 2; the rod bends under them filtered), dw/d = (middle edge - mean of the end edges) / d both components, |dw|/d, the steps out
         of the model's range, for clamped fibers the tip's lateral position / l, and the bending
         strain: per fiber its largest joint strain and that joint (`joint_strain`; the first of the
-        largest, 0 for a straight fiber), and the STRAIN_PERCENTILES of those over the fibers."""
+        largest, 0 for a straight fiber), and the STRAIN_PERCENTILES of those over the fibers.
+        One row a body slot: past a shorter body's segments (a fragment's) NaN, an empty slot's
+        NaN and strain 0 (the percentiles are over the bodies held)."""
         edges = self.edges()
-        strain = self.joint_strain(edges)
+        strain = np.nan_to_num(self.joint_strain(edges), nan=0.0)
         largest = strain.max(axis=1)
-        n_s = self.n_segments
-        middle = 0.5 * (edges[:, n_s // 2] + edges[:, (n_s + 1) // 2])
-        delta = (middle - 0.5 * (edges[:, 0] + edges[:, -1]))[:, 1:]
-        load = self.loads.body.numpy().reshape(self.n_bodies, n_s, 3)[..., 1:] / (self.length / n_s)
+        first, counts = self.ranges()
+        held = counts > 0
+        rows = np.arange(len(edges))
+        middle = 0.5 * (edges[rows, counts // 2] + edges[rows, (counts + 1) // 2])
+        end = edges[rows, counts]
+        delta = (middle - 0.5 * (edges[:, 0] + end))[:, 1:]
+        h = self.length / self.n_segments
+        load = np.full((self.n_bodies, self.n_segments, 2), np.nan)
+        body = self.loads.body.numpy()
+        for b in np.flatnonzero(held):
+            load[b, : counts[b]] = body[first[b] : first[b] + counts[b], 1:] / h
         row = {
             "deflection": self.deflection(),
             "bending_load": load,
@@ -270,10 +298,10 @@ class FiberModel:
             self.out_of_range: np.int64(self.flags.numpy()[kernels.OUT_OF_RANGE]),
             "bending_strain_max": largest,
             "bending_strain_joint": strain.argmax(axis=1).astype(np.int64),
-            "bending_strain_percentiles": np.percentile(largest, STRAIN_PERCENTILES),
+            "bending_strain_percentiles": np.percentile(largest[held], STRAIN_PERCENTILES),
         }
         if self.clamped:
-            row["tip_deflection"] = edges[:, -1, 1:] / self.length
+            row["tip_deflection"] = end[:, 1:] / self.length
         return row
 
     def state(self) -> dict:
@@ -334,7 +362,8 @@ class RodModel(FiberModel):
         rod.beta = float(beta)
         rod.dt = 1.0 / substeps
         rod.joint_limit = self.joint_limit
-        # per count c = 1 ... n its operator, rows c (c - 1) / 2 on (the template's n: l as given)
+        # per end kind (free, clamped: a clamped fiber's cut-off fragment is free) and count
+        # c = 1 ... n its operator, rows kind n (n + 1) / 2 + c (c - 1) / 2 on (the template's n: l as given)
         operators = [
             rod_operator(
                 c,
@@ -342,16 +371,19 @@ class RodModel(FiberModel):
                 bending_stiffness,
                 rod.segment_mass * substeps**2,
                 rod.segment_inertia * substeps**2,
-                self.clamped,
+                clamped_end,
             )
+            for clamped_end in (False, True)
             for c in range(1, n + 1)
         ]
-        solve = np.zeros((n * (n + 1) // 2, n + 1))
-        for c, (block, _) in enumerate(operators, start=1):
-            solve[c * (c - 1) // 2 : c * (c + 1) // 2, : c + 1] = block
+        block_rows = n * (n + 1) // 2
+        solve = np.zeros((2 * block_rows, n + 1))
+        starts = [kind * block_rows + c * (c - 1) // 2 for kind in (0, 1) for c in range(n + 1)]
+        for (block, _), start in zip(operators, [r for i, r in enumerate(starts) if i % (n + 1)]):
+            solve[start : start + len(block), : len(block) + 1] = block
         rod.solve = wp.array(solve, dtype=wp.float64, device=d)
         rod.frame = wp.array(np.concatenate([frame for _, frame in operators]), dtype=wp.float64, device=d)
-        rod.solve_row = wp.array([c * (c - 1) // 2 for c in range(n + 1)], dtype=int, device=d)
+        rod.solve_row = wp.array(starts, dtype=int, device=d)
         state = self.rod_state = kernels.RodState()
         per_segment = self.geometry.end_edges
         state.angle = wp.zeros(per_segment, dtype=wp.vec2d, device=d)

@@ -15,7 +15,9 @@ stages in the paper's order (Derksen 2020, §3), only those the scene needs:
   7. bending    flexible cylinders: the fiber model under this step's segment loads, which
                 shapes the markers of the next step;
   8. motion     the filtered load (fluid, inside momentum, net gravity) and the Newton–Euler
-                update of the bodies, in sub-steps with their contacts (warpfib/coupling.py).
+                update of the bodies, in sub-steps with their contacts (warpfib/coupling.py);
+  9. breakage   a scene with particles.break_strain: the fibers whose most strained joint
+                passes their strength split in two there (warpfib/breakage.py).
 A scene without particles runs the lattice (with a [flow], stage 4; with an [impeller],
 stages 1 and 2); rigid particles skip stage 7. The stages are in warpfib/stages.py, what
 evolves is registered in one State (warpfib/state.py), and the clock counts the steps.
@@ -30,6 +32,7 @@ import numpy as np
 import warp as wp
 
 from warpfib import coupling, stages, units
+from warpfib.breakage import Breakage
 from warpfib.bodies import RigidBodies, cylinder_inertia, net_gravity, segment_ranges, sphere_inertia
 from warpfib.contacts import Contacts, contact_skin, template_capsule
 from warpfib.fiber import VIRTUAL_MASS as FIBER_VIRTUAL_MASS
@@ -58,6 +61,7 @@ class Simulation:
         self.device, self.clock = self.fluid.device, self.fluid.clock
         self.flow = self.impeller = self.bodies = self.markers = self.ib = None
         self.gravity = self.internal = self.contacts = self.fiber = self.coupling = None
+        self.breaks = self.particles is not None and getattr(self.particles, "break_strain", None) is not None
         if scene.flow is not None:
             flow = scene.flow
             self.flow = FlowRateControl(self.fluid, flow.superficial_velocity, flow.axis, self.clock.array)
@@ -72,6 +76,7 @@ class Simulation:
         markers = None if self.ib is None else stages.Markers(self.markers, self.bodies, self.fiber, self.impeller)
         if self.particles is not None:
             self.coupling = self._build_coupling(markers.place)
+        self.breakage = self._build_breakage() if self.breaks else None
         self.stages = self._stages(markers)
         self.evolving = self._evolving()
         cuda = self.device.is_cuda and self.fluid.comm is None
@@ -97,6 +102,7 @@ class Simulation:
             "contacts": None if contacts is None else stages.ContactForces(contacts, b, self.fluid.wall_velocity),
             "bending": None if fiber is None else stages.Bending(fiber, ib, b, contacts, internal),
             "motion": self.coupling,
+            "breakage": self.breakage,
         }
         return {name: stage for name, stage in every.items() if stage is not None}
 
@@ -111,6 +117,7 @@ class Simulation:
             "coupling": self.coupling,
             "bending": self.fiber,
             "contacts": self.stages.get("contacts"),
+            "breakage": self.breakage,
         }
         for name, part in parts.items():
             if part is not None:
@@ -119,22 +126,28 @@ class Simulation:
 
     def _build_particles(self, scene):
         """Bodies, their markers, the immersed boundary (the impeller's markers after theirs), the
-        contacts, the inside momentum and the fiber model."""
+        contacts, the inside momentum and the fiber model; a scene that breaks has a body slot a
+        segment, those past the fibers empty until a break fills them (warpfib/breakage.py)."""
         p, d, n = self.particles, self.device, self.particles.count
-        mass = np.full(n, p.mass)
+        template = forcing_template(p, scene.forcing.marker_spacing)
+        self.n_segments = template.n_segments
+        slots = n * self.n_segments if self.breaks else n
+        mass = np.full(slots, p.mass)
         inertia = (
             sphere_inertia(mass, p.diameter) if p.shape == "sphere" else cylinder_inertia(mass, p.diameter, p.length)
         )
-        self.bodies = RigidBodies(
-            p.positions, p.quaternions, mass, inertia, motion=p.motion, device=d, clock=self.clock
-        )
-        net = net_gravity(mass, np.full(n, p.volume), np.asarray(scene.gravity))
+        empty = slots - n  # at rest at the origin until a break fills them
+        position = np.concatenate([p.positions, np.zeros((empty, 3))])
+        quat = np.concatenate([p.quaternions, np.tile([0.0, 0.0, 0.0, 1.0], (empty, 1))])
+        motion = np.array([p.motion] * n + ["fixed"] * empty, dtype=object)
+        self.bodies = RigidBodies(position, quat, mass, inertia, motion=motion, device=d, clock=self.clock)
+        net = net_gravity(mass[:n], np.full(n, p.volume), np.asarray(scene.gravity))
+        net = np.concatenate([net, np.zeros((empty, 3))])
         self.gravity = wp.array(net, dtype=wp.vec3d, device=d)  # minus buoyancy, per body
-        template = forcing_template(p, scene.forcing.marker_spacing)
-        shared = None if self.impeller is None else self.impeller.share(n * template.count, n)
-        self.markers = MarkerSet([(template, b) for b in range(n)], d, out=shared)
-        self.segments = segment_ranges(self.markers.segment_counts, d)  # the markers' rows of per-segment arrays
-        self.n_segments = template.n_segments
+        shared = None if self.impeller is None else self.impeller.share(n * template.count, slots)
+        self.markers = MarkerSet([(template, b) for b in range(n)], d, out=shared, capacity=slots)
+        counts = self.markers.segment_counts[:n]
+        self.segments = segment_ranges(counts, d, capacity=slots)  # the markers' rows of per-segment arrays
         segment_start = np.concatenate(
             [[0], np.cumsum(np.tile(np.bincount(template.segment, minlength=self.n_segments), n))]
         )
@@ -155,6 +168,27 @@ class Simulation:
             )
         if not p.rigid:
             self.fiber = self._build_fiber(scene, template)
+
+    def _build_breakage(self) -> Breakage:
+        """The breakage stage and the parts that follow a break (warpfib/breakage.py)."""
+        p, n_s = self.particles, self.n_segments
+        counts = np.arange(n_s + 1)
+        mass = counts * (p.mass / n_s)
+        mass[n_s] = p.mass
+        lengths = counts * (p.length / n_s)
+        lengths[n_s] = p.length
+        inertia = cylinder_inertia(mass, p.diameter, lengths)
+        net = net_gravity(mass, p.volume * counts / n_s, np.asarray(self.scene.gravity))
+        segments = self.segments
+        followers = [
+            lambda cuts: self.markers.follow(cuts, segments),
+            lambda cuts: self.ib.follow(cuts, segments),
+            self.coupling.follow,
+        ]
+        if self.contacts is not None:
+            followers.append(self.contacts.follow)
+        parts = (self.fiber, self.bodies, self.gravity, p.break_strains, p.diameter, mass, inertia, net)
+        return Breakage(*parts, followers, self.clock)
 
     def _build_coupling(self, place) -> coupling.Coupling:
         """The motion stage; place: the markers stage's, which its contact sub-steps move markers with."""
@@ -186,7 +220,7 @@ class Simulation:
         contact capsules it widens are those of the contacts, if any."""
         p = self.particles
         common = {
-            "n_bodies": p.count,
+            "n_bodies": self.bodies.n,
             "n_segments": self.n_segments,
             "length": p.length,
             "diameter": p.diameter,
@@ -264,10 +298,14 @@ class Simulation:
             row["settling_reynolds"] = units.settling_reynolds(
                 b["velocity"] @ down, self.particles.diameter, self.fluid.config.viscosity
             )
-        for name in ("contacts", "bending"):
+        for name in ("contacts", "bending", "breakage"):
             if name in self.stages:
                 row |= self.stages[name].observables()
         return row if self.impeller is None else compact(row)
+
+    def new_breaks(self) -> np.ndarray:
+        """The breaks since the last call (warpfib/breakage.py `Breakage.new_breaks`)."""
+        return self.breakage.new_breaks()
 
     def check_diverged(self):
         """Raise FloatingPointError naming what diverged (the run stops with a clear message):
