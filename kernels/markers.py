@@ -6,11 +6,14 @@ Rigid bodies use `place_markers`; bending cylinders use `place_deformed_markers`
 moves each marker with its segment's body-frame rigid motion and adds that motion's velocity,
 so rigid scenes pay nothing for bending. Both end in one body-to-world transform, `to_world`.
 Positions are not wrapped into a periodic domain; that is up to whoever reads them.
+
+After a break, `follow_rows` hands the items of the cut bodies' segment rows (the markers, the
+immersed boundary's load ranges) to the body that holds each row now.
 """
 
 import warp as wp
 
-from warpfib.kernels.bodies import Pose
+from warpfib.kernels.bodies import Cuts, Pose, Segments
 from warpfib.kernels.fiber import Shape
 
 
@@ -96,3 +99,29 @@ def place_deformed_markers(
     p = shape.offset[s] + wp.quat_rotate(qs, templates.position[row])
     v = shape.velocity[s] + wp.cross(shape.omega[s], p)
     to_world(m, b, p, wp.quat_rotate(qs, templates.normal[row]), v, pose, out)
+
+
+@wp.func
+def hand_over_rows(segments: Segments, b: int, row_start: wp.array(dtype=wp.int32), body: wp.array(dtype=wp.int32)):
+    """Items row_start[r] ... row_start[r + 1] - 1 of each segment row r of body b to segments.body[r]."""
+    first = segments.first[b]
+    for r in range(first, first + segments.count[b]):
+        holder = segments.body[r]
+        for m in range(row_start[r], row_start[r + 1]):
+            body[m] = holder
+
+
+@wp.kernel(enable_backward=False)
+def follow_rows(cuts: Cuts, segments: Segments, row_start: wp.array(dtype=wp.int32), body: wp.array(dtype=wp.int32)):
+    """One thread a body slot: after a break of slot b, the items of the rows of b and of
+    cuts.child[b] take their row's body (Segments); with cuts.every != 0, those of every slot
+    (an empty slot has no rows). Slots no break touched return at once."""
+    b = wp.tid()
+    child = cuts.child[b]
+    if cuts.every != 0:
+        child = -1
+    elif child < 0:
+        return
+    hand_over_rows(segments, b, row_start, body)
+    if child >= 0:
+        hand_over_rows(segments, child, row_start, body)

@@ -155,6 +155,9 @@ class MarkerSet:
     `place` writes the world-frame position, normal and velocity of every marker. out: arrays
     (position, normal, velocity) of at least n_markers to place into, e.g. shared with other
     markers that one immersed boundary forces together (their heads are used) [allocated here].
+    Given a capacity (a scene whose bodies break), the templates must be sorted by segment, so
+    that the markers of a segment row are one range, row_start[r] ... row_start[r + 1] - 1, and
+    `follow` hands the markers of cut bodies to their new bodies.
     """
 
     def __init__(self, bodies, device=None, out=None, capacity=None):
@@ -205,6 +208,31 @@ class MarkerSet:
         rows.first_segment = self.first_segment
         placed = self._placed = kernels.Placed()
         placed.position, placed.normal, placed.velocity = self.position, self.normal, self.velocity
+        self.row_start = None if capacity is None else upload(self._row_start(counts), wp.int32)
+
+    def _row_start(self, counts) -> np.ndarray:
+        """Each segment row's first marker, and the end (n_markers): the templates sorted by segment."""
+        offsets = np.cumsum(counts) - counts
+        starts = [np.zeros(0, np.int64)]
+        for index, template in self.templates.items():
+            if np.any(np.diff(template.segment) < 0):
+                raise ValueError(
+                    f"bodies: the template of body {index} is not sorted by segment; a marker set with a "
+                    "capacity needs each segment's markers in one range (forcing_template sorts them)"
+                )
+            starts.append(offsets[index] + np.searchsorted(template.segment, np.arange(template.n_segments)))
+        return np.concatenate([*starts, [self.n_markers]])
+
+    def follow(self, cuts, segments):
+        """After a break (kernels/bodies.py `Cuts`, Segments already rewritten), the markers of the
+        cut bodies' segment rows are held by the body of their row (`body`); one thread a body slot."""
+        if self.row_start is None:
+            raise ValueError("capacity: give the marker set a capacity for its markers to follow breaks")
+        _require_rows(cuts, "cuts", ("child",), self.n_bodies, "n_bodies")
+        _require_rows(segments, "segments", ("first", "count"), self.n_bodies, "n_bodies")
+        _require_rows(segments, "segments", ("body",), self.n_segment_rows, "the bodies' segments")
+        inputs = [cuts, segments, self.row_start, self.body]
+        wp.launch(kernels.follow_rows, dim=self.n_bodies, inputs=inputs, device=self.device)
 
     def place(self, pose, shape=None, bodies: wp.array | None = None):
         """Markers to the world frame at the bodies' pose (kernels/bodies.py `Pose`, float32,
