@@ -83,10 +83,11 @@ class MarkerChunks:
 
 @wp.struct
 class Solids:
-    """The bodies the fluid momentum is summed inside, and the sums. Per body its radius, half
-    length and sphere (1) or cylinder (0); segments: bent cylinders' ranges of bending segments
-    (their bent shape's rows, kernels/fiber.py Shape). Fixed-point sums (kernels/fixed_point.py):
-    linear[b], angular[b] (about the body centre) and, bent, segment_linear per segment row."""
+    """The bodies the fluid momentum is summed inside, and the sums. Per body as built its
+    radius, half length and sphere (1) or cylinder (0); segments: bent cylinders' ranges of
+    bending segments (their bent shape's rows, kernels/fiber.py Shape), whose rows read those of
+    their home. Fixed-point sums (kernels/fixed_point.py): linear[b], angular[b] per body slot
+    (about the body centre) and, bent, segment_linear per segment row."""
 
     radius: wp.array(dtype=float)
     half_length: wp.array(dtype=float)
@@ -378,17 +379,21 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
     -sum_m F_m dV_m + d I_b / dt and its torque -sum_m (X_m - X_b) x F_m dV_m + d J_b / dt: the
     fluid inside is not assumed to move rigidly, which keeps near-neutrally-buoyant bodies stable.
 
-    bent: the body is the union of its n_s bending segments' cylinder pieces, each moved by its
-    segment transform (the Shape's offset and quat, as for the markers); each piece sums over
-    its own bounding box the cells it is the nearest piece to (among itself and its two
-    neighbours), so every cell counts once, and adds its linear momentum to its own row of
-    segment_linear (the body's first segment + s) too. Otherwise the body is one cylinder (or
-    sphere). One block reduces a chunk of a piece's box (`cells`: chunk_size cells a chunk,
-    `chunks` of them a piece; blocks past a body's pieces return at once) and adds it to the
-    body's linear[b], angular[b] (Solids):
-    fixed-point sums of each cell's share (the same whatever order the blocks add in), over the
-    cells of the block's own planes (on one slab of a decomposed lattice, its share of the body);
-    a cell whose momentum is not finite is counted in linear's NONFINITE column instead.
+    bent: a body is the union of its segments' cylinder pieces, one a segment row (Solids'
+    Segments), each a piece of the template of the body the row was built in (its home: radius
+    and half length H, N pieces; piece i = index[row] spans x1 = -H + 2 i H / N ... -H + 2 (i + 1)
+    H / N) moved by its segment transform (the Shape's offset and quat, as for the markers). Each
+    piece sums over its own bounding box the cells it is the nearest piece to (among itself and
+    its neighbours in its body now), so every cell counts once; the body's first and last pieces
+    are capped at the template's ends, or at their own segment's end where a break cut the
+    template. It adds to the body that holds the row now (segments.body, about that body's
+    centre) and its linear momentum to its own row of segment_linear too. Otherwise the body is
+    one cylinder (or sphere). One block reduces a chunk of a piece's box (`cells`: chunk_size
+    cells a chunk, `chunks` of them a piece; launched over [bodies, chunks], or [segment rows,
+    chunks] bent) and adds it to the body's linear[b], angular[b] (Solids): fixed-point sums of
+    each cell's share (the same whatever order the blocks add in), over the cells of the block's
+    own planes (on one slab of a decomposed lattice, its share of the body); a cell whose momentum
+    is not finite is counted in linear's NONFINITE column instead.
     """
     lat = make_lattice_kernels(storage, periodic, force_field, moving_walls)
 
@@ -400,67 +405,70 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
         shape: Shape,
         solids: Solids,
     ):
-        b, column, t = wp.tid()
-        chunks = cells.chunks
-        chunk_size = cells.chunk_size
-        s = column // chunks
-        chunk = column - s * chunks
+        unit, chunk, t = wp.tid()  # unit: the body, or bent the segment row (a piece of a body)
+        b = unit
+        home = unit
+        s = int(0)  # the piece's place in its body now
         pieces = int(1)
-        first = int(0)
+        index = int(0)  # its place in its home's template
+        template_pieces = int(1)
         if wp.static(bent):
-            pieces = solids.segments.count[b]
-            if s >= pieces:
-                return
-            first = solids.segments.first[b]
+            segments = solids.segments
+            b = segments.body[unit]
+            home = segments.home[unit]
+            s = unit - segments.first[b]
+            pieces = segments.count[b]
+            index = segments.index[unit]
+            template_pieces = segments.template_count[home]
         centre = pose.position[b]
         q = pose.quat[b]
-        r_b = solids.radius[b]
-        half = solids.half_length[b]
-        piece_half = half / float(pieces)
-        x_mid = -half + (2.0 * float(s) + 1.0) * piece_half
+        r_b = solids.radius[home]
+        half = solids.half_length[home]
+        piece_half = half / float(template_pieces)
+        x_mid = -half + (2.0 * float(index) + 1.0) * piece_half
         piece_centre = centre
         piece_quat = q
         if wp.static(bent):
-            row = first + s
             piece_centre = centre + wp.quat_rotate(
-                q, shape.offset[row] + wp.quat_rotate(shape.quat[row], wp.vec3(x_mid, 0.0, 0.0))
+                q, shape.offset[unit] + wp.quat_rotate(shape.quat[unit], wp.vec3(x_mid, 0.0, 0.0))
             )
-            piece_quat = q * shape.quat[row]
-        lo, ext = body_box(piece_centre, piece_quat, r_b, piece_half, solids.sphere[b])
+            piece_quat = q * shape.quat[unit]
+        lo, ext = body_box(piece_centre, piece_quat, r_b, piece_half, solids.sphere[home])
         ex = ext[0]
         ey = ext[1]
         dims = block.dims
         li = vec3l()
         la = vec3l()
         bad = int(0)
-        cell = chunk * chunk_size + t
-        end = wp.min((chunk + 1) * chunk_size, ex * ey * ext[2])
+        cell = chunk * cells.chunk_size + t
+        end = wp.min((chunk + 1) * cells.chunk_size, ex * ey * ext[2])
         while cell < end:
             gi = lo[0] + cell % ex
             gj = lo[1] + (cell // ex) % ey
             gk = lo[2] + cell // (ex * ey)
             r = wp.vec3(float(gi) + 0.5, float(gj) + 0.5, float(gk) + 0.5) - centre
             y = wp.quat_rotate_inv(q, r)
-            if solids.sphere[b] != 0:
+            if solids.sphere[home] != 0:
                 sdf = wp.length(y) - r_b
             elif wp.static(bent):
-                # The cylinder about this segment's axis, capped at the body's own ends only; a
+                # The cylinder about this segment's axis, capped at its body's own ends only; a
                 # neighbour segment whose axial range the cell lies closer to owns the cell.
-                row = first + s
-                p = wp.quat_rotate_inv(shape.quat[row], y - shape.offset[row])
+                p = wp.quat_rotate_inv(shape.quat[unit], y - shape.offset[unit])
                 sdf = wp.sqrt(p[1] * p[1] + p[2] * p[2]) - r_b
                 if s == 0:
-                    sdf = wp.max(sdf, -half - p[0])
+                    low = wp.where(index == 0, -half, x_mid - piece_half)
+                    sdf = wp.max(sdf, low - p[0])
                 if s == pieces - 1:
-                    sdf = wp.max(sdf, p[0] - half)
+                    high = wp.where(index == template_pieces - 1, half, x_mid + piece_half)
+                    sdf = wp.max(sdf, p[0] - high)
                 excess = wp.max(wp.abs(p[0] - x_mid) - piece_half, 0.0)
                 for n in range(2):
                     o = s - 1 + 2 * n
                     if sdf < 0.5 and o >= 0 and o < pieces:  # (beyond 0.5 the cell is outside anyway)
                         other = axial_excess(
                             y,
-                            shape.offset[first + o],
-                            shape.quat[first + o],
+                            shape.offset[unit + o - s],
+                            shape.quat[unit + o - s],
                             x_mid + float(o - s) * 2.0 * piece_half,
                             piece_half,
                         )
@@ -491,9 +499,8 @@ def make_internal_momentum(storage: str, periodic: tuple, force_field: bool, mov
             if bs[0] != 0:
                 wp.atomic_add(solids.linear, b, fixed_point.NONFINITE, wp.int64(bs[0]))
             if wp.static(bent):
-                row = first + s
-                fixed_point.add_fixed(solids.segment_linear, row, si[0])
+                fixed_point.add_fixed(solids.segment_linear, unit, si[0])
                 if bs[0] != 0:
-                    wp.atomic_add(solids.segment_linear, row, fixed_point.NONFINITE, wp.int64(bs[0]))
+                    wp.atomic_add(solids.segment_linear, unit, fixed_point.NONFINITE, wp.int64(bs[0]))
 
     return internal_momentum

@@ -18,6 +18,7 @@ from warpfib.kernels import fixed_point, ibm
 from warpfib.kernels.bodies import Pose
 from warpfib.kernels.fiber import Shape
 from warpfib.kernels.lattice import make_cell_reduction
+from warpfib.kernels.markers import follow_rows
 
 CHUNK = 256  # markers a block forces (one segment's), with one partial load per chunk
 CLAIM_BLOCK = 256  # markers a block claims nodes for, with one atomic add for their slots
@@ -88,7 +89,8 @@ class ImmersedBoundary:
     weight: per marker dV_m (numpy, or a float32 device array used without a copy).
     segment_start: the load ranges' first markers, and the end; segment_body: per range the
     body (the row of the centres `apply` is given) its torque is about, on the device as
-    `segment_body`.
+    `segment_body`. The particles' ranges come first, one a segment row (kernels/bodies.py
+    `Segments`), so that `follow` hands the ranges of cut bodies to their new bodies.
 
     node_capacity: how many stencil nodes the step's list holds (default: every marker's 8,
     or every cell, whichever is fewer; `shell_node_bound` gives a tighter one per body, which no
@@ -135,6 +137,7 @@ class ImmersedBoundary:
         chunks.segment = wp.array(np.array(segments, np.int32), dtype=int, device=d)
         # per load range the body its torque is about, read by every step's forcing
         self.segment_body = chunks.body = wp.array(np.asarray(segment_body, np.int32), dtype=int, device=d)
+        self._range_rows = wp.array(np.arange(self.n_segments + 1, dtype=np.int32), dtype=wp.int32, device=d)
         chunks.weight = self.weight
         chunks.force, chunks.torque = self._loads[0], self._loads[1]
         cfg = fluid.config
@@ -219,6 +222,15 @@ class ImmersedBoundary:
             device=d,
         )
 
+    def follow(self, cuts, segments):
+        """After a break (kernels/bodies.py `Cuts`, Segments already rewritten), the load ranges of
+        the cut bodies' segment rows take their torque about the body of their row (`segment_body`)."""
+        rows = segments.body.shape[0]
+        if rows > self.n_segments:
+            raise ValueError(f"segments.body has {rows} rows; this immersed boundary has {self.n_segments} load ranges")
+        inputs = [cuts, segments, self._range_rows, self.segment_body]
+        wp.launch(follow_rows, dim=segments.count.shape[0], inputs=inputs, device=self.fluid.device)
+
     def _adopt_ghost_states(self):
         """(u*, rho) of the nodes in ghost planes from the slabs that own those planes."""
         fl, p = self.fluid, self._planes
@@ -230,12 +242,15 @@ class ImmersedBoundary:
 class InternalMomentum:
     """Fluid momentum inside each body (Kempe & Froehlich 2012), summed on the device.
 
-    Bodies are cylinders (axis = body x) or spheres; given `segments`, the bodies' ranges of
-    bending segments (kernels/bodies.py `Segments`), the cylinders are measured over their bent
-    shape (the segment transforms given to `measure`, one row a segment), each as the union of
-    its range's pieces.
-    Each step `measure()` fills `linear` and `angular` (n, 4), about the body centre, from the
-    velocity the next collision sees, in fixed point with a count of non-finite cells
+    Bodies are cylinders (axis = body x) or spheres, of the given radius, half_length and
+    sphere flag each (as built). Given `segments`, the bodies' ranges of bending segments
+    (kernels/bodies.py `Segments`), the cylinders are measured over their bent shape (the
+    segment transforms given to `measure`, one row a segment), each as the union of its range's
+    pieces, a piece being one of its home template's (the body its row was built in): after a
+    break each fragment is measured as the body that holds its rows now, with nothing to follow
+    but Segments. Each step `measure()` fills `linear` and `angular` (n, 4), one row a body
+    slot (those of `segments`, or one a body), about the body centre, from the velocity the
+    next collision sees, in fixed point with a count of non-finite cells
     (kernels/fixed_point.py: summed over the slabs of a decomposed lattice, the whole grid's);
     `totals()` reads them as floats. Bent cylinders also fill `segment_linear` (a row a
     segment, 4), the linear momentum inside each segment (the rod's, warpfib/fiber.py).
@@ -247,19 +262,23 @@ class InternalMomentum:
     def __init__(self, fluid, radius, half_length, sphere, segments=None):
         self.fluid = fluid
         d = fluid.device
-        self.n = len(radius)
+        built = len(radius)
         bent = self.bent = segments is not None
         solids = self._solids = ibm.Solids()
         solids.radius = wp.array(np.asarray(radius, np.float32), dtype=float, device=d)
         solids.half_length = wp.array(np.asarray(half_length, np.float32), dtype=float, device=d)
         solids.sphere = wp.array(np.asarray(sphere, np.int32), dtype=int, device=d)
-        pieces = np.ones(self.n, np.int64)
-        segment_rows = 0
+        pieces = np.ones(built, np.int64)
+        self.n = self.units = built  # body slots; what the kernel's blocks take: bodies, or segment rows
         if bent:
             solids.segments = segments
-            pieces = segments.count.numpy().astype(np.int64)
-            segment_rows = int((segments.first.numpy() + pieces).max())
-        self.pieces = int(pieces.max())  # the most of a body: the chunks of their boxes, a block each
+            pieces = segments.template_count.numpy()[:built].astype(np.int64)
+            if len(pieces) < built or np.any(pieces < 1):
+                raise ValueError(
+                    f"radius: give one entry a body as built (with segments), not {built} for the "
+                    f"{np.count_nonzero(pieces)} bodies the segments were built with"
+                )
+            self.n, self.units = segments.count.shape[0], segments.body.shape[0]
         # Every orientation's box of a piece has half sides h <= |(piece half length, radius)| + 1,
         # so at most floor(2 h) + 3 cells a side (one more against float32 rounding).
         piece = np.where(np.asarray(sphere) != 0, 0.0, np.asarray(half_length, np.float64) / pieces)
@@ -267,6 +286,7 @@ class InternalMomentum:
         self.chunks = int(-(-(int(side.max()) ** 3) // self.CHUNK))
         self._cells = make_cell_reduction(fluid.config.storage)()  # its fields: the fluid's at each measure
         self._cells.chunk_size, self._cells.chunks = self.CHUNK, self.chunks
+        segment_rows = self.units if bent else 0
         rows = 2 * self.n + segment_rows  # linear, angular, then the segments' linear
         self._sums = wp.zeros((rows, fixed_point.COUNTED), dtype=wp.int64, device=d)
         self.linear, self.angular = self._sums[: self.n], self._sums[self.n : 2 * self.n]
@@ -290,7 +310,7 @@ class InternalMomentum:
         self._sums.zero_()
         wp.launch_tiled(
             self._kernel,
-            dim=[self.n, self.pieces * self.chunks],
+            dim=[self.units, self.chunks],
             inputs=[self._cells, self.block, self._pose, self._shape, self._solids],
             block_dim=self.BLOCK,
             device=fl.device,
