@@ -187,6 +187,31 @@ def test_the_fragments_inside_momentum_adds_up_to_the_fiber_and_equals_separate_
     assert error < 1e-6
 
 
+@pytest.mark.parametrize("angle", [0.4, 1.1])
+def test_a_turned_fiber_s_fragments_hold_the_momentum_of_separate_fibers(device, angle):
+    """Turned and off the lattice planes, the fragments' pieces are those of two 4-segment
+    fibers built separately up to float32 rounding of the body-frame coordinates (cells whose
+    nearest piece is a tie may change hands): 1e-7 of the largest momentum, 1.7e-8 measured on
+    the CPU (`python3 -m pytest -q tests/test_follow.py -k turned`)."""
+    fluid = Fluid(LatticeConfig(GRID, 0.8, force_field=True), device)
+    fluid.set_equilibrium(1.0, shear())
+    axis = np.array([0.2, 0.5, 0.8]) / np.linalg.norm([0.2, 0.5, 0.8])
+    quat = np.append(np.sin(angle / 2) * axis, np.cos(angle / 2))
+    centres, _ = fragments(np.array([14.3, 6.2, 5.9]), quat, np.zeros(3), np.zeros(3))
+    still = np.zeros((N_S, 3))
+    parted = bodies_pose(centres, [quat] * 2, still[:2], still[:2], device)
+    segments = segment_ranges([N_S], device, capacity=SLOTS)
+    split(segments)
+    broken = InternalMomentum(fluid, [DIAMETER / 2], [LENGTH / 2], [0], segments=segments)
+    moved, straight = segment_shape(FRAGMENT_OFFSET, device), segment_shape(still, device)
+    broken.measure(parted.position, parted.quat, moved.offset, moved.quat)
+    halves = [0.25 * LENGTH] * 2
+    built = InternalMomentum(fluid, [DIAMETER / 2] * 2, halves, [0, 0], segments=segment_ranges([4, 4], device))
+    built.measure(parted.position[:2], parted.quat[:2], straight.offset, straight.quat)
+    for got, want in zip(broken.totals(), built.totals()):
+        np.testing.assert_allclose(got[:2], want, rtol=0, atol=1e-7 * np.abs(want).max())
+
+
 def test_inside_momentum_wants_the_bodies_as_built():
     """Per-body sizes are those of the bodies as built (the homes of the segment rows)."""
     fluid = Fluid(LatticeConfig(GRID, 0.8, force_field=True), "cpu")
