@@ -1,10 +1,13 @@
 """Marker templates (spacing, normals, area weights, segments) and their placement kernel."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import warp as wp
 
-from warpfib.bodies import pose
+from warpfib.bodies import pose, segment_ranges
+from warpfib.kernels.bodies import Cuts
 from warpfib.markers import MarkerSet, cylinder_template, sphere_template
 
 # (template, requested spacing): paper-like aspect ratios, a stubby cylinder, two spheres.
@@ -188,3 +191,38 @@ def test_marker_set_rejects_bad_bodies():
         MarkerSet([(template, 0), (template, 0)], device="cpu")
     with pytest.raises(ValueError, match="bodies"):
         MarkerSet([], device="cpu")
+
+
+def test_follow_hands_the_markers_of_a_cut_body_to_the_body_of_their_rows(device):
+    """Fibers of 3 and 4 segments in 7 slots; body 1 breaks at joint 1, its rows 4-6 go to slot 2:
+    their markers (each row one range, the row starts of the template's segments) are slot 2's,
+    body 0's and row 3's stay; then slot 2 breaks at joint 2, its row 6 going to slot 3."""
+    short, long = cylinder_template(2.0, 6.0, n_segments=3), cylinder_template(2.0, 8.0, n_segments=4)
+    markers = MarkerSet([(short, 0), (long, 1)], device, capacity=7)
+    segments = segment_ranges(markers.segment_counts[:2], device, capacity=7)
+    rows = np.concatenate([short.segment, 3 + long.segment])  # each marker's segment row
+    assert np.array_equal(markers.row_start.numpy(), np.searchsorted(rows, np.arange(8)))
+    held = np.array([0, 0, 0, 1, 1, 1, 1], np.int32)  # per row its body
+    cuts = Cuts()
+    for parent, child, rows_of_child, first, count in (
+        (1, 2, [4, 5, 6], [0, 3, 4], [3, 1, 3]),
+        (2, 3, [6], [0, 3, 4, 6], [3, 1, 2, 1]),
+    ):
+        held[rows_of_child] = child
+        segments.first.assign(np.pad(first, (0, 7 - len(first)), constant_values=7).astype(np.int32))
+        segments.count.assign(np.pad(count, (0, 7 - len(count))).astype(np.int32))
+        segments.body.assign(held)
+        child_of = np.full(7, -1, np.int32)
+        child_of[parent] = child
+        cuts.child, cuts.every = wp.array(child_of, dtype=wp.int32, device=device), 0
+        markers.follow(cuts, segments)
+        assert np.array_equal(markers.body.numpy(), held[rows])
+
+
+def test_follow_needs_a_capacity_and_templates_sorted_by_segment():
+    template = cylinder_template(2.0, 8.0, n_segments=2)
+    with pytest.raises(ValueError, match="capacity"):
+        MarkerSet([(template, 0)], device="cpu").follow(Cuts(), segment_ranges([2], "cpu"))
+    unsorted = dataclasses.replace(template, segment=template.segment[::-1])  # caps and rings in reverse
+    with pytest.raises(ValueError, match="sorted by segment"):
+        MarkerSet([(unsorted, 0)], device="cpu", capacity=2)

@@ -137,6 +137,7 @@ class ImmersedBoundary:
         chunks.segment = wp.array(np.array(segments, np.int32), dtype=int, device=d)
         # per load range the body its torque is about, read by every step's forcing
         self.segment_body = chunks.body = wp.array(np.asarray(segment_body, np.int32), dtype=int, device=d)
+        # load range r is segment row r's one item, for `follow`
         self._range_rows = wp.array(np.arange(self.n_segments + 1, dtype=np.int32), dtype=wp.int32, device=d)
         chunks.weight = self.weight
         chunks.force, chunks.torque = self._loads[0], self._loads[1]
@@ -272,11 +273,12 @@ class InternalMomentum:
         self.n = self.units = built  # body slots; what the kernel's blocks take: bodies, or segment rows
         if bent:
             solids.segments = segments
-            pieces = segments.template_count.numpy()[:built].astype(np.int64)
+            templates = segments.template_count.numpy()
+            pieces = templates[:built].astype(np.int64)
             if len(pieces) < built or np.any(pieces < 1):
                 raise ValueError(
-                    f"radius: give one entry a body as built (with segments), not {built} for the "
-                    f"{np.count_nonzero(pieces)} bodies the segments were built with"
+                    f"radius has {built} entries; give one a body as built, the "
+                    f"{np.count_nonzero(templates)} bodies the segments start with"
                 )
             self.n, self.units = segments.count.shape[0], segments.body.shape[0]
         # Every orientation's box of a piece has half sides h <= |(piece half length, radius)| + 1,
