@@ -55,13 +55,20 @@ give exactly one of them:
               micro channel (§5.2, Fig. 1b): the body is fixed (motion "fixed", the default
               then) and bends as a cantilever (w = w' = 0 at the clamp). Flexible cylinders in
               [[particles.list]] only.
+  break_strain  epsilon_b, 0 < epsilon_b <= 0.5: the flexural strain (d/2 over the radius of
+              curvature) at which a joint of a fiber breaks, the fiber becoming two bodies [none:
+              fibers do not break]; flexible cylinders with bending "rod" only
+  break_weibull_modulus   m, 0 < m <= 100 (with break_strain): each fiber's strength is drawn
+              from a Weibull distribution of modulus m and scale break_strain (median
+              break_strain (ln 2)^(1/m)), reproducibly from seed; fragments keep their
+              fiber's strength [none: all fibers break at break_strain]
   placement, one of:
     count     number of particles, 1 to 50000, placed at random without overlap, at least
               max(1 cell, forcing.marker_spacing) from each other and from walls; refused at once
               if the particles grown by half that clearance would fill more than 0.4 of the
               domain, and when 32768 tries in a row (or 2^21 in all) find no room
     placement "random" ["random"] (with count)
-    seed      random seed, whole number >= 0 [0] (with count)
+    seed      random seed, whole number >= 0 [0] (with count, or with break_weibull_modulus)
   | [[particles.list]]  one table per particle:
     position    = [x, y, z]      centre, cells
     orientation = [x, y, z, w]   unit quaternion, body -> world  | axis = [ax, ay, az], the

@@ -11,6 +11,9 @@ from warpfib import units
 from warpfib.scene.placement import body_x
 
 
+STRENGTH_STREAM = 1  # the spawn key of the fibers' strengths among the seed's streams
+
+
 def _readonly(array) -> np.ndarray:
     array = np.array(array, dtype=np.float64)
     array.flags.writeable = False
@@ -55,7 +58,10 @@ class Particles:
     ones (warpfib.units), as given, or from EI where it was given instead; sigma where gravity
     pulls particles of gamma > 1, chi in a held [flow], else None. clamp: each cylinder is a cantilever clamped to a wall
     at its body x1 = -l/2 end (fixed). settled: the poses are those of a bed at rest
-    (warpfib.bed.on_bed), whose particles touch each other and the walls by construction."""
+    (warpfib.bed.on_bed), whose particles touch each other and the walls by construction.
+    break_strain: the flexural strain at which a rod's joint breaks (None: fibers do not
+    break); break_weibull_modulus: the Weibull modulus of the fibers' strengths about it (None:
+    all equal); seed: that of random placement and of the strengths."""
 
     shape: str
     diameter: float
@@ -72,6 +78,9 @@ class Particles:
     positions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     quaternions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))
     settled: bool = False
+    break_strain: float | None = None
+    break_weibull_modulus: float | None = None
+    seed: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "positions", _readonly(self.positions))
@@ -92,6 +101,19 @@ class Particles:
     def mass(self) -> float:
         """Mass of one particle, gamma times the displaced fluid (fluid density 1)."""
         return self.gamma * self.volume
+
+    @property
+    def break_strains(self) -> np.ndarray:
+        """(count,) the flexural strain each fiber breaks at (its fragments keep it): break_strain,
+        or Weibull draws of modulus break_weibull_modulus and scale break_strain; inf where
+        fibers do not break. The draws come from a stream of their own of the seed, so that
+        the placement's draws are the same with or without them."""
+        if self.break_strain is None:
+            return np.full(self.count, np.inf)
+        if self.break_weibull_modulus is None:
+            return np.full(self.count, self.break_strain)
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(STRENGTH_STREAM,)))
+        return self.break_strain * rng.weibull(self.break_weibull_modulus, self.count)
 
     @property
     def axes(self) -> np.ndarray:

@@ -30,6 +30,8 @@ MIN_SEGMENT_LENGTH = 2.0  # cells: shorter segments hold too few markers for a s
 MIN_DIAMETER = 1.0  # cells: a particle smaller than a cell is not resolved by the lattice
 MAX_FORCING_ITERATIONS = 20  # each pass sweeps the grid; the slip settles within a few
 MAX_COUNT = 50_000  # particles placed at random (20 000 small spheres place in seconds)
+MAX_BREAK_STRAIN = 0.5  # a flexural strain of d/2 over the radius of curvature d: bent double
+MAX_WEIBULL_MODULUS = 100.0  # beyond, the strengths are all but equal: leave the modulus out
 MAX_STEPS = MAX_INTEGER - 1  # the device counts steps in int32, MAX_INTEGER marking "no step yet"
 # Warp addresses arrays with 32-bit byte strides: one population plane (cells x bytes) must fit.
 MAX_PLANE_BYTES = MAX_INTEGER
@@ -57,6 +59,8 @@ SECTIONS = {
         "placement",
         "seed",
         "list",
+        "break_strain",
+        "break_weibull_modulus",
     ),
     "forcing": ("iterations", "marker_spacing", "kernel"),
     "contacts": ("enabled", "k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"),
@@ -101,6 +105,7 @@ def read_sections(text: str) -> dict:
             None if body.rigid else tables["particles"].choice("bending", BENDING_MODELS, default=BENDING_MODELS[0])
         )
         body = dataclasses.replace(body, **stiffness, bending=bending)
+        body = dataclasses.replace(body, **_read_breakage(tables["particles"], body))
         positions, quaternions = _read_poses(tables["particles"], body, domain, max(NEAR, forcing.marker_spacing))
         particles = dataclasses.replace(body, positions=positions, quaternions=quaternions)
     else:
@@ -405,6 +410,48 @@ def _read_stiffness(
     return {"segments": segments, "bending_stiffness": ei, "sigma": sigma, "chi": chi}
 
 
+def _read_breakage(t: Table, body: Particles) -> dict:
+    """The Particles fields of fibers that break: the break strain, the Weibull modulus of their
+    strengths and the seed (also that of random placement)."""
+    seed = t.integer("seed", "a whole number >= 0", lambda v: v >= 0, default=0)
+    if "break_strain" not in t:
+        if "break_weibull_modulus" in t:
+            raise SceneError(
+                "particles.break_weibull_modulus spreads the strengths about particles.break_strain; give "
+                "particles.break_strain too"
+            )
+        return {"seed": seed}
+    needs = {
+        "particles.shape": (body.shape, "cylinder"),
+        "particles.rigid": (body.rigid, False),
+        "particles.bending": (body.bending, "rod"),
+    }
+    for key, (value, wanted) in needs.items():
+        if value != wanted:
+            raise SceneError(
+                f"particles.break_strain needs {key} = {show(wanted)}, but {key} = {show(value)}: fibers break "
+                'where the geometrically exact rod (particles.rigid = false, particles.bending = "rod") bends them'
+            )
+    if body.segments < 2:
+        raise SceneError(
+            f"particles.break_strain needs particles.segments >= 2 (a joint to break at), but particles.segments "
+            f"= {body.segments}"
+        )
+    strain = t.number(
+        "break_strain",
+        f"a flexural strain 0 < epsilon_b <= {MAX_BREAK_STRAIN:g}",
+        lambda v: 0 < v <= MAX_BREAK_STRAIN,
+    )
+    modulus = None
+    if "break_weibull_modulus" in t:
+        modulus = t.number(
+            "break_weibull_modulus",
+            f"a Weibull modulus 0 < m <= {MAX_WEIBULL_MODULUS:g}",
+            lambda v: 0 < v <= MAX_WEIBULL_MODULUS,
+        )
+    return {"seed": seed, "break_strain": strain, "break_weibull_modulus": modulus}
+
+
 def _read_poses(t: Table, body: Particles, domain: Domain, clearance: float) -> tuple:
     if ("list" in t) == ("count" in t):
         raise SceneError("place the particles with exactly one of particles.count (random) or [[particles.list]]")
@@ -417,14 +464,17 @@ def _read_poses(t: Table, body: Particles, domain: Domain, clearance: float) -> 
         t.choice("placement", PLACEMENTS, default="random")
         return random_poses(
             t.integer("count", f"a whole number from 1 to {MAX_COUNT}", lambda v: 1 <= v <= MAX_COUNT),
-            t.integer("seed", "a whole number >= 0", lambda v: v >= 0, default=0),
+            body.seed,
             body,
             domain,
             clearance,
         )
     for key in ("placement", "seed"):
-        if key in t:
-            raise SceneError(f"{t.key(key)} is for random placement with particles.count, not for [[particles.list]]")
+        if key in t and not (key == "seed" and body.break_weibull_modulus is not None):
+            raise SceneError(
+                f"{t.key(key)} is for random placement with particles.count (or the strengths of "
+                "particles.break_weibull_modulus), not for [[particles.list]]"
+            )
     entries = t.tables("list", LIST_ENTRY_KEYS)
     positions = np.array([e.vector("position", "three numbers [x, y, z] in cells") for e in entries])
     quaternions = np.array([_read_orientation(e) for e in entries])
