@@ -61,7 +61,7 @@ class Simulation:
         self.device, self.clock = self.fluid.device, self.fluid.clock
         self.flow = self.impeller = self.bodies = self.markers = self.ib = None
         self.gravity = self.internal = self.contacts = self.fiber = self.coupling = None
-        self.breaks = self.particles is not None and getattr(self.particles, "break_strain", None) is not None
+        self.breaks = self.particles is not None and self.particles.break_strain is not None
         if scene.flow is not None:
             flow = scene.flow
             self.flow = FlowRateControl(self.fluid, flow.superficial_velocity, flow.axis, self.clock.array)

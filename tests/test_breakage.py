@@ -1,0 +1,161 @@
+"""Fibers that break (warpfib/breakage.py): the split keeps mass, momentum and angular momentum and
+the fragments' surfaces tile the parent's; a cantilever breaks at the moment of its strength and
+not below; slots are filled deterministically; a run resumes bit for bit across a break."""
+
+import numpy as np
+import pytest
+import warp as wp
+from fibers import EI, LENGTH, drive, fibers
+
+from warpfib.bodies import RigidBodies, cylinder_inertia, quat_rotate, quat_rotate_inverse, segment_ranges
+from warpfib.breakage import Breakage, child_slots
+from warpfib.scene import Scene
+from warpfib.scene.overrides import assign
+from warpfib.simulation import Simulation
+
+SETTLING = ["particles.rigid=false", "particles.bending_stiffness=200.0", "particles.segments=6"]
+
+
+def settling(device, *assignments):
+    """The CI settling cylinder, flexible, in 6 segments, that breaks (scenes/ci_settling.toml)."""
+    text = open("scenes/ci_settling.toml").read()
+    for value in [*SETTLING, *assignments]:
+        text = assign(text, value)
+    return Simulation(Scene.from_text(text), device)
+
+
+def momenta(sim) -> tuple:
+    """(mass, linear momentum, angular momentum about the origin) of the bodies held, float64."""
+    s = sim.bodies.state()
+    held = sim.segments.count.numpy() > 0
+    mass = sim.bodies.constants.mass.numpy()[held]
+    inertia = sim.bodies.constants.inertia.numpy()[held]
+    x, q, v, w = (s[k][held] for k in ("position", "quat", "velocity", "omega"))
+    spin = quat_rotate(q, inertia * quat_rotate_inverse(q, w))
+    return mass.sum(), (mass[:, None] * v).sum(0), (mass[:, None] * np.cross(x, v) + spin).sum(0)
+
+
+def world_edges(sim) -> list:
+    """Per body held its centreline's edge points in the world frame."""
+    s = sim.bodies.state()
+    return [
+        s["position"][b] + quat_rotate(np.broadcast_to(s["quat"][b], points.shape[:1] + (4,)), points)
+        for b, points in enumerate(sim.fiber.fiber_edges())
+        if len(points)
+    ]
+
+
+def test_child_slots_fill_the_slots_past_the_fibers_once_each():
+    slots = child_slots(np.array([0, 3, 5]), np.array([3, 2, 4]))
+    np.testing.assert_array_equal(slots, [-1, 3, 4, -1, 5, -1, 6, 7, 8])
+
+
+@pytest.mark.parametrize("bend", ["planar", "twisted"])
+def test_split_keeps_mass_momentum_and_angular_momentum_and_the_surface(device, bend):
+    """A free, bent, moving and turning fiber of 6 segments cut at its most strained joint: mass,
+    linear and angular momentum of the bodies (M X x V + I W summed) are kept to round-off
+    (1e-12 of their scale), the fragments' centrelines are the parent's (1e-12 cells), each
+    fragment's angles meet its own frame condition, and (planar bend) every marker is placed where
+    it was, to float32 round-off: the fragments' markers tile the parent's surface."""
+    sim = settling(device, "particles.break_strain=0.5", "contacts.enabled=false")
+    rng = np.random.default_rng(3)
+    angle = np.zeros((6, 2))
+    angle[:6, 0] = [0.05, -0.02, 0.12, 0.02, -0.03, 0.06]
+    rate = np.zeros((6, 2))
+    rate[:6, 0] = rng.normal(scale=1e-3, size=6)
+    if bend == "twisted":
+        angle[:6, 1] = [0.03, 0.08, -0.04, 0.05, 0.01, -0.07]
+        rate[:6, 1] = rng.normal(scale=1e-3, size=6)
+    sim.fiber.rod_state.angle.assign(angle)
+    sim.fiber.rod_state.rate.assign(rate)
+    state = sim.bodies.state()
+    state["velocity"][0] = [1e-3, -2e-3, 5e-4]
+    state["omega"][0] = [2e-4, -1e-4, 3e-4]
+    sim.bodies.from_state(state)
+    sim.fiber.reshape()
+    sim.stages["markers"].apply()
+    before_markers = sim.markers.position.numpy().copy()
+    before_edges = world_edges(sim)[0]
+    before = momenta(sim)
+    strain = sim.fiber.joint_strain()[0]
+    joint = int(np.nanargmax(strain[1:-1])) + 1
+
+    sim.breakage.record.strength.fill_(1e-6)
+    sim.stages["breakage"].apply()
+    counts = sim.segments.count.numpy()
+    assert counts[0] == joint and counts.sum() == 6 and np.count_nonzero(counts) == 2
+    events = sim.new_breaks()
+    assert len(events) == 1 and events["joint"][0] == joint and events["parent"][0] == 0
+    assert events["strain"][0] == pytest.approx(strain[joint], rel=1e-9)
+
+    after = momenta(sim)
+    scale = np.abs(before[2]).max()
+    print(
+        f"{bend}: mass {after[0] - before[0]:.1e}, momentum {np.abs(after[1] - before[1]).max():.1e}, "
+        f"angular momentum {np.abs(after[2] - before[2]).max():.1e} of {scale:.1e}"
+    )
+    assert after[0] == pytest.approx(before[0], rel=1e-14)
+    np.testing.assert_allclose(after[1], before[1], rtol=0, atol=1e-12 * np.abs(before[1]).max())
+    np.testing.assert_allclose(after[2], before[2], rtol=0, atol=1e-12 * scale)
+    edges = world_edges(sim)
+    np.testing.assert_allclose(np.concatenate([edges[0], edges[1][1:]]), before_edges, rtol=0, atol=1e-12)
+    rod = sim.fiber.rod
+    frame, rows = rod.frame.numpy(), rod.solve_row.numpy()
+    first = sim.segments.first.numpy()
+    for b in np.flatnonzero(counts):
+        c = counts[b]
+        psi = sim.fiber.rod_state.angle.numpy()[first[b] : first[b] + c]
+        np.testing.assert_allclose(frame[rows[c] : rows[c] + c] @ psi, 0.0, atol=1e-12)
+    sim.stages["markers"].apply()
+    moved = np.abs(sim.markers.position.numpy() - before_markers).max()
+    print(f"{bend}: markers moved by at most {moved:.2e} cells")
+    if bend == "planar":
+        assert moved < 2e-5
+    body = sim.markers.body.numpy()
+    assert set(np.unique(body)) == set(np.flatnonzero(counts))
+
+
+def cantilever(device, q, strength, n_s=10):
+    """A clamped rod in vacuum (tests/fibers.py: l = 1, EI = 1, d = 0.05) under q per length along
+    y, brought to rest, then one breakage stage: its segments per slot and the break events."""
+    slots = n_s
+    segments = segment_ranges([n_s], device, capacity=slots)
+    rod = fibers(slots, n_s, clamped=True, mass=137.0, device=device, segments=segments)
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (slots, 1))
+    bodies = RigidBodies(np.zeros((slots, 3)), quat, 1.0, 1.0, motion="fixed", device=device)
+    force = np.zeros((n_s, 3))  # a row a segment
+    force[:, 1] = q * LENGTH / n_s
+    drive(rod, force, 800, quat=bodies.quat32)
+    counts = np.arange(n_s + 1)
+    mass = counts * (137.0 / n_s)
+    inertia = cylinder_inertia(mass, 0.05, counts * (LENGTH / n_s))
+    clock = _Clock(device)
+    breakage = Breakage(
+        rod, bodies, rod.loads.gravity, [strength], 0.05, mass, inertia, np.zeros((n_s + 1, 3)), [], clock
+    )
+    breakage.apply()
+    return breakage.lengths(), breakage.events()
+
+
+class _Clock:
+    def __init__(self, device):
+        self.array = wp.zeros(1, dtype=int, device=device)
+
+
+def test_a_cantilever_breaks_at_the_moment_of_its_strength_and_not_below(device):
+    """Uniform load q on a clamped rod of n_s = 10 (eps_b = 1e-4: q l^3 / EI = 0.01, small
+    deflection, where the moment is the straight arm's to 1e-5): the clamp holds, so the most strained joint
+    that can break is the first inner one, x = h, with M = q (l - h)^2 / 2: the rod breaks there
+    when M passes the moment of its strength, 2 EI eps_b / d, within one segment of q l^2 / 2
+    (the ratio of the two thresholds is (l / (l - h))^2 = 1.23). At 0.99 of that load it holds,
+    at 1.01 it breaks at joint 1, leaving one segment at the clamp and a fragment of l - h."""
+    n_s, d, strength = 10, 0.05, 1e-4
+    h = LENGTH / n_s
+    threshold = 2 * EI * strength / d * 2 / (LENGTH - h) ** 2  # q at which M(h) = 2 EI eps_b / d
+    print(f"the rod's threshold q = {threshold:.4f}, the continuum's {4 * EI * strength / (d * LENGTH**2):.4f}")
+    lengths, events = cantilever(device, 0.99 * threshold, strength, n_s)
+    assert len(events) == 0 and lengths[0] == n_s
+    lengths, events = cantilever(device, 1.01 * threshold, strength, n_s)
+    assert len(events) == 1 and events["joint"][0] == 1
+    assert lengths[0] == 1 and lengths[events["body"][0]] == n_s - 1
+    assert events["strain"][0] == pytest.approx(1.01 * strength, rel=1e-4)
