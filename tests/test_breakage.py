@@ -159,3 +159,25 @@ def test_a_cantilever_breaks_at_the_moment_of_its_strength_and_not_below(device)
     assert len(events) == 1 and events["joint"][0] == 1
     assert lengths[0] == 1 and lengths[events["body"][0]] == n_s - 1
     assert events["strain"][0] == pytest.approx(1.01 * strength, rel=1e-4)
+
+
+def test_a_run_resumes_bit_for_bit_across_a_break(device):
+    """The settling rod breaks (eps_b = 1e-4, at step 34); a run resumed from the state of step 40
+    goes on bit for bit with the uninterrupted one to step 70, every array of the state, and
+    reports no break twice."""
+    make = lambda: settling(device, "particles.break_strain=1e-4", "contacts.enabled=false")  # noqa: E731
+    whole = make()
+    whole.advance(40)
+    checkpoint = whole.state()
+    assert len(whole.new_breaks()) >= 1
+    whole.advance(30)
+    resumed = make()
+    resumed.load_state(40, checkpoint)
+    assert len(resumed.new_breaks()) == 0
+    resumed.advance(30)
+    a, b = whole.state(), resumed.state()
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    np.testing.assert_array_equal(whole.new_breaks(), resumed.new_breaks())
+    print(f"breaks: {whole.breakage.events()}")
