@@ -2,7 +2,8 @@
 
 A run directory holds:
   scene.toml      the scene text the run was started from
-  series.h5       one row per output interval, with its blocks in series.d/ (warpfib.io.hdf5)
+  series.h5       one row per output interval, with its blocks in series.d/, and where fibers
+                  break (particles.break_strain) each break (warpfib.io.hdf5)
   playback.usd    one time sample per output frame, with its layers in playback.d/
                   (warpfib.io.usd; scenes with cylinders, where usd-core is installed)
   checkpoint.h5   the full state at the start (step 0: the scene's placement or a bed's), every
@@ -339,7 +340,7 @@ class _Outputs:
     @classmethod
     def create(cls, out: Path, scene: Scene, derived: dict, stage_writer, first: dict) -> "_Outputs":
         """The outputs of a new run; `first`: its first row, which sets the series' datasets."""
-        series = SeriesFile(out / SERIES_FILE, scene.text, derived, first, scene.units)
+        series = SeriesFile(out / SERIES_FILE, scene.text, derived, first, scene.units, _breaks(scene))
         playback = None if stage_writer is None else stage_writer.for_scene(out / PLAYBACK_FILE, scene)
         return cls(series, playback, 0, -1)
 
@@ -351,7 +352,7 @@ class _Outputs:
     @classmethod
     def reopen(cls, out: Path, scene: Scene, checkpoint: Checkpoint) -> "_Outputs":
         """The outputs of a run resumed from `checkpoint`, cut to what it had seen."""
-        series = SeriesFile.reopen(out / SERIES_FILE, checkpoint.rows, scene.units)
+        series = SeriesFile.reopen(out / SERIES_FILE, checkpoint.rows, scene.units, checkpoint.step)
         playback = None
         if PLAYBACK_FILE in checkpoint.outputs:
             from warpfib.io.usd import UsdWriter
@@ -370,12 +371,29 @@ class _Outputs:
         """The output of the current step: its series row (`row`, else made now), then its frame
         (a row is made on every process of a run: its sums are over all); returns the row."""
         row = sim.observables() if row is None else row
+        events = _new_breaks(sim)
         if self.series is not None:
-            self.series.append(row)
+            self.series.append(row, events)
         if self.playback is not None:
             _write_frame(self.playback, sim, row)
         self.rows, self.last_output = self.rows + 1, sim.steps
         return row
+
+    def write_breaks(self, sim: Simulation):
+        """The breaks since the last output, before a checkpoint (which a resume cuts them to)."""
+        events = _new_breaks(sim)
+        if self.series is not None and events is not None:
+            self.series.append_events(events)
+
+
+def _breaks(scene: Scene) -> bool:
+    """Whether the scene's fibers break."""
+    return scene.particles is not None and scene.particles.break_strain is not None
+
+
+def _new_breaks(sim: Simulation):
+    """The breaks since the last call (on every process, as the rows are made), None where fibers do not break."""
+    return sim.new_breaks() if _breaks(sim.scene) else None
 
 
 def _write_frame(playback, sim: Simulation, row: dict):
@@ -430,6 +448,7 @@ def _advance(
 
     def save():
         nonlocal saved
+        outputs.write_breaks(sim)
         state = sim.state()
         if team.root:
             write_checkpoint(
@@ -529,7 +548,8 @@ class _Progress:
         po = float(row["power_number"])
         fields = [f"Po {po:.3g}" if math.isfinite(po) else "Po …"]
         if "position" in row:
-            fields.append(f"<z_p>/H {centre_height(row['position'], self.sim.scene.domain.shape[2]):.3g}")
+            height = centre_height(row["position"], self.sim.scene.domain.shape[2], row.get("body_segments"))
+            fields.append(f"<z_p>/H {height:.3g}")
         self.measured = ", ".join(fields)
         self.bar.set_postfix_str(self.postfix(self.sim.steps), refresh=False)
 
@@ -570,9 +590,12 @@ def _first_difference(a: str, b: str) -> str:
     return "one is longer than the other"
 
 
-def _describe(values) -> str:
-    """One number, or the mean and range over the particles."""
+def _describe(values, segments=None) -> str:
+    """One number, or the mean and range over the particles (the bodies held, where fibers
+    break: `segments`, per body slot)."""
     values = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    if segments is not None:
+        values = values[np.asarray(segments) > 0]
     if values.size == 1:
         return f"{values[0]:.4g}"
     return f"mean {values.mean():.4g}, {values.min():.4g} to {values.max():.4g} over {values.size} particles"
@@ -591,16 +614,23 @@ def _report_tank(out: Path, step: int):
 
 
 def _report(sim: Simulation, last: dict, out: Path, bar: _Progress):
+    held = last.get("body_segments")
     if sim.scene.impeller is not None:
         _report_tank(out, sim.steps)
     elif "settling_reynolds" in last and sim.scene.flow is None:
-        print(f"step {sim.steps}: settling Reynolds number, measured {_describe(last['settling_reynolds'])}")
+        print(f"step {sim.steps}: settling Reynolds number, measured {_describe(last['settling_reynolds'], held)}")
     if "delta_w_magnitude" in last:
-        print(f"step {sim.steps}: deflection |dw|/d {_describe(last['delta_w_magnitude'])}")
+        print(f"step {sim.steps}: deflection |dw|/d {_describe(last['delta_w_magnitude'], held)}")
         if "tip_deflection" in last:
             tip = np.linalg.norm(last["tip_deflection"], axis=-1)
-            print(f"step {sim.steps}: tip deflection |w(l/2)|/l {_describe(tip)}")
-        print(f"step {sim.steps}: largest joint bending strain kappa d/2 {_describe(last['bending_strain_max'])}")
+            print(f"step {sim.steps}: tip deflection |w(l/2)|/l {_describe(tip, held)}")
+        strain = _describe(last["bending_strain_max"], held)
+        print(f"step {sim.steps}: largest joint bending strain kappa d/2 {strain}")
+    if "breaks" in last:
+        print(
+            f"step {sim.steps}: {int(last['breaks'])} breaks, {int(last['fiber_count'])} bodies of mean length "
+            f"{float(last['mean_length']):.4g} segments"
+        )
         warning = sim.fiber.warning()
         if warning:
             print(f"warning: {warning}")

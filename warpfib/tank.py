@@ -7,7 +7,9 @@ WINDOW_REVOLUTIONS in tN: by default the first over which ⟨z_p⟩/H and ⟨Δw
 single-phase tank) show no significant drift (warpfib.stationary), or from a given tN on.
 Per-particle series are the particle centres, orientations and Δw/d = |w(0) − w(ℓ/2)| / d
 (`delta_w_magnitude`, flexible cylinders); the power numbers are the interval means the series
-holds, and per step `torque_steps`.
+holds, and per step `torque_steps`. Where fibers break, the per-particle rows are one per body
+slot: the slots without a body (`body_segments` 0) read as NaN, the means and pdfs are over the
+bodies held, and a body of c of the n_s segments counts c / n_s of a fiber's volume.
 """
 
 import json
@@ -46,6 +48,7 @@ class TankRun:
     delta_w: np.ndarray | None  # |Δw| / d, (rows, n); None for rigid particles
     power_number: dict  # "fluid", "solids", "total" -> (rows,)
     torque_steps: np.ndarray  # (rows, interval, 2) drive torque (fluid, solids) per step, NaN past the steps
+    segments: np.ndarray | None = None  # (rows, slots) segments of each body where fibers break, else None
 
     @classmethod
     def load(cls, run_dir) -> "TankRun":
@@ -55,8 +58,13 @@ class TankRun:
             if "power_number" not in s:
                 raise ValueError(f"{run_dir} is not a tank run: its series has no power_number")
 
+            segments = s["body_segments"][:] if "body_segments" in s else None
+
             def read(name):
                 return s[name][:].astype(np.float64) if name in s else None
+
+            def per_body(name):
+                return held(read(name), segments)
 
             derived = json.loads(f.attrs["derived"])
             if "impeller_speed" in derived:  # a series written before N was named revolutions_per_step
@@ -66,12 +74,20 @@ class TankRun:
                 derived=derived,
                 step=s["step"][:],
                 revolutions=read("impeller_revolutions"),
-                position=read("position"),
-                quaternion=read("quaternion"),
-                delta_w=read("delta_w_magnitude"),
+                position=per_body("position"),
+                quaternion=per_body("quaternion"),
+                delta_w=per_body("delta_w_magnitude"),
                 power_number={k: read(f"power_number{suffix}") for k, suffix in POWER_NUMBERS.items()},
                 torque_steps=read("torque_steps"),
+                segments=segments,
             )
+
+    @property
+    def volume_fraction(self) -> np.ndarray | float:
+        """Each body's volume over a fiber's, (rows, slots) c / n_s where fibers break, else 1."""
+        if self.segments is None:
+            return 1.0
+        return self.segments / float(self.derived["segments"])
 
     @property
     def time_n(self) -> np.ndarray:
@@ -116,25 +132,42 @@ class TankRun:
         return stationary.stationary_window(self.time_n, list(self.indicators().values()), length, earliest=ramp_end)
 
 
+def held(values, segments):
+    """Per-body `values` (rows, slots, ...) with the slots that hold no body (`segments` 0) NaN;
+    as they are where `segments` is None (fibers that do not break) or `values` None."""
+    if values is None or segments is None:
+        return values
+    values = np.array(values, dtype=np.float64)
+    values[np.asarray(segments) == 0] = np.nan
+    return values
+
+
 def mean_height(run: TankRun) -> np.ndarray:
     """⟨z_p⟩ / H per row (Fig. 9, top)."""
     return centre_height(run.position, run.height)
 
 
-def centre_height(position, height: float):
-    """⟨z_p⟩ / H of the particle centres `position` (..., n, 3) in a tank `height` cells tall."""
-    return np.asarray(position)[..., 2].mean(axis=-1) / height
+def centre_height(position, height: float, segments=None):
+    """⟨z_p⟩ / H of the particle centres `position` (..., n, 3) in a tank `height` cells tall,
+    over the bodies held (`segments`, per slot, where fibers break)."""
+    return np.nanmean(held(position, segments)[..., 2], axis=-1) / height
 
 
 def mean_deflection(run: TankRun) -> np.ndarray:
     """⟨Δw⟩ / d per row (Fig. 9, bottom)."""
-    return run.delta_w.mean(axis=1)
+    return np.nanmean(run.delta_w, axis=1)
+
+
+def _finite(values) -> np.ndarray:
+    """The values of the bodies held, flat."""
+    values = np.ravel(values)
+    return values[np.isfinite(values)]
 
 
 def height_pdf(run: TankRun, rows, bins: int = 40) -> tuple:
     """(z_p/H bin centres, pdf of the particle centres' heights) over all particles and the given rows."""
     density, edges = np.histogram(
-        run.position[rows][..., 2].ravel() / run.height, bins=bins, range=(0, 1), density=True
+        _finite(run.position[rows][..., 2]) / run.height, bins=bins, range=(0, 1), density=True
     )
     return 0.5 * (edges[1:] + edges[:-1]), density
 
@@ -165,9 +198,13 @@ def solids_fraction_profile(run: TankRun, rows, bins: int = 48) -> tuple:
     samples = _volume_samples(d["diameter"], d["length"])
     edges = np.linspace(0.0, nz, bins + 1)
     counts = np.zeros(bins)
-    for position, quaternion in zip(run.position[rows], run.quaternion[rows]):
-        z = position[:, None, 2] + quat_rotate(quaternion[:, None, :], samples[None])[..., 2]
-        counts += np.histogram(z, edges)[0]
+    fractions = np.broadcast_to(run.volume_fraction, run.position.shape[:2])[rows]
+    for position, quaternion, fraction in zip(run.position[rows], run.quaternion[rows], fractions):
+        body = np.isfinite(position[:, 2])
+        # a body of c segments is the fiber's samples pressed along x1 to its length, each c / n_s of theirs
+        along = samples[None] * np.stack([fraction[body], np.ones(body.sum()), np.ones(body.sum())], axis=-1)[:, None]
+        z = position[body, None, 2] + quat_rotate(quaternion[body, None, :], along)[..., 2]
+        counts += np.histogram(z, edges, weights=np.broadcast_to(fraction[body, None], z.shape))[0]
     sample_volume = d["particle_volume"] / len(samples)
     fraction = counts * sample_volume / (nx * ny * (nz / bins) * max(1, int(np.count_nonzero(rows))))
     return 0.5 * (edges[1:] + edges[:-1]) / nz, fraction
@@ -175,15 +212,16 @@ def solids_fraction_profile(run: TankRun, rows, bins: int = 48) -> tuple:
 
 def deflection_pdf(run: TankRun, rows, bins: int = 40) -> tuple:
     """(Δw/d bin centres, pdf) over all particles and the given rows (Fig. 12, top)."""
-    values = run.delta_w[rows].ravel()
+    values = _finite(run.delta_w[rows])
     density, edges = np.histogram(values, bins=bins, range=(0.0, max(values.max(), 1e-12)), density=True)
     return 0.5 * (edges[1:] + edges[:-1]), density
 
 
 def deflection_profile(run: TankRun, rows, bins: int = 24) -> tuple:
     """(z/H bin centres, ⟨Δw⟩/d of the particles centred in each bin; NaN where none) (Fig. 12, bottom)."""
-    z = run.position[rows][..., 2].ravel() / run.height
-    values = run.delta_w[rows].ravel()
+    body = np.isfinite(run.delta_w[rows])
+    z = run.position[rows][..., 2][body] / run.height
+    values = run.delta_w[rows][body]
     edges = np.linspace(0.0, 1.0, bins + 1)
     which = np.clip(np.digitize(z, edges) - 1, 0, bins - 1)
     total, count = np.bincount(which, values, bins), np.bincount(which, minlength=bins)

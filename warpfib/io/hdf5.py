@@ -15,6 +15,12 @@ small index, not the whole series. A block holds each quantity as one chunk, com
 particle rows of a stirred tank, every 0.1 revolutions over 150, fill a few MB, not tens.
 `export` writes a series as one self-contained file, for copying it elsewhere.
 
+A run whose fibers break (particles.break_strain) has its per-body rows one per body slot
+(empty slots zero; `body_segments` says which slots hold a body) and its breaks, one row each
+(BREAK_EVENT), in the index as the dataset EVENTS, rewritten with it: a break is in the file
+once the output row or checkpoint after it is, and a resume cuts the events to its checkpoint's
+step as it cuts the rows.
+
 Every series dataset has a `units` attribute, the unit of its numbers (lattice units: cell,
 step, and the mass unit rho_f cell^3, written "rho cell^3"), and where the scene has [units]
 also `si_units` and `si_factor` (value x si_factor = the SI value). Read it with plain h5py,
@@ -70,6 +76,12 @@ SERIES_UNITS = {
         None,
         None,
     ),
+    "body_segments": ("1 (segments of the body in each slot; 0 an empty slot)", None, None),
+    "body_parent": ("1 (the slot a body broke off from; -1 a fiber as built or an empty slot)", None, None),
+    "fiber_count": ("1 (count: bodies held)", None, None),
+    "mean_length": ("1 (segments: the mean length of the bodies held)", None, None),
+    "length_distribution": ("1 (count: bodies of each length in segments, index 0 always 0)", None, None),
+    "breaks": ("1 (count: breaks so far)", None, None),
     "impeller_revolutions": ("1 (revolutions)", None, None),
     "impeller_speed": ("1/step (revolutions per step)", "1/s", (0, 0, -1)),
     "torque_fluid": ("rho cell^5/step^2", "N m", (1, 2, -2)),
@@ -79,6 +91,29 @@ SERIES_UNITS = {
     "power_number_solids": ("1", None, None),
     "power_number": ("1", None, None),
 }
+
+
+# The breaks of a run whose fibers break (warpfib.breakage), one row each, in the index.
+EVENTS = "breakage/events"
+BREAK_EVENT = np.dtype(
+    [("step", np.int64), ("body", np.int32), ("parent", np.int32), ("joint", np.int32), ("strain", np.float64)]
+)
+EVENT_UNITS = (
+    "step: the step count once the break is in place; body: the slot of the new body; parent: the slot "
+    "it broke off from; joint: the joint broken, counted in segments from the parent's body x1 = -l/2 end; "
+    "strain: 1 (kappa d/2 at that joint)"
+)
+EVENT_CHUNK = 4096  # rows of one chunk of the events
+
+
+def break_events(events) -> np.ndarray:
+    """Break events (a structured array with BREAK_EVENT's fields, in any order) as BREAK_EVENT
+    rows, copied field by field (numpy casts structured arrays by position, not by name)."""
+    events = np.asarray(events)
+    rows = np.empty(len(events), BREAK_EVENT)
+    for name in BREAK_EVENT.names:
+        rows[name] = events[name]
+    return rows
 
 
 class SeriesError(ValueError):
@@ -124,10 +159,12 @@ def _fill(dtype) -> object:
 class SeriesFile:
     """The series of one run; `append` adds a row and leaves both files complete on disk."""
 
-    def __init__(self, path, scene_text: str, derived: dict, template: dict, scale=None):
+    def __init__(self, path, scene_text: str, derived: dict, template: dict, scale=None, breakage=False):
         """A new series without rows (replacing any at `path`) whose rows have the names, types
-        and shapes of `template` (a row, e.g. the first; its values are not written)."""
+        and shapes of `template` (a row, e.g. the first; its values are not written); with
+        `breakage`, and its EVENTS dataset without rows."""
         self.path = Path(path)
+        self.events = np.zeros(0, BREAK_EVENT) if breakage else None
         self.scale = scale
         self.attributes = {"format": FORMAT, "scene": scene_text, "derived": json.dumps(derived, default=float)}
         for key, value in derived.items():
@@ -145,15 +182,19 @@ class SeriesFile:
         self._remove_unused_blocks()
 
     @classmethod
-    def reopen(cls, path, keep_rows: int, scale=None) -> "SeriesFile":
+    def reopen(cls, path, keep_rows: int, scale=None, step=None) -> "SeriesFile":
         """An existing series to append to, cut to its first `keep_rows` rows (those before the
-        checkpoint a run resumes from); `check` it first."""
+        checkpoint a run resumes from) and its break events to those up to that checkpoint's
+        `step`; `check` it first."""
         self = cls.__new__(cls)
         self.path, self.scale = Path(path), scale
         with h5py.File(self.path, "r") as f:
             self.attributes = {key: f.attrs[key] for key in f.attrs if key not in ("rows", "blocks")}
             self.layout = {name: (data.dtype, data.shape[1:]) for name, data in f["series"].items()}
             blocks = json.loads(f.attrs["blocks"])
+            self.events = break_events(f[EVENTS][:]) if EVENTS in f else None
+        if self.events is not None and step is not None:
+            self.events = self.events[self.events["step"] <= step]
         self.blocks = [[name, start, min(rows, keep_rows - start)] for name, start, rows in blocks if start < keep_rows]
         self.current = {name: [] for name in self.layout}
         self.closed = {}
@@ -203,9 +244,11 @@ class SeriesFile:
             found[_key(folder / self.blocks[-1][0])] = self._current_digest()
         return found
 
-    def append(self, row: dict):
-        """Add one output row: name -> scalar or array, with the names and shapes of the template."""
+    def append(self, row: dict, events=None):
+        """Add one output row: name -> scalar or array, with the names and shapes of the template;
+        and the break `events` since the last row (a series with breakage)."""
         row = _arrays(row)
+        events = self._checked_events(events)
         if row.keys() != self.layout.keys():
             raise ValueError(f"series row has {sorted(row)}; the series holds {sorted(self.layout)}")
         for name, value in row.items():
@@ -222,7 +265,27 @@ class SeriesFile:
         self.blocks[-1][2] += 1
         self.rows += 1
         atomic.replace(atomic.parts_folder(self.path) / self.blocks[-1][0], self._write_block)
+        self._add_events(events)
         self._write_index()
+
+    def append_events(self, events):
+        """Add break events without a row (those before a checkpoint between outputs); the
+        index is rewritten only where there are any."""
+        events = self._checked_events(events)
+        if len(events):
+            self._add_events(events)
+            self._write_index()
+
+    def _checked_events(self, events) -> np.ndarray:
+        if events is None:
+            return np.zeros(0, BREAK_EVENT)
+        if self.events is None:
+            raise ValueError(f"break events given for a series without {EVENTS}")
+        return break_events(events)
+
+    def _add_events(self, events: np.ndarray):
+        if len(events):
+            self.events = np.concatenate([self.events, events])
 
     def _current_digest(self) -> str:
         return _rows_digest({name: np.stack(rows) for name, rows in self.current.items()})
@@ -252,6 +315,8 @@ class SeriesFile:
                     layout[start : start + rows] = source[:rows]
                 data = group.create_virtual_dataset(name, layout, fillvalue=_fill(dtype))
                 data.attrs.update(units_attributes(name, self.scale))
+            if self.events is not None:
+                _write_events(f, self.events)
 
     def _remove_unused_blocks(self):
         used = {block for block, _, _ in self.blocks}
@@ -287,6 +352,14 @@ def export(path, out):
             rows = max(1, min(len(values), BLOCK_BYTES // max(1, values[:1].nbytes)))
             copy = group.create_dataset(name, data=values, **_compressed((rows, *values.shape[1:])))
             copy.attrs.update(data.attrs)
+        if EVENTS in f:
+            _write_events(g, f[EVENTS][:])
+
+
+def _write_events(f, events):
+    """The EVENTS dataset of `f`, resizable (rows unlimited) and chunked as a growing log is."""
+    data = f.create_dataset(EVENTS, data=events, maxshape=(None,), chunks=(EVENT_CHUNK,), **COMPRESSION)
+    data.attrs["units"] = EVENT_UNITS
 
 
 def _arrays(row: dict) -> dict:

@@ -144,6 +144,8 @@ class Scene:
             if not p.rigid:
                 out |= {"segments": p.segments, "bending_stiffness": p.bending_stiffness}
                 out |= {name: value for name, value in (("sigma", p.sigma), ("chi", p.chi)) if value is not None}
+                breakage = (("break_strain", p.break_strain), ("break_weibull_modulus", p.break_weibull_modulus))
+                out |= {name: value for name, value in breakage if value is not None}
         u = self.settling_velocity()
         if u is not None:
             # the Stokes bound (`settling_velocity`), not the measured settling Reynolds number of the series
