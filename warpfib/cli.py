@@ -197,7 +197,7 @@ def _stepping(job):
 def _plot(args) -> int:
     from warpfib.plot import plot_run
 
-    for path in plot_run(args.run_dir, args.start, args.window):
+    for path in plot_run(args.run_dir, args.start, args.window, args.times):
         print(f"wrote {path}")
     return 0
 
@@ -316,6 +316,14 @@ def _parser() -> tuple:
         type=float,
         default=WINDOW_REVOLUTIONS,
         help="tank runs: revolutions of tN the steady window spans [%(default)s]",
+    )
+    plot.add_argument(
+        "--times",
+        type=float,
+        nargs="+",
+        default=None,
+        help="runs whose fibers break: the times (tN with an impeller, else steps) of the length "
+        "histograms of breakage.png, each at the row nearest it [the first, middle and last row]",
     )
     plot.set_defaults(func=_plot)
     return parser, sub.choices

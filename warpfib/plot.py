@@ -14,7 +14,8 @@ LABELS = {
     "bending_strain": r"largest joint strain $\kappa d/2$",
 }
 MAX_CURVES = 5  # more particles than this are plotted as their mean, or as SUMMARIES says
-SUMMARIES = {"bending_strain": ("largest of the particles", np.max)}  # what breaking a fiber would go by
+# over the bodies held (the NaN of a breakage run's empty slots left out)
+SUMMARIES = {"bending_strain": ("largest of the particles", np.nanmax)}  # what breaking a fiber would go by
 # one per curve of a figure, so that curves lying on each other still show (and match their legend entries)
 LINE_STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1, 1, 1)))
 RIGID_NOTE = "rigid particles: no deflection"
@@ -32,14 +33,57 @@ def _curves(series) -> dict:
         curves["height"] = series["position"][:, :, 2]
     if "bending_strain_max" in series:
         curves["bending_strain"] = series["bending_strain_max"][:]
+    if "body_segments" in series:  # one column per body slot: those without a body are left out
+        empty = series["body_segments"][:] == 0
+        curves = {name: np.where(empty, np.nan, values) for name, values in curves.items()}
     return curves
 
 
-def plot_run(run_dir, start=None, window=None) -> list:
-    """One PNG per available series against simulated time, also of a run still writing, and
-    a tank run's figures (`plot_tank`, over the steady window of `window` revolutions of tN
-    from tN = `start`, by default as warpfib.tank finds it); returns the paths. ValueError (one
-    line) where there is no series to plot."""
+def breakage_rows(t, times=None) -> list:
+    """The rows whose length histograms the breakage figure shows: those nearest `times` (in
+    the unit of `t`), else the first, middle and last; each once, in order."""
+    t = np.asarray(t, dtype=np.float64)
+    if times is None:
+        chosen = [0, len(t) // 2, len(t) - 1]
+    else:
+        chosen = sorted(int(np.argmin(np.abs(t - time))) for time in times)
+    return list(dict.fromkeys(chosen))
+
+
+def breakage_figure(t, tn: bool, bodies, mean_length, distribution, times=None):
+    """The bodies held and their mean length (segments, and as a fraction of the fiber length
+    l = n_s segments) against time `t` (tN if `tn`, else steps), and the bodies per length in
+    segments at the rows `breakage_rows(t, times)` picks. distribution: (rows, n_s + 1) bodies
+    of each length."""
+    import matplotlib.pyplot as plt
+
+    xlabel, when = ("$tN$", "$tN$ = {:.4g}") if tn else ("time (steps)", "step {:.0f}")
+    segments = distribution.shape[1] - 1
+    fig, axes = plt.subplots(3, 1, figsize=(5, 7.5))
+    axes[0].plot(t, bodies)
+    axes[0].set_ylabel("bodies")
+    axes[1].plot(t, mean_length)
+    axes[1].set_ylabel("mean length (segments)")
+    fraction = axes[1].secondary_yaxis("right", functions=(lambda c: c / segments, lambda f: f * segments))
+    fraction.set_ylabel(r"mean length / $\ell$")
+    for ax in axes[:2]:
+        ax.set_xlabel(xlabel)
+    lengths = np.arange(1, segments + 1)
+    for k, row in enumerate(breakage_rows(t, times)):
+        axes[2].step(lengths, distribution[row, 1:], where="mid", ls=_style(k), label=when.format(t[row]))
+    axes[2].set_xlabel("length (segments)")
+    axes[2].set_ylabel("bodies")
+    axes[2].legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def plot_run(run_dir, start=None, window=None, times=None) -> list:
+    """One PNG per available series against simulated time, also of a run still writing, a
+    tank run's figures (`plot_tank`, over the steady window of `window` revolutions of tN
+    from tN = `start`, by default as warpfib.tank finds it) and where fibers break
+    breakage.png (`breakage_figure`, its histograms at `times`, tN with an impeller, else
+    steps); returns the paths. ValueError (one line) where there is no series to plot."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -69,7 +113,7 @@ def plot_run(run_dir, start=None, window=None) -> list:
                     ax.plot(t * scale, values[:, i], ls=_style(i), label=f"particle {i}")
                 ax.legend(fontsize="small")
             else:
-                label, summary = SUMMARIES.get(name, ("mean over particles", np.mean))
+                label, summary = SUMMARIES.get(name, ("mean over particles", np.nanmean))
                 ax.plot(t * scale, summary(values, axis=1), label=label)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(LABELS[name])
@@ -79,6 +123,16 @@ def plot_run(run_dir, start=None, window=None) -> list:
             plt.close(fig)
             paths.append(path)
         tank = "power_number" in series
+        if "breaks" in series:
+            step = series["step"][:]
+            x = step * float(f.attrs["revolutions_per_step"]) if tank else step
+            fig = breakage_figure(
+                x, tank, series["fiber_count"][:], series["mean_length"][:], series["length_distribution"][:], times
+            )
+            path = out / "breakage.png"
+            fig.savefig(path, dpi=120)
+            plt.close(fig)
+            paths.append(path)
     if tank:
         from warpfib.tank import TankRun
 
