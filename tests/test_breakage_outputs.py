@@ -171,8 +171,32 @@ steps = 20
 
 
 class Breaking(Simulation):
-    """A simulation that reports made-up breaks, as the breakage core would, from the steps alone:
-    so a resumed one reports the same breaks as one run straight."""
+    """A simulation that reports made-up breaks, as the breakage core would, from the steps alone
+    (so a resumed one reports the same breaks as one run straight), and its rows and
+    centrelines one per body slot, as the core's are: the fiber in slot 0, the others empty."""
+
+    def observables(self):
+        row = super().observables()
+        count, slots = self.scene.particles.count, self.scene.particles.count * SEGMENTS
+        for name, value in row.items():
+            if np.ndim(value) and len(value) == count:
+                row[name] = np.concatenate([value, np.zeros((slots - count, *value.shape[1:]), value.dtype)])
+        segments = np.zeros(slots, np.int32)
+        segments[:count] = SEGMENTS
+        lengths = np.bincount(segments[:count], minlength=SEGMENTS + 1).astype(np.int64)
+        return row | {
+            "body_segments": segments,
+            "body_parent": np.full(slots, -1, np.int32),
+            "fiber_count": np.int64(count),
+            "mean_length": np.float64(SEGMENTS),
+            "length_distribution": lengths,
+            "breaks": np.int64(0),
+        }
+
+    def centerlines(self):
+        lines = super().centerlines()
+        empty = np.full((len(lines) * (SEGMENTS - 1), *lines.shape[1:]), np.nan)
+        return np.concatenate([lines, empty])
 
     def __init__(self, scene, device=None):
         super().__init__(scene, device)
@@ -213,6 +237,27 @@ def test_a_run_appends_its_breaks_and_a_resume_keeps_them_once(tmp_path):
     assert event_steps(split) == event_steps(straight)
     with h5py.File(straight / "series.h5") as f, h5py.File(split / "series.h5") as g:
         np.testing.assert_array_equal(f[EVENTS][:], g[EVENTS][:])
+        assert f["series/position"].shape == (5, SEGMENTS, 3)
+    assert playback(straight) == playback(split)
+    visibility, points = playback(straight)[20]
+    assert visibility == ("inherited", "invisible", "invisible") and points == ((SEGMENTS + 1) * 16, 0, 0)
+
+
+def playback(out) -> dict:
+    """Step -> (visibility, point count) of each body slot of a run's stage."""
+    from pxr import Usd, UsdGeom
+
+    from warpfib.io.usd import BODIES
+
+    stage = Usd.Stage.Open(str(out / "playback.usd"))
+    meshes = [UsdGeom.Mesh(prim) for prim in stage.GetPrimAtPath(BODIES).GetChildren()]
+    return {
+        step: (
+            tuple(str(mesh.ComputeVisibility(step)) for mesh in meshes),
+            tuple(len(mesh.GetPointsAttr().Get(step) or ()) for mesh in meshes),
+        )
+        for step in range(0, 21, 5)
+    }
 
 
 class StopAfterFirstStep:
@@ -243,7 +288,7 @@ def test_breaks_between_outputs_are_written_with_the_checkpoint(tmp_path):
 
 
 def test_a_scene_that_does_not_break_asks_for_no_breaks(tmp_path):
-    class Unasked(Breaking):
+    class Unasked(Simulation):
         def new_breaks(self):
             raise AssertionError("new_breaks called in a scene whose fibers do not break")
 

@@ -407,6 +407,7 @@ def _write_frame(playback, sim: Simulation, row: dict):
             row["quaternion"],
             sim.centerlines() if bent else None,
             row["delta_w_magnitude"] if bent else None,
+            row.get("body_segments"),
         )
     if "impeller_revolutions" in row:
         playback.write_impeller(sim.steps, 2.0 * math.pi * row["impeller_revolutions"])

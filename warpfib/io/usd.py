@@ -29,6 +29,11 @@ Stage layout (z up):
                               Faces: n_s m side quads then two m-gon caps per cylinder.
                               primvars:displayColor is uniform and indexed: the face -> cylinder
                               indices are written once, one colour per cylinder per frame.
+  /World/Particles/Bodies/b000000 ...  where fibers break: one Mesh per body slot instead,
+                              its points, topology (the tube of the body's own c segments),
+                              extent, constant displayColor and visibility time-sampled: a
+                              slot without a body is "invisible" at that frame, a fragment
+                              visible from the frame it appears.
   /World/Impeller             Xform (translate, rotateZ time-sampled) over the Mesh "Blades"
   /World/Slices/<axis>_<pos>  Mesh: a grid through cell centres, vertex colours of a field
 
@@ -62,6 +67,7 @@ STAGE_EXTENSIONS = (".usd", ".usdc", ".usda")
 AXES = "xyz"
 CLIP_BYTES = 8 << 20  # a clip is rewritten at every frame it holds: keep that cheap
 SLICE_KEY = "warpfib:slice"  # custom data of a slice prim: its plane and shape, for reopening
+BODIES = "/World/Particles/Bodies"  # the scope of the body slots of fibers that break
 
 
 class StageError(ValueError):
@@ -191,7 +197,7 @@ class UsdWriter:
         self._clip, self._clip_bytes, self._clip_last = None, 0, None  # its layer, size, last step
         self._closed = {}  # file name -> digest of the samples of a clip that takes no more
         self._steps = None  # (first, last) step written
-        self._cylinders = None
+        self._cylinders = self._bodies = None
         self._impeller_turn = None
         self._slices = {}
         atomic.parts_folder(path).mkdir(exist_ok=True)
@@ -212,7 +218,9 @@ class UsdWriter:
             steps_per_frame=interval,
         )
         p = scene.particles
-        if p is not None and p.shape == "cylinder":
+        if p is not None and p.break_strain is not None:  # one body slot a segment
+            writer.add_bodies(p.diameter, p.length, p.segments, p.count * p.segments)
+        elif p is not None and p.shape == "cylinder":
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)
         if scene.impeller is not None:
             writer.add_impeller(*impeller_mesh(scene.impeller), center=scene.impeller.centre)
@@ -286,6 +294,12 @@ class UsdWriter:
             self._cylinders = self._cylinder_handles(
                 mesh, info["diameter"], info["length"], info["segments"], info["count"], info["ring_points"]
             )
+        scope = self.stage.GetPrimAtPath(BODIES)
+        self._bodies = None
+        if scope:
+            info = scope.GetCustomData()
+            keys = ("diameter", "length", "segments", "slots", "ring_points")
+            self._bodies = self._body_handles(scope, *(info[key] for key in keys))
         turn = pxr.UsdGeom.Xformable.Get(self.stage, "/World/Impeller")
         self._impeller_turn = turn.GetOrderedXformOps()[-1] if turn else None
         self._slices = {}
@@ -431,13 +445,18 @@ class UsdWriter:
             colors=mesh.GetDisplayColorPrimvar().GetAttr(),
         )
 
-    def write_frame(self, step, positions, quats, centerlines=None, deformation=None):
+    def write_frame(self, step, positions, quats, centerlines=None, deformation=None, segments=None):
         """One frame of the cylinders at time code `step`.
 
         positions (n, 3) centres and quats (n, 4) (x, y, z, w) body -> world; centerlines
         (n, n_s + 1, 3) body-frame points at the segment edges, None for straight cylinders;
         deformation (n,) Δw/d, coloured by |Δw|/d from 0 to DEFORMATION_COLOR_TOP (None: 0).
+        A stage of body slots (`add_bodies`) takes n = the slots and segments (n,), each
+        slot's segments c (0: no body); its centerlines rows past c + 1 are not read (NaN).
         """
+        if self._bodies is not None:
+            self._write_bodies(int(step), positions, quats, centerlines, deformation, segments)
+            return
         c = self._cylinders
         if c is None:
             raise RuntimeError("add_cylinders before write_frame")
@@ -459,6 +478,98 @@ class UsdWriter:
         self._sample(c.points, _vec3f(points), step, points.nbytes)
         self._sample(c.extent, _extent(points), step, 24)
         self._sample(c.colors, _vec3f(colors), step, colors.nbytes)
+        self._wrote(step)
+
+    # -- bodies that break --------------------------------------------------------------------
+
+    def add_bodies(self, diameter, length, n_segments, slots, ring_points=16):
+        """Define the meshes of `slots` body slots of fibers of n_segments segments that break
+        (BODIES), each empty and invisible until `write_frame` gives it a body."""
+        pxr = load_pxr()
+        pxr.UsdGeom.Scope.Define(self.stage, "/World/Particles")
+        scope = pxr.UsdGeom.Scope.Define(self.stage, BODIES).GetPrim()
+        sizes = {
+            "diameter": float(diameter),
+            "length": float(length),
+            "segments": int(n_segments),
+            "slots": int(slots),
+            "ring_points": int(ring_points),
+        }
+        scope.SetCustomData(sizes)
+        for slot in range(slots):
+            mesh = pxr.UsdGeom.Mesh.Define(self.stage, _body_path(slot))
+            for create in (mesh.CreateFaceVertexCountsAttr, mesh.CreateFaceVertexIndicesAttr, mesh.CreatePointsAttr):
+                create()
+            mesh.CreateSubdivisionSchemeAttr("none")
+            mesh.CreateExtentAttr()
+            mesh.CreateDisplayColorPrimvar("constant")
+            mesh.CreateVisibilityAttr("invisible")
+        self._bodies = self._body_handles(scope, **sizes)
+        self._changed.add("static")
+        self._save()
+
+    @staticmethod
+    def _body_handles(scope, diameter, length, segments, slots, ring_points):
+        pxr = load_pxr()
+        meshes = [pxr.UsdGeom.Mesh(scope.GetStage().GetPrimAtPath(_body_path(slot))) for slot in range(slots)]
+        return types.SimpleNamespace(
+            diameter=float(diameter),
+            h=float(length) / int(segments),
+            n_segments=int(segments),
+            ring_points=int(ring_points),
+            slots=int(slots),
+            meshes=[
+                types.SimpleNamespace(
+                    points=mesh.GetPointsAttr(),
+                    counts=mesh.GetFaceVertexCountsAttr(),
+                    indices=mesh.GetFaceVertexIndicesAttr(),
+                    extent=mesh.GetExtentAttr(),
+                    color=mesh.GetDisplayColorPrimvar().GetAttr(),
+                    visibility=mesh.GetVisibilityAttr(),
+                )
+                for mesh in meshes
+            ],
+        )
+
+    def _write_bodies(self, step, positions, quats, centerlines, deformation, segments):
+        """One frame of the body slots: each body a tube of its own c segments, the empty
+        slots invisible. Bodies of one length are meshed together."""
+        c = self._bodies
+        if segments is None:
+            raise ValueError("a stage of body slots needs each slot's segments")
+        segments = np.asarray(segments)
+        if segments.shape != (c.slots,) or segments.min() < 0 or segments.max() > c.n_segments:
+            raise ValueError(f"segments must be ({c.slots},) whole numbers from 0 to {c.n_segments}")
+        positions = _shaped(positions, (c.slots, 3), "positions")
+        quats = _shaped(quats, (c.slots, 4), "quats")
+        if centerlines is not None:
+            centerlines = _shaped(centerlines, (c.slots, c.n_segments + 1, 3), "centerlines")
+        deformation = np.zeros(c.slots) if deformation is None else _shaped(deformation, (c.slots,), "deformation")
+        colors = colormap_rgb(deformation, DEFORMATION_COLOR_TOP)
+        basis = quat_rotate(quats[:, None, :], np.eye(3))
+        for slot in np.flatnonzero(segments == 0):
+            self._sample(c.meshes[slot].visibility, "invisible", step, 8)
+        for count in np.unique(segments[segments > 0]):
+            slots = np.flatnonzero(segments == count)
+            if centerlines is None:  # straight: c h along body x1, centred on the origin
+                lines = straight_centerlines(count * c.h, count).repeat(len(slots), axis=0)
+            else:
+                lines = centerlines[slots, : count + 1]
+                if not np.isfinite(lines).all():
+                    raise ValueError(
+                        f"centerlines of bodies of {count} segments are not finite in their {count + 1} points"
+                    )
+            body = tube_points(lines, c.diameter, c.ring_points)
+            points = (np.matmul(body, basis[slots]) + positions[slots, None, :]).astype(np.float32)
+            face_counts, face_indices = (_ints(a) for a in tube_topology(int(count), c.ring_points))
+            for slot, own in zip(slots, points):
+                mesh = c.meshes[slot]
+                self._sample(mesh.visibility, "inherited", step, 8)
+                self._sample(mesh.counts, face_counts, step, 4 * len(face_counts))
+                self._sample(mesh.indices, face_indices, step, 4 * len(face_indices))
+                self._sample(mesh.points, _vec3f(own), step, own.nbytes)
+                self._sample(mesh.extent, _extent(own), step, 24)
+                self._sample(mesh.color, _vec3f(colors[slot]), step, 12)
         self._wrote(step)
 
     # -- impeller -----------------------------------------------------------------------------
@@ -539,7 +650,7 @@ class UsdWriter:
 
     def close(self):
         """Let go of the stage: every write has already left it complete on disk."""
-        self.stage = self._cylinders = self._impeller_turn = self._clip = None
+        self.stage = self._cylinders = self._bodies = self._impeller_turn = self._clip = None
         self._slices = {}
 
     def __enter__(self):
@@ -547,6 +658,10 @@ class UsdWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _body_path(slot: int) -> str:
+    return f"{BODIES}/b{slot:06d}"
 
 
 def _key(part: Path) -> str:
