@@ -10,6 +10,7 @@ from warpfib.io.usd import BODIES, UsdWriter
 from warpfib.scene import Scene
 
 Usd = pytest.importorskip("pxr.Usd", reason="needs usd-core (a dependency; absent on the GPU machine)")
+Sdf = pytest.importorskip("pxr.Sdf")
 UsdGeom = pytest.importorskip("pxr.UsdGeom")
 
 D, L, SEGMENTS, RING, SLOTS = 2.0, 6.0, 3, 8, 6
@@ -28,9 +29,9 @@ def centerlines(segments) -> np.ndarray:
     return lines
 
 
-def write(writer, steps):
+def write(writer, steps, frames=FRAMES):
     for step in steps:
-        segments = FRAMES[step]
+        segments = frames[step]
         quats = np.tile([0.0, 0.0, 0.0, 1.0], (SLOTS, 1))
         writer.write_frame(step, CENTRES, quats, centerlines(segments), np.zeros(SLOTS), segments)
 
@@ -39,9 +40,9 @@ def body(stage, slot):
     return UsdGeom.Mesh(stage.GetPrimAtPath(f"{BODIES}/b{slot:06d}"))
 
 
-def assert_frames(path):
+def assert_frames(path, frames=FRAMES):
     stage = Usd.Stage.Open(str(path))
-    for step, segments in FRAMES.items():
+    for step, segments in frames.items():
         for slot, count in enumerate(segments):
             mesh = body(stage, slot)
             visibility = mesh.ComputeVisibility(step)
@@ -68,6 +69,38 @@ def test_a_fragment_is_invisible_until_it_breaks_off_and_holds_only_its_points(t
         write(writer, FRAMES)
     stage = assert_frames(path)
     assert validation_problems(stage) == []
+
+
+def test_every_clip_shows_every_body_held(tmp_path, monkeypatch):
+    """Visibility and topology are written where they change and in each clip's first frame:
+    with a clip a frame, the frames after the break still show every body."""
+    monkeypatch.setattr("warpfib.io.usd.CLIP_BYTES", 1)
+    frames = FRAMES | {20: FRAMES[10], 30: FRAMES[10]}
+    with UsdWriter(tmp_path / "run.usd", (10, 10, 30)) as writer:
+        writer.add_bodies(D, L, SEGMENTS, SLOTS, RING)
+        write(writer, frames, frames)
+    assert len(list((tmp_path / "run.d").glob("0*.usd"))) == 4  # a clip a frame
+    assert_frames(tmp_path / "run.usd", frames)
+
+
+def test_a_frame_writes_only_what_changed_within_a_clip(tmp_path):
+    with UsdWriter(tmp_path / "run.usd", (10, 10, 30)) as writer:
+        writer.add_bodies(D, L, SEGMENTS, SLOTS, RING)
+        write(writer, [0, 10])
+        writer.write_frame(
+            20, CENTRES, np.tile([0.0, 0.0, 0.0, 1.0], (SLOTS, 1)), centerlines(FRAMES[10]), None, FRAMES[10]
+        )
+    clip = Sdf.Layer.FindOrOpen(str(tmp_path / "run.d" / "000000.usd"))  # the one clip
+
+    def samples(slot, name):
+        return clip.ListTimeSamplesForPath(f"{BODIES}/b{slot:06d}.{name}")
+
+    assert samples(5, "visibility") == [0.0]  # empty throughout
+    assert samples(2, "visibility") == [0.0, 10.0] and samples(2, "faceVertexCounts") == [10.0]  # broke off at 10
+    assert samples(0, "faceVertexCounts") == [0.0, 10.0]  # shortened at 10
+    assert samples(1, "faceVertexCounts") == [0.0] and samples(1, "points") == [0.0, 10.0, 20.0]
+    stage = Usd.Stage.Open(str(tmp_path / "run.usd"))
+    assert body(stage, 2).ComputeVisibility(20) == UsdGeom.Tokens.inherited
 
 
 def test_a_reopened_stage_of_bodies_goes_on_from_its_checkpoint(tmp_path):

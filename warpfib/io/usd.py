@@ -337,7 +337,7 @@ class UsdWriter:
         """A time sample of `attribute` (declared on the static stage) into the last clip; a
         clip past CLIP_BYTES is closed when a later step begins."""
         pxr = load_pxr()
-        if self._clip is None or (self._clip_bytes >= CLIP_BYTES and step > self._clip_last):
+        if self._opens_clip(step):
             if self._clip is not None:
                 self._closed[self._clips[-1][0]] = _samples_digest(self._clip, self._clip_last)
             self._clips.append([f"{len(self._clips):06d}{self.path.suffix}", float(step)])
@@ -353,6 +353,10 @@ class UsdWriter:
         self._clip.SetTimeSample(path, step, value)
         self._clip_bytes += nbytes
         self._changed.add("clip")
+
+    def _opens_clip(self, step: int) -> bool:
+        """Whether a sample at `step` goes to a new clip (none yet, or the last one full)."""
+        return self._clip is None or (self._clip_bytes >= CLIP_BYTES and step > self._clip_last)
 
     def _wrote(self, step: int):
         """Stretch the stage's time range over `step` and save, so the frame survives a kill."""
@@ -518,6 +522,8 @@ class UsdWriter:
             n_segments=int(segments),
             ring_points=int(ring_points),
             slots=int(slots),
+            written=None,  # each slot's segments as the last clip holds them; None: not known
+            clip=None,  # the number of clips when they were written
             meshes=[
                 types.SimpleNamespace(
                     points=mesh.GetPointsAttr(),
@@ -533,7 +539,9 @@ class UsdWriter:
 
     def _write_bodies(self, step, positions, quats, centerlines, deformation, segments):
         """One frame of the body slots: each body a tube of its own c segments, the empty
-        slots invisible. Bodies of one length are meshed together."""
+        slots invisible. Bodies of one length are meshed together. Visibility and topology,
+        held between samples, are written where a slot's body changed, and for every slot in
+        each clip's first frame (a clip holds all it shows)."""
         c = self._bodies
         if segments is None:
             raise ValueError("a stage of body slots needs each slot's segments")
@@ -547,7 +555,9 @@ class UsdWriter:
         deformation = np.zeros(c.slots) if deformation is None else _shaped(deformation, (c.slots,), "deformation")
         colors = colormap_rgb(deformation, DEFORMATION_COLOR_TOP)
         basis = quat_rotate(quats[:, None, :], np.eye(3))
-        for slot in np.flatnonzero(segments == 0):
+        fresh = c.written is None or c.clip != len(self._clips) or self._opens_clip(step)
+        changed = np.ones(c.slots, bool) if fresh else segments != c.written
+        for slot in np.flatnonzero(changed & (segments == 0)):
             self._sample(c.meshes[slot].visibility, "invisible", step, 8)
         for count in np.unique(segments[segments > 0]):
             slots = np.flatnonzero(segments == count)
@@ -564,12 +574,14 @@ class UsdWriter:
             face_counts, face_indices = (_ints(a) for a in tube_topology(int(count), c.ring_points))
             for slot, own in zip(slots, points):
                 mesh = c.meshes[slot]
-                self._sample(mesh.visibility, "inherited", step, 8)
-                self._sample(mesh.counts, face_counts, step, 4 * len(face_counts))
-                self._sample(mesh.indices, face_indices, step, 4 * len(face_indices))
+                if changed[slot]:
+                    self._sample(mesh.visibility, "inherited", step, 8)
+                    self._sample(mesh.counts, face_counts, step, 4 * len(face_counts))
+                    self._sample(mesh.indices, face_indices, step, 4 * len(face_indices))
                 self._sample(mesh.points, _vec3f(own), step, own.nbytes)
                 self._sample(mesh.extent, _extent(own), step, 24)
                 self._sample(mesh.color, _vec3f(colors[slot]), step, 12)
+        c.written, c.clip = segments.copy(), len(self._clips)
         self._wrote(step)
 
     # -- impeller -----------------------------------------------------------------------------
