@@ -432,11 +432,7 @@ def _read_breakage(t: Table, body: Particles) -> dict:
                 f"particles.break_strain needs {key} = {show(wanted)}, but {key} = {show(value)}: fibers break "
                 'where the geometrically exact rod (particles.rigid = false, particles.bending = "rod") bends them'
             )
-    if body.segments < 2:
-        raise SceneError(
-            f"particles.break_strain needs particles.segments >= 2 (a joint to break at), but particles.segments "
-            f"= {body.segments}"
-        )
+    # a rod has at least MIN_SEGMENTS >= 2 segments (_read_stiffness), so a joint to break at
     strain = t.number(
         "break_strain",
         f"a flexural strain 0 < epsilon_b <= {MAX_BREAK_STRAIN:g}",
