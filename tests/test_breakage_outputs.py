@@ -222,11 +222,14 @@ def event_steps(out):
         return list(f[EVENTS]["step"])
 
 
-def test_a_run_appends_its_breaks_and_a_resume_keeps_them_once(tmp_path):
+def test_a_run_appends_its_breaks_and_a_resume_keeps_them_once(tmp_path, capsys):
     scene = Scene.from_text(ROD, name="rod")
     straight, split = tmp_path / "straight", tmp_path / "split"
     run(scene, "cpu", straight, progress=False, team=FakeCore())
     assert event_steps(straight) == [1, 4, 7, 10, 13, 16, 19]
+    report = capsys.readouterr().out  # over the one body held, not its two empty slots
+    assert "step 20: 0 breaks, 1 bodies of mean length 3 segments" in report
+    assert "over 3 particles" not in report and "step 20: deflection |dw|/d " in report
     run(scene, "cpu", split, steps=10, progress=False, team=FakeCore())
     assert event_steps(split) == [1, 4, 7, 10]
     at_10 = (split / "checkpoint.h5").read_bytes()

@@ -627,14 +627,14 @@ def _report(sim: Simulation, last: dict, out: Path, bar: _Progress):
             print(f"step {sim.steps}: tip deflection |w(l/2)|/l {_describe(tip, held)}")
         strain = _describe(last["bending_strain_max"], held)
         print(f"step {sim.steps}: largest joint bending strain kappa d/2 {strain}")
+        warning = sim.fiber.warning()
+        if warning:
+            print(f"warning: {warning}")
     if "breaks" in last:
         print(
             f"step {sim.steps}: {int(last['breaks'])} breaks, {int(last['fiber_count'])} bodies of mean length "
             f"{float(last['mean_length']):.4g} segments"
         )
-        warning = sim.fiber.warning()
-        if warning:
-            print(f"warning: {warning}")
     if bar.steps:
         print(bar.speed())
     print(f"wrote {out}")
