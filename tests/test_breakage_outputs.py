@@ -303,3 +303,31 @@ def test_a_scene_that_does_not_break_asks_for_no_breaks(tmp_path):
     run(scene, "cpu", tmp_path / "run", steps=5, progress=False, team=Core())
     with h5py.File(tmp_path / "run" / "series.h5") as f:
         assert EVENTS not in f and len(f["series/step"]) == 2
+
+
+def test_a_fragment_fills_only_its_own_length_of_the_profile():
+    """A vertical fiber of 3 segments (l = 6) split into 1 + 2: the 1-segment body centred at z = 11
+    fills [10, 12] and the 2-segment one at z = 23 fills [21, 25], each with its volume."""
+    up = np.array([0.0, -np.sqrt(0.5), 0.0, np.sqrt(0.5)])  # body x1 -> world z
+    position = np.full((1, SLOTS, 3), np.nan)
+    position[0, :2] = [[10.0, 10.0, 11.0], [10.0, 10.0, 23.0]]
+    segments = np.array([[1, 2, 0, 0, 0, 0]])
+    run = tank.TankRun(
+        name="split",
+        derived={"cells": (20, 20, 40), "diameter": 2.0, "length": 6.0, "particle_volume": np.pi * 6.0, "segments": 3},
+        step=np.array([0]),
+        revolutions=None,
+        position=position,
+        quaternion=np.tile(up, (1, SLOTS, 1)),
+        delta_w=None,
+        power_number={},
+        torque_steps=None,
+        segments=segments,
+    )
+    z, phi = tank.solids_fraction_profile(run, np.array([True]), bins=40)
+    layer = 20 * 20 * 1.0  # cells of a 1-cell bin
+    filled = z * 40
+    for low, high, volume in ((10, 12, np.pi * 2.0), (21, 25, np.pi * 4.0)):
+        inside = (filled > low) & (filled < high)
+        assert (phi[inside] * layer).sum() == pytest.approx(volume, rel=1e-12)
+    assert np.all(phi[~((filled > 10) & (filled < 12)) & ~((filled > 21) & (filled < 25))] == 0)
