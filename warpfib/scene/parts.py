@@ -104,10 +104,11 @@ class Particles:
 
     @property
     def break_strains(self) -> np.ndarray:
-        """(count,) the flexural strain each fiber breaks at (its fragments keep it): break_strain,
-        or Weibull draws of modulus break_weibull_modulus and scale break_strain; inf where
-        fibers do not break. The draws come from a stream of their own of the seed, so that
-        the placement's draws are the same with or without them."""
+        """(count,) the flexural strain each fiber as built breaks at (indexed as the fibers, a
+        segment row's `home`; its fragments keep it): break_strain, or Weibull draws of modulus
+        break_weibull_modulus and scale break_strain; inf where fibers do not break. The draws
+        come from a stream of their own of the seed, so that the placement's draws are the same
+        with or without them."""
         if self.break_strain is None:
             return np.full(self.count, np.inf)
         if self.break_weibull_modulus is None:
