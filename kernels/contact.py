@@ -61,6 +61,7 @@ from warpfib.kernels.contact_points import (
     Points,
     body_centre,
     cell_of,
+    chunk_body,
     nearest_image,
     neighbour_room,
     neighbour_slot,
@@ -111,9 +112,11 @@ class ContactLaw:
 
 @wp.struct
 class Shapes:
-    """Per body: the backstop's shape (NO_SHAPE, CYLINDER, SPHERE), true-surface radius and half
-    length, the template's capsule radius and the capsule's (the difference is the margin for
-    bending), segments; reaction_range[b * max_segments + s]: the range that takes B's reactions on segment s."""
+    """Per body slot: the backstop's shape (NO_SHAPE, CYLINDER, SPHERE), true-surface radius and
+    half length, the template's capsule radius and the capsule's (the difference is the margin
+    for bending; -BIG for an empty slot), segments and first, its segment count and first
+    segment row; per segment row the range that takes the reactions on it (reaction_range, the
+    row first[b] + s of body b's segment s)."""
 
     kind: wp.array(dtype=wp.int32)
     radius: wp.array(dtype=float)
@@ -121,8 +124,8 @@ class Shapes:
     template_radius: wp.array(dtype=float)
     capsule_radius: wp.array(dtype=float)
     segments: wp.array(dtype=wp.int32)
+    first: wp.array(dtype=wp.int32)
     reaction_range: wp.array(dtype=wp.int32)
-    max_segments: int
 
 
 @wp.struct
@@ -311,7 +314,7 @@ def tally_backstop(
     if depth <= law.reach + shapes.capsule_radius[other] - shapes.template_radius[other]:
         return t
     f = law.k * (law.delta0 + depth) * outward
-    r = shapes.reaction_range[other * shapes.max_segments + segment]
+    r = shapes.reaction_range[shapes.first[other] + segment]
     fixed_point.add_vec3(sums.reaction_force, r, -f)
     fixed_point.add_vec3(sums.reaction_torque, r, wp.cross(y, -f))
     out = tally_load(t, f, lever, -depth, BIG)
@@ -363,7 +366,7 @@ def contact_loads(
     nb = pairs.neighbours
     grid = pairs.grid
     partners = pairs.partners
-    b = chunks.body[r]
+    b = chunk_body(pts, chunks, r)
     centre = body_centre(pts, pose.position, b)
     walls = b < pts.n_bodies and nb.near_wall[b] != 0
     n_neighbours = wp.min(nb.count[b], neighbour_room(nb, b))

@@ -142,11 +142,10 @@ class Pairs:
 
 @wp.struct
 class Chunks:
-    """Contiguous pieces of the point ranges: start (n + 1), the body of each, and whether any
-    point of it was listed at the last search."""
+    """Contiguous pieces of the point ranges, each within one body (`chunk_body`): start
+    (n + 1), and whether any point of it was listed at the last search."""
 
     start: wp.array(dtype=wp.int32)
-    body: wp.array(dtype=wp.int32)
     active: wp.array(dtype=wp.int32)
 
 
@@ -206,6 +205,13 @@ def point_state(pts: Points, p: int):
     """True-surface point, normal, velocity and body of point p."""
     x, n = point_surface(pts, p)
     return x, n, point_velocity(pts, p), point_body(pts, p)
+
+
+@wp.func
+def chunk_body(pts: Points, chunks: Chunks, r: int):
+    """The body that holds chunk r now: that of its first point (a break moves a chunk's
+    markers to another body together, as their range lies within one segment)."""
+    return point_body(pts, chunks.start[r])
 
 
 @wp.func

@@ -39,6 +39,7 @@ from warpfib.kernels.contact_points import (
     capsule_wall_gap,
     cell_number,
     cell_of,
+    chunk_body,
     gap_to_body,
     neighbour_room,
     neighbour_slot,
@@ -75,12 +76,16 @@ def body_motion(
     anchor_pos: wp.array(dtype=wp.vec3),
     anchor_quat: wp.array(dtype=wp.quat),
     extent: wp.array(dtype=float),
+    capsule_radius: wp.array(dtype=float),
     search: Search,
 ):
     """Rigid bodies, one thread each: a bound on how far any true-surface point (at most extent
     from the centre) moved since the search, |dX| + 2 sin(theta/2) extent, plus one step at
-    the present speed |V| + |omega| extent (the sub-steps of this step)."""
+    the present speed |V| + |omega| extent (the sub-steps of this step). An empty slot (no
+    capsule) has no points."""
     b = wp.tid()
+    if capsule_radius[b] < 0.0:
+        return
     turn = pose.quat[b] * wp.quat_inverse(anchor_quat[b])
     r = extent[b]
     moved = wp.length(pose.position[b] - anchor_pos[b]) + 2.0 * wp.length(wp.vec3(turn[0], turn[1], turn[2])) * r
@@ -212,7 +217,7 @@ def select_points(
         return
     nb = pairs.neighbours
     grid = pairs.grid
-    b = chunks.body[r]
+    b = chunk_body(pts, chunks, r)
     count = nb.count[b]
     walls = b < pts.n_bodies and nb.near_wall[b] != 0
     listed = count > 0 or walls

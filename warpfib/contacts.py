@@ -49,8 +49,8 @@ import numpy as np
 import warp as wp
 
 from warpfib.block import Block
-from warpfib.kernels import contact, contact_points, contact_search, fixed_point
-from warpfib.kernels.bodies import Pose
+from warpfib.kernels import contact, contact_bodies, contact_points, contact_search, fixed_point
+from warpfib.kernels.bodies import Cuts, Pose
 from warpfib.kernels.lattice import FACES
 from warpfib.markers import MarkerSet
 from warpfib import units
@@ -184,6 +184,9 @@ class Contacts:
     block, comm: the lattice block whose heights these contacts own and its links to the
     other slabs (Fluid.block, Fluid.comm) [the whole grid, in one process]. record_loads:
     whether to keep each marker's load for `marker_loads()` (48 B a marker) [yes].
+    segments: the bodies' segment ranges (kernels/bodies.py `Segments`, one slot a body of the
+    marker set), which a break rewrites; with them segment_start must give one range a segment
+    row, and `follow` keeps the contacts on the bodies a break makes [the bodies as built].
     """
 
     def __init__(
@@ -205,6 +208,7 @@ class Contacts:
         block: Block | None = None,
         comm=None,
         record_loads: bool = True,
+        segments=None,
     ):
         for name, value in (("speed", speed), ("obstacle_speed", obstacle_speed)):
             if not (math.isfinite(value) and value >= 0.0):
@@ -228,6 +232,14 @@ class Contacts:
         self.n_bodies, self.n_markers = markers.n_bodies, markers.n_markers
         self.n_points = self.n_markers + (0 if obstacle is None else obstacle.count)
         self.deforming = bool(deforming)
+        self._segments = segments
+        if segments is not None:
+            slots, rows = segments.count.shape[0], segments.body.shape[0]
+            if slots != self.n_bodies or rows != markers.n_segment_rows:
+                raise ValueError(
+                    f"segments has {slots} slots and {rows} segment rows; the marker set has "
+                    f"{self.n_bodies} slots and {markers.n_segment_rows} segment rows"
+                )
 
         self.law = contact.ContactLaw()
         for name in ("k", "delta0", "lam", "kn", "delta_d", "delta_sat", "kt"):
@@ -246,7 +258,7 @@ class Contacts:
         # what a search lists; its parts are filled in place (a struct holds copies of those set in it)
         self.pairs = contact_points.Pairs()
 
-        self._build_bodies(retraction, capsule_margin)
+        self._build_bodies(retraction, capsule_margin, segments)
         self._build_points(retraction, bool(record_loads))
         self._build_ranges(segment_start)
         self._build_schedule(obstacle_speed)
@@ -262,36 +274,45 @@ class Contacts:
 
     # --- set-up -------------------------------------------------------------------------------
 
-    def _build_bodies(self, retraction, capsule_margin):
-        """Per body: capsule, extent and backstop shape from its template; neighbour lists."""
+    def _build_bodies(self, retraction, capsule_margin, segments):
+        """Per body slot: capsule, extent and backstop shape from its template (kept as built for
+        `follow`), its segments; neighbour lists."""
         d, n = self.device, self.n_bodies
         capsules = np.zeros((n, 2))
         capsules[:, 1] = -contact_points.BIG  # a body without markers never comes near anything
         extent = np.zeros(n)
-        kind, radius, half, segments = np.zeros(n, np.int32), np.zeros(n), np.zeros(n), np.ones(n, np.int32)
+        kind, radius, half, counts = np.zeros(n, np.int32), np.zeros(n), np.zeros(n), np.ones(n, np.int32)
         for index, template in self.markers.templates.items():
             capsules[index] = template_capsule(template, retraction)
             extent[index] = np.linalg.norm(_true_surface(template, retraction), axis=1).max()
             kind[index] = {"cylinder": contact.CYLINDER, "sphere": contact.SPHERE}.get(template.shape, contact.NO_SHAPE)
             radius[index], half[index] = 0.5 * template.diameter, 0.5 * template.length
-            segments[index] = template.n_segments
-        self._template_radius = capsules[:, 1]
-        self.half_length = wp.array(capsules[:, 0].astype(np.float32), dtype=float, device=d)
-        self.radius = wp.zeros(n, dtype=float, device=d)
+            counts[index] = template.n_segments
+
+        def upload(values, dtype=float):
+            return wp.array(np.asarray(values, np.int32 if dtype is wp.int32 else np.float32), dtype=dtype, device=d)
+
+        built = self._built = contact_bodies.Outlines()
+        built.capsule_half_length, built.template_radius = upload(capsules[:, 0]), upload(capsules[:, 1])
+        built.extent, built.kind = upload(extent), upload(kind, wp.int32)
+        built.radius, built.half_length = upload(radius), upload(half)
+        self.half_length = wp.clone(built.capsule_half_length)
+        self._extent = wp.clone(built.extent)
+        self.shapes = contact.Shapes()
+        self.shapes.kind, self.shapes.radius = wp.clone(built.kind), wp.clone(built.radius)
+        self.shapes.half_length, self.shapes.template_radius = (
+            wp.clone(built.half_length),
+            wp.clone(built.template_radius),
+        )
+        self.radius = self.shapes.capsule_radius = wp.zeros(n, dtype=float, device=d)
+        self.margin = wp.zeros(n, dtype=float, device=d)
         self.set_capsule_margin(capsule_margin)
         self._capsules = contact_points.Capsules()  # the bodies' poses are set at each search
         self._capsules.half_length, self._capsules.radius = self.half_length, self.radius
-        self._extent = wp.array(extent.astype(np.float32), dtype=float, device=d)
-        self.shapes = contact.Shapes()
-        self.shapes.kind = wp.array(kind, dtype=wp.int32, device=d)
-        self.shapes.radius = wp.array(radius.astype(np.float32), dtype=float, device=d)
-        self.shapes.half_length = wp.array(half.astype(np.float32), dtype=float, device=d)
-        self.shapes.template_radius = wp.array(
-            np.maximum(self._template_radius, 0.0).astype(np.float32), dtype=float, device=d
-        )
-        self.shapes.capsule_radius = self.radius
-        self.shapes.segments = wp.array(segments, dtype=wp.int32, device=d)
-        self.shapes.max_segments = int(segments.max())
+        if segments is None:
+            self.shapes.segments, self.shapes.first = upload(counts, wp.int32), self.markers.first_segment
+        else:
+            self.shapes.segments, self.shapes.first = segments.count, segments.first  # a break rewrites them
         self.neighbours = self.pairs.neighbours
         self.neighbours.ids = wp.zeros(
             n * contact_points.MAX_NEIGHBOURS + n, dtype=wp.int32, device=d
@@ -348,7 +369,7 @@ class Contacts:
         sums of a force evaluation, and the range that takes the backstop's reactions on each
         body segment."""
         d, mk = self.device, self.markers
-        offsets, body = mk.offsets.numpy(), mk.body.numpy()
+        offsets, body, first_row = mk.offsets.numpy(), mk.body.numpy(), mk.first_segment.numpy()
         start = np.append(offsets, self.n_markers) if segment_start is None else np.asarray(segment_start, np.int64)
         if start[0] != 0 or start[-1] != self.n_markers or np.any(np.diff(start) < 0):
             raise ValueError(f"segment_start must rise from 0 to {self.n_markers} markers")
@@ -356,21 +377,29 @@ class Contacts:
         if np.any(body[start[:-1][filled]] != body[start[1:][filled] - 1]):
             raise ValueError("segment_start: each range must lie within one body")
         self.n_ranges = len(start) - 1
+        row = np.concatenate([first_row[i] + t.segment for i, t in mk.templates.items()])  # of each marker
+        if self._segments is not None:
+            ranges = np.arange(self.n_ranges)
+            one_a_row = self.n_ranges == mk.n_segment_rows and np.all(
+                (row[start[:-1][filled]] == ranges[filled]) & (row[start[1:][filled] - 1] == ranges[filled])
+            )
+            if not one_a_row:
+                raise ValueError(
+                    f"segment_start has {self.n_ranges} ranges; with segments give one range a segment row "
+                    f"({mk.n_segment_rows}), the markers of that row"
+                )
         self.segment_start = wp.array(start.astype(np.int32), dtype=wp.int32, device=d)
         bounds = np.append(start, self.n_points) if self.obstacle is not None else start
         pieces = [np.arange(a, b, CHUNK) for a, b in itertools.pairwise(bounds)]
         chunks = contact_points.Chunks()
         chunk_start = np.concatenate([*pieces, [self.n_points]])
-        chunk_body = np.where(
-            chunk_start[:-1] < self.n_markers, body[np.minimum(chunk_start[:-1], self.n_markers - 1)], self.n_bodies
-        )
+        self.n_chunks = n_chunks = len(chunk_start) - 1
         chunks.start = wp.array(chunk_start.astype(np.int32), dtype=wp.int32, device=d)
-        chunks.body = wp.array(chunk_body.astype(np.int32), dtype=wp.int32, device=d)
-        chunks.active = wp.zeros(len(chunk_body), dtype=wp.int32, device=d)
+        chunks.active = wp.zeros(n_chunks, dtype=wp.int32, device=d)
         self.chunks = chunks
         sums = self._sums = contact.ForceSums()
-        sums.chunk_force = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)  # fixed point
-        sums.chunk_torque = wp.zeros((len(chunk_body), 3), dtype=wp.int64, device=d)
+        sums.chunk_force = wp.zeros((n_chunks, 3), dtype=wp.int64, device=d)  # fixed point
+        sums.chunk_torque = wp.zeros((n_chunks, 3), dtype=wp.int64, device=d)
         n_sums = len(bounds) - 1
         self._first_chunk = wp.array(
             np.cumsum([0] + [len(p) for p in pieces]).astype(np.int32), dtype=wp.int32, device=d
@@ -391,12 +420,11 @@ class Contacts:
         sums.reaction_torque = wp.zeros((n_sums, 3), dtype=wp.int64, device=d)
         self.counts = sums.counts = wp.zeros(contact.COUNTERS, dtype=wp.int32, device=d)
         self.extremes = sums.extremes = wp.array([contact_points.BIG, 0.0, contact_points.BIG], dtype=float, device=d)
-        width = self.shapes.max_segments
-        reaction = np.zeros(self.n_bodies * width, np.int32)
+        reaction = np.zeros(mk.n_segment_rows, np.int32)  # the range of each segment row's first marker
         for index, template in mk.templates.items():
             for s in range(template.n_segments):
                 first = offsets[index] + (int(np.argmax(template.segment == s)) if np.any(template.segment == s) else 0)
-                reaction[index * width + s] = np.searchsorted(start, first, side="right") - 1
+                reaction[first_row[index] + s] = np.searchsorted(start, first, side="right") - 1
         self.shapes.reaction_range = wp.array(reaction, dtype=wp.int32, device=d)
 
     def _build_schedule(self, obstacle_speed):
@@ -429,11 +457,41 @@ class Contacts:
         g.ids = wp.zeros(self.n_points, dtype=wp.int32, device=d)
 
     def set_capsule_margin(self, margin):
-        """Extra capsule radius (cells, scalar or (n_bodies,)) enclosing the bodies' deformed markers."""
+        """Extra capsule radius (cells, scalar or (n_bodies,)) enclosing the bodies' deformed
+        markers, over each held slot's template capsule (an empty slot stays without one)."""
         margin = np.broadcast_to(np.asarray(margin, dtype=np.float64), (self.n_bodies,))
         if np.any(margin < 0.0) or not np.all(np.isfinite(margin)):
             raise ValueError("capsule_margin: give finite numbers of cells >= 0")
-        self.radius.assign((self._template_radius + margin).astype(np.float32))
+        self.margin.assign(margin.astype(np.float32))
+        wp.launch(
+            contact_bodies.widen_capsules,
+            self.n_bodies,
+            [self.shapes.template_radius, self.margin, self.radius],
+            device=self.device,
+        )
+
+    def follow(self, cuts: Cuts):
+        """After a break rewrote the segment ranges (kernels/bodies.py `Cuts`: per slot the
+        child cut off it, or every held slot): the slots' capsules, extents and backstop shapes
+        from their ranges (kernels/contact_bodies.py), and a search at the next evaluation.
+        One launch, nothing read back."""
+        if self._segments is None:
+            raise ValueError("follow: these contacts were built without segments; give Contacts(segments=...)")
+        wp.launch(
+            contact_bodies.follow_bodies,
+            self.n_bodies,
+            [
+                cuts,
+                self._segments,
+                self._built,
+                self.margin,
+                self.shapes,
+                self.half_length,
+                self._extent,
+                self.search,
+            ],
+            device=self.device,
+        )
 
     # --- a step -------------------------------------------------------------------------------
 
@@ -477,7 +535,7 @@ class Contacts:
             wp.launch(
                 contact_search.body_motion,
                 self.n_bodies,
-                [pose, self._anchor_pos, self._anchor_quat, self._extent, self.search],
+                [pose, self._anchor_pos, self._anchor_quat, self._extent, self.radius, self.search],
                 device=d,
             )
 
@@ -497,7 +555,7 @@ class Contacts:
         )
         wp.launch_tiled(
             contact_search.select_points,
-            dim=[self.chunks.body.shape[0]],
+            dim=[self.n_chunks],
             inputs=[
                 self.points,
                 self.chunks,
@@ -523,7 +581,7 @@ class Contacts:
         self.counts.zero_()  # the active-contact counters count this evaluation only
         wp.launch_tiled(
             contact.contact_loads,
-            dim=[self.chunks.body.shape[0]],
+            dim=[self.n_chunks],
             inputs=[self.points, self.chunks, self.pairs, self.shapes, pose, self.law, self.domain, self._sums],
             block_dim=BLOCK,
             device=d,
