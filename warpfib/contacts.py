@@ -297,7 +297,7 @@ class Contacts:
         built.extent, built.kind = upload(extent), upload(kind, wp.int32)
         built.radius, built.half_length = upload(radius), upload(half)
         self.half_length = wp.clone(built.capsule_half_length)
-        self._extent = wp.clone(built.extent)
+        self.extent = wp.clone(built.extent)
         self.shapes = contact.Shapes()
         self.shapes.kind, self.shapes.radius = wp.clone(built.kind), wp.clone(built.radius)
         self.shapes.half_length, self.shapes.template_radius = (
@@ -487,7 +487,7 @@ class Contacts:
                 self.margin,
                 self.shapes,
                 self.half_length,
-                self._extent,
+                self.extent,
                 self.search,
             ],
             device=self.device,
@@ -535,7 +535,7 @@ class Contacts:
             wp.launch(
                 contact_search.body_motion,
                 self.n_bodies,
-                [pose, self._anchor_pos, self._anchor_quat, self._extent, self.radius, self.search],
+                [pose, self._anchor_pos, self._anchor_quat, self.extent, self.radius, self.search],
                 device=d,
             )
 
