@@ -66,12 +66,11 @@ class Bodies:
         self.pos = upload(positions, (0.0, 0.0, 0.0), wp.vec3)
         self.quat = upload(quats, IDENTITY, wp.quat)
         still = (0.0, 0.0, 0.0)
-        self.markers.place(
-            pose(self.pos, self.quat, upload(velocities, still, wp.vec3), upload(omegas, still, wp.vec3))
-        )
+        self.pose = pose(self.pos, self.quat, upload(velocities, still, wp.vec3), upload(omegas, still, wp.vec3))
+        self.markers.place(self.pose)
         if wall_velocity is not None:
             wall_velocity = wp.array(np.asarray(wall_velocity, np.float32), dtype=wp.vec3, device=d)
-        self.contacts.compute(self.pos, self.quat, wall_velocity, search=True)
+        self.contacts.compute(self.pose, wall_velocity, search=True)
         return self.contacts.near_anything()
 
     def body_forces(self) -> np.ndarray:
@@ -190,8 +189,9 @@ def test_skin_pairs_serve_moved_markers(device):
     reused.step(before, quats=[IDENTITY, turn])
     unmoved = reused.body_forces()
     reused.pos.assign(np.float32(after))
-    reused.markers.place(pose(reused.pos, reused.quat, *(wp.zeros(2, dtype=wp.vec3, device=device),) * 2))
-    reused.contacts.forces(reused.pos, reused.quat)
+    moved = pose(reused.pos, reused.quat, *(wp.zeros(2, dtype=wp.vec3, device=device),) * 2)
+    reused.markers.place(moved)
+    reused.contacts.forces(moved)
     assert reused.contacts.near_anything()
     fresh.step(after, quats=[IDENTITY, turn])
     np.testing.assert_array_equal(reused.contacts.marker_loads()[0], fresh.contacts.marker_loads()[0])
@@ -358,10 +358,11 @@ def test_hash_grid_pairs_equal_brute_force(device):
     contacts = Contacts(markers, size, periodic, 0.0, obstacle=obstacle)
     zeros = wp.zeros(5, dtype=wp.vec3, device=device)
     quats = wp.array(np.tile(IDENTITY, (5, 1)).astype(np.float32), dtype=wp.quat, device=device)
-    markers.place(pose(zeros, quats, zeros, zeros))  # world positions = template positions, exactly
-    contacts.compute(zeros, quats)
+    at_rest = pose(zeros, quats, zeros, zeros)
+    markers.place(at_rest)  # world positions = template positions, exactly
+    contacts.compute(at_rest)
     contacts.diagnostics()  # a dense cloud overflows the initial list: the read grows it, the next step searches
-    contacts.compute(zeros, quats)
+    contacts.compute(at_rest)
     found = contacts.pair_list()
     found = {(int(i), int(j)) if j < 0 else (int(min(i, j)), int(max(i, j))) for i, j in found}
     expected, unsure = brute_force_pairs(
@@ -551,7 +552,7 @@ class Dynamics:
     def step(self):
         b = self.bodies
         self.place()
-        self.contacts.compute(b.position32, b.quat32, body_velocity=b.velocity32, body_omega=b.omega32)
+        self.contacts.compute(b.pose)
         self.searches += int(self.contacts.search.flag.numpy()[0])
         advance_in_contact(b, self.contacts, self.load, self.total, self.segments, self.place)
         self.place()
@@ -679,7 +680,7 @@ def test_adaptive_search_lists_every_pair_within_reach(device, deforming):
     for step in range(steps):
         arrays[0].assign((points - RETRACTION * normals + obstacle_velocity * step).astype(np.float32))
         place()
-        contacts.compute(bodies.position32, bodies.quat32, body_velocity=bodies.velocity32, body_omega=bodies.omega32)
+        contacts.compute(bodies.pose)
         searches += int(contacts.search.flag.numpy()[0])
         found = {(int(i), int(j)) for i, j in contacts.pair_list()}
         for quarter in range(4):

@@ -59,16 +59,6 @@ def upload_pose(positions, quats, velocities, device):
     )
 
 
-def compute(contacts, body_pose):
-    contacts.compute(
-        body_pose.position,
-        body_pose.quat,
-        search=True,
-        body_velocity=body_pose.velocity,
-        body_omega=body_pose.omega,
-    )
-
-
 def loads(contacts) -> tuple:
     return tuple(a.numpy().astype(np.float64) for a in (contacts.segment_force, contacts.segment_torque))
 
@@ -153,16 +143,16 @@ def test_a_split_fiber_has_the_loads_of_two_bodies(device):
     body's centre, rel. 1e-5) as its markers built as two 4-segment bodies; without `follow`
     the split fiber's loads differ."""
     split = Split(device)
-    compute(split.contacts, split.pose)
+    split.contacts.compute(split.pose, search=True)
     unfollowed = loads(split.contacts)
     split.contacts.follow(cuts([CHILD] + [-1] * (SLOTS - 1), device))
-    compute(split.contacts, split.pose)
+    split.contacts.compute(split.pose, search=True)
     force, torque = loads(split.contacts)
     diagnostics = split.contacts.diagnostics()
     assert diagnostics.active_pairs > 0 and diagnostics.wall_contacts > 0 and diagnostics.backstops > 0
 
     contacts, body_pose, templates = reference(split)
-    compute(contacts, body_pose)
+    contacts.compute(body_pose, search=True)
     expected_force, expected_torque = loads(contacts)
     scale = np.abs(expected_force).max()
     differences = [
@@ -187,14 +177,14 @@ def test_empty_slots_are_never_near_anything(device):
     split = Split(device)
     split.contacts.follow(cuts([CHILD] + [-1] * (SLOTS - 1), device))
     split.contacts.set_capsule_margin(1.0)
-    compute(split.contacts, split.pose)
+    split.contacts.compute(split.pose, search=True)
     far = loads(split.contacts)
     positions, velocities = split.pose.position.numpy(), split.pose.velocity.numpy()
     positions[CHILD + 1 :], velocities[CHILD + 1 :] = STRIKER, (3.0, 0.0, 0.0)
     split.pose.position.assign(positions)
     split.pose.velocity.assign(velocities)
     c = split.contacts
-    compute(c, split.pose)
+    c.compute(split.pose, search=True)
     for got, expected in zip(loads(c), far):
         np.testing.assert_array_equal(got, expected)
     empty = np.arange(CHILD + 1, SLOTS)
@@ -203,7 +193,7 @@ def test_empty_slots_are_never_near_anything(device):
     ids = c.neighbours.ids.numpy().reshape(-1)[: SLOTS * 32].reshape(SLOTS, 32)
     listed = [set(ids[b, : c.neighbours.count.numpy()[b]]) for b in range(SLOTS)]
     assert not set(empty) & set().union(*listed)
-    c.compute(split.pose.position, split.pose.quat, body_velocity=split.pose.velocity, body_omega=split.pose.omega)
+    c.compute(split.pose)
     assert c.search.flag.numpy()[0] == 0  # only the empty slots move: no search
 
 

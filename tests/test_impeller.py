@@ -148,7 +148,8 @@ class StirredSpheres:
         self.pos = wp.array(np.asarray(centres, np.float32), dtype=wp.vec3, device=device)
         self.quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)).astype(np.float32), dtype=wp.quat, device=device)
         still = wp.zeros(n, dtype=wp.vec3, device=device)
-        self.markers.place(pose(self.pos, self.quat, still, still))
+        self.pose = pose(self.pos, self.quat, still, still)
+        self.markers.place(self.pose)
         tip = angular_speed(s.revolutions_per_step, s.ramp_steps, 10**9) * float(
             np.hypot(*impeller_markers(s, spacing).positions[:, :2].T).max()
         )
@@ -162,7 +163,7 @@ class StirredSpheres:
         self.impeller.clock.fill_(step)
         self.impeller.place()
         for contacts in (self.parts, self.single):
-            contacts.compute(self.pos, self.quat)
+            contacts.compute(self.pose)
 
 
 def test_per_part_capsules_give_the_single_capsules_loads_and_pairs_bit_for_bit(device):

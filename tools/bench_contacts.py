@@ -88,14 +88,13 @@ def bench_case(case: str, text: str, device, steps: int) -> dict:
     sim.contacts.diagnostics()  # the host read of an output: grows the partner list to what the search needed
     sim.advance(1)  # a search into the grown list
     c, b, walls = sim.contacts, sim.bodies, sim.fluid.wall_velocity
-    pose, motion = (b.position32, b.quat32), {"body_velocity": b.velocity32, "body_omega": b.omega32}
 
     def stage(search):
         def run():
-            c.compute(*pose, walls, search=search, **motion)
+            c.compute(b.pose, walls, search=search)
             for _ in range(CONTACT_SUBSTEPS - 1):
                 sim.stages["markers"].place(c.near)
-                c.forces(*pose, walls)
+                c.forces(b.pose, walls)
 
         return run
 
@@ -103,8 +102,8 @@ def bench_case(case: str, text: str, device, steps: int) -> dict:
         "lattice_step": timed(device, sim.fluid.step, steps),
         "stage": timed(device, stage(None), steps),
         "stage_searching": timed(device, stage(True), steps),
-        "search": timed(device, lambda: c._search(*pose, True), steps),
-        "forces": timed(device, lambda: c.forces(*pose, walls), steps),
+        "search": timed(device, lambda: c._search(b.pose, True), steps),
+        "forces": timed(device, lambda: c.forces(b.pose, walls), steps),
         "whole_step": timed(device, sim.step, steps),
     }
     graphs = {}

@@ -96,7 +96,7 @@ def main():
             device, lambda: sim.ib.apply(sim.markers.position, sim.markers.velocity, b.position32), args.steps
         ),
         "  internal_momentum": per_call(device, lambda: sim.internal.measure(*pose), args.steps),
-        "contacts": per_call(device, lambda: sim.contacts.compute(*pose, sim.fluid.wall_velocity), args.steps),
+        "contacts": per_call(device, lambda: sim.contacts.compute(b.pose, sim.fluid.wall_velocity), args.steps),
         "body_update": per_call(device, st["motion"].apply, args.steps),
         "whole_step": per_call(device, whole_step, args.steps),
     }

@@ -253,8 +253,6 @@ class Contacts:
         self.domain.block = (block or whole).grid()
         self.comm = comm
         self._still_walls = wp.zeros(len(FACES), dtype=wp.vec3, device=d)
-        self._still_bodies = wp.zeros(self.n_bodies, dtype=wp.vec3, device=d)
-        self._pose = Pose()  # the bodies' arrays `compute` and `forces` are given
         # what a search lists; its parts are filled in place (a struct holds copies of those set in it)
         self.pairs = contact_points.Pairs()
 
@@ -495,30 +493,22 @@ class Contacts:
 
     # --- a step -------------------------------------------------------------------------------
 
-    def compute(
-        self,
-        body_pos: wp.array,
-        body_quat: wp.array,
-        wall_velocity: wp.array | None = None,
-        search: bool | None = None,
-        body_velocity: wp.array | None = None,
-        body_omega: wp.array | None = None,
-    ):
+    def compute(self, pose: Pose, wall_velocity: wp.array | None = None, search: bool | None = None):
         """Contact loads of this step from the placed markers, searching first if the device
         finds it needed (search=True: search anyway; False: the forces of the last search's
         pairs, as `forces`).
 
-        body_pos (vec3), body_quat (quat xyzw), body_velocity, body_omega (vec3, world) [at rest]:
-        per-body device arrays, as given to `MarkerSet.place`. wall_velocity: (6,) vec3 per face
+        pose: the bodies' (kernels/bodies.py `Pose`, world frame: `RigidBodies.pose`, or
+        `warpfib.bodies.pose`), as given to `MarkerSet.place`. wall_velocity: (6,) vec3 per face
         in FACES order (Fluid.wall_velocity) [walls at rest].
         """
         if search is not False:
-            self._track_motion(body_pos, body_quat, body_velocity, body_omega)
-            self._search(body_pos, body_quat, bool(search))
-        self.forces(body_pos, body_quat, wall_velocity)
+            self._track_motion(pose)
+            self._search(pose, bool(search))
+        self.forces(pose, wall_velocity)
 
-    def _track_motion(self, body_pos, body_quat, body_velocity, body_omega):
-        d, pose = self.device, self._pose
+    def _track_motion(self, pose: Pose):
+        d = self.device
         if self.deforming:
             wp.launch_tiled(
                 contact_search.point_motion,
@@ -528,10 +518,6 @@ class Contacts:
                 device=d,
             )
         else:
-            still = self._still_bodies
-            pose.position, pose.quat = body_pos, body_quat
-            pose.velocity = still if body_velocity is None else body_velocity
-            pose.omega = still if body_omega is None else body_omega
             wp.launch(
                 contact_search.body_motion,
                 self.n_bodies,
@@ -539,14 +525,14 @@ class Contacts:
                 device=d,
             )
 
-    def _search(self, body_pos, body_quat, forced: bool):
+    def _search(self, pose: Pose, forced: bool):
         """The search kernels (each returns at once unless begin_search flagged a search)."""
         d, s, g = self.device, self.search, self.grid
         wp.launch(contact_search.begin_search, 1, [int(forced), s, self.neighbours], device=d)
         wp.launch(contact_search.clear_cells, self.n_points, [s, g], device=d)
         n_capsules = self.n_bodies + (self.obstacle is not None)
         caps = self._capsules
-        caps.position, caps.quat = body_pos, body_quat
+        caps.position, caps.quat = pose.position, pose.quat
         wp.launch(
             contact_search.find_neighbours,
             (n_capsules, n_capsules),
@@ -572,12 +558,12 @@ class Contacts:
         wp.launch(contact_search.insert_points, self.n_points, [s, g], device=d)
         wp.launch(contact_search.find_partners, self.n_points, [self.points, s, self.domain, self.pairs], device=d)
 
-    def forces(self, body_pos: wp.array, body_quat: wp.array, wall_velocity: wp.array | None = None):
+    def forces(self, pose: Pose, wall_velocity: wp.array | None = None):
         """Table 2 forces and the backstop on the points listed at the last search, at the
-        markers' present places (the contact sub-steps), and their range sums."""
-        d, pose = self.device, self._pose
+        markers' present places (the contact sub-steps), and their range sums; pose, wall_velocity
+        as for `compute`."""
+        d = self.device
         self.domain.wall_velocity = self._still_walls if wall_velocity is None else wall_velocity
-        pose.position, pose.quat = body_pos, body_quat
         self.counts.zero_()  # the active-contact counters count this evaluation only
         wp.launch_tiled(
             contact.contact_loads,

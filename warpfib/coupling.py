@@ -63,7 +63,7 @@ def advance_in_contact(bodies, contacts, load, total, segments, place, wall_velo
     for k in range(CONTACT_SUBSTEPS):
         if k:
             place(contacts.near)  # the contact forces read only these bodies' markers
-            contacts.forces(bodies.position32, bodies.quat32, wall_velocity)
+            contacts.forces(bodies.pose, wall_velocity)
         if fiber is not None:
             fiber.substep(contacts.segment_force, bodies.quat32)
         if impeller is not None:

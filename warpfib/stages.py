@@ -117,10 +117,7 @@ class ContactForces:
         self.contacts, self.bodies, self.wall_velocity = contacts, bodies, wall_velocity
 
     def apply(self):
-        b = self.bodies
-        self.contacts.compute(
-            b.position32, b.quat32, self.wall_velocity, body_velocity=b.velocity32, body_omega=b.omega32
-        )
+        self.contacts.compute(self.bodies.pose, self.wall_velocity)
 
     def observables(self) -> dict:
         diagnostics = self.contacts.diagnostics()
