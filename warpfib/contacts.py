@@ -34,6 +34,13 @@ record_loads, as nothing of a step reads them), their sums over
 the marker ranges (`segment_force`, `segment_torque`, which also hold the backstop's reactions
 on the bodies) and over the obstacle, added up in fixed point.
 
+Bodies that break (`segments`, kernels/bodies.py `Segments`: a body is a range of segment rows
+that a break splits): a marker's body is the marker set's `body` of it now, a chunk's that of
+its first marker, a backstop reaction goes to the range of the segment row it hits, and after
+each break `follow(cuts)` gives the slots concerned the capsule and backstop shape of their
+new ranges and makes the next evaluation search. A slot no body holds has no capsule: it is
+never near anything.
+
 On one slab of a decomposed lattice (`block`, `comm`: warpfib.parallel) every process has every
 point; each computes the points whose heights its slab owns at the search (with the points
 within reach of its heights as their partners), and the range sums and diagnostics are added
@@ -375,8 +382,8 @@ class Contacts:
         if np.any(body[start[:-1][filled]] != body[start[1:][filled] - 1]):
             raise ValueError("segment_start: each range must lie within one body")
         self.n_ranges = len(start) - 1
-        row = np.concatenate([first_row[i] + t.segment for i, t in mk.templates.items()])  # of each marker
-        if self._segments is not None:
+        if self._segments is not None:  # a break splits a body between two segment rows
+            row = np.concatenate([first_row[i] + t.segment for i, t in mk.templates.items()])  # of each marker
             ranges = np.arange(self.n_ranges)
             one_a_row = self.n_ranges == mk.n_segment_rows and np.all(
                 (row[start[:-1][filled]] == ranges[filled]) & (row[start[1:][filled] - 1] == ranges[filled])
