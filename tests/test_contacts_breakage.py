@@ -219,3 +219,17 @@ def test_every_rebuilds_the_outlines_from_the_segments(device):
         np.testing.assert_array_equal(getattr(fresh, name).numpy(), getattr(split.contacts, name).numpy())
     assert before[CHILD] == 0.0 and fresh.half_length.numpy()[CHILD] > 0.0
     assert fresh.search.steps.numpy()[0] == -1
+
+
+def test_segments_that_do_not_fit_are_named(device):
+    """Segments of another slot count, ranges that are not one a segment row, and `follow`
+    without segments each raise ValueError naming what is wrong."""
+    fiber = retracted(cylinder_template(D, L, 0.5, n_segments=N))
+    markers = MarkerSet([(fiber, 0), (retracted(cylinder_template(D, 0.5 * L, 0.5)), 1)], device, capacity=SLOTS)
+    common = (markers, SIZE, (False, False, False), RETRACTION)
+    with pytest.raises(ValueError, match="segments has 4 slots"):
+        Contacts(*common, segment_start=segment_start(markers), segments=segment_ranges([8, 1], device, 4))
+    with pytest.raises(ValueError, match="segment_start has 8 ranges"):
+        Contacts(*common, segments=segment_ranges([8, 1], device, SLOTS))  # one range a slot
+    with pytest.raises(ValueError, match="follow"):
+        Contacts(*common).follow(cuts([-1] * SLOTS, device))
