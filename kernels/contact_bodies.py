@@ -57,8 +57,9 @@ def outline_slot(
     home = segments.home[segments.first[b]]
     n = segments.template_count[home]
     half = built.half_length[home]
-    capsule_half_length[b] = built.capsule_half_length[home] - float(n - c) * half / float(n)
-    shapes.half_length[b] = float(c) * half / float(n)
+    kept = float(c) / float(n)  # exactly 1 for a whole fiber: its outline is the one built
+    capsule_half_length[b] = built.capsule_half_length[home] - (1.0 - kept) * half
+    shapes.half_length[b] = kept * half
     shapes.kind[b] = built.kind[home]
     shapes.radius[b] = built.radius[home]
     shapes.template_radius[b] = built.template_radius[home]

@@ -221,6 +221,26 @@ def test_every_rebuilds_the_outlines_from_the_segments(device):
     assert fresh.search.steps.numpy()[0] == -1
 
 
+def test_every_keeps_whole_fibers_as_built(device):
+    """Fibers of 3 and 6 segments (l = 7.3, where 3 (l/2) / 3 rounds off l/2 in float32) that
+    no break split keep their outlines bit for bit through `every`, as a resume needs."""
+    fibers = [retracted(cylinder_template(2.0, 7.3, 0.5, n_segments=n)) for n in (3, 6)]
+    markers = MarkerSet([(t, b) for b, t in enumerate(fibers)], device, capacity=4)
+    contacts = Contacts(
+        markers,
+        SIZE,
+        (False, False, False),
+        RETRACTION,
+        segment_start=segment_start(markers),
+        segments=segment_ranges([3, 6], device, 4),
+    )
+    arrays = [contacts.half_length, contacts.extent, contacts.radius, contacts.shapes.half_length]
+    built = [a.numpy().copy() for a in arrays]
+    contacts.follow(cuts([-1] * 4, device, every=1))
+    for before, after in zip(built, arrays):
+        np.testing.assert_array_equal(after.numpy(), before)
+
+
 def test_segments_that_do_not_fit_are_named(device):
     """Segments of another slot count, ranges that are not one a segment row, and `follow`
     without segments each raise ValueError naming what is wrong."""
