@@ -115,8 +115,9 @@ class Shapes:
     """Per body slot: the backstop's shape (NO_SHAPE, CYLINDER, SPHERE), true-surface radius and
     half length, the template's capsule radius and the capsule's (the difference is the margin
     for bending; -BIG for an empty slot), segments and first, its segment count and first
-    segment row; per segment row the range that takes the reactions on it (reaction_range, the
-    row first[b] + s of body b's segment s)."""
+    segment row, fiber, the body it was built on (no backstop acts between bodies of one
+    fiber); per segment row the range that takes the reactions on it (reaction_range, the row
+    first[b] + s of body b's segment s)."""
 
     kind: wp.array(dtype=wp.int32)
     radius: wp.array(dtype=float)
@@ -125,6 +126,7 @@ class Shapes:
     capsule_radius: wp.array(dtype=float)
     segments: wp.array(dtype=wp.int32)
     first: wp.array(dtype=wp.int32)
+    fiber: wp.array(dtype=wp.int32)
     reaction_range: wp.array(dtype=wp.int32)
 
 
@@ -369,6 +371,9 @@ def contact_loads(
     b = chunk_body(pts, chunks, r)
     centre = body_centre(pts, pose.position, b)
     walls = b < pts.n_bodies and nb.near_wall[b] != 0
+    fiber = pts.n_bodies  # the obstacle's
+    if b < pts.n_bodies:
+        fiber = shapes.fiber[b]
     n_neighbours = wp.min(nb.count[b], neighbour_room(nb, b))
     stats = fresh_tally()
     f_sum = vec3l()
@@ -388,7 +393,7 @@ def contact_loads(
                 home = cell_of(grid, xs)
                 cursor = next_candidate(grid, dom, home, wp.vec2i(-1, -1))
                 while cursor[0] < NEIGHBOUR_CELLS:
-                    j = partner_in_slot(pts, grid, dom, body, xs, cursor[1])
+                    j = partner_in_slot(pts, grid, dom, fiber, xs, cursor[1])
                     if j >= 0:
                         t = tally_pair(t, pts, j, x, n, u, lever, law, dom)
                     cursor = next_candidate(grid, dom, home, cursor)
@@ -396,7 +401,7 @@ def contact_loads(
                 t = tally_walls(t, x, n, u, lever, law, dom)
             for k in range(n_neighbours):
                 other = nb.ids[neighbour_slot(b, k)]
-                if other < pts.n_bodies:
+                if other < pts.n_bodies and shapes.fiber[other] != fiber:
                     t = tally_backstop(t, x, lever, other, shapes, pose, law, dom, sums)
             write_load(pts, p, t.force, t.torque)
             f_sum += t.force

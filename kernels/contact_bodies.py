@@ -55,6 +55,7 @@ def outline_slot(
         extent[b] = 0.0
         return
     home = segments.home[segments.first[b]]
+    shapes.fiber[b] = home
     n = segments.template_count[home]
     half = built.half_length[home]
     kept = float(c) / float(n)  # exactly 1 for a whole fiber: its outline is the one built

@@ -82,12 +82,15 @@ def neighbour_slot(b: int, k: int):
 @wp.struct
 class SurfaceMarkers:
     """World-frame markers of one set (particles or obstacle) and the contact loads on them
-    (fixed point, kernels/fixed_point.py: a marker's pairs add up the same on every run)."""
+    (fixed point, kernels/fixed_point.py: a marker's pairs add up the same on every run); per
+    marker its body and its fiber, the body it was built on: no pair joins markers of one fiber
+    (the fragments of a broken fiber meet along their break, not in a contact)."""
 
     position: wp.array(dtype=wp.vec3)
     normal: wp.array(dtype=wp.vec3)
     velocity: wp.array(dtype=wp.vec3)
     body: wp.array(dtype=wp.int32)
+    fiber: wp.array(dtype=wp.int32)
     retraction: float
     force: wp.array2d(dtype=wp.int64)
     torque: wp.array2d(dtype=wp.int64)
@@ -181,6 +184,14 @@ def surface_point(m: SurfaceMarkers, i: int):
 def point_body(pts: Points, p: int):
     if p < pts.n_particles:
         return pts.particles.body[p]
+    return pts.n_bodies
+
+
+@wp.func
+def point_fiber(pts: Points, p: int):
+    """The body point p was built on (`SurfaceMarkers`); the obstacle's: n_bodies."""
+    if p < pts.n_particles:
+        return pts.particles.fiber[p]
     return pts.n_bodies
 
 
@@ -371,9 +382,9 @@ def next_candidate(grid: CellGrid, dom: ContactDomain, home: wp.vec3i, cursor: w
 
 
 @wp.func
-def partner_in_slot(pts: Points, grid: CellGrid, dom: ContactDomain, body: int, x: wp.vec3, s: int):
-    """The point in slot s if it is on another body and was within reach of x at the search, else -1."""
+def partner_in_slot(pts: Points, grid: CellGrid, dom: ContactDomain, fiber: int, x: wp.vec3, s: int):
+    """The point in slot s if it is on another fiber and was within reach of x at the search, else -1."""
     j = grid.ids[s]
-    if point_body(pts, j) != body and wp.length_sq(nearest_image(grid.points[s] - x, dom)) < dom.reach * dom.reach:
+    if point_fiber(pts, j) != fiber and wp.length_sq(nearest_image(grid.points[s] - x, dom)) < dom.reach * dom.reach:
         return j
     return -1

@@ -45,7 +45,7 @@ from warpfib.kernels.contact_points import (
     neighbour_slot,
     next_candidate,
     partner_in_slot,
-    point_body,
+    point_fiber,
     point_capsule,
     point_surface,
     surface_point,
@@ -274,13 +274,13 @@ def find_partners(pts: Points, search: Search, dom: ContactDomain, pairs: Pairs)
         partners.count[p] = 0
         partners.start[p] = 0
         return
-    body = point_body(pts, p)
+    fiber = point_fiber(pts, p)
     x = grid.points[s]
     home = cell_of(grid, x)
     count = int(0)
     cursor = next_candidate(grid, dom, home, wp.vec2i(-1, -1))
     while cursor[0] < NEIGHBOUR_CELLS:
-        if partner_in_slot(pts, grid, dom, body, x, cursor[1]) >= 0:
+        if partner_in_slot(pts, grid, dom, fiber, x, cursor[1]) >= 0:
             count += 1
         cursor = next_candidate(grid, dom, home, cursor)
     start = wp.atomic_add(search.entries, 0, count)
@@ -293,7 +293,7 @@ def find_partners(pts: Points, search: Search, dom: ContactDomain, pairs: Pairs)
     k = start
     cursor = next_candidate(grid, dom, home, wp.vec2i(-1, -1))
     while cursor[0] < NEIGHBOUR_CELLS:
-        j = partner_in_slot(pts, grid, dom, body, x, cursor[1])
+        j = partner_in_slot(pts, grid, dom, fiber, x, cursor[1])
         if j >= 0:
             partners.ids[k] = j
             k += 1

@@ -236,8 +236,9 @@ def remove_rigid_part(g: Geometry, loads: Loads, b: int, gravity: wp.vec3d):
     turn3 = wp.float64(0.0)
     if g.clamped[b] == 0:
         acceleration = (total + gravity) / g.masses[n]
-        turn2 = moment2 / g.line_inertias[n]
-        turn3 = moment3 / g.line_inertias[n]
+        if n > 1:  # one segment (a fragment) has no line inertia and no moment
+            turn2 = moment2 / g.line_inertias[n]
+            turn3 = moment3 / g.line_inertias[n]
     share = wp.float64(1.0) / wp.float64(n)
     for i in range(n):
         x = straight_x(g, n, wp.float64(i) + wp.float64(0.5))

@@ -181,3 +181,96 @@ def test_a_run_resumes_bit_for_bit_across_a_break(device):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     np.testing.assert_array_equal(whole.new_breaks(), resumed.new_breaks())
     print(f"breaks: {whole.breakage.events()}")
+
+
+TANK_ROD = ["particles.rigid=false", "particles.bending_stiffness=2000.0", "particles.segments=4"]
+
+
+def tank(device, *assignments):
+    """The CI tank (scenes/ci_tank.toml: four d = 4 cylinders, l/d = 2, the impeller), as rods of 4 segments."""
+    text = open("scenes/ci_tank.toml").read()
+    for value in [*TANK_ROD, *assignments]:
+        text = assign(text, value)
+    return Simulation(Scene.from_text(text), device)
+
+
+def test_a_tank_that_could_break_but_does_not_steps_as_the_tank_without_the_key(device):
+    """break_strain = 0.5, beyond any strain the tiny tank reaches: its bodies, bending and
+    impeller step bit for bit as the scene without the key (the slots past the fibers empty)."""
+    plain, able = tank(device), tank(device, "particles.break_strain=0.5")
+    plain.advance(12)
+    able.advance(12)
+    assert able.breakage.events().size == 0
+    a, b = plain.state(), able.state()
+    assert set(a) < set(b)
+    for key, value in a.items():
+        held = b[key][: len(value)] if np.ndim(value) else b[key]  # per-body arrays: the fibers' slots
+        np.testing.assert_array_equal(value, held, err_msg=key)
+
+
+def test_tiny_tank_fibers_break_the_count_grows_and_the_length_is_kept(device):
+    """The tiny tank's soft rods (EI = 200) with eps_b = 4e-4 (their strains reach 2e-3 as the
+    impeller starts): fibers break, the bodies held grow in number, their segments always add up
+    to the 16 of the four fibers, every body stays in the tank and the run stays finite."""
+    sim = tank(device, "particles.bending_stiffness=200.0", "particles.break_strain=4e-4")
+    counts = []
+    for _ in range(4):
+        sim.advance(25)
+        row = sim.observables()
+        sim.check_diverged()
+        counts.append(int(row["fiber_count"]))
+        assert row["body_segments"].sum() == 16 and row["length_distribution"] @ np.arange(5) == 16
+        held = row["body_segments"] > 0
+        assert np.all((row["position"][held] > 0) & (row["position"][held] < 16))
+    events = sim.breakage.events()
+    print(f"bodies held every 25 steps: {counts}; breaks: {events}")
+    assert counts[-1] > 4 and counts == sorted(counts) and counts[-1] == 4 + len(events)
+
+
+def channel(device, chi, *assignments):
+    """The CI micro channel's clamped rod (scenes/ci_microchannel.toml) at chi, its walls in contact."""
+    text = open("scenes/ci_microchannel.toml").read()
+    for value in [f"groups.chi={chi}", "contacts.enabled=true", *assignments]:
+        text = assign(text, value)
+    return Simulation(Scene.from_text(text), device)
+
+
+def clamp_strain(sim, steps, every=20) -> float:
+    """The largest strain of the first inner joint over `steps` steps (read every `every`)."""
+    largest = 0.0
+    for _ in range(steps // every):
+        sim.advance(every)
+        largest = max(largest, float(sim.fiber.joint_strain()[0, 1]))
+    return largest
+
+
+def test_the_clamped_fiber_of_the_channel_breaks_above_a_chi_and_not_below(device):
+    """The held flow bends the clamped rod the more, the larger chi (softer): with eps_b 1.2 times
+    the first inner joint's largest strain at chi = 1e-3 over 300 steps (the rod still bending
+    then), the rod holds at chi = 1e-3 and breaks at chi = 4e-3, at joint 1, its most strained. The
+    fragment is then carried downstream by the flow, its centre in the channel, while the stub
+    stays clamped, and nothing overlaps: the smallest contact gap stays above -0.5 cells."""
+    strain = clamp_strain(channel(device, 1e-3), 300)
+    breaking = f"particles.break_strain={1.2 * strain}"
+    holds = channel(device, 1e-3, breaking)
+    clamp_strain(holds, 300)
+    assert holds.breakage.events().size == 0
+    sim = channel(device, 4e-3, breaking)
+    clamp_strain(sim, 300)
+    events = sim.breakage.events()
+    print(f"strain at chi = 1e-3: {strain:.3g}; breaks at chi = 4e-3: {events}")
+    assert len(events) == 1 and events["joint"][0] == 1
+    fragment, stub = int(events["body"][0]), 0
+    start = sim.bodies.position[fragment].copy()
+    clamp = sim.bodies.position[stub].copy()
+    gaps = []
+    for _ in range(10):
+        sim.advance(20)
+        gaps.append(sim.observables()["smallest_gap"])
+        sim.check_diverged()
+    x = sim.bodies.position
+    print(f"fragment centre {start.round(2)} -> {x[fragment].round(2)}; smallest gaps {np.round(gaps, 3)}")
+    assert x[fragment, 0] - start[0] > 0.1  # downstream, along +x
+    assert 0.0 < x[fragment, 1] < 5.0 and 0.0 < x[fragment, 2] < 29.0
+    np.testing.assert_array_equal(x[stub], clamp)
+    assert min(gaps) > -0.5

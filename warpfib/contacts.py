@@ -314,6 +314,7 @@ class Contacts:
         self.set_capsule_margin(capsule_margin)
         self._capsules = contact_points.Capsules()  # the bodies' poses are set at each search
         self._capsules.half_length, self._capsules.radius = self.half_length, self.radius
+        self.shapes.fiber = upload(np.arange(n), wp.int32)  # a break's follow sets its fragments' fibers
         if segments is None:
             self.shapes.segments, self.shapes.first = upload(counts, wp.int32), self.markers.first_segment
         else:
@@ -341,15 +342,17 @@ class Contacts:
         pts = contact_points.Points()
         mk = self.markers
         pts.particles = _surface_markers(
-            mk.position, mk.normal, mk.velocity, mk.body, retraction, self.force, self.torque
+            mk.position, mk.normal, mk.velocity, mk.body, mk.home, retraction, self.force, self.torque
         )
         if o is None:
             empty = wp.zeros(0, dtype=wp.vec3, device=d)
+            none = wp.zeros(0, dtype=wp.int32, device=d)
             pts.obstacle = _surface_markers(
                 empty,
                 empty,
                 empty,
-                wp.zeros(0, dtype=wp.int32, device=d),
+                none,
+                none,
                 0.0,
                 self.obstacle_force,
                 self.obstacle_torque,
@@ -361,7 +364,7 @@ class Contacts:
                 raise ValueError("obstacle capsules: give one or more, as a Capsule device array or (a, b, radius)")
             body = wp.full(m, self.n_bodies, dtype=wp.int32, device=d)
             pts.obstacle = _surface_markers(
-                o.position, o.normal, o.velocity, body, o.retraction, self.obstacle_force, self.obstacle_torque
+                o.position, o.normal, o.velocity, body, body, o.retraction, self.obstacle_force, self.obstacle_torque
             )
             pts.obstacle_centre = wp.vec3(*o.centre)
         pts.n_particles, pts.n_bodies = self.n_markers, self.n_bodies
@@ -663,8 +666,10 @@ class Contacts:
         self.search.steps.fill_(-1)  # the device's schedule: search at the next evaluation
 
 
-def _surface_markers(position, normal, velocity, body, retraction, force, torque) -> contact_points.SurfaceMarkers:
+def _surface_markers(
+    position, normal, velocity, body, fiber, retraction, force, torque
+) -> contact_points.SurfaceMarkers:
     m = contact_points.SurfaceMarkers()
-    m.position, m.normal, m.velocity, m.body = position, normal, velocity, body
+    m.position, m.normal, m.velocity, m.body, m.fiber = position, normal, velocity, body, fiber
     m.retraction, m.force, m.torque = float(retraction), force, torque
     return m

@@ -207,6 +207,7 @@ class Simulation:
             scene.contacts,
             obstacle=self.impeller.obstacle() if stirred else None,
             segment_start=segment_start,
+            segments=self.segments if self.breaks else None,
             obstacle_speed=self.impeller.marker_speed if stirred else 0.0,
             skin=contact_skin(scene),
             deforming=not self.particles.rigid,
