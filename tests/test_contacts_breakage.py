@@ -119,15 +119,20 @@ class Split:
 
 
 def reference(split: Split):
-    """The split's world markers built as three bodies: the fiber's halves and the striker."""
+    """The split's world markers built as three bodies: the fiber's halves, both of fiber 0 (no
+    contact between them, as between the fragments of a break), and the striker."""
     d = split.device
     templates = [half_of(split.fiber, True), half_of(split.fiber, False), split.striker]
     markers = MarkerSet([(t, b) for b, t in enumerate(templates)], d)
     for name in ("position", "normal", "velocity"):
         wp.copy(getattr(markers, name), getattr(split.markers, name))
+    home = markers.home.numpy()
+    home[home == 1] = 0
+    markers.home.assign(home)
     contacts = Contacts(
         markers, SIZE, (False, False, False), RETRACTION, segment_start=segment_start(markers), speed=SPEED
     )
+    contacts.shapes.fiber.assign(np.array([0, 0, 2], np.int32))
     p = split.pose
     rows = list(split.rows)
     body_pose = pose(
