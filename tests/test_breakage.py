@@ -183,11 +183,17 @@ def test_a_run_resumes_bit_for_bit_across_a_break(device):
     print(f"breaks: {whole.breakage.events()}")
 
 
-TANK_ROD = ["particles.rigid=false", "particles.bending_stiffness=2000.0", "particles.segments=4"]
+TANK_ROD = [
+    "particles.rigid=false",
+    "particles.bending_stiffness=2000.0",
+    "particles.segments=4",
+    "impeller.clearance=13",
+]
 
 
 def tank(device, *assignments):
-    """The CI tank (scenes/ci_tank.toml: four d = 4 cylinders, l/d = 2, the impeller), as rods of 4 segments."""
+    """The CI tank (scenes/ci_tank.toml: four d = 4 cylinders, l/d = 2, the impeller raised clear
+    of the upper two), as rods of 4 segments."""
     text = open("scenes/ci_tank.toml").read()
     for value in [*TANK_ROD, *assignments]:
         text = assign(text, value)
@@ -209,10 +215,11 @@ def test_a_tank_that_could_break_but_does_not_steps_as_the_tank_without_the_key(
 
 
 def test_tiny_tank_fibers_break_the_count_grows_and_the_length_is_kept(device):
-    """The tiny tank's soft rods (EI = 200) with eps_b = 4e-4 (their strains reach 2e-3 as the
-    impeller starts): fibers break, the bodies held grow in number, their segments always add up
-    to the 16 of the four fibers, every body stays in the tank and the run stays finite."""
-    sim = tank(device, "particles.bending_stiffness=200.0", "particles.break_strain=4e-4")
+    """The tiny tank's soft rods (EI = 200) with eps_b = 2e-4 (the upper two, nearest the
+    impeller, reach 4e-4 by step 125 unbroken): fibers break, the bodies held grow in number,
+    their segments always add up to the 16 of the four fibers, every body stays in the tank and
+    the run stays finite."""
+    sim = tank(device, "particles.bending_stiffness=200.0", "particles.break_strain=2e-4")
     counts = []
     for _ in range(4):
         sim.advance(25)

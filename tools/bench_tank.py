@@ -1,7 +1,7 @@
 """Benchmark the stirred tank's step: every stage and every kernel against the lattice step.
 
     python tools/bench_tank.py [--device cuda:0] [--steps 20] [--storage fp32 fp16] [--json bench_tank.json]
-                               [--small] [--impeller]
+                               [--small] [--impeller] [--break-strain EPS]
 
 The paper's tank load: 411 flexible cylinders, l/d = 4, d = 12 cells, sigma = 50, contacts on,
 placed at random (solids fraction 0.148) in the 251 x 251 x 240 walled box, Ar = 4.15,
@@ -18,6 +18,8 @@ bytes a cell that the simulation's device arrays hold, and the immersed boundary
 --impeller: with the paper's impeller (scenes/tank_l4.toml: D = 170 cells, its hub at
 mid-height; --small: D = 27), turning from rest; the cylinders of the random placement that it
 would cut are left out (warpfib.impeller.impeller_gaps), so fewer than 411 remain.
+--break-strain EPS: the fibers break at a strain EPS (particles.break_strain: a body slot a
+segment, the breakage stage timed too); 0.5 never breaks there, the cost of being able to.
 """
 
 import argparse
@@ -125,10 +127,11 @@ def host_ms(device, call, repeats: int, steps: int) -> float:
     return 1e3 * float(np.median(times)) / steps
 
 
-def tank_scene(sizes, storage, impeller: bool) -> Scene:
+def tank_scene(sizes, storage, impeller: bool, break_strain=None) -> Scene:
     """The benchmark tank; with the impeller, the cylinders it would cut left out of the placement."""
     text = TANK_HEAD.format(**sizes) + RANDOM_PLACEMENT.format(**sizes)
-    for assignment in (f'fluid.storage="{storage}"', *FLEXIBLE):
+    breaking = () if break_strain is None else (f"particles.break_strain={break_strain}",)
+    for assignment in (f'fluid.storage="{storage}"', *FLEXIBLE, *breaking):
         text = assign(text, assignment)
     if not impeller:
         return Scene.from_text(text, name="tank_bench")
@@ -144,7 +147,7 @@ def tank_scene(sizes, storage, impeller: bool) -> Scene:
 
 def bench_storage(args, sizes, storage) -> dict:
     t0 = time.perf_counter()
-    scene = tank_scene(sizes, storage, args.impeller)
+    scene = tank_scene(sizes, storage, args.impeller, args.break_strain)
     sim = Simulation(scene, args.device)
     setup = time.perf_counter() - t0
     device = sim.device
@@ -157,6 +160,8 @@ def bench_storage(args, sizes, storage) -> dict:
         "contacts": st["contacts"].apply,
         "bodies_and_bending": lambda: [st[name].apply() for name in ("bending", "motion") if name in st],
     }
+    if "breakage" in st:
+        stages["breakage"] = st["breakage"].apply
     ms = {
         "lattice_step": 1e3 * timed(device, sim.fluid.step, args.steps),
         "lattice_step_replayed": 1e3 * timed(device, lambda: sim.fluid.advance(2), args.steps) / 2,
@@ -217,6 +222,7 @@ def main():
     parser.add_argument("--json", default="bench_tank.json")
     parser.add_argument("--small", action="store_true")
     parser.add_argument("--impeller", action="store_true", help="with the paper's impeller")
+    parser.add_argument("--break-strain", type=float, default=None, help="particles.break_strain of the fibers")
     args = parser.parse_args()
     sizes = SMALL if args.small else FULL
     device = wp.get_device(args.device)
