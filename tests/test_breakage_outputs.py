@@ -171,32 +171,10 @@ steps = 20
 
 
 class Breaking(Simulation):
-    """A simulation that reports made-up breaks, as the breakage core would, from the steps alone
-    (so a resumed one reports the same breaks as one run straight), and its rows and
-    centrelines one per body slot, as the core's are: the fiber in slot 0, the others empty."""
-
-    def observables(self):
-        row = super().observables()
-        count, slots = self.scene.particles.count, self.scene.particles.count * SEGMENTS
-        for name, value in row.items():
-            if np.ndim(value) and len(value) == count:
-                row[name] = np.concatenate([value, np.zeros((slots - count, *value.shape[1:]), value.dtype)])
-        segments = np.zeros(slots, np.int32)
-        segments[:count] = SEGMENTS
-        lengths = np.bincount(segments[:count], minlength=SEGMENTS + 1).astype(np.int64)
-        return row | {
-            "body_segments": segments,
-            "body_parent": np.full(slots, -1, np.int32),
-            "fiber_count": np.int64(count),
-            "mean_length": np.float64(SEGMENTS),
-            "length_distribution": lengths,
-            "breaks": np.int64(0),
-        }
-
-    def centerlines(self):
-        lines = super().centerlines()
-        empty = np.full((len(lines) * (SEGMENTS - 1), *lines.shape[1:]), np.nan)
-        return np.concatenate([lines, empty])
+    """The simulation of a scene that can break (break_strain 0.3, which the rod never reaches:
+    its rows and centrelines one per body slot, the fiber in slot 0, the others empty) that
+    reports made-up breaks from the steps alone (so a resumed one reports the same breaks as
+    one run straight)."""
 
     def __init__(self, scene, device=None):
         super().__init__(scene, device)
