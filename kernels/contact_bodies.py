@@ -3,8 +3,9 @@
 A body is a range of segment rows (kernels/bodies.py `Segments`). A fragment of c segments of
 a cylinder template of n segments of length l is, in its own frame, that cylinder shortened
 to c l / n about its origin: its backstop half length is c l / (2 n), its capsule the
-template's shortened by (n - c) l / (2 n) (the rings of side markers repeat segment by
-segment, so the template capsule's ends move in by the segments cut off). Its kind, radius,
+template's shortened by (n - c) l / (2 n) (a template capsule's end lies inside the fiber's
+end by the lesser reach of the last ring of side markers and of the cap; a cut end's last
+ring lies a ring's half pitch inside, no less, so the capsule holds the fragment). Its kind, radius,
 template capsule radius and extent (a bound on its points' distance from its centre) are its
 home body's. An empty slot has no outline: capsule radius -BIG, never near anything.
 """
