@@ -281,3 +281,16 @@ def test_the_clamped_fiber_of_the_channel_breaks_above_a_chi_and_not_below(devic
     assert 0.0 < x[fragment, 1] < 5.0 and 0.0 < x[fragment, 2] < 29.0
     np.testing.assert_array_equal(x[stub], clamp)
     assert min(gaps) > -0.5
+
+
+def test_a_bed_settles_whole_fibers():
+    """A bed of a scene that breaks is refused, naming the key: the tank that breaks starts from
+    the bed of its fibers whole."""
+    from warpfib.bed import bed_scene
+    from warpfib.scene import SceneError
+
+    text = assign(open("scenes/ci_tank.toml").read(), "particles.rigid=false")
+    for value in ("particles.bending_stiffness=200.0", "particles.segments=4", "particles.break_strain=1e-3"):
+        text = assign(text, value)
+    with pytest.raises(SceneError, match="particles.break_strain"):
+        bed_scene(Scene.from_text(text))

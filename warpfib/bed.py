@@ -47,6 +47,11 @@ def bed_scene(scene: Scene) -> Scene:
     """The scene of a tank's bed: the same text without its [impeller]."""
     if scene.particles is None or scene.settling_velocity() is None:
         raise SceneError("a bed needs free [particles] that settle: heavier than the liquid (gamma > 1), under gravity")
+    if scene.particles.break_strain is not None:
+        raise SceneError(
+            "particles.break_strain: a bed settles whole fibers; settle the scene without it, then run the "
+            "scene that breaks --from-bed that bed"
+        )
     return Scene.from_text(without_table(scene.text, "impeller"), name=scene.name)
 
 
