@@ -17,7 +17,9 @@ from warpfib.kernels.fiber import (
     Rod,
     RodState,
     Shape,
+    chain_start,
     rotation_vector,
+    segment_centre,
     tangent,
     tangent_rate,
     tangent_slopes,
@@ -133,27 +135,6 @@ def mean_axis(g: Geometry, rod: Rod, state: RodState, first: int, n: int):
 
 
 @wp.func
-def chain_start(g: Geometry, state: RodState, b: int, first: int, n: int):
-    """(x_0, dx_0/dt) of fiber b's edges in its body frame, as kernels/fiber.py `rod_shape` puts them."""
-    h = g.length / wp.float64(g.n)
-    half = wp.float64(0.5)
-    if g.clamped[b] != 0:
-        return wp.vec3d(-half * g.lengths[n], wp.float64(0.0), wp.float64(0.0)), wp.vec3d()
-    x = wp.vec3d()
-    xd = wp.vec3d()
-    centres = wp.vec3d()
-    rates = wp.vec3d()
-    for s in range(n):
-        t = tangent(state.angle[first + s])
-        td = tangent_rate(state.angle[first + s], state.rate[first + s])
-        centres += x + half * h * t
-        rates += xd + half * h * td
-        x += h * t
-        xd += h * td
-    return -centres / wp.float64(n), -rates / wp.float64(n)
-
-
-@wp.func
 def world_inertia(q: wp.quatd, moments: wp.vec3d):
     r = wp.quat_to_matrix(q)
     return r * wp.diag(moments) * wp.transpose(r)
@@ -207,7 +188,7 @@ def split(
     v = bodies.state.velocity[b]
     w = bodies.state.omega[b]
     # the segment centres and their rates in the parent's frame, summed per fragment
-    start, start_rate = chain_start(g, state, b, first, n)
+    start, start_rate = chain_start(g, state, b)
     edge = start
     edge_rate = start_rate
     centre_a = wp.vec3d()
@@ -215,10 +196,7 @@ def split(
     rate_a = wp.vec3d()
     rate_b = wp.vec3d()
     for s in range(n):
-        t = tangent(state.angle[first + s])
-        td = tangent_rate(state.angle[first + s], state.rate[first + s])
-        centre = edge + half * h * t
-        rate = edge_rate + half * h * td
+        t, td, centre, rate = segment_centre(g, state, first + s, edge, edge_rate)
         if s < j:
             centre_a += centre
             rate_a += rate
@@ -246,10 +224,9 @@ def split(
         edge = start
         edge_rate = start_rate
         for s in range(n):
-            t = tangent(state.angle[first + s])
-            td = tangent_rate(state.angle[first + s], state.rate[first + s])
+            t, td, centre, rate = segment_centre(g, state, first + s, edge, edge_rate)
             if s >= j:
-                spin += wp.cross(edge + half * h * t - centre_b, edge_rate + half * h * td - rate_b)
+                spin += wp.cross(centre - centre_b, rate - rate_b)
             edge += h * t
             edge_rate += h * td
         spin = wp.quat_rotate(q, spin) * g.masses[1]  # each segment weighs m / n

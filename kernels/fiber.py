@@ -494,6 +494,39 @@ def write_capsule(shape: Shape, b: int, reach: wp.float64):
     shape.capsule_radius[b] = shape.base_radius[b] + float(reach) + CAPSULE_SLACK
 
 
+@wp.func
+def segment_centre(g: Geometry, state: RodState, i: int, edge: wp.vec3d, edge_rate: wp.vec3d):
+    """(tangent t, its rate, centre edge + h t / 2, its rate) of segment row i from its lower edge."""
+    half = wp.float64(0.5) * g.length / wp.float64(g.n)
+    t = tangent(state.angle[i])
+    td = tangent_rate(state.angle[i], state.rate[i])
+    return t, td, edge + half * t, edge_rate + half * td
+
+
+@wp.func
+def chain_start(g: Geometry, state: RodState, b: int):
+    """(x_0, dx_0/dt) of fiber b's edges: (-l_c/2, 0, 0) at rest if clamped, else the x_0 that
+    puts the mean of the segment centres on the body origin."""
+    n = g.segments.count[b]
+    base = g.segments.first[b]
+    h = g.length / wp.float64(g.n)
+    half = wp.float64(0.5)
+    if g.clamped[b] != 0:
+        return wp.vec3d(-half * g.lengths[n], wp.float64(0.0), wp.float64(0.0)), wp.vec3d()
+    x = wp.vec3d()
+    xd = wp.vec3d()
+    centres = wp.vec3d()
+    rates = wp.vec3d()
+    for s in range(n):
+        t = tangent(state.angle[base + s])
+        td = tangent_rate(state.angle[base + s], state.rate[base + s])
+        centres += x + half * h * t
+        rates += xd + half * h * td
+        x += h * t
+        xd += h * td
+    return -centres / wp.float64(n), -rates / wp.float64(n)
+
+
 @wp.kernel(enable_backward=False)
 def rod_shape(g: Geometry, state: RodState, shape: Shape):
     """Edges x_{j+1} = x_j + h t_j from x_0 = (-l/2, 0, 0) (clamped) or from the x_0 that puts the
@@ -507,24 +540,7 @@ def rod_shape(g: Geometry, state: RodState, shape: Shape):
     base = g.segments.first[b]
     h = g.length / wp.float64(g.n)
     half = wp.float64(0.5)
-    start = wp.vec3d(-half * g.lengths[n], wp.float64(0.0), wp.float64(0.0))
-    start_rate = wp.vec3d()
-    if g.clamped[b] == 0:
-        x = wp.vec3d()
-        xd = wp.vec3d()
-        centres = wp.vec3d()
-        rates = wp.vec3d()
-        for s in range(n):
-            t = tangent(state.angle[base + s])
-            td = tangent_rate(state.angle[base + s], state.rate[base + s])
-            centres += x + half * h * t
-            rates += xd + half * h * td
-            x += h * t
-            xd += h * td
-        start = -centres / wp.float64(n)
-        start_rate = -rates / wp.float64(n)
-    x = start
-    xd = start_rate
+    x, xd = chain_start(g, state, b)
     reach = wp.float64(0.0)
     for s in range(n):
         shape.edge[edge_row(g, b, s)] = x

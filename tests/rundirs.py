@@ -37,6 +37,31 @@ checkpoint = 10
 steps = 6000
 """
 
+# One flexible fiber of 3 segments that can break (break_strain 0.3, which it never reaches in
+# still liquid): the scene of the tests of a breaking run's outputs.
+BREAKING_ROD = """
+[domain]
+size = [16, 10, 16]
+[fluid]
+tau = 0.75
+[particles]
+shape = "cylinder"
+diameter = 2
+aspect = 4
+rigid = false
+bending_stiffness = 50.0
+segments = 3
+break_strain = 0.3
+[[particles.list]]
+position = [8.0, 5.0, 8.0]
+axis = [1.0, 0.0, 0.0]
+[output]
+interval = 5
+checkpoint = 10
+[run]
+steps = 20
+"""
+
 
 def tiny_scene_file(folder: Path, **replace) -> Path:
     """TINY written to folder/tiny.toml, with `key = value` lines replaced (steps=300, ...)."""

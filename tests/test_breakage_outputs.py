@@ -6,6 +6,8 @@ import h5py
 import numpy as np
 import pytest
 
+from rundirs import BREAKING_ROD
+
 from warpfib import tank
 from warpfib.io.hdf5 import BREAK_EVENT, EVENTS, SeriesFile, export
 from warpfib.run import Interrupted, _Alone, resume, run
@@ -145,31 +147,6 @@ def test_the_tank_analysis_counts_the_bodies_held(tmp_path):
     assert np.isfinite(tank.deflection_profile(run, [1, 2])[1]).sum() > 0
 
 
-# A flexible fiber whose breaks the fake core below reports: one every third step from step 1.
-ROD = """
-[domain]
-size = [16, 10, 16]
-[fluid]
-tau = 0.75
-[particles]
-shape = "cylinder"
-diameter = 2
-aspect = 4
-rigid = false
-bending_stiffness = 50.0
-segments = 3
-break_strain = 0.3
-[[particles.list]]
-position = [8.0, 5.0, 8.0]
-axis = [1.0, 0.0, 0.0]
-[output]
-interval = 5
-checkpoint = 10
-[run]
-steps = 20
-"""
-
-
 class Breaking(Simulation):
     """The simulation of a scene that can break (break_strain 0.3, which the rod never reaches:
     its rows and centrelines one per body slot, the fiber in slot 0, the others empty) that
@@ -201,7 +178,7 @@ def event_steps(out):
 
 
 def test_a_run_appends_its_breaks_and_a_resume_keeps_them_once(tmp_path, capsys):
-    scene = Scene.from_text(ROD, name="rod")
+    scene = Scene.from_text(BREAKING_ROD, name="rod")
     straight, split = tmp_path / "straight", tmp_path / "split"
     run(scene, "cpu", straight, progress=False, team=FakeCore())
     assert event_steps(straight) == [1, 4, 7, 10, 13, 16, 19]
@@ -262,7 +239,7 @@ def test_breaks_between_outputs_are_written_with_the_checkpoint(tmp_path):
 
     out = tmp_path / "run"
     with pytest.raises(Interrupted):
-        run(Scene.from_text(ROD, name="rod"), "cpu", out, progress=False, stop=stop, team=Watched())
+        run(Scene.from_text(BREAKING_ROD, name="rod"), "cpu", out, progress=False, stop=stop, team=Watched())
     assert event_steps(out) == [1]  # step 1 is no output step: the checkpoint took it
     resume(out, "cpu", progress=False, team=FakeCore())
     assert event_steps(out) == [1, 4, 7, 10, 13, 16, 19]
@@ -277,7 +254,7 @@ def test_a_scene_that_does_not_break_asks_for_no_breaks(tmp_path):
         def simulation(self, scene, device):
             return Unasked(scene, device)
 
-    scene = Scene.from_text(ROD.replace("break_strain = 0.3\n", ""), name="rod")
+    scene = Scene.from_text(BREAKING_ROD.replace("break_strain = 0.3\n", ""), name="rod")
     run(scene, "cpu", tmp_path / "run", steps=5, progress=False, team=Core())
     with h5py.File(tmp_path / "run" / "series.h5") as f:
         assert EVENTS not in f and len(f["series/step"]) == 2

@@ -3,6 +3,7 @@ points and invisible while its slot holds none; fragments appear from the frame 
 
 import numpy as np
 import pytest
+from rundirs import BREAKING_ROD
 from test_usd import validation_problems
 
 from warpfib.io.tubes import straight_centerlines
@@ -131,28 +132,8 @@ def test_body_frames_are_checked(tmp_path):
 
 
 def test_the_stage_of_a_scene_that_breaks_has_a_slot_a_segment(tmp_path):
-    text = """
-[domain]
-size = [16, 10, 16]
-[fluid]
-tau = 0.75
-[particles]
-shape = "cylinder"
-diameter = 2
-aspect = 4
-rigid = false
-bending_stiffness = 50.0
-segments = 3
-break_strain = 0.3
-[[particles.list]]
-position = [8.0, 5.0, 8.0]
-axis = [1.0, 0.0, 0.0]
-[[particles.list]]
-position = [8.0, 5.0, 4.0]
-axis = [1.0, 0.0, 0.0]
-[run]
-steps = 20
-"""
+    second = "[[particles.list]]\nposition = [8.0, 5.0, 4.0]\naxis = [1.0, 0.0, 0.0]\n"
+    text = BREAKING_ROD + second
     with UsdWriter.for_scene(tmp_path / "run.usd", Scene.from_text(text)):
         pass
     stage = Usd.Stage.Open(str(tmp_path / "run.usd"))
