@@ -294,3 +294,26 @@ def test_a_bed_settles_whole_fibers():
         text = assign(text, value)
     with pytest.raises(SceneError, match="particles.break_strain"):
         bed_scene(Scene.from_text(text))
+
+
+def test_a_run_stopped_after_a_break_resumes_to_the_same_files(tmp_path):
+    """`warpfib run` of the breaking settling rod to step 40 (its break at step 34, a checkpoint
+    at 40, as a Ctrl-C leaves it), then `warpfib resume` to 70: its series, every row and the
+    break events, equal those of one run to 70."""
+    import h5py
+
+    from warpfib.run import resume, run
+
+    text = open("scenes/ci_settling.toml").read()
+    for value in [*SETTLING, "particles.break_strain=1e-4", "contacts.enabled=false", "output.interval=10"]:
+        text = assign(text, value)
+    text = assign(text, "output.checkpoint=20")
+    scene = Scene.from_text(text, name="breaking")
+    run(scene, "cpu", tmp_path / "whole", steps=70, progress=False)
+    run(scene, "cpu", tmp_path / "parts", steps=40, progress=False)
+    resume(tmp_path / "parts", "cpu", steps=70, progress=False)
+    with h5py.File(tmp_path / "whole" / "series.h5") as a, h5py.File(tmp_path / "parts" / "series.h5") as b:
+        assert list(a["breakage/events"]["step"]) == [34]
+        np.testing.assert_array_equal(a["breakage/events"][:], b["breakage/events"][:])
+        for key in a["series"]:
+            np.testing.assert_array_equal(a["series"][key][()], b["series"][key][()], err_msg=key)
