@@ -109,7 +109,8 @@ class RigidBodies:
     "fixed" never moves (velocity and angular velocity are zero); "prescribed" moves with the
     constant velocity and omega given here. Invalid input raises ValueError naming it.
     arrays, constants: the float64 state and the mass, inertia and motion on the device
-    (kernels/bodies.py `State`, `Constants`; a break rewrites them: warpfib/breakage.py);
+    (kernels/bodies.py `State`, `Constants`; a break rewrites them: warpfib/breakage.py, while
+    the host's mass, inertia and motion stay as built);
     position32, quat32, velocity32, omega32: float32 copies on the device, kept current by
     every step, for the marker placement; `pose` holds them as one kernel argument. clock: the
     run's Clock (warpfib/state.py), whose step count is the bodies' `time` between steps; None:
