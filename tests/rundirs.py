@@ -114,12 +114,21 @@ def series(out: Path) -> dict:
 
 
 def frames(out: Path) -> dict:
-    """Time code -> the cylinder mesh points of a run's stage."""
+    """Time code -> the cylinder mesh points of a run's stage (of a run whose fibers break: its
+    body slots' meshes' points, one after another)."""
     from pxr import Usd, UsdGeom
 
+    from warpfib.io.usd import BODIES
+
     stage = Usd.Stage.Open(str(out / "playback.usd"))
-    points = UsdGeom.Mesh.Get(stage, "/World/Particles/Cylinders").GetPointsAttr()
-    return {time: np.array(points.Get(time)) for time in points.GetTimeSamples()}
+    cylinders = stage.GetPrimAtPath("/World/Particles/Cylinders")
+    meshes = [cylinders] if cylinders else stage.GetPrimAtPath(BODIES).GetChildren()
+    points = {}
+    for mesh in meshes:
+        attribute = UsdGeom.Mesh(mesh).GetPointsAttr()
+        for code in attribute.GetTimeSamples():
+            points.setdefault(code, []).append(np.array(attribute.Get(code)))
+    return {code: np.concatenate(parts) for code, parts in points.items()}
 
 
 def assert_prefix(part: dict, whole: dict, what: str):

@@ -1,6 +1,7 @@
 """Particles over two processes: every body on both, the slabs' loads summed, bit for bit.
 
-A settling cylinder whose markers straddle the slab face (z = 8 of 16), rigid and bending, and a contact bed of
+A settling cylinder whose markers straddle the slab face (z = 8 of 16), rigid, bending and
+breaking, and a contact bed of
 three d = 6 cylinders stacked across the face (z = 12 of 24) with the lowest on the floor:
 hundreds of marker pairs and wall contacts from the first steps, pairs on both sides of the
 face. Each runs under `mpiexec -n 2 warpfib run` (on the CPU, or both processes on cuda:0)
@@ -22,6 +23,8 @@ SETTLING = TINY.replace("position = [8.0, 5.0, 10.0]", "position = [8.0, 5.0, 8.
 FLEXIBLE = SETTLING.replace("Ar = 4.15", "Ar = 4.15\nsigma = 2").replace(
     "gamma = 1.25", "gamma = 1.25\nrigid = false\nsegments = 6"
 )
+# the same rod breaking (twice, at steps 30 and 31: the split on every process alike)
+BREAKING = FLEXIBLE.replace("segments = 6", "segments = 6\nbreak_strain = 2e-3")
 
 BED = """
 [domain]
@@ -70,7 +73,7 @@ def _bed(device, tmp_path_factory):
     return _BEDS[device]
 
 
-@pytest.mark.parametrize("text", [SETTLING, FLEXIBLE], ids=["rigid", "flexible"])
+@pytest.mark.parametrize("text", [SETTLING, FLEXIBLE, BREAKING], ids=["rigid", "flexible", "breaking"])
 def test_settling_cylinder_across_the_slab_face_on_two_processes_is_bit_identical(device, tmp_path, text):
     path = _scene_file(tmp_path, text)
     run(Scene.load(path), device, tmp_path / "one", progress=False)
@@ -78,6 +81,8 @@ def test_settling_cylinder_across_the_slab_face_on_two_processes_is_bit_identica
     assert_same_run(tmp_path / "one", tmp_path / "two")
     if text is FLEXIBLE:
         assert series(tmp_path / "one")["delta_w_magnitude"][-1].max() > 1e-3  # it did bend (0.012)
+    if text is BREAKING:
+        assert series(tmp_path / "one")["breaks"][-1] == 2
 
 
 def test_contact_bed_across_the_slab_face_on_two_processes_is_bit_identical(device, tmp_path, tmp_path_factory):
