@@ -14,7 +14,9 @@
 #                                  and the breakage stage)
 #
 # The break run writes a row a revolution (its rows hold a row a body slot, 16 a fiber). Results
-# go to "$OUT". TINY=1: the same on the CPU at a tiny size (scenes/ci_tank.toml as rods of 4
+# go to "$OUT". The tank starts from rest, its fibers placed at random clear of the impeller. A
+# leg's first minute or two go to compiling and building, and its stop to the checkpoint
+# (0.34 GB at d = 8): a BUDGET of 420 s leaves a call of 600 s room for both. TINY=1: the same on the CPU at a tiny size (scenes/ci_tank.toml as rods of 4
 # segments, REVS [0.2] revolutions), end to end in a minute:
 #   TINY=1 OUT=runs/tiny/out tools/gpu/breakage.sh strain && TINY=1 OUT=runs/tiny/out tools/gpu/breakage.sh run
 set -euo pipefail
@@ -28,12 +30,28 @@ if [ "$TINY" = 1 ]; then
          --set output.checkpoint=60)  # the impeller raised clear of the upper fibers
   EVERY=10
 else
-  DEVICE="${DEVICE:-cuda:0}"; BUDGET="${BUDGET:-540}"; RUNS=runs; REVS="${REVS:-20}"
-  SCENE=(scenes/tank_l4_d8.toml --set groups.sigma=5)
+  DEVICE="${DEVICE:-cuda:0}"; BUDGET="${BUDGET:-420}"; RUNS=runs; REVS="${REVS:-20}"
+  SCENE=("$RUNS/tank_l4_d8_clear.toml" --set groups.sigma=5)
   EVERY=2667
 fi
 export REVS
 mkdir -p "$OUT" "$RUNS"
+if [ "$TINY" != 1 ] && [ ! -f "${SCENE[0]}" ]; then
+  # the scene's random placement without the fibers the impeller would cut (389 of 411 stay):
+  # the tank starts from rest without a bed, as tools/bench_tank.py --impeller does
+  python - "${SCENE[0]}" <<'EOF'
+import re, sys
+from warpfib.impeller import impeller_gaps
+from warpfib.scene import Scene
+text = open("scenes/tank_l4_d8.toml").read()
+scene = Scene.from_text(text)
+p = scene.particles
+clear = impeller_gaps(scene.impeller, p) >= 0.0
+listed = "".join(f"[[particles.list]]\nposition = {x.tolist()}\naxis = {a.tolist()}\n" for x, a in zip(p.positions[clear], p.axes[clear]))
+text = re.sub(r"\n(count|seed) = .*", "", text)
+open(sys.argv[1], "w").write(text + listed)
+EOF
+fi
 WARPFIB=(python -m warpfib.cli)
 
 steps() {  # REVS revolutions of the scene's impeller
@@ -81,5 +99,5 @@ case "${1:-}" in
     python tools/bench_tank.py --device "$DEVICE" --impeller --storage fp32 "${small[@]}" --break-strain 0.5 \
       --json "$OUT/bench_tank_breakable.json"
     ;;
-  *) sed -n '2,22p' "$0"; exit 2 ;;
+  *) sed -n '2,21p' "$0"; exit 2 ;;
 esac
