@@ -48,13 +48,13 @@ class Record:
 @wp.struct
 class Bodies:
     """The rigid bodies a split rewrites (float64 state, constants, float32 pose, net gravity per
-    slot) and per count c = 0 ... n a fiber of c segments' mass, principal moments and net gravity."""
+    slot) and per count c = 0 ... n a fiber of c segments' principal moments and net gravity
+    (its mass: the fiber model's `Geometry.masses`)."""
 
     state: State
     constants: Constants
     pose: Pose
     gravity: wp.array(dtype=wp.vec3d)
-    mass: wp.array(dtype=wp.float64)
     inertia: wp.array(dtype=wp.vec3d)
     net_gravity: wp.array(dtype=wp.vec3d)
 
@@ -141,7 +141,9 @@ def world_inertia(q: wp.quatd, moments: wp.vec3d):
 
 
 @wp.func
-def place_body(bodies: Bodies, b: int, x: wp.vec3d, q: wp.quatd, v: wp.vec3d, w: wp.vec3d, c: int, motion: int):
+def place_body(
+    g: Geometry, bodies: Bodies, b: int, x: wp.vec3d, q: wp.quatd, v: wp.vec3d, w: wp.vec3d, c: int, motion: int
+):
     """Body slot b as a fiber of c segments at pose (x, q) moving at (v, w)."""
     bodies.state.position[b] = x
     bodies.state.quat[b] = q
@@ -151,7 +153,7 @@ def place_body(bodies: Bodies, b: int, x: wp.vec3d, q: wp.quatd, v: wp.vec3d, w:
     bodies.pose.quat[b] = wp.quat(q)
     bodies.pose.velocity[b] = wp.vec3(v)
     bodies.pose.omega[b] = wp.vec3(w)
-    bodies.constants.mass[b] = bodies.mass[c]
+    bodies.constants.mass[b] = g.masses[c]
     bodies.constants.inertia[b] = bodies.inertia[c]
     bodies.constants.motion[b] = motion
     bodies.gravity[b] = bodies.net_gravity[c]
@@ -215,6 +217,9 @@ def split(
     x_b = x + wp.quat_rotate(q, centre_b)
     v_b = v + wp.cross(w, wp.quat_rotate(q, centre_b)) + wp.quat_rotate(q, rate_b)
     turn_a = wp.quatd(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+    if clamped == 0:
+        turn_a = mean_axis(g, rod, state, first, j)
+    q_a = wp.normalize(q * turn_a)
     if clamped != 0:  # the clamped fragment keeps the clamp's frame, its origin at its own middle
         x_a = x + wp.quat_rotate(q, wp.vec3d(half * (g.lengths[j] - g.lengths[n]), wp.float64(0.0), wp.float64(0.0)))
         v_a = wp.vec3d()
@@ -232,18 +237,15 @@ def split(
         spin = wp.quat_rotate(q, spin) * g.masses[1]  # each segment weighs m / n
         w_b = wp.inverse(world_inertia(q_b, bodies.inertia[count_b])) * spin
     else:
-        turn_a = mean_axis(g, rod, state, first, j)
         x_a = x + wp.quat_rotate(q, centre_a)
         v_a = v + wp.cross(w, wp.quat_rotate(q, centre_a)) + wp.quat_rotate(q, rate_a)
         # one angular velocity for both that keeps the parent's angular momentum about the origin
-        q_a = wp.normalize(q * turn_a)
         m = bodies.constants.mass[b]
         kept = world_inertia(q, bodies.constants.inertia[b]) * w + m * wp.cross(x, v)
-        kept -= bodies.mass[j] * wp.cross(x_a, v_a) + bodies.mass[count_b] * wp.cross(x_b, v_b)
+        kept -= g.masses[j] * wp.cross(x_a, v_a) + g.masses[count_b] * wp.cross(x_b, v_b)
         inertia = world_inertia(q_a, bodies.inertia[j]) + world_inertia(q_b, bodies.inertia[count_b])
         w_a = wp.inverse(inertia) * kept
         w_b = w_a
-    q_a = wp.normalize(q * turn_a)
     # angles and rates in each fragment's frame (the tangents' rates relative to its own turn)
     for s in range(n):
         i = first + s
@@ -263,8 +265,8 @@ def split(
     motion_a = FREE
     if clamped != 0:
         motion_a = FIXED
-    place_body(bodies, b, x_a, q_a, v_a, w_a, j, motion_a)
-    place_body(bodies, k, x_b, q_b, v_b, w_b, count_b, FREE)
+    place_body(g, bodies, b, x_a, q_a, v_a, w_a, j, motion_a)
+    place_body(g, bodies, k, x_b, q_b, v_b, w_b, count_b, FREE)
     g.clamped[k] = 0
     shape.base_radius[k] = shape.base_radius[b]
     loads.inside_step[k] = loads.inside_step[b]

@@ -381,7 +381,7 @@ def contact_loads(
     p = chunks.start[r] + lane
     while p < chunks.start[r + 1]:
         if pairs.active[p] == OWNED:
-            x, n, u, body = point_state(pts, p)
+            x, n, u = point_state(pts, p)
             lever = x - centre
             t = fresh_tally()
             start = partners.start[p]

@@ -213,9 +213,9 @@ def point_velocity(pts: Points, p: int):
 
 @wp.func
 def point_state(pts: Points, p: int):
-    """True-surface point, normal, velocity and body of point p."""
+    """True-surface point, normal and velocity of point p."""
     x, n = point_surface(pts, p)
-    return x, n, point_velocity(pts, p), point_body(pts, p)
+    return x, n, point_velocity(pts, p)
 
 
 @wp.func

@@ -126,13 +126,9 @@ def cantilever(device, q, strength, n_s=10):
     force = np.zeros((n_s, 3))  # a row a segment
     force[:, 1] = q * LENGTH / n_s
     drive(rod, force, 800, quat=bodies.quat32)
-    counts = np.arange(n_s + 1)
-    mass = counts * (137.0 / n_s)
-    inertia = cylinder_inertia(mass, 0.05, counts * (LENGTH / n_s))
+    inertia = cylinder_inertia(rod.geometry.masses.numpy(), 0.05, rod.geometry.lengths.numpy())
     clock = _Clock(device)
-    breakage = Breakage(
-        rod, bodies, rod.loads.gravity, [strength], 0.05, mass, inertia, np.zeros((n_s + 1, 3)), [], clock
-    )
+    breakage = Breakage(rod, bodies, rod.loads.gravity, [strength], 0.05, inertia, np.zeros((n_s + 1, 3)), [], clock)
     breakage.apply()
     return breakage.lengths(), breakage.events()
 

@@ -62,8 +62,8 @@ class Breakage:
 
     fiber: the RodModel; bodies: RigidBodies of one slot a segment; gravity: the per-slot net
     gravity (vec3d, device) the coupling and the fiber read; strengths: (fibers,) eps_b per fiber;
-    diameter: d; mass, inertia, net_gravity: (n_s + 1,) per count c a fiber of c segments' mass,
-    principal moments (3) and net gravity (3); followers: callables follow(cuts) of the parts
+    diameter: d; inertia, net_gravity: (n_s + 1, 3) per count c a fiber of c segments' principal
+    moments and net gravity (its mass and length: the fiber's `geometry`); followers: callables follow(cuts) of the parts
     that keep something per body or segment (markers, load ranges, contacts, inside momentum,
     coupling); clock: the run's Clock.
 
@@ -71,7 +71,7 @@ class Breakage:
     gravity, clamps and contact radii, the records of the breaks and the fresh inside flags.
     """
 
-    def __init__(self, fiber, bodies, gravity, strengths, diameter, mass, inertia, net_gravity, followers, clock):
+    def __init__(self, fiber, bodies, gravity, strengths, diameter, inertia, net_gravity, followers, clock):
         self.fiber, self.bodies, self.gravity, self.followers, self.clock = fiber, bodies, gravity, followers, clock
         d, n = bodies.device, bodies.n
         self.geometry = fiber.geometry
@@ -97,7 +97,6 @@ class Breakage:
             bodies.pose,
             gravity,
         )
-        tables.mass = wp.array(np.asarray(mass, dtype=np.float64), dtype=wp.float64, device=d)
         tables.inertia = wp.array(np.asarray(inertia, dtype=np.float64), dtype=wp.vec3d, device=d)
         tables.net_gravity = wp.array(np.asarray(net_gravity, dtype=np.float64), dtype=wp.vec3d, device=d)
         self.n_segments = fiber.n_segments

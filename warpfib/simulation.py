@@ -171,14 +171,10 @@ class Simulation:
 
     def _build_breakage(self) -> Breakage:
         """The breakage stage and the parts that follow a break (warpfib/breakage.py)."""
-        p, n_s = self.particles, self.n_segments
-        counts = np.arange(n_s + 1)
-        mass = counts * (p.mass / n_s)
-        mass[n_s] = p.mass
-        lengths = counts * (p.length / n_s)
-        lengths[n_s] = p.length
-        inertia = cylinder_inertia(mass, p.diameter, lengths)
-        net = net_gravity(mass, p.volume * counts / n_s, np.asarray(self.scene.gravity))
+        p, n_s, geometry = self.particles, self.n_segments, self.fiber.geometry
+        mass = geometry.masses.numpy()  # per count, as the fiber model bends it
+        inertia = cylinder_inertia(mass, p.diameter, geometry.lengths.numpy())
+        net = net_gravity(mass, p.volume * np.arange(n_s + 1) / n_s, np.asarray(self.scene.gravity))
         segments = self.segments
         followers = [
             lambda cuts: self.markers.follow(cuts, segments),
@@ -187,7 +183,7 @@ class Simulation:
         ]
         if self.contacts is not None:
             followers.append(self.contacts.follow)
-        parts = (self.fiber, self.bodies, self.gravity, p.break_strains, p.diameter, mass, inertia, net)
+        parts = (self.fiber, self.bodies, self.gravity, p.break_strains, p.diameter, inertia, net)
         return Breakage(*parts, followers, self.clock)
 
     def _build_coupling(self, place) -> coupling.Coupling:
