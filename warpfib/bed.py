@@ -47,7 +47,7 @@ def bed_scene(scene: Scene) -> Scene:
     """The scene of a tank's bed: the same text without its [impeller]."""
     if scene.particles is None or scene.settling_velocity() is None:
         raise SceneError("a bed needs free [particles] that settle: heavier than the liquid (gamma > 1), under gravity")
-    if scene.particles.break_strain is not None:
+    if scene.breaks:
         raise SceneError(
             "particles.break_strain: a bed settles whole fibers; settle the scene without it, then run the "
             "scene that breaks --from-bed that bed"

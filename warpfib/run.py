@@ -340,7 +340,7 @@ class _Outputs:
     @classmethod
     def create(cls, out: Path, scene: Scene, derived: dict, stage_writer, first: dict) -> "_Outputs":
         """The outputs of a new run; `first`: its first row, which sets the series' datasets."""
-        series = SeriesFile(out / SERIES_FILE, scene.text, derived, first, scene.units, _breaks(scene))
+        series = SeriesFile(out / SERIES_FILE, scene.text, derived, first, scene.units, scene.breaks)
         playback = None if stage_writer is None else stage_writer.for_scene(out / PLAYBACK_FILE, scene)
         return cls(series, playback, 0, -1)
 
@@ -386,14 +386,9 @@ class _Outputs:
             self.series.append_events(events)
 
 
-def _breaks(scene: Scene) -> bool:
-    """Whether the scene's fibers break."""
-    return scene.particles is not None and scene.particles.break_strain is not None
-
-
 def _new_breaks(sim: Simulation):
     """The breaks since the last call (on every process, as the rows are made), None where fibers do not break."""
-    return sim.new_breaks() if _breaks(sim.scene) else None
+    return sim.new_breaks() if sim.scene.breaks else None
 
 
 def _write_frame(playback, sim: Simulation, row: dict):

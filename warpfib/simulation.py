@@ -61,7 +61,6 @@ class Simulation:
         self.device, self.clock = self.fluid.device, self.fluid.clock
         self.flow = self.impeller = self.bodies = self.markers = self.ib = None
         self.gravity = self.internal = self.contacts = self.fiber = self.coupling = None
-        self.breaks = self.particles is not None and self.particles.break_strain is not None
         if scene.flow is not None:
             flow = scene.flow
             self.flow = FlowRateControl(self.fluid, flow.superficial_velocity, flow.axis, self.clock.array)
@@ -76,7 +75,7 @@ class Simulation:
         markers = None if self.ib is None else stages.Markers(self.markers, self.bodies, self.fiber, self.impeller)
         if self.particles is not None:
             self.coupling = self._build_coupling(markers.place)
-        self.breakage = self._build_breakage() if self.breaks else None
+        self.breakage = self._build_breakage() if self.scene.breaks else None
         self.stages = self._stages(markers)
         self.evolving = self._evolving()
         cuda = self.device.is_cuda and self.fluid.comm is None
@@ -131,7 +130,7 @@ class Simulation:
         p, d, n = self.particles, self.device, self.particles.count
         template = forcing_template(p, scene.forcing.marker_spacing)
         self.n_segments = template.n_segments
-        slots = n * self.n_segments if self.breaks else n
+        slots = n * self.n_segments if self.scene.breaks else n
         mass = np.full(slots, p.mass)
         inertia = (
             sphere_inertia(mass, p.diameter) if p.shape == "sphere" else cylinder_inertia(mass, p.diameter, p.length)
@@ -203,7 +202,7 @@ class Simulation:
             scene.contacts,
             obstacle=self.impeller.obstacle() if stirred else None,
             segment_start=segment_start,
-            segments=self.segments if self.breaks else None,
+            segments=self.segments if self.scene.breaks else None,
             obstacle_speed=self.impeller.marker_speed if stirred else 0.0,
             skin=contact_skin(scene),
             deforming=not self.particles.rigid,

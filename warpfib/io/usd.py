@@ -218,7 +218,7 @@ class UsdWriter:
             steps_per_frame=interval,
         )
         p = scene.particles
-        if p is not None and p.break_strain is not None:  # one body slot a segment
+        if scene.breaks:  # one body slot a segment
             writer.add_bodies(p.diameter, p.length, p.segments, p.count * p.segments)
         elif p is not None and p.shape == "cylinder":
             writer.add_cylinders(p.diameter, p.length, p.segments or 1, p.count)

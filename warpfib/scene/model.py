@@ -74,6 +74,11 @@ class Scene:
             force_field=self.particles is not None or self.impeller is not None,
         )
 
+    @property
+    def breaks(self) -> bool:
+        """Whether the scene's fibers break (particles.break_strain): a body slot a segment."""
+        return self.particles is not None and self.particles.break_strain is not None
+
     def settling_velocity(self) -> float | None:
         """Stokes estimate of the particles' settling speed (an upper bound), None if none settle."""
         p, g = self.particles, float(np.linalg.norm(self.gravity))
