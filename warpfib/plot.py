@@ -34,8 +34,10 @@ def _curves(series) -> dict:
     if "bending_strain_max" in series:
         curves["bending_strain"] = series["bending_strain_max"][:]
     if "body_segments" in series:  # one column per body slot: those without a body are left out
-        empty = series["body_segments"][:] == 0
-        curves = {name: np.where(empty, np.nan, values) for name, values in curves.items()}
+        from warpfib.tank import held
+
+        segments = series["body_segments"][:]
+        curves = {name: held(values, segments) for name, values in curves.items()}
     return curves
 
 
