@@ -49,9 +49,12 @@ def test_weibull_strengths_have_the_median_and_spread_of_their_modulus(modulus):
     many = dataclasses.replace(p, positions=np.zeros((20_000, 3)), quaternions=np.tile([0, 0, 0, 1.0], (20_000, 1)))
     strengths = many.break_strains
     assert strengths.shape == (20_000,) and np.all(strengths > 0)
-    assert np.median(strengths) == pytest.approx(0.04 * math.log(2) ** (1 / modulus), rel=0.02)
+    median = 0.04 * math.log(2) ** (1 / modulus)
     q25, q75 = np.quantile(strengths, [0.25, 0.75])
-    assert q75 / q25 == pytest.approx((math.log(4) / math.log(4 / 3)) ** (1 / modulus), rel=0.03)
+    ratio = (math.log(4) / math.log(4 / 3)) ** (1 / modulus)
+    print(f"m = {modulus}: median {np.median(strengths) / median:.4f}, quartile ratio {q75 / q25 / ratio:.4f} of exact")
+    assert np.median(strengths) == pytest.approx(median, rel=0.02)
+    assert q75 / q25 == pytest.approx(ratio, rel=0.03)
     np.testing.assert_array_equal(strengths, many.break_strains)  # reproducible
     other = dataclasses.replace(many, seed=8).break_strains
     assert not np.array_equal(strengths, other)
